@@ -1,0 +1,94 @@
+"""Labelled image folders: pair every image with its ``.pts``/``.asf`` annotation.
+
+:func:`find_labelled_images` only lists pairs (cheap); :func:`load_labelled` reads them. Training
+and evaluation stream images one at a time so memory stays bounded.
+"""
+
+import os
+from dataclasses import dataclass
+
+import numpy as np
+
+from .errors import LandmarkFileError, ModelError
+from .imageio import is_image_file, load_image
+from .landmarks import read_asf, read_pts
+from .templates import template_for_point_count
+
+
+@dataclass
+class LabelledImage:
+    """An image file and its annotation file (not yet read)."""
+
+    image_path: str
+    annotation_path: str
+
+    def load(self, n_points=None):
+        """Read ``(image RGB uint8, shape (N, 2) 0-based)``."""
+        image = load_image(self.image_path)
+        return image, self.load_shape(n_points, image.shape[1], image.shape[0])
+
+    def load_shape(self, n_points=None, width=None, height=None):
+        """Read the shape; ``.asf`` needs the image size (read from the image when not given)."""
+        if self.annotation_path.lower().endswith(".asf"):
+            asf = read_asf(self.annotation_path, n_points)
+            if width is None:
+                from PIL import Image
+
+                with Image.open(self.image_path) as im:
+                    width, height = im.size
+            return asf.to_pixels(width, height)
+        return read_pts(self.annotation_path, n_points)
+
+
+def find_labelled_images(folder):
+    """List the images in ``folder`` that have a same-stem ``.pts`` or ``.asf`` file, sorted by name.
+
+    Raises
+    ------
+    ModelError
+        The folder does not exist or holds no annotated image.
+    """
+    folder = os.fspath(folder)
+    if not os.path.isdir(folder):
+        raise ModelError(f"{folder}: not a folder")
+    names = sorted(os.listdir(folder))
+    stems = {}
+    for n in names:
+        stem, ext = os.path.splitext(n)
+        if ext.lower() in (".pts", ".asf"):
+            stems.setdefault(stem, os.path.join(folder, n))
+    out = [LabelledImage(os.path.join(folder, n), stems[os.path.splitext(n)[0]])
+           for n in names if is_image_file(n) and os.path.splitext(n)[0] in stems]
+    if not out:
+        raise ModelError(f"{folder}: no image with a same-named .pts or .asf annotation")
+    return out
+
+
+def guess_template(items):
+    """The built-in template matching the first annotation's point count, or raise."""
+    try:
+        n = len(items[0].load_shape())
+    except LandmarkFileError:
+        raise
+    t = template_for_point_count(n)
+    if t is None:
+        raise ModelError(f"{items[0].annotation_path}: {n} points match no built-in template; pass a template file")
+    return t
+
+
+def load_labelled(items, n_points=None, gray=False):
+    """Read all ``items`` into lists ``(images, shapes)``.
+
+    Parameters
+    ----------
+    gray : bool
+        Return float32 gray images in [0, 1] instead of RGB uint8 (a third of the memory).
+    """
+    from .imageio import to_gray
+
+    images, shapes = [], []
+    for it in items:
+        im, s = it.load(n_points)
+        images.append(to_gray(im).astype(np.float32) if gray else im)
+        shapes.append(s)
+    return images, shapes

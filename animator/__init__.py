@@ -1,0 +1,1 @@
+"""animator package."""
