@@ -1,0 +1,858 @@
+"""Labelling projects on disk (no Qt): a folder of images, a template and one annotation file per image.
+
+Layout::
+
+    project_folder/
+        project.json            format version, template (embedded), image list (relative paths)
+        annotations/
+            _index.json         cache of status/tag/file stamp per image (fast open, rebuilt if lost)
+            <name>.<hash>.json  one record per image: points, visibility, status, tag, locks, stamp
+        recovery.jsonl          unsaved edits journal (see :mod:`labeler.recovery`)
+        *.jpg ...               the images (anywhere inside the folder, never outside)
+
+Opening reads ``project.json`` and the index only; records are read when first asked for and
+images are never decoded, so a project of thousands of images opens quickly. Every write is
+atomic (:mod:`aam.atomic`): a crash leaves either the old or the new file.
+
+Examples
+--------
+>>> p = Project.create("/tmp/faces", template="imm73")            # doctest: +SKIP
+>>> rec = p.record(0); rec.points[:] = shape; rec.status = "verified"
+>>> p.save_record(rec)                                              # doctest: +SKIP
+>>> p.verified_items()                                              # doctest: +SKIP
+[('/tmp/faces/01_01.jpg', array(...))]
+"""
+
+import hashlib
+import json
+import math
+import os
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from aam.atomic import atomic_write_json
+from aam.errors import ImageLoadError, LandmarkFileError, ProjectError, TemplateError, file_error
+from aam.imageio import is_image_file
+from aam.templates import Template, get_template, template_from_dict
+
+PROJECT_FILE = "project.json"
+ANNOTATIONS_DIR = "annotations"
+INDEX_FILE = "_index.json"
+FORMAT_NAME = "aam-workbench-project"
+FORMAT_VERSION = 1
+MAX_MANIFEST_BYTES = 64_000_000
+MAX_RECORD_BYTES = 4_000_000
+MAX_IMAGES = 1_000_000
+
+STATUSES = ("unlabelled", "auto", "verified")
+#: Basic-action ids of the animator's expression database (paper section 3.1).
+ACTION_TAGS = ("normal", "mouth_opened", "smile", "right_eye_closed", "left_eye_closed",
+               "right_eyebrow_raised", "left_eyebrow_raised")
+
+
+def _no_constants(c):
+    raise ValueError(f"{c} is not allowed")
+
+
+def _read_json(path, limit, cls=ProjectError):
+    try:
+        size = os.path.getsize(path)
+    except OSError as e:
+        raise file_error(cls, path, f"cannot read ({e.strerror or e})") from None
+    if size > limit:
+        raise file_error(cls, path, f"file is too large ({size} bytes, limit {limit})")
+    try:
+        with open(path, "rb") as f:
+            text = f.read().decode("utf-8")
+        return json.loads(text, parse_constant=_no_constants)
+    except UnicodeDecodeError:
+        raise file_error(cls, path, "not UTF-8 text") from None
+    except (json.JSONDecodeError, ValueError) as e:
+        raise file_error(cls, path, f"not valid JSON ({e})") from None
+    except OSError as e:
+        raise file_error(cls, path, f"cannot read ({e.strerror or e})") from None
+
+
+def quick_hash(path, chunk=65536):
+    """A cheap content fingerprint: SHA-1 of the size and the first and last ``chunk`` bytes."""
+    h = hashlib.sha1()
+    size = os.path.getsize(path)
+    h.update(str(size).encode())
+    with open(path, "rb") as f:
+        h.update(f.read(chunk))
+        if size > chunk:
+            f.seek(max(size - chunk, chunk))
+            h.update(f.read(chunk))
+    return h.hexdigest()[:16]
+
+
+def file_stamp(path):
+    """``{'size', 'mtime', 'hash'}`` of a file, used to notice images changed on disk."""
+    st = os.stat(path)
+    return {"size": int(st.st_size), "mtime": float(st.st_mtime), "hash": quick_hash(path)}
+
+
+def image_size(path):
+    """``(width, height)`` from the image header, without decoding the pixels."""
+    from PIL import Image, ImageOps  # noqa: F401  (Pillow reads only the header here)
+
+    try:
+        with Image.open(path) as im:
+            w, h = im.size
+            try:
+                orient = im.getexif().get(0x0112, 1)
+            except Exception:  # a broken EXIF block must not stop us; load_image ignores it too
+                orient = 1
+    except FileNotFoundError:
+        raise file_error(ImageLoadError, path, "no such image file") from None
+    except Exception as e:
+        raise file_error(ImageLoadError, path, f"cannot read the image header ({e})") from None
+    # EXIF orientations 5-8 swap the axes; load_image applies them, so the size must too.
+    return (h, w) if orient in (5, 6, 7, 8) else (w, h)
+
+
+def check_relative_path(folder, rel, what="image"):
+    """Validate a project-relative path and return its absolute form.
+
+    Raises
+    ------
+    ProjectError
+        Absolute paths, ``..`` components, empty names, NUL bytes, or a path that resolves
+        (through symbolic links) outside the project folder.
+    """
+    if not isinstance(rel, str) or not rel or "\x00" in rel:
+        raise ProjectError(f"{folder}: bad {what} path {rel!r}")
+    norm = rel.replace("\\", "/")
+    if norm.startswith("/") or os.path.isabs(rel) or (len(norm) > 1 and norm[1] == ":"):
+        raise ProjectError(f"{folder}: {what} path {rel!r} is absolute; project paths must be relative")
+    parts = norm.split("/")
+    if any(p in ("..",) for p in parts):
+        raise ProjectError(f"{folder}: {what} path {rel!r} escapes the project folder ('..')")
+    if any(p == "" for p in parts):
+        raise ProjectError(f"{folder}: {what} path {rel!r} has an empty component")
+    root = os.path.realpath(folder)
+    full = os.path.join(root, *parts)
+    real = os.path.realpath(full)
+    if real != root and not real.startswith(root + os.sep):
+        raise ProjectError(f"{folder}: {what} path {rel!r} resolves outside the project folder (symbolic link?)")
+    return full
+
+
+def _rel_of(folder, path):
+    root = os.path.realpath(folder)
+    real = os.path.realpath(path)
+    if not real.startswith(root + os.sep):
+        raise ProjectError(f"{path}: the image is not inside the project folder {folder}; "
+                           "put the project file beside the images (or in a folder above them)")
+    return os.path.relpath(real, root).replace(os.sep, "/")
+
+
+def record_filename(rel):
+    """Annotation file name of an image: readable stem plus a hash of the relative path (no clashes)."""
+    stem = "".join(c if (c.isalnum() or c in "-_.") else "_" for c in rel.replace("/", "__"))[-80:]
+    return f"{stem}.{hashlib.sha1(rel.encode('utf-8')).hexdigest()[:10]}.json"
+
+
+# --------------------------------------------------------------------------------------- records
+@dataclass
+class ImageRecord:
+    """Annotation of one image.
+
+    Attributes
+    ----------
+    image : str
+        Path relative to the project folder, ``/``-separated.
+    points : ndarray
+        ``(N, 2)`` float64 0-based pixels; NaN rows are unlabelled points.
+    visibility : ndarray
+        ``(N,)`` uint8, COCO convention: 0 not labelled, 1 occluded, 2 visible.
+    status : str
+        ``'unlabelled'``, ``'auto'`` (placed by the program, not checked) or ``'verified'``.
+    action : str or None
+        Basic-action tag (one of :data:`ACTION_TAGS`) for the expression database.
+    locked : ndarray
+        ``(N,)`` bool; locked points stay where the user put them when the model re-places.
+    size : tuple or None
+        ``(width, height)`` of the image when it was annotated.
+    stamp : dict or None
+        :func:`file_stamp` of the image when it was annotated.
+    """
+
+    image: str
+    points: np.ndarray
+    visibility: np.ndarray
+    status: str = "unlabelled"
+    action: str = None
+    locked: np.ndarray = None
+    size: tuple = None
+    stamp: dict = None
+    extra: dict = field(default_factory=dict)
+
+    @classmethod
+    def empty(cls, image, n_points):
+        """A record with every point unlabelled."""
+        return cls(image, np.full((n_points, 2), np.nan), np.zeros(n_points, np.uint8), "unlabelled", None,
+                   np.zeros(n_points, bool))
+
+    def copy(self):
+        """Deep copy (arrays copied)."""
+        return ImageRecord(self.image, self.points.copy(), self.visibility.copy(), self.status, self.action,
+                           self.locked.copy(), self.size, dict(self.stamp) if self.stamp else None, dict(self.extra))
+
+    @property
+    def n_labelled(self):
+        """Number of points with coordinates."""
+        return int(np.sum(np.all(np.isfinite(self.points), axis=1)))
+
+    def to_dict(self):
+        """JSON-ready form (NaN points written as ``null``)."""
+        pts = [None if not (math.isfinite(x) and math.isfinite(y)) else [round(x, 4), round(y, 4)]
+               for x, y in np.asarray(self.points, dtype=np.float64).tolist()]
+        return {"format": "aam-workbench-annotation", "version": FORMAT_VERSION, "image": self.image,
+                "points": pts, "visibility": [int(v) for v in self.visibility], "status": self.status,
+                "action": self.action, "locked": [int(i) for i in np.flatnonzero(self.locked)],
+                "size": list(self.size) if self.size else None, "stamp": self.stamp}
+
+    def same_content(self, other):
+        """True when points, visibility, status, tag and locks are equal (NaN equals NaN)."""
+        return (other is not None and self.image == other.image and self.status == other.status
+                and self.action == other.action
+                and np.array_equal(np.round(self.points, 4), np.round(other.points, 4), equal_nan=True)
+                and np.array_equal(self.visibility, other.visibility) and np.array_equal(self.locked, other.locked))
+
+    @classmethod
+    def from_dict(cls, d, n_points, source=None):
+        """Validate and build a record; raises :class:`ProjectError` naming ``source``."""
+        try:
+            if not isinstance(d, dict):
+                raise TypeError("top level must be an object")
+            ver = int(d.get("version", 1))
+            if ver > FORMAT_VERSION:
+                raise TypeError(f"written by a newer version of the workbench (format {ver} > {FORMAT_VERSION})")
+            image = d["image"]
+            if not isinstance(image, str):
+                raise TypeError("'image' must be a string")
+            raw = d["points"]
+            if not isinstance(raw, list) or len(raw) != n_points:
+                raise TypeError(f"expected {n_points} points, got {len(raw) if isinstance(raw, list) else type(raw).__name__}")
+            pts = np.full((n_points, 2), np.nan)
+            for i, p in enumerate(raw):
+                if p is None:
+                    continue
+                if not isinstance(p, list) or len(p) != 2 or not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in p):
+                    raise TypeError(f"point {i} must be [x, y] or null")
+                if not all(math.isfinite(v) and abs(v) < 1e7 for v in p):
+                    raise TypeError(f"point {i} is not a finite coordinate")
+                pts[i] = p
+            vis_raw = d.get("visibility")
+            if vis_raw is None:
+                vis = np.where(np.isfinite(pts[:, 0]), 2, 0).astype(np.uint8)
+            else:
+                if not isinstance(vis_raw, list) or len(vis_raw) != n_points or any(v not in (0, 1, 2) or isinstance(v, bool) for v in vis_raw):
+                    raise TypeError("'visibility' must list 0, 1 or 2 for every point")
+                vis = np.array(vis_raw, dtype=np.uint8)
+            vis[~np.isfinite(pts[:, 0])] = 0
+            status = d.get("status", "unlabelled")
+            if status not in STATUSES:
+                raise TypeError(f"unknown status {status!r}")
+            action = d.get("action")
+            if action is not None and action not in ACTION_TAGS:
+                raise TypeError(f"unknown basic-action tag {action!r}")
+            locked = np.zeros(n_points, bool)
+            for i in d.get("locked", []) or []:
+                if not isinstance(i, int) or isinstance(i, bool) or not 0 <= i < n_points:
+                    raise TypeError(f"locked point index {i!r} out of range")
+                locked[i] = True
+            size = d.get("size")
+            if size is not None:
+                if not (isinstance(size, list) and len(size) == 2 and all(isinstance(v, int) and 0 < v <= 1_000_000 for v in size)):
+                    raise TypeError("'size' must be [width, height]")
+                size = tuple(size)
+            stamp = d.get("stamp")
+            if stamp is not None and not (isinstance(stamp, dict) and isinstance(stamp.get("size"), int)):
+                raise TypeError("'stamp' is malformed")
+            return cls(image, pts, vis, status, action, locked, size, stamp)
+        except ProjectError:
+            raise
+        except (KeyError, TypeError, ValueError) as e:
+            what = f"missing key {e}" if isinstance(e, KeyError) else str(e)
+            raise file_error(ProjectError, source, f"malformed annotation ({what})") from None
+
+
+@dataclass
+class ImageCheck:
+    """Result of :meth:`Project.check_images`: images gone missing or changed since they were annotated."""
+
+    missing: list
+    changed: list
+
+    @property
+    def ok(self):
+        """True when nothing is missing or changed."""
+        return not self.missing and not self.changed
+
+    def report(self):
+        """A short text for a message box."""
+        if self.ok:
+            return "All images are present and unchanged."
+        lines = []
+        if self.missing:
+            lines.append(f"{len(self.missing)} image(s) missing: " + ", ".join(self.missing[:10])
+                         + (" ..." if len(self.missing) > 10 else ""))
+        if self.changed:
+            lines.append(f"{len(self.changed)} image(s) changed on disk since they were annotated "
+                         "(check their landmarks): " + ", ".join(self.changed[:10])
+                         + (" ..." if len(self.changed) > 10 else ""))
+        return "\n".join(lines)
+
+
+# --------------------------------------------------------------------------------------- project
+class Project:
+    """A labelling project folder. Use :meth:`create` or :meth:`open`, not the constructor."""
+
+    def __init__(self, folder, template, images, index=None, settings=None):
+        self.folder = os.path.abspath(os.fspath(folder))
+        self.template = template
+        self.images = list(images)
+        self._pos = {rel: i for i, rel in enumerate(self.images)}
+        self._records = {}
+        self._index = dict(index or {})
+        self.settings = dict(settings or {})
+        self.load_errors = {}
+
+    # -- construction ---------------------------------------------------------------------
+    @classmethod
+    def create(cls, folder, images=None, template="ibug68", overwrite=False):
+        """Create a project in ``folder``.
+
+        Parameters
+        ----------
+        folder : str or os.PathLike
+            Project folder (created if needed). Images must lie inside it.
+        images : str, os.PathLike, list or None
+            A folder to scan (recursively) for images, a list of image paths (absolute or
+            relative to ``folder``), or ``None`` to scan ``folder`` itself.
+        template : Template or str
+            A template or a built-in name / template file path.
+        overwrite : bool
+            Replace an existing ``project.json``.
+
+        Raises
+        ------
+        ProjectError
+            Images outside the folder, no images, existing project.
+        """
+        folder = os.path.abspath(os.fspath(folder))
+        os.makedirs(folder, exist_ok=True)
+        if os.path.exists(os.path.join(folder, PROJECT_FILE)) and not overwrite:
+            raise ProjectError(f"{folder}: a project already exists here (open it instead)")
+        if not isinstance(template, Template):
+            template = get_template(template)
+        if images is None:
+            images = folder
+        if isinstance(images, (str, os.PathLike)):
+            root = os.path.abspath(os.fspath(images))
+            if not os.path.isdir(root):
+                raise ProjectError(f"{root}: not a folder")
+            found = []
+            for dirpath, dirnames, filenames in os.walk(root):
+                dirnames[:] = sorted(d for d in dirnames if not d.startswith(".") and d != ANNOTATIONS_DIR)
+                found += [os.path.join(dirpath, f) for f in sorted(filenames) if is_image_file(f)]
+            paths = found
+        else:
+            paths = [p if os.path.isabs(p) else os.path.join(folder, p) for p in map(os.fspath, images)]
+        rels = []
+        seen = set()
+        for p in paths:
+            rel = _rel_of(folder, p)
+            check_relative_path(folder, rel)
+            if rel not in seen:
+                seen.add(rel)
+                rels.append(rel)
+        if not rels:
+            raise ProjectError(f"{folder}: no images found")
+        proj = cls(folder, template, rels)
+        os.makedirs(proj.annotations_dir, exist_ok=True)
+        proj.save_manifest()
+        proj._save_index()
+        return proj
+
+    @classmethod
+    def open(cls, folder):
+        """Open an existing project (reads the manifest and the index only).
+
+        Raises
+        ------
+        ProjectError
+            Missing or malformed manifest, future format, paths escaping the folder.
+        """
+        folder = os.path.abspath(os.fspath(folder))
+        if os.path.isfile(folder) and os.path.basename(folder) == PROJECT_FILE:
+            folder = os.path.dirname(folder)
+        path = os.path.join(folder, PROJECT_FILE)
+        if not os.path.isfile(path):
+            raise file_error(ProjectError, folder, "not a labelling project (no project.json)")
+        d = _read_json(path, MAX_MANIFEST_BYTES)
+        try:
+            if not isinstance(d, dict) or d.get("format") != FORMAT_NAME:
+                raise TypeError("not an aam-workbench project manifest")
+            ver = d.get("version")
+            if not isinstance(ver, int) or ver < 1:
+                raise TypeError(f"bad format version {ver!r}")
+            if ver > FORMAT_VERSION:
+                raise TypeError(f"written by a newer version of the workbench (format {ver} > {FORMAT_VERSION})")
+            t = d.get("template")
+            if isinstance(t, dict):
+                template = template_from_dict(t, source=path)
+            elif isinstance(t, str):
+                template = get_template(t)
+            else:
+                raise TypeError("'template' must be an object or a built-in name")
+            images = d["images"]
+            if not isinstance(images, list) or len(images) > MAX_IMAGES:
+                raise TypeError("'images' must be a list")
+            if len(set(images)) != len(images):
+                raise TypeError("an image is listed twice")
+            settings = d.get("settings", {})
+            if not isinstance(settings, dict):
+                raise TypeError("'settings' must be an object")
+        except TemplateError as e:
+            raise file_error(ProjectError, path, f"bad template ({e})") from None
+        except (KeyError, TypeError, ValueError) as e:
+            what = f"missing key {e}" if isinstance(e, KeyError) else str(e)
+            raise file_error(ProjectError, path, what) from None
+        for rel in images:
+            check_relative_path(folder, rel)
+        proj = cls(folder, template, images, settings=settings)
+        proj._load_index()
+        return proj
+
+    # -- paths ---------------------------------------------------------------------------
+    @property
+    def annotations_dir(self):
+        """Folder holding one annotation file per image."""
+        return os.path.join(self.folder, ANNOTATIONS_DIR)
+
+    @property
+    def manifest_path(self):
+        """Path of ``project.json``."""
+        return os.path.join(self.folder, PROJECT_FILE)
+
+    def __len__(self):
+        return len(self.images)
+
+    def index_of(self, image):
+        """Position of an image given by index, relative path or absolute path."""
+        if isinstance(image, (int, np.integer)):
+            if not 0 <= int(image) < len(self.images):
+                raise IndexError(f"image index {image} out of range (0..{len(self.images) - 1})")
+            return int(image)
+        rel = os.fspath(image)
+        if os.path.isabs(rel):
+            rel = _rel_of(self.folder, rel)
+        rel = rel.replace("\\", "/")
+        if rel not in self._pos:
+            raise ProjectError(f"{image}: not an image of this project")
+        return self._pos[rel]
+
+    def image_path(self, image):
+        """Absolute path of an image (index or relative path)."""
+        return check_relative_path(self.folder, self.images[self.index_of(image)])
+
+    def record_path(self, image):
+        """Path of an image's annotation file."""
+        return os.path.join(self.annotations_dir, record_filename(self.images[self.index_of(image)]))
+
+    # -- manifest & index ----------------------------------------------------------------
+    def save_manifest(self):
+        """Write ``project.json`` atomically."""
+        atomic_write_json(self.manifest_path, {"format": FORMAT_NAME, "version": FORMAT_VERSION,
+                                               "template_name": self.template.name,
+                                               "template": self.template.to_dict(), "images": self.images,
+                                               "settings": self.settings})
+
+    def _load_index(self):
+        p = os.path.join(self.annotations_dir, INDEX_FILE)
+        self._index = {}
+        if not os.path.isfile(p):
+            return
+        try:
+            d = _read_json(p, MAX_MANIFEST_BYTES)
+        except ProjectError:
+            # The index is a cache; a damaged one is ignored and rebuilt from the records on demand.
+            return
+        if isinstance(d, dict) and isinstance(d.get("images"), dict):
+            for rel, e in d["images"].items():
+                if rel in self._pos and isinstance(e, dict) and e.get("status") in STATUSES:
+                    self._index[rel] = {"status": e["status"], "action": e.get("action") if e.get("action") in ACTION_TAGS else None}
+
+    def _save_index(self):
+        os.makedirs(self.annotations_dir, exist_ok=True)
+        atomic_write_json(os.path.join(self.annotations_dir, INDEX_FILE),
+                          {"format": "aam-workbench-index", "version": FORMAT_VERSION, "images": self._index}, indent=None)
+
+    def status(self, image):
+        """Status of an image from the index (no annotation file read when the index knows it)."""
+        i = self.index_of(image)
+        rel = self.images[i]
+        if rel in self._records:
+            return self._records[rel].status
+        e = self._index.get(rel)
+        if e is not None:
+            return e["status"]
+        if not os.path.exists(self.record_path(i)):
+            return "unlabelled"
+        try:
+            return self.record(i).status
+        except ProjectError:
+            return "unlabelled"
+
+    def statuses(self):
+        """List of every image's status, in project order."""
+        return [self.status(i) for i in range(len(self.images))]
+
+    def counts(self):
+        """``{status: count}`` over the project."""
+        out = {s: 0 for s in STATUSES}
+        for s in self.statuses():
+            out[s] += 1
+        return out
+
+    # -- records -------------------------------------------------------------------------
+    def record(self, image):
+        """The annotation of an image (read from disk on first use, then cached).
+
+        Raises
+        ------
+        ProjectError
+            The annotation file is malformed; the file is left untouched so nothing is lost.
+        """
+        i = self.index_of(image)
+        rel = self.images[i]
+        if rel in self._records:
+            return self._records[rel]
+        p = self.record_path(i)
+        if os.path.exists(p):
+            d = _read_json(p, MAX_RECORD_BYTES)
+            rec = ImageRecord.from_dict(d, self.template.n_points, source=p)
+            if rec.image != rel:
+                raise file_error(ProjectError, p, f"belongs to image {rec.image!r}, not {rel!r}")
+        else:
+            rec = ImageRecord.empty(rel, self.template.n_points)
+        self._records[rel] = rec
+        return rec
+
+    def save_record(self, record, stamp=True):
+        """Validate and atomically write an image's annotation (and update the index).
+
+        Parameters
+        ----------
+        record : ImageRecord
+            Its ``image`` names the image.
+        stamp : bool
+            Refresh the image size and file stamp (so later changes on disk are noticed).
+        """
+        i = self.index_of(record.image)
+        rel = self.images[i]
+        n = self.template.n_points
+        pts = np.asarray(record.points, dtype=np.float64)
+        if pts.shape != (n, 2):
+            raise ProjectError(f"{rel}: expected {n} points, got array of shape {pts.shape}")
+        if np.any(np.isinf(pts)):
+            raise ProjectError(f"{rel}: infinite coordinates")
+        if record.status not in STATUSES:
+            raise ProjectError(f"{rel}: unknown status {record.status!r}")
+        if record.action is not None and record.action not in ACTION_TAGS:
+            raise ProjectError(f"{rel}: unknown basic-action tag {record.action!r}")
+        rec = record.copy()
+        rec.points = pts.copy()
+        if rec.locked is None:
+            rec.locked = np.zeros(n, bool)
+        rec.visibility = np.asarray(rec.visibility, dtype=np.uint8).copy()
+        rec.visibility[~np.isfinite(pts[:, 0])] = 0
+        if stamp:
+            path = self.image_path(i)
+            if os.path.isfile(path):
+                try:
+                    rec.stamp = file_stamp(path)
+                    rec.size = image_size(path)
+                except (OSError, ImageLoadError):
+                    pass
+        os.makedirs(self.annotations_dir, exist_ok=True)
+        atomic_write_json(self.record_path(i), rec.to_dict(), indent=None)
+        self._records[rel] = rec
+        self._index[rel] = {"status": rec.status, "action": rec.action}
+        self._save_index()
+        return rec
+
+    save_image_record = save_record
+
+    def set_points(self, image, points, visibility=None, status="verified", action=None, save=True):
+        """Convenience: set an image's points (NaN rows unlabelled) and status, then save."""
+        i = self.index_of(image)
+        rec = self.record(i).copy()
+        pts = np.asarray(points, dtype=np.float64)
+        if pts.shape != (self.template.n_points, 2):
+            raise ProjectError(f"{self.images[i]}: expected {self.template.n_points} points, got {pts.shape}")
+        rec.points = pts.copy()
+        if visibility is None:
+            visibility = np.where(np.isfinite(rec.points[:, 0]), 2, 0)
+        rec.visibility = np.asarray(visibility, dtype=np.uint8)
+        rec.status = status
+        if action is not None:
+            rec.action = action
+        return self.save_record(rec) if save else rec
+
+    def reload_record(self, image):
+        """Forget the cached record and read it again from disk."""
+        rel = self.images[self.index_of(image)]
+        self._records.pop(rel, None)
+        return self.record(rel)
+
+    # -- queries -------------------------------------------------------------------------
+    def verified_indices(self):
+        """Indices of verified images."""
+        return [i for i, s in enumerate(self.statuses()) if s == "verified"]
+
+    def verified_items(self, include_incomplete=False):
+        """``[(image_path, shape)]`` of verified images with every point labelled, for training.
+
+        Occluded points (visibility 1) keep their position: AAM training needs every point.
+        """
+        out = []
+        for i in self.verified_indices():
+            try:
+                rec = self.record(i)
+            except ProjectError:
+                continue
+            if not include_incomplete and rec.n_labelled != self.template.n_points:
+                continue
+            out.append((self.image_path(i), rec.points.copy()))
+        return out
+
+    def tagged_items(self):
+        """``[(image_path, shape, action)]`` of verified images carrying a basic-action tag."""
+        out = []
+        for i in self.verified_indices():
+            rec = self.record(i)
+            if rec.action is not None and rec.n_labelled == self.template.n_points:
+                out.append((self.image_path(i), rec.points.copy(), rec.action))
+        return out
+
+    def next_index(self, current, step=1, unverified_only=False):
+        """Next (``step=1``) or previous (``-1``) image index, optionally skipping verified ones; wraps.
+
+        Returns ``None`` when no image qualifies.
+        """
+        n = len(self.images)
+        if n == 0:
+            return None
+        statuses = self.statuses() if unverified_only else None
+        i = current
+        for _ in range(n):
+            i = (i + step) % n
+            if not unverified_only or statuses[i] != "verified":
+                return i
+        return None
+
+    def check_images(self):
+        """Which images are missing, and which changed on disk since their annotation was saved.
+
+        Uses the cheap file stamp (size and modification time first, the quick hash only when the
+        time differs) so a large project checks quickly.
+        """
+        missing, changed = [], []
+        for i, rel in enumerate(self.images):
+            path = check_relative_path(self.folder, rel)
+            if not os.path.isfile(path):
+                missing.append(rel)
+                continue
+            if rel not in self._records and not os.path.exists(self.record_path(i)):
+                continue
+            try:
+                rec = self.record(i)
+            except ProjectError:
+                continue
+            if not rec.stamp:
+                continue
+            st = os.stat(path)
+            if st.st_size != rec.stamp.get("size"):
+                changed.append(rel)
+            elif abs(st.st_mtime - float(rec.stamp.get("mtime", 0))) > 1e-3 and quick_hash(path) != rec.stamp.get("hash"):
+                changed.append(rel)
+        return ImageCheck(missing, changed)
+
+    def image_changed(self, image):
+        """True when this image's file differs from the one its annotation was made on."""
+        i = self.index_of(image)
+        path = self.image_path(i)
+        rec = self.record(i)
+        if not rec.stamp or not os.path.isfile(path):
+            return False
+        st = os.stat(path)
+        if st.st_size != rec.stamp.get("size"):
+            return True
+        return abs(st.st_mtime - float(rec.stamp.get("mtime", 0))) > 1e-3 and quick_hash(path) != rec.stamp.get("hash")
+
+    def add_images(self, paths):
+        """Add images (inside the folder) to the project; returns how many were new."""
+        added = 0
+        for p in paths:
+            p = os.fspath(p)
+            rel = _rel_of(self.folder, p if os.path.isabs(p) else os.path.join(self.folder, p))
+            check_relative_path(self.folder, rel)
+            if rel not in self._pos:
+                self._pos[rel] = len(self.images)
+                self.images.append(rel)
+                added += 1
+        if added:
+            self.save_manifest()
+        return added
+
+    def _size_of(self, i):
+        rec = self.record(i)
+        if rec.size:
+            return rec.size
+        return image_size(self.image_path(i))
+
+    # -- import ----------------------------------------------------------------------------
+    def _import_shape(self, i, shape, visibility, status, overwrite):
+        rec = self.record(i)
+        if rec.status == "verified" and not overwrite:
+            return False
+        new = rec.copy()
+        s = np.asarray(shape, dtype=np.float64)
+        if s.shape != (self.template.n_points, 2):
+            raise LandmarkFileError(f"{self.images[i]}: imported shape has {len(s)} points, "
+                                    f"template {self.template.name!r} has {self.template.n_points}")
+        new.points = s.copy()
+        new.visibility = (np.where(np.isfinite(s[:, 0]), 2, 0) if visibility is None
+                          else np.asarray(visibility, dtype=np.uint8))
+        new.status = status
+        self.save_record(new)
+        return True
+
+    def import_landmark_files(self, folder=None, status="verified", overwrite=False, suffixes=(".pts", ".asf")):
+        """Import same-stem ``.pts``/``.asf`` files (in ``folder`` or beside each image).
+
+        Returns
+        -------
+        dict
+            ``{'imported': n, 'skipped': n, 'errors': [(file, message)]}``; a bad file is reported,
+            never fatal.
+        """
+        from aam.landmarks import read_asf, read_pts
+
+        out = {"imported": 0, "skipped": 0, "errors": []}
+        for i, rel in enumerate(self.images):
+            img = self.image_path(i)
+            stem = os.path.splitext(os.path.basename(rel))[0]
+            base = os.fspath(folder) if folder is not None else os.path.dirname(img)
+            cands = [os.path.join(base, stem + s) for s in suffixes]
+            ann = next((c for c in cands if os.path.isfile(c)), None)
+            if ann is None:
+                continue
+            try:
+                if ann.lower().endswith(".asf"):
+                    shape = read_asf(ann, self.template.n_points).to_pixels(*self._size_of(i))
+                else:
+                    shape = read_pts(ann, self.template.n_points)
+                if self._import_shape(i, shape, None, status, overwrite):
+                    out["imported"] += 1
+                else:
+                    out["skipped"] += 1
+            except (LandmarkFileError, ImageLoadError, ProjectError) as e:
+                out["errors"].append((ann, str(e)))
+        return out
+
+    def import_pts(self, folder=None, status="verified", overwrite=False):
+        """Import iBUG ``.pts`` files (see :meth:`import_landmark_files`)."""
+        return self.import_landmark_files(folder, status, overwrite, suffixes=(".pts",))
+
+    def import_asf(self, folder=None, status="verified", overwrite=False):
+        """Import ``.asf`` files (see :meth:`import_landmark_files`)."""
+        return self.import_landmark_files(folder, status, overwrite, suffixes=(".asf",))
+
+    def import_coco(self, path, status="verified", overwrite=False):
+        """Import a COCO keypoints file; annotations are matched to images by file name.
+
+        Matching tries the relative path first, then the base name.
+        """
+        from aam.landmarks import read_coco
+
+        coco = read_coco(path, self.template.n_points)
+        by_base = {}
+        for rel in self.images:
+            by_base.setdefault(os.path.basename(rel), rel)
+        out = {"imported": 0, "skipped": 0, "errors": []}
+        for a in coco.annotations:
+            fn = a.file_name.replace("\\", "/")
+            rel = fn if fn in self._pos else by_base.get(os.path.basename(fn))
+            if rel is None:
+                out["errors"].append((a.file_name, "no such image in the project"))
+                continue
+            try:
+                if self._import_shape(self._pos[rel], a.shape, a.visibility, status, overwrite):
+                    out["imported"] += 1
+                else:
+                    out["skipped"] += 1
+            except (LandmarkFileError, ProjectError) as e:
+                out["errors"].append((a.file_name, str(e)))
+        return out
+
+    # -- export ----------------------------------------------------------------------------
+    def _export_indices(self, statuses):
+        return [i for i, s in enumerate(self.statuses()) if s in statuses]
+
+    def export_pts(self, folder, statuses=("verified",)):
+        """Write one ``.pts`` per fully labelled image (same stem) into ``folder``; returns the paths."""
+        from aam.landmarks import write_pts
+
+        os.makedirs(folder, exist_ok=True)
+        out = []
+        for i in self._export_indices(statuses):
+            rec = self.record(i)
+            if rec.n_labelled != self.template.n_points:
+                continue
+            p = os.path.join(folder, os.path.splitext(os.path.basename(self.images[i]))[0] + ".pts")
+            write_pts(p, rec.points)
+            out.append(p)
+        return out
+
+    def export_asf(self, folder, statuses=("verified",)):
+        """Write one ``.asf`` per fully labelled image into ``folder`` (paths from the template)."""
+        from aam.landmarks import write_asf
+
+        os.makedirs(folder, exist_ok=True)
+        out = []
+        for i in self._export_indices(statuses):
+            rec = self.record(i)
+            if rec.n_labelled != self.template.n_points:
+                continue
+            w, h = self._size_of(i)
+            p = os.path.join(folder, os.path.splitext(os.path.basename(self.images[i]))[0] + ".asf")
+            write_asf(p, rec.points, w, h, template=self.template, host_image=os.path.basename(self.images[i]))
+            out.append(p)
+        return out
+
+    def coco(self, statuses=("verified", "auto")):
+        """The project as :class:`aam.landmarks.CocoKeypoints` (names and skeleton from the template)."""
+        from aam.landmarks import CocoAnnotation, CocoKeypoints, coco_skeleton
+
+        anns = []
+        for i in self._export_indices(statuses):
+            rec = self.record(i)
+            w, h = self._size_of(i)
+            vis = rec.visibility.copy()
+            vis[~np.isfinite(rec.points[:, 0])] = 0
+            anns.append(CocoAnnotation(self.images[i], int(w), int(h), rec.points.copy(), vis, image_id=i + 1))
+        return CocoKeypoints(list(self.template.point_names), coco_skeleton(self.template), anns, "face")
+
+    def export_coco(self, path, statuses=("verified", "auto")):
+        """Write a COCO keypoints JSON file; returns the number of annotations."""
+        from aam.landmarks import write_coco
+
+        c = self.coco(statuses)
+        write_coco(path, c)
+        return len(c.annotations)

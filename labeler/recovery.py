@@ -1,0 +1,161 @@
+"""Recovery journal (no Qt): unsaved edits survive a crash or a kill.
+
+Every edit appends one JSON line ``{"seq", "time", "record", "crc"}`` to ``recovery.jsonl`` in the
+project folder and fsyncs it, so the line is on disk before the editor moves on. ``crc`` is the
+CRC-32 of the canonical JSON of the other fields: a line torn by a crash mid-write (or damaged
+later) fails the check and is skipped, never trusted. Saving the project clears the journal.
+
+On open, :meth:`RecoveryJournal.pending` returns, per image, the last intact journalled record that
+differs from what is saved — what the user would lose without recovery.
+
+Examples
+--------
+>>> j = RecoveryJournal(project.folder)          # doctest: +SKIP
+>>> j.append(record)                              # after each edit
+>>> j.pending(project)                            # after a crash: {rel: ImageRecord}
+>>> j.restore(project); j.clear()
+"""
+
+import json
+import os
+import time
+import zlib
+
+from aam.errors import ProjectError
+
+from .project import ImageRecord
+
+JOURNAL_FILE = "recovery.jsonl"
+MAX_JOURNAL_BYTES = 512_000_000
+
+
+def _canon(obj):
+    return json.dumps(obj, sort_keys=True, separators=(",", ":"), allow_nan=False)
+
+
+class RecoveryJournal:
+    """Append-only journal of unsaved image records for one project folder."""
+
+    def __init__(self, folder):
+        self.folder = os.path.abspath(os.fspath(folder))
+        self.path = os.path.join(self.folder, JOURNAL_FILE)
+        self._seq = 0
+        self._f = None
+
+    # -- writing ----------------------------------------------------------------------------
+    def _file(self):
+        if self._f is None or self._f.closed:
+            self._f = open(self.path, "ab")
+        return self._f
+
+    def append(self, record, sync=True):
+        """Journal the current state of one image's record (durable once this returns with ``sync``)."""
+        self._seq += 1
+        body = {"seq": self._seq, "time": time.time(), "record": record.to_dict()}
+        body["crc"] = zlib.crc32(_canon(body).encode("utf-8")) & 0xFFFFFFFF
+        line = (_canon(body) + "\n").encode("utf-8")
+        f = self._file()
+        # A torn previous line (crash mid-append) would glue onto this one; a leading newline
+        # keeps the new entry on a line of its own, and empty lines are ignored on read.
+        if f.tell() > 0 and not self._ends_with_newline():
+            line = b"\n" + line
+        f.write(line)
+        f.flush()
+        if sync:
+            os.fsync(f.fileno())
+
+    def _ends_with_newline(self):
+        try:
+            with open(self.path, "rb") as r:
+                r.seek(-1, os.SEEK_END)
+                return r.read(1) == b"\n"
+        except OSError:
+            return True
+
+    def clear(self):
+        """Forget every journalled edit (call after the project is saved)."""
+        self.close()
+        try:
+            os.unlink(self.path)
+        except FileNotFoundError:
+            pass
+        self._seq = 0
+
+    def close(self):
+        """Close the journal file (it stays on disk)."""
+        if self._f is not None and not self._f.closed:
+            self._f.close()
+        self._f = None
+
+    # -- reading ----------------------------------------------------------------------------
+    def entries(self, n_points):
+        """Intact entries as ``(seq, time, ImageRecord)``, in file order; damaged lines are skipped.
+
+        Returns
+        -------
+        entries : list
+        n_damaged : int
+            Lines that failed the checksum or did not parse.
+        """
+        if not os.path.isfile(self.path):
+            return [], 0
+        if os.path.getsize(self.path) > MAX_JOURNAL_BYTES:
+            raise ProjectError(f"{self.path}: recovery journal is implausibly large; not read")
+        out, bad = [], 0
+        with open(self.path, "rb") as f:
+            for raw in f:
+                raw = raw.strip()
+                if not raw:
+                    continue
+                try:
+                    d = json.loads(raw.decode("utf-8"))
+                    crc = d.pop("crc")
+                    if zlib.crc32(_canon(d).encode("utf-8")) & 0xFFFFFFFF != crc:
+                        raise ValueError("checksum mismatch")
+                    rec = ImageRecord.from_dict(d["record"], n_points, source=self.path)
+                    out.append((int(d["seq"]), float(d["time"]), rec))
+                except (ValueError, KeyError, TypeError, AttributeError, UnicodeDecodeError):
+                    bad += 1
+        if out:
+            self._seq = max(self._seq, max(s for s, _, _ in out))
+        return out, bad
+
+    def pending(self, project):
+        """``{relative image path: ImageRecord}``: the latest journalled edit of each image that
+        differs from its saved annotation (images no longer in the project are dropped)."""
+        entries, _ = self.entries(project.template.n_points)
+        last = {}
+        for _, _, rec in entries:
+            last[rec.image] = rec
+        out = {}
+        for rel, rec in last.items():
+            if rel not in project._pos:
+                continue
+            try:
+                saved = project.record(rel)
+            except ProjectError:
+                saved = None  # the saved file is damaged: the journal is the best copy we have
+            if not rec.same_content(saved):
+                out[rel] = rec
+        return out
+
+    def restore(self, project, save=True):
+        """Apply :meth:`pending` to the project (saving each record when ``save``); returns the paths.
+
+        A record whose annotation file on disk is damaged replaces it only in memory unless
+        ``save``; the damaged file is kept beside it as ``.corrupt`` before being overwritten.
+        """
+        pend = self.pending(project)
+        for rel, rec in pend.items():
+            if save:
+                p = project.record_path(rel)
+                try:
+                    project.record(rel)
+                except ProjectError:
+                    if os.path.exists(p):
+                        os.replace(p, p + ".corrupt")
+                    project._records.pop(rel, None)
+                project.save_record(rec, stamp=True)
+            else:
+                project._records[rel] = rec
+        return sorted(pend)

@@ -1,0 +1,212 @@
+"""Project storage: create/open, records, path safety, changed images, import/export round trips."""
+
+import json
+import os
+
+import numpy as np
+import pytest
+
+from aam.errors import ProjectError
+from aam.landmarks import read_asf, read_pts
+from aam.templates import IMM73
+from labeler.project import Project, ImageRecord, check_relative_path
+
+from .conftest import synthetic_shape
+
+
+def _label(p, i, seed=0, status="verified"):
+    rec = p.record(i).copy()
+    rec.points = synthetic_shape(p.template, seed=seed)
+    rec.visibility = np.full(p.template.n_points, 2, np.uint8)
+    rec.visibility[5] = 1
+    rec.status = status
+    rec.action = "smile"
+    rec.locked[3] = True
+    return p.save_record(rec)
+
+
+def test_create_open_roundtrip(synth_project):
+    p = synth_project
+    assert len(p) == 4 and p.images[0] == "img_00.png"
+    assert p.counts() == {"unlabelled": 4, "auto": 0, "verified": 0}
+    saved = _label(p, 1, seed=3)
+    rec = p.record(2).copy()
+    rec.points[:10] = synthetic_shape(p.template, seed=4)[:10]
+    rec.visibility[:10] = 2
+    rec.status = "auto"
+    p.save_record(rec)
+
+    q = Project.open(p.folder)
+    assert q.template == IMM73
+    assert q.statuses() == ["unlabelled", "verified", "auto", "unlabelled"]
+    r1 = q.record(1)
+    assert r1.same_content(saved)
+    np.testing.assert_allclose(r1.points, saved.points, atol=1e-4)
+    assert r1.visibility[5] == 1 and r1.action == "smile" and r1.locked[3] and r1.locked.sum() == 1
+    assert r1.size == (320, 240)
+    r2 = q.record(2)
+    assert np.isnan(r2.points[10:]).all() and (r2.visibility[10:] == 0).all()
+    items = q.verified_items()
+    assert len(items) == 1 and items[0][0].endswith("img_01.png")
+    assert q.next_index(0, unverified_only=True) == 2
+    assert q.next_index(3, 1) == 0 and q.next_index(0, -1) == 3
+
+
+def test_open_without_index_reads_records(synth_project):
+    p = synth_project
+    _label(p, 0)
+    os.unlink(os.path.join(p.annotations_dir, "_index.json"))
+    q = Project.open(p.folder)
+    assert q.status(0) == "verified"
+
+
+@pytest.mark.parametrize("bad", ["../x.png", "/etc/passwd", "a/../../x.png", "", "a//b.png"])
+def test_paths_escaping_rejected(tmp_path, bad):
+    with pytest.raises(ProjectError):
+        check_relative_path(str(tmp_path), bad)
+
+
+def test_symlink_escape_rejected(synth_project, tmp_path):
+    p = synth_project
+    outside = tmp_path / "outside.png"
+    outside.write_bytes(b"x")
+    os.symlink(outside, os.path.join(p.folder, "link.png"))
+    d = json.load(open(p.manifest_path))
+    d["images"].append("link.png")
+    json.dump(d, open(p.manifest_path, "w"))
+    with pytest.raises(ProjectError, match="outside"):
+        Project.open(p.folder)
+
+
+def test_manifest_errors(synth_project):
+    p = synth_project
+    d = json.load(open(p.manifest_path))
+    for mutate, match in [(lambda d: d.update(version=99), "newer"), (lambda d: d.update(images="x"), "list"),
+                          (lambda d: d["images"].append("../../etc/passwd"), "escapes")]:
+        dd = json.loads(json.dumps(d))
+        mutate(dd)
+        json.dump(dd, open(p.manifest_path, "w"))
+        with pytest.raises(ProjectError, match=match):
+            Project.open(p.folder)
+    open(p.manifest_path, "w").write("{not json")
+    with pytest.raises(ProjectError, match="project.json"):
+        Project.open(p.folder)
+
+
+def test_corrupt_annotation_reported_and_kept(synth_project):
+    p = synth_project
+    _label(p, 0)
+    path = p.record_path(0)
+    open(path, "w").write('{"image": "img_00.png", "points": [[1, 2]]')
+    q = Project.open(p.folder)
+    with pytest.raises(ProjectError, match=os.path.basename(path)):
+        q.record(0)
+    assert open(path).read().startswith('{"image"')  # untouched: nothing lost
+
+
+def test_images_outside_folder_rejected(tmp_path):
+    from aam.imageio import save_image
+    from .conftest import synthetic_face
+
+    (tmp_path / "imgs").mkdir()
+    save_image(str(tmp_path / "imgs" / "a.png"), synthetic_face())
+    with pytest.raises(ProjectError, match="not inside"):
+        Project.create(tmp_path / "proj", images=tmp_path / "imgs", template=IMM73)
+
+
+def test_missing_and_changed_images(synth_project):
+    from aam.imageio import save_image
+    from .conftest import synthetic_face
+
+    p = synth_project
+    _label(p, 0)
+    _label(p, 1)
+    os.unlink(p.image_path(1))
+    save_image(p.image_path(0), synthetic_face(seed=42))
+    st = os.stat(p.image_path(0))
+    os.utime(p.image_path(0), (st.st_atime, st.st_mtime + 10))
+    rep = Project.open(p.folder).check_images()
+    assert rep.missing == ["img_01.png"] and rep.changed == ["img_00.png"]
+    assert "missing" in rep.report() and "changed" in rep.report()
+
+
+def test_pts_asf_export_import_roundtrip(synth_project, tmp_path):
+    p = synth_project
+    for i in range(3):
+        _label(p, i, seed=i)
+    pts = p.export_pts(tmp_path / "pts")
+    asf = p.export_asf(tmp_path / "asf")
+    assert len(pts) == 3 and len(asf) == 3
+    np.testing.assert_allclose(read_pts(pts[0]), p.record(0).points, atol=1e-4)
+    np.testing.assert_allclose(read_asf(asf[1]).to_pixels(320, 240), p.record(1).points, atol=1e-4)
+    # import into a fresh project over the same images
+    for i in range(4):
+        os.makedirs(tmp_path / "fresh", exist_ok=True)
+        os.link(p.image_path(i), tmp_path / "fresh" / p.images[i])
+    q = Project.create(tmp_path / "fresh", template=IMM73)
+    assert q.import_pts(tmp_path / "pts")["imported"] == 3
+    np.testing.assert_allclose(q.record(2).points, p.record(2).points, atol=1e-4)
+    q2 = Project.open(q.folder)
+    res = q2.import_asf(tmp_path / "asf", overwrite=True)
+    assert res["imported"] == 3
+    np.testing.assert_allclose(q2.record(1).points, p.record(1).points, atol=1e-3)
+
+
+def test_coco_export_pycocotools(synth_project, tmp_path):
+    pycoco = pytest.importorskip("pycocotools.coco")
+    p = synth_project
+    _label(p, 0, seed=1)
+    rec = p.record(1).copy()
+    rec.points[:20] = synthetic_shape(p.template, seed=2)[:20]
+    rec.visibility[:20] = 2
+    rec.visibility[7] = 1
+    rec.status = "auto"
+    p.save_record(rec)
+    out = tmp_path / "coco.json"
+    assert p.export_coco(out) == 2
+    coco = pycoco.COCO(str(out))
+    cat = coco.loadCats(coco.getCatIds())[0]
+    assert cat["keypoints"] == list(IMM73.point_names)
+    assert len(cat["skeleton"]) == len(IMM73.edges)
+    anns = coco.loadAnns(coco.getAnnIds())
+    by_file = {coco.loadImgs(a["image_id"])[0]["file_name"]: a for a in anns}
+    for i in (0, 1):
+        kp = np.array(by_file[p.images[i]]["keypoints"], float).reshape(-1, 3)
+        r = p.record(i)
+        np.testing.assert_array_equal(kp[:, 2], r.visibility)
+        lab = r.visibility > 0
+        np.testing.assert_allclose(kp[lab, :2], r.points[lab], atol=1e-4)
+    img = coco.loadImgs(by_file[p.images[0]]["image_id"])[0]
+    assert (img["width"], img["height"]) == (320, 240)
+    # and back in
+    for i in range(4):
+        os.makedirs(tmp_path / "fresh", exist_ok=True)
+        os.link(p.image_path(i), tmp_path / "fresh" / p.images[i])
+    q = Project.create(tmp_path / "fresh", template=IMM73)
+    assert q.import_coco(out)["imported"] == 2
+    np.testing.assert_allclose(q.record(1).points, p.record(1).points, atol=1e-4)
+    np.testing.assert_array_equal(q.record(1).visibility, p.record(1).visibility)
+
+
+def test_imm_import_matches_dataset(imm_project):
+    from aam.dataset import find_labelled_images
+
+    p = imm_project
+    items = p.verified_items()
+    assert len(items) == 12
+    src = {os.path.basename(li.image_path): li for li in find_labelled_images(p.folder)}
+    for path, shape in items[:3]:
+        np.testing.assert_allclose(shape, src[os.path.basename(path)].load_shape(73), atol=1e-3)
+
+
+def test_open_many_images_is_lazy(tmp_path):
+    """5,000 listed images: opening reads only the manifest and index (no annotation, no image)."""
+    folder = tmp_path / "big"
+    folder.mkdir()
+    names = [f"im_{i:05d}.jpg" for i in range(5000)]
+    for n in names:
+        (folder / n).write_bytes(b"")
+    p = Project.create(folder, template=IMM73)
+    q = Project.open(folder)
+    assert len(q) == 5000 and q._records == {}
+    assert q.counts()["unlabelled"] == 5000
