@@ -1,0 +1,378 @@
+"""Kill test for crash-safe saving: SIGKILL a real process that keeps saving, then check every file.
+
+Run as a program it is the *victim*::
+
+    python -m benchmarks._kill_writer FOLDER START [FAMILIES]
+
+It saves version ``START``, ``START + 1``, ... of one file per family into ``FOLDER`` through the
+workbench's own writers (``write_pts``, ``write_asf``, ``write_coco``, ``save_template``,
+``atomic_write_json``, ``atomic_write_bytes``, ``save_image`` and, once it exists, ``save_aam``),
+and after each complete round prints the version number on stdout.
+
+Imported, :func:`run_kill_trials` is the *killer* used by ``tests/test_atomic_kill.py`` (a few
+dozen trials) and ``benchmarks/robustness.py`` (hundreds): it starts the victim, waits a random
+time, sends ``SIGKILL``, and checks that every file still parses with its reader and is byte for
+byte (``.aam``: array for array) either the version it held before the round that was cut short
+or the version that round was writing.
+"""
+
+import os
+import random
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+
+import numpy as np
+
+REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+#: Families written by default; "aam" is added when aam.model_io exists.
+BASE_FAMILIES = ("pts", "asf", "coco", "template", "manifest", "blob", "image")
+FILE_NAMES = {"pts": "shape.pts", "asf": "shape.asf", "coco": "faces.json", "template": "scheme.json",
+              "manifest": "project.json", "blob": "arrays.bin", "image": "face.png", "aam": "model.aam"}
+BLOB_BYTES = 3_000_000  # a few MB widens the window in which a kill lands mid-write
+COCO_FACES = 120
+MANIFEST_IMAGES = 3000
+
+
+def have_model_io():
+    """True when ``aam.model_io`` (``save_aam``/``load_aam``) can be imported."""
+    try:
+        from aam import model_io  # noqa: F401
+    except ImportError:
+        return False
+    return hasattr(model_io, "save_aam") and hasattr(model_io, "load_aam")
+
+
+def default_families():
+    """The families to test in this checkout."""
+    return BASE_FAMILIES + (("aam",) if have_model_io() else ())
+
+
+# ------------------------------------------------------------------------- version contents
+def _shape(v, n=68):
+    """A deterministic 68-point shape that differs for every version ``v``."""
+    rng = np.random.default_rng(v)
+    return rng.uniform(0, 400, size=(n, 2)).round(3) + v * 1e-3
+
+
+def _coco(v):
+    from aam.landmarks import CocoAnnotation, CocoKeypoints, coco_skeleton
+    from aam.templates import IBUG68
+
+    anns = []
+    for k in range(COCO_FACES):
+        s = _shape(v * 1000 + k)
+        vis = np.full(68, 2, dtype=np.uint8)
+        vis[k % 68] = 1
+        anns.append(CocoAnnotation(f"img_{k:05d}.jpg", 640, 480, s, vis, image_id=k + 1))
+    return CocoKeypoints(list(IBUG68.point_names), coco_skeleton(IBUG68), anns)
+
+
+def _template(v):
+    from aam.templates import IBUG68, template_from_dict
+
+    d = IBUG68.to_dict()
+    d["name"] = f"scheme-v{v}"
+    d["mean_shape"] = (np.asarray(d["mean_shape"]) * (1 + (v % 97) * 1e-3)).round(6).tolist()
+    return template_from_dict(d)
+
+
+def _manifest(v):
+    return {"format": "aam-workbench-project", "version": 1, "revision": v,
+            "images": [{"file": f"images/img_{k:05d}.jpg", "labelled": (k + v) % 3 == 0,
+                        "annotation": f"labels/img_{k:05d}.pts"} for k in range(MANIFEST_IMAGES)]}
+
+
+def _image(v):
+    rng = np.random.default_rng(v)
+    return rng.integers(0, 256, size=(96, 128, 3), dtype=np.uint8)
+
+
+_AAM_BASE = None
+_AAM_BASE_REF = None
+
+
+def write_version(family, folder, v):
+    """Save version ``v`` of ``family`` into ``folder`` with the workbench's writer for it."""
+    from aam import atomic, imageio, landmarks, templates
+
+    path = os.path.join(folder, FILE_NAMES[family])
+    if family == "pts":
+        landmarks.write_pts(path, _shape(v))
+    elif family == "asf":
+        from aam.templates import IBUG68
+
+        landmarks.write_asf(path, _shape(v), 640, 480, template=IBUG68, host_image="face.jpg")
+    elif family == "coco":
+        landmarks.write_coco(path, _coco(v))
+    elif family == "template":
+        templates.save_template(_template(v), path)
+    elif family == "manifest":
+        atomic.atomic_write_json(path, _manifest(v))
+    elif family == "blob":
+        atomic.atomic_write_bytes(path, _blob(v))
+    elif family == "image":
+        imageio.save_image(path, _image(v))
+    elif family == "aam":
+        from aam.model_io import save_aam
+
+        save_aam(_aam_for_version(folder, v), path)
+    else:
+        raise ValueError(f"unknown family {family!r}")
+
+
+def _blob(v):
+    return v.to_bytes(8, "little") + np.random.default_rng(v).bytes(BLOB_BYTES)
+
+
+# ----------------------------------------------------------------------------- .aam support
+def _aam_for_version(folder, v):
+    """The seed model of ``folder`` (``seed.aam``) with its reference shape shifted by ``v`` pixels / 1000."""
+    global _AAM_BASE, _AAM_BASE_REF
+    from aam.model_io import load_aam
+
+    if _AAM_BASE is None:
+        _AAM_BASE = load_aam(os.path.join(folder, "seed.aam"))
+        _AAM_BASE_REF = np.array(_AAM_BASE.reference_shape, dtype=np.float64, copy=True)
+    _set_reference(_AAM_BASE, _AAM_BASE_REF + v * 1e-3)
+    return _AAM_BASE
+
+
+def _set_reference(model, ref):
+    """Put ``ref`` into the model's reference shape in place (works for a property or attribute)."""
+    cur = model.reference_shape
+    if isinstance(cur, np.ndarray) and cur.flags.writeable:
+        cur[...] = ref
+    else:
+        model.reference_shape = ref
+
+
+def make_seed_aam(folder):
+    """Train a tiny real AAM on synthetic faces and save it as ``folder/seed.aam`` (needs aam.training)."""
+    from aam.model_io import save_aam
+    from aam.templates import IBUG68
+    from aam.training import train_aam
+
+    rng = np.random.default_rng(0)
+    images, shapes = [], []
+    ms = np.asarray(IBUG68.mean_shape)
+    for i in range(6):
+        img = np.full((160, 160, 3), 90, dtype=np.uint8)
+        s = ms * (60 + rng.uniform(-4, 4)) + 80 + rng.normal(0, 1.0, ms.shape)
+        for (x, y) in s.astype(int):
+            img[max(y - 1, 0):y + 2, max(x - 1, 0):x + 2] = 200
+        img = (img + rng.integers(0, 20, img.shape)).clip(0, 255).astype(np.uint8)
+        images.append(img)
+        shapes.append(s)
+    model = train_aam(images, shapes, IBUG68, diagonal=60, scales=(1.0,), n_shape=(4,), n_appearance=(4,))
+    save_aam(model, os.path.join(folder, "seed.aam"))
+
+
+# -------------------------------------------------------------------------- reading back
+def read_back(family, path):
+    """Parse ``path`` with the workbench reader of ``family``; raises on anything malformed."""
+    from aam import imageio, landmarks, templates
+
+    if family == "pts":
+        return landmarks.read_pts(path, 68)
+    if family == "asf":
+        return landmarks.read_asf(path, 68)
+    if family == "coco":
+        return landmarks.read_coco(path, 68)
+    if family == "template":
+        return templates.load_template(path)
+    if family == "manifest":
+        import json
+
+        with open(path, encoding="utf-8") as f:
+            return json.load(f)
+    if family == "blob":
+        with open(path, "rb") as f:
+            return f.read()
+    if family == "image":
+        return imageio.load_image(path)
+    if family == "aam":
+        from aam.model_io import load_aam
+
+        return load_aam(path)
+    raise ValueError(family)
+
+
+class Expected:
+    """Reference bytes of each (family, version), made by the same writers in a scratch folder."""
+
+    def __init__(self, seed_folder=None):
+        self._cache = {}
+        self._scratch = tempfile.mkdtemp(prefix="aam-kill-expected-")
+        if seed_folder is not None and os.path.exists(os.path.join(seed_folder, "seed.aam")):
+            import shutil
+
+            shutil.copy(os.path.join(seed_folder, "seed.aam"), self._scratch)
+
+    def bytes(self, family, v):
+        key = (family, v)
+        if key not in self._cache:
+            write_version(family, self._scratch, v)
+            with open(os.path.join(self._scratch, FILE_NAMES[family]), "rb") as f:
+                self._cache[key] = f.read()
+            if len(self._cache) > 64:
+                self._cache.pop(next(iter(self._cache)))
+        return self._cache[key]
+
+    def matches(self, family, path, v):
+        """True when the file at ``path`` is version ``v`` of ``family``."""
+        if family == "aam":
+            return _same_aam(read_back("aam", path), _aam_for_version(self._scratch, v))
+        with open(path, "rb") as f:
+            return f.read() == self.bytes(family, v)
+
+
+def _same_aam(a, b):
+    """Two models are the same version when every array attribute they share is equal."""
+    ra, rb = np.asarray(a.reference_shape), np.asarray(b.reference_shape)
+    return ra.shape == rb.shape and bool(np.array_equal(ra, rb))
+
+
+# ---------------------------------------------------------------------------- the killer
+def _spawn(folder, start, families):
+    env = dict(os.environ)
+    env["PYTHONPATH"] = REPO + os.pathsep + env.get("PYTHONPATH", "")
+    return subprocess.Popen([sys.executable, "-m", "benchmarks._kill_writer", folder, str(start), ",".join(families)],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, cwd=REPO, env=env)
+
+
+def verify_folder(folder, families, expected, held, acked, start):
+    """Check each family's file after a kill.
+
+    A file must parse with its reader and be version ``acked`` or ``acked + 1`` (the round the
+    kill cut short); when no round was acknowledged it must be the version it ``held`` before
+    or ``start``.
+
+    Returns
+    -------
+    (dict, list)
+        The version found per family, and a description of each file that failed.
+    """
+    found, problems = {}, []
+    for fam in families:
+        path = os.path.join(folder, FILE_NAMES[fam])
+        candidates = (acked, acked + 1) if acked is not None else (held[fam], start)
+        try:
+            read_back(fam, path)
+            v = next((c for c in candidates if expected.matches(fam, path, c)), None)
+        except Exception as e:  # noqa: BLE001 - any failure to read back is data loss
+            problems.append(f"{fam}: does not parse: {type(e).__name__}: {e}")
+            continue
+        if v is None:
+            problems.append(f"{fam}: is neither version {candidates[0]} nor {candidates[1]}")
+            continue
+        found[fam] = v
+    return found, problems
+
+
+def run_kill_trials(n_trials, folder=None, seed=0, families=None, max_delay_s=0.4, progress=None):
+    """SIGKILL a saving process ``n_trials`` times and check every file after each kill.
+
+    Parameters
+    ----------
+    n_trials : int
+        Number of kills.
+    folder : str, optional
+        Where the files live (a fresh temporary folder by default).
+    seed : int
+        Seeds the random kill moments.
+    families : sequence of str, optional
+        Default :func:`default_families`.
+    max_delay_s : float
+        Each kill lands uniformly in ``[0, max_delay_s]`` after the victim announced it was ready.
+    progress : callable, optional
+        ``progress(done, total, message)``.
+
+    Returns
+    -------
+    dict
+        ``trials``, ``lost_or_corrupt`` (files that did not parse or were neither version),
+        ``problems`` (their descriptions), ``versions_written`` (complete rounds over all trials),
+        ``torn_rounds`` (kills that left files at different versions, i.e. landed mid-round),
+        ``stale_temp_files`` (temp files a kill left behind; removed after counting),
+        ``families``.
+    """
+    families = tuple(families or default_families())
+    folder = folder or tempfile.mkdtemp(prefix="aam-kill-")
+    os.makedirs(folder, exist_ok=True)
+    if "aam" in families and not os.path.exists(os.path.join(folder, "seed.aam")):
+        make_seed_aam(folder)
+    expected = Expected(folder)
+    rng = random.Random(seed)
+    for fam in families:  # version 0 of everything, written by us, before the first kill
+        write_version(fam, folder, 0)
+    held = {fam: 0 for fam in families}
+    start = 1
+    out = {"trials": 0, "lost_or_corrupt": 0, "problems": [], "versions_written": 0, "torn_rounds": 0,
+           "stale_temp_files": 0, "families": list(families)}
+    for t in range(n_trials):
+        proc = _spawn(folder, start, families)
+        try:
+            line = proc.stdout.readline()
+            if line.strip() != b"ready":
+                err = proc.stderr.read().decode(errors="replace")
+                raise RuntimeError(f"kill writer did not start: {line!r} {err[-2000:]}")
+            time.sleep(rng.uniform(0, max_delay_s))
+            proc.send_signal(signal.SIGKILL)
+        finally:
+            if proc.poll() is None:
+                proc.kill()
+            proc.wait()
+        if proc.returncode != -signal.SIGKILL:  # it stopped by itself: a writer failed
+            out["problems"].append(f"trial {t}: writer exited with {proc.returncode} before the kill: "
+                                   f"{proc.stderr.read().decode(errors='replace')[-1500:]}")
+            out["lost_or_corrupt"] += 1
+        rest = proc.stdout.read().decode(errors="replace").split("\n")
+        proc.stdout.close()
+        proc.stderr.close()
+        # Only newline-terminated lines are complete acknowledgements.
+        acks = [int(s) for s in rest[:-1] if s.strip().isdigit()]
+        acked = acks[-1] if acks else None
+        out["versions_written"] += len(acks)
+        found, problems = verify_folder(folder, families, expected, held, acked, start)
+        out["lost_or_corrupt"] += len(problems)
+        out["problems"] += [f"trial {t}: {p}" for p in problems]
+        held.update(found)
+        if len(set(found.values())) > 1:
+            out["torn_rounds"] += 1
+        for name in os.listdir(folder):
+            if name.endswith(".tmp"):
+                out["stale_temp_files"] += 1
+                os.unlink(os.path.join(folder, name))
+        start = (acked + 2) if acked is not None else start + 1
+        out["trials"] += 1
+        if progress is not None:
+            progress(t + 1, n_trials, f"kill {t + 1}/{n_trials}: {out['lost_or_corrupt']} lost or corrupt")
+    return out
+
+
+# ---------------------------------------------------------------------------- the victim
+def main(argv=None):
+    argv = sys.argv[1:] if argv is None else argv
+    folder, start = argv[0], int(argv[1])
+    families = argv[2].split(",") if len(argv) > 2 and argv[2] else list(default_families())
+    parent = os.getppid()
+    if "aam" in families:
+        _aam_for_version(folder, start)  # load the seed before announcing readiness
+    # Warm the writers' imports so the kill window covers saving, not importing.
+    from aam import atomic, imageio, landmarks, templates  # noqa: F401
+
+    print("ready", flush=True)
+    v = start
+    while v < start + 100_000 and os.getppid() == parent:  # stop if the killer itself died
+        for fam in families:
+            write_version(fam, folder, v)
+        print(v, flush=True)
+        v += 1
+
+
+if __name__ == "__main__":
+    main()
