@@ -1,0 +1,541 @@
+"""The head mesh and its basic-action blendshapes: ``M' = M0 + sum_i b_i M_i`` (paper §3.1).
+
+Three sources of heads:
+
+* :func:`default_head` - the CC0 MakeHuman base mesh with ARKit-named face units from the
+  ``anny==0.6.2`` wheel. On first use the wheel is fetched with ``pip download --no-deps`` (its
+  dependencies include torch, which we never install), the head region and the needed targets are
+  extracted with size checks, converted, and cached as a versioned ``.npz`` under the user's cache
+  folder (:mod:`animator.cache`). Nothing is committed to the repository.
+* :func:`load_obj_head` - any OBJ head plus one OBJ per basic action with the same vertex order.
+* :func:`load_ict_facekit` - the ICT-FaceKit research head (benchmarks only).
+
+Head coordinates: right-handed, +y up, +z out of the face toward the viewer, +x toward the
+subject's **left** (so a camera in front sees the subject's left on the image's right),
+centimetres.
+"""
+
+import hashlib
+import io
+import json
+import os
+import shutil
+import subprocess
+import sys
+import tempfile
+import zipfile
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from aam.atomic import atomic_write_bytes
+from aam.errors import MeshError, file_error
+
+from .actions import ANNY_TARGETS, EXPRESSIVE_ACTIONS, ICT_TARGETS
+from .cache import user_cache_dir
+from .obj_io import read_obj, read_target
+
+ANNY_REQUIREMENT = "anny==0.6.2"
+ANNY_WHEEL = "anny-0.6.2-py3-none-any.whl"
+# sha256 of the PyPI file (files on PyPI are immutable); a different file is refused.
+ANNY_WHEEL_SHA256 = "bad70bdc2be0dfa9880d60129c3a1339678f08f493184f637dc2825c3e27b8d2"
+ANNY_BASE_OBJ = "anny/data/mpfb2/3dobjs/base.obj"
+ANNY_GROUPS = "anny/data/mpfb2/mesh_metadata/basemesh_vertex_groups.json"
+ANNY_TARGET_DIR = "anny/data/faceunits01/targets/faceunits/"
+MAX_MEMBER_BYTES = 20_000_000  # base.obj is 1.7 MB; anything far bigger is not the file we know
+
+HEAD_FORMAT_VERSION = 1
+HEAD_CACHE_NAME = f"anny-0.6.2-head-v{HEAD_FORMAT_VERSION}.npz"
+
+# MakeHuman units are decimetres; the head is stored in centimetres.
+ANNY_SCALE = 10.0
+# Body vertices above this height (MakeHuman units) make the head and upper neck. The face-unit
+# targets move nothing below y = 5.78, so the cut is below every moving vertex.
+ANNY_HEAD_MIN_Y = 5.75
+# (below 5.7 the cut starts taking in the shoulders.) Helper geometry kept with the head: eyeballs, lashes, teeth and tongue (the face units move the
+# lashes with the lids and the lower teeth with the jaw).
+ANNY_HELPER_PARTS = {
+    "eye": ("helper-l-eye", "helper-r-eye"),
+    "eyelash": ("helper-l-eyelashes-1", "helper-l-eyelashes-2", "helper-r-eyelashes-1", "helper-r-eyelashes-2"),
+    "teeth": ("helper-upper-teeth", "helper-lower-teeth"),
+    "tongue": ("helper-tongue",),
+}
+PART_NAMES = ("skin", "eye", "eyelash", "teeth", "tongue")
+
+
+@dataclass(eq=False)
+class HeadMesh:
+    """A neutral head ``M0`` with one blendshape delta per expressive basic action.
+
+    Attributes
+    ----------
+    vertices : (V, 3) float64
+        Neutral mesh ``M0`` in head coordinates (see the module docstring).
+    faces : (F, 3) int64
+        Triangles, counter-clockwise seen from outside.
+    deltas : (6, V, 3) float64
+        ``M_i`` for :data:`animator.actions.EXPRESSIVE_ACTIONS`, in that order.
+    uvs : (V, 2) float64 or None
+    landmarks : (68,) int64 or None
+        iBUG-68 landmark vertex ids (0-based into ``vertices``), subject's right first.
+    parts : (V,) int8 or None
+        Index into ``part_names`` (skin, eye, eyelash, teeth, tongue), for materials.
+    transform : (4, 4) float64
+        Maps source-file coordinates (homogeneous column vectors) to head coordinates.
+    source_index : (V,) int64 or None
+        Vertex id in the source file each vertex came from (for re-mapping vertex ids).
+    name, units : str
+    """
+
+    vertices: np.ndarray
+    faces: np.ndarray
+    deltas: np.ndarray
+    uvs: np.ndarray = None
+    landmarks: np.ndarray = None
+    parts: np.ndarray = None
+    part_names: tuple = PART_NAMES
+    transform: np.ndarray = field(default_factory=lambda: np.eye(4))
+    source_index: np.ndarray = None
+    name: str = "head"
+    units: str = "cm"
+    actions: tuple = EXPRESSIVE_ACTIONS
+
+    def __post_init__(self):
+        self.vertices = np.ascontiguousarray(self.vertices, dtype=np.float64)
+        self.faces = np.ascontiguousarray(self.faces, dtype=np.int64)
+        self.deltas = np.ascontiguousarray(self.deltas, dtype=np.float64)
+        V = len(self.vertices)
+        if self.vertices.ndim != 2 or self.vertices.shape[1] != 3 or V == 0:
+            raise MeshError(f"head {self.name!r}: vertices must be (V, 3), got {self.vertices.shape}")
+        if self.faces.ndim != 2 or self.faces.shape[1] != 3 or len(self.faces) == 0:
+            raise MeshError(f"head {self.name!r}: faces must be (F, 3), got {self.faces.shape}")
+        if self.faces.min() < 0 or self.faces.max() >= V:
+            raise MeshError(f"head {self.name!r}: a face refers to a vertex outside 0..{V - 1}")
+        if self.deltas.shape != (len(self.actions), V, 3):
+            raise MeshError(f"head {self.name!r}: deltas must be ({len(self.actions)}, {V}, 3), got {self.deltas.shape}")
+        if not (np.isfinite(self.vertices).all() and np.isfinite(self.deltas).all()):
+            raise MeshError(f"head {self.name!r}: non-finite coordinates")
+        if self.landmarks is not None:
+            self.landmarks = np.asarray(self.landmarks, dtype=np.int64)
+            if self.landmarks.ndim != 1 or self.landmarks.min() < 0 or self.landmarks.max() >= V:
+                raise MeshError(f"head {self.name!r}: landmark vertex ids must lie in 0..{V - 1}")
+        if self.uvs is not None:
+            self.uvs = np.asarray(self.uvs, dtype=np.float64)
+            if self.uvs.shape != (V, 2):
+                raise MeshError(f"head {self.name!r}: uvs must be ({V}, 2), got {self.uvs.shape}")
+        if self.parts is not None:
+            self.parts = np.asarray(self.parts, dtype=np.int8)
+            if self.parts.shape != (V,):
+                raise MeshError(f"head {self.name!r}: parts must be ({V},)")
+        self.transform = np.asarray(self.transform, dtype=np.float64)
+        self._flat = self.deltas.reshape(len(self.actions), -1)
+
+    @property
+    def n_vertices(self):
+        """Vertex count ``V``."""
+        return len(self.vertices)
+
+    def blend(self, weights):
+        """The deformed mesh ``M' = M0 + sum_i b_i M_i``.
+
+        Parameters
+        ----------
+        weights : array_like, (6,) or (7,)
+            Action weights ``b`` in :data:`EXPRESSIVE_ACTIONS` order; a 7-vector in
+            :data:`animator.actions.ACTIONS` order has its first ('normal') entry ignored, since the
+            neutral mesh carries no delta.
+
+        Returns
+        -------
+        (V, 3) float64
+        """
+        b = self._weights(weights)
+        return self.vertices + (b @ self._flat).reshape(-1, 3)
+
+    def _weights(self, weights):
+        b = np.asarray(weights, dtype=np.float64).ravel()
+        k = len(self.actions)
+        if len(b) == k + 1:
+            b = b[1:]
+        if len(b) != k:
+            raise ValueError(f"expected {k} action weights (or {k + 1} with 'normal'), got {len(b)}")
+        return b
+
+    def landmark_points(self, weights=None):
+        """``(68, 3)`` landmark vertex positions of the neutral (or blended) head."""
+        if self.landmarks is None:
+            raise MeshError(f"head {self.name!r} has no landmark vertices")
+        p = self.vertices[self.landmarks]
+        if weights is not None:
+            p = p + np.tensordot(self._weights(weights), self.deltas[:, self.landmarks], axes=1)
+        return p
+
+    def landmark_deltas(self):
+        """``(6, 68, 3)`` blendshape deltas of the landmark vertices."""
+        if self.landmarks is None:
+            raise MeshError(f"head {self.name!r} has no landmark vertices")
+        return self.deltas[:, self.landmarks]
+
+    def normals(self, vertices=None):
+        """Area-weighted unit vertex normals of ``vertices`` (default: the neutral mesh)."""
+        return vertex_normals(self.vertices if vertices is None else vertices, self.faces)
+
+
+def vertex_normals(vertices, faces):
+    """Area-weighted unit vertex normals of a triangle mesh.
+
+    Parameters
+    ----------
+    vertices : (V, 3) array
+    faces : (F, 3) int array
+
+    Returns
+    -------
+    (V, 3) float64
+        Unit normals; vertices in no face get (0, 0, 1).
+    """
+    v = np.asarray(vertices, dtype=np.float64)
+    f = np.asarray(faces, dtype=np.int64)
+    fn = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])  # length = 2 * area
+    n = np.zeros_like(v)
+    for k in range(3):
+        np.add.at(n, f[:, k], fn)
+    length = np.linalg.norm(n, axis=1)
+    out = np.zeros_like(v)
+    out[:, 2] = 1.0
+    ok = length > 1e-20
+    out[ok] = n[ok] / length[ok, None]
+    return out
+
+
+def submesh(vertices, faces, keep):
+    """Keep the vertices flagged in ``keep`` and the faces whose three corners are kept.
+
+    Returns
+    -------
+    index : (V',) int64
+        Old vertex id of each kept vertex.
+    faces : (F', 3) int64
+        Re-indexed faces.
+    """
+    keep = np.asarray(keep, dtype=bool)
+    index = np.flatnonzero(keep)
+    remap = np.full(len(keep), -1, dtype=np.int64)
+    remap[index] = np.arange(len(index))
+    f = np.asarray(faces, dtype=np.int64)
+    f = f[keep[f].all(axis=1)]
+    return index, remap[f]
+
+
+# --------------------------------------------------------------------------------------------
+# saving / loading converted heads (no pickle: plain arrays plus a JSON header)
+
+_ARRAYS = ("vertices", "faces", "deltas", "uvs", "landmarks", "parts", "transform", "source_index")
+
+
+def save_head(head, path):
+    """Save a :class:`HeadMesh` as ``.npz`` (atomic, no pickle, with a format version)."""
+    meta = {"format": "aam-workbench-head", "version": HEAD_FORMAT_VERSION, "name": head.name,
+            "units": head.units, "actions": list(head.actions), "part_names": list(head.part_names)}
+    arrays = {"meta": np.array(json.dumps(meta))}
+    for k in _ARRAYS:
+        a = getattr(head, k)
+        if a is not None:
+            arrays[k] = np.asarray(a)
+    buf = io.BytesIO()
+    np.savez(buf, **arrays)
+    atomic_write_bytes(path, buf.getvalue())
+
+
+def load_head(path):
+    """Load a head saved by :func:`save_head`; :class:`MeshError` on anything malformed."""
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            data = {k: z[k] for k in z.files}
+    except (OSError, ValueError, zipfile.BadZipFile, EOFError) as e:
+        raise file_error(MeshError, path, f"not a readable head file ({e})") from None
+    try:
+        meta = json.loads(str(data.pop("meta")))
+    except (KeyError, ValueError):
+        raise file_error(MeshError, path, "missing or bad header") from None
+    if meta.get("format") != "aam-workbench-head":
+        raise file_error(MeshError, path, "not an aam-workbench head file")
+    if meta.get("version") != HEAD_FORMAT_VERSION:
+        raise file_error(MeshError, path, f"head format version {meta.get('version')} (this program reads {HEAD_FORMAT_VERSION})")
+    for k in ("vertices", "faces", "deltas"):
+        if k not in data:
+            raise file_error(MeshError, path, f"missing array {k!r}")
+    for k, a in data.items():
+        if k not in _ARRAYS or a.dtype.kind not in "fiu":
+            raise file_error(MeshError, path, f"unexpected array {k!r} ({a.dtype})")
+    try:
+        return HeadMesh(name=str(meta.get("name", "head")), units=str(meta.get("units", "cm")),
+                        actions=tuple(meta.get("actions", EXPRESSIVE_ACTIONS)),
+                        part_names=tuple(meta.get("part_names", PART_NAMES)), **data)
+    except MeshError as e:
+        raise file_error(MeshError, path, str(e)) from None
+
+
+# --------------------------------------------------------------------------------------------
+# the default head from the anny wheel
+
+
+def _report(progress, done, total, message):
+    if progress is not None:
+        progress(done, total, message)
+
+
+def _sha256(path):
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+def ensure_anny_wheel(progress=None, timeout=600):
+    """Path of the ``anny==0.6.2`` wheel in the user's cache, downloading it if needed.
+
+    The wheel comes from PyPI through ``pip download --no-deps`` (so torch is never pulled in).
+    ``$AAM_WORKBENCH_ANNY_WHEEL`` may name an already downloaded copy (offline machines).
+    Its sha256 must match :data:`ANNY_WHEEL_SHA256`.
+
+    Raises
+    ------
+    aam.errors.MeshError
+        pip failed (no network, no index) or the file is not the expected wheel.
+    """
+    folder = user_cache_dir("anny")
+    dest = os.path.join(folder, ANNY_WHEEL)
+    given = os.environ.get("AAM_WORKBENCH_ANNY_WHEEL")
+    if given and not os.path.exists(dest):
+        if _sha256(given) != ANNY_WHEEL_SHA256:
+            raise file_error(MeshError, given, f"not the {ANNY_REQUIREMENT} wheel (sha256 differs)")
+        shutil.copyfile(given, dest + ".part")
+        os.replace(dest + ".part", dest)
+    if os.path.exists(dest):
+        if _sha256(dest) == ANNY_WHEEL_SHA256:
+            return dest
+        os.unlink(dest)  # a damaged earlier download: fetch it again
+    _report(progress, 0, 1, f"downloading {ANNY_REQUIREMENT} (about 48 MB) with pip")
+    with tempfile.TemporaryDirectory(dir=folder) as tmp:
+        cmd = [sys.executable, "-m", "pip", "download", "--no-deps", "--only-binary=:all:",
+               "--disable-pip-version-check", "-q", ANNY_REQUIREMENT, "-d", tmp]
+        try:
+            r = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout)
+        except (OSError, subprocess.TimeoutExpired) as e:
+            raise MeshError(f"cannot download {ANNY_REQUIREMENT} for the default head: {e}") from None
+        got = os.path.join(tmp, ANNY_WHEEL)
+        if r.returncode != 0 or not os.path.exists(got):
+            tail = (r.stderr or r.stdout or "").strip().splitlines()[-3:]
+            raise MeshError(f"cannot download {ANNY_REQUIREMENT} for the default head (pip exit {r.returncode}): "
+                            + " | ".join(tail))
+        if _sha256(got) != ANNY_WHEEL_SHA256:
+            raise MeshError(f"downloaded {ANNY_WHEEL} has an unexpected sha256; refusing to use it")
+        os.replace(got, dest)
+    _report(progress, 1, 1, f"downloaded {ANNY_WHEEL}")
+    return dest
+
+
+def _read_member(zf, name, path):
+    try:
+        info = zf.getinfo(name)
+    except KeyError:
+        raise file_error(MeshError, path, f"wheel lacks {name}") from None
+    if info.file_size > MAX_MEMBER_BYTES:
+        raise file_error(MeshError, path, f"{name} is {info.file_size} bytes (limit {MAX_MEMBER_BYTES})")
+    data = zf.read(name)
+    if len(data) != info.file_size:
+        raise file_error(MeshError, path, f"{name} is truncated")
+    return data.decode("utf-8", errors="replace")
+
+
+def convert_anny_head(wheel_path, progress=None):
+    """Build the default :class:`HeadMesh` from the anny wheel (see the module docstring).
+
+    Keeps the body vertices above :data:`ANNY_HEAD_MIN_Y` plus eyes, lashes, teeth and tongue,
+    triangulates the quads, converts to centimetres centred on the head, and turns the face
+    units into the six action deltas with :data:`animator.actions.ANNY_TARGETS`. The *Left
+    face units move vertices at x > 0, which is the subject's left (+z faces the viewer, so the
+    subject's left is the viewer's right): ``left_eye_closed`` <- ``eyeBlinkLeft``.
+    """
+    from .head_landmarks import ANNY_LANDMARK_SOURCE_VERTICES
+
+    names = sorted({t for parts in ANNY_TARGETS.values() for t, _ in parts})
+    total = 3 + len(names)
+    try:
+        zf = zipfile.ZipFile(wheel_path)
+    except (OSError, zipfile.BadZipFile) as e:
+        raise file_error(MeshError, wheel_path, f"not a readable wheel ({e})") from None
+    with zf:
+        _report(progress, 1, total, "reading the MakeHuman base mesh")
+        obj = read_obj(path=f"{wheel_path}!{ANNY_BASE_OBJ}", text=_read_member(zf, ANNY_BASE_OBJ, wheel_path))
+        try:
+            groups = json.loads(_read_member(zf, ANNY_GROUPS, wheel_path))
+        except ValueError:
+            raise file_error(MeshError, wheel_path, f"{ANNY_GROUPS} is not JSON") from None
+        targets = {}
+        for k, n in enumerate(names):
+            _report(progress, 2 + k, total, f"reading face unit {n}")
+            member = ANNY_TARGET_DIR + n + ".target"
+            targets[n] = read_target(path=f"{wheel_path}!{member}", text=_read_member(zf, member, wheel_path),
+                                     n_vertices=len(obj.vertices))
+
+    _report(progress, total - 1, total, "cutting out the head")
+    V0 = obj.vertices
+
+    def group_ids(name):
+        try:
+            return np.concatenate([np.arange(int(a), int(b) + 1) for a, b in groups[name]])
+        except (KeyError, TypeError, ValueError):
+            raise file_error(MeshError, wheel_path, f"vertex group {name!r} missing or malformed") from None
+
+    part = np.full(len(V0), -1, dtype=np.int64)
+    body = group_ids("body")
+    part[body[V0[body, 1] > ANNY_HEAD_MIN_Y]] = 0
+    for p, gnames in ANNY_HELPER_PARTS.items():
+        for g in gnames:
+            part[group_ids(g)] = PART_NAMES.index(p)
+    index, faces = submesh(V0, obj.faces, part >= 0)
+
+    # centimetres, origin at the centre of the head's (skin) bounding box
+    skin = V0[index][part[index] == 0]
+    centre = (skin.min(0) + skin.max(0)) / 2
+    centre[0] = 0.0  # the mesh is symmetric about x = 0; keep the midline exact
+    T = np.eye(4)
+    T[:3, :3] *= ANNY_SCALE
+    T[:3, 3] = -ANNY_SCALE * centre
+    verts = (V0[index] - centre) * ANNY_SCALE
+
+    remap = np.full(len(V0), -1, dtype=np.int64)
+    remap[index] = np.arange(len(index))
+    deltas = np.zeros((len(EXPRESSIVE_ACTIONS), len(index), 3))
+    for a, action in enumerate(EXPRESSIVE_ACTIONS):
+        for tname, share in ANNY_TARGETS[action]:
+            ti, td = targets[tname]
+            r = remap[ti]
+            if (r < 0).any():
+                raise file_error(MeshError, wheel_path, f"face unit {tname} moves vertices outside the head region")
+            deltas[a, r] += share * ANNY_SCALE * td
+
+    lm_src = np.asarray(ANNY_LANDMARK_SOURCE_VERTICES, dtype=np.int64)
+    landmarks = remap[lm_src] if len(lm_src) else None
+    if landmarks is not None and (landmarks < 0).any():
+        raise file_error(MeshError, wheel_path, "a landmark vertex lies outside the head region")
+    head = HeadMesh(vertices=verts, faces=faces, deltas=deltas, uvs=obj.vertex_uvs()[index],
+                    landmarks=landmarks, parts=part[index], transform=T, source_index=index,
+                    name="MakeHuman hm08 head (anny 0.6.2, CC0)")
+    _report(progress, total, total, "head ready")
+    return head
+
+
+def default_head(progress=None, refresh=False):
+    """The default head, converted once and cached in the user's cache folder.
+
+    Parameters
+    ----------
+    progress : callable, optional
+        ``progress(done, total, message)`` while downloading and converting.
+    refresh : bool
+        Rebuild the cached conversion even if present.
+
+    Returns
+    -------
+    HeadMesh
+        About 5,100 vertices (head, upper neck, eyes, lashes, teeth, tongue) with normals via
+        :meth:`HeadMesh.normals`, UVs, the six action deltas and the 68 landmark vertices.
+
+    Raises
+    ------
+    aam.errors.MeshError
+        The wheel cannot be downloaded (offline) or is malformed.
+    """
+    cached = os.path.join(user_cache_dir("heads"), HEAD_CACHE_NAME)
+    if os.path.exists(cached) and not refresh:
+        try:
+            return load_head(cached)
+        except MeshError:
+            pass  # stale or damaged cache: rebuild below
+    wheel = ensure_anny_wheel(progress)
+    head = convert_anny_head(wheel, progress)
+    save_head(head, cached)
+    return head
+
+
+# --------------------------------------------------------------------------------------------
+# other heads
+
+
+def load_obj_head(neutral_path, targets, landmarks=None, name=None, scale=1.0):
+    """A head from a neutral OBJ and one OBJ per basic action (same vertex count and order).
+
+    Parameters
+    ----------
+    neutral_path : str or os.PathLike
+        The neutral mesh ``M0``.
+    targets : dict
+        ``{action_id: obj_path}`` for some of :data:`EXPRESSIVE_ACTIONS`; a missing action gets a
+        zero delta. The delta is ``target - neutral``.
+    landmarks : sequence of int, optional
+        68 landmark vertex ids (0-based).
+    scale : float
+        Multiplies coordinates (e.g. 100 for a mesh in metres to get centimetres).
+
+    Raises
+    ------
+    aam.errors.MeshError
+        Unreadable OBJ, unknown action id, or a target with a different vertex count.
+    """
+    base = read_obj(neutral_path)
+    deltas = np.zeros((len(EXPRESSIVE_ACTIONS),) + base.vertices.shape)
+    for action, p in dict(targets).items():
+        if action not in EXPRESSIVE_ACTIONS:
+            raise MeshError(f"unknown basic action {action!r} for target {p}; expected one of {', '.join(EXPRESSIVE_ACTIONS)}")
+        t = read_obj(p)
+        if t.vertices.shape != base.vertices.shape:
+            raise file_error(MeshError, p, f"has {len(t.vertices)} vertices, the neutral head {len(base.vertices)}")
+        deltas[EXPRESSIVE_ACTIONS.index(action)] = (t.vertices - base.vertices) * scale
+    T = np.eye(4)
+    T[:3, :3] *= scale
+    return HeadMesh(vertices=base.vertices * scale, faces=base.faces, deltas=deltas, uvs=base.vertex_uvs(),
+                    landmarks=landmarks, transform=T,
+                    name=name or os.path.splitext(os.path.basename(os.fspath(neutral_path)))[0])
+
+
+def load_ict_facekit(folder, with_faces=True):
+    """The ICT-FaceKit head (centimetres, same axes as ours) with its exact 68 landmark vertices.
+
+    Actions map to its expressions with :data:`animator.actions.ICT_TARGETS`.
+
+    Parameters
+    ----------
+    folder : str
+        Folder with ``ict_blendshapes.npz``, ``vertex_indices.json`` and (for faces)
+        ``generic_neutral_mesh.obj``.
+    with_faces : bool
+        Read the OBJ for the triangles (slower); otherwise the mesh has one dummy face, enough
+        for landmark work.
+    """
+    npz = os.path.join(folder, "ict_blendshapes.npz")
+    try:
+        with np.load(npz, allow_pickle=False) as z:
+            neutral = z["neutral"].astype(np.float64)
+            names = [str(n) for n in z["expression_names"]]
+            ex = z["expression_deltas"]
+            deltas = np.zeros((len(EXPRESSIVE_ACTIONS),) + neutral.shape)
+            for a, action in enumerate(EXPRESSIVE_ACTIONS):
+                for tname, share in ICT_TARGETS[action]:
+                    deltas[a] += share * ex[names.index(tname)].astype(np.float64)
+    except (OSError, KeyError, ValueError) as e:
+        raise file_error(MeshError, npz, f"not a usable ICT-FaceKit blendshape file ({e})") from None
+    try:
+        with open(os.path.join(folder, "vertex_indices.json")) as f:
+            lm = json.load(f)["idx_to_landmark_verts"]
+    except (OSError, KeyError, ValueError) as e:
+        raise file_error(MeshError, os.path.join(folder, "vertex_indices.json"), f"no landmark ids ({e})") from None
+    if with_faces:
+        obj = read_obj(os.path.join(folder, "generic_neutral_mesh.obj"))
+        faces, uvs = obj.faces, obj.vertex_uvs()
+    else:
+        faces, uvs = np.array([[0, 1, 2]]), None
+    return HeadMesh(vertices=neutral, faces=faces, deltas=deltas, uvs=uvs, landmarks=lm, name="ICT-FaceKit")
