@@ -1,0 +1,601 @@
+"""OpenGL renderer of the head: pre-integrated skin or Lambert + Phong, offscreen or in a widget.
+
+:class:`HeadRenderer` draws one triangle mesh whose vertices may change every frame (blendshapes)
+with ``shaders/skin.vert`` + ``shaders/skin.frag``.  It works with
+
+* its own headless context (``ctx=None``): EGL, which needs no display, else the default
+  standalone backend (GLX, needs an X display such as Xvfb).  :meth:`HeadRenderer.render`
+  returns an ``(H, W, 3)`` uint8 RGB image, row 0 at the top.
+* a context someone else owns, e.g. ``moderngl.create_context()`` inside
+  ``QOpenGLWidget.initializeGL``; :meth:`HeadRenderer.render_to` then draws into a given
+  framebuffer (``ctx.detect_framebuffer(widget.defaultFramebufferObject())``).
+
+Camera and pose
+---------------
+The camera looks down -z (world axes: x right, y up, z towards the viewer) at the centre of
+the mesh's bounding box, taken when :meth:`~HeadRenderer.set_mesh` is called (so expressions do
+not move the camera), from the distance at which the box's bounding sphere just fits the
+vertical and horizontal field of view; ``zoom`` divides that distance.  ``yaw``, ``pitch`` and
+``roll`` (degrees) turn the *head* about that centre: ``R = Rz(roll) Rx(pitch) Ry(yaw)``,
+right-handed, so positive yaw turns the face (+z) towards +x (image right), positive pitch
+tips it down (towards -y) and positive roll turns it counter-clockwise on screen.  The light direction is given in world space (towards the light), so it
+stays fixed on screen while the head turns.  :func:`camera_matrices` and
+:func:`project_points` compute the same matrices in numpy, so 2-D landmark positions match
+the rendered pixels: pixel ``(x, y)`` has its centre at integer coordinates, origin top-left
+(the project's shape convention).
+
+Curvature
+---------
+Per-vertex curvature ``1/r`` (1 / mesh units, :mod:`animator.curvature`) is mapped to the
+diffuse LUT's row by ``v = curvature / mm_per_unit * r_min_mm * curvature_scale``.
+``mm_per_unit=None`` guesses the unit from the bounding box (a head with neck is about 400 mm
+across its diagonal); ``curvature_scale`` is an artistic multiplier (1 = physical).
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from dataclasses import dataclass
+
+import numpy as np
+
+from aam.errors import MeshError, WorkbenchError
+from animator.curvature import MeshCurvature
+from animator.skin_luts import DEFAULT_M_MIN, DEFAULT_R_MIN_MM, beckmann_lut, diffuse_lut
+
+#: diagonal of a typical head-with-neck bounding box in mm, for guessing mesh units.
+HEAD_DIAGONAL_MM = 400.0
+#: linear RGB albedo of the default skin (sRGB about (224, 172, 150)).
+DEFAULT_ALBEDO_SRGB = (224 / 255, 172 / 255, 150 / 255)
+
+
+class RenderError(WorkbenchError):
+    """OpenGL is unavailable or a render failed."""
+
+
+def srgb_to_linear(c):
+    """Exact sRGB decoding of values in [0, 1]."""
+    c = np.asarray(c, dtype=np.float64)
+    return np.where(c <= 0.04045, c / 12.92, ((c + 0.055) / 1.055) ** 2.4)
+
+
+def linear_to_srgb(c):
+    """Exact sRGB encoding of linear values (clipped to [0, 1])."""
+    c = np.clip(np.asarray(c, dtype=np.float64), 0.0, 1.0)
+    return np.where(c <= 0.0031308, 12.92 * c, 1.055 * c ** (1 / 2.4) - 0.055)
+
+
+def create_headless_context(require: int = 330):
+    """A standalone moderngl context: EGL (no display needed), else the default backend.
+
+    Returns
+    -------
+    moderngl.Context
+
+    Raises
+    ------
+    RenderError
+        When neither backend gives an OpenGL ``require`` (3.3 core by default) context.
+    """
+    import moderngl
+    errors = []
+    for kwargs in ({"backend": "egl"}, {}):
+        if not kwargs and not os.environ.get("DISPLAY") and os.name != "nt":
+            errors.append("default backend: no DISPLAY")
+            continue
+        try:
+            return moderngl.create_standalone_context(require=require, **kwargs)
+        except Exception as exc:  # noqa: BLE001 - backends fail with assorted exception types
+            errors.append(f"{kwargs.get('backend', 'default')} backend: {exc}")
+    raise RenderError("cannot create a headless OpenGL context (" + "; ".join(errors) + ")")
+
+
+# --------------------------------------------------------------------------- camera (numpy)
+
+def rotation_matrix(yaw: float = 0.0, pitch: float = 0.0, roll: float = 0.0) -> np.ndarray:
+    """``Rz(roll) @ Rx(pitch) @ Ry(yaw)`` (degrees, right-handed), 3x3."""
+    y, p, r = np.radians([yaw, pitch, roll])
+    ry = np.array([[math.cos(y), 0, math.sin(y)], [0, 1, 0], [-math.sin(y), 0, math.cos(y)]])
+    rx = np.array([[1, 0, 0], [0, math.cos(p), -math.sin(p)], [0, math.sin(p), math.cos(p)]])
+    rz = np.array([[math.cos(r), -math.sin(r), 0], [math.sin(r), math.cos(r), 0], [0, 0, 1]])
+    return rz @ rx @ ry
+
+
+def perspective(fov_y_deg: float, aspect: float, near: float, far: float) -> np.ndarray:
+    """OpenGL perspective projection (column-vector convention), 4x4."""
+    f = 1.0 / math.tan(math.radians(fov_y_deg) / 2.0)
+    return np.array([[f / aspect, 0, 0, 0],
+                     [0, f, 0, 0],
+                     [0, 0, (far + near) / (near - far), 2 * far * near / (near - far)],
+                     [0, 0, -1, 0]])
+
+
+@dataclass
+class CameraMatrices:
+    """Matrices for one frame (column vectors: ``clip = proj @ view @ model @ p``)."""
+
+    model: np.ndarray
+    view: np.ndarray
+    proj: np.ndarray
+    eye: np.ndarray
+    width: int
+    height: int
+
+    @property
+    def mvp(self) -> np.ndarray:
+        return self.proj @ self.view @ self.model
+
+
+def camera_matrices(center, radius: float, width: int, height: int, yaw: float = 0.0,
+                    pitch: float = 0.0, roll: float = 0.0, zoom: float = 1.0,
+                    fov_y: float = 30.0) -> CameraMatrices:
+    """Model, view and projection matrices that frame a bounding sphere.
+
+    Parameters
+    ----------
+    center : (3,) array_like
+        Centre of the mesh's bounding box; the head turns about it.
+    radius : float
+        Half the bounding box diagonal.
+    width, height : int
+        Viewport size in pixels.
+    yaw, pitch, roll : float
+        Head rotation in degrees (see the module docstring).
+    zoom : float
+        > 1 moves the camera closer.
+    fov_y : float
+        Vertical field of view in degrees.
+
+    Returns
+    -------
+    CameraMatrices
+    """
+    if width <= 0 or height <= 0 or radius <= 0 or zoom <= 0:
+        raise ValueError("camera needs positive width, height, radius and zoom")
+    c = np.asarray(center, dtype=np.float64).reshape(3)
+    aspect = width / height
+    half_y = math.radians(fov_y) / 2.0
+    half_x = math.atan(math.tan(half_y) * aspect)
+    distance = radius / math.sin(min(half_x, half_y)) / zoom
+    model = np.eye(4)
+    rot = rotation_matrix(yaw, pitch, roll)
+    model[:3, :3] = rot
+    model[:3, 3] = c - rot @ c
+    eye = c + np.array([0.0, 0.0, distance])
+    view = np.eye(4)
+    view[:3, 3] = -eye
+    near = max(distance - 1.5 * radius, distance * 0.01)
+    far = distance + 1.5 * radius
+    return CameraMatrices(model, view, perspective(fov_y, aspect, near, far), eye, int(width), int(height))
+
+
+def project_points(points3d, camera: CameraMatrices, return_depth: bool = False):
+    """Pixel coordinates of 3-D mesh points as the GPU draws them.
+
+    Parameters
+    ----------
+    points3d : (N, 3) array_like
+        Points in mesh coordinates.
+    camera : CameraMatrices
+    return_depth : bool
+        Also return the window depth in [0, 1] (what the depth buffer holds).
+
+    Returns
+    -------
+    numpy.ndarray (N, 2) float64
+        ``(x, y)`` pixels, 0-based, origin top-left, pixel centres at integers.
+    numpy.ndarray (N,), only with ``return_depth``
+    """
+    p = np.asarray(points3d, dtype=np.float64).reshape(-1, 3)
+    clip = np.c_[p, np.ones(len(p))] @ camera.mvp.T
+    ndc = clip[:, :3] / clip[:, 3:4]
+    x = (ndc[:, 0] + 1.0) * 0.5 * camera.width - 0.5
+    y = (1.0 - ndc[:, 1]) * 0.5 * camera.height - 0.5
+    xy = np.stack([x, y], axis=1)
+    if return_depth:
+        return xy, (ndc[:, 2] + 1.0) * 0.5
+    return xy
+
+
+def _gl_matrix(m: np.ndarray) -> bytes:
+    # GLSL mat4 uniforms are column-major
+    return np.ascontiguousarray(m.T, dtype="f4").tobytes()
+
+
+# --------------------------------------------------------------------------- renderer
+
+class HeadRenderer:
+    """Draw a deforming head mesh with the skin shader or Lambert + Phong.
+
+    Parameters
+    ----------
+    ctx : moderngl.Context, optional
+        A context to draw with (e.g. a QOpenGLWidget's); a headless one is created when omitted.
+    width, height : int
+        Size of the offscreen image :meth:`render` returns.
+    samples : int
+        Multisample anti-aliasing of the offscreen image (0 = none).
+    diffuse : (n_curv, n_ndotl, 3) float array, optional
+        Pre-integrated diffuse LUT; :func:`animator.skin_luts.diffuse_lut` (cached) when omitted.
+    beckmann : (n_m, n_ndoth) float array, optional
+        Encoded Beckmann LUT; :func:`animator.skin_luts.beckmann_lut` when omitted.
+    r_min_mm, m_min : float
+        The parameters the given LUTs were baked with.
+    progress : callable(done, total, message), optional
+        Reports LUT baking on the first run.
+
+    Attributes
+    ----------
+    mode : {"skin", "lambert"}
+    light_dir : (3,) world direction towards the light (normalised on use)
+    light_color, ambient : (3,) linear RGB
+    albedo : (3,) sRGB albedo in [0, 1] (multiplies the texture when one is set)
+    roughness : float, Beckmann m of the skin specular (GPU Gems: 0.3)
+    specular : float, rho_s of the skin specular (GPU Gems: 0.18; default 0.4 so the sheen
+        shows under the default light of 1.2)
+    phong_specular, phong_shininess : Lambert + Phong mode's specular
+    curvature_scale : float, multiplier on curvature.  1 is physical; the default 2 is a look
+        choice: smoothed per-vertex curvature underestimates lips, nostrils and eyelids, and
+        at 1 the scattering on a whole head is barely visible
+    curvature_source : {"vertex", "pixel"}
+    mm_per_unit : float or None, mesh unit in mm (None: guessed from the bounding box)
+    exposure : float
+    background : (3,) sRGB in [0, 1]
+    """
+
+    def __init__(self, ctx=None, width: int = 640, height: int = 480, samples: int = 0,
+                 diffuse=None, beckmann=None, r_min_mm: float = DEFAULT_R_MIN_MM,
+                 m_min: float = DEFAULT_M_MIN, progress=None):
+        import moderngl
+        from shaders import load_shader
+
+        self._owns_ctx = ctx is None
+        self.ctx = create_headless_context() if ctx is None else ctx
+        self.width, self.height, self.samples = int(width), int(height), int(samples)
+        if diffuse is None:
+            diffuse = diffuse_lut(r_min_mm=r_min_mm, progress=progress)
+        if beckmann is None:
+            beckmann = beckmann_lut(m_min=m_min, progress=progress)
+        diffuse = np.ascontiguousarray(diffuse, dtype="f4")
+        beckmann = np.ascontiguousarray(beckmann, dtype="f4")
+        if diffuse.ndim != 3 or diffuse.shape[2] != 3 or beckmann.ndim != 2:
+            raise ValueError("diffuse LUT must be (rows, cols, 3) and Beckmann LUT (rows, cols)")
+        self.r_min_mm, self.m_min = float(r_min_mm), float(m_min)
+
+        try:
+            self.program = self.ctx.program(vertex_shader=load_shader("skin.vert"),
+                                            fragment_shader=load_shader("skin.frag"))
+        except moderngl.Error as exc:
+            raise RenderError(f"skin shader failed to compile: {exc}") from exc
+        self._diffuse_tex = self.ctx.texture((diffuse.shape[1], diffuse.shape[0]), 3, diffuse.tobytes(), dtype="f4")
+        self._beckmann_tex = self.ctx.texture((beckmann.shape[1], beckmann.shape[0]), 1, beckmann.tobytes(), dtype="f4")
+        for tex in (self._diffuse_tex, self._beckmann_tex):
+            tex.filter = (moderngl.LINEAR, moderngl.LINEAR)
+            tex.repeat_x = tex.repeat_y = False
+        self._lut_sizes = ((diffuse.shape[1], diffuse.shape[0]), (beckmann.shape[1], beckmann.shape[0]))
+        self._albedo_tex = self.ctx.texture((1, 1), 3, bytes([255, 255, 255]))
+        self._use_texture = False
+
+        self.mode = "skin"
+        self.light_dir = np.array([-0.6, 0.45, 0.65])
+        self.light_color = np.array([1.25, 1.2, 1.15])
+        self.ambient = np.array([0.08, 0.08, 0.09])
+        self.albedo = np.array(DEFAULT_ALBEDO_SRGB)
+        self.roughness = 0.3
+        self.specular = 0.4
+        self.phong_specular = 0.25
+        self.phong_shininess = 30.0
+        self.curvature_scale = 2.0
+        self.curvature_source = "vertex"
+        self.mm_per_unit = None
+        self.exposure = 1.0
+        self.background = np.array([0.12, 0.12, 0.14])
+        self.fov_y = 30.0
+        self.curvature_smooth = 2
+
+        self._vao = None
+        self._vbo = self._uvbo = self._ibo = None
+        self._n_vertices = 0
+        self._estimator = None
+        self._center = np.zeros(3)
+        self._radius = 1.0
+        self._fbo = self._resolve_fbo = None
+        self.last_camera = None
+
+    # ---------------------------------------------------------------- mesh
+
+    @property
+    def n_vertices(self) -> int:
+        return self._n_vertices
+
+    @property
+    def frame_center(self) -> np.ndarray:
+        """Centre the camera looks at and the head turns about (bounding box centre at set_mesh)."""
+        return self._center.copy()
+
+    @property
+    def frame_radius(self) -> float:
+        """Half the bounding box diagonal at set_mesh."""
+        return self._radius
+
+    def set_mesh(self, vertices, faces, normals=None, curvature=None, uvs=None, reframe: bool = True):
+        """Upload a new mesh (any topology).
+
+        Parameters
+        ----------
+        vertices : (V, 3) array_like
+        faces : (F, 3) int array_like, counter-clockwise seen from outside
+        normals : (V, 3) array_like, optional
+            Area-weighted normals are computed when omitted.
+        curvature : (V,) array_like, optional
+            1 / mesh units; computed (:class:`animator.curvature.MeshCurvature`) when omitted.
+        uvs : (V, 2) array_like, optional
+            Texture coordinates for an albedo texture.
+        reframe : bool
+            Re-centre the camera on this mesh's bounding box.
+        """
+        v = np.asarray(vertices, dtype=np.float64)
+        f = np.asarray(faces)
+        if v.ndim != 2 or v.shape[1] != 3 or len(v) == 0:
+            raise MeshError(f"vertices must be a non-empty (V, 3) array, got shape {v.shape}")
+        if f.ndim != 2 or f.shape[1] != 3 or len(f) == 0 or not np.issubdtype(f.dtype, np.integer):
+            raise MeshError(f"faces must be a non-empty (F, 3) integer array, got shape {f.shape}")
+        if f.min() < 0 or f.max() >= len(v):
+            raise MeshError(f"face indices must lie in [0, {len(v) - 1}]")
+        if uvs is None:
+            uv = np.zeros((len(v), 2), dtype="f4")
+        else:
+            uv = np.asarray(uvs, dtype="f4")
+            if uv.shape != (len(v), 2):
+                raise MeshError(f"uvs must be ({len(v)}, 2), got shape {uv.shape}")
+        self._estimator = MeshCurvature(f, len(v))
+        self._n_vertices = len(v)
+        for obj in (self._vao, self._vbo, self._uvbo, self._ibo):
+            if obj is not None:
+                obj.release()
+        self._vbo = self.ctx.buffer(reserve=len(v) * 7 * 4, dynamic=True)
+        self._uvbo = self.ctx.buffer(np.ascontiguousarray(uv).tobytes())
+        self._ibo = self.ctx.buffer(np.ascontiguousarray(f, dtype="u4").tobytes())
+        self._vao = self.ctx.vertex_array(
+            self.program,
+            [(self._vbo, "3f 3f 1f", "in_position", "in_normal", "in_curvature"),
+             (self._uvbo, "2f", "in_uv")],
+            index_buffer=self._ibo, index_element_size=4, skip_errors=True)
+        if reframe:
+            lo, hi = v.min(axis=0), v.max(axis=0)
+            self._center = (lo + hi) / 2.0
+            self._radius = max(float(np.linalg.norm(hi - lo)) / 2.0, 1e-9)
+        self.update_vertices(v, normals, curvature)
+
+    def update_vertices(self, vertices, normals=None, curvature=None):
+        """Replace the vertex positions (same topology), e.g. after blending shapes.
+
+        Normals and curvature are recomputed when not given; the camera does not move.
+
+        Returns
+        -------
+        (normals, curvature) : the arrays uploaded, (V, 3) and (V,)
+        """
+        if self._vao is None:
+            raise MeshError("update_vertices before set_mesh")
+        v = np.asarray(vertices, dtype=np.float64)
+        if v.shape != (self._n_vertices, 3):
+            raise MeshError(f"vertices must be ({self._n_vertices}, 3), got shape {v.shape}")
+        n = self._estimator.normals(v) if normals is None else np.asarray(normals, dtype=np.float64)
+        if n.shape != v.shape:
+            raise MeshError(f"normals must be ({self._n_vertices}, 3), got shape {n.shape}")
+        if curvature is None:
+            k = self._estimator.curvature(v, n, smooth=self.curvature_smooth)
+        else:
+            k = np.asarray(curvature, dtype=np.float64).reshape(-1)
+            if k.shape != (self._n_vertices,):
+                raise MeshError(f"curvature must be ({self._n_vertices},), got shape {k.shape}")
+        data = np.empty((self._n_vertices, 7), dtype="f4")
+        data[:, :3] = v
+        data[:, 3:6] = n
+        data[:, 6] = k
+        self._vbo.write(data.tobytes())
+        return n, k
+
+    def set_albedo_texture(self, image=None):
+        """Use an RGB uint8 image (row 0 at the top, sRGB) as albedo through the mesh UVs; None removes it."""
+        import moderngl
+        if image is None:
+            self._use_texture = False
+            return
+        img = np.asarray(image)
+        if img.ndim != 3 or img.shape[2] != 3 or img.dtype != np.uint8:
+            raise ValueError(f"albedo texture must be (H, W, 3) uint8, got {img.shape} {img.dtype}")
+        self._albedo_tex.release()
+        # GL textures start at the bottom row (v = 0), images at the top
+        self._albedo_tex = self.ctx.texture((img.shape[1], img.shape[0]), 3,
+                                            np.ascontiguousarray(img[::-1]).tobytes(), alignment=1)
+        self._albedo_tex.build_mipmaps()
+        self._albedo_tex.filter = (moderngl.LINEAR_MIPMAP_LINEAR, moderngl.LINEAR)
+        self._use_texture = True
+
+    # ---------------------------------------------------------------- camera
+
+    def camera(self, yaw: float = 0.0, pitch: float = 0.0, roll: float = 0.0, zoom: float = 1.0,
+               width: int | None = None, height: int | None = None) -> CameraMatrices:
+        """The camera :meth:`render` uses for these parameters (see :func:`camera_matrices`)."""
+        return camera_matrices(self._center, self._radius, width or self.width, height or self.height,
+                               yaw, pitch, roll, zoom, self.fov_y)
+
+    def project_points(self, points3d, yaw: float = 0.0, pitch: float = 0.0, roll: float = 0.0,
+                       zoom: float = 1.0, return_depth: bool = False):
+        """Pixel positions of mesh points in the image :meth:`render` makes with the same pose."""
+        return project_points(points3d, self.camera(yaw, pitch, roll, zoom), return_depth)
+
+    def _mm_per_unit(self) -> float:
+        if self.mm_per_unit:
+            return float(self.mm_per_unit)
+        return HEAD_DIAGONAL_MM / (2.0 * self._radius)
+
+    # ---------------------------------------------------------------- drawing
+
+    def _set_uniforms(self, cam: CameraMatrices, mode: str, light_dir):
+        prog = self.program
+        if mode not in ("skin", "lambert"):
+            raise ValueError(f"mode must be 'skin' or 'lambert', got {mode!r}")
+
+        def put(name, value):
+            if name in prog:  # the GLSL compiler drops unused uniforms
+                prog[name].value = value
+
+        prog["u_model"].write(_gl_matrix(cam.model))
+        prog["u_view"].write(_gl_matrix(cam.view))
+        prog["u_proj"].write(_gl_matrix(cam.proj))
+        ld = np.asarray(self.light_dir if light_dir is None else light_dir, dtype=np.float64)
+        ld = ld / max(np.linalg.norm(ld), 1e-12)
+        put("u_mode", 0 if mode == "skin" else 1)
+        put("u_camera", tuple(cam.eye))
+        put("u_light_dir", tuple(ld))
+        put("u_light_color", tuple(np.asarray(self.light_color, dtype=float)))
+        put("u_ambient", tuple(np.asarray(self.ambient, dtype=float)))
+        put("u_albedo", tuple(srgb_to_linear(self.albedo)))
+        put("u_use_texture", self._use_texture)
+        put("u_diffuse_lut_size", self._lut_sizes[0])
+        put("u_beckmann_lut_size", self._lut_sizes[1])
+        put("u_curvature_scale", self.r_min_mm * self.curvature_scale / self._mm_per_unit())
+        put("u_curvature_source", 1 if self.curvature_source == "pixel" else 0)
+        put("u_roughness", float(np.clip(self.roughness, self.m_min, 1.0)))
+        put("u_m_min", self.m_min)
+        put("u_specular", float(self.specular))
+        put("u_phong_specular", float(self.phong_specular))
+        put("u_phong_shininess", float(self.phong_shininess))
+        put("u_exposure", float(self.exposure))
+        put("u_diffuse_lut", 0)
+        put("u_beckmann_lut", 1)
+        put("u_albedo_tex", 2)
+        self._diffuse_tex.use(0)
+        self._beckmann_tex.use(1)
+        self._albedo_tex.use(2)
+
+    def render_to(self, framebuffer, viewport=None, mode: str | None = None, yaw: float = 0.0,
+                  pitch: float = 0.0, roll: float = 0.0, zoom: float = 1.0, light_dir=None,
+                  background=None, clear: bool = True) -> CameraMatrices:
+        """Draw into ``framebuffer`` (e.g. a QOpenGLWidget's detected default framebuffer).
+
+        Parameters
+        ----------
+        framebuffer : moderngl.Framebuffer
+        viewport : (x, y, width, height), optional
+            Defaults to the framebuffer's own viewport / size.
+        mode, yaw, pitch, roll, zoom, light_dir, background
+            As for :meth:`render`.
+        clear : bool
+            Clear colour and depth first.
+
+        Returns
+        -------
+        CameraMatrices used for the frame.
+        """
+        import moderngl
+        if self._vao is None:
+            raise MeshError("render before set_mesh")
+        if viewport is None:
+            viewport = (0, 0) + tuple(framebuffer.size)
+        w, h = int(viewport[2]), int(viewport[3])
+        cam = self.camera(yaw, pitch, roll, zoom, w, h)
+        framebuffer.use()
+        framebuffer.viewport = tuple(int(x) for x in viewport)
+        if clear:
+            bg = np.asarray(self.background if background is None else background, dtype=float)
+            framebuffer.clear(float(bg[0]), float(bg[1]), float(bg[2]), 1.0, depth=1.0)
+        self.ctx.enable(moderngl.DEPTH_TEST)
+        self.ctx.disable(moderngl.CULL_FACE)
+        self._set_uniforms(cam, mode or self.mode, light_dir)
+        self._vao.render(moderngl.TRIANGLES)
+        self.last_camera = cam
+        return cam
+
+    def _offscreen(self):
+        if self._fbo is not None and self._fbo.size == (self.width, self.height):
+            return
+        for obj in (self._fbo, self._resolve_fbo):
+            if obj is not None:
+                for att in list(obj.color_attachments) + [obj.depth_attachment]:
+                    if att is not None:
+                        att.release()
+                obj.release()
+        size = (self.width, self.height)
+        samples = self.samples if self.samples > 1 and self.ctx.max_samples >= self.samples else 0
+        self._fbo = self.ctx.framebuffer(color_attachments=[self.ctx.renderbuffer(size, 4, samples=samples)],
+                                         depth_attachment=self.ctx.depth_renderbuffer(size, samples=samples))
+        self._resolve_fbo = None
+        if samples:
+            self._resolve_fbo = self.ctx.framebuffer(color_attachments=[self.ctx.renderbuffer(size, 4)])
+
+    def render(self, mode: str | None = None, yaw: float = 0.0, pitch: float = 0.0, roll: float = 0.0,
+               zoom: float = 1.0, light_dir=None, background=None) -> np.ndarray:
+        """Render offscreen and read the image back.
+
+        Parameters
+        ----------
+        mode : {"skin", "lambert"}, optional
+            Defaults to :attr:`mode`.
+        yaw, pitch, roll : float
+            Head rotation in degrees about the framing centre.
+        zoom : float
+            > 1 brings the camera closer.
+        light_dir : (3,) array_like, optional
+            World direction towards the light; defaults to :attr:`light_dir`.
+        background : (3,) sRGB in [0, 1], optional
+
+        Returns
+        -------
+        numpy.ndarray, (height, width, 3) uint8 RGB, row 0 at the top.
+        """
+        self._offscreen()
+        self.render_to(self._fbo, (0, 0, self.width, self.height), mode, yaw, pitch, roll, zoom,
+                       light_dir, background)
+        src = self._fbo
+        if self._resolve_fbo is not None:
+            self.ctx.copy_framebuffer(self._resolve_fbo, self._fbo)
+            src = self._resolve_fbo
+        raw = src.read(components=3, alignment=1)
+        img = np.frombuffer(raw, dtype=np.uint8).reshape(self.height, self.width, 3)
+        return np.ascontiguousarray(img[::-1])
+
+    def render_side_by_side(self, label: bool = True, **kwargs) -> np.ndarray:
+        """The paper's Fig. 8 comparison: pre-integrated skin (left) | Lambert + Phong (right).
+
+        Parameters
+        ----------
+        label : bool
+            Write the shading names into the images.
+        **kwargs
+            Pose, light and background, as for :meth:`render` (``mode`` is not allowed).
+
+        Returns
+        -------
+        numpy.ndarray, (height, 2 * width, 3) uint8
+        """
+        kwargs.pop("mode", None)
+        skin = self.render(mode="skin", **kwargs)
+        lambert = self.render(mode="lambert", **kwargs)
+        if label:
+            import cv2
+            scale = max(self.height / 480.0, 0.4) * 0.7
+            for img, text in ((skin, "pre-integrated skin"), (lambert, "Lambert + Phong")):
+                cv2.putText(img, text, (10, int(30 * scale / 0.7)), cv2.FONT_HERSHEY_SIMPLEX, scale,
+                            (235, 235, 235), max(1, int(round(2 * scale))), cv2.LINE_AA)
+        return np.concatenate([skin, lambert], axis=1)
+
+    def release(self):
+        """Free the GL objects (and the context when this renderer created it)."""
+        for obj in (self._vao, self._vbo, self._uvbo, self._ibo, self._diffuse_tex, self._beckmann_tex,
+                    self._albedo_tex, self.program):
+            if obj is not None:
+                obj.release()
+        for obj in (self._fbo, self._resolve_fbo):
+            if obj is not None:
+                for att in list(obj.color_attachments) + [obj.depth_attachment]:
+                    if att is not None:
+                        att.release()
+                obj.release()
+        self._vao = self._fbo = self._resolve_fbo = None
+        if self._owns_ctx:
+            self.ctx.release()

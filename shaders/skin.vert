@@ -1,0 +1,27 @@
+#version 330 core
+// Head vertex shader shared by the pre-integrated skin and the Lambert + Phong modes.
+// The model matrix is a rigid motion (rotation about the framing centre), so mat3(u_model)
+// transforms normals without an inverse transpose.
+
+uniform mat4 u_model;
+uniform mat4 u_view;
+uniform mat4 u_proj;
+
+in vec3 in_position;
+in vec3 in_normal;
+in float in_curvature;   // 1 / mesh units, per vertex (animator.curvature)
+in vec2 in_uv;
+
+out vec3 v_world;
+out vec3 v_normal;
+out float v_curvature;
+out vec2 v_uv;
+
+void main() {
+    vec4 world = u_model * vec4(in_position, 1.0);
+    v_world = world.xyz;
+    v_normal = mat3(u_model) * in_normal;
+    v_curvature = in_curvature;
+    v_uv = in_uv;
+    gl_Position = u_proj * u_view * world;
+}
