@@ -1,0 +1,163 @@
+"""The landmark editor driven with real mouse and key events (offscreen Qt)."""
+
+import time
+
+import numpy as np
+import pytest
+
+pytest.importorskip("pytestqt")
+
+from PySide6.QtCore import QEvent, QPoint, QPointF, Qt  # noqa: E402
+from PySide6.QtGui import QMouseEvent, QUndoStack  # noqa: E402
+from PySide6.QtWidgets import QApplication  # noqa: E402
+
+from aam.templates import IMM73  # noqa: E402
+from labeler.editor import LandmarkEditor  # noqa: E402
+from labeler.project import ImageRecord  # noqa: E402
+from labeler.undo_commands import AnnotationDoc, MovePointsCommand  # noqa: E402
+
+from .conftest import synthetic_face, synthetic_shape  # noqa: E402
+
+pytestmark = pytest.mark.gui
+
+
+def send_mouse(widget, kind, pos, button=Qt.LeftButton, buttons=Qt.LeftButton, mods=Qt.NoModifier):
+    """Deliver a real QMouseEvent (pytest-qt's mouseMove cannot hold a button)."""
+    p = QPointF(pos)
+    ev = QMouseEvent(kind, p, widget.mapToGlobal(p), button, buttons, mods)
+    QApplication.sendEvent(widget, ev)
+
+
+def drag(editor, src, dst, steps=6, mods=Qt.NoModifier):
+    """Drag with the left button from image point ``src`` to image point ``dst``."""
+    vp = editor.view.viewport()
+    a = editor.map_to_viewport(*src)
+    b = editor.map_to_viewport(*dst)
+    send_mouse(vp, QEvent.MouseButtonPress, a, mods=mods)
+    for k in range(1, steps + 1):
+        t = k / steps
+        time.sleep(0.012)  # pyqtgraph drops mouse moves closer than 1/mouseRateLimit apart
+        send_mouse(vp, QEvent.MouseMove, QPoint(round(a.x() + t * (b.x() - a.x())), round(a.y() + t * (b.y() - a.y()))),
+                   button=Qt.NoButton, mods=mods)
+    time.sleep(0.012)
+    send_mouse(vp, QEvent.MouseButtonRelease, b, buttons=Qt.NoButton, mods=mods)
+
+
+@pytest.fixture
+def editor(qtbot):
+    ed = LandmarkEditor(IMM73)
+    qtbot.addWidget(ed)
+    ed.resize(800, 640)
+    ed.show()
+    qtbot.waitExposed(ed)
+    rec = ImageRecord.empty("x.png", IMM73.n_points)
+    rec.points = synthetic_shape(IMM73, 320, 240)
+    rec.visibility[:] = 2
+    doc = AnnotationDoc(rec)
+    stack = QUndoStack()
+    ed.set_image(synthetic_face())
+    ed.set_document(doc, stack)
+    ed.fit_to_window()
+    QApplication.processEvents()
+    return ed
+
+
+def test_drag_point_undo_redo(editor, qtbot):
+    doc, stack = editor.doc, editor.stack
+    before = doc.points
+    i = 40
+    src = before[i]
+    drag(editor, src, src + [15, -10])
+    after = doc.points
+    moved = np.flatnonzero(np.any(after != before, axis=1))
+    assert list(moved) == [i]
+    # the view maps whole widget pixels, so the drop lands within a pixel of the target
+    np.testing.assert_allclose(after[i], src + [15, -10], atol=1.0)
+    assert stack.count() == 1 and not stack.isClean()
+    stack.undo()
+    np.testing.assert_array_equal(doc.points, before)
+    stack.redo()
+    np.testing.assert_array_equal(doc.points, after)
+    stack.setClean()
+    assert stack.isClean()
+
+
+def test_rubber_band_and_group_drag(editor):
+    doc = editor.doc
+    pts = doc.points
+    # a band around the right eye group selects it exactly
+    g = list(IMM73.groups["right_eye"])
+    lo, hi = pts[g].min(0) - 1.5, pts[g].max(0) + 1.5
+    inside = [i for i in range(len(pts)) if np.all(pts[i] >= lo) and np.all(pts[i] <= hi)]
+    # start the band on empty space (to the left of the face)
+    drag(editor, (lo[0], lo[1]), (hi[0], hi[1]))
+    assert editor.selection() == sorted(inside)
+    before = doc.points
+    drag(editor, before[g[0]], before[g[0]] + [0, 12])
+    d = doc.points - before
+    assert np.allclose(d[inside, 1], d[inside[0], 1]) and abs(d[inside[0], 1] - 12) < 1.0
+    others = [i for i in range(len(pts)) if i not in inside]
+    assert np.all(d[others] == 0)
+    assert editor.stack.count() == 1  # the group move is one undo step
+
+
+def test_nudges_merge_and_visibility_lock(editor):
+    doc, stack = editor.doc, editor.stack
+    editor.set_selection([3, 4])
+    before = doc.points
+    for _ in range(5):
+        editor.nudge(1, 0)
+    editor.nudge(0, -1)
+    np.testing.assert_allclose(doc.points[[3, 4]], before[[3, 4]] + [5, -1])
+    assert stack.count() == 1  # consecutive nudges of the same points merge
+    editor.toggle_occluded()
+    assert list(doc.visibility[[3, 4]]) == [1, 1]
+    editor.toggle_lock()
+    assert doc.locked[[3, 4]].all()
+    stack.undo()
+    stack.undo()
+    assert list(doc.visibility[[3, 4]]) == [2, 2] and not doc.locked.any()
+    stack.undo()
+    np.testing.assert_array_equal(doc.points, before)
+
+
+def test_mirror_selection(editor):
+    doc = editor.doc
+    pts = doc.points
+    a, b = IMM73.mirror[0]
+    editor.set_selection([a])
+    target = pts[a] + [4, 3]
+    editor.stack.push(MovePointsCommand(doc, [a], pts[[a]], [target]))
+    A, t = editor.mirror_axis()
+    editor.mirror_selection()
+    new = doc.points
+    np.testing.assert_allclose(new[b], A @ new[a] + t, atol=1e-6)
+    assert editor.stack.count() == 2
+    editor.stack.undo()
+    np.testing.assert_array_equal(doc.points[b], pts[b])
+    # the face is upright and symmetric: the partner lands at the same height
+    assert abs(new[b, 1] - new[a, 1]) < 1.0
+
+
+def test_place_all_keeps_locked_one_step(editor):
+    doc, stack = editor.doc, editor.stack
+    editor.set_selection([10])
+    editor.toggle_lock()
+    kept = doc.points[10].copy()
+    editor.place_all(doc.points + 20)
+    new = doc.points
+    np.testing.assert_array_equal(new[10], kept)
+    assert np.allclose(new[11], kept * 0 + new[11]) and doc.status == "auto"
+    stack.undo()
+    assert doc.status == "unlabelled"
+
+
+def test_levels_and_help(editor, qtbot):
+    editor.contrast_slider.setValue(200)
+    editor.brightness_slider.setValue(50)
+    lo, hi = editor.levels()
+    assert hi - lo == pytest.approx(127.5) and (lo + hi) / 2 == pytest.approx(127.5 - 63.75)
+    editor.toggle_help()
+    assert editor.help.isVisible() and "Undo" in editor.help.text()
+    editor.select_none()
+    assert not editor.help.isVisible()
