@@ -16,6 +16,7 @@ import json
 import math
 import os
 from dataclasses import dataclass, field
+from decimal import Context, Decimal, InvalidOperation
 
 import numpy as np
 
@@ -27,6 +28,12 @@ MAX_LANDMARK_BYTES = 64_000_000
 MAX_POINTS = 100_000
 
 VISIBILITY_NOT_LABELLED, VISIBILITY_OCCLUDED, VISIBILITY_VISIBLE = 0, 1, 2
+
+# The 1-based shift of .pts done in binary floating point is not exact (0.1 + 1 - 1 != 0.1), so a
+# save/reload would move points and mark an untouched image as edited. Decimal arithmetic with
+# enough digits for any double (shortest repr has <= 17 significant digits, exponents -324..308)
+# makes write-then-read the identity.
+_EXACT = Context(prec=800)
 
 
 def _read_text(path, what):
@@ -117,16 +124,30 @@ def read_pts(path, n_points=None):
         toks = ln.split()
         if len(toks) != 2:
             raise file_error(LandmarkFileError, path, f"line {lineno}: expected 'x y', got {ln[:60]!r}")
-        pts.append((_float(toks[0], path, f"line {lineno}"), _float(toks[1], path, f"line {lineno}")))
+        pts.append((_from_one_based(toks[0], path, f"line {lineno}"), _from_one_based(toks[1], path, f"line {lineno}")))
         if len(pts) > MAX_POINTS:
             raise file_error(LandmarkFileError, path, f"more than {MAX_POINTS} points")
     if not pts:
         raise file_error(LandmarkFileError, path, "no points")
     if declared is not None and declared != len(pts):
         raise file_error(LandmarkFileError, path, f"header says {declared} points, the file has {len(pts)}")
-    shape = np.array(pts, dtype=np.float64) - 1.0
+    shape = np.array(pts, dtype=np.float64)
     _check_count(shape, n_points, path)
     return shape
+
+
+def _from_one_based(tok, path, where):
+    """0-based float of a 1-based ``.pts`` token, subtracting 1 exactly."""
+    v = _float(tok, path, where)
+    try:
+        return float(_EXACT.subtract(Decimal(tok), 1))
+    except (InvalidOperation, ValueError):  # a spelling float() accepts but Decimal does not
+        return v - 1.0
+
+
+def _to_one_based(v):
+    """Text of ``v + 1`` computed exactly, for a finite float ``v``."""
+    return str(_EXACT.add(Decimal(repr(v)), 1))
 
 
 def format_pts(shape):
@@ -134,7 +155,7 @@ def format_pts(shape):
     s = np.asarray(shape, dtype=np.float64)
     if s.ndim != 2 or s.shape[1] != 2 or not np.all(np.isfinite(s)):
         raise LandmarkFileError(f"cannot write .pts: need finite (N, 2) coordinates, got {s.shape}")
-    rows = "\n".join(f"{x!r} {y!r}" for x, y in (s + 1.0).tolist())
+    rows = "\n".join(f"{_to_one_based(x)} {_to_one_based(y)}" for x, y in s.tolist())
     return f"version: 1\nn_points: {len(s)}\n{{\n{rows}\n}}\n"
 
 
