@@ -1,0 +1,305 @@
+"""Helpers shared by the peer benchmarks: start shapes, menpo-style crops, error metrics.
+
+This module needs numpy only (and runs under numpy 1.x too), because the peer workers
+(``_menpofit_worker.py``, ``_dlib_landmarks_worker.py``) import it by path from inside their own
+virtual environments, where our ``aam`` package is not installed. That way every side of a
+benchmark scores its shapes with the very same code.
+
+Conventions: shapes are ``(N, 2)`` float64 arrays of 0-based ``(x, y)`` pixels; the error of a
+68-point shape is the mean point-to-point distance divided by the outer-eye-corner distance of
+the ground truth (300-W convention: iBUG points 37 and 46, 1-based).
+"""
+
+import hashlib
+import json
+import os
+import platform
+
+import numpy as np
+
+#: The shared start shapes for the LFPW test set (see ../shared/benchmarks/README.md).
+DEFAULT_INIT_SHAPES = os.path.abspath(os.path.join(
+    os.path.dirname(__file__), "..", "..", "shared", "benchmarks", "lfpw_testset_init_shapes.json"))
+
+#: 0-based indices of the outer eye corners in iBUG-68 (points 37 and 46, 1-based).
+IBUG68_OUTER_EYES = (36, 45)
+
+#: menpo's greyscale "luminosity" weights: first row of the inverse YIQ matrix (as menpo computes them).
+LUMINOSITY = np.linalg.inv(np.array([[1.0, 0.956, 0.621],
+                                     [1.0, -0.272, -0.647],
+                                     [1.0, -1.106, 1.703]]))[0, :]
+
+
+# ----------------------------------------------------------------------------------------------
+# start shapes
+# ----------------------------------------------------------------------------------------------
+
+def load_init_shapes(path=None, key="init_procrustes"):
+    """Read the shared start shapes of the LFPW test set.
+
+    Parameters
+    ----------
+    path : str, optional
+        The JSON file; defaults to ``../shared/benchmarks/lfpw_testset_init_shapes.json``.
+    key : str
+        Which start variant (``init_procrustes`` is the standard one for comparing fitters).
+
+    Returns
+    -------
+    list of dict
+        One entry per test image, in the file's (sorted by name) order, with ``stem`` (file name
+        without extension: the JSON says ``.png`` where the dataset has ``.jpg``), ``seed``,
+        ``init`` and ``gt`` as ``(68, 2)`` float64 0-based (x, y) arrays in the original image,
+        and ``crop_offset_xy`` (the top-left corner of menpo's 50 % crop, in that image).
+    """
+    path = path or DEFAULT_INIT_SHAPES
+    with open(path) as f:
+        data = json.load(f)
+    out = []
+    for im in data["images"]:
+        if key not in im:
+            raise KeyError(f"{path}: image {im.get('image')!r} has no start shape {key!r}")
+        init = np.asarray(im[key], dtype=np.float64)
+        gt = np.asarray(im["gt"], dtype=np.float64)
+        if init.shape != (68, 2) or gt.shape != (68, 2):
+            raise ValueError(f"{path}: image {im.get('image')!r}: expected 68 (x, y) points")
+        out.append({"stem": os.path.splitext(im["image"])[0], "seed": im.get("seed"),
+                    "init": init, "gt": gt,
+                    "crop_offset_xy": np.asarray(im["crop_offset_xy"], dtype=np.float64)})
+    return out
+
+
+def scale_translation_fit(src, dst):
+    """Least-squares ``dst ~ s * src + t`` (isotropic scale, no rotation); returns ``(s, t)``."""
+    src = np.asarray(src, dtype=np.float64)
+    dst = np.asarray(dst, dtype=np.float64)
+    a = src - src.mean(axis=0)
+    b = dst - dst.mean(axis=0)
+    s = float(np.sum(a * b) / np.sum(a * a))
+    return s, dst.mean(axis=0) - s * src.mean(axis=0)
+
+
+def match_to_dataset(entries, local_gts, image_sizes, proportion=0.5, tol=1e-3):
+    """Carry the start shapes into the frame of the images actually on disk.
+
+    The shared JSON was made from the original LFPW images; in ``../shared/datasets`` a few test
+    images (8 of 224) were downscaled to 1000 px with their ``.pts``. Where the JSON's ground truth
+    differs from the local one, the start shape is moved by the scale + translation that maps the
+    JSON ground truth onto the local one (the residual is a few hundredths of a pixel, the ``.pts``
+    rounding), so its error relative to the ground truth, and hence every metric, is unchanged.
+    The menpo crop is recomputed from the local ground truth.
+
+    Returns
+    -------
+    list of dict
+        Copies of ``entries`` with ``init``, ``gt`` (the local one), ``crop`` = (x0, y0, x1, y1),
+        ``crop_offset_xy`` and ``rescaled`` (the scale applied, 1.0 when none was needed).
+    """
+    out = []
+    for e, gt, hw in zip(entries, local_gts, image_sizes):
+        gt = np.asarray(gt, dtype=np.float64)
+        e = dict(e)
+        if np.max(np.abs(gt - e["gt"])) > tol:
+            s, t = scale_translation_fit(e["gt"], gt)
+            resid = np.max(np.abs(s * e["gt"] + t - gt))
+            if resid > 0.5:
+                raise ValueError(f"{e['stem']}: start-shape ground truth does not match the local "
+                                 f"annotation by a scale and shift (residual {resid:.2f} px)")
+            e["init"] = s * e["init"] + t
+            e["rescaled"] = s
+        else:
+            e["rescaled"] = 1.0
+        e["gt"] = gt
+        e["crop"] = crop_box(gt, hw, proportion)
+        e["crop_offset_xy"] = np.array(e["crop"][:2], dtype=np.float64)
+        out.append(e)
+    return out
+
+
+def file_sha256(path):
+    """Hex SHA-256 of a file's bytes (to key caches on the exact inputs)."""
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def settings_hash(settings):
+    """A short, stable hash of a JSON-able settings dict (key order does not matter)."""
+    blob = json.dumps(settings, sort_keys=True, separators=(",", ":")).encode()
+    return hashlib.sha256(blob).hexdigest()[:16]
+
+
+def machine_info():
+    """What a timing depends on: CPU model, core count, BLAS-related environment variables."""
+    cpu = platform.processor() or ""
+    try:
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                if line.startswith("model name"):
+                    cpu = line.split(":", 1)[1].strip()
+                    break
+    except OSError:
+        pass
+    env = {k: os.environ.get(k) for k in ("OPENBLAS_CORETYPE", "OPENBLAS_L2_SIZE", "OMP_NUM_THREADS",
+                                            "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")}
+    return {"cpu": cpu, "n_cpus": os.cpu_count(), "python": platform.python_version(), "env": env}
+
+
+# ----------------------------------------------------------------------------------------------
+# the preprocessing menpofit gets (and ours gets the same)
+# ----------------------------------------------------------------------------------------------
+
+def crop_box(shape, image_hw, proportion=0.5):
+    """menpo's ``crop_to_landmarks_proportion(proportion)`` box, as integer pixel bounds.
+
+    menpo pads the landmarks' bounding box by ``proportion`` times the *smaller* side of that box,
+    floors the minimum, ceils the maximum and clips both to the image.
+
+    Parameters
+    ----------
+    shape : (N, 2) array of 0-based (x, y)
+    image_hw : (int, int)
+        Image height and width.
+    proportion : float
+
+    Returns
+    -------
+    (x0, y0, x1, y1) : tuple of int
+        The crop is ``image[y0:y1, x0:x1]``; ``(x0, y0)`` is the offset to subtract from shapes.
+    """
+    shape = np.asarray(shape, dtype=np.float64)
+    lo, hi = shape.min(axis=0), shape.max(axis=0)
+    border = proportion * np.min(hi - lo)
+    lo = np.floor(lo - border)
+    hi = np.ceil(hi + border)
+    h, w = int(image_hw[0]), int(image_hw[1])
+    size = np.array([w, h], dtype=np.float64)
+    lo = np.clip(lo, 0, size)
+    hi = np.clip(hi, 0, size)
+    return int(lo[0]), int(lo[1]), int(hi[0]), int(hi[1])
+
+
+def to_grey(image):
+    """Float64 [0, 1] greyscale the way menpo makes it (``as_greyscale(mode='luminosity')``).
+
+    ``image`` is (H, W) or (H, W, 1|3|4) uint8 or float in [0, 1]; alpha is dropped.
+    """
+    img = np.asarray(image)
+    if img.dtype == np.uint8:
+        img = img.astype(np.float64) / 255.0
+    else:
+        img = img.astype(np.float64)
+    if img.ndim == 3 and img.shape[2] == 1:
+        img = img[:, :, 0]
+    if img.ndim == 3:
+        img = img[:, :, :3] @ LUMINOSITY
+    if img.ndim != 2:
+        raise ValueError(f"expected an (H, W) or (H, W, C) image, got shape {img.shape}")
+    return img
+
+
+def crop_grey(image, shape, proportion=0.5):
+    """Greyscale crop around ``shape`` with menpo's margin rule.
+
+    Returns
+    -------
+    grey : (h, w) float64 array in [0, 1]
+    offset_xy : (2,) float64 array
+        Subtract from shapes in the original image to get shapes in the crop; add to go back.
+    """
+    x0, y0, x1, y1 = crop_box(shape, np.shape(image)[:2], proportion)
+    grey = to_grey(np.asarray(image)[y0:y1, x0:x1])
+    return np.ascontiguousarray(grey), np.array([x0, y0], dtype=np.float64)
+
+
+# ----------------------------------------------------------------------------------------------
+# metrics (300-W conventions)
+# ----------------------------------------------------------------------------------------------
+
+def nme(pred, gt, eyes=IBUG68_OUTER_EYES):
+    """Mean point-to-point error over the points, divided by the ground truth's outer-eye distance."""
+    pred = np.asarray(pred, dtype=np.float64)
+    gt = np.asarray(gt, dtype=np.float64)
+    if pred.shape != gt.shape:
+        raise ValueError(f"shape mismatch: {pred.shape} vs {gt.shape}")
+    d = np.linalg.norm(gt[eyes[0]] - gt[eyes[1]])
+    if not d > 0:
+        raise ValueError("ground truth outer eye corners coincide")
+    return float(np.mean(np.linalg.norm(pred - gt, axis=1)) / d)
+
+
+def auc(errors, threshold=0.08):
+    """Area under the cumulative error distribution on [0, threshold], divided by ``threshold``.
+
+    This is the exact integral of the CED step curve (a sampled curve only approximates it):
+    ``integral_0^T P(e <= t) dt / T = mean(max(0, 1 - e / T))``. Missing fits (NaN or inf) count as
+    errors above the threshold.
+    """
+    e = np.asarray(errors, dtype=np.float64)
+    if e.size == 0:
+        return float("nan")
+    e = np.where(np.isfinite(e), e, np.inf)
+    return float(np.mean(np.clip(1.0 - e / threshold, 0.0, 1.0)))
+
+
+def failure_rate(errors, threshold=0.08):
+    """Fraction of errors above ``threshold`` (NaN, i.e. a missed face, counts as a failure)."""
+    e = np.asarray(errors, dtype=np.float64)
+    if e.size == 0:
+        return float("nan")
+    e = np.where(np.isfinite(e), e, np.inf)
+    return float(np.mean(e > threshold))
+
+
+def ced_curve(errors, threshold=0.08, n=81):
+    """``(thresholds, fraction of errors <= threshold)`` on ``n`` points of [0, threshold]."""
+    e = np.asarray(errors, dtype=np.float64)
+    e = np.where(np.isfinite(e), e, np.inf)
+    t = np.linspace(0.0, threshold, n)
+    return t, (e[None, :] <= t[:, None]).mean(axis=1)
+
+
+def summarise(errors, fit_ms=None, threshold=0.08):
+    """The figures a benchmark row reports, from per-image errors (and per-image fit times).
+
+    ``nme_mean``/``nme_median`` are over the finite errors (fits that happened); ``auc`` and the
+    failure rate count a missing fit (NaN) as a failure, and ``n_missed`` says how many there were.
+    """
+    e = np.asarray(errors, dtype=np.float64)
+    fin = e[np.isfinite(e)]
+    row = {
+        "n": int(e.size),
+        "n_missed": int(e.size - fin.size),
+        "nme_mean": float(np.mean(fin)) if fin.size else float("nan"),
+        "nme_median": float(np.median(fin)) if fin.size else float("nan"),
+        f"auc_{threshold:g}": auc(e, threshold),
+        f"failure_rate_{threshold:g}": failure_rate(e, threshold),
+    }
+    if fin.size != e.size:
+        # the same figures over the detected faces only, as dlib's reference row is usually quoted
+        row[f"auc_{threshold:g}_found"] = auc(fin, threshold)
+        row[f"failure_rate_{threshold:g}_found"] = failure_rate(fin, threshold)
+    if fit_ms is not None:
+        ms = np.asarray(fit_ms, dtype=np.float64)
+        ms = ms[np.isfinite(ms)]
+        row["fit_ms_median"] = float(np.median(ms)) if ms.size else float("nan")
+        row["fit_ms_mean"] = float(np.mean(ms)) if ms.size else float("nan")
+    return row
+
+
+def errors_of(shapes, gts):
+    """Per-image NME of predicted shapes (``None`` for a miss gives NaN)."""
+    return [float("nan") if s is None else nme(s, g) for s, g in zip(shapes, gts)]
+
+
+def rounded(obj, digits=4):
+    """Round floats in a nested JSON-able structure, for the printed summary line."""
+    if isinstance(obj, float):
+        return round(obj, digits) if np.isfinite(obj) else None
+    if isinstance(obj, dict):
+        return {k: rounded(v, digits) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [rounded(v, digits) for v in obj]
+    return obj
