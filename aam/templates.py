@@ -174,7 +174,9 @@ def template_from_dict(d, source=None):
         if not isinstance(d, dict):
             raise TypeError("top level must be an object")
         names = d["point_names"]
-        if isinstance(names, int):  # shorthand: a count
+        if isinstance(names, int) and not isinstance(names, bool):  # shorthand: a count
+            if not 3 <= names <= MAX_POINTS:  # checked before building the list (a count of 10**12 would hang)
+                raise TemplateError(f"needs 3 to {MAX_POINTS} points, has {names}")
             names = [f"p{i}" for i in range(names)]
         if not isinstance(names, list) or not all(isinstance(s, str) for s in names):
             raise TypeError("'point_names' must be a list of strings")
@@ -189,7 +191,9 @@ def template_from_dict(d, source=None):
         return Template(str(d["name"]), tuple(names), paths, groups, mirror, normalising, ms, colors)
     except TemplateError as e:
         raise file_error(TemplateError, source, str(e)) from None
-    except (KeyError, TypeError, ValueError) as e:
+    except (KeyError, TypeError, ValueError, AttributeError, OverflowError) as e:
+        # AttributeError: a list or null where an object belongs ("groups": null);
+        # OverflowError: 1e999 (JSON's way to spell inf) or a 400-digit integer as an index.
         what = f"missing key {e}" if isinstance(e, KeyError) else str(e)
         raise file_error(TemplateError, source, f"malformed template ({what})") from None
 
@@ -218,6 +222,8 @@ def load_template(path):
         raise file_error(TemplateError, path, f"cannot read template ({e.strerror or e})") from None
     except UnicodeDecodeError:
         raise file_error(TemplateError, path, "template is not UTF-8 text") from None
+    except ValueError as e:  # e.g. a NUL byte in the path
+        raise file_error(TemplateError, path, f"cannot read template ({e})") from None
     if path.lower().endswith((".yaml", ".yml")):
         try:
             import yaml
@@ -225,12 +231,14 @@ def load_template(path):
             raise file_error(TemplateError, path, "YAML templates need PyYAML; use JSON instead") from None
         try:
             d = yaml.safe_load(text)
-        except yaml.YAMLError as e:
+        except (yaml.YAMLError, ValueError, RecursionError) as e:
             raise file_error(TemplateError, path, f"not valid YAML ({e})") from None
     else:
         try:
             d = json.loads(text)
-        except json.JSONDecodeError as e:
+        except (ValueError, RecursionError) as e:
+            # ValueError covers JSONDecodeError and integers over Python's digit limit;
+            # RecursionError a file of nested brackets ("[[[[...").
             raise file_error(TemplateError, path, f"not valid JSON ({e})") from None
     return template_from_dict(d, source=path)
 
