@@ -40,15 +40,18 @@ def _read_text(path, what):
     path = os.fspath(path)
     try:
         size = os.path.getsize(path)
-    except OSError as e:
-        raise file_error(LandmarkFileError, path, f"cannot open {what} file ({e.strerror or e})") from None
+    except (OSError, ValueError) as e:  # ValueError: a NUL byte in the path
+        raise file_error(LandmarkFileError, path, f"cannot open {what} file ({getattr(e, 'strerror', None) or e})") from None
     if size > MAX_LANDMARK_BYTES:
         raise file_error(LandmarkFileError, path, f"{what} file is too large ({size:,} bytes)")
     try:
         with open(path, "rb") as f:
-            data = f.read()
+            # Read at most one byte past the limit: a device or a file still growing has no honest size.
+            data = f.read(MAX_LANDMARK_BYTES + 1)
     except OSError as e:
         raise file_error(LandmarkFileError, path, f"cannot read {what} file ({e.strerror or e})") from None
+    if len(data) > MAX_LANDMARK_BYTES:
+        raise file_error(LandmarkFileError, path, f"{what} file is too large (over {MAX_LANDMARK_BYTES:,} bytes)")
     try:
         return data.decode("utf-8-sig")
     except UnicodeDecodeError:
@@ -220,7 +223,7 @@ def read_asf(path, n_points=None):
         for c in range(7):
             cols[k, c] = _float(toks[c], path, f"line {lineno}")
     ints = cols[:, [0, 1, 4, 5, 6]]
-    if np.any(ints != np.round(ints)):
+    if np.any(ints != np.round(ints)) or np.any(np.abs(ints) > 2**31):  # 1e300 would wrap in int64
         raise file_error(LandmarkFileError, path, "path, type, point and connection columns must be integers")
     ints = ints.astype(np.int64)
     if np.any(ints[:, 2] != np.arange(n)):
@@ -252,6 +255,8 @@ def format_asf(shape, width, height, template=None, host_image=None, asf=None):
         rel = asf.relative if np.array_equal(asf.to_pixels(width, height), s) else s / [width, height]
     else:
         rel = s / np.array([width, height], dtype=np.float64)
+        if np.any(np.abs(rel) > 100):  # read_asf refuses these; never write a file we cannot read back
+            raise LandmarkFileError(f"cannot write .asf: points lie over 100 image sizes outside the {width}x{height} image")
         pid = np.arange(n)
         typ = np.full(n, 4)
         cf, ct = np.arange(n), np.arange(n)
@@ -319,7 +324,7 @@ def read_coco(path, n_points=None):
     text = _read_text(path, "COCO")
     try:
         d = json.loads(text, parse_constant=lambda c: (_ for _ in ()).throw(ValueError(f"{c} is not allowed")))
-    except (json.JSONDecodeError, ValueError) as e:
+    except (json.JSONDecodeError, ValueError, RecursionError) as e:  # RecursionError: "[[[[..." nesting
         raise file_error(LandmarkFileError, path, f"not valid JSON ({e})") from None
     try:
         if not isinstance(d, dict):
@@ -360,13 +365,16 @@ def read_coco(path, n_points=None):
                 raise TypeError(f"annotation {k}: image_id {iid} is not in 'images'")
             fn, w, h = images[iid]
             bbox = tuple(float(v) for v in a["bbox"]) if "bbox" in a else None
+            if bbox is not None and (len(bbox) != 4 or not all(math.isfinite(v) for v in bbox)):
+                raise TypeError(f"annotation {k}: 'bbox' must be 4 finite numbers [x, y, w, h]")
             if n_points is not None and n != n_points:
                 raise TypeError(f"has {n} keypoints, the template expects {n_points}")
             anns.append(CocoAnnotation(fn, w, h, shape, vis.astype(np.uint8), iid, bbox))
         return CocoKeypoints(names, skeleton, anns, str(cat.get("name", "face")))
     except LandmarkFileError:
         raise
-    except (KeyError, TypeError, ValueError, AttributeError) as e:
+    except (KeyError, TypeError, ValueError, AttributeError, OverflowError, IndexError) as e:
+        # OverflowError: 1e999 (JSON's inf) as a size or id, or a 400-digit integer as a coordinate.
         what = f"missing key {e}" if isinstance(e, KeyError) else str(e)
         raise file_error(LandmarkFileError, path, f"malformed COCO keypoints ({what})") from None
 
