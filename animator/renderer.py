@@ -257,23 +257,14 @@ class HeadRenderer:
             diffuse = diffuse_lut(r_min_mm=r_min_mm, progress=progress)
         if beckmann is None:
             beckmann = beckmann_lut(m_min=m_min, progress=progress)
-        diffuse = np.ascontiguousarray(diffuse, dtype="f4")
-        beckmann = np.ascontiguousarray(beckmann, dtype="f4")
-        if diffuse.ndim != 3 or diffuse.shape[2] != 3 or beckmann.ndim != 2:
-            raise ValueError("diffuse LUT must be (rows, cols, 3) and Beckmann LUT (rows, cols)")
-        self.r_min_mm, self.m_min = float(r_min_mm), float(m_min)
 
         try:
             self.program = self.ctx.program(vertex_shader=load_shader("skin.vert"),
                                             fragment_shader=load_shader("skin.frag"))
         except moderngl.Error as exc:
             raise RenderError(f"skin shader failed to compile: {exc}") from exc
-        self._diffuse_tex = self.ctx.texture((diffuse.shape[1], diffuse.shape[0]), 3, diffuse.tobytes(), dtype="f4")
-        self._beckmann_tex = self.ctx.texture((beckmann.shape[1], beckmann.shape[0]), 1, beckmann.tobytes(), dtype="f4")
-        for tex in (self._diffuse_tex, self._beckmann_tex):
-            tex.filter = (moderngl.LINEAR, moderngl.LINEAR)
-            tex.repeat_x = tex.repeat_y = False
-        self._lut_sizes = ((diffuse.shape[1], diffuse.shape[0]), (beckmann.shape[1], beckmann.shape[0]))
+        self._diffuse_tex = self._beckmann_tex = None
+        self.set_luts(diffuse, beckmann, r_min_mm, m_min)
         self._albedo_tex = self.ctx.texture((1, 1), 3, bytes([255, 255, 255]))
         self._use_texture = False
 
@@ -302,6 +293,41 @@ class HeadRenderer:
         self._radius = 1.0
         self._fbo = self._resolve_fbo = None
         self.last_camera = None
+
+    def set_luts(self, diffuse=None, beckmann=None, r_min_mm: float | None = None, m_min: float | None = None):
+        """Replace the diffuse and/or Beckmann table (e.g. once a background bake finishes).
+
+        Parameters
+        ----------
+        diffuse : (rows, cols, 3) float array, optional
+            Pre-integrated diffuse LUT (:func:`animator.skin_luts.diffuse_lut` layout).
+        beckmann : (rows, cols) float array, optional
+            Encoded Beckmann LUT (:func:`animator.skin_luts.beckmann_lut` layout).
+        r_min_mm, m_min : float, optional
+            The parameters the new tables were baked with (unchanged when omitted).
+        """
+        import moderngl
+        if r_min_mm is not None:
+            self.r_min_mm = float(r_min_mm)
+        if m_min is not None:
+            self.m_min = float(m_min)
+        sizes = list(getattr(self, "_lut_sizes", [None, None]))
+        for k, (table, comps) in enumerate(((diffuse, 3), (beckmann, 1))):
+            if table is None:
+                continue
+            arr = np.ascontiguousarray(table, dtype="f4")
+            if (comps == 3 and (arr.ndim != 3 or arr.shape[2] != 3)) or (comps == 1 and arr.ndim != 2) \
+                    or min(arr.shape[:2]) < 2 or not np.isfinite(arr).all():
+                raise ValueError("diffuse LUT must be (rows, cols, 3), Beckmann LUT (rows, cols), both >= 2x2 finite")
+            tex = self.ctx.texture((arr.shape[1], arr.shape[0]), comps, arr.tobytes(), dtype="f4")
+            tex.filter = (moderngl.LINEAR, moderngl.LINEAR)
+            tex.repeat_x = tex.repeat_y = False
+            attr = "_diffuse_tex" if comps == 3 else "_beckmann_tex"
+            if getattr(self, attr) is not None:
+                getattr(self, attr).release()
+            setattr(self, attr, tex)
+            sizes[k] = (arr.shape[1], arr.shape[0])
+        self._lut_sizes = tuple(sizes)
 
     # ---------------------------------------------------------------- mesh
 
