@@ -284,8 +284,13 @@ class LandmarkEditor(QWidget):
         else:
             self.set_selection([hit])
 
+    @property
+    def read_only(self):
+        """True when there is nothing editable (no document, or it is shown without an undo stack)."""
+        return self.doc is None or self.stack is None
+
     def _left_drag(self, ev):
-        if self.doc is None:
+        if self.read_only:
             return
         if ev.isStart():
             self.view.setFocus()

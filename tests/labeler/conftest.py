@@ -4,6 +4,10 @@ import os
 
 os.environ.setdefault("QT_QPA_PLATFORM", "offscreen")
 
+from labeler.app import configure_surface_format  # noqa: E402
+
+configure_surface_format()  # before pytest-qt creates the QApplication, as the app does
+
 import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 
@@ -63,3 +67,72 @@ def imm_project(tmp_path):
     res = p.import_asf()
     assert res["imported"] == len(names), res
     return p
+
+
+@pytest.fixture
+def settings(tmp_path):
+    """Throw-away QSettings (INI file) so tests never touch the user's settings."""
+    from labeler.app import make_settings
+
+    return make_settings(tmp_path / "settings.ini")
+
+
+@pytest.fixture
+def make_window(qtbot, settings):
+    """Factory: a shown MainWindow with synchronous placement and no modal boxes."""
+    from labeler.main_window import MainWindow
+
+    made = []
+
+    def make(project=None):
+        w = MainWindow(settings)
+        w.show_error_dialogs = False
+        w.label_tab.async_placement = False
+        w.label_tab.set_autosave_interval(0)
+        qtbot.addWidget(w)
+        w.resize(1300, 820)
+        w.show()
+        qtbot.waitExposed(w)
+        if project is not None:
+            w.open_project(project)
+        made.append(w)
+        return w
+
+    yield make
+    for w in made:
+        for t in (w.label_tab._train_task, w.train_tab._task, w.train_tab._eval_task):
+            if t is not None and t.running:
+                t.cancel()
+                t.wait(30000)
+
+
+def send_mouse(widget, kind, pos, button=None, buttons=None, mods=None):
+    """Deliver a real QMouseEvent (pytest-qt's mouseMove cannot hold a button)."""
+    from PySide6.QtCore import QPointF, Qt
+    from PySide6.QtGui import QMouseEvent
+    from PySide6.QtWidgets import QApplication
+
+    button = Qt.LeftButton if button is None else button
+    buttons = Qt.LeftButton if buttons is None else buttons
+    mods = Qt.NoModifier if mods is None else mods
+    p = QPointF(pos)
+    QApplication.sendEvent(widget, QMouseEvent(kind, p, widget.mapToGlobal(p), button, buttons, mods))
+
+
+def drag(editor, src, dst, steps=6, mods=None):
+    """Drag with the left button held from image point ``src`` to image point ``dst`` of an editor."""
+    import time
+
+    from PySide6.QtCore import QEvent, QPoint, Qt
+
+    vp = editor.view.viewport()
+    a = editor.map_to_viewport(*src)
+    b = editor.map_to_viewport(*dst)
+    send_mouse(vp, QEvent.MouseButtonPress, a, mods=mods)
+    for k in range(1, steps + 1):
+        t = k / steps
+        time.sleep(0.012)  # pyqtgraph drops mouse moves closer than 1/mouseRateLimit apart
+        send_mouse(vp, QEvent.MouseMove, QPoint(round(a.x() + t * (b.x() - a.x())), round(a.y() + t * (b.y() - a.y()))),
+                   button=Qt.NoButton, mods=mods)
+    time.sleep(0.012)
+    send_mouse(vp, QEvent.MouseButtonRelease, b, buttons=Qt.NoButton, mods=mods)

@@ -1,14 +1,11 @@
 """The landmark editor driven with real mouse and key events (offscreen Qt)."""
 
-import time
-
 import numpy as np
 import pytest
 
 pytest.importorskip("pytestqt")
 
-from PySide6.QtCore import QEvent, QPoint, QPointF, Qt  # noqa: E402
-from PySide6.QtGui import QMouseEvent, QUndoStack  # noqa: E402
+from PySide6.QtGui import QUndoStack  # noqa: E402
 from PySide6.QtWidgets import QApplication  # noqa: E402
 
 from aam.templates import IMM73  # noqa: E402
@@ -16,31 +13,9 @@ from labeler.editor import LandmarkEditor  # noqa: E402
 from labeler.project import ImageRecord  # noqa: E402
 from labeler.undo_commands import AnnotationDoc, MovePointsCommand  # noqa: E402
 
-from .conftest import synthetic_face, synthetic_shape  # noqa: E402
+from .conftest import drag, synthetic_face, synthetic_shape  # noqa: E402
 
 pytestmark = pytest.mark.gui
-
-
-def send_mouse(widget, kind, pos, button=Qt.LeftButton, buttons=Qt.LeftButton, mods=Qt.NoModifier):
-    """Deliver a real QMouseEvent (pytest-qt's mouseMove cannot hold a button)."""
-    p = QPointF(pos)
-    ev = QMouseEvent(kind, p, widget.mapToGlobal(p), button, buttons, mods)
-    QApplication.sendEvent(widget, ev)
-
-
-def drag(editor, src, dst, steps=6, mods=Qt.NoModifier):
-    """Drag with the left button from image point ``src`` to image point ``dst``."""
-    vp = editor.view.viewport()
-    a = editor.map_to_viewport(*src)
-    b = editor.map_to_viewport(*dst)
-    send_mouse(vp, QEvent.MouseButtonPress, a, mods=mods)
-    for k in range(1, steps + 1):
-        t = k / steps
-        time.sleep(0.012)  # pyqtgraph drops mouse moves closer than 1/mouseRateLimit apart
-        send_mouse(vp, QEvent.MouseMove, QPoint(round(a.x() + t * (b.x() - a.x())), round(a.y() + t * (b.y() - a.y()))),
-                   button=Qt.NoButton, mods=mods)
-    time.sleep(0.012)
-    send_mouse(vp, QEvent.MouseButtonRelease, b, buttons=Qt.NoButton, mods=mods)
 
 
 @pytest.fixture

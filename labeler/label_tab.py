@@ -1,0 +1,553 @@
+"""The Label tab: image list, landmark editor and the labelling workflow around them.
+
+Workflow per image: open -> (if unlabelled) detect the face and place the initial model, refined
+by the project model once one exists -> the user drags what is wrong -> verify -> next
+unverified. Every edit is an undo command on the image's own stack; unsaved edits are journalled
+(:mod:`labeler.recovery`) and saved on image switch, on a timer and on close. When enough images
+are verified the project model is (re)trained in the background
+(:class:`labeler.placement_service.RetrainPolicy`).
+"""
+
+import os
+
+import numpy as np
+from PySide6.QtCore import QSettings, Qt, QTimer, Signal
+from PySide6.QtGui import QUndoGroup, QUndoStack
+from PySide6.QtWidgets import (QComboBox, QFormLayout, QGroupBox, QHBoxLayout, QLabel, QPushButton, QSpinBox,
+                               QSplitter, QUndoView, QVBoxLayout, QWidget)
+
+from aam.errors import ImageLoadError, ProjectError, WorkbenchError
+from aam.imageio import load_image
+
+from .editor import LandmarkEditor
+from .placement_service import PlacementService, RetrainPolicy, train_project_model
+from .project import ACTION_TAGS
+from .recovery import RecoveryJournal
+from .shortcuts import make_actions
+from .thumbnails import ThumbnailPanel
+from .undo_commands import AnnotationDoc, SetActionCommand, SetStatusCommand
+from .workers import Task, guarded
+
+DEFAULT_AUTOSAVE_S = 30
+
+
+def _train_from_paths(paths, shapes, template, progress=None):
+    """Load the verified images and train the (small) project model; runs in a worker thread."""
+    images = []
+    for k, p in enumerate(paths):
+        images.append(load_image(p))
+        if progress:
+            progress(k + 1, 2 * len(paths), f"loading {os.path.basename(p)}")
+
+    def prog(done, total, message=""):
+        if progress:
+            progress(len(paths) + int(done * len(paths) / max(total, 1)), 2 * len(paths), message)
+
+    return train_project_model(images, shapes, template, progress=prog)
+
+
+class LabelTab(QWidget):
+    """Label images of a :class:`labeler.project.Project`.
+
+    Signals
+    -------
+    status_message(str)
+        For the status bar.
+    error(str, str)
+        Title and message of something that went wrong (the main window shows a message box).
+    project_model_changed(object)
+        The background-trained project model (an AAM) used for placement.
+    image_changed(int)
+        The image now shown.
+    """
+
+    status_message = Signal(str)
+    error = Signal(str, str)
+    project_model_changed = Signal(object)
+    image_changed = Signal(int)
+
+    def __init__(self, settings=None, parent=None):
+        super().__init__(parent)
+        self.settings = settings if settings is not None else QSettings()
+        self.project = None
+        self.journal = None
+        self.service = None
+        self.current = None
+        self.image = None
+        self.docs = {}
+        self.async_placement = True
+        self.auto_train = True
+        self.recovery_policy = "restore"  # or "discard"; the main window asks the user
+        self.last_error = None
+        self._place_task = None
+        self._train_task = None
+        self._train_disabled = None
+        self.undo_group = QUndoGroup(self)
+
+        from aam.templates import IBUG68
+
+        self.list_panel = ThumbnailPanel()
+        self.editor = LandmarkEditor(IBUG68)
+        self.list_panel.image_activated.connect(self.open_image)
+        self.editor.status_message.connect(self.status_message)
+        self.editor.points_edited.connect(lambda idx: None)
+
+        side = QWidget()
+        sl = QVBoxLayout(side)
+        self.name_label = QLabel("No project")
+        self.name_label.setWordWrap(True)
+        self.status_label = QLabel("")
+        self.status_label.setWordWrap(True)
+        nav = QHBoxLayout()
+        self.prev_btn = QPushButton("◀ Prev")
+        self.next_btn = QPushButton("Next ▶")
+        self.next_unv_btn = QPushButton("Next unverified")
+        for b in (self.prev_btn, self.next_btn, self.next_unv_btn):
+            nav.addWidget(b)
+        self.prev_btn.clicked.connect(lambda: self.go(-1))
+        self.next_btn.clicked.connect(lambda: self.go(1))
+        self.next_unv_btn.clicked.connect(lambda: self.go(1, unverified=True))
+        self.verify_btn = QPushButton("✔ Verify && next (Ctrl+Enter)")
+        self.verify_btn.clicked.connect(self.verify_and_next)
+        self.replace_btn = QPushButton("Re-place (P)")
+        self.replace_btn.clicked.connect(self.replace_points)
+        self.mean_btn = QPushButton("Mean shape (Shift+P)")
+        self.mean_btn.clicked.connect(lambda: self.replace_points(use_model=False))
+        edit_row = QHBoxLayout()
+        for text, fn in (("Occluded (O)", self.editor.toggle_occluded), ("Lock (L)", self.editor.toggle_lock),
+                         ("Mirror (M)", self.editor.mirror_selection)):
+            b = QPushButton(text)
+            b.clicked.connect(lambda checked=False, f=fn: f())
+            edit_row.addWidget(b)
+        self.tag_combo = QComboBox()
+        self.tag_combo.addItem("(no expression tag)", None)
+        for t in ACTION_TAGS:
+            self.tag_combo.addItem(t.replace("_", " "), t)
+        self.tag_combo.activated.connect(self._tag_chosen)
+        self.group_combo = QComboBox()
+        self.group_combo.activated.connect(self._group_chosen)
+
+        model_box = QGroupBox("Project model (placement)")
+        ml = QFormLayout(model_box)
+        self.model_label = QLabel("none yet")
+        self.model_label.setWordWrap(True)
+        self.min_spin = QSpinBox()
+        self.min_spin.setRange(2, 1000)
+        self.min_spin.setValue(int(self.settings.value("placement/min_verified", 8)))
+        self.every_spin = QSpinBox()
+        self.every_spin.setRange(1, 1000)
+        self.every_spin.setValue(int(self.settings.value("placement/every", 10)))
+        self.min_spin.valueChanged.connect(self._policy_changed)
+        self.every_spin.valueChanged.connect(self._policy_changed)
+        ml.addRow(self.model_label)
+        ml.addRow("Train after verified", self.min_spin)
+        ml.addRow("Retrain every", self.every_spin)
+
+        sl.addWidget(self.name_label)
+        sl.addWidget(self.status_label)
+        sl.addLayout(nav)
+        sl.addWidget(self.verify_btn)
+        sl.addWidget(self.replace_btn)
+        sl.addWidget(self.mean_btn)
+        sl.addLayout(edit_row)
+        sl.addWidget(QLabel("Select group"))
+        sl.addWidget(self.group_combo)
+        sl.addWidget(QLabel("Expression (basic action)"))
+        sl.addWidget(self.tag_combo)
+        sl.addWidget(model_box)
+        sl.addWidget(QLabel("History"))
+        self.undo_view = QUndoView(self.undo_group)
+        sl.addWidget(self.undo_view, 1)
+
+        split = QSplitter(Qt.Horizontal)
+        split.addWidget(self.list_panel)
+        split.addWidget(self.editor)
+        split.addWidget(side)
+        split.setStretchFactor(0, 0)
+        split.setStretchFactor(1, 1)
+        split.setStretchFactor(2, 0)
+        split.setSizes([200, 800, 260])
+        lay = QVBoxLayout(self)
+        lay.setContentsMargins(2, 2, 2, 2)
+        lay.addWidget(split)
+
+        self.actions = make_actions(self, self._handlers(), self.settings, editor_widget=self.editor)
+
+        self.autosave_timer = QTimer(self)
+        self.autosave_timer.timeout.connect(self.autosave)
+        self.set_autosave_interval(int(self.settings.value("autosave_s", DEFAULT_AUTOSAVE_S)))
+        self._update_side()
+
+    # ------------------------------------------------------------------ plumbing
+    def _handlers(self):
+        e = self.editor
+        s, f = e.nudge_step, e.fast_nudge_step
+        return {
+            "save": self.save_all, "undo": self.undo_group.undo, "redo": self.undo_group.redo,
+            "next_image": lambda: self.go(1), "prev_image": lambda: self.go(-1),
+            "next_unverified": lambda: self.go(1, unverified=True), "verify_next": self.verify_and_next,
+            "verify": self.verify, "replace": self.replace_points, "place_mean": lambda: self.replace_points(use_model=False),
+            "toggle_occluded": e.toggle_occluded, "toggle_lock": e.toggle_lock, "mirror": e.mirror_selection,
+            "delete_points": e.delete_selection, "select_all": e.select_all, "select_group": e.select_group,
+            "select_none": e.select_none, "next_point": e.select_next_point, "fit": e.fit_to_window,
+            "zoom_in": lambda: e.zoom(1.25), "zoom_out": lambda: e.zoom(0.8), "reset_levels": e.reset_levels,
+            "help": e.toggle_help,
+            "nudge_left": lambda: e.nudge(-s, 0), "nudge_right": lambda: e.nudge(s, 0),
+            "nudge_up": lambda: e.nudge(0, -s), "nudge_down": lambda: e.nudge(0, s),
+            "nudge_left_fast": lambda: e.nudge(-f, 0), "nudge_right_fast": lambda: e.nudge(f, 0),
+            "nudge_up_fast": lambda: e.nudge(0, -f), "nudge_down_fast": lambda: e.nudge(0, f),
+        }
+
+    def report_error(self, title, exc):
+        """Show an error (status bar + the main window's message box); never raises."""
+        msg = str(exc) if isinstance(exc, WorkbenchError) else f"{type(exc).__name__}: {exc}"
+        self.last_error = (title, msg)
+        self.status_message.emit(f"{title}: {msg}")
+        self.error.emit(title, msg)
+
+    def set_autosave_interval(self, seconds):
+        """Autosave every ``seconds`` (0 turns the timer off; saving on image switch stays)."""
+        self.autosave_timer.stop()
+        if seconds > 0:
+            self.autosave_timer.start(int(seconds * 1000))
+
+    def _policy_changed(self):
+        self.settings.setValue("placement/min_verified", self.min_spin.value())
+        self.settings.setValue("placement/every", self.every_spin.value())
+        if self.service is not None:
+            self.service.policy = RetrainPolicy(self.min_spin.value(), self.every_spin.value())
+
+    # ------------------------------------------------------------------ project
+    @guarded("Cannot open the project")
+    def set_project(self, project):
+        """Show ``project``: restore journalled edits (per :attr:`recovery_policy`), open the first
+        image that is not verified."""
+        if self.project is not None:
+            self.close_project()
+        self.project = project
+        self.journal = RecoveryJournal(project.folder)
+        self.service = PlacementService(project.template, RetrainPolicy(self.min_spin.value(), self.every_spin.value()))
+        self.editor.set_template(project.template)
+        self.group_combo.clear()
+        self.group_combo.addItem("(choose a group)", None)
+        for g in project.template.groups:
+            self.group_combo.addItem(g.replace("_", " "), g)
+        self.list_panel.set_project(project)
+        restored = []
+        try:
+            pending = self.journal.pending(project)
+        except ProjectError as e:
+            pending = {}
+            self.report_error("Recovery journal unreadable", e)
+        if pending:
+            if self.recovery_policy == "restore":
+                restored = self.journal.restore(project)
+            self.journal.clear()
+        if restored:
+            self.status_message.emit(f"Recovered unsaved edits of {len(restored)} image(s) from the last session: "
+                                     + ", ".join(restored[:5]))
+        if len(project) <= 2000:
+            rep = project.check_images()
+            if not rep.ok:
+                self.report_error("Some images changed or are missing", rep.report())
+        self.restored = restored
+        first = project.next_index(-1, 1, unverified_only=True)
+        self.open_image(first if first is not None else 0)
+
+    def close_project(self):
+        """Save everything and forget the project."""
+        if self.project is None:
+            return True
+        ok = self.save_all()
+        for t in (self._place_task, self._train_task):
+            if t is not None and t.running:
+                t.cancel()
+                t.wait(5000)
+        for doc, stack in self.docs.values():
+            self.undo_group.removeStack(stack)
+            stack.blockSignals(True)
+            stack.deleteLater()
+        self.docs = {}
+        if self.journal:
+            self.journal.close()
+        self.project = None
+        self.current = None
+        self.editor.set_document(None, None)
+        self.editor.set_image(None)
+        return ok
+
+    # ------------------------------------------------------------------ images
+    def _doc_for(self, i):
+        rel = self.project.images[i]
+        if rel not in self.docs:
+            rec = self.project.record(i)  # may raise ProjectError (corrupt annotation)
+            doc = AnnotationDoc(rec, self)
+            stack = QUndoStack(self)
+            stack.setUndoLimit(0)  # unlimited
+            stack.indexChanged.connect(lambda _ix, r=rel: self._edited(r))
+            stack.cleanChanged.connect(lambda _c: self._update_side())
+            doc.meta_changed.connect(self._update_side)
+            self.undo_group.addStack(stack)
+            self.docs[rel] = (doc, stack)
+        return self.docs[rel]
+
+    def _edited(self, rel):
+        if rel not in self.docs:
+            return  # a stack of a closed project
+        doc, stack = self.docs[rel]
+        if not stack.isClean() and self.journal is not None:
+            try:
+                self.journal.append(doc.record())
+            except OSError as e:
+                self.report_error("Cannot write the recovery journal", e)
+        self._update_side()
+
+    @guarded("Cannot open the image")
+    def open_image(self, i):
+        """Show image ``i`` (saving the previous one if it changed)."""
+        if self.project is None or i is None:
+            return
+        if self.current is not None and self.current != i:
+            self.save_current()
+        self.current = int(i)
+        self.list_panel.set_current(self.current)
+        rel = self.project.images[self.current]
+        banner = []
+        try:
+            self.image = load_image(self.project.image_path(self.current))
+            self.list_panel.model.set_error(self.current, None)
+        except ImageLoadError as e:
+            self.image = None
+            banner.append(f"Cannot show this image: {e}")
+            self.list_panel.model.set_error(self.current, str(e))
+            self.status_message.emit(str(e))
+        try:
+            doc, stack = self._doc_for(self.current)
+        except ProjectError as e:
+            self.editor.set_image(self.image)
+            self.editor.set_document(None, None)
+            msg = (f"The annotation of {rel} could not be read and was left untouched on disk: {e}. "
+                   "Use 'Reset annotation' to move it aside and start again.")
+            self.editor.show_banner(msg)
+            self.list_panel.model.set_error(self.current, str(e))
+            self.report_error("Damaged annotation", msg)
+            self._update_side()
+            self.image_changed.emit(self.current)
+            return
+        try:
+            if self.project.image_changed(self.current):
+                banner.append("This image changed on disk since it was annotated: check the points.")
+        except OSError:
+            pass
+        self.editor.set_image(self.image, " ".join(banner) or None)
+        self.undo_group.setActiveStack(stack)
+        self.editor.set_document(doc, stack if self.image is not None else None)
+        self._update_side()
+        self.image_changed.emit(self.current)
+        if self.image is not None and doc.status == "unlabelled" and not np.isfinite(doc.points).any():
+            self.auto_place()
+
+    def go(self, step, unverified=False):
+        """Move to the next/previous (unverified) image."""
+        if self.project is None:
+            return
+        j = self.project.next_index(self.current if self.current is not None else -1, step, unverified_only=unverified)
+        if j is None:
+            self.status_message.emit("Every image is verified.")
+            return
+        self.open_image(j)
+
+    def current_doc(self):
+        """``(doc, stack)`` of the image shown, or ``(None, None)``."""
+        if self.project is None or self.current is None:
+            return None, None
+        return self.docs.get(self.project.images[self.current], (None, None))
+
+    @guarded("Cannot reset the annotation")
+    def reset_annotation(self):
+        """Move a damaged annotation file aside (``.corrupt``) and start the image afresh."""
+        i = self.current
+        p = self.project.record_path(i)
+        if os.path.exists(p):
+            os.replace(p, p + ".corrupt")
+        self.project._records.pop(self.project.images[i], None)
+        self.list_panel.model.set_error(i, None)
+        self.status_message.emit(f"Moved the damaged annotation to {os.path.basename(p)}.corrupt")
+        self.open_image(i)
+
+    # ------------------------------------------------------------------ placement
+    def _place_fn(self, image, current, locked, use_model, progress=None):
+        if use_model:
+            return self.service.place(image, current, locked)
+        return self.service.initial(image)
+
+    def auto_place(self, use_model=True, text="Auto-place"):
+        """Place the initial model on the current image (in a worker thread unless
+        :attr:`async_placement` is off)."""
+        doc, stack = self.current_doc()
+        if doc is None or self.image is None:
+            return
+        i, image = self.current, self.image
+        cur, lk = doc.points, doc.locked
+
+        def apply(res):
+            d, s = self.current_doc()
+            if self.current != i or d is not doc:
+                return  # the user moved on; the placement is stale
+            self.editor.place_all(res.shape, status="auto", text=text)
+            self.status_message.emit(res.message)
+
+        if not self.async_placement:
+            try:
+                apply(self._place_fn(image, cur, lk, use_model))
+            except Exception as e:  # noqa: BLE001
+                self.report_error("Placement failed", e)
+            return
+        if self._place_task is not None and self._place_task.running:
+            self._place_task.cancel()
+        self.status_message.emit("Placing the initial model ...")
+        t = Task(self._place_fn, image, cur, lk, use_model, parent=self)
+        t.finished.connect(apply)
+        t.failed.connect(lambda m, tb: self.report_error("Placement failed", m))
+        self._place_task = t.start()
+
+    def replace_points(self, use_model=True):
+        """Re-place on demand (locked points stay)."""
+        self.auto_place(use_model, "Re-place" if use_model else "Place mean shape")
+
+    # ------------------------------------------------------------------ status / tag
+    def verify(self):
+        """Mark the current image verified (one undo step) and save it."""
+        doc, stack = self.current_doc()
+        if doc is None:
+            self.status_message.emit("Nothing to verify.")
+            return False
+        n_missing = self.project.template.n_points - int(np.isfinite(doc.points[:, 0]).sum())
+        if n_missing:
+            self.status_message.emit(f"{n_missing} points are not placed yet; place them before verifying.")
+            return False
+        if doc.status != "verified":
+            stack.push(SetStatusCommand(doc, "verified"))
+        self.save_current()
+        self.maybe_train()
+        return True
+
+    def verify_and_next(self):
+        """Verify, then go to the next image that is not verified."""
+        if self.verify():
+            self.go(1, unverified=True)
+
+    def _tag_chosen(self, k):
+        doc, stack = self.current_doc()
+        if doc is not None and stack is not None:
+            tag = self.tag_combo.itemData(k)
+            if tag != doc.action:
+                stack.push(SetActionCommand(doc, tag))
+
+    def _group_chosen(self, k):
+        g = self.group_combo.itemData(k)
+        if g is not None:
+            self.editor.select_group(g)
+            self.editor.view.setFocus()
+
+    def _update_side(self):
+        if self.project is None:
+            self.name_label.setText("No project open. File ▸ New project or Open project.")
+            self.status_label.setText("")
+            return
+        doc, stack = self.current_doc()
+        rel = self.project.images[self.current] if self.current is not None else ""
+        self.name_label.setText(f"<b>{rel}</b> ({(self.current or 0) + 1} / {len(self.project)})")
+        if doc is None:
+            self.status_label.setText("annotation unreadable" if rel else "")
+        else:
+            dirty = "" if stack.isClean() else " · unsaved changes"
+            n = int(np.isfinite(doc.points[:, 0]).sum())
+            self.status_label.setText(f"status: <b>{doc.status}</b> · {n}/{doc.n_points} points{dirty}")
+            k = self.tag_combo.findData(doc.action) if doc.action else 0
+            self.tag_combo.setCurrentIndex(max(k, 0))
+            if self.current is not None:
+                self.list_panel.refresh(self.current)
+
+    # ------------------------------------------------------------------ saving
+    def dirty_images(self):
+        """Relative paths of images with unsaved changes."""
+        return [rel for rel, (d, s) in self.docs.items() if not s.isClean()]
+
+    @guarded("Cannot save")
+    def save_current(self):
+        """Save the current image if it changed."""
+        doc, stack = self.current_doc()
+        if doc is not None and not stack.isClean():
+            self._save(doc, stack)
+
+    def _save(self, doc, stack):
+        self.project.save_record(doc.record())
+        stack.setClean()
+        i = self.project.index_of(doc.image)
+        self.list_panel.refresh(i)
+
+    def save_all(self):
+        """Save every changed image; the journal is cleared when all saved. Returns True on success."""
+        if self.project is None:
+            return True
+        ok = True
+        for rel in self.dirty_images():
+            doc, stack = self.docs[rel]
+            try:
+                self._save(doc, stack)
+            except (OSError, WorkbenchError) as e:
+                ok = False
+                self.report_error(f"Cannot save {rel}", e)
+        if ok and self.journal is not None:
+            self.journal.clear()
+            self.status_message.emit("Saved.")
+        self._update_side()
+        return ok
+
+    def autosave(self):
+        """Timer slot: save if anything changed."""
+        if self.project is not None and self.dirty_images():
+            self.save_all()
+
+    # ------------------------------------------------------------------ project model
+    def maybe_train(self, force=False):
+        """Start background training of the project model when the retrain policy says so."""
+        if self.project is None or (not self.auto_train and not force):
+            return False
+        if self._train_task is not None and self._train_task.running:
+            return False
+        n = len(self.project.verified_indices())
+        if not force and not self.service.wants_training(n):
+            return False
+        items = self.project.verified_items()
+        if len(items) < 2:
+            return False
+        try:
+            import aam.training  # noqa: F401
+        except ImportError as e:
+            if self._train_disabled is None:
+                self._train_disabled = str(e)
+                self.status_message.emit(f"Project model unavailable ({e}); placement uses the detector only.")
+            return False
+        paths = [p for p, _ in items]
+        shapes = [s for _, s in items]
+        t = Task(_train_from_paths, paths, shapes, self.project.template, parent=self)
+        t.progress.connect(lambda d, tot, m: self.model_label.setText(f"training on {len(items)} images ... {100 * d // max(tot, 1)}%"))
+        t.finished.connect(lambda model, n=len(items): self._model_ready(model, n))
+        t.failed.connect(lambda m, tb: (self.model_label.setText("training failed"), self.report_error("Project model training failed", m)))
+        self._train_task = t.start()
+        self.model_label.setText(f"training on {len(items)} images ...")
+        return True
+
+    def _model_ready(self, model, n):
+        self.service.set_model(model, n)
+        self.model_label.setText(f"trained on {n} verified images; placements are refined by fitting it")
+        self.status_message.emit(f"Project model trained on {n} images: new placements use it.")
+        self.project_model_changed.emit(model)
+
+    def set_project_model(self, model, trained_on):
+        """Use an externally trained model (e.g. from the Train tab) for placement."""
+        if self.service is not None and model is not None and model.n_points == self.project.template.n_points:
+            self.service.set_model(model, trained_on)
+            self.model_label.setText(f"from the Train tab ({trained_on} images)")

@@ -1,0 +1,463 @@
+"""The Train tab: one-click AAM training from the verified images, mode explorers, held-out CED, export.
+
+Training and evaluation run in worker threads (:mod:`labeler.workers`) with a progress bar and a
+cancel button. The trained model is offered to the rest of the application through
+:attr:`TrainTab.model_trained`.
+"""
+
+import os
+
+import numpy as np
+import pyqtgraph as pg
+from PySide6.QtCore import QSettings, Qt, Signal
+from PySide6.QtWidgets import (QComboBox, QDoubleSpinBox, QFileDialog, QFormLayout, QGridLayout, QGroupBox,
+                               QHBoxLayout, QLabel, QProgressBar, QPushButton, QSlider, QSpinBox, QVBoxLayout, QWidget)
+
+from aam.errors import WorkbenchError
+from aam.imageio import load_image
+
+from .placement_service import PlacementService
+from .workers import Task, guarded
+
+SCALE_CHOICES = {"0.5, 1.0": (0.5, 1.0), "1.0": (1.0,), "0.25, 0.5, 1.0": (0.25, 0.5, 1.0)}
+
+
+def split_holdout(items, fraction, seed=0):
+    """Split ``items`` into (train, held-out) with a fixed seed; at least 2 stay for training."""
+    n = len(items)
+    k = int(round(n * float(fraction)))
+    k = min(k, max(n - 2, 0))
+    order = np.random.default_rng(seed).permutation(n)
+    held = set(order[:k].tolist())
+    return [it for i, it in enumerate(items) if i not in held], [it for i, it in enumerate(items) if i in held]
+
+
+def train_from_items(items, template, progress=None, **params):
+    """Load ``[(image_path, shape)]`` and call :func:`aam.training.train_aam` (worker-thread function)."""
+    from aam.training import train_aam
+
+    images, shapes = [], []
+    for k, (p, s) in enumerate(items):
+        images.append(load_image(p))
+        shapes.append(s)
+        if progress:
+            progress(k + 1, 2 * len(items), f"loaded {os.path.basename(p)}")
+
+    def prog(done, total, message=""):
+        if progress:
+            progress(len(items) + int(done * len(items) / max(total, 1)), 2 * len(items), message)
+
+    return train_aam(images, shapes, template, progress=prog, **params)
+
+
+def nme_errors(preds, gts, template):
+    """Outer-eye normalised mean point errors (``aam.metrics.nme`` when available)."""
+    try:
+        from aam.metrics import nme
+    except ImportError:
+        nme = None
+    out = []
+    for p, g in zip(preds, gts):
+        if nme is not None:
+            out.append(float(nme(p, g, template)))
+        else:
+            out.append(float(np.mean(np.linalg.norm(np.asarray(p) - g, axis=1)) / template.normalising_distance(g)))
+    return np.array(out)
+
+
+def ced(errors, max_error=0.1, n=101):
+    """``(thresholds, fraction of images with error <= threshold)`` (``aam.metrics.ced_curve`` if present)."""
+    try:
+        from aam.metrics import ced_curve
+
+        r = ced_curve(errors, max_error) if n is None else ced_curve(errors, max_error, n)
+        return np.asarray(r[0]), np.asarray(r[1])
+    except (ImportError, TypeError):
+        x = np.linspace(0, max_error, n)
+        e = np.asarray(errors)
+        return x, np.array([(e <= t).mean() if len(e) else 0.0 for t in x])
+
+
+def evaluate_model(model, items, template, fitter="accurate", progress=None):
+    """Fit ``model`` to held-out ``[(image_path, shape)]`` from the detector placement.
+
+    Returns
+    -------
+    dict
+        ``initial`` and ``fitted`` arrays of NME per image.
+    """
+    svc = PlacementService(template)
+    init_s, fit_s, gts = [], [], []
+    for k, (p, gt) in enumerate(items):
+        img = load_image(p)
+        init = svc.initial(img).shape
+        fitted = model.fit(img, init, fitter=fitter).shape
+        init_s.append(init)
+        fit_s.append(np.asarray(fitted))
+        gts.append(gt)
+        if progress:
+            progress(k + 1, len(items), f"fitted {os.path.basename(p)}")
+    return {"initial": nme_errors(init_s, gts, template), "fitted": nme_errors(fit_s, gts, template)}
+
+
+class TrainTab(QWidget):
+    """Train, inspect, evaluate and export an AAM of the open project.
+
+    Signals
+    -------
+    model_trained(object)
+        A freshly trained AAM.
+    status_message(str)
+    error(str, str)
+    """
+
+    model_trained = Signal(object)
+    status_message = Signal(str)
+    error = Signal(str, str)
+
+    def __init__(self, settings=None, parent=None):
+        super().__init__(parent)
+        self.settings = settings if settings is not None else QSettings()
+        self.project = None
+        self.model = None
+        self.trained_items = []
+        self.heldout_items = []
+        self.evaluation = None
+        self.last_error = None
+        self._task = None
+        self._eval_task = None
+
+        params = QGroupBox("Training")
+        pf = QFormLayout(params)
+        self.features = QComboBox()
+        self.features.addItems(["igo", "intensity"])
+        self.scales = QComboBox()
+        self.scales.addItems(list(SCALE_CHOICES))
+        self.n_shape = QSpinBox()
+        self.n_shape.setRange(1, 200)
+        self.n_shape.setValue(15)
+        self.n_app = QSpinBox()
+        self.n_app.setRange(1, 1000)
+        self.n_app.setValue(150)
+        self.diagonal = QSpinBox()
+        self.diagonal.setRange(50, 400)
+        self.diagonal.setValue(150)
+        self.holdout = QDoubleSpinBox()
+        self.holdout.setRange(0.0, 0.5)
+        self.holdout.setSingleStep(0.05)
+        self.holdout.setValue(0.2)
+        pf.addRow("Features", self.features)
+        pf.addRow("Scales", self.scales)
+        pf.addRow("Shape modes (finest)", self.n_shape)
+        pf.addRow("Appearance modes (finest)", self.n_app)
+        pf.addRow("Reference diagonal (px)", self.diagonal)
+        pf.addRow("Held out for evaluation", self.holdout)
+        self.train_btn = QPushButton("Train from verified images")
+        self.train_btn.clicked.connect(self.start_training)
+        self.cancel_btn = QPushButton("Cancel")
+        self.cancel_btn.setEnabled(False)
+        self.cancel_btn.clicked.connect(self.cancel)
+        self.export_btn = QPushButton("Export .aam ...")
+        self.export_btn.setEnabled(False)
+        self.export_btn.clicked.connect(self._export_clicked)
+        self.progress = QProgressBar()
+        self.progress.setRange(0, 100)
+        self.progress.setValue(0)
+        self.info = QLabel("Open a project and verify some images, then train.")
+        self.info.setWordWrap(True)
+        pf.addRow(self.train_btn)
+        row = QHBoxLayout()
+        row.addWidget(self.cancel_btn)
+        row.addWidget(self.export_btn)
+        pf.addRow(row)
+        pf.addRow(self.progress)
+        pf.addRow(self.info)
+
+        # shape modes
+        sbox = QGroupBox("Shape modes")
+        sl = QVBoxLayout(sbox)
+        self.shape_plot = pg.PlotWidget()
+        self.shape_plot.setAspectLocked(True)
+        self.shape_plot.invertY(True)
+        self.shape_plot.hideAxis("bottom")
+        self.shape_plot.hideAxis("left")
+        self.shape_plot.setBackground("#1e1e22")
+        self.shape_curve = pg.PlotCurveItem(pen=pg.mkPen("#40c4ff", width=1.5), connect="pairs")
+        self.mean_curve = pg.PlotCurveItem(pen=pg.mkPen((160, 160, 160, 110), width=1), connect="pairs")
+        self.shape_scatter = pg.ScatterPlotItem(size=4, brush=pg.mkBrush("#ffcc00"), pen=None)
+        for it in (self.mean_curve, self.shape_curve, self.shape_scatter):
+            self.shape_plot.addItem(it)
+        self.shape_mode = QSpinBox()
+        self.shape_mode.setRange(1, 1)
+        self.shape_slider = QSlider(Qt.Horizontal)
+        self.shape_slider.setRange(-30, 30)
+        self.shape_label = QLabel("")
+        srow = QHBoxLayout()
+        srow.addWidget(QLabel("mode"))
+        srow.addWidget(self.shape_mode)
+        srow.addWidget(self.shape_slider, 1)
+        srow.addWidget(self.shape_label)
+        sl.addWidget(self.shape_plot, 1)
+        sl.addLayout(srow)
+        self.shape_mode.valueChanged.connect(self.update_shape_view)
+        self.shape_slider.valueChanged.connect(self.update_shape_view)
+
+        # appearance modes
+        abox = QGroupBox("Appearance modes")
+        al = QVBoxLayout(abox)
+        self.app_view = pg.GraphicsLayoutWidget()
+        self.app_view.setBackground("#1e1e22")
+        self.app_vb = self.app_view.addViewBox(lockAspect=True, invertY=True, enableMenu=False)
+        self.app_image = pg.ImageItem()
+        self.app_vb.addItem(self.app_image)
+        self.app_mode = QSpinBox()
+        self.app_mode.setRange(1, 1)
+        self.app_slider = QSlider(Qt.Horizontal)
+        self.app_slider.setRange(-30, 30)
+        self.app_label = QLabel("")
+        arow = QHBoxLayout()
+        arow.addWidget(QLabel("mode"))
+        arow.addWidget(self.app_mode)
+        arow.addWidget(self.app_slider, 1)
+        arow.addWidget(self.app_label)
+        al.addWidget(self.app_view, 1)
+        al.addLayout(arow)
+        self.app_mode.valueChanged.connect(self.update_appearance_view)
+        self.app_slider.valueChanged.connect(self.update_appearance_view)
+
+        # CED
+        cbox = QGroupBox("Held-out evaluation (CED)")
+        cl = QVBoxLayout(cbox)
+        self.ced_plot = pg.PlotWidget()
+        self.ced_plot.setBackground("#1e1e22")
+        self.ced_plot.setLabel("bottom", "NME (outer-eye normalised)")
+        self.ced_plot.setLabel("left", "fraction of images")
+        self.ced_plot.setYRange(0, 1)
+        self.ced_plot.setXRange(0, 0.1)
+        self.ced_plot.addLegend(offset=(10, 10))
+        self.ced_fit = self.ced_plot.plot([], [], pen=pg.mkPen("#30d158", width=2), name="fitted (accurate)")
+        self.ced_init = self.ced_plot.plot([], [], pen=pg.mkPen("#ff9f0a", width=2, style=Qt.DashLine),
+                                           name="initial placement")
+        self.ced_label = QLabel("")
+        self.ced_label.setWordWrap(True)
+        cl.addWidget(self.ced_plot, 1)
+        cl.addWidget(self.ced_label)
+
+        grid = QGridLayout(self)
+        grid.addWidget(params, 0, 0)
+        grid.addWidget(sbox, 0, 1)
+        grid.addWidget(abox, 1, 1)
+        grid.addWidget(cbox, 1, 0)
+        grid.setColumnStretch(0, 1)
+        grid.setColumnStretch(1, 1)
+
+    # ------------------------------------------------------------------ plumbing
+    def report_error(self, title, exc):
+        """Status message + error signal; never raises."""
+        msg = str(exc) if isinstance(exc, (WorkbenchError, str)) else f"{type(exc).__name__}: {exc}"
+        self.last_error = (title, msg)
+        self.info.setText(f"{title}: {msg}")
+        self.status_message.emit(f"{title}: {msg}")
+        self.error.emit(title, msg)
+
+    def set_project(self, project):
+        """Train from this project's verified images."""
+        self.project = project
+        self.update_info()
+
+    def update_info(self):
+        """Refresh the 'how many verified images' line."""
+        if self.project is None:
+            self.info.setText("Open a project first.")
+            return
+        n = len(self.project.verified_indices())
+        self.info.setText(f"{n} verified images in {os.path.basename(self.project.folder)}. "
+                          + ("Train to build a model." if self.model is None else
+                             f"Model trained on {len(self.trained_items)} images."))
+
+    def params(self):
+        """Keyword arguments for :func:`aam.training.train_aam` from the form."""
+        scales = SCALE_CHOICES[self.scales.currentText()]
+        n_train = max(len(self.trained_items), 2)
+        ns = self.n_shape.value()
+        na = self.n_app.value()
+        # coarser levels get fewer modes (half per halving), never more than the data supports
+        n_shape = tuple(max(1, min(int(round(ns * s ** 0.5)), n_train - 1)) for s in scales)
+        n_app = tuple(max(1, min(int(round(na * s ** 0.5)), n_train - 1)) for s in scales)
+        return {"features": self.features.currentText(), "scales": scales, "n_shape": n_shape,
+                "n_appearance": n_app, "diagonal": float(self.diagonal.value())}
+
+    # ------------------------------------------------------------------ training
+    @guarded("Cannot start training")
+    def start_training(self):
+        """Train in a worker thread from the project's verified images (minus the held-out part)."""
+        if self.project is None:
+            raise WorkbenchError("open a project first")
+        if self._task is not None and self._task.running:
+            return
+        items = self.project.verified_items()
+        if len(items) < 3:
+            raise WorkbenchError(f"need at least 3 verified, fully labelled images to train (have {len(items)})")
+        try:
+            import aam.training  # noqa: F401
+        except ImportError as e:
+            raise WorkbenchError(f"the training module is not available ({e})") from None
+        train, held = split_holdout(items, self.holdout.value())
+        self.trained_items, self.heldout_items = train, held
+        params = self.params()
+        self.progress.setValue(0)
+        self.train_btn.setEnabled(False)
+        self.cancel_btn.setEnabled(True)
+        self.info.setText(f"Training on {len(train)} images ({len(held)} held out) ...")
+        t = Task(train_from_items, train, self.project.template, parent=self, **params)
+        t.progress.connect(self._progress)
+        t.finished.connect(self._trained)
+        t.failed.connect(lambda m, tb: (self._idle(), self.report_error("Training failed", m)))
+        t.cancelled.connect(lambda: (self._idle(), self.info.setText("Training cancelled."),
+                                     self.status_message.emit("Training cancelled.")))
+        self._task = t.start()
+
+    def cancel(self):
+        """Stop training / evaluation at the next progress report."""
+        for t in (self._task, self._eval_task):
+            if t is not None and t.running:
+                t.cancel()
+
+    def _progress(self, done, total, message):
+        self.progress.setValue(int(100 * done / max(total, 1)))
+        if message:
+            self.info.setText(message)
+
+    def _idle(self):
+        self.train_btn.setEnabled(True)
+        self.cancel_btn.setEnabled(False)
+
+    def _trained(self, model):
+        self._idle()
+        self.set_model(model)
+        self.progress.setValue(100)
+        self.info.setText(f"Trained on {len(self.trained_items)} images"
+                          + (f"; evaluating on {len(self.heldout_items)} held-out images ..." if self.heldout_items else "."))
+        self.status_message.emit("Model trained.")
+        self.model_trained.emit(model)
+        if self.heldout_items:
+            self.start_evaluation()
+
+    def set_model(self, model):
+        """Show ``model`` in the explorers and enable export."""
+        self.model = model
+        self.export_btn.setEnabled(model is not None)
+        lv = self._finest()
+        if lv is not None and hasattr(lv, "shape_model"):
+            self.shape_mode.setRange(1, max(lv.shape_model.n_components, 1))
+        if lv is not None and hasattr(lv, "appearance"):
+            self.app_mode.setRange(1, max(lv.appearance.n_components, 1))
+        self.update_shape_view()
+        self.update_appearance_view()
+
+    def _finest(self):
+        if self.model is None or not getattr(self.model, "levels", None):
+            return None
+        return self.model.levels[-1]
+
+    # ------------------------------------------------------------------ explorers
+    def update_shape_view(self):
+        """Draw the mean shape deformed by the chosen mode (slider in standard deviations)."""
+        lv = self._finest()
+        if lv is None or not hasattr(lv, "shape_model"):
+            return
+        sm = lv.shape_model
+        k = self.shape_mode.value() - 1
+        c = self.shape_slider.value() / 10.0
+        w = np.zeros(sm.n_components)
+        if 0 <= k < sm.n_components:
+            w[k] = c
+        shape = sm.mode_instance(w) if hasattr(sm, "mode_instance") else sm.mean
+        e = self.model.template.edges
+        self.mean_curve.setData(sm.mean[e.reshape(-1), 0], sm.mean[e.reshape(-1), 1])
+        self.shape_curve.setData(shape[e.reshape(-1), 0], shape[e.reshape(-1), 1])
+        self.shape_scatter.setData(shape[:, 0], shape[:, 1])
+        ev = getattr(sm, "eigenvalues", None)
+        share = ""
+        if ev is not None and len(ev) and 0 <= k < len(ev):
+            share = f" · {100 * ev[k] / ev.sum():.1f}% of variance"
+        self.shape_label.setText(f"{c:+.1f} sd{share}")
+
+    def update_appearance_view(self):
+        """Show the mean appearance plus the chosen mode (first feature channel)."""
+        lv = self._finest()
+        if lv is None or not hasattr(lv, "appearance") or not hasattr(lv, "appearance_image"):
+            return
+        app = lv.appearance
+        k = self.app_mode.value() - 1
+        c = self.app_slider.value() / 10.0
+        p = np.zeros(app.n_components, dtype=np.float32)
+        if 0 <= k < app.n_components:
+            p[k] = c * np.sqrt(max(float(app.eigenvalues[k]), 0.0))
+        img = np.asarray(lv.appearance_image(app.instance(p)), dtype=np.float64)
+        if img.ndim == 3:
+            img = img[..., 0] if img.shape[2] != 3 else img
+        mask = np.asarray(lv.appearance_image(np.ones_like(app.mean)), dtype=np.float64)
+        mask = (mask[..., 0] if mask.ndim == 3 else mask) != 0
+        vals = img[mask] if img.ndim == 2 else img[mask].ravel()
+        lo, hi = (np.percentile(vals, 1), np.percentile(vals, 99)) if vals.size else (0, 1)
+        self.app_image.setImage(img, levels=(lo, hi if hi > lo else lo + 1))
+        self.app_vb.autoRange()
+        ev = np.asarray(app.eigenvalues)
+        share = f" · {100 * ev[k] / ev.sum():.1f}% of variance" if len(ev) and ev.sum() > 0 and 0 <= k < len(ev) else ""
+        self.app_label.setText(f"{c:+.1f} sd{share}")
+
+    # ------------------------------------------------------------------ evaluation
+    def start_evaluation(self, items=None):
+        """Fit the held-out images in a worker thread and draw the CED."""
+        items = self.heldout_items if items is None else items
+        if self.model is None or not items:
+            return
+        t = Task(evaluate_model, self.model, items, self.project.template, parent=self)
+        t.progress.connect(self._progress)
+        t.finished.connect(self._evaluated)
+        t.failed.connect(lambda m, tb: self.report_error("Evaluation failed", m))
+        self._eval_task = t.start()
+
+    def _evaluated(self, res):
+        self.evaluation = res
+        fe, ie = res["fitted"], res["initial"]
+        x, y = ced(fe)
+        self.ced_fit.setData(x, y)
+        x, y = ced(ie)
+        self.ced_init.setData(x, y)
+        try:
+            from aam.metrics import auc, failure_rate
+
+            a, f = auc(fe, 0.08), failure_rate(fe, 0.08)
+        except ImportError:
+            a = float(np.mean(np.clip(1 - fe / 0.08, 0, 1)))
+            f = float(np.mean(fe > 0.08))
+        txt = (f"{len(fe)} held-out images: median NME {np.median(fe):.4f} fitted vs {np.median(ie):.4f} "
+               f"initial; AUC@0.08 {a:.3f}, failures (>0.08) {100 * f:.0f}%")
+        self.ced_label.setText(txt)
+        self.info.setText("Evaluation done. " + txt)
+        self.progress.setValue(100)
+
+    # ------------------------------------------------------------------ export
+    def _export_clicked(self):
+        start = os.path.join(self.project.folder if self.project else os.getcwd(), "model.aam")
+        path, _ = QFileDialog.getSaveFileName(self, "Export AAM", start, "AAM model (*.aam)")
+        if path:
+            self.export_model(path)
+
+    @guarded("Cannot export the model")
+    def export_model(self, path):
+        """Write the trained model as a ``.aam`` file (``aam.model_io.save_aam``)."""
+        if self.model is None:
+            raise WorkbenchError("train a model first")
+        try:
+            from aam.model_io import save_aam
+        except ImportError as e:
+            raise WorkbenchError(f"model export is not available yet ({e})") from None
+        if not path.lower().endswith(".aam"):
+            path += ".aam"
+        save_aam(self.model, path)
+        self.status_message.emit(f"Model written to {path}")
+        self.info.setText(f"Model written to {path}")
+        return path

@@ -1,0 +1,164 @@
+"""Background work for the GUI: run a function in a QThread with progress, cancel and error signals.
+
+The function receives a ``progress(done, total, message)`` callback (the workbench convention);
+calling it after :meth:`Task.cancel` raises :class:`Cancelled` inside the worker, so any long
+function that reports progress is cancellable without knowing about Qt. Exceptions never escape
+the thread: they arrive as the ``failed`` signal with a readable message.
+
+Examples
+--------
+>>> task = run_task(train_aam, images, shapes, template)        # doctest: +SKIP
+>>> task.progress.connect(bar.update); task.finished.connect(use_model); task.failed.connect(show_error)
+"""
+
+import threading
+import traceback
+
+from PySide6.QtCore import QObject, QThread, Signal, Slot
+
+
+class Cancelled(Exception):
+    """Raised inside a worker's progress callback after the task was cancelled."""
+
+
+class _Worker(QObject):
+    progress = Signal(int, int, str)
+    done = Signal(object)
+    failed = Signal(str, str)
+    cancelled = Signal()
+
+    def __init__(self, fn, args, kwargs, cancel_event):
+        super().__init__()
+        self.fn, self.args, self.kwargs = fn, args, kwargs
+        self.cancel_event = cancel_event
+
+    def _progress(self, done, total, message=""):
+        if self.cancel_event.is_set():
+            raise Cancelled()
+        self.progress.emit(int(done), int(total), str(message))
+
+    @Slot()
+    def run(self):
+        try:
+            kw = dict(self.kwargs)
+            kw["progress"] = self._progress
+            result = self.fn(*self.args, **kw)
+        except Cancelled:
+            self.cancelled.emit()
+        except BaseException as e:  # noqa: BLE001 - everything must reach the GUI as a message
+            if self.cancel_event.is_set():
+                self.cancelled.emit()
+            else:
+                self.failed.emit(f"{type(e).__name__}: {e}", traceback.format_exc())
+        else:
+            if self.cancel_event.is_set():
+                self.cancelled.emit()
+            else:
+                self.done.emit(result)
+
+
+class Task(QObject):
+    """A function running in its own thread.
+
+    Signals
+    -------
+    progress(int, int, str)
+        ``done, total, message`` from the function's progress callback.
+    finished(object)
+        The return value.
+    failed(str, str)
+        Error message and traceback.
+    cancelled()
+        The task stopped after :meth:`cancel`.
+    ended()
+        Emitted last, whatever the outcome (the thread is finishing).
+    """
+
+    progress = Signal(int, int, str)
+    finished = Signal(object)
+    failed = Signal(str, str)
+    cancelled = Signal()
+    ended = Signal()
+
+    _live = set()  # keeps running tasks alive until their thread ends
+
+    def __init__(self, fn, *args, parent=None, **kwargs):
+        super().__init__(parent)
+        self._cancel = threading.Event()
+        self.thread = QThread()
+        self.worker = _Worker(fn, args, kwargs, self._cancel)
+        self.worker.moveToThread(self.thread)
+        self.thread.started.connect(self.worker.run)
+        self.worker.progress.connect(self.progress)
+        self.worker.done.connect(self._on_done)
+        self.worker.failed.connect(self._on_failed)
+        self.worker.cancelled.connect(self._on_cancelled)
+        self.thread.finished.connect(self._on_thread_finished)
+        self.running = False
+        self.outcome = None
+
+    def start(self):
+        """Start the thread; returns ``self``."""
+        Task._live.add(self)
+        self.running = True
+        self.thread.start()
+        return self
+
+    def cancel(self):
+        """Ask the function to stop at its next progress report."""
+        self._cancel.set()
+
+    @property
+    def is_cancelled(self):
+        """True once :meth:`cancel` was called."""
+        return self._cancel.is_set()
+
+    def wait(self, ms=None):
+        """Block until the thread ends (tests and shutdown only)."""
+        return self.thread.wait() if ms is None else self.thread.wait(ms)
+
+    def _end(self, outcome):
+        self.outcome = outcome
+        self.thread.quit()
+
+    def _on_done(self, result):
+        self._end("finished")
+        self.finished.emit(result)
+
+    def _on_failed(self, msg, tb):
+        self._end("failed")
+        self.failed.emit(msg, tb)
+
+    def _on_cancelled(self):
+        self._end("cancelled")
+        self.cancelled.emit()
+
+    def _on_thread_finished(self):
+        self.running = False
+        self.ended.emit()
+        Task._live.discard(self)
+
+
+def run_task(fn, *args, parent=None, **kwargs):
+    """Create and start a :class:`Task` running ``fn(*args, progress=..., **kwargs)``."""
+    return Task(fn, *args, parent=parent, **kwargs).start()
+
+
+def guarded(title):
+    """Decorate a widget method so an exception becomes ``self.report_error(title, exc)``, never a crash.
+
+    Qt slots that raise abort the application under PySide6's default hook; every slot that
+    touches files or models goes through this.
+    """
+    import functools
+
+    def deco(fn):
+        @functools.wraps(fn)
+        def wrapper(self, *args, **kwargs):
+            try:
+                return fn(self, *args, **kwargs)
+            except Exception as e:  # noqa: BLE001
+                self.report_error(title, e)
+                return None
+        return wrapper
+    return deco

@@ -1,0 +1,246 @@
+"""The whole window driven like a user: open, drag, undo/redo, save, reopen; autosave; crash recovery;
+damaged files; training from the GUI; screenshots of each tab (to /tmp/shots)."""
+
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+
+import numpy as np
+import pytest
+
+pytest.importorskip("pytestqt")
+
+from PySide6.QtWidgets import QApplication  # noqa: E402
+
+from labeler.project import Project  # noqa: E402
+
+from .conftest import drag  # noqa: E402
+
+pytestmark = pytest.mark.gui
+SHOTS = os.environ.get("AAM_SHOTS", "/tmp/shots")
+REPO = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+
+
+def shot(widget, name):
+    os.makedirs(SHOTS, exist_ok=True)
+    QApplication.processEvents()
+    img = widget.grab()
+    assert not img.isNull()
+    img.save(os.path.join(SHOTS, name))
+
+
+def test_open_drag_undo_redo_save_reopen(synth_project, make_window):
+    w = make_window(synth_project.folder)
+    lt = w.label_tab
+    assert lt.current == 0
+    doc, stack = lt.current_doc()
+    assert doc.status == "auto" and np.isfinite(doc.points).all()  # auto-placed on open
+    placed = doc.points
+    i = 30
+    drag(lt.editor, placed[i], placed[i] + [12, 7])
+    moved = doc.points
+    assert np.linalg.norm(moved[i] - placed[i] - [12, 7]) < 1.5
+    assert np.array_equal(np.delete(moved, i, 0), np.delete(placed, i, 0))
+    lt.actions["undo"].trigger()
+    np.testing.assert_array_equal(doc.points, placed)
+    lt.actions["redo"].trigger()
+    np.testing.assert_array_equal(doc.points, moved)
+    assert lt.dirty_images() == ["img_00.png"]
+    lt.actions["save"].trigger()
+    assert lt.dirty_images() == [] and stack.isClean()
+    assert not os.path.exists(os.path.join(synth_project.folder, "recovery.jsonl"))
+    w.close()
+
+    w2 = make_window(synth_project.folder)
+    rec = Project.open(synth_project.folder).record(0)
+    np.testing.assert_allclose(rec.points, moved, atol=1e-4)
+    w2.label_tab.open_image(0)
+    np.testing.assert_allclose(w2.label_tab.current_doc()[0].points, moved, atol=1e-4)
+    assert w2.errors == []
+
+
+def test_verify_next_and_tags(synth_project, make_window):
+    w = make_window(synth_project.folder)
+    lt = w.label_tab
+    lt.tag_combo.setCurrentIndex(3)
+    lt._tag_chosen(3)
+    lt.actions["verify_next"].trigger()
+    assert lt.current == 1
+    p = Project.open(synth_project.folder)
+    assert p.status(0) == "verified" and p.record(0).action == "smile"
+    assert lt.list_panel.model.data(lt.list_panel.model.index(0), lt.list_panel.model.StatusRole) == "verified"
+    lt.actions["next_unverified"].trigger()
+    assert lt.current == 2
+    lt.actions["prev_image"].trigger()
+    assert lt.current == 1  # image 1 was auto-placed, not verified
+
+
+def test_autosave_on_timer_and_on_switch(synth_project, make_window, qtbot):
+    w = make_window(synth_project.folder)
+    lt = w.label_tab
+    doc, stack = lt.current_doc()
+    lt.editor.set_selection([5])
+    lt.editor.nudge(3, 0)
+    target = doc.points
+    lt.set_autosave_interval(0.2)
+    qtbot.waitUntil(lambda: not lt.dirty_images(), timeout=5000)
+    np.testing.assert_allclose(Project.open(synth_project.folder).record(0).points, target, atol=1e-4)
+    lt.set_autosave_interval(0)
+    lt.editor.nudge(0, 2)
+    lt.go(1)  # switching images saves the one left
+    np.testing.assert_allclose(Project.open(synth_project.folder).record(0).points[5], target[5] + [0, 2], atol=1e-4)
+
+
+def test_crash_recovery_after_sigkill(synth_project, make_window, tmp_path):
+    """A real GUI process edits, journals and is SIGKILLed before saving; reopening restores the edits."""
+    script = textwrap.dedent(f"""
+        import os, signal, json
+        os.environ["QT_QPA_PLATFORM"] = "offscreen"
+        import numpy as np
+        from labeler.app import get_app, make_settings
+        from labeler.main_window import MainWindow
+        app = get_app()
+        w = MainWindow(make_settings({str(tmp_path / 'crash.ini')!r}))
+        w.show_error_dialogs = False
+        w.label_tab.async_placement = False
+        w.label_tab.set_autosave_interval(0)
+        w.open_project({synth_project.folder!r})
+        lt = w.label_tab
+        lt.editor.set_selection([7, 8])
+        for _ in range(4):
+            lt.editor.nudge(2, 1)
+        lt.editor.toggle_occluded()
+        doc, _ = lt.current_doc()
+        json.dump({{"points": doc.points.tolist(), "vis": doc.visibility.tolist()}}, open({str(tmp_path / 'expected.json')!r}, "w"))
+        os.kill(os.getpid(), signal.SIGKILL)
+    """)
+    r = subprocess.run([sys.executable, "-c", script], cwd=REPO, capture_output=True, text=True, timeout=120)
+    assert r.returncode == -signal.SIGKILL, r.stderr[-2000:]
+    import json
+
+    exp = json.load(open(tmp_path / "expected.json"))
+    assert Project.open(synth_project.folder).status(0) == "unlabelled"  # nothing was saved
+    w = make_window(synth_project.folder)
+    assert w.label_tab.restored == ["img_00.png"]
+    rec = Project.open(synth_project.folder).record(0)
+    np.testing.assert_allclose(rec.points, np.array(exp["points"]), atol=1e-4)
+    assert list(rec.visibility) == exp["vis"] and rec.visibility[7] == 1
+    assert not os.path.exists(os.path.join(synth_project.folder, "recovery.jsonl"))
+
+
+def test_corrupt_image_and_annotation(synth_project, make_window):
+    p = synth_project
+    rec = p.record(1).copy()
+    rec.points = p.template.mean_shape * 70 + [160, 120]
+    rec.visibility[:] = 2
+    rec.status = "verified"
+    p.save_record(rec)
+    good_ann = open(p.record_path(1), "rb").read()
+    with open(p.image_path(2), "wb") as f:
+        f.write(b"\x89PNG\r\n\x1a\n garbage")
+    with open(p.record_path(3), "w") as f:
+        f.write('{"image": "img_03.png", "points": [[1, 2], ')
+    w = make_window(p.folder)
+    lt = w.label_tab
+    lt.open_image(2)
+    assert lt.editor.banner.isVisible() and "Cannot show this image" in lt.editor.banner.text()
+    assert lt.editor.read_only
+    assert lt.list_panel.model.errors.get("img_02.png")
+    lt.open_image(3)
+    assert any("Damaged annotation" in t for t, _ in w.errors)
+    assert lt.editor.doc is None and lt.editor.banner.isVisible()
+    assert open(p.record_path(3)).read() == '{"image": "img_03.png", "points": [[1, 2], '  # left untouched
+    lt.save_all()
+    assert open(p.record_path(1), "rb").read() == good_ann  # nothing lost
+    lt.open_image(1)
+    np.testing.assert_allclose(lt.current_doc()[0].points, rec.points, atol=1e-4)
+    lt.open_image(3)
+    lt.reset_annotation()
+    assert os.path.exists(p.record_path(3) + ".corrupt")
+    assert lt.current_doc()[0] is not None and lt.current_doc()[0].status == "auto"
+    assert w.isVisible()
+
+
+def test_missing_image_reported(synth_project, make_window):
+    os.unlink(synth_project.image_path(3))
+    w = make_window(synth_project.folder)
+    assert any("missing" in m for _, m in w.errors)
+    w.label_tab.open_image(3)
+    assert w.label_tab.editor.read_only
+
+
+def test_import_export_from_window(synth_project, make_window, tmp_path):
+    w = make_window(synth_project.folder)
+    lt = w.label_tab
+    lt.verify()
+    lt.save_all()
+    out = synth_project.export_pts(tmp_path / "pts")
+    assert len(out) == 1
+    from aam.landmarks import read_pts
+
+    np.testing.assert_allclose(read_pts(out[0]), lt.current_doc()[0].points, atol=1e-4)
+
+
+def test_train_from_gui_gives_loadable_model(imm_project, make_window, qtbot, tmp_path):
+    pytest.importorskip("aam.training")
+    w = make_window(imm_project.folder)
+    tt = w.train_tab
+    w.tabs.setCurrentIndex(1)
+    tt.scales.setCurrentText("1.0")
+    tt.n_shape.setValue(4)
+    tt.n_app.setValue(6)
+    tt.diagonal.setValue(90)
+    tt.holdout.setValue(0.25)
+    with qtbot.waitSignal(tt.model_trained, timeout=240000) as blocker:
+        tt.train_btn.click()
+    model = blocker.args[0]
+    assert model.n_points == 73 and len(tt.trained_items) == 9 and len(tt.heldout_items) == 3
+    assert w.label_tab.service.model is model  # offered to placement too
+    qtbot.waitUntil(lambda: tt.evaluation is not None, timeout=240000)
+    assert len(tt.evaluation["fitted"]) == 3 and np.all(np.isfinite(tt.evaluation["fitted"]))
+    tt.shape_slider.setValue(20)
+    tt.app_slider.setValue(-15)
+    shot(w, "train_tab.png")
+    io = pytest.importorskip("aam.model_io")
+    path = tt.export_model(str(tmp_path / "imm.aam"))
+    assert path and os.path.isfile(path), w.errors
+    loaded = io.load_aam(path)
+    assert loaded.n_points == 73
+    img, shape = tt.heldout_items[0][0], tt.heldout_items[0][1]
+    from aam.imageio import load_image
+
+    res = loaded.fit(load_image(img), shape + 3.0)
+    assert np.all(np.isfinite(res.shape))
+
+
+def test_cancel_training(imm_project, make_window, qtbot):
+    pytest.importorskip("aam.training")
+    w = make_window(imm_project.folder)
+    tt = w.train_tab
+    tt.holdout.setValue(0.0)
+    tt.train_btn.click()
+    task = tt._task
+    tt.cancel()
+    qtbot.waitUntil(lambda: not task.running, timeout=60000)
+    assert task.outcome == "cancelled"
+    assert tt.model is None and tt.train_btn.isEnabled()
+    assert w.isVisible()
+
+
+def test_screenshots_of_tabs(imm_project, make_window):
+    w = make_window(imm_project.folder)
+    lt = w.label_tab
+    lt.open_image(0)
+    lt.editor.select_group("right_eye")
+    shot(w, "label_tab.png")
+    lt.editor.toggle_help()
+    shot(w, "label_help.png")
+    lt.editor.toggle_help()
+    w.tabs.setCurrentIndex(2)
+    shot(w, "animate_tab.png")
+    anim = w.animator_tab
+    assert anim is not None
+    if anim.objectName() == "animator_placeholder":
+        assert anim.text().startswith("Animator unavailable:")
