@@ -1,0 +1,292 @@
+"""The expression database (paper §3.3): the mean aligned 2-D shape of each basic action.
+
+``s0`` is the mean shape of 'normal'; ``s_i = mean_i - s0`` are the action deltas the weight
+solver combines. The database lives in a normalised reference frame: ``s0`` is centred on the
+origin with unit RMS radius (image orientation, y down).
+
+Two ways to build it:
+
+* :meth:`ExpressionDatabase.from_tagged` - labelled shapes tagged with their basic action,
+  aligned together by generalised Procrustes analysis, then averaged per action;
+* :meth:`ExpressionDatabase.from_head` - the head rig's landmark vertices projected per action
+  (weight 1), frontal by default, all placed by the one similarity that normalises ``s0``.
+
+Files: ``.json`` (readable) or ``.npz`` (no pickle), both written atomically with a format version.
+"""
+
+import io
+import json
+import os
+import zipfile
+
+import numpy as np
+
+from aam.atomic import atomic_write_bytes, atomic_write_json
+from aam.errors import ModelError, file_error
+
+from .actions import ACTIONS, EXPRESSIVE_ACTIONS
+
+DB_FORMAT = "aam-workbench-expression-db"
+DB_FORMAT_VERSION = 1
+MAX_DB_BYTES = 50_000_000
+
+
+# ------------------------------------------------------------------ similarity helpers (complex)
+
+def _c(shape):
+    """(..., N, 2) real -> (..., N) complex."""
+    s = np.asarray(shape, dtype=np.float64)
+    return s[..., 0] + 1j * s[..., 1]
+
+
+def _r(z):
+    return np.stack([z.real, z.imag], axis=-1)
+
+
+def similarity_align(src, dst):
+    """Least-squares similarity (scale, rotation, translation) taking ``src`` onto ``dst``.
+
+    Parameters
+    ----------
+    src, dst : (N, 2) or (K, N, 2) arrays
+        Broadcast over a leading batch axis.
+
+    Returns
+    -------
+    aligned : same shape as ``src``
+        ``src`` mapped by the transform.
+    a : complex or (K,) complex
+        Scale and rotation as one complex number (``|a|`` scale, ``angle(a)`` rotation).
+    t : complex or (K,) complex
+        Translation; ``aligned = a * src + t`` in complex notation.
+    """
+    zs, zd = _c(src), _c(dst)
+    ms, md = zs.mean(-1, keepdims=True), zd.mean(-1, keepdims=True)
+    cs, cd = zs - ms, zd - md
+    den = np.sum(np.abs(cs) ** 2, axis=-1, keepdims=True)
+    if np.any(den <= 1e-300):
+        raise ModelError("cannot align a shape whose points all coincide")
+    a = np.sum(np.conj(cs) * cd, axis=-1, keepdims=True) / den
+    t = md - a * ms
+    return _r(a * zs + t), a[..., 0], t[..., 0]
+
+
+def normalise_shape(shape):
+    """Centre ``shape`` on the origin and scale it to unit RMS radius (no rotation).
+
+    Returns
+    -------
+    normalised : (N, 2)
+    a, t : complex
+        ``normalised = a * shape + t`` in complex notation (``a`` is real here).
+    """
+    z = _c(shape)
+    m = z.mean()
+    rms = np.sqrt(np.mean(np.abs(z - m) ** 2))
+    if rms <= 1e-300:
+        raise ModelError("cannot normalise a shape whose points all coincide")
+    a = 1.0 / rms
+    return _r(a * (z - m)), complex(a), complex(-a * m)
+
+
+def generalised_procrustes(shapes, max_iters=20, tol=1e-10):
+    """Align ``(K, N, 2)`` shapes to their common mean (GPA), mean normalised like ``s0``.
+
+    Returns
+    -------
+    aligned : (K, N, 2)
+    mean : (N, 2)
+        Centred, unit RMS radius, rotation fixed by the first shape.
+    """
+    X = np.asarray(shapes, dtype=np.float64)
+    if X.ndim != 3 or X.shape[-1] != 2 or len(X) == 0:
+        raise ModelError(f"expected (K, N, 2) shapes, got {X.shape}")
+    mean, _, _ = normalise_shape(X[0])
+    aligned = X
+    for _ in range(max_iters):
+        aligned, _, _ = similarity_align(X, mean[None])
+        new = aligned.mean(0)
+        # re-normalise the mean and keep its orientation tied to the previous one (gauge)
+        new, _, _ = normalise_shape(new)
+        new, _, _ = similarity_align(new, mean)
+        new, _, _ = normalise_shape(new)
+        change = np.sqrt(np.mean((new - mean) ** 2))
+        mean = new
+        if change < tol:
+            break
+    aligned, _, _ = similarity_align(X, mean[None])
+    return aligned, mean
+
+
+# ------------------------------------------------------------------ the database
+
+class ExpressionDatabase:
+    """Mean shape per basic action in a normalised frame.
+
+    Parameters
+    ----------
+    mean_shapes : (7, N, 2) array
+        Mean aligned shape of each of :data:`animator.actions.ACTIONS`, in that order ('normal'
+        first). It is re-expressed so that ``s0`` is centred with unit RMS radius.
+    counts : sequence of int, optional
+        How many examples each mean came from (0 for a rig-derived database: it is exact).
+    source : str
+        Free text: where the database came from.
+    template : str, optional
+        Name of the landmark template (e.g. ``"ibug68"``).
+    """
+
+    def __init__(self, mean_shapes, counts=None, source="", template=None):
+        m = np.asarray(mean_shapes, dtype=np.float64)
+        if m.ndim != 3 or m.shape[0] != len(ACTIONS) or m.shape[2] != 2 or m.shape[1] < 3:
+            raise ModelError(f"expression database needs ({len(ACTIONS)}, N, 2) mean shapes with N >= 3, got {m.shape}")
+        if not np.isfinite(m).all():
+            raise ModelError("expression database mean shapes must be finite")
+        _, a, t = normalise_shape(m[0])
+        self.mean_shapes = _r(a * _c(m) + t)
+        self.counts = tuple(int(c) for c in (counts if counts is not None else [0] * len(ACTIONS)))
+        if len(self.counts) != len(ACTIONS):
+            raise ModelError("counts must have one entry per basic action")
+        self.source = str(source)
+        self.template = template
+
+    @property
+    def n_points(self):
+        """Landmarks per shape."""
+        return self.mean_shapes.shape[1]
+
+    @property
+    def s0(self):
+        """``(N, 2)`` neutral mean shape."""
+        return self.mean_shapes[0]
+
+    @property
+    def deltas(self):
+        """``(6, N, 2)`` action deltas ``s_i = mean_i - s0`` (:data:`EXPRESSIVE_ACTIONS` order)."""
+        return self.mean_shapes[1:] - self.mean_shapes[0]
+
+    def synthesize(self, weights):
+        """``s0 + sum_i b_i s_i`` for 6 action weights (or 7 with 'normal' first)."""
+        b = np.asarray(weights, dtype=np.float64).ravel()
+        if len(b) == len(ACTIONS):
+            b = b[1:]
+        if len(b) != len(EXPRESSIVE_ACTIONS):
+            raise ValueError(f"expected {len(EXPRESSIVE_ACTIONS)} action weights, got {len(b)}")
+        return self.s0 + np.tensordot(b, self.deltas, axes=1)
+
+    # ---------------------------------------------------------------- builders
+
+    @classmethod
+    def from_tagged(cls, tagged, template=None, min_per_action=1, source="tagged labelled shapes"):
+        """Build from ``[(shape, action_id), ...]`` (paper §3.3).
+
+        All shapes are aligned together by generalised Procrustes analysis, then averaged per
+        action.
+
+        Raises
+        ------
+        aam.errors.ModelError
+            Unknown action id, inconsistent point counts, or an action with fewer than
+            ``min_per_action`` examples ('normal' is always required).
+        """
+        shapes, tags = [], []
+        for item in tagged:
+            shape, tag = item
+            if tag not in ACTIONS:
+                raise ModelError(f"unknown basic action {tag!r}; expected one of {', '.join(ACTIONS)}")
+            shapes.append(np.asarray(shape, dtype=np.float64))
+            tags.append(ACTIONS.index(tag))
+        if not shapes:
+            raise ModelError("no tagged shapes")
+        n = {s.shape for s in shapes}
+        if len(n) != 1 or next(iter(n))[-1] != 2:
+            raise ModelError(f"tagged shapes must all be (N, 2) with the same N; got {sorted(n)}")
+        tags = np.asarray(tags)
+        counts = np.bincount(tags, minlength=len(ACTIONS))
+        missing = [ACTIONS[i] for i in range(len(ACTIONS)) if counts[i] < max(1, min_per_action)]
+        if missing:
+            raise ModelError("too few tagged examples for: " + ", ".join(
+                f"{m} ({counts[ACTIONS.index(m)]})" for m in missing))
+        aligned, _ = generalised_procrustes(np.stack(shapes))
+        means = np.stack([aligned[tags == i].mean(0) for i in range(len(ACTIONS))])
+        return cls(means, counts=counts, source=source, template=template)
+
+    @classmethod
+    def from_head(cls, head, pose=None, camera=None, template="ibug68"):
+        """Derive from a head rig: its landmark vertices projected with each action at weight 1.
+
+        Parameters
+        ----------
+        head : animator.head.HeadMesh
+        pose, camera : animator.projection.Pose, Camera, optional
+            Default: frontal orthographic view (x right, y down), for which the 2-D deltas are
+            exactly linear in the weights.
+        """
+        X0 = head.landmark_points()
+        D = head.landmark_deltas()
+        pts = np.concatenate([X0[None], X0[None] + D])  # (7, 68, 3)
+        if pose is None and camera is None:
+            shapes = np.stack([pts[..., 0], -pts[..., 1]], axis=-1)
+        else:
+            from .projection import Camera, Pose, project
+            shapes = project(pts, pose or Pose(), camera or Camera())
+        return cls(shapes, counts=[0] * len(ACTIONS), source=f"rig: {head.name}", template=template)
+
+    # ---------------------------------------------------------------- files
+
+    def to_dict(self):
+        """JSON-ready description (format, version, actions, mean shapes)."""
+        return {"format": DB_FORMAT, "version": DB_FORMAT_VERSION, "actions": list(ACTIONS),
+                "template": self.template, "source": self.source, "counts": list(self.counts),
+                "mean_shapes": self.mean_shapes.tolist()}
+
+    def save(self, path):
+        """Write atomically; ``.npz`` gives a compact binary file, anything else JSON."""
+        if os.fspath(path).lower().endswith(".npz"):
+            d = self.to_dict()
+            ms = d.pop("mean_shapes")
+            buf = io.BytesIO()
+            np.savez(buf, meta=np.array(json.dumps(d)), mean_shapes=np.asarray(ms, dtype=np.float64))
+            atomic_write_bytes(path, buf.getvalue())
+        else:
+            atomic_write_json(path, self.to_dict())
+
+    @classmethod
+    def from_dict(cls, d, path=None):
+        """Inverse of :meth:`to_dict`; :class:`ModelError` naming ``path`` when malformed."""
+        if not isinstance(d, dict) or d.get("format") != DB_FORMAT:
+            raise file_error(ModelError, path, "not an expression database")
+        if d.get("version") != DB_FORMAT_VERSION:
+            raise file_error(ModelError, path, f"expression database version {d.get('version')} "
+                                               f"(this program reads {DB_FORMAT_VERSION})")
+        if list(d.get("actions", [])) != list(ACTIONS):
+            raise file_error(ModelError, path, "its basic actions differ from " + ", ".join(ACTIONS))
+        try:
+            return cls(np.asarray(d["mean_shapes"], dtype=np.float64), counts=d.get("counts"),
+                       source=d.get("source", ""), template=d.get("template"))
+        except (KeyError, TypeError, ValueError) as e:
+            raise file_error(ModelError, path, f"bad expression database: {e}") from None
+
+    @classmethod
+    def load(cls, path):
+        """Read a database written by :meth:`save` (JSON or ``.npz``, never pickle)."""
+        try:
+            size = os.path.getsize(path)
+        except OSError as e:
+            raise file_error(ModelError, path, f"cannot read: {e.strerror or e}") from None
+        if size > MAX_DB_BYTES:
+            raise file_error(ModelError, path, f"file too large ({size} bytes)")
+        if os.fspath(path).lower().endswith(".npz"):
+            try:
+                with np.load(path, allow_pickle=False) as z:
+                    d = json.loads(str(z["meta"]))
+                    d["mean_shapes"] = z["mean_shapes"]
+            except (OSError, KeyError, ValueError, zipfile.BadZipFile, EOFError) as e:
+                raise file_error(ModelError, path, f"not a readable expression database ({e})") from None
+        else:
+            try:
+                with open(path, encoding="utf-8") as f:
+                    d = json.load(f)
+            except (OSError, ValueError, UnicodeDecodeError) as e:
+                raise file_error(ModelError, path, f"not a readable expression database ({e})") from None
+        return cls.from_dict(d, path)

@@ -1,0 +1,669 @@
+"""Basic-action weights from a fitted 2-D shape (paper Eq. 1), exact and vectorised.
+
+The paper solves ``min_b || s' - (s0 + sum_i b_i s_i) ||^2`` with ``0 <= b <= 1`` after removing the
+similarity transform of the observed shape ``s'``. We remove the similarity *jointly* with the
+weights: the observation is mapped into the database frame by an unknown similarity ``T`` and
+
+    min_{T, b}  || T(s') - s0 - S b ||^2,     0 <= b_i <= 1.
+
+``T(s') = a s' + t`` is linear in (a, t) (complex notation), so for fixed ``b`` the best ``T`` is a
+projection onto the 4-D span ``Q`` of {s', i s', 1, i}; what is left is a 6-variable convex
+box-constrained quadratic ``min_b || (I - P_Q)(s0 + S b) ||^2`` whose 6x6 Hessian costs one small
+complex matrix product per frame. It is solved *exactly* by a primal active-set method
+(:func:`solve_box_qp`), vectorised over frames. Without noise the true weights are recovered to
+machine precision, which a Procrustes-then-solve pipeline cannot do (aligning ``s0 + S b`` to ``s0``
+shrinks and shifts it whenever the deltas have a similarity component).
+``alignment="procrustes"`` keeps that classic two-step variant for comparison.
+
+:class:`PoseAwareSolver` goes further when the head rig is known: it estimates a scaled-orthographic
+out-of-plane head pose from the rig's 3-D landmarks and solves with the deltas seen from that
+pose, alternating a few times (the eos approach). Yaw and pitch then stop leaking into the weights.
+
+After the bounded solve come, in this order: neutral calibration (in shape space), optional
+temporal smoothing (One-Euro or exponential), per-channel gain, clamp, and normalisation:
+``normal = max(0, 1 - sum(b))`` and the seven weights are divided by their sum, so they are
+non-negative and sum to 1. The six post-processed action weights (not the normalised ones) drive
+the head, ``M' = M0 + sum_i b_i M_i``.
+"""
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from aam.errors import ModelError
+
+from .actions import ACTIONS, EXPRESSIVE_ACTIONS
+from .expression_db import similarity_align
+
+N_ACTIONS = len(EXPRESSIVE_ACTIONS)
+
+
+# ------------------------------------------------------------------ exact box-constrained QP
+
+def solve_box_qp(H, g, lo=0.0, hi=1.0, max_iter=100):
+    """Exact minimiser of ``0.5 x^T H x + g^T x`` subject to ``lo <= x <= hi``.
+
+    A primal active-set method (Nocedal & Wright, Alg. 16.3) specialised to bounds and run on all
+    problems of a batch at once: each step solves the equality problem with the working set held
+    at its bounds, then either steps to the first blocking bound or, at a feasible stationary
+    point, frees the bound with the most negative multiplier. It ends at a KKT point, which is the
+    unique minimiser for positive definite ``H``.
+
+    Parameters
+    ----------
+    H : (n, n) or (K, n, n) array
+        Symmetric positive definite Hessians.
+    g : (n,) or (K, n) array
+    lo, hi : float or (n,) array
+        Bounds (``lo <= hi``).
+    max_iter : int
+
+    Returns
+    -------
+    x : (n,) or (K, n) float64
+
+    Examples
+    --------
+    >>> solve_box_qp(np.eye(2), np.array([-2.0, 0.5]))
+    array([1., 0.])
+    """
+    H = np.asarray(H, dtype=np.float64)
+    g = np.asarray(g, dtype=np.float64)
+    single = g.ndim == 1
+    if single:
+        H, g = H[None], g[None]
+    if H.ndim == 2:
+        H = np.broadcast_to(H, (len(g),) + H.shape)
+    K, n = g.shape
+    lo = np.broadcast_to(np.asarray(lo, dtype=np.float64), (n,))
+    hi = np.broadcast_to(np.asarray(hi, dtype=np.float64), (n,))
+    if K == 1:  # live use: one frame; the per-problem version does far fewer numpy calls
+        x = _box_qp_one(H[0], g[0], lo, hi, max_iter)
+        return x if single else x[None]
+    eye = np.eye(n)
+    x = np.clip(np.linalg.solve(H, -g[..., None])[..., 0], lo, hi)
+    fixed = (x <= lo) | (x >= hi)
+    active = np.ones(K, dtype=bool)
+    scale = 1.0 + np.abs(g).max(axis=1) + np.abs(H).max(axis=(1, 2))
+    for _ in range(max_iter):
+        idx = np.flatnonzero(active)
+        if idx.size == 0:
+            break
+        fs, xs = fixed[idx], x[idx]
+        # rows of fixed variables become "x_j = bound": one batched solve gives every subproblem
+        A = np.where(fs[:, :, None], eye, H[idx])
+        rhs = np.where(fs, xs, -g[idx])
+        xn = np.linalg.solve(A, rhs[..., None])[..., 0]
+        viol = ~fs & ((xn < lo) | (xn > hi))
+        feas = ~viol.any(axis=1)
+        if feas.any():
+            fi = idx[feas]
+            xf = xn[feas]
+            xf = np.where(fixed[fi], x[fi], xf)  # keep bounds exact
+            x[fi] = xf
+            grad = np.einsum("kij,kj->ki", H[fi], xf) + g[fi]
+            lam = np.where(xf <= lo, grad, -grad)
+            lam = np.where(fixed[fi], lam, np.inf)
+            j = lam.argmin(axis=1)
+            worst = lam[np.arange(len(fi)), j]
+            done = worst >= -1e-12 * scale[fi]
+            active[fi[done]] = False
+            fixed[fi[~done], j[~done]] = False
+        if not feas.all():
+            vi = idx[~feas]
+            x0, x1, vv = xs[~feas], xn[~feas], viol[~feas]
+            d = x1 - x0
+            with np.errstate(divide="ignore", invalid="ignore"):
+                t = np.where(x1 < lo, (lo - x0) / d, (hi - x0) / d)
+            t = np.where(vv, t, np.inf)
+            j = t.argmin(axis=1)
+            r = np.arange(len(vi))
+            alpha = np.clip(t[r, j], 0.0, 1.0)
+            xnew = x0 + alpha[:, None] * d
+            xnew[r, j] = np.where(x1[r, j] < lo[j], lo[j], hi[j])
+            xnew = np.where(fixed[vi], x0, xnew)
+            x[vi] = np.clip(xnew, lo, hi)
+            fixed[vi, j] = True
+    else:
+        raise ModelError("box-constrained solve did not converge (is the Hessian positive definite?)")
+    return x[0] if single else x
+
+
+def _box_qp_one(H, g, lo, hi, max_iter):
+    """:func:`solve_box_qp` for one problem, solving only the free block each step."""
+    n = len(g)
+    x = np.clip(np.linalg.solve(H, -g), lo, hi)
+    fixed = (x <= lo) | (x >= hi)
+    tol = -1e-12 * (1.0 + np.abs(g).max() + np.abs(H).max())
+    for _ in range(max_iter):
+        free = np.flatnonzero(~fixed)
+        xn = x.copy()
+        if free.size:
+            Hf = H[free]
+            rhs = -g[free] - Hf[:, fixed] @ x[fixed]
+            xn[free] = np.linalg.solve(Hf[:, free], rhs)
+        lo_v, hi_v = xn < lo, xn > hi
+        viol = (lo_v | hi_v) & ~fixed
+        if not viol.any():
+            x = xn
+            if free.size == n:
+                return x
+            grad = H @ x + g
+            lam = np.where(x <= lo, grad, -grad)
+            lam[~fixed] = np.inf
+            j = int(lam.argmin())
+            if lam[j] >= tol:
+                return x
+            fixed[j] = False
+        else:
+            d = xn - x
+            with np.errstate(divide="ignore", invalid="ignore"):
+                t = np.where(lo_v, (lo - x) / d, (hi - x) / d)
+            t[~viol] = np.inf
+            j = int(t.argmin())
+            x = np.clip(x + min(max(t[j], 0.0), 1.0) * d, lo, hi)
+            x[j] = lo[j] if lo_v[j] else hi[j]
+            fixed[j] = True
+    raise ModelError("box-constrained solve did not converge (is the Hessian positive definite?)")
+
+
+# ------------------------------------------------------------------ the joint similarity + weights solve
+
+def _joint_problem(Y, s0, S, ridge=1e-12):
+    """Hessians and gradients of ``min_b ||(I - P_Q(Y))(s0 + S b)||^2`` for a batch.
+
+    Y : (K, N, 2) observations; s0 : (N, 2) or (K, N, 2); S : (6, N, 2) or (K, 6, N, 2).
+    Returns H (K, 6, 6), g (K, 6), c (K,) with objective ``b^T H b + 2 g^T b + c``.
+    Real arithmetic on flattened (x..., y...) vectors: numpy's complex matmul has no BLAS path
+    for conjugated operands and is ~1000x slower here.
+    """
+    K, N = Y.shape[0], Y.shape[1]
+    Yc = Y - Y.mean(axis=1, keepdims=True)
+    q1 = np.concatenate([Yc[..., 0], Yc[..., 1]], axis=-1)           # (K, 2N)
+    nz = np.sqrt(np.einsum("ki,ki->k", q1, q1))
+    if np.any(nz <= 1e-300):
+        raise ModelError("cannot solve weights for a shape whose points all coincide")
+    q1 /= nz[:, None]
+    q2 = np.concatenate([-q1[:, N:], q1[:, :N]], axis=-1)             # i * q1
+    s0c = s0 - s0.mean(axis=-2, keepdims=True)
+    Sc = S - S.mean(axis=-2, keepdims=True)
+    s0f = np.concatenate([s0c[..., 0], s0c[..., 1]], axis=-1)        # (2N,) or (K, 2N)
+    Sf = np.concatenate([Sc[..., 0], Sc[..., 1]], axis=-1)           # (6, 2N) or (K, 6, 2N)
+    if Sf.ndim == 2:
+        U1, U2 = q1 @ Sf.T, q2 @ Sf.T                                # (K, 6)
+        H0 = Sf @ Sf.T
+        g0 = Sf @ s0f if s0f.ndim == 1 else s0f @ Sf.T
+    else:
+        U1 = (Sf @ q1[..., None])[..., 0]
+        U2 = (Sf @ q2[..., None])[..., 0]
+        H0 = Sf @ np.swapaxes(Sf, 1, 2)
+        g0 = (Sf @ (s0f[..., None] if s0f.ndim == 2 else s0f))[..., 0] if s0f.ndim == 2 else Sf @ s0f
+    if s0f.ndim == 1:
+        p1, p2 = q1 @ s0f, q2 @ s0f
+        ss = s0f @ s0f
+    else:
+        p1, p2 = np.einsum("kn,kn->k", q1, s0f), np.einsum("kn,kn->k", q2, s0f)
+        ss = np.einsum("kn,kn->k", s0f, s0f)
+    H = H0 - U1[:, :, None] * U1[:, None, :] - U2[:, :, None] * U2[:, None, :]
+    g = g0 - U1 * p1[:, None] - U2 * p2[:, None]
+    c = ss - p1 ** 2 - p2 ** 2
+    # a vanishing ridge keeps H invertible if two deltas coincide; relative to its scale it is
+    # far below the 1e-9 recovery the tests ask for
+    n = H.shape[-1]
+    tr = np.einsum("kii->k", H)
+    H[:, range(n), range(n)] += ridge * np.maximum(tr, 1e-300)[:, None] / n
+    return H, g, c
+
+
+def _as_batch(shapes, n_points):
+    Y = np.asarray(shapes, dtype=np.float64)
+    single = Y.ndim == 2
+    if single:
+        Y = Y[None]
+    if Y.ndim != 3 or Y.shape[1:] != (n_points, 2):
+        raise ModelError(f"expected ({n_points}, 2) shapes, got {np.asarray(shapes).shape}")
+    if not np.isfinite(Y).all():
+        raise ModelError("shape has non-finite coordinates")
+    return Y, single
+
+
+# ------------------------------------------------------------------ post-processing
+
+def normalise_weights(actions):
+    """Seven weights summing to 1 from six action weights ``b`` in [0, 1].
+
+    ``normal = max(0, 1 - sum(b))``, then all seven are divided by their sum. A neutral face
+    gives (1, 0, ..., 0); one action at 0.3 gives normal 0.7; saturated faces share the total.
+
+    Parameters
+    ----------
+    actions : (6,) or (K, 6) array
+
+    Returns
+    -------
+    (7,) or (K, 7) float64, :data:`animator.actions.ACTIONS` order
+    """
+    b = np.clip(np.asarray(actions, dtype=np.float64), 0.0, None)
+    normal = np.clip(1.0 - b.sum(axis=-1, keepdims=True), 0.0, None)
+    w = np.concatenate([normal, b], axis=-1)
+    return w / np.maximum(w.sum(axis=-1, keepdims=True), 1e-300)
+
+
+class ExponentialFilter:
+    """``y = alpha x + (1 - alpha) y_prev`` per channel (``alpha`` 1 = no smoothing)."""
+
+    def __init__(self, alpha=0.5):
+        if not 0.0 < alpha <= 1.0:
+            raise ValueError("alpha must be in (0, 1]")
+        self.alpha = float(alpha)
+        self.reset()
+
+    def reset(self):
+        """Forget the history."""
+        self._y = None
+
+    def __call__(self, x, dt=None):
+        x = np.asarray(x, dtype=np.float64)
+        self._y = x.copy() if self._y is None else self.alpha * x + (1 - self.alpha) * self._y
+        return self._y.copy()
+
+
+class OneEuroFilter:
+    """One-Euro filter (Casiez, Roussel & Vogel, CHI 2012) per channel.
+
+    Low ``min_cutoff`` (Hz) removes jitter at rest, ``beta`` raises the cutoff with speed so fast
+    motion lags little. ``dt`` is the frame interval in seconds.
+    """
+
+    def __init__(self, min_cutoff=1.0, beta=0.5, d_cutoff=1.0):
+        self.min_cutoff, self.beta, self.d_cutoff = float(min_cutoff), float(beta), float(d_cutoff)
+        self.reset()
+
+    def reset(self):
+        """Forget the history."""
+        self._x = self._dx = None
+
+    @staticmethod
+    def _alpha(cutoff, dt):
+        tau = 1.0 / (2 * math.pi * cutoff)
+        return 1.0 / (1.0 + tau / dt)
+
+    def __call__(self, x, dt=1 / 30):
+        x = np.asarray(x, dtype=np.float64)
+        if dt is None or dt <= 0:
+            dt = 1 / 30
+        if self._x is None:
+            self._x, self._dx = x.copy(), np.zeros_like(x)
+            return x.copy()
+        dx = (x - self._x) / dt
+        a_d = self._alpha(self.d_cutoff, dt)
+        self._dx = a_d * dx + (1 - a_d) * self._dx
+        cutoff = self.min_cutoff + self.beta * np.abs(self._dx)
+        a = 1.0 / (1.0 + 1.0 / (2 * math.pi * cutoff * dt))
+        self._x = a * x + (1 - a) * self._x
+        return self._x.copy()
+
+
+@dataclass
+class WeightResult:
+    """Weights for one frame.
+
+    Attributes
+    ----------
+    actions : (6,) float64
+        Post-processed action weights (calibrated, smoothed, gain, clamp); drive the head.
+    weights : (7,) float64
+        ``normalise_weights(actions)``: 'normal' first, non-negative, sum 1.
+    raw : (6,) float64
+        The bounded least-squares solution before smoothing, gain and clamp.
+    residual : float
+        RMS point error of the fit in the database frame (s0 has unit RMS radius).
+    """
+
+    actions: np.ndarray
+    weights: np.ndarray
+    raw: np.ndarray
+    residual: float
+
+    def as_dict(self):
+        """``{action_id: weight}`` of the seven normalised weights."""
+        return dict(zip(ACTIONS, map(float, self.weights)))
+
+
+class _PostProcessing:
+    """Smoothing, gain, clamp and normalisation shared by the solvers."""
+
+    def _init_post(self, smoothing, gains, clamp, **filter_args):
+        self.gains = np.ones(N_ACTIONS) if gains is None else np.broadcast_to(
+            np.asarray(gains, dtype=np.float64), (N_ACTIONS,)).copy()
+        c = np.asarray((0.0, 1.0) if clamp is None else clamp, dtype=np.float64)
+        self.clamp = np.broadcast_to(c, (N_ACTIONS, 2)).copy() if c.shape == (2,) else c.reshape(N_ACTIONS, 2).copy()
+        if smoothing in (None, "none"):
+            self.filter = None
+        elif smoothing == "exponential":
+            self.filter = ExponentialFilter(filter_args.get("alpha", 0.5))
+        elif smoothing in ("one_euro", "one-euro"):
+            self.filter = OneEuroFilter(filter_args.get("min_cutoff", 1.0), filter_args.get("beta", 0.5),
+                                        filter_args.get("d_cutoff", 1.0))
+        else:
+            raise ValueError(f"unknown smoothing {smoothing!r}; use None, 'exponential' or 'one_euro'")
+
+    def reset(self):
+        """Forget the smoothing history (e.g. at a cut or a new video)."""
+        if self.filter is not None:
+            self.filter.reset()
+
+    def _post(self, raw, dt):
+        b = raw if self.filter is None else self.filter(raw, dt)
+        return np.clip(b * self.gains, self.clamp[:, 0], self.clamp[:, 1])
+
+    def solve(self, shape, dt=None):
+        """Weights of one frame (updates the smoothing state).
+
+        Parameters
+        ----------
+        shape : (N, 2) array
+            The fitted landmarks in pixels.
+        dt : float, optional
+            Seconds since the previous frame (One-Euro filter; default 1/30).
+
+        Returns
+        -------
+        WeightResult
+        """
+        raw, res = self.solve_raw(shape, return_residual=True)
+        b = self._post(raw, dt)
+        return WeightResult(actions=b, weights=normalise_weights(b), raw=raw, residual=float(res))
+
+    def solve_batch(self, shapes, fps=30.0, smooth=True):
+        """Weights of many frames: ``(actions (K, 6), weights (K, 7), raw (K, 6))``.
+
+        The bounded solve is vectorised over frames; smoothing (when configured and ``smooth``)
+        then runs through the frames in order at ``fps``.
+        """
+        raw = self.solve_raw(shapes)
+        raw = raw[None] if raw.ndim == 1 else raw
+        if self.filter is not None and smooth:
+            out = np.empty_like(raw)
+            for k, r in enumerate(raw):
+                out[k] = self._post(r, 1.0 / fps)
+        else:
+            out = np.clip(raw * self.gains, self.clamp[:, 0], self.clamp[:, 1])
+        return out, normalise_weights(out), raw
+
+
+class WeightSolver(_PostProcessing):
+    """Paper Eq. 1 on an :class:`~animator.expression_db.ExpressionDatabase`.
+
+    Parameters
+    ----------
+    db : ExpressionDatabase
+    alignment : {"joint", "procrustes"}
+        "joint" (default, exact) removes the similarity together with the weights; "procrustes"
+        first aligns the shape to ``s0``, then solves.
+    lower, upper : float
+        Bounds of the least-squares weights (0 and 1 as in the paper).
+    smoothing : None, "exponential" or "one_euro"
+    gains : float or (6,) array
+        Per-channel multipliers applied after smoothing.
+    clamp : (2,) or (6, 2) array
+        Output range per channel after the gain (default [0, 1]).
+    **filter_args
+        ``alpha`` (exponential), ``min_cutoff``, ``beta``, ``d_cutoff`` (One-Euro).
+
+    Examples
+    --------
+    >>> solver = WeightSolver(db)                    # doctest: +SKIP
+    >>> solver.solve(fitted_shape).as_dict()          # doctest: +SKIP
+    """
+
+    def __init__(self, db, alignment="joint", lower=0.0, upper=1.0, smoothing=None, gains=None,
+                 clamp=None, **filter_args):
+        if alignment not in ("joint", "procrustes"):
+            raise ValueError("alignment must be 'joint' or 'procrustes'")
+        self.db = db
+        self.alignment = alignment
+        self.lower, self.upper = float(lower), float(upper)
+        self._lo, self._hi = np.full(N_ACTIONS, self.lower), np.full(N_ACTIONS, self.upper)
+        self._S = db.deltas                       # (6, N, 2)
+        self._set_s0(db.s0)
+        self._init_post(smoothing, gains, clamp, **filter_args)
+
+    def _set_s0(self, s0):
+        self._s0 = np.asarray(s0, dtype=np.float64) - np.mean(s0, axis=0)
+        Sc = self._S - self._S.mean(axis=1, keepdims=True)
+        self._Sf = np.concatenate([Sc[..., 0], Sc[..., 1]], axis=-1)  # (6, 2N)
+        self._H0 = self._Sf @ self._Sf.T
+        self._H0 = self._H0 + 1e-12 * np.trace(self._H0) / N_ACTIONS * np.eye(N_ACTIONS)
+        # single-frame fast path: every projection the joint problem needs in one (14, N) product
+        self._proj = np.vstack([Sc[..., 0], Sc[..., 1], self._s0[:, 0], self._s0[:, 1]])
+        s0f = np.concatenate([self._s0[:, 0], self._s0[:, 1]])
+        self._g0 = self._Sf @ s0f
+        self._ss = float(s0f @ s0f)
+
+    def _joint_one(self, y):
+        yc = y - y.mean(axis=0)
+        n = math.sqrt(float(np.einsum("ij,ij->", yc, yc)))
+        if n <= 1e-300:
+            raise ModelError("cannot solve weights for a shape whose points all coincide")
+        W = self._proj @ yc                                  # (14, 2)
+        k = N_ACTIONS
+        U1 = (W[:k, 0] + W[k:2 * k, 1]) / n
+        U2 = (W[k:2 * k, 0] - W[:k, 1]) / n
+        p1 = (W[2 * k, 0] + W[2 * k + 1, 1]) / n
+        p2 = (W[2 * k + 1, 0] - W[2 * k, 1]) / n
+        H = self._H0 - np.outer(U1, U1) - np.outer(U2, U2)
+        g = self._g0 - U1 * p1 - U2 * p2
+        return H, g, self._ss - p1 * p1 - p2 * p2
+
+    @property
+    def calibrated(self):
+        """Whether a neutral frame replaced the database's ``s0``."""
+        return not np.allclose(self._s0, self.db.s0 - self.db.s0.mean(axis=0))
+
+    def calibrate_neutral(self, shapes):
+        """Use the user's neutral face: one ``(N, 2)`` shape or several ``(K, N, 2)`` (averaged).
+
+        The shape(s) are aligned to the database ``s0`` by a similarity and their mean replaces
+        ``s0``, so the user's own proportions no longer read as expressions.
+        """
+        Y, _ = _as_batch(shapes, self.db.n_points)
+        aligned, _, _ = similarity_align(Y, self.db.s0[None])
+        self._set_s0(aligned.mean(axis=0))
+
+    def clear_calibration(self):
+        """Go back to the database's ``s0``."""
+        self._set_s0(self.db.s0)
+
+    def solve_raw(self, shapes, return_residual=False):
+        """Bounded least-squares weights of one ``(N, 2)`` or many ``(K, N, 2)`` shapes.
+
+        Returns ``(6,)`` or ``(K, 6)`` (plus the RMS residual when asked); no smoothing.
+        """
+        Y, single = _as_batch(shapes, self.db.n_points)
+        if single and self.alignment == "joint":
+            H, g, c = self._joint_one(Y[0])
+            b = _box_qp_one(H, g, self._lo, self._hi, 100)
+            if not return_residual:
+                return b
+            return b, math.sqrt(max(c + 2 * float(g @ b) + float(b @ H @ b), 0.0) / Y.shape[1])
+        if self.alignment == "joint":
+            H, g, c = _joint_problem(Y, self._s0, self._S)
+        else:
+            aligned, _, _ = similarity_align(Y, self._s0[None])
+            r = aligned - aligned.mean(axis=1, keepdims=True) - self._s0
+            r = np.concatenate([r[..., 0], r[..., 1]], axis=-1)
+            H = np.broadcast_to(self._H0, (len(Y), N_ACTIONS, N_ACTIONS))
+            g = -(r @ self._Sf.T)
+            c = np.einsum("kn,kn->k", r, r)
+        b = solve_box_qp(H, g, self.lower, self.upper)
+        if not return_residual:
+            return b[0] if single else b
+        res = np.sqrt(np.maximum(c + 2 * np.sum(g * b, -1) + np.einsum("ki,kij,kj->k", b, H, b), 0) / Y.shape[1])
+        return (b[0], res[0]) if single else (b, res)
+
+
+def _rodrigues(w):
+    """Batched rotation matrices ``exp([w]x)`` of rotation vectors ``(K, 3)``."""
+    th = np.linalg.norm(w, axis=1)
+    k = w / np.maximum(th, 1e-300)[:, None]
+    Kx = np.zeros((len(w), 3, 3))
+    Kx[:, 0, 1], Kx[:, 0, 2], Kx[:, 1, 2] = -k[:, 2], k[:, 1], -k[:, 0]
+    Kx[:, 1, 0], Kx[:, 2, 0], Kx[:, 2, 1] = k[:, 2], -k[:, 1], k[:, 0]
+    s, c = np.sin(th)[:, None, None], (1 - np.cos(th))[:, None, None]
+    return np.eye(3) + s * Kx + c * (Kx @ Kx)
+
+
+class PoseAwareSolver(_PostProcessing):
+    """Weights with the out-of-plane head pose taken from the head rig.
+
+    Without a camera (weak perspective), each frame alternates ``iterations`` times: fit a
+    scaled-orthographic camera (a 2x3 projection with orthonormal rows, by least squares and SVD)
+    from the rig's current 3-D landmarks ``X0 + sum b_i D_i`` to the observed points, then solve
+    the joint similarity + bounded weights problem with the rig's deltas seen through that camera.
+
+    With a pinhole ``camera`` (:class:`animator.projection.Camera`; a webcam's focal length is
+    about its image width), it minimises the pixel reprojection error over the rigid pose
+    (rotation, translation) and the weights together by Gauss-Newton: each step linearises the
+    perspective projection and solves the 12-variable problem exactly with
+    :func:`solve_box_qp` (pose free, weights in [lower, upper]). At a webcam's working distance
+    perspective changes the 2-D shape by more pixels than a raised eyebrow does, so this is what
+    makes the weights pose-independent. The weak-perspective fit starts it.
+
+    All frames of a batch run together.
+
+    Parameters
+    ----------
+    head : animator.head.HeadMesh
+        Must have landmark vertices matching the observed points.
+    camera : animator.projection.Camera, optional
+    iterations : int
+        Alternations (weak perspective) or Gauss-Newton steps (perspective).
+    Other parameters as :class:`WeightSolver`.
+    """
+
+    def __init__(self, head, camera=None, iterations=None, lower=0.0, upper=1.0, smoothing=None, gains=None,
+                 clamp=None, **filter_args):
+        self.head = head
+        self.camera = camera
+        self.X0 = head.landmark_points()           # (N, 3)
+        self.D = head.landmark_deltas()            # (6, N, 3)
+        self._Dflat = self.D.reshape(N_ACTIONS, -1)
+        self._Dpts = self.D.reshape(-1, 3)
+        self.iterations = int(iterations if iterations is not None else (4 if camera is not None else 4))
+        self.lower, self.upper = float(lower), float(upper)
+        self._init_post(smoothing, gains, clamp, **filter_args)
+
+    @property
+    def n_points(self):
+        """Landmarks per shape."""
+        return len(self.X0)
+
+    def _weak(self, Y, iterations):
+        K, N = len(Y), self.n_points
+        b = np.zeros((K, N_ACTIONS))
+        Xh = np.empty((K, N, 4))
+        Xh[..., 3] = 1.0
+        # image y points down while head y points up: flip once so the camera fit is a rotation
+        Yf = Y * np.array([1.0, -1.0])
+        for _ in range(iterations):
+            X = self.X0 + (b @ self._Dflat).reshape(K, N, 3)
+            Xh[..., :3] = X
+            XhT = np.swapaxes(Xh, 1, 2)
+            A = np.linalg.solve(XhT @ Xh, XhT @ Yf)     # (K, 4, 2) affine camera
+
+            M = np.swapaxes(A[:, :3, :], 1, 2)          # (K, 2, 3)
+            U, sv, Vt = np.linalg.svd(M, full_matrices=False)
+            R2 = U @ Vt                                  # nearest orthonormal rows
+            P = R2 * np.array([1.0, -1.0])[None, :, None]  # back to y down
+            PT = np.swapaxes(P, 1, 2)
+            s0 = self.X0 @ PT
+            S = (self._Dpts @ PT).reshape(K, N_ACTIONS, N, 2)
+            H, g, c = _joint_problem(Y, s0, S)
+            b = solve_box_qp(H, g, self.lower, self.upper)
+        res = np.sqrt(np.maximum(c + 2 * np.sum(g * b, -1) + np.einsum("ki,kij,kj->k", b, H, b), 0) / N)
+        rad = np.sqrt(np.mean(np.sum((s0 - s0.mean(1, keepdims=True)) ** 2, -1), -1))
+        return b, res / rad, R2, sv.mean(axis=1), A[:, 3, :] * np.array([1.0, -1.0])
+
+    def _perspective(self, Y, iterations):
+        cam = self.camera
+        f = float(cam.focal)
+        cx, cy = cam.centre
+        K, N = len(Y), self.n_points
+        # start: weak-perspective pose with b = 0 refined by two alternations
+        b, _, R2, scale, origin = self._weak(Y, 2)
+        r3 = np.cross(R2[:, 0], R2[:, 1])
+        R = np.stack([R2[:, 0], R2[:, 1], r3], axis=1)
+        depth = f / np.maximum(scale, 1e-12)
+        z_face = (self.X0 @ np.swapaxes(R, 1, 2))[..., 2].mean(axis=1)  # face in front of the origin
+        depth = depth + z_face
+        t = np.stack([(origin[:, 0] - cx) * depth / f, -(origin[:, 1] - cy) * depth / f, -depth], axis=1)
+        lo = np.r_[np.full(6, -np.inf), np.full(N_ACTIONS, self.lower)]
+        hi = np.r_[np.full(6, np.inf), np.full(N_ACTIONS, self.upper)]
+        yf = Y.reshape(K, 2 * N)
+        for _ in range(iterations):
+            X = self.X0 + (b @ self._Dflat).reshape(K, N, 3)        # (K, N, 3) head coords
+            RT = np.swapaxes(R, 1, 2)
+            RX = X @ RT
+            P = RX + t[:, None, :]
+            d = -P[..., 2]
+            if np.any(d <= 1e-9):
+                raise ModelError("pose estimate put the head behind the camera")
+            u = cx + f * P[..., 0] / d
+            v = cy - f * P[..., 1] / d
+            # the Jacobian of (u, v) w.r.t. the camera point P is [[al, 0, bx], [0, -al, by]];
+            # applied to a vector q it gives (al qx + bx qz, -al qy + by qz). Written out
+            # element-wise: batched 2x3 matmuls are slow in numpy.
+            al = f / d
+            bx = f * P[..., 0] / d ** 2
+            by = -f * P[..., 1] / d ** 2
+            A = np.empty((K, N, 2, 12))
+            px, py, pz = RX[..., 0], RX[..., 1], RX[..., 2]
+            # rotation increment w: P += w x RX, columns e_j x RX
+            A[..., 0, 0], A[..., 1, 0] = bx * py, -al * (-pz) + by * py      # e_x x p = (0, -pz, py)
+            A[..., 0, 1], A[..., 1, 1] = al * pz - bx * px, -by * px           # e_y x p = (pz, 0, -px)
+            A[..., 0, 2], A[..., 1, 2] = -al * py, -al * px                   # e_z x p = (-py, px, 0)
+            # translation
+            A[..., 0, 3], A[..., 1, 3] = al, 0.0
+            A[..., 0, 4], A[..., 1, 4] = 0.0, -al
+            A[..., 0, 5], A[..., 1, 5] = bx, by
+            # weights: the rotated deltas R D_a
+            RD = (self._Dpts @ RT).reshape(K, N_ACTIONS, N, 3)
+            A[..., 0, 6:] = np.moveaxis(al[:, None] * RD[..., 0] + bx[:, None] * RD[..., 2], 1, -1)
+            A[..., 1, 6:] = np.moveaxis(-al[:, None] * RD[..., 1] + by[:, None] * RD[..., 2], 1, -1)
+            A = A.reshape(K, 2 * N, 12)
+            rhs = yf - np.stack([u, v], axis=-1).reshape(K, 2 * N) + (A[..., 6:] @ b[..., None])[..., 0]
+            AT = np.swapaxes(A, 1, 2)
+            H = AT @ A
+            g = -(AT @ rhs[..., None])[..., 0]
+            z = solve_box_qp(H, g, lo, hi)
+            R = _rodrigues(z[:, :3]) @ R
+            t = t + z[:, 3:6]
+            b = z[:, 6:]
+        X = self.X0 + (b @ self._Dflat).reshape(K, N, 3)
+        P = X @ np.swapaxes(R, 1, 2) + t[:, None, :]
+        d = -P[..., 2]
+        proj = np.stack([cx + f * P[..., 0] / d, cy - f * P[..., 1] / d], axis=-1)
+        rms = np.sqrt(np.mean(np.sum((proj - Y) ** 2, -1), -1))
+        rad = np.sqrt(np.mean(np.sum((Y - Y.mean(1, keepdims=True)) ** 2, -1), -1))
+        return b, rms / rad, R
+
+    def solve_raw(self, shapes, return_residual=False, return_pose=False):
+        """Bounded weights of one or many shapes.
+
+        Returns ``(6,)`` or ``(K, 6)``; with ``return_residual`` also the RMS point error relative
+        to the shape's RMS radius; with ``return_pose`` also the rotation ((2, 3) rows of the
+        scaled-orthographic camera, or the full (3, 3) head rotation with a camera).
+        """
+        Y, single = _as_batch(shapes, self.n_points)
+        if self.camera is None:
+            b, res, R = self._weak(Y, self.iterations)[:3]
+        else:
+            b, res, R = self._perspective(Y, self.iterations)
+        out = [b[0] if single else b]
+        if return_residual:
+            out.append(res[0] if single else res)
+        if return_pose:
+            out.append(R[0] if single else R)
+        return out[0] if len(out) == 1 else tuple(out)

@@ -1,0 +1,183 @@
+"""How well do basic-action weights come back from projected landmarks?  ``python -m benchmarks.weights``
+
+For each head (the ICT-FaceKit research head with its exact 68 landmark vertices, when
+``../shared/datasets/ict_facekit`` is present, and the default MakeHuman head), with fixed seeds:
+
+* draw known weights of the six expressive actions (each active with probability 1/2, then
+  uniform in [0, 1]; 'normal' is what remains), a random head pose (yaw and pitch uniform in
+  +-20 degrees, roll in +-30 degrees, a few cm off the optical axis) and a pinhole camera
+  (640x480, focal 800 px) at the distance that makes the face ~200 px from eyes to chin;
+* project the blended landmark vertices with full perspective, add Gaussian pixel noise with a
+  per-frame sigma uniform in [1, 2] px;
+* solve with (a) the paper's 2-D solver (:class:`animator.solver.WeightSolver` on the expression
+  database derived from the rig, similarity removed jointly with the weights), (b) the
+  weak-perspective pose-aware solver (:class:`animator.solver.PoseAwareSolver` without a camera)
+  and (c) the perspective pose-aware solver (the same with the camera's focal length: rigid pose
+  and weights by Gauss-Newton on the pixel error);
+* report the mean absolute error over the six action weights (``mae_landmarks`` is solver (c)
+  averaged over the heads; every solver and head is reported too), the same for frontal faces,
+  the noise-free exactness, and solver time per frame (one call per frame, and vectorised).
+
+The through-images part (render, detect, fit an AAM trained on renders, solve -> ``mae_images``)
+runs with ``--images`` via :func:`images_part` once :mod:`animator.renderer` and
+:mod:`aam.training` exist.
+
+The last line printed is one JSON object.
+"""
+
+import argparse
+import importlib.util
+import json
+import os
+import sys
+import time
+
+import numpy as np
+
+from animator.expression_db import ExpressionDatabase
+from animator.head import default_head, load_ict_facekit
+from animator.projection import Camera, Pose, distance_for_face_size, project
+from animator.solver import PoseAwareSolver, WeightSolver
+
+DATASETS = os.environ.get("AAM_DATASETS") or os.path.abspath(
+    os.path.join(os.path.dirname(__file__), "..", "..", "shared", "datasets"))
+
+CAMERA = Camera(width=640, height=480, focal=800.0, perspective=True)
+FACE_PX = 200.0
+
+
+def random_weights(rng, n):
+    """``(n, 6)`` weights: each action active with probability 1/2, then uniform in [0, 1]."""
+    return rng.uniform(0, 1, (n, 6)) * (rng.uniform(size=(n, 6)) < 0.5)
+
+
+def random_poses(rng, n, distance, max_yaw=20.0, max_pitch=20.0, max_roll=30.0, offset=3.0):
+    """``n`` random :class:`Pose` objects at ``distance`` (head units) from the camera."""
+    out = []
+    for _ in range(n):
+        t = np.array([rng.uniform(-offset, offset), rng.uniform(-offset, offset), -distance])
+        out.append(Pose(yaw=rng.uniform(-max_yaw, max_yaw), pitch=rng.uniform(-max_pitch, max_pitch),
+                        roll=rng.uniform(-max_roll, max_roll), translation=t))
+    return out
+
+
+def make_frames(head, rng, n, posed=True, noise=(1.0, 2.0)):
+    """Known weights, poses and the noisy 2-D landmarks they project to."""
+    B = random_weights(rng, n)
+    dist = distance_for_face_size(head, FACE_PX, CAMERA.focal)
+    poses = random_poses(rng, n, dist) if posed else [Pose(translation=np.array([0, 0, -dist]))] * n
+    X0, D = head.landmark_points(), head.landmark_deltas()
+    Y = np.empty((n, len(X0), 2))
+    for k in range(n):
+        Y[k] = project(X0 + np.tensordot(B[k], D, axes=1), poses[k], CAMERA)
+    if noise is not None:
+        sig = rng.uniform(noise[0], noise[1], n)
+        Y += rng.normal(size=Y.shape) * sig[:, None, None]
+    return B, poses, Y
+
+
+def time_per_frame(fn, frames, repeats=3):
+    """Median over ``repeats`` of the mean milliseconds per call of ``fn(frame)``."""
+    ts = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        for y in frames:
+            fn(y)
+        ts.append((time.perf_counter() - t0) / len(frames) * 1e3)
+    return float(np.median(ts))
+
+
+def time_batch(fn, Y, repeats=3):
+    """Median milliseconds per frame of one vectorised call over all frames."""
+    ts = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn(Y)
+        ts.append((time.perf_counter() - t0) / len(Y) * 1e3)
+    return float(np.median(ts))
+
+
+def evaluate_head(name, head, seed, n):
+    """All measurements for one head; returns a dict."""
+    rng = np.random.default_rng(seed)
+    db = ExpressionDatabase.from_head(head)
+    s2d = WeightSolver(db)
+    sweak = PoseAwareSolver(head)
+    spose = PoseAwareSolver(head, camera=CAMERA)
+
+    # exactness: frontal orthographic view, no noise, random similarity -> weights to 1e-9
+    B = random_weights(rng, 200)
+    Y = np.stack([db.synthesize(b) for b in B])
+    a = rng.uniform(50, 300, 200) * np.exp(1j * rng.uniform(-np.pi, np.pi, 200))
+    z = (Y[..., 0] + 1j * Y[..., 1]) * a[:, None] + rng.uniform(0, 600, (200, 1))
+    exact_err = float(np.abs(s2d.solve_raw(np.stack([z.real, z.imag], -1)) - B).max())
+
+    Bf, _, Yf = make_frames(head, rng, n, posed=False)
+    Bp, _, Yp = make_frames(head, rng, n, posed=True)
+    Bc, _, Yc = make_frames(head, rng, n, posed=True, noise=None)
+    res = {"n_frames": n, "noise_free_frontal_orthographic_max_error_2d": exact_err,
+           "noise_free_posed_max_error_pose_aware": float(np.abs(spose.solve_raw(Yc) - Bc).max())}
+    for sname, solver in (("2d", s2d), ("weak_pose", sweak), ("pose_aware", spose)):
+        res[f"mae_frontal_noisy_{sname}"] = float(np.abs(solver.solve_raw(Yf) - Bf).mean())
+        res[f"mae_posed_noise_free_{sname}"] = float(np.abs(solver.solve_raw(Yc) - Bc).mean())
+        res[f"mae_posed_noisy_{sname}"] = float(np.abs(solver.solve_raw(Yp) - Bp).mean())
+    err = np.abs(spose.solve_raw(Yp) - Bp).mean(axis=0)
+    res["mae_posed_noisy_pose_aware_per_action"] = {a: round(float(e), 4) for a, e in zip(head.actions, err)}
+    frames = list(Yp[:300])
+    res["ms_per_frame_2d_single"] = time_per_frame(s2d.solve, frames)
+    res["ms_per_frame_2d_batch"] = time_batch(s2d.solve_raw, Yp)
+    res["ms_per_frame_pose_aware_single"] = time_per_frame(spose.solve, frames[:100])
+    res["ms_per_frame_pose_aware_batch"] = time_batch(spose.solve_raw, Yp)
+    print(name, json.dumps(res), file=sys.stderr)
+    return res
+
+
+def images_part(heads, seed=0, n=60):
+    """Weights through images: render, detect, fit an AAM trained on renders, solve.
+
+    Needs :mod:`animator.renderer` (GL or software renders of the head) and
+    :mod:`aam.training`; returns ``{"mae_images": None, "reason": ...}`` until both exist.
+    """
+    missing = [m for m in ("animator.renderer", "aam.training") if importlib.util.find_spec(m) is None]
+    if missing:
+        return {"mae_images": None, "reason": "not available yet: " + ", ".join(missing)}
+    return {"mae_images": None, "reason": "through-images benchmark not wired yet (renderer API pending)"}
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--frames", type=int, default=1000, help="random frames per head and condition")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--images", action="store_true", help="also run the through-images part")
+    args = ap.parse_args(argv)
+
+    heads = {}
+    ict = os.path.join(DATASETS, "ict_facekit")
+    if os.path.exists(os.path.join(ict, "ict_blendshapes.npz")):
+        heads["ict_facekit"] = load_ict_facekit(ict, with_faces=False)
+    heads["default_head"] = default_head(progress=lambda d, t, m: print(f"[{d}/{t}] {m}", file=sys.stderr))
+
+    per_head = {name: evaluate_head(name, h, args.seed + k, args.frames) for k, (name, h) in enumerate(heads.items())}
+    out = {
+        "benchmark": "weights",
+        "camera": {"width": CAMERA.width, "height": CAMERA.height, "focal_px": CAMERA.focal, "perspective": True},
+        "face_eye_to_chin_px": FACE_PX,
+        "pose_range_deg": {"yaw": 20, "pitch": 20, "roll": 30},
+        "noise_px": [1.0, 2.0],
+        "mae_landmarks": float(np.mean([r["mae_posed_noisy_pose_aware"] for r in per_head.values()])),
+        "mae_landmarks_2d_solver": float(np.mean([r["mae_posed_noisy_2d"] for r in per_head.values()])),
+        "mae_landmarks_weak_pose_solver": float(np.mean([r["mae_posed_noisy_weak_pose"] for r in per_head.values()])),
+        "mae_landmarks_frontal_2d_solver": float(np.mean([r["mae_frontal_noisy_2d"] for r in per_head.values()])),
+        "solver_ms_per_frame": float(np.mean([r["ms_per_frame_2d_single"] for r in per_head.values()])),
+        "pose_aware_solver_ms_per_frame": float(np.mean([r["ms_per_frame_pose_aware_single"] for r in per_head.values()])),
+        "target_mae": 0.05,
+        "heads": per_head,
+    }
+    out["mae_landmarks_per_head"] = {k: r["mae_posed_noisy_pose_aware"] for k, r in per_head.items()}
+    if args.images:
+        out.update(images_part(heads, args.seed))
+    print(json.dumps(out))
+
+
+if __name__ == "__main__":
+    main()
