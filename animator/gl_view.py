@@ -201,9 +201,12 @@ class HeadView(QOpenGLWidget):
 
     # ---------------------------------------------------------------- mesh slots
 
-    def set_mesh(self, vertices, faces, normals=None, curvature=None, uvs=None):
-        """Show a new mesh (any topology); the camera frames its bounding box."""
-        args = (np.asarray(vertices, dtype=np.float64), np.asarray(faces), normals, curvature, uvs)
+    def set_mesh(self, vertices, faces, normals=None, curvature=None, uvs=None, colors=None):
+        """Show a new mesh (any topology); the camera frames its bounding box.
+
+        Arguments as for :meth:`animator.renderer.HeadRenderer.set_mesh`.
+        """
+        args = (np.asarray(vertices, dtype=np.float64), np.asarray(faces), normals, curvature, uvs, colors)
         if self.renderer is None:
             self._mesh = args
             self._pending_vertices = None

@@ -50,6 +50,37 @@ HEAD_DIAGONAL_MM = 400.0
 DEFAULT_ALBEDO_SRGB = (224 / 255, 172 / 255, 150 / 255)
 
 
+#: sRGB albedo of the non-skin parts of a head (animator.head part names).
+PART_ALBEDO_SRGB = {
+    "eye": (0.88, 0.87, 0.84),
+    "eyelash": (0.10, 0.08, 0.07),
+    "teeth": (0.92, 0.90, 0.82),
+    "tongue": (0.78, 0.40, 0.40),
+}
+
+
+def part_colors(parts, part_names, skin=DEFAULT_ALBEDO_SRGB, table=None):
+    """Per-vertex sRGB albedo from part labels: skin colour, white eyes, dark lashes ...
+
+    Parameters
+    ----------
+    parts : (V,) int array
+        Index into ``part_names`` per vertex (``HeadMesh.parts``).
+    part_names : sequence of str
+    skin : (3,) sRGB
+        Colour of "skin" and of any part not in ``table``.
+    table : dict, optional
+        Part name -> sRGB colour; defaults to :data:`PART_ALBEDO_SRGB`.
+
+    Returns
+    -------
+    numpy.ndarray, (V, 3) float64 in [0, 1]
+    """
+    table = PART_ALBEDO_SRGB if table is None else table
+    palette = np.array([table.get(name, skin) for name in part_names], dtype=np.float64)
+    return palette[np.asarray(parts, dtype=np.int64)]
+
+
 class RenderError(WorkbenchError):
     """OpenGL is unavailable or a render failed."""
 
@@ -287,6 +318,7 @@ class HeadRenderer:
 
         self._vao = None
         self._vbo = self._uvbo = self._ibo = None
+        self._use_vertex_color = False
         self._n_vertices = 0
         self._estimator = None
         self._center = np.zeros(3)
@@ -345,7 +377,8 @@ class HeadRenderer:
         """Half the bounding box diagonal at set_mesh."""
         return self._radius
 
-    def set_mesh(self, vertices, faces, normals=None, curvature=None, uvs=None, reframe: bool = True):
+    def set_mesh(self, vertices, faces, normals=None, curvature=None, uvs=None, colors=None,
+                 reframe: bool = True):
         """Upload a new mesh (any topology).
 
         Parameters
@@ -358,6 +391,9 @@ class HeadRenderer:
             1 / mesh units; computed (:class:`animator.curvature.MeshCurvature`) when omitted.
         uvs : (V, 2) array_like, optional
             Texture coordinates for an albedo texture.
+        colors : (V, 3) array_like, optional
+            Per-vertex sRGB albedo in [0, 1] (e.g. :func:`part_colors` for eyes and teeth);
+            replaces :attr:`albedo` when given.
         reframe : bool
             Re-centre the camera on this mesh's bounding box.
         """
@@ -380,13 +416,22 @@ class HeadRenderer:
         for obj in (self._vao, self._vbo, self._uvbo, self._ibo):
             if obj is not None:
                 obj.release()
+        self._use_vertex_color = colors is not None
+        if colors is None:
+            col = np.ones((len(v), 3), dtype="f4")
+        else:
+            col = np.asarray(colors, dtype=np.float64)
+            if col.shape != (len(v), 3):
+                raise MeshError(f"colors must be ({len(v)}, 3), got shape {col.shape}")
+            col = srgb_to_linear(np.clip(col, 0.0, 1.0)).astype("f4")
         self._vbo = self.ctx.buffer(reserve=len(v) * 7 * 4, dynamic=True)
-        self._uvbo = self.ctx.buffer(np.ascontiguousarray(uv).tobytes())
+        # uv and colour never change with the expression: one static buffer, 5 floats a vertex
+        self._uvbo = self.ctx.buffer(np.ascontiguousarray(np.c_[uv, col], dtype="f4").tobytes())
         self._ibo = self.ctx.buffer(np.ascontiguousarray(f, dtype="u4").tobytes())
         self._vao = self.ctx.vertex_array(
             self.program,
             [(self._vbo, "3f 3f 1f", "in_position", "in_normal", "in_curvature"),
-             (self._uvbo, "2f", "in_uv")],
+             (self._uvbo, "2f 3f", "in_uv", "in_color")],
             index_buffer=self._ibo, index_element_size=4, skip_errors=True)
         if reframe:
             lo, hi = v.min(axis=0), v.max(axis=0)
@@ -482,6 +527,7 @@ class HeadRenderer:
         put("u_ambient", tuple(np.asarray(self.ambient, dtype=float)))
         put("u_albedo", tuple(srgb_to_linear(self.albedo)))
         put("u_use_texture", self._use_texture)
+        put("u_use_vertex_color", self._use_vertex_color)
         put("u_diffuse_lut_size", self._lut_sizes[0])
         put("u_beckmann_lut_size", self._lut_sizes[1])
         put("u_curvature_scale", self.r_min_mm * self.curvature_scale / self._mm_per_unit())

@@ -10,6 +10,7 @@ in vec3 v_world;
 in vec3 v_normal;
 in float v_curvature;
 in vec2 v_uv;
+in vec3 v_color;
 
 out vec4 frag_color;
 
@@ -20,6 +21,7 @@ uniform vec3 u_light_color;        // linear
 uniform vec3 u_ambient;            // linear
 uniform vec3 u_albedo;             // linear
 uniform bool u_use_texture;
+uniform bool u_use_vertex_color;   // per-vertex albedo (eyes, teeth ...) instead of u_albedo
 uniform sampler2D u_albedo_tex;    // sRGB-encoded albedo
 uniform sampler2D u_diffuse_lut;   // RGB, u = N.L * 0.5 + 0.5, v = curvature * r_min
 uniform sampler2D u_beckmann_lut;  // 0.5 * P_H^0.1, u = N.H, v = (m - m_min) / (1 - m_min)
@@ -71,7 +73,7 @@ void main() {
     if (!gl_FrontFacing) N = -N;          // open meshes (neck, mouth) show their inside
     vec3 L = normalize(u_light_dir);
     vec3 V = normalize(u_camera - v_world);
-    vec3 albedo = u_albedo;
+    vec3 albedo = u_use_vertex_color ? v_color : u_albedo;
     if (u_use_texture) albedo *= srgb_decode(texture(u_albedo_tex, v_uv).rgb);
 
     vec3 color;

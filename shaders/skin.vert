@@ -11,11 +11,13 @@ in vec3 in_position;
 in vec3 in_normal;
 in float in_curvature;   // 1 / mesh units, per vertex (animator.curvature)
 in vec2 in_uv;
+in vec3 in_color;        // linear per-vertex albedo (used when u_use_vertex_color)
 
 out vec3 v_world;
 out vec3 v_normal;
 out float v_curvature;
 out vec2 v_uv;
+out vec3 v_color;
 
 void main() {
     vec4 world = u_model * vec4(in_position, 1.0);
@@ -23,5 +25,6 @@ void main() {
     v_normal = mat3(u_model) * in_normal;
     v_curvature = in_curvature;
     v_uv = in_uv;
+    v_color = in_color;
     gl_Position = u_proj * u_view * world;
 }

@@ -4,6 +4,10 @@ Skips cleanly without an X display (``gl_display`` in conftest): the xcb platfor
 the process, and the offscreen platform has no OpenGL.
 """
 
+import os
+import subprocess
+import sys
+
 import numpy as np
 import pytest
 
@@ -18,6 +22,41 @@ from animator.skin_luts import bake_beckmann_lut, bake_diffuse_lut  # noqa: E402
 from tests.animator.conftest import uv_sphere  # noqa: E402
 
 pytestmark = [pytest.mark.gui, pytest.mark.gl]
+
+REPO = os.path.abspath(os.path.join(os.path.dirname(__file__), "..", ".."))
+SUBPROCESS_FLAG = "AAM_GL_VIEW_SUBPROCESS"
+
+
+def _in_process_possible():
+    """Whether this process can host a QOpenGLWidget (xcb platform on a display)."""
+    if not os.environ.get("DISPLAY"):
+        return False
+    app = QApplication.instance()
+    if app is not None:
+        return app.platformName() == "xcb"
+    return os.environ.get("QT_QPA_PLATFORM", "xcb").startswith("xcb")
+
+
+def test_headview_in_an_xcb_subprocess_when_this_process_cannot():
+    """Other test folders may force QT_QPA_PLATFORM=offscreen for the whole session (no OpenGL).
+
+    Then the in-process tests below skip, and this one runs them in a child pytest on the xcb
+    platform with the same X display, so the GL widget is still checked in a full-suite run.
+    """
+    if os.environ.get(SUBPROCESS_FLAG):
+        pytest.skip("already the child process")
+    if not os.environ.get("DISPLAY"):
+        pytest.skip("no X display (install Xvfb + pytest-xvfb); xcb would abort the process")
+    if _in_process_possible():
+        pytest.skip("this process runs the HeadView tests itself")
+    env = dict(os.environ, QT_QPA_PLATFORM="xcb", **{SUBPROCESS_FLAG: "1"})
+    cmd = [sys.executable, "-m", "pytest", "-q", "-rs", "-p", "no:cacheprovider", "-p", "no:xvfb", __file__]
+    run = subprocess.run(cmd, cwd=REPO, env=env, capture_output=True, text=True, timeout=600)
+    tail = (run.stdout + run.stderr)[-4000:]
+    assert run.returncode == 0, tail
+    import re
+    passed = re.search(r"(\d+) passed", run.stdout)
+    assert passed and int(passed.group(1)) >= 4, tail
 
 W, H = 320, 240
 

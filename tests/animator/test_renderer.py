@@ -171,3 +171,19 @@ def test_errors_before_and_with_bad_meshes(renderer):
     renderer.set_mesh(v, f)
     with pytest.raises(MeshError):
         renderer.update_vertices(v[:-1])
+
+
+def test_per_vertex_colours_replace_the_uniform_albedo(renderer):
+    from animator.renderer import part_colors
+    v, f, n = uv_sphere(1.0, 24, 48)
+    parts = (v[:, 0] > 0).astype(int)                   # right half "eye", left half "skin"
+    colors = part_colors(parts, ("skin", "eye"), table={"eye": (0.0, 0.0, 1.0)})
+    np.testing.assert_allclose(colors[parts == 1], [[0.0, 0.0, 1.0]] * int(parts.sum()))
+    renderer.set_mesh(v, f, normals=n, colors=colors)
+    img = renderer.render(light_dir=(0, 0, 1), background=BG).astype(int)
+    right = img[H // 2, W // 2 + 30]
+    left = img[H // 2, W // 2 - 30]
+    assert right[2] > 100 and right[0] < 30               # blue where the colours say so
+    assert left[0] > left[2]                              # skin tone elsewhere
+    with pytest.raises(MeshError):
+        renderer.set_mesh(v, f, colors=colors[:-1])
