@@ -164,8 +164,10 @@ def _validate(t):
         raise TemplateError(f"template {t.name!r}: 'normalising' must name two different points")
     if t.mean_shape is not None:
         ms = np.asarray(t.mean_shape)
-        if ms.shape != (n, 2) or not np.all(np.isfinite(ms)):
-            raise TemplateError(f"template {t.name!r}: mean_shape must be {n} finite (x, y) pairs")
+        # The reference shape has outer-eye distance 1; the bound also keeps to_dict's rounding
+        # (which multiplies by 1e6) from overflowing to inf and making the template unsavable.
+        if ms.shape != (n, 2) or not np.all(np.isfinite(ms)) or np.any(np.abs(ms) > 1e6):
+            raise TemplateError(f"template {t.name!r}: mean_shape must be {n} finite (x, y) pairs of moderate size")
 
 
 def template_from_dict(d, source=None):
