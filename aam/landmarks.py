@@ -26,6 +26,8 @@ from .errors import LandmarkFileError, file_error
 #: Landmark files larger than this are refused before reading (a 100k-point file is ~3 MB).
 MAX_LANDMARK_BYTES = 64_000_000
 MAX_POINTS = 100_000
+#: COCO coordinates and boxes beyond this are refused (their area would overflow when written back).
+MAX_COCO_COORD = 1e7
 
 VISIBILITY_NOT_LABELLED, VISIBILITY_OCCLUDED, VISIBILITY_VISIBLE = 0, 1, 2
 
@@ -355,6 +357,8 @@ def read_coco(path, n_points=None):
             arr = np.array(kp, dtype=np.float64).reshape(n, 3)
             if not np.all(np.isfinite(arr)):
                 raise TypeError(f"annotation {k}: keypoints are not finite")
+            if np.any(np.abs(arr[:, :2]) > MAX_COCO_COORD):  # images are at most 1e6 pixels wide
+                raise TypeError(f"annotation {k}: keypoints lie absurdly far outside the image")
             vis = arr[:, 2]
             if np.any((vis != 0) & (vis != 1) & (vis != 2)):
                 raise TypeError(f"annotation {k}: visibility must be 0, 1 or 2")
@@ -365,7 +369,7 @@ def read_coco(path, n_points=None):
                 raise TypeError(f"annotation {k}: image_id {iid} is not in 'images'")
             fn, w, h = images[iid]
             bbox = tuple(float(v) for v in a["bbox"]) if "bbox" in a else None
-            if bbox is not None and (len(bbox) != 4 or not all(math.isfinite(v) for v in bbox)):
+            if bbox is not None and (len(bbox) != 4 or not all(math.isfinite(v) and abs(v) <= MAX_COCO_COORD for v in bbox)):
                 raise TypeError(f"annotation {k}: 'bbox' must be 4 finite numbers [x, y, w, h]")
             if n_points is not None and n != n_points:
                 raise TypeError(f"has {n} keypoints, the template expects {n_points}")
