@@ -15,7 +15,7 @@ import numpy as np
 import pyqtgraph as pg
 from PySide6.QtCore import QPointF, QRectF, Qt, Signal
 from PySide6.QtGui import QColor
-from PySide6.QtWidgets import QHBoxLayout, QLabel, QPushButton, QSlider, QVBoxLayout, QWidget
+from PySide6.QtWidgets import QHBoxLayout, QLabel, QPushButton, QSlider, QTextBrowser, QVBoxLayout, QWidget
 
 from .shortcuts import help_html
 from .undo_commands import (MovePointsCommand, ReplaceShapeCommand, SetLockedCommand, SetVisibilityCommand)
@@ -96,11 +96,11 @@ class LandmarkEditor(QWidget):
         self.vb.addItem(self.scatter)
         self._build_curves()
 
-        self.help = QLabel(self.view)
-        self.help.setTextFormat(Qt.RichText)
-        self.help.setText(help_html())
-        self.help.setStyleSheet("QLabel { background: rgba(20, 20, 28, 225); color: #eee; padding: 14px;"
-                                " border: 1px solid #888; border-radius: 6px; }")
+        self.help = QTextBrowser(self.view)
+        self.help.setHtml(help_html())
+        self.help.setFocusPolicy(Qt.NoFocus)
+        self.help.setStyleSheet("QTextBrowser { background: rgba(20, 20, 28, 235); color: #eee; padding: 8px;"
+                                " border: 1px solid #888; border-radius: 6px; font-size: 9pt; }")
         self.help.setVisible(False)
         self.banner = QLabel(self.view)
         self.banner.setWordWrap(True)
@@ -553,9 +553,9 @@ class LandmarkEditor(QWidget):
             self.help.raise_()
 
     def _place_overlays(self):
-        self.help.adjustSize()
         r = self.view.rect()
-        self.help.move(max((r.width() - self.help.width()) // 2, 0), max((r.height() - self.help.height()) // 2, 0))
+        mx, my = int(r.width() * 0.04), int(r.height() * 0.04)
+        self.help.setGeometry(mx, my, r.width() - 2 * mx, r.height() - 2 * my)
         self.banner.setFixedWidth(max(r.width() - 20, 100))
         self.banner.adjustSize()
         self.banner.move(10, 10)

@@ -79,6 +79,7 @@ class LabelTab(QWidget):
         self.auto_train = True
         self.recovery_policy = "restore"  # or "discard"; the main window asks the user
         self.last_error = None
+        self.restored = []
         self._place_task = None
         self._train_task = None
         self._train_disabled = None
@@ -251,8 +252,12 @@ class LabelTab(QWidget):
             if not rep.ok:
                 self.report_error("Some images changed or are missing", rep.report())
         self.restored = restored
+        c = project.counts()
+        self.status_message.emit(f"Opened {os.path.basename(project.folder)}: {len(project)} images, "
+                                 f"{c['verified']} verified, {c['auto']} auto-placed.")
         first = project.next_index(-1, 1, unverified_only=True)
         self.open_image(first if first is not None else 0)
+        self.maybe_train()
 
     def close_project(self):
         """Save everything and forget the project."""

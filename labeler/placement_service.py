@@ -109,17 +109,18 @@ def _fallback_detect(gray_u8):
 def mean_shape_on_box(template, center, size, roll_deg=0.0, reference_shape=None):
     """Similarity-place a reference shape on a square face box (fallback for ``aam.placement``).
 
-    The reference shape (outer-eye distance 1) is scaled so its width spans ~0.9 of the box, its
-    centre put a little below the box centre (Haar boxes start above the brows), then rotated by
+    The reference shape is scaled so its width spans 0.82 of the box and its centre sits 0.09 box
+    sides below the box centre (measured on IMM and LFPW: Haar boxes start above the brows), rotated by
     ``roll_deg``.
     """
     ref = np.asarray(reference_shape if reference_shape is not None else template.mean_shape, dtype=np.float64)
     ref = ref - ref.mean(0)
     width = np.ptp(ref[:, 0]) or 1.0
-    s = 0.9 * float(size) / width
+    s = 0.82 * float(size) / width
     t = np.deg2rad(roll_deg)
-    R = np.array([[np.cos(t), -np.sin(t)], [np.sin(t), np.cos(t)]])
-    offset = np.array([0.0, 0.08 * float(size)]) @ R.T
+    # positive roll is counter-clockwise as seen with y down (aam.detection's convention)
+    R = np.array([[np.cos(t), np.sin(t)], [-np.sin(t), np.cos(t)]])
+    offset = np.array([0.0, 0.09 * float(size)]) @ R.T
     return (ref * s) @ R.T + np.asarray(center, dtype=np.float64) + offset
 
 
@@ -186,7 +187,12 @@ class PlacementService:
         g = image if image.ndim == 2 else to_gray(image)
         if self._det is not None:
             try:
-                dets = list(self._det.detect(image))
+                # Priority search (upright first, then neighbouring bins) stopping at the first bin
+                # with a face: the paper's fast path; the exhaustive sweep is 10-20x slower.
+                try:
+                    dets = list(self._det.detect(image, stop_at_first=True))
+                except TypeError:
+                    dets = list(self._det.detect(image))
             except Exception:
                 dets = None
             if dets is not None:
@@ -212,14 +218,17 @@ class PlacementService:
         return mean_shape_on_box(self.template, detection.center, detection.size,
                                  float(getattr(detection, "roll_deg", 0.0)), ref)
 
-    def initial(self, image):
-        """Detector + mean shape (no project model): the baseline placement."""
+    def initial(self, image, reference_shape=None):
+        """Detector + mean shape (no project model): the baseline placement.
+
+        ``reference_shape`` replaces the template's mean shape (e.g. the project model's mean).
+        """
         h, w = image.shape[:2]
         det = self.detect(image)
         if det is None:
-            return PlacementResult(centre_placement(self.template, w, h), "centre",
+            return PlacementResult(centre_placement(self.template, w, h, reference_shape), "centre",
                                    "No face found: the mean shape was put in the middle; drag it into place.")
-        return PlacementResult(self.place_on_detection(det), "detector",
+        return PlacementResult(self.place_on_detection(det, reference_shape), "detector",
                                f"Face found ({self.detector_name}), roll {float(getattr(det, 'roll_deg', 0.0)):.0f} deg: "
                                "mean shape placed.", det)
 
@@ -254,7 +263,9 @@ class PlacementService:
             Points to keep.
         """
         lk = None if locked is None else np.asarray(locked, bool)
-        base = self.initial(image)
+        # once a project model exists its mean shape is a better initial model than the template's
+        ref = _normalised(self.model.reference_shape, self.template) if self.model is not None else None
+        base = self.initial(image, ref)
         shape = base.shape
         if lk is not None and lk.any() and current is not None:
             cur = np.asarray(current, dtype=np.float64)
@@ -273,6 +284,13 @@ class PlacementService:
             return PlacementResult(shape, base.method, f"{base.message} Model refinement diverged.", base.detection)
         return PlacementResult(refined, "model", f"{base.message} Refined by the project model "
                                f"(trained on {self.trained_on} images).", base.detection)
+
+
+def _normalised(shape, template):
+    """``shape`` centred at the origin with outer-eye distance 1 (the template mean-shape frame)."""
+    s = np.asarray(shape, dtype=np.float64)
+    d = template.normalising_distance(s)
+    return (s - s.mean(0)) / (d if d > 0 else 1.0)
 
 
 def _similarity_to(shape, mask, targets):

@@ -136,23 +136,35 @@ def make_actions(parent, handlers, settings=None, editor_widget=None):
 
 
 def help_html(settings=None):
-    """The help overlay's content (HTML tables), generated from the same table."""
+    """The help overlay's content (HTML, two columns of tables), generated from the same table."""
     cats = []
     for s in SHORTCUTS:
         if s.category not in cats:
             cats.append(s.category)
-    parts = ["<h2>Keyboard shortcuts</h2><table cellspacing='2' cellpadding='3'>"]
-    for c in cats:
-        parts.append(f"<tr><td colspan='2'><b>{c}</b></td></tr>")
+
+    def section(c):
+        rows = [f"<tr><td colspan='2'><b>{c}</b></td></tr>"]
         for s in SHORTCUTS:
             if s.category == c:
                 keys = " / ".join(QKeySequence(k).toString(QKeySequence.NativeText) or k for k in keys_for(s.id, settings))
-                parts.append(f"<tr><td><code>{_esc(keys)}</code></td><td>{_esc(s.description)}</td></tr>")
-    parts.append("<tr><td colspan='2'><b>Mouse</b></td></tr>")
+                rows.append(f"<tr><td><code>{_esc(keys)}</code></td><td>{_esc(s.description)}</td></tr>")
+        return rows
+
+    sizes = [1 + sum(s.category == c for s in SHORTCUTS) for c in cats]
+    half, acc, left = sum(sizes) / 2, 0, []
+    for c, n in zip(cats, sizes):
+        if acc < half:
+            left.append(c)
+        acc += n
+    col1 = sum((section(c) for c in left), [])
+    col2 = sum((section(c) for c in cats if c not in left), [])
+    col2.append("<tr><td colspan='2'><b>Mouse</b></td></tr>")
     for g, d in MOUSE_HELP:
-        parts.append(f"<tr><td>{_esc(g)}</td><td>{_esc(d)}</td></tr>")
-    parts.append("</table><p>Press F1, ? or Esc to close.</p>")
-    return "".join(parts)
+        col2.append(f"<tr><td>{_esc(g)}</td><td>{_esc(d)}</td></tr>")
+    table = "<table cellspacing='1' cellpadding='2'>{}</table>"
+    return ("<h3>Keyboard shortcuts</h3><table><tr><td valign='top'>" + table.format("".join(col1))
+            + "</td><td width='24'></td><td valign='top'>" + table.format("".join(col2))
+            + "</td></tr></table><p>Press F1, ? or Esc to close.</p>")
 
 
 def help_text(settings=None):

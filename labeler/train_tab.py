@@ -231,6 +231,7 @@ class TrainTab(QWidget):
         self.ced_plot = pg.PlotWidget()
         self.ced_plot.setBackground("#1e1e22")
         self.ced_plot.setLabel("bottom", "NME (outer-eye normalised)")
+        self.ced_plot.getAxis("bottom").enableAutoSIPrefix(False)
         self.ced_plot.setLabel("left", "fraction of images")
         self.ced_plot.setYRange(0, 1)
         self.ced_plot.setXRange(0, 0.1)
@@ -401,6 +402,8 @@ class TrainTab(QWidget):
         mask = (mask[..., 0] if mask.ndim == 3 else mask) != 0
         vals = img[mask] if img.ndim == 2 else img[mask].ravel()
         lo, hi = (np.percentile(vals, 1), np.percentile(vals, 99)) if vals.size else (0, 1)
+        img = img.copy()
+        img[~mask] = lo  # outside the face mask: darkest value, not a misleading mid grey
         self.app_image.setImage(img, levels=(lo, hi if hi > lo else lo + 1))
         self.app_vb.autoRange()
         ev = np.asarray(app.eigenvalues)

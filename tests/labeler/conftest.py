@@ -84,10 +84,11 @@ def make_window(qtbot, settings):
 
     made = []
 
-    def make(project=None):
+    def make(project=None, auto_train=False):
         w = MainWindow(settings)
         w.show_error_dialogs = False
         w.label_tab.async_placement = False
+        w.label_tab.auto_train = auto_train
         w.label_tab.set_autosave_interval(0)
         qtbot.addWidget(w)
         w.resize(1300, 820)

@@ -133,6 +133,6 @@ def test_levels_and_help(editor, qtbot):
     lo, hi = editor.levels()
     assert hi - lo == pytest.approx(127.5) and (lo + hi) / 2 == pytest.approx(127.5 - 63.75)
     editor.toggle_help()
-    assert editor.help.isVisible() and "Undo" in editor.help.text()
+    assert editor.help.isVisible() and "Undo" in editor.help.toPlainText()
     editor.select_none()
     assert not editor.help.isVisible()

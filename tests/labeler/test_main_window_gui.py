@@ -244,3 +244,43 @@ def test_screenshots_of_tabs(imm_project, make_window):
     assert anim is not None
     if anim.objectName() == "animator_placeholder":
         assert anim.text().startswith("Animator unavailable:")
+
+
+def test_background_model_refines_placement(imm_project, make_window, qtbot):
+    """With enough verified images the project model trains in the background and new placements
+    are refined by fitting it; locked points stay where the user put them."""
+    pytest.importorskip("aam.training")
+    from aam.imageio import load_image
+    from labeler.train_tab import nme_errors
+
+    p = imm_project
+    gts = {}
+    for i in (10, 11):
+        rec = p.record(i).copy()
+        gts[i] = rec.points.copy()
+        rec.points[:] = np.nan
+        rec.status = "unlabelled"
+        p.save_record(rec)
+    w = make_window()
+    lt = w.label_tab
+    lt.min_spin.setValue(8)
+    lt.auto_train = True
+    with qtbot.waitSignal(lt.project_model_changed, timeout=240000):
+        w.open_project(p.folder)
+    assert lt.service.model is not None and lt.service.trained_on == 10
+    img = load_image(p.image_path(11))
+    base = lt.service.initial(img).shape
+    lt.open_image(11)
+    doc, stack = lt.current_doc()
+    assert doc.status == "auto"
+    e_model, e_base = nme_errors([doc.points, base], [gts[11], gts[11]], p.template)
+    assert e_model < e_base and e_model < 0.06, (e_model, e_base)
+    # lock a point somewhere else, re-place: it stays
+    lt.editor.set_selection([0])
+    lt.editor.nudge(5, 5)
+    lt.editor.toggle_lock()
+    kept = doc.points[0].copy()
+    lt.replace_points()
+    np.testing.assert_array_equal(doc.points[0], kept)
+    lt.actions["undo"].trigger()  # the re-place is one undo step
+    np.testing.assert_array_equal(doc.points[0], kept)
