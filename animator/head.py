@@ -45,7 +45,6 @@ ANNY_TARGET_DIR = "anny/data/faceunits01/targets/faceunits/"
 MAX_MEMBER_BYTES = 20_000_000  # base.obj is 1.7 MB; anything far bigger is not the file we know
 
 HEAD_FORMAT_VERSION = 1
-HEAD_CACHE_NAME = f"anny-0.6.2-head-v{HEAD_FORMAT_VERSION}.npz"
 
 # MakeHuman units are decimetres; the head is stored in centimetres.
 ANNY_SCALE = 10.0
@@ -429,6 +428,21 @@ def convert_anny_head(wheel_path, progress=None):
     return head
 
 
+def _conversion_fingerprint():
+    """Short hash of everything the conversion depends on, so a changed recipe rebuilds the cache."""
+    from .head_landmarks import ANNY_LANDMARK_SOURCE_VERTICES
+
+    recipe = json.dumps([HEAD_FORMAT_VERSION, ANNY_WHEEL_SHA256, ANNY_SCALE, ANNY_HEAD_MIN_Y, ANNY_HELPER_PARTS,
+                         {k: list(v) for k, v in ANNY_TARGETS.items()}, list(ANNY_LANDMARK_SOURCE_VERTICES)],
+                        sort_keys=True)
+    return hashlib.sha256(recipe.encode()).hexdigest()[:12]
+
+
+def default_head_cache_path():
+    """Where :func:`default_head` keeps its converted head (depends on the conversion recipe)."""
+    return os.path.join(user_cache_dir("heads"), f"anny-0.6.2-head-v{HEAD_FORMAT_VERSION}-{_conversion_fingerprint()}.npz")
+
+
 def default_head(progress=None, refresh=False):
     """The default head, converted once and cached in the user's cache folder.
 
@@ -450,15 +464,22 @@ def default_head(progress=None, refresh=False):
     aam.errors.MeshError
         The wheel cannot be downloaded (offline) or is malformed.
     """
-    cached = os.path.join(user_cache_dir("heads"), HEAD_CACHE_NAME)
+    cached = default_head_cache_path()
     if os.path.exists(cached) and not refresh:
         try:
             return load_head(cached)
         except MeshError:
-            pass  # stale or damaged cache: rebuild below
+            pass  # damaged cache: rebuild below
     wheel = ensure_anny_wheel(progress)
     head = convert_anny_head(wheel, progress)
     save_head(head, cached)
+    folder = os.path.dirname(cached)
+    for name in os.listdir(folder):  # conversions made by an older recipe are dead weight
+        if name.startswith("anny-0.6.2-head-") and name.endswith(".npz") and name != os.path.basename(cached):
+            try:
+                os.unlink(os.path.join(folder, name))
+            except OSError:
+                pass
     return head
 
 

@@ -27,20 +27,24 @@ of the frontal neutral and mouth-opened renders, and on the landmark sanity test
   corners); each took the farthest vertex on the frontal silhouette (normal nearly perpendicular
   to the view, in front of the ears, below the eyes).
 
+Finally the subject's left side was replaced by the mirror image of the right side through the
+mesh's own symmetry table (``mesh_metadata/hm08.mirror``), so mirror pairs are exactly symmetric
+(x -> -x) and the midline points (8, 27-30, 33, 51, 57, 62, 66) lie on x = 0.
+
 Like the ICT-FaceKit's landmark vertices, these are fixed vertices: under strong yaw the jaw
 points stay on the surface rather than sliding along the visible contour.
 """
 
 ANNY_LANDMARK_SOURCE_VERTICES = (
-    718, 868, 270, 912, 5240, 742, 995, 918, 991, 7449, 7622, 7462, 7596, 7614, 11847, 7573, 11800,  # jaw
+    718, 868, 270, 912, 5240, 742, 995, 918, 991, 7620, 7689, 7462, 11849, 7614, 7039, 7573, 7441,  # jaw
     255, 224, 222, 223, 208,  # right brow
-    6983, 6997, 6996, 6982, 7024,  # left brow
+    6983, 6997, 6996, 6998, 7024,  # left brow
     133, 5063, 291, 297,  # nose bridge, 30 = tip
     286, 359, 5072, 7120, 7055,  # lower nose
     1063, 1081, 54, 1077, 47, 6776,  # right eye (36 outer corner)
-    7769, 6838, 7773, 6811, 13372, 6831,  # left eye (45 outer corner)
-    3738, 448, 458, 467, 7217, 7208, 7139, 7161, 7240, 491, 485, 370,  # outer lips
-    3733, 470, 474, 7226, 10378, 7280, 540, 535,  # inner lips
+    7769, 6838, 7773, 7755, 13372, 6831,  # left eye (45 outer corner)
+    3738, 448, 458, 467, 7217, 7208, 10406, 7130, 7240, 491, 485, 370,  # outer lips
+    3733, 470, 474, 7226, 10401, 7280, 540, 535,  # inner lips
 )
 """68 vertex ids into anny's ``base.obj`` (0-based), iBUG-68 order."""
 
