@@ -143,7 +143,10 @@ class ExpressionDatabase:
         if not np.isfinite(m).all():
             raise ModelError("expression database mean shapes must be finite")
         _, a, t = normalise_shape(m[0])
-        self.mean_shapes = _r(a * _c(m) + t)
+        if abs(a - 1) < 1e-12 and abs(t) < 1e-12:
+            self.mean_shapes = m.copy()  # already normalised (e.g. loaded from a file): keep bits exact
+        else:
+            self.mean_shapes = _r(a * _c(m) + t)
         self.counts = tuple(int(c) for c in (counts if counts is not None else [0] * len(ACTIONS)))
         if len(self.counts) != len(ACTIONS):
             raise ModelError("counts must have one entry per basic action")
