@@ -115,6 +115,7 @@ def main(argv=None):
     args = ap.parse_args(argv)
     with open(args.task) as f:
         task = json.load(f)
+    machine = common.machine_info()
     detector = dlib.get_frontal_face_detector()
     predictor = dlib.shape_predictor(predictor_path())
 
@@ -131,6 +132,7 @@ def main(argv=None):
         f"{np.round(rel, 3).tolist()}")
 
     gts, hog_shapes, hog_ms, det_ms, box_shapes, box_ms = [], [], [], [], [], []
+    hog_cpu, box_cpu, det_cpu = [], [], []
     img0 = dlib.load_rgb_image(task["test"][0]["image"])  # untimed warm-up of both
     detector(img0, args.upsample)
     predictor(img0, dlib.rectangle(0, 0, min(img0.shape[1], 100) - 1, min(img0.shape[0], 100) - 1))
@@ -138,41 +140,50 @@ def main(argv=None):
         img = dlib.load_rgb_image(item["image"])
         gt = np.asarray(item["gt"], dtype=np.float64)
         gts.append(gt)
-        t = time.perf_counter()
+        c, t = time.process_time(), time.perf_counter()
         dets = detector(img, args.upsample)
         det_ms.append((time.perf_counter() - t) * 1e3)
+        det_cpu.append((time.process_time() - c) * 1e3)
         r = matching_detection(dets, box_of(gt))
         if r is None:
             hog_shapes.append(None)
             hog_ms.append(float("nan"))
+            hog_cpu.append(float("nan"))
         else:
-            t = time.perf_counter()
+            c, t = time.process_time(), time.perf_counter()
             s = predictor(img, r)
             hog_ms.append((time.perf_counter() - t) * 1e3)
+            hog_cpu.append((time.process_time() - c) * 1e3)
             hog_shapes.append(points(s))
         r = apply_relation(rel, box_of(np.asarray(item["init"], dtype=np.float64)))
-        t = time.perf_counter()
+        c, t = time.process_time(), time.perf_counter()
         s = predictor(img, r)
         box_ms.append((time.perf_counter() - t) * 1e3)
+        box_cpu.append((time.process_time() - c) * 1e3)
         box_shapes.append(points(s))
 
     rows = {}
     errs = common.errors_of(hog_shapes, gts)
-    rows["hog"] = dict(common.summarise(errs, hog_ms), detect_ms_median=float(np.median(det_ms)),
-                       errors=errs, fit_ms=hog_ms, detect_ms=det_ms,
+    rows["hog"] = dict(common.summarise(errs, hog_ms, fit_cpu_ms=hog_cpu),
+                       detect_ms_median=float(np.median(det_ms)),
+                       detect_cpu_ms_median=float(np.median(det_cpu)),
+                       errors=errs, fit_ms=hog_ms, fit_cpu_ms=hog_cpu, detect_ms=det_ms,
                        shapes=[None if s is None else s.tolist() for s in hog_shapes])
     errs = common.errors_of(box_shapes, gts)
-    rows["start_box"] = dict(common.summarise(errs, box_ms), errors=errs, fit_ms=box_ms,
+    rows["start_box"] = dict(common.summarise(errs, box_ms, fit_cpu_ms=box_cpu), errors=errs,
+                             fit_ms=box_ms, fit_cpu_ms=box_cpu,
                              box_relation=rel.tolist(), n_calibration=len(rels),
                              shapes=[s.tolist() for s in box_shapes])
-    result = {"side": "dlib", "dlib": dlib.__version__, "machine": common.machine_info(),
+    result = {"side": "dlib", "dlib": dlib.__version__, "machine": machine,
+              "machine_end": common.machine_info(),
               "predictor": os.path.basename(predictor_path()), "upsample": args.upsample,
               "configs": rows}
     tmp = args.out + ".tmp"
     with open(tmp, "w") as f:
         json.dump(result, f)
     os.replace(tmp, args.out)
-    summary = {k: {m: v.get(m) for m in ("fit_ms_median", "detect_ms_median", "nme_mean",
+    summary = {k: {m: v.get(m) for m in ("fit_ms_median", "fit_cpu_ms_median", "detect_ms_median",
+                                         "nme_mean",
                                          "nme_median", "auc_0.08", "failure_rate_0.08", "n_missed")}
                for k, v in rows.items()}
     print(json.dumps({"out": args.out, "configs": common.rounded(summary)}))

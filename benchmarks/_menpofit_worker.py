@@ -148,29 +148,33 @@ def main(argv=None):
             fitter.fit_from_shape(tests[0].copy(),
                                   PointCloud((inits[0] - offsets[0])[:, ::-1].copy()),
                                   max_iters=list(st["max_iters"]))
-            shapes, ms, iters = [], [], []
+            shapes, ms, cpu, iters = [], [], [], []
             for k, (img, off, init) in enumerate(zip(tests, offsets, inits)):
                 start = PointCloud((init - off)[:, ::-1].copy())
+                c = time.process_time()
                 t = time.perf_counter()
                 r = fitter.fit_from_shape(img, start, max_iters=list(st["max_iters"]))
                 ms.append((time.perf_counter() - t) * 1e3)
+                cpu.append((time.process_time() - c) * 1e3)
                 shapes.append(r.final_shape.points[:, ::-1] + off)
                 iters.append(int(r.n_iters))
             errs = common.errors_of(shapes, gts)
-            row = common.summarise(errs, ms)
+            row = common.summarise(errs, ms, fit_cpu_ms=cpu)
             row.update({"features": feat, "fitter": fit_name, "train_s": train_s,
                         "n_iters_mean": float(np.mean(iters)),
                         "reference_shape_max_diff_px": ref_diff,
-                        "errors": errs, "fit_ms": ms,
+                        "errors": errs, "fit_ms": ms, "fit_cpu_ms": cpu,
                         "shapes": [np.round(s, 4).tolist() for s in shapes]})
             result["configs"][f"{feat}/{fit_name}"] = row
             save()
-            log(f"{feat}/{fit_name}: nme_mean {row['nme_mean']:.4f} median {row['nme_median']:.4f} "
+            log(f"{feat}/{fit_name}: cpu_ms_median {row['fit_cpu_ms_median']:.1f} nme_mean {row['nme_mean']:.4f} median {row['nme_median']:.4f} "
                 f"auc {row['auc_0.08']:.3f} fail {row['failure_rate_0.08']:.3f} "
                 f"fit_ms_median {row['fit_ms_median']:.1f}")
         del aam
     save()
-    summary = {k: {m: v[m] for m in ("train_s", "fit_ms_median", "nme_mean", "nme_median",
+    result["machine_end"] = common.machine_info()
+    save()
+    summary = {k: {m: v[m] for m in ("train_s", "fit_ms_median", "fit_cpu_ms_median", "nme_mean", "nme_median",
                                      "auc_0.08", "failure_rate_0.08")}
                for k, v in result["configs"].items()}
     print(json.dumps({"out": args.out, "configs": common.rounded(summary)}))

@@ -144,7 +144,13 @@ def machine_info():
         pass
     env = {k: os.environ.get(k) for k in ("OPENBLAS_CORETYPE", "OPENBLAS_L2_SIZE", "OMP_NUM_THREADS",
                                             "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")}
-    return {"cpu": cpu, "n_cpus": os.cpu_count(), "python": platform.python_version(), "env": env}
+    try:
+        load = [round(v, 2) for v in os.getloadavg()]
+    except OSError:
+        load = None
+    # the load average tells whether other work shared the CPUs while a side was timed
+    return {"cpu": cpu, "n_cpus": os.cpu_count(), "python": platform.python_version(), "env": env,
+            "loadavg": load}
 
 
 # ----------------------------------------------------------------------------------------------
@@ -261,10 +267,11 @@ def ced_curve(errors, threshold=0.08, n=81):
     return t, (e[None, :] <= t[:, None]).mean(axis=1)
 
 
-def summarise(errors, fit_ms=None, threshold=0.08):
+def summarise(errors, fit_ms=None, threshold=0.08, fit_cpu_ms=None):
     """The figures a benchmark row reports, from per-image errors (and per-image fit times).
 
-    ``nme_mean``/``nme_median`` are over the finite errors (fits that happened); ``auc`` and the
+    ``fit_ms`` are wall-clock milliseconds; ``fit_cpu_ms`` the process CPU time of the same calls,
+    which other work sharing the CPUs inflates far less. ``nme_mean``/``nme_median`` are over the finite errors (fits that happened); ``auc`` and the
     failure rate count a missing fit (NaN) as a failure, and ``n_missed`` says how many there were.
     """
     e = np.asarray(errors, dtype=np.float64)
@@ -281,11 +288,12 @@ def summarise(errors, fit_ms=None, threshold=0.08):
         # the same figures over the detected faces only, as dlib's reference row is usually quoted
         row[f"auc_{threshold:g}_found"] = auc(fin, threshold)
         row[f"failure_rate_{threshold:g}_found"] = failure_rate(fin, threshold)
-    if fit_ms is not None:
-        ms = np.asarray(fit_ms, dtype=np.float64)
-        ms = ms[np.isfinite(ms)]
-        row["fit_ms_median"] = float(np.median(ms)) if ms.size else float("nan")
-        row["fit_ms_mean"] = float(np.mean(ms)) if ms.size else float("nan")
+    for name, vals in (("fit_ms", fit_ms), ("fit_cpu_ms", fit_cpu_ms)):
+        if vals is not None:
+            ms = np.asarray(vals, dtype=np.float64)
+            ms = ms[np.isfinite(ms)]
+            row[f"{name}_median"] = float(np.median(ms)) if ms.size else float("nan")
+            row[f"{name}_mean"] = float(np.mean(ms)) if ms.size else float("nan")
     return row
 
 

@@ -20,11 +20,16 @@ the settings, the inputs, the worker's source, the venv requirements and the CPU
 ``--refresh-peers`` measures them again. The output says whether the peer figures came from the
 cache and when they were measured.
 
-Timing: only the fit call is timed (one untimed warm-up first), per image, and the median is
-reported; training time excludes image loading. Each side runs alone (never two at once) with
-the environment this command was started with: BLAS threads and the ``OPENBLAS_CORETYPE`` /
-``OPENBLAS_L2_SIZE`` variables are neither set nor unset for either side (the older OpenBLAS in the
-menpo venv may need them on some processors), and the output records them.
+Timing: only the fit call is timed (after one untimed warm-up), per image, as wall-clock
+milliseconds (``fit_ms_median``) and as process CPU milliseconds (``fit_cpu_ms_median``); training
+time excludes image loading. The sides run one after another, never at once, with the same
+environment: BLAS/OpenMP threads set to ``--blas-threads`` (1 by default, for every side; on a
+2-core machine shared with other work, threaded BLAS mostly measures the contention) and
+``OPENBLAS_CORETYPE`` / ``OPENBLAS_L2_SIZE`` left as they are -- except that a peer whose old
+OpenBLAS does not recognise the CPU gets the kernel its venv's newer OpenBLAS detects
+(``peer_blas_env``). The output records the environment and the load averages. Cached peer
+figures were timed in an earlier run: for a speed claim, use ``--refresh-peers`` on a quiet
+machine, or read the ``*_cpu`` ratios, which other load disturbs much less.
 
 The last stdout line is one JSON object: per side and configuration ``train_s``,
 ``fit_ms_median``, ``nme_mean``, ``nme_median``, ``auc_0.08``, ``failure_rate_0.08``; the start
@@ -61,8 +66,9 @@ DLIB_REQS = ["dlib-bin==20.0.1.post1", "face-recognition-models==0.3.0", "numpy"
 
 #: our feature names -> menpo's
 FEATURES = {"intensity": "no_op", "igo": "igo"}
-SUMMARY_KEYS = ("train_s", "fit_ms_median", "nme_mean", "nme_median", "auc_0.08",
-                "failure_rate_0.08")
+SUMMARY_KEYS = ("train_s", "fit_ms_median", "fit_cpu_ms_median", "nme_mean", "nme_median",
+                "auc_0.08", "failure_rate_0.08")
+THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
 
 
 def log(msg):
@@ -176,15 +182,29 @@ def peer_blas_env(py, enabled=True):
                  f"back to the generic Prescott kernel on this CPU")
 
 
-def run_peer(name, reqs, worker, task, extra_args, refresh, timeout, fix_blas=True):
-    """Run a worker in its venv, or reuse its cached result for exactly these inputs."""
+def peer_cache_path(name, reqs, worker, task, extra_args, fix_blas=True):
+    """Where a peer's results for exactly these inputs are cached.
+
+    The key covers the settings, the images (by file name, so another checkout of the same data
+    hits the same entry) with their ground truth and start shapes, the worker's source, the venv
+    requirements, the CPU model, core count and BLAS-related environment variables.
+    """
+    inputs = {"settings": task["settings"],
+              "train": [(os.path.basename(t["image"]), t["gt"]) for t in task["train"]],
+              "test": [(os.path.basename(t["image"]), t["gt"], t["init"], t["crop"])
+                       for t in task["test"]]}
     key = common.settings_hash({
         "peer": name, "reqs": reqs, "worker_sha": common.file_sha256(worker),
-        "task": common.settings_hash(task), "args": extra_args, "fix_blas": fix_blas,
+        "inputs": common.settings_hash(inputs), "args": extra_args, "fix_blas": fix_blas,
         "cpu": common.machine_info()["cpu"], "n_cpus": os.cpu_count(),
         "env": {k: os.environ.get(k) for k in ("OPENBLAS_CORETYPE", "OPENBLAS_L2_SIZE",
                                                "OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS")}})
-    out = os.path.join(cache_dir("peers", "results"), f"{name}-{key}.json")
+    return os.path.join(cache_dir("peers", "results"), f"{name}-{key}.json")
+
+
+def run_peer(name, reqs, worker, task, extra_args, refresh, timeout, fix_blas=True):
+    """Run a worker in its venv, or reuse its cached result for exactly these inputs."""
+    out = peer_cache_path(name, reqs, worker, task, extra_args, fix_blas)
     if os.path.exists(out) and not refresh:
         with open(out) as f:
             res = json.load(f)
@@ -231,8 +251,9 @@ def rescore(configs, gts):
     rows = {}
     for name, c in configs.items():
         shapes = [None if s is None else np.asarray(s) for s in c["shapes"]]
-        row = common.summarise(common.errors_of(shapes, gts), c.get("fit_ms"))
-        for k in ("train_s", "n_iters_mean", "detect_ms_median", "reference_shape_max_diff_px",
+        row = common.summarise(common.errors_of(shapes, gts), c.get("fit_ms"),
+                               fit_cpu_ms=c.get("fit_cpu_ms"))
+        for k in ("train_s", "n_iters_mean", "detect_ms_median", "detect_cpu_ms_median","reference_shape_max_diff_px",
                   "box_relation", "n_calibration"):
             if k in c:
                 row[k] = c[k]
@@ -245,7 +266,10 @@ def rescore(configs, gts):
 # ----------------------------------------------------------------------------------------------
 
 def run_ours(settings, train, test, features, progress=True):
-    """Train and fit our AAM on exactly the inputs the peers get; raises ImportError if absent."""
+    """Train and fit our AAM on exactly the inputs the peers get; raises ImportError if absent.
+
+    Returns ``(rows, meta)``: figures per ``features/fitter`` and the load average around the run.
+    """
     from aam.imageio import load_image
     from aam.templates import IBUG68
     from aam.training import train_aam
@@ -267,6 +291,7 @@ def run_ours(settings, train, test, features, progress=True):
         f"{time.perf_counter() - t0:.1f} s")
     gts = [t["gt"] for t in test]
     rows = {}
+    meta = {"loadavg_before": common.machine_info()["loadavg"]}
     for feat in features:
         t0 = time.perf_counter()
         model = train_aam(greys, shapes, IBUG68, diagonal=settings["diagonal"],
@@ -278,21 +303,24 @@ def run_ours(settings, train, test, features, progress=True):
             g0, off0 = tests[0]
             model.fit(g0, test[0]["init"] - off0, fitter=fitter,
                       max_iters=list(settings["max_iters"]))  # untimed warm-up
-            out, ms, iters = [], [], []
+            out, ms, cpu, iters = [], [], [], []
             for (g, off), t in zip(tests, test):
                 init = t["init"] - off
+                c1 = time.process_time()
                 t1 = time.perf_counter()
                 r = model.fit(g, init, fitter=fitter, max_iters=list(settings["max_iters"]))
                 ms.append((time.perf_counter() - t1) * 1e3)
+                cpu.append((time.process_time() - c1) * 1e3)
                 out.append(np.asarray(r.shape, dtype=np.float64) + off)
                 iters.append(getattr(r, "n_iters", np.nan))
-            row = common.summarise(common.errors_of(out, gts), ms)
+            row = common.summarise(common.errors_of(out, gts), ms, fit_cpu_ms=cpu)
             row["train_s"] = train_s
             row["n_iters_mean"] = float(np.nanmean(np.asarray(iters, dtype=np.float64)))
             rows[f"{feat}/{fitter}"] = row
             log(f"ours {feat}/{fitter}: nme_mean {row['nme_mean']:.4f} "
                 f"fit_ms_median {row['fit_ms_median']:.2f}")
-    return rows
+    meta["loadavg_after"] = common.machine_info()["loadavg"]
+    return rows, meta
 
 
 # ----------------------------------------------------------------------------------------------
@@ -307,6 +335,7 @@ def ratios(ours, menpofit_rows, features):
         fast = ours.get(f"{feat}/fast")
         if po and fast:
             per[feat] = {"fast_speedup": po["fit_ms_median"] / fast["fit_ms_median"],
+                         "fast_speedup_cpu": po["fit_cpu_ms_median"] / fast["fit_cpu_ms_median"],
                          "fast_nme_ratio": fast["nme_mean"] / po["nme_mean"]}
     best = None
     if menpofit_rows:
@@ -317,6 +346,8 @@ def ratios(ours, menpofit_rows, features):
     if best and ours_best:
         top["accurate_speedup"] = (menpofit_rows[best]["fit_ms_median"]
                                    / acc[ours_best]["fit_ms_median"])
+        top["accurate_speedup_cpu"] = (menpofit_rows[best]["fit_cpu_ms_median"]
+                                       / acc[ours_best]["fit_cpu_ms_median"])
         top["accurate_nme_ratio"] = acc[ours_best]["nme_mean"] / menpofit_rows[best]["nme_mean"]
     return per, top
 
@@ -341,9 +372,19 @@ def main(argv=None):
     ap.add_argument("--limit-train", type=int, default=None, help="first N training images")
     ap.add_argument("--limit-test", type=int, default=None, help="first N test images")
     ap.add_argument("--peer-timeout", type=float, default=3 * 3600)
+    ap.add_argument("--blas-threads", type=int, default=1,
+                    help="BLAS/OpenMP threads for every side alike (0: leave the environment as is)")
     ap.add_argument("--peer-blas-as-is", action="store_true",
                     help="do not set OPENBLAS_CORETYPE for a peer whose OpenBLAS misdetects the CPU")
     args = ap.parse_args(argv)
+    if args.blas_threads > 0:
+        want = str(args.blas_threads)
+        if any(os.environ.get(k) != want for k in THREAD_VARS):
+            # numpy reads these when it loads, so start again with them set; run_in_venv passes
+            # the same environment on to the peers
+            env = dict(os.environ, **{k: want for k in THREAD_VARS})
+            argv = sys.argv[1:] if argv is None else list(argv)
+            os.execve(sys.executable, [sys.executable, "-m", "benchmarks.vs_menpofit", *argv], env)
     features = [f for f in args.features.split(",") if f]
     for f in features:
         if f not in FEATURES:
@@ -371,6 +412,7 @@ def main(argv=None):
         menpofit_rows = rescore(configs, gts)
         result["menpofit"] = brief(menpofit_rows)
         result["menpofit_meta"] = {"cached": mf["cached"], "measured_at": mf.get("measured_at"),
+                                   "loadavg": mf.get("machine", {}).get("loadavg"),
                                    "menpo": mf.get("menpo"), "menpofit": mf.get("menpofit"),
                                    "numpy": mf.get("numpy"), "blas": mf.get("blas"),
                                    "blas_note": mf.get("blas_note"),
@@ -379,7 +421,9 @@ def main(argv=None):
             dl = run_peer("dlib", DLIB_REQS, DLIB_WORKER, task, [], args.refresh_peers,
                           args.peer_timeout, fix_blas=False)
             dlib_rows = rescore(dl["configs"], gts)
-            result["dlib"] = brief(dlib_rows, ("fit_ms_median", "detect_ms_median", "nme_mean",
+            result["dlib"] = brief(dlib_rows, ("fit_ms_median", "fit_cpu_ms_median",
+                                               "detect_ms_median", "detect_cpu_ms_median",
+                                               "nme_mean",
                                                "nme_median", "auc_0.08", "failure_rate_0.08",
                                                "n_missed", "auc_0.08_found",
                                                "failure_rate_0.08_found"))
@@ -389,23 +433,30 @@ def main(argv=None):
     ours = {}
     if not args.no_ours:
         try:
-            ours = run_ours(settings, train, test, features)
+            ours, ours_meta = run_ours(settings, train, test, features)
             result["ours"] = brief(ours)
+            result["ours_meta"] = ours_meta
         except ImportError as exc:
             log(f"ours: AAM core not importable ({exc}); reporting the peers only")
             result["ours"] = {"error": f"ImportError: {exc}"}
+    result["ours_numpy"] = np.__version__
     try:
         import threadpoolctl
         result["ours_blas"] = [{k: d.get(k) for k in ("internal_api", "version", "num_threads",
                                                       "architecture")}
                                for d in threadpoolctl.threadpool_info()]
-    except Exception:
-        pass
+    except ImportError:  # not one of our dependencies; the build information says which BLAS
+        try:
+            blas = np.show_config(mode="dicts")["Build Dependencies"]["blas"]
+            result["ours_blas"] = {k: blas.get(k) for k in ("name", "version")}
+        except Exception:
+            pass
 
     per, top = ratios(ours, menpofit_rows, features)
     result["ratios"] = per
     prim = per.get(args.primary_features, {})
     result["fast_speedup"] = prim.get("fast_speedup")
+    result["fast_speedup_cpu"] = prim.get("fast_speedup_cpu")
     result["fast_nme_ratio"] = prim.get("fast_nme_ratio")
     result.update(top)
     print(json.dumps(common.rounded(result)))
