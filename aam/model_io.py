@@ -1,0 +1,256 @@
+"""``.aam`` model files: a zip of ``manifest.json`` and ``.npy`` arrays. No pickle, ever.
+
+Layout (format version 1)::
+
+    manifest.json   format name and version, template, features, scales, component counts,
+                    provenance, and for every array its shape, dtype and SHA-256
+    <name>.npy      the arrays (read with ``allow_pickle=False``)
+
+Loading checks, before anything is used: the zip is intact, members are few, named as expected
+and not oversized (zip bombs), the format version is known, every checksum matches, every array
+has the dtype and shape the manifest and the template imply, values are finite and indices are in
+range. Any failure raises :class:`~aam.errors.AAMFileError` naming the file and the problem.
+"""
+
+import hashlib
+import io
+import json
+import os
+import zipfile
+
+import numpy as np
+
+from . import __version__
+from .appearance_model import AppearanceModel
+from .atomic import atomic_write_bytes
+from .errors import AAMFileError, TemplateError, file_error
+from .model import AAM, AAMLevel
+from .shape_model import ShapeModel
+from .templates import template_from_dict
+
+FORMAT_NAME = "aam-workbench-model"
+FORMAT_VERSION = 1
+MAX_MEMBER_BYTES = 1 << 30  # 1 GiB uncompressed per array
+MAX_TOTAL_BYTES = 2 << 30
+MAX_MANIFEST_BYTES = 4 << 20
+MAX_MEMBERS = 64
+MAX_RATIO = 200  # uncompressed/compressed; real float arrays compress far less
+ALLOWED_DTYPES = {"float32", "float64", "int64", "int32"}
+
+
+def _npy_bytes(a):
+    buf = io.BytesIO()
+    np.save(buf, np.ascontiguousarray(a), allow_pickle=False)
+    return buf.getvalue()
+
+
+def model_arrays(model):
+    """The named arrays that make up ``model`` (what :func:`save_aam` stores)."""
+    arrays = {"reference_shape": model.reference_shape.astype(np.float64),
+              "triangles": model.levels[0].triangles.astype(np.int64)}
+    for k, lv in enumerate(model.levels):
+        arrays[f"level{k}_shape_mean"] = lv.shape_model.mean.astype(np.float64)
+        arrays[f"level{k}_shape_components"] = lv.shape_model.components.astype(np.float64)
+        arrays[f"level{k}_shape_eigenvalues"] = lv.shape_model.eigenvalues.astype(np.float64)
+        arrays[f"level{k}_appearance_mean"] = lv.appearance.mean.astype(np.float32)
+        arrays[f"level{k}_appearance_components"] = lv.appearance.components.astype(np.float32)
+        arrays[f"level{k}_appearance_eigenvalues"] = lv.appearance.eigenvalues.astype(np.float64)
+    return arrays
+
+
+def save_aam(model, path):
+    """Write ``model`` to a ``.aam`` file atomically.
+
+    Parameters
+    ----------
+    model : aam.model.AAM
+    path : str or os.PathLike
+    """
+    arrays = model_arrays(model)
+    blobs = {name: _npy_bytes(a) for name, a in arrays.items()}
+    manifest = {
+        "format": FORMAT_NAME,
+        "format_version": FORMAT_VERSION,
+        "software_version": __version__,
+        "template": model.template.to_dict(),
+        "features": model.features,
+        "diagonal": float(model.diagonal),
+        "frame_size": [int(v) for v in model.frame_size],
+        "levels": [{"scale": float(lv.scale), "frame_size": [int(v) for v in lv.frame_size],
+                    "n_channels": int(lv.n_channels), "n_shape": int(lv.shape_model.n_components),
+                    "n_appearance": int(lv.appearance.n_components), "n_pixels": int(lv.warp.n_pixels)}
+                   for lv in model.levels],
+        "provenance": model.provenance,
+        "arrays": {name: {"shape": list(arrays[name].shape), "dtype": str(arrays[name].dtype),
+                          "sha256": hashlib.sha256(blobs[name]).hexdigest()} for name in arrays},
+    }
+    buf = io.BytesIO()
+    with zipfile.ZipFile(buf, "w", compression=zipfile.ZIP_DEFLATED, compresslevel=6) as z:
+        z.writestr("manifest.json", json.dumps(manifest, indent=1, allow_nan=False))
+        for name, blob in blobs.items():
+            z.writestr(f"{name}.npy", blob)
+    atomic_write_bytes(path, buf.getvalue())
+
+
+def _fail(path, problem):
+    return file_error(AAMFileError, path, problem)
+
+
+def _read_member(z, info, path, limit):
+    if info.file_size > limit:
+        raise _fail(path, f"member {info.filename!r} is too large ({info.file_size:,} bytes)")
+    if info.compress_size > 0 and info.file_size / info.compress_size > MAX_RATIO and info.file_size > 1 << 20:
+        raise _fail(path, f"member {info.filename!r} has a suspicious compression ratio (zip bomb?)")
+    with z.open(info) as f:
+        data = f.read(limit + 1)
+    if len(data) > limit or len(data) != info.file_size:
+        raise _fail(path, f"member {info.filename!r} does not have its declared size")
+    return data
+
+
+def read_manifest(path):
+    """Read and check only the manifest of a ``.aam`` file (cheap: for file dialogs and listings)."""
+    with _open_zip(path) as z:
+        return _manifest(z, path)
+
+
+def _open_zip(path):
+    path = os.fspath(path)
+    if not os.path.isfile(path):
+        raise _fail(path, "no such model file")
+    try:
+        return zipfile.ZipFile(path, "r")
+    except zipfile.BadZipFile:
+        raise _fail(path, "not a .aam model (not a zip archive, or truncated)") from None
+    except OSError as e:
+        raise _fail(path, f"cannot read model file ({e.strerror or e})") from None
+
+
+def _manifest(z, path):
+    infos = z.infolist()
+    if len(infos) > MAX_MEMBERS:
+        raise _fail(path, f"too many members ({len(infos)})")
+    if sum(i.file_size for i in infos) > MAX_TOTAL_BYTES:
+        raise _fail(path, "model is too large when unpacked (zip bomb?)")
+    try:
+        info = z.getinfo("manifest.json")
+    except KeyError:
+        raise _fail(path, "no manifest.json (not a .aam model)") from None
+    try:
+        m = json.loads(_read_member(z, info, path, MAX_MANIFEST_BYTES).decode("utf-8"),
+                       parse_constant=lambda c: (_ for _ in ()).throw(ValueError(f"{c} is not allowed")))
+    except (UnicodeDecodeError, ValueError) as e:
+        raise _fail(path, f"manifest.json is not valid JSON ({e})") from None
+    if not isinstance(m, dict) or m.get("format") != FORMAT_NAME:
+        raise _fail(path, "manifest does not describe an aam-workbench model")
+    v = m.get("format_version")
+    if not isinstance(v, int) or isinstance(v, bool):
+        raise _fail(path, "manifest has no integer format_version")
+    if v > FORMAT_VERSION:
+        raise _fail(path, f"model format version {v} is newer than this software reads ({FORMAT_VERSION}); "
+                          f"update aam-workbench (made by {m.get('software_version', 'an unknown version')})")
+    if v < 1:
+        raise _fail(path, f"bad model format version {v}")
+    return m
+
+
+def load_aam(path):
+    """Read a ``.aam`` model file.
+
+    Returns
+    -------
+    aam.model.AAM
+
+    Raises
+    ------
+    AAMFileError
+        Not a model, truncated, tampered with (checksum), inconsistent, or from a future version.
+    """
+    try:
+        return _load(path)
+    except AAMFileError:
+        raise
+    except (zipfile.BadZipFile, zipfile.LargeZipFile, EOFError, OSError) as e:
+        raise _fail(path, f"model file is corrupt or truncated ({e})") from None
+    except (KeyError, TypeError, ValueError, IndexError, np.linalg.LinAlgError) as e:
+        raise _fail(path, f"model file is inconsistent ({type(e).__name__}: {e})") from None
+
+
+def _load(path):
+    with _open_zip(path) as z:
+        m = _manifest(z, path)
+        try:
+            template = template_from_dict(m["template"], source=f"{path} (template)")
+        except TemplateError as e:
+            raise _fail(path, f"bad template: {e}") from None
+        if m.get("features") not in ("igo", "intensity", "gradient"):
+            raise _fail(path, f"unknown features {m.get('features')!r}")
+        levels_meta = m["levels"]
+        if not isinstance(levels_meta, list) or not 1 <= len(levels_meta) <= 8:
+            raise _fail(path, "manifest must list 1 to 8 levels")
+        specs = m["arrays"]
+        if not isinstance(specs, dict):
+            raise _fail(path, "manifest 'arrays' must be an object")
+        names = {i.filename for i in z.infolist()}
+        expected = {"manifest.json"} | {f"{n}.npy" for n in specs}
+        if names != expected:
+            extra, missing = sorted(names - expected), sorted(expected - names)
+            raise _fail(path, f"members do not match the manifest (unexpected {extra[:3]}, missing {missing[:3]})")
+        arrays = {}
+        for name, spec in specs.items():
+            info = z.getinfo(f"{name}.npy")
+            data = _read_member(z, info, path, MAX_MEMBER_BYTES)
+            if hashlib.sha256(data).hexdigest() != spec.get("sha256"):
+                raise _fail(path, f"array {name!r} fails its checksum (file damaged or edited)")
+            try:
+                a = np.load(io.BytesIO(data), allow_pickle=False)
+            except ValueError as e:
+                raise _fail(path, f"array {name!r} is not a plain numeric .npy ({e})") from None
+            if str(a.dtype) not in ALLOWED_DTYPES or str(a.dtype) != spec.get("dtype"):
+                raise _fail(path, f"array {name!r} has dtype {a.dtype}, manifest says {spec.get('dtype')}")
+            if list(a.shape) != spec.get("shape"):
+                raise _fail(path, f"array {name!r} has shape {a.shape}, manifest says {spec.get('shape')}")
+            if a.dtype.kind == "f" and not np.all(np.isfinite(a)):
+                raise _fail(path, f"array {name!r} contains NaN or infinite values")
+            arrays[name] = a
+    n = template.n_points
+    ref = _need(arrays, "reference_shape", path, (n, 2))
+    tri = _need(arrays, "triangles", path, (None, 3))
+    if len(tri) == 0 or tri.min() < 0 or tri.max() >= n:
+        raise _fail(path, "triangles index points that do not exist")
+    frame_size = _size(m["frame_size"], path)
+    levels = []
+    for k, lm in enumerate(levels_meta):
+        size = _size(lm["frame_size"], path)
+        n_ch = int(lm["n_channels"])
+        if n_ch not in (1, 2):
+            raise _fail(path, f"level {k}: bad channel count {n_ch}")
+        mean = _need(arrays, f"level{k}_shape_mean", path, (n, 2))
+        comps = _need(arrays, f"level{k}_shape_components", path, (None, 2 * n))
+        ev = _need(arrays, f"level{k}_shape_eigenvalues", path, (len(comps),))
+        amean = _need(arrays, f"level{k}_appearance_mean", path, (None,))
+        acomps = _need(arrays, f"level{k}_appearance_components", path, (None, len(amean)))
+        aev = _need(arrays, f"level{k}_appearance_eigenvalues", path, (len(acomps),))
+        if np.any(mean < -1) or np.any(mean[:, 0] > size[0]) or np.any(mean[:, 1] > size[1]):
+            raise _fail(path, f"level {k}: mean shape lies outside its frame")
+        lv = AAMLevel(float(lm["scale"]), size, ShapeModel(mean, comps, ev), AppearanceModel(amean, acomps, aev), tri, n_ch)
+        if lv.warp.n_pixels * n_ch != len(amean):
+            raise _fail(path, f"level {k}: appearance has {len(amean)} values, the frame needs {lv.warp.n_pixels * n_ch}")
+        levels.append(lv)
+    return AAM(template, m["features"], ref, frame_size, levels, float(m.get("diagonal", 150.0)),
+               dict(m.get("provenance") or {}))
+
+
+def _need(arrays, name, path, shape):
+    if name not in arrays:
+        raise _fail(path, f"missing array {name!r}")
+    a = arrays[name]
+    if a.ndim != len(shape) or any(want is not None and got != want for got, want in zip(a.shape, shape)):
+        raise _fail(path, f"array {name!r} has shape {a.shape}, expected {tuple('any' if s is None else s for s in shape)}")
+    return a
+
+
+def _size(v, path):
+    if not (isinstance(v, list) and len(v) == 2 and all(isinstance(x, int) and 2 <= x <= 4096 for x in v)):
+        raise _fail(path, f"bad frame size {v!r}")
+    return (v[0], v[1])

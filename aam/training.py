@@ -1,0 +1,163 @@
+"""Training an AAM from labelled images: shape model, triangulation, appearance model per scale."""
+
+import datetime
+import time
+
+import numpy as np
+
+from . import __version__
+from .appearance_model import build_appearance_model
+from .canvas import extract_canvas, level_matrix
+from .errors import ModelError
+from .features import feature_function
+from .imageio import load_image, to_gray
+from .model import AAM, AAMLevel
+from .procrustes import apply_affine, compose_affine, generalised_procrustes, similarity_matrix
+from .shape_model import ShapeModel, build_shape_model
+from .warp import PiecewiseAffineWarp, delaunay_triangles
+
+
+class TrainingCancelled(Exception):
+    """Raised by a progress callback to stop training; :func:`train_aam` lets it through."""
+
+
+def reference_frame(mean_shape, diagonal=150.0, margin=0.2):
+    """Scale a mean shape to a bounding-box ``diagonal`` and place it in a canvas.
+
+    Returns
+    -------
+    reference_shape : (N, 2) ndarray
+        In canvas pixels, ``margin * diagonal`` away from the canvas border.
+    frame_size : (width, height)
+    """
+    m = np.asarray(mean_shape, dtype=np.float64)
+    m = m - m.min(axis=0)
+    m *= diagonal / np.hypot(*m.max(axis=0))
+    pad = margin * diagonal
+    m += pad
+    w, h = np.ceil(m.max(axis=0) + pad).astype(int)
+    return m, (int(w), int(h))
+
+
+def _per_level(value, n_levels, name):
+    v = list(value) if isinstance(value, (list, tuple)) else [value] * n_levels
+    if len(v) != n_levels:
+        raise ModelError(f"{name} needs one value per scale ({n_levels}), got {len(v)}")
+    return v
+
+
+def train_aam(images, shapes, template, *, diagonal=150.0, scales=(0.5, 1.0), n_shape=(5, 15),
+              n_appearance=(50, 150), features="igo", augment_mirror=False, progress=None):
+    """Train a multi-scale AAM.
+
+    Parameters
+    ----------
+    images : sequence
+        RGB uint8 arrays, grey arrays, or image file paths (read one at a time, so memory stays
+        bounded by the appearance vectors, not the images).
+    shapes : sequence of (N, 2) arrays
+        Landmarks of each image (0-based pixels), ``N = template.n_points``.
+    template : aam.templates.Template
+    diagonal : float
+        Bounding-box diagonal of the reference shape at scale 1, in pixels.
+    scales : sequence of float
+        Pyramid levels, coarse to fine.
+    n_shape, n_appearance : int, float or per-scale sequence
+        Components kept: an int is a count, a float in (0, 1) a fraction of variance.
+    features : {'igo', 'intensity', 'gradient'}
+    augment_mirror : bool
+        Also train on the mirrored images (uses the template's mirror pairs).
+    progress : callable, optional
+        ``progress(done, total, message)``; may raise :class:`TrainingCancelled`.
+
+    Returns
+    -------
+    AAM
+
+    Examples
+    --------
+    >>> model = train_aam(images, shapes, IBUG68)   # doctest: +SKIP
+    >>> result = model.fit(image, start_shape, fitter="fast")   # doctest: +SKIP
+    """
+    t_start = time.perf_counter()
+    shapes = [template.check_shape(s, source=f"training shape {i}") for i, s in enumerate(shapes)]
+    if len(images) != len(shapes):
+        raise ModelError(f"got {len(images)} images but {len(shapes)} shapes")
+    if len(shapes) < 2:
+        raise ModelError(f"training needs at least 2 labelled images, got {len(shapes)}")
+    feat_fn, n_ch = feature_function(features)
+    scales = tuple(float(s) for s in scales)
+    if not scales or any(not 0 < s <= 4 for s in scales):
+        raise ModelError(f"scales must be in (0, 4], got {scales}")
+    n_levels = len(scales)
+    n_shape = _per_level(n_shape, n_levels, "n_shape")
+    n_appearance = _per_level(n_appearance, n_levels, "n_appearance")
+    report = progress or (lambda *a: None)
+    n_img = len(shapes) * (2 if augment_mirror else 1)
+    total = n_img + 2 * n_levels + 1
+
+    report(0, total, "aligning shapes")
+    all_shapes = list(shapes)
+    if augment_mirror:
+        all_shapes += [template.flip_shape(s, 0) for s in shapes]  # mirrored copies (x negated about 0)
+    _, gpa_mean = generalised_procrustes(all_shapes)
+    ref1, size1 = reference_frame(gpa_mean, diagonal)
+    triangles = delaunay_triangles(ref1)
+
+    refs, sizes, warps = [], [], []
+    for s in scales:
+        ref = apply_affine(level_matrix(s), ref1)
+        size = (int(np.ceil(size1[0] * s)), int(np.ceil(size1[1] * s)))
+        refs.append(ref)
+        sizes.append(size)
+        warps.append(PiecewiseAffineWarp(ref, size, triangles))
+    X = [np.empty((n_img, w.n_pixels * n_ch), dtype=np.float32) for w in warps]
+    aligned = []
+    row = 0
+    for i, (im, s) in enumerate(zip(images, shapes)):
+        img = load_image(im) if isinstance(im, (str, bytes)) or hasattr(im, "__fspath__") else np.asarray(im)
+        gray = img if (img.ndim == 2 and img.dtype == np.float32) else to_gray(img).astype(np.float32)
+        if s[:, 0].max() > gray.shape[1] * 1.5 or s[:, 1].max() > gray.shape[0] * 1.5 or s.min() < -0.5 * max(gray.shape):
+            raise ModelError(f"training shape {i} lies far outside its image ({gray.shape[1]}x{gray.shape[0]})")
+        variants = [(gray, s)]
+        if augment_mirror:
+            variants.append((np.ascontiguousarray(gray[:, ::-1]), template.flip_shape(s, gray.shape[1])))
+        for g, sh in variants:
+            M1 = similarity_matrix(sh, ref1)
+            aligned.append(apply_affine(M1, sh))
+            for k, s_lv in enumerate(scales):
+                M = compose_affine(level_matrix(s_lv), M1)
+                canvas = extract_canvas(g, M, sizes[k])
+                X[k][row] = warps[k].warp(feat_fn(canvas), apply_affine(M, sh)).reshape(-1)
+            row += 1
+            report(row, total, f"warping image {row}/{n_img}")
+
+    levels = []
+    done = n_img
+    for k, s in enumerate(scales):
+        sh_lv = [apply_affine(level_matrix(s), a) for a in aligned]
+        ns, na = n_shape[k], n_appearance[k]
+        sm = build_shape_model(sh_lv, refs[k], **_count_or_fraction(ns, "max_components"))
+        done += 1
+        report(done, total, f"shape model, scale {s:g}: {sm.n_components} modes")
+        am = build_appearance_model(X[k], **_count_or_fraction(na, "n_components"))
+        X[k] = None  # free the data matrix before the next level
+        done += 1
+        report(done, total, f"appearance model, scale {s:g}: {am.n_components} modes")
+        # The mean must be exactly the reference the appearance vectors were warped to.
+        sm = ShapeModel(refs[k], sm.components, sm.eigenvalues)
+        levels.append(AAMLevel(s, sizes[k], sm, am, triangles, n_ch))
+    provenance = {"n_training_images": len(shapes), "augment_mirror": bool(augment_mirror),
+                  "software": f"aam-workbench {__version__}", "created": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+                  "train_seconds": round(time.perf_counter() - t_start, 3)}
+    report(total, total, "done")
+    return AAM(template, features, ref1, size1, levels, float(diagonal), provenance)
+
+
+def _count_or_fraction(v, count_key):
+    """Keyword arguments for a component count (int) or a fraction of variance (float < 1)."""
+    if v is None:
+        return {}
+    if isinstance(v, float) and 0 < v < 1:
+        return {"variance": v}
+    return {count_key: int(v)}
