@@ -231,7 +231,7 @@ class HeadView(QOpenGLWidget):
     #: HeadRenderer attributes :meth:`set_renderer_option` may set
     RENDERER_OPTIONS = ("albedo", "light_color", "ambient", "roughness", "specular", "phong_specular",
                         "phong_shininess", "curvature_scale", "curvature_source", "curvature_smooth",
-                        "mm_per_unit", "exposure", "background", "fov_y")
+                        "mm_per_unit", "exposure", "background", "fov_y", "cull_back_faces")
 
     def set_renderer_option(self, name: str, value):
         """Set a :class:`~animator.renderer.HeadRenderer` look attribute (see :attr:`RENDERER_OPTIONS`)."""

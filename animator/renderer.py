@@ -34,6 +34,7 @@ across its diagonal); ``curvature_scale`` is an artistic multiplier (1 = physica
 
 from __future__ import annotations
 
+import functools
 import math
 import os
 from dataclasses import dataclass
@@ -97,8 +98,47 @@ def linear_to_srgb(c):
     return np.where(c <= 0.0031308, 12.92 * c, 1.055 * c ** (1 / 2.4) - 0.055)
 
 
-def create_headless_context(require: int = 330):
+def detach_current_context() -> None:
+    """Make no EGL/GLX context current on this thread (what a fresh standalone context leaves).
+
+    With libglvnd a thread may have only one current context across EGL and GLX: a standalone
+    EGL context left current makes every later ``QOpenGLWidget`` in that thread fail with
+    "Failed to make context current".  Best effort; silently does nothing where the libraries
+    are missing.
+    """
+    import ctypes
+    import ctypes.util
+    for lib_name, get_display, make_current in (("EGL", "eglGetCurrentDisplay", "eglMakeCurrent"),
+                                                ("GL", "glXGetCurrentDisplay", "glXMakeCurrent")):
+        try:
+            lib = ctypes.CDLL(ctypes.util.find_library(lib_name) or f"lib{lib_name}.so.1")
+            getter = getattr(lib, get_display)
+            getter.restype = ctypes.c_void_p
+            display = getter()
+            if not display:
+                continue
+            fn = getattr(lib, make_current)
+            if lib_name == "EGL":
+                fn.argtypes = [ctypes.c_void_p] * 4
+                fn(display, None, None, None)
+            else:
+                fn.argtypes = [ctypes.c_void_p, ctypes.c_ulong, ctypes.c_void_p]
+                fn(display, 0, None)
+        except (OSError, AttributeError):
+            continue
+
+
+def create_headless_context(require: int = 330, detach: bool = True):
     """A standalone moderngl context: EGL (no display needed), else the default backend.
+
+    Parameters
+    ----------
+    require : int
+        Minimum OpenGL version (330 = 3.3 core).
+    detach : bool
+        Leave no context current afterwards (:func:`detach_current_context`); use the context
+        inside ``with ctx:`` blocks then, as :class:`HeadRenderer` does.  This keeps Qt's own
+        OpenGL contexts working in the same thread.
 
     Returns
     -------
@@ -116,10 +156,31 @@ def create_headless_context(require: int = 330):
             errors.append("default backend: no DISPLAY")
             continue
         try:
-            return moderngl.create_standalone_context(require=require, **kwargs)
+            ctx = moderngl.create_standalone_context(require=require, **kwargs)
         except Exception as exc:  # noqa: BLE001 - backends fail with assorted exception types
             errors.append(f"{kwargs.get('backend', 'default')} backend: {exc}")
+            continue
+        if detach:
+            detach_current_context()
+        return ctx
     raise RenderError("cannot create a headless OpenGL context (" + "; ".join(errors) + ")")
+
+
+def _gl(method):
+    """Run a HeadRenderer method with its context current when the renderer manages that."""
+    @functools.wraps(method)
+    def wrapper(self, *args, **kwargs):
+        if not self._manage_current or self._gl_depth:
+            return method(self, *args, **kwargs)
+        # `with ctx` makes it current and restores what was current before; it keeps one saved
+        # state, so nested calls (render_side_by_side -> render) must not enter again
+        self._gl_depth += 1
+        try:
+            with self.ctx:
+                return method(self, *args, **kwargs)
+        finally:
+            self._gl_depth -= 1
+    return wrapper
 
 
 # --------------------------------------------------------------------------- camera (numpy)
@@ -255,6 +316,11 @@ class HeadRenderer:
         The parameters the given LUTs were baked with.
     progress : callable(done, total, message), optional
         Reports LUT baking on the first run.
+    manage_current : bool, optional
+        Make ``ctx`` current around every call (``with ctx:``) and leave it not current in
+        between.  Default: True for the renderer's own headless context, False for a given one
+        (a QOpenGLWidget's context is made current by Qt).  Pass True with a context from
+        :func:`create_headless_context`.
 
     Attributes
     ----------
@@ -273,16 +339,26 @@ class HeadRenderer:
     mm_per_unit : float or None, mesh unit in mm (None: guessed from the bounding box)
     exposure : float
     background : (3,) sRGB in [0, 1]
+    curvature_smooth : int, one-ring smoothing passes of computed curvature
+    cull_back_faces : bool, skip triangles facing away (faster; open meshes show holes)
     """
 
     def __init__(self, ctx=None, width: int = 640, height: int = 480, samples: int = 0,
                  diffuse=None, beckmann=None, r_min_mm: float = DEFAULT_R_MIN_MM,
-                 m_min: float = DEFAULT_M_MIN, progress=None):
+                 m_min: float = DEFAULT_M_MIN, progress=None, manage_current=None):
+        self._owns_ctx = ctx is None
+        self.ctx = create_headless_context() if ctx is None else ctx
+        # a standalone context is made current only while the renderer works (see
+        # detach_current_context); a widget's context is Qt's business
+        self._manage_current = self._owns_ctx if manage_current is None else bool(manage_current)
+        self._gl_depth = 0
+        self._init_gl(width, height, samples, diffuse, beckmann, r_min_mm, m_min, progress)
+
+    @_gl
+    def _init_gl(self, width, height, samples, diffuse, beckmann, r_min_mm, m_min, progress):
         import moderngl
         from shaders import load_shader
 
-        self._owns_ctx = ctx is None
-        self.ctx = create_headless_context() if ctx is None else ctx
         self.width, self.height, self.samples = int(width), int(height), int(samples)
         if diffuse is None:
             diffuse = diffuse_lut(r_min_mm=r_min_mm, progress=progress)
@@ -315,6 +391,9 @@ class HeadRenderer:
         self.background = np.array([0.12, 0.12, 0.14])
         self.fov_y = 30.0
         self.curvature_smooth = 2
+        # off by default: open meshes (neck, mouth socket) would show holes; on, llvmpipe draws
+        # a head about a third faster (the far side of the head is not shaded)
+        self.cull_back_faces = False
 
         self._vao = None
         self._vbo = self._uvbo = self._ibo = None
@@ -326,6 +405,7 @@ class HeadRenderer:
         self._fbo = self._resolve_fbo = None
         self.last_camera = None
 
+    @_gl
     def set_luts(self, diffuse=None, beckmann=None, r_min_mm: float | None = None, m_min: float | None = None):
         """Replace the diffuse and/or Beckmann table (e.g. once a background bake finishes).
 
@@ -377,6 +457,7 @@ class HeadRenderer:
         """Half the bounding box diagonal at set_mesh."""
         return self._radius
 
+    @_gl
     def set_mesh(self, vertices, faces, normals=None, curvature=None, uvs=None, colors=None,
                  reframe: bool = True):
         """Upload a new mesh (any topology).
@@ -439,6 +520,7 @@ class HeadRenderer:
             self._radius = max(float(np.linalg.norm(hi - lo)) / 2.0, 1e-9)
         self.update_vertices(v, normals, curvature)
 
+    @_gl
     def update_vertices(self, vertices, normals=None, curvature=None):
         """Replace the vertex positions (same topology), e.g. after blending shapes.
 
@@ -469,6 +551,7 @@ class HeadRenderer:
         self._vbo.write(data.tobytes())
         return n, k
 
+    @_gl
     def set_albedo_texture(self, image=None):
         """Use an RGB uint8 image (row 0 at the top, sRGB) as albedo through the mesh UVs; None removes it."""
         import moderngl
@@ -545,6 +628,7 @@ class HeadRenderer:
         self._beckmann_tex.use(1)
         self._albedo_tex.use(2)
 
+    @_gl
     def render_to(self, framebuffer, viewport=None, mode: str | None = None, yaw: float = 0.0,
                   pitch: float = 0.0, roll: float = 0.0, zoom: float = 1.0, light_dir=None,
                   background=None, clear: bool = True) -> CameraMatrices:
@@ -577,7 +661,10 @@ class HeadRenderer:
             bg = np.asarray(self.background if background is None else background, dtype=float)
             framebuffer.clear(float(bg[0]), float(bg[1]), float(bg[2]), 1.0, depth=1.0)
         self.ctx.enable(moderngl.DEPTH_TEST)
-        self.ctx.disable(moderngl.CULL_FACE)
+        if self.cull_back_faces:
+            self.ctx.enable(moderngl.CULL_FACE)
+        else:
+            self.ctx.disable(moderngl.CULL_FACE)
         self._set_uniforms(cam, mode or self.mode, light_dir)
         self._vao.render(moderngl.TRIANGLES)
         self.last_camera = cam
@@ -600,6 +687,7 @@ class HeadRenderer:
         if samples:
             self._resolve_fbo = self.ctx.framebuffer(color_attachments=[self.ctx.renderbuffer(size, 4)])
 
+    @_gl
     def render(self, mode: str | None = None, yaw: float = 0.0, pitch: float = 0.0, roll: float = 0.0,
                zoom: float = 1.0, light_dir=None, background=None) -> np.ndarray:
         """Render offscreen and read the image back.
@@ -631,6 +719,7 @@ class HeadRenderer:
         img = np.frombuffer(raw, dtype=np.uint8).reshape(self.height, self.width, 3)
         return np.ascontiguousarray(img[::-1])
 
+    @_gl
     def render_side_by_side(self, label: bool = True, **kwargs) -> np.ndarray:
         """The paper's Fig. 8 comparison: pre-integrated skin (left) | Lambert + Phong (right).
 
@@ -658,6 +747,15 @@ class HeadRenderer:
 
     def release(self):
         """Free the GL objects (and the context when this renderer created it)."""
+        if self._manage_current and not self._gl_depth:
+            with self.ctx:
+                self._release_objects()
+        else:
+            self._release_objects()
+        if self._owns_ctx:
+            self.ctx.release()
+
+    def _release_objects(self):
         for obj in (self._vao, self._vbo, self._uvbo, self._ibo, self._diffuse_tex, self._beckmann_tex,
                     self._albedo_tex, self.program):
             if obj is not None:
@@ -669,5 +767,3 @@ class HeadRenderer:
                         att.release()
                 obj.release()
         self._vao = self._fbo = self._resolve_fbo = None
-        if self._owns_ctx:
-            self.ctx.release()

@@ -12,6 +12,10 @@ Timings are medians over ``--frames`` frames:
 * ``deform_ms``: normals + curvature (:class:`animator.curvature.MeshCurvature`) + upload
 * ``draw_ms``: draw call until the GPU is done (``ctx.finish()``), skin and Lambert
 * ``render_readback_ms``: :meth:`HeadRenderer.render` incl. reading the image back to numpy
+* ``draw_*_cpu_ms``: CPU time all threads of this process (llvmpipe's rasteriser threads
+  included) spent per draw.  On a software renderer it hardly depends on how busy the machine
+  is, unlike the wall-clock figures; on an idle machine wall time is about CPU time divided by
+  the cores llvmpipe uses.
 
 Prints one JSON line last.  The paper's Fig. 8 comparison (skin | Lambert + Phong) is written
 to ``--out``.
@@ -101,6 +105,7 @@ def main(argv=None):
     rng = np.random.default_rng(1)
 
     deform, draw_skin, draw_lambert, full, curv_only = [], [], [], [], []
+    cpu_skin, cpu_lambert = [], []   # CPU seconds of all our threads (llvmpipe's too): load-independent
     for i in range(args.frames):
         w = rng.uniform(0, 1, 6)
         v = blend(w)
@@ -111,20 +116,22 @@ def main(argv=None):
         n = est.normals(v)
         est.curvature(v, n, smooth=r.curvature_smooth)
         curv_only.append(time.perf_counter() - t0)
-        for mode, acc in (("skin", draw_skin), ("lambert", draw_lambert)):
-            ctx.finish()
-            t0 = time.perf_counter()
-            r._offscreen()
-            r.render_to(r._fbo, (0, 0, r.width, r.height), mode=mode, yaw=20 * np.sin(i / 10))
-            ctx.finish()
-            acc.append(time.perf_counter() - t0)
+        for mode, acc, cpu in (("skin", draw_skin, cpu_skin), ("lambert", draw_lambert, cpu_lambert)):
+            with ctx:                      # the renderer keeps its headless context detached
+                r._offscreen()
+                ctx.finish()
+                t0, c0 = time.perf_counter(), time.process_time()
+                r.render_to(r._fbo, (0, 0, r.width, r.height), mode=mode, yaw=20 * np.sin(i / 10))
+                ctx.finish()
+                acc.append(time.perf_counter() - t0)
+                cpu.append(time.process_time() - c0)
         t0 = time.perf_counter()
         r.render(yaw=20 * np.sin(i / 10))
         full.append(time.perf_counter() - t0)
 
     # the Fig. 8 comparison, anti-aliased, side light so the terminator crosses the face
     fig = HeadRenderer(ctx=ctx, width=args.width, height=args.height, samples=4,
-                       diffuse=diffuse_lut(), beckmann=beckmann_lut())
+                       diffuse=diffuse_lut(), beckmann=beckmann_lut(), manage_current=True)
     fig.set_mesh(verts, faces, uvs=uvs, colors=colors)
     fig.mm_per_unit = mm_per_unit
     img = fig.render_side_by_side(light_dir=(1.0, 0.25, 0.45), yaw=-20, zoom=1.2)
@@ -146,6 +153,8 @@ def main(argv=None):
         "deform_upload_ms": ms(deform),
         "draw_skin_ms": ms(draw_skin),
         "draw_lambert_ms": ms(draw_lambert),
+        "draw_skin_cpu_ms": ms(cpu_skin),
+        "draw_lambert_cpu_ms": ms(cpu_lambert),
         "render_readback_ms": ms(full),
         "fig8_png": args.out,
         "cpu_count": os.cpu_count(),

@@ -89,24 +89,21 @@ def ict_head():
     return read_obj_triangles(path, max_vertex=11248)
 
 
-def _standalone_context():
-    import moderngl
-    errors = []
-    for kwargs in ({"backend": "egl"}, {}):
-        if not kwargs and not os.environ.get("DISPLAY"):
-            continue
-        try:
-            return moderngl.create_standalone_context(require=330, **kwargs)
-        except Exception as exc:  # noqa: BLE001 - any failure means "no GL here"
-            errors.append(f"{kwargs or 'default'}: {exc}")
-    pytest.skip("no OpenGL 3.3 context: " + "; ".join(errors))
-
-
 @pytest.fixture(scope="session")
 def gl_ctx():
-    """A headless moderngl context (EGL, else GLX), shared by the session, or skip."""
+    """A headless moderngl context (EGL, else GLX), shared by the session, or skip.
+
+    It is left *not current* (``create_headless_context(detach=True)``): with libglvnd one
+    thread holds one current context across EGL and GLX, and a current EGL context would break
+    the Qt widget tests that run later in the same process.  Renderers built on it must use
+    ``manage_current=True``.
+    """
     pytest.importorskip("moderngl")
-    ctx = _standalone_context()
+    from animator.renderer import RenderError, create_headless_context
+    try:
+        ctx = create_headless_context(detach=True)
+    except RenderError as exc:
+        pytest.skip(str(exc))
     yield ctx
     ctx.release()
 

@@ -207,3 +207,17 @@ def test_ict_head_screenshot(view, tmp_path):
     assert head.mean() > 0.2
     from PIL import Image
     Image.fromarray(img).save(tmp_path / "headview_ict.png")
+
+
+def test_headless_renderer_and_headview_in_one_thread(view, luts):
+    """A standalone EGL renderer must not leave its context current (glvnd: one API per thread)."""
+    from animator.renderer import HeadRenderer
+    v, f, _ = uv_sphere(1.0, 16, 32)
+    offscreen = HeadRenderer(width=64, height=48, diffuse=luts[0], beckmann=luts[1])
+    offscreen.set_mesh(v, f)
+    first = offscreen.render(background=(0, 0, 0))
+    view.set_mesh(v, f)
+    shown = grab(view)                                   # Qt's GLX context still works
+    assert (shown.sum(-1) > 0).mean() > 0.1
+    np.testing.assert_array_equal(offscreen.render(background=(0, 0, 0)), first)
+    offscreen.release()

@@ -24,7 +24,7 @@ def luts():
 
 @pytest.fixture
 def renderer(gl_ctx, luts):
-    r = HeadRenderer(ctx=gl_ctx, width=W, height=H, diffuse=luts[0], beckmann=luts[1])
+    r = HeadRenderer(ctx=gl_ctx, width=W, height=H, diffuse=luts[0], beckmann=luts[1], manage_current=True)
     yield r
     r.release()
 
