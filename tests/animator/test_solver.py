@@ -248,3 +248,44 @@ def test_pose_aware_solver_is_exact_under_perspective(head):
     weak = Camera(focal=800, perspective=False)
     Yw = np.stack([project(head.landmark_points(b), Pose(yaw=15, pitch=-10, roll=20), weak) for b in B])
     np.testing.assert_allclose(PoseAwareSolver(head, iterations=30).solve_raw(Yw), B, atol=1e-4)
+
+
+# ------------------------------------------------------------------ command line
+
+def test_cli_animate_writes_weights_csv(tmp_path):
+    """End to end on real photos: tiny AAM, detect, fit, solve, CSV (no GL)."""
+    import argparse
+    import csv
+    import shutil
+
+    from tests.conftest import dataset_path
+    from aam.dataset import find_labelled_images
+    from aam.model_io import save_aam
+    from aam.templates import IBUG68
+    from aam.training import train_aam
+    from animator import cli_animate
+
+    train = find_labelled_images(dataset_path("lfpw", "trainset"))[:12]
+    pairs = [it.load() for it in train]
+    model = train_aam([p[0] for p in pairs], [p[1] for p in pairs], IBUG68, diagonal=80, scales=(1.0,),
+                      n_shape=(6,), n_appearance=(10,))
+    save_aam(model, tmp_path / "m.aam")
+    (tmp_path / "imgs").mkdir()
+    for it in find_labelled_images(dataset_path("lfpw", "testset"))[:2]:
+        shutil.copy(it.image_path, tmp_path / "imgs")
+    ap = argparse.ArgumentParser()
+    cli_animate.add_parser(ap.add_subparsers())
+    args = ap.parse_args(["animate", str(tmp_path / "m.aam"), str(tmp_path / "imgs"), "--out", str(tmp_path / "w.csv")])
+    try:
+        rc = args.func(args)
+    except MeshError as e:
+        pytest.skip(f"default head unavailable: {e}")
+    assert rc == 0
+    rows = list(csv.DictReader(open(tmp_path / "w.csv")))
+    assert len(rows) == 2 and all(r["face"] == "1" for r in rows)
+    for r in rows:
+        w = [float(r[a]) for a in ("normal", "mouth_opened", "smile", "right_eye_closed", "left_eye_closed",
+                                   "right_eyebrow_raised", "left_eyebrow_raised")]
+        assert abs(sum(w) - 1) < 1e-5 and min(w) >= 0
+    bad = ap.parse_args(["animate", str(tmp_path / "none.aam"), str(tmp_path / "imgs"), "--out", str(tmp_path / "x.csv")])
+    assert bad.func(bad) == 2 and not (tmp_path / "x.csv").exists()
