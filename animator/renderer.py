@@ -37,6 +37,7 @@ from __future__ import annotations
 import functools
 import math
 import os
+import sys
 from dataclasses import dataclass
 
 import numpy as np
@@ -166,6 +167,21 @@ def create_headless_context(require: int = 330, detach: bool = True):
     raise RenderError("cannot create a headless OpenGL context (" + "; ".join(errors) + ")")
 
 
+def _release_qt_context() -> None:
+    """``doneCurrent()`` on Qt's current OpenGL context, if Qt is loaded and has one current.
+
+    A thread cannot have a GLX context (Qt's, on xcb) and an EGL context current together;
+    while Qt's stays current, ``eglMakeCurrent`` fails and our GL calls would land in Qt's
+    context.  Qt makes its context current again before it paints.  Qt is never imported here.
+    """
+    gui = sys.modules.get("PySide6.QtGui")
+    if gui is None:
+        return
+    current = gui.QOpenGLContext.currentContext()
+    if current is not None:
+        current.doneCurrent()
+
+
 def _gl(method):
     """Run a HeadRenderer method with its context current when the renderer manages that."""
     @functools.wraps(method)
@@ -176,6 +192,7 @@ def _gl(method):
         # state, so nested calls (render_side_by_side -> render) must not enter again
         self._gl_depth += 1
         try:
+            _release_qt_context()
             with self.ctx:
                 return method(self, *args, **kwargs)
         finally:
@@ -748,6 +765,7 @@ class HeadRenderer:
     def release(self):
         """Free the GL objects (and the context when this renderer created it)."""
         if self._manage_current and not self._gl_depth:
+            _release_qt_context()
             with self.ctx:
                 self._release_objects()
         else:
