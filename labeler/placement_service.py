@@ -218,13 +218,14 @@ class PlacementService:
         return mean_shape_on_box(self.template, detection.center, detection.size,
                                  float(getattr(detection, "roll_deg", 0.0)), ref)
 
-    def initial(self, image, reference_shape=None):
+    def initial(self, image, reference_shape=None, detection=False):
         """Detector + mean shape (no project model): the baseline placement.
 
-        ``reference_shape`` replaces the template's mean shape (e.g. the project model's mean).
+        ``reference_shape`` replaces the template's mean shape (e.g. the project model's mean);
+        ``detection`` passes an already computed detection (``None``: no face), skipping the search.
         """
         h, w = image.shape[:2]
-        det = self.detect(image)
+        det = self.detect(image) if detection is False else detection
         if det is None:
             return PlacementResult(centre_placement(self.template, w, h, reference_shape), "centre",
                                    "No face found: the mean shape was put in the middle; drag it into place.")
@@ -250,7 +251,7 @@ class PlacementService:
             out[lk] = start[lk]
         return out
 
-    def place(self, image, current=None, locked=None):
+    def place(self, image, current=None, locked=None, detection=False):
         """Full placement: detector + mean shape, refined by the project model when there is one.
 
         Parameters
@@ -261,11 +262,13 @@ class PlacementService:
             The shape on screen (locked points are taken from it).
         locked : ndarray of bool, optional
             Points to keep.
+        detection : Detection or None, optional
+            An already computed detection (``None`` = no face) to skip the face search.
         """
         lk = None if locked is None else np.asarray(locked, bool)
         # once a project model exists its mean shape is a better initial model than the template's
         ref = _normalised(self.model.reference_shape, self.template) if self.model is not None else None
-        base = self.initial(image, ref)
+        base = self.initial(image, ref, detection)
         shape = base.shape
         if lk is not None and lk.any() and current is not None:
             cur = np.asarray(current, dtype=np.float64)

@@ -1,0 +1,130 @@
+"""Labelling effort: how many points a user still has to drag as the project model learns.
+
+Simulates a user labelling a folder of annotated images in file order with the workbench's real
+placement code (:class:`labeler.placement_service.PlacementService`): each image is placed
+(detector + mean shape, refined by fitting the project model once there is one); every point
+farther than ``threshold`` x the template's normalising distance (outer eye corners) from the
+ground truth counts as dragged and is set to the ground truth; the others stay where they were
+placed; the image is then verified and the model retrained every ``every`` images, as the app
+does. The baseline is "detector + mean shape only" on the same detections.
+
+    python -m benchmarks.labelling_effort --data ../shared/datasets/imm_frontal
+    python -m benchmarks.labelling_effort --data ../shared/datasets/lfpw/trainset --limit 200
+
+Prints progress to stderr and ONE JSON line last on stdout.
+"""
+
+import argparse
+import json
+import os
+import sys
+import time
+
+import numpy as np
+
+RANGES = (("1-10", 1, 10), ("11-30", 11, 30), ("31-100", 31, 100), ("101+", 101, None))
+
+
+def _range_means(values):
+    out = {}
+    v = np.asarray(values, dtype=np.float64)
+    for name, a, b in RANGES:
+        sl = v[a - 1:b]
+        out[name] = None if sl.size == 0 else round(float(sl.mean()), 4)
+    return out
+
+
+def simulate(items, template, every=10, min_verified=8, threshold=0.05, seconds_per_point=1.5, fitter="accurate",
+             max_iters=20, log=None):
+    """Run the simulation over ``items`` (``aam.dataset.LabelledImage``) and return the summary dict."""
+    from labeler.placement_service import PlacementService, RetrainPolicy, train_project_model
+
+    svc = PlacementService(template, RetrainPolicy(min_verified, every), fitter=fitter, max_iters=max_iters)
+    images, shapes = [], []
+    frac, base_frac, methods, found = [], [], [], []
+    retrains, train_s, place_s = 0, 0.0, 0.0
+    t0 = time.perf_counter()
+    for k, it in enumerate(items):
+        img, gt = it.load(template.n_points)
+        tp = time.perf_counter()
+        det = svc.detect(img)
+        base = svc.initial(img, detection=det).shape
+        res = svc.place(img, detection=det) if svc.model is not None else None
+        place_s += time.perf_counter() - tp
+        placed = res.shape if res is not None else base
+        d = template.normalising_distance(gt)
+        dragged = np.linalg.norm(placed - gt, axis=1) > threshold * d
+        b_dragged = np.linalg.norm(base - gt, axis=1) > threshold * d
+        verified = placed.copy()
+        verified[dragged] = gt[dragged]
+        images.append(img)
+        shapes.append(verified)
+        frac.append(dragged.mean())
+        base_frac.append(b_dragged.mean())
+        methods.append(res.method if res is not None else ("detector" if det is not None else "centre"))
+        found.append(det is not None)
+        if log:
+            log(f"[{k + 1}/{len(items)}] {os.path.basename(it.image_path)} {methods[-1]:8s} dragged "
+                f"{dragged.mean():.3f} (baseline {b_dragged.mean():.3f})")
+        if svc.wants_training(len(shapes)):
+            tt = time.perf_counter()
+            model = train_project_model(images, shapes, template)
+            svc.set_model(model, len(shapes))
+            train_s += time.perf_counter() - tt
+            retrains += 1
+            if log:
+                log(f"    retrained on {len(shapes)} images in {time.perf_counter() - tt:.1f} s")
+    frac, base_frac = np.array(frac), np.array(base_frac)
+    n = template.n_points
+    return {
+        "n_images": len(items),
+        "template": template.name,
+        "threshold_x_normalising_distance": threshold,
+        "retrain_every": every,
+        "min_verified": min_verified,
+        "fitter": fitter,
+        "detector": svc.detector_name,
+        "faces_found": round(float(np.mean(found)), 4) if found else 0.0,
+        "dragged_fraction": _range_means(frac),
+        "baseline_dragged_fraction": _range_means(base_frac),
+        "dragged_fraction_31_plus": round(float(frac[30:].mean()), 4) if len(frac) > 30 else None,
+        "baseline_dragged_fraction_31_plus": round(float(base_frac[30:].mean()), 4) if len(base_frac) > 30 else None,
+        "drag_seconds_per_image": _range_means(frac * n * seconds_per_point),
+        "baseline_drag_seconds_per_image": _range_means(base_frac * n * seconds_per_point),
+        "seconds_per_dragged_point": seconds_per_point,
+        "retrains": retrains,
+        "train_seconds": round(train_s, 1),
+        "place_seconds_per_image": round(place_s / max(len(items), 1), 3),
+        "wall_seconds": round(time.perf_counter() - t0, 1),
+    }
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--data", required=True, help="folder of images with same-stem .pts/.asf annotations")
+    ap.add_argument("--template", default=None, help="template name or file (default: guessed from the point count)")
+    ap.add_argument("--limit", type=int, default=None, help="use only the first N images (file order)")
+    ap.add_argument("--every", type=int, default=10, help="retrain after this many newly verified images")
+    ap.add_argument("--min-verified", type=int, default=8, help="first model after this many verified images")
+    ap.add_argument("--threshold", type=float, default=0.05, help="drag threshold x normalising distance")
+    ap.add_argument("--seconds-per-point", type=float, default=1.5)
+    ap.add_argument("--fitter", default="accurate", choices=("accurate", "fast"))
+    ap.add_argument("--quiet", action="store_true")
+    a = ap.parse_args(argv)
+
+    from aam.dataset import find_labelled_images, guess_template
+    from aam.templates import get_template
+
+    items = find_labelled_images(a.data)
+    if a.limit:
+        items = items[: a.limit]
+    template = get_template(a.template) if a.template else guess_template(items)
+    log = None if a.quiet else (lambda m: print(m, file=sys.stderr, flush=True))
+    out = simulate(items, template, a.every, a.min_verified, a.threshold, a.seconds_per_point, a.fitter, log=log)
+    out["data"] = os.path.abspath(a.data)
+    print(json.dumps(out))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
