@@ -18,15 +18,13 @@ For each head (the ICT-FaceKit research head with its exact 68 landmark vertices
   averaged over the heads; every solver and head is reported too), the same for frontal faces,
   the noise-free exactness, and solver time per frame (one call per frame, and vectorised).
 
-The through-images part (render, detect, fit an AAM trained on renders, solve -> ``mae_images``)
-runs with ``--images`` via :func:`images_part` once :mod:`animator.renderer` and
-:mod:`aam.training` exist.
+``--images`` adds the through-images part (:func:`images_part`: render the default head with the
+skin shader, detect, fit an AAM trained on renders, solve -> ``mae_images``).
 
 The last line printed is one JSON object.
 """
 
 import argparse
-import importlib.util
 import json
 import os
 import sys
@@ -132,16 +130,105 @@ def evaluate_head(name, head, seed, n):
     return res
 
 
-def images_part(heads, seed=0, n=60):
+def images_part(head, seed=0, n_train=120, n_test=60, face_px=FACE_PX, progress=None):
     """Weights through images: render, detect, fit an AAM trained on renders, solve.
 
-    Needs :mod:`animator.renderer` (GL or software renders of the head) and
-    :mod:`aam.training`; returns ``{"mae_images": None, "reason": ...}`` until both exist.
+    The head is rendered by :class:`animator.renderer.HeadRenderer` (skin shader, 640x480) with
+    random weights and poses (as above). An AAM (:func:`aam.training.train_aam`) is trained on
+    ``n_train`` renders with their projected landmark vertices as ground truth; on ``n_test`` new
+    renders the face is detected (:class:`aam.detection.RotationInvariantDetector`, largest face),
+    the model's reference shape is placed on it (:func:`aam.placement.place_shape`), the AAM is
+    fitted and the weights are solved (pose-aware with the renderer's focal length, and 2-D).
+
+    Returns a dict with ``mae_images`` (pose-aware, over the frames with a detection),
+    ``mae_images_2d``, ``detection_rate``, the fit error ``fit_nme`` (outer-eye normalised,
+    median), ``mae_images_true_landmarks`` (the same solver on the renders' exact landmarks: how
+    much of the error is fitting), and timings; or ``{"mae_images": None, "reason": ...}`` when
+    rendering or training is not available.
     """
-    missing = [m for m in ("animator.renderer", "aam.training") if importlib.util.find_spec(m) is None]
-    if missing:
-        return {"mae_images": None, "reason": "not available yet: " + ", ".join(missing)}
-    return {"mae_images": None, "reason": "through-images benchmark not wired yet (renderer API pending)"}
+    import math
+
+    try:
+        from aam.detection import RotationInvariantDetector
+        from aam.metrics import nme
+        from aam.placement import place_shape
+        from aam.templates import IBUG68
+        from aam.training import train_aam
+        from animator.renderer import HeadRenderer
+    except ImportError as e:
+        return {"mae_images": None, "reason": f"not available: {e}"}
+    say = progress or (lambda d, t, m: None)
+    try:
+        r = HeadRenderer(width=640, height=480)
+    except Exception as e:  # no OpenGL context on this machine
+        return {"mae_images": None, "reason": f"cannot render: {e}"}
+    try:
+        r.set_mesh(head.vertices, head.faces, uvs=head.uvs)
+        p = r.project_points(head.landmark_points())
+        zoom = face_px / float(p[8, 1] - p[36:48, 1].mean())
+        rng = np.random.default_rng(seed + 100)
+        t_render = []
+
+        def sample(n, what):
+            B = random_weights(rng, n)
+            imgs, shapes = [], []
+            for k in range(n):
+                yaw, pitch, roll = rng.uniform(-20, 20), rng.uniform(-20, 20), rng.uniform(-30, 30)
+                t0 = time.perf_counter()
+                r.update_vertices(head.blend(B[k]))
+                imgs.append(r.render(yaw=yaw, pitch=pitch, roll=roll, zoom=zoom))
+                t_render.append(time.perf_counter() - t0)
+                shapes.append(r.project_points(head.landmark_points(B[k]), yaw=yaw, pitch=pitch, roll=roll, zoom=zoom))
+                if k % 20 == 0:
+                    say(k, n, f"rendering {what}")
+            return B, imgs, np.stack(shapes)
+
+        _, tr_imgs, tr_shapes = sample(n_train, "training images")
+        B, te_imgs, te_shapes = sample(n_test, "test images")
+        focal = (r.height / 2.0) / math.tan(math.radians(r.fov_y) / 2.0)
+    finally:
+        r.release()
+    say(0, 1, "training the AAM on renders")
+    t0 = time.perf_counter()
+    model = train_aam(tr_imgs, list(tr_shapes), IBUG68, diagonal=120, scales=(0.5, 1.0), n_shape=(6, 15),
+                      n_appearance=(40, 100))
+    t_train = time.perf_counter() - t0
+    cam = Camera(width=640, height=480, focal=focal, perspective=True)
+    spose = PoseAwareSolver(head, camera=cam)
+    s2d = WeightSolver(ExpressionDatabase.from_head(head))
+    det = RotationInvariantDetector(max_roll_deg=45)
+    fitted, keep, errs, t_fit, t_det = [], [], [], [], []
+    for k, img in enumerate(te_imgs):
+        t0 = time.perf_counter()
+        faces = det.detect(img)
+        t_det.append(time.perf_counter() - t0)
+        if not faces:
+            continue
+        face = max(faces, key=lambda f: f.size)  # false positives on renders are small (mouth, eye)
+        init = place_shape(model.reference_shape, face, IBUG68)
+        t0 = time.perf_counter()
+        fit = model.fit(img, init, fitter="accurate", max_iters=30, record_costs=False)
+        t_fit.append(time.perf_counter() - t0)
+        fitted.append(fit.shape)
+        keep.append(k)
+        errs.append(nme(fit.shape, te_shapes[k], IBUG68))
+        if k % 10 == 0:
+            say(k, n_test, "detect + fit")
+    out = {"n_train_renders": n_train, "n_test_renders": n_test, "detection_rate": len(keep) / n_test,
+           "render_ms_median": 1e3 * float(np.median(t_render)), "aam_train_s": t_train,
+           "detect_ms_median": 1e3 * float(np.median(t_det)),
+           "mae_images_true_landmarks": float(np.abs(spose.solve_raw(te_shapes) - B).mean())}
+    if not keep:
+        out.update(mae_images=None, reason="no face detected in the renders")
+        return out
+    F = np.stack(fitted)
+    out.update({
+        "mae_images": float(np.abs(spose.solve_raw(F) - B[keep]).mean()),
+        "mae_images_2d": float(np.abs(s2d.solve_raw(F) - B[keep]).mean()),
+        "fit_nme_median": float(np.median(errs)), "fit_nme_mean": float(np.mean(errs)),
+        "fit_ms_median": 1e3 * float(np.median(t_fit)),
+    })
+    return out
 
 
 def main(argv=None):
@@ -175,7 +262,10 @@ def main(argv=None):
     }
     out["mae_landmarks_per_head"] = {k: r["mae_posed_noisy_pose_aware"] for k, r in per_head.items()}
     if args.images:
-        out.update(images_part(heads, args.seed))
+        img = images_part(heads["default_head"], args.seed,
+                          progress=lambda d, t, m: print(f"[images {d}/{t}] {m}", file=sys.stderr))
+        out["images"] = img
+        out["mae_images"] = img.get("mae_images")
     print(json.dumps(out))
 
 
