@@ -338,10 +338,16 @@ def read_coco(path, n_points=None):
         if cat is None:
             raise TypeError("no category has 'keypoints'")
         names = [str(s) for s in cat["keypoints"]]
-        skeleton = [[int(a), int(b)] for a, b in cat.get("skeleton", [])]
         n = len(names)
         if not 0 < n <= MAX_POINTS:
             raise TypeError(f"bad keypoint count {n}")
+        skeleton = []
+        for link in cat.get("skeleton", []):
+            a, b = link
+            # 1-based keypoint numbers; a link to a point that does not exist would crash drawing later.
+            if not all(isinstance(v, int) and not isinstance(v, bool) and 1 <= v <= n for v in (a, b)):
+                raise TypeError(f"skeleton link {link!r} does not join two of the {n} keypoints (1-based)")
+            skeleton.append([a, b])
         images = {}
         for im in d["images"]:
             w, h = int(im["width"]), int(im["height"])
