@@ -4,7 +4,9 @@ GL tests skip (never crash) when no OpenGL is available:
 
 * ``gl_ctx`` -- a moderngl standalone context (EGL first, which needs no display; the default
   GLX backend when a display is there).  Skips when neither can be created.
-* ``gl_display`` -- for Qt OpenGL widgets.  ``QOpenGLWidget`` needs a real window system:
+* ``gl_display`` -- for Qt OpenGL widgets (test modules should also skip at import time with
+  :func:`x_display_problem`, since pytest creates the session QApplication before function
+  fixtures run).  ``QOpenGLWidget`` needs a real window system:
   the ``offscreen`` platform has no OpenGL (``grabFramebuffer()`` returns a null image) and the
   ``xcb`` platform aborts the whole process when there is no X display.  So it skips unless
   ``DISPLAY`` is set (pytest-xvfb sets it when Xvfb is installed) and the QApplication, if one
@@ -108,11 +110,37 @@ def gl_ctx():
     ctx.release()
 
 
+def x_display_problem():
+    """Why no X display can be used (a string), or None when ``$DISPLAY`` accepts a connection.
+
+    Checked with Xlib itself, because Qt's xcb platform aborts the whole process when it
+    cannot connect -- a test must find out before any QApplication is created.
+    """
+    display = os.environ.get("DISPLAY")
+    if not display:
+        return "no X display (install Xvfb + pytest-xvfb); xcb would abort the process"
+    import ctypes
+    import ctypes.util
+    try:
+        xlib = ctypes.CDLL(ctypes.util.find_library("X11") or "libX11.so.6")
+    except OSError:
+        return "libX11 not found"
+    xlib.XOpenDisplay.restype = ctypes.c_void_p
+    xlib.XOpenDisplay.argtypes = [ctypes.c_char_p]
+    xlib.XCloseDisplay.argtypes = [ctypes.c_void_p]
+    handle = xlib.XOpenDisplay(display.encode())
+    if not handle:
+        return f"cannot connect to X display {display!r}"
+    xlib.XCloseDisplay(handle)
+    return None
+
+
 @pytest.fixture
 def gl_display():
     """Guard for Qt OpenGL widgets: skip unless an X display is usable (see module docstring)."""
-    if not os.environ.get("DISPLAY"):
-        pytest.skip("no X display (install Xvfb + pytest-xvfb); xcb would abort the process")
+    problem = x_display_problem()
+    if problem:
+        pytest.skip(problem)
     platform = os.environ.get("QT_QPA_PLATFORM", "")
     from PySide6.QtWidgets import QApplication
     app = QApplication.instance()

@@ -14,6 +14,13 @@ import pytest
 pytest.importorskip("PySide6")
 pytest.importorskip("moderngl")
 
+from tests.animator.conftest import x_display_problem  # noqa: E402
+
+# before anything can create the QApplication: xcb without a reachable display aborts the process
+_PROBLEM = x_display_problem()
+if _PROBLEM and os.environ.get("QT_QPA_PLATFORM", "xcb").startswith("xcb"):
+    pytest.skip(_PROBLEM, allow_module_level=True)
+
 from PySide6.QtCore import QEvent, QPoint, QPointF, Qt  # noqa: E402
 from PySide6.QtGui import QImage, QMouseEvent, QWheelEvent  # noqa: E402
 from PySide6.QtWidgets import QApplication  # noqa: E402
@@ -29,7 +36,7 @@ SUBPROCESS_FLAG = "AAM_GL_VIEW_SUBPROCESS"
 
 def _in_process_possible():
     """Whether this process can host a QOpenGLWidget (xcb platform on a display)."""
-    if not os.environ.get("DISPLAY"):
+    if x_display_problem():
         return False
     app = QApplication.instance()
     if app is not None:
@@ -45,8 +52,8 @@ def test_headview_in_an_xcb_subprocess_when_this_process_cannot():
     """
     if os.environ.get(SUBPROCESS_FLAG):
         pytest.skip("already the child process")
-    if not os.environ.get("DISPLAY"):
-        pytest.skip("no X display (install Xvfb + pytest-xvfb); xcb would abort the process")
+    if x_display_problem():
+        pytest.skip(x_display_problem())
     if _in_process_possible():
         pytest.skip("this process runs the HeadView tests itself")
     env = dict(os.environ, QT_QPA_PLATFORM="xcb", **{SUBPROCESS_FLAG: "1"})
