@@ -8,7 +8,17 @@ with ``shaders/skin.vert`` + ``shaders/skin.frag``.  It works with
   returns an ``(H, W, 3)`` uint8 RGB image, row 0 at the top.
 * a context someone else owns, e.g. ``moderngl.create_context()`` inside
   ``QOpenGLWidget.initializeGL``; :meth:`HeadRenderer.render_to` then draws into a given
-  framebuffer (``ctx.detect_framebuffer(widget.defaultFramebufferObject())``).
+  framebuffer (``ctx.detect_framebuffer(widget.defaultFramebufferObject())``).  The owner
+  makes the context current (Qt does before ``paintGL``; call ``makeCurrent()`` otherwise).
+
+Its own headless context is current only while a method runs (``with ctx:``) and Qt's current
+context, if any, is released first: with libglvnd a thread holds one current context across EGL
+and GLX, so a headless renderer and a ``HeadView`` can live in the same (GUI) thread.  All calls
+on one renderer must come from one thread.
+
+Each vertex carries position, normal and curvature (rewritten by
+:meth:`~HeadRenderer.update_vertices` every frame) and a static UV and optional albedo colour
+(:func:`part_colors` gives eyes, lashes and teeth their own).
 
 Camera and pose
 ---------------
@@ -18,8 +28,9 @@ not move the camera), from the distance at which the box's bounding sphere just 
 vertical and horizontal field of view; ``zoom`` divides that distance.  ``yaw``, ``pitch`` and
 ``roll`` (degrees) turn the *head* about that centre: ``R = Rz(roll) Rx(pitch) Ry(yaw)``,
 right-handed, so positive yaw turns the face (+z) towards +x (image right), positive pitch
-tips it down (towards -y) and positive roll turns it counter-clockwise on screen.  The light direction is given in world space (towards the light), so it
-stays fixed on screen while the head turns.  :func:`camera_matrices` and
+tips it down (towards -y) and positive roll turns it counter-clockwise on screen.  The light
+direction is given in world space (towards the light), so it stays fixed on screen while the
+head turns.  :func:`camera_matrices` and
 :func:`project_points` compute the same matrices in numpy, so 2-D landmark positions match
 the rendered pixels: pixel ``(x, y)`` has its centre at integer coordinates, origin top-left
 (the project's shape convention).
@@ -29,7 +40,7 @@ Curvature
 Per-vertex curvature ``1/r`` (1 / mesh units, :mod:`animator.curvature`) is mapped to the
 diffuse LUT's row by ``v = curvature / mm_per_unit * r_min_mm * curvature_scale``.
 ``mm_per_unit=None`` guesses the unit from the bounding box (a head with neck is about 400 mm
-across its diagonal); ``curvature_scale`` is an artistic multiplier (1 = physical).
+across its diagonal); ``curvature_scale`` is an artistic multiplier (1 = physical, default 2).
 """
 
 from __future__ import annotations
