@@ -1,0 +1,309 @@
+"""The ``aam-workbench`` command line: train, fit, evaluate, animate, demo, gui.
+
+Every command is a thin layer over functions you can call from Python; errors in user input are
+printed as one clear line and exit with status 2, never as a traceback.
+"""
+
+import argparse
+import json
+import os
+import sys
+
+# Per-frame fitting is many small matrix-vector products: BLAS threads only add contention there.
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
+import numpy as np  # noqa: E402
+
+from aam.errors import WorkbenchError  # noqa: E402
+
+
+def _add_train(sub):
+    p = sub.add_parser("train", help="train an AAM from a labelled folder or a labelling project")
+    p.add_argument("data", help="folder of images with same-named .pts/.asf files, or a labelling project folder")
+    p.add_argument("--out", required=True, help="the .aam file to write")
+    p.add_argument("--template", help="template name (ibug68, imm73) or file; default: guessed from the point count")
+    p.add_argument("--features", default="igo", choices=["igo", "intensity", "gradient"])
+    p.add_argument("--scales", type=float, nargs="+", default=[0.5, 1.0])
+    p.add_argument("--n-shape", type=float, nargs="+", default=[5, 15], help="per scale: count, or variance fraction < 1")
+    p.add_argument("--n-appearance", type=float, nargs="+", default=[50, 150])
+    p.add_argument("--diagonal", type=float, default=150.0, help="reference shape bounding-box diagonal (px)")
+    p.add_argument("--mirror", action="store_true", help="also train on mirrored images")
+    p.set_defaults(func=cmd_train)
+
+
+def _counts(values):
+    return [int(v) if float(v) >= 1 else float(v) for v in values]
+
+
+def load_training_data(data, template=None):
+    """``(items, template)`` for a labelled folder or a labelling project.
+
+    ``items`` is a list of ``(image_path, shape)`` pairs, shapes already read.
+    """
+    from aam.dataset import find_labelled_images, guess_template
+    from aam.templates import get_template
+
+    if os.path.isfile(os.path.join(data, "project.json")):
+        from labeler.project import Project
+
+        project = Project.open(data)
+        pairs = project.verified_items()
+        return [(str(a), np.asarray(b)) for a, b in pairs], project.template
+    items = find_labelled_images(data)
+    tmpl = get_template(template) if template else guess_template(items)
+    pairs = []
+    for it in items:
+        pairs.append((it.image_path, it.load_shape(tmpl.n_points)))
+    return pairs, tmpl
+
+
+def cmd_train(args):
+    """``aam-workbench train``."""
+    from aam.model_io import save_aam
+    from aam.training import train_aam
+
+    from .progress import TextProgress
+
+    pairs, tmpl = load_training_data(args.data, args.template)
+    if len(pairs) < 2:
+        raise WorkbenchError(f"{args.data}: need at least 2 labelled images to train, found {len(pairs)}")
+    print(f"training on {len(pairs)} images, template {tmpl.name}, features {args.features}", file=sys.stderr)
+    model = train_aam([p for p, _ in pairs], [s for _, s in pairs], tmpl, diagonal=args.diagonal,
+                      scales=tuple(args.scales), n_shape=_counts(args.n_shape), n_appearance=_counts(args.n_appearance),
+                      features=args.features, augment_mirror=args.mirror, progress=TextProgress(label="train "))
+    save_aam(model, args.out)
+    print(f"wrote {args.out} ({model.provenance['train_seconds']:.1f} s)")
+    return 0
+
+
+def _add_fit(sub):
+    p = sub.add_parser("fit", help="fit a model to images and write the landmarks")
+    p.add_argument("model", help=".aam model file")
+    p.add_argument("images", nargs="+")
+    p.add_argument("--init", default="detect", choices=["bbox", "detect"],
+                   help="start from the face detector (default) or from --bbox (whole image when omitted)")
+    p.add_argument("--bbox", help="x,y,width,height of the face, for --init bbox")
+    p.add_argument("--fitter", default="accurate", choices=["fast", "accurate"])
+    p.add_argument("--format", default="pts", choices=["pts", "json"])
+    p.add_argument("--out", help="output folder (default: next to each image)")
+    p.set_defaults(func=cmd_fit)
+
+
+def start_shape(model, image, init, bbox=None, detector=None):
+    """A start shape for ``image``: from the rotation-invariant detector, or a box.
+
+    Returns ``(shape, info)``; ``info`` describes the detection. Raises WorkbenchError when no face.
+    """
+    from aam.start_shapes import shape_in_box
+
+    if init == "detect":
+        from aam.detection import RotationInvariantDetector
+        from aam.placement import place_on_image
+
+        detector = detector or RotationInvariantDetector()
+        shape, det = place_on_image(image, model.reference_shape, detector, model.template)
+        return shape, {"roll_deg": float(det.roll_deg), "center": [float(v) for v in det.center], "size": float(det.size)}
+    if bbox is None:
+        h, w = image.shape[:2]
+        box = (w * 0.2, h * 0.2, w * 0.6, h * 0.6)
+    else:
+        try:
+            box = [float(v) for v in bbox.split(",")]
+            assert len(box) == 4
+        except (ValueError, AssertionError):
+            raise WorkbenchError(f"--bbox must be x,y,width,height, got {bbox!r}") from None
+    return shape_in_box(model.reference_shape, box), {"bbox": list(box)}
+
+
+def cmd_fit(args):
+    """``aam-workbench fit``."""
+    from aam.atomic import atomic_write_json
+    from aam.imageio import load_image
+    from aam.landmarks import write_pts
+    from aam.model_io import load_aam
+
+    model = load_aam(args.model)
+    failures = 0
+    detector = None
+    for path in args.images:
+        try:
+            image = load_image(path)
+            if args.init == "detect" and detector is None:
+                from aam.detection import RotationInvariantDetector
+
+                detector = RotationInvariantDetector()
+            init, info = start_shape(model, image, args.init, args.bbox, detector)
+            result = model.fit(image, init, fitter=args.fitter)
+        except WorkbenchError as e:
+            print(f"error: {e}", file=sys.stderr)
+            failures += 1
+            continue
+        folder = args.out or os.path.dirname(os.path.abspath(path))
+        os.makedirs(folder, exist_ok=True)
+        stem = os.path.splitext(os.path.basename(path))[0]
+        if args.format == "pts":
+            out = os.path.join(folder, stem + ".pts")
+            write_pts(out, result.shape)
+        else:
+            out = os.path.join(folder, stem + ".json")
+            atomic_write_json(out, {"image": os.path.basename(path), "template": model.template.name,
+                                    "points": result.shape.tolist(), "n_iters": result.n_iters,
+                                    "converged": result.converged, "final_cost": result.final_cost, "init": info})
+        print(out)
+    return 1 if failures else 0
+
+
+def _add_evaluate(sub):
+    p = sub.add_parser("evaluate", help="fit a model to a labelled folder and report NME, AUC, failures, speed")
+    p.add_argument("model")
+    p.add_argument("data", help="folder of images with .pts/.asf ground truth")
+    p.add_argument("--init", default="perturbed",
+                   help="perturbed (default: 4%% similarity noise, seeded by image index), detect, or a JSON file of start shapes")
+    p.add_argument("--fitter", default="accurate", choices=["fast", "accurate"])
+    p.add_argument("--limit", type=int, help="only the first N images")
+    p.add_argument("--json", action="store_true", help="print one JSON line")
+    p.set_defaults(func=cmd_evaluate)
+
+
+def load_start_shapes(path):
+    """Start shapes from a JSON file: ``{"images": [{"image": name, "init_procrustes" or "init": pts, "gt": ...}]}``
+    or ``{name: pts}``. Keys are matched by file stem. Returns ``{stem: (init, gt or None)}``."""
+    from aam.errors import LandmarkFileError
+
+    try:
+        with open(path, encoding="utf-8") as f:
+            d = json.load(f)
+    except (OSError, ValueError) as e:
+        raise LandmarkFileError(f"{path}: cannot read start shapes ({e})") from None
+    out = {}
+    try:
+        if isinstance(d, dict) and "images" in d:
+            for e in d["images"]:
+                key = "init_procrustes" if "init_procrustes" in e else "init"
+                out[os.path.splitext(e["image"])[0]] = (np.asarray(e[key], float), np.asarray(e["gt"], float) if "gt" in e else None)
+        else:
+            out = {os.path.splitext(k)[0]: (np.asarray(v, float), None) for k, v in d.items()}
+    except (KeyError, TypeError, ValueError) as e:
+        raise LandmarkFileError(f"{path}: malformed start shapes ({e})") from None
+    return out
+
+
+def map_to_image(shape, file_gt, gt):
+    """Map a start shape given in another resolution of the image onto this one.
+
+    Uses the ground truth stored with the start shapes: each axis' scale is fitted between the two
+    ground truths (0-based pixel centres: ``x' + 0.5 = (x + 0.5) * s``). Identity when they agree.
+    """
+    if file_gt is None or np.allclose(file_gt, gt, atol=1e-6):
+        return shape
+    s = [np.sum((file_gt[:, k] + 0.5) * (gt[:, k] + 0.5)) / np.sum((file_gt[:, k] + 0.5) ** 2) for k in (0, 1)]
+    return (shape + 0.5) * s - 0.5
+
+
+def evaluate(model, data, init="perturbed", fitter="accurate", limit=None, progress=None):
+    """Fit ``model`` to every labelled image of ``data``; return a JSON-ready summary dict."""
+    import time
+
+    from aam.dataset import find_labelled_images
+    from aam.imageio import load_image, to_gray
+    from aam.metrics import nme, summary
+    from aam.start_shapes import perturbed_start
+
+    items = find_labelled_images(data)[:limit]
+    starts = load_start_shapes(init) if init not in ("perturbed", "detect") else None
+    errors, times, misses, skipped = [], [], 0, 0
+    detector = None
+    for i, it in enumerate(items):
+        image, gt = it.load(model.n_points)
+        gray = to_gray(image).astype(np.float32)
+        if init == "perturbed":
+            s0 = perturbed_start(model.reference_shape, gt, seed=i)
+        elif init == "detect":
+            if detector is None:
+                from aam.detection import RotationInvariantDetector
+
+                detector = RotationInvariantDetector()
+            try:
+                s0, _ = start_shape(model, image, "detect", detector=detector)
+            except WorkbenchError:
+                misses += 1
+                continue
+        else:
+            key = os.path.splitext(os.path.basename(it.image_path))[0]
+            if key not in starts:
+                skipped += 1
+                continue
+            s0 = map_to_image(*starts[key], gt)
+        t = time.perf_counter()
+        r = model.fit(gray, s0, fitter=fitter, record_costs=False)
+        times.append((time.perf_counter() - t) * 1000.0)
+        errors.append(nme(r.shape, gt, model.template))
+        if progress:
+            progress(i + 1, len(items), f"{os.path.basename(it.image_path)} nme {errors[-1]:.3f}")
+    out = summary(errors)
+    out.update({"fit_ms_median": float(np.median(times)) if times else None, "fitter": fitter, "init": init,
+                "images": len(items), "misses": misses, "skipped": skipped})
+    return out
+
+
+def cmd_evaluate(args):
+    """``aam-workbench evaluate``."""
+    from aam.model_io import load_aam
+
+    from .progress import TextProgress
+
+    model = load_aam(args.model)
+    out = evaluate(model, args.data, args.init, args.fitter, args.limit, None if args.json else TextProgress(label="fit "))
+    if args.json:
+        print(json.dumps(out))
+    else:
+        for k, v in out.items():
+            print(f"{k:>20}: {v}")
+    return 0
+
+
+def _add_gui(sub):
+    p = sub.add_parser("gui", help="open the workbench window")
+    p.add_argument("project", nargs="?", help="labelling project folder to open")
+    p.set_defaults(func=cmd_gui)
+
+
+def cmd_gui(args):
+    """``aam-workbench gui``."""
+    from labeler.app import run_gui
+
+    return run_gui(args.project)
+
+
+def build_parser():
+    """The argument parser with every subcommand."""
+    parser = argparse.ArgumentParser(prog="aam-workbench", description=__doc__.splitlines()[0])
+    sub = parser.add_subparsers(dest="command", required=True)
+    _add_train(sub)
+    _add_fit(sub)
+    _add_evaluate(sub)
+    _add_gui(sub)
+    for module in ("animator.cli_animate", "sample_projects.demo"):
+        try:
+            mod = __import__(module, fromlist=["add_parser"])
+        except ImportError:
+            continue
+        mod.add_parser(sub)
+    return parser
+
+
+def main(argv=None):
+    """Entry point of the ``aam-workbench`` console script."""
+    args = build_parser().parse_args(argv)
+    try:
+        return args.func(args) or 0
+    except WorkbenchError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())
