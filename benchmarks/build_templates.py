@@ -11,7 +11,7 @@ import sys
 
 import numpy as np
 
-HERE = os.path.dirname(os.path.abspath(__file__))
+HERE = os.path.dirname(os.path.abspath(__file__))  # benchmarks/
 DATA = os.path.join(HERE, "..", "..", "shared", "datasets")
 
 
