@@ -716,8 +716,14 @@ class HeadRenderer:
             self._resolve_fbo = self.ctx.framebuffer(color_attachments=[self.ctx.renderbuffer(size, 4)])
 
     @_gl
+    def gl_info(self) -> dict:
+        """``GL_RENDERER``, ``GL_VERSION`` and ``GL_VENDOR`` of the context (e.g. ``llvmpipe``)."""
+        info = self.ctx.info
+        return {k: info.get(k, "") for k in ("GL_RENDERER", "GL_VERSION", "GL_VENDOR")}
+
+    @_gl
     def render(self, mode: str | None = None, yaw: float = 0.0, pitch: float = 0.0, roll: float = 0.0,
-               zoom: float = 1.0, light_dir=None, background=None) -> np.ndarray:
+               zoom: float = 1.0, light_dir=None, background=None, readback: bool = True):
         """Render offscreen and read the image back.
 
         Parameters
@@ -731,14 +737,19 @@ class HeadRenderer:
         light_dir : (3,) array_like, optional
             World direction towards the light; defaults to :attr:`light_dir`.
         background : (3,) sRGB in [0, 1], optional
+        readback : bool
+            False: only draw and wait for the GPU (``ctx.finish()``), return None (timing).
 
         Returns
         -------
-        numpy.ndarray, (height, width, 3) uint8 RGB, row 0 at the top.
+        numpy.ndarray, (height, width, 3) uint8 RGB, row 0 at the top (None without readback).
         """
         self._offscreen()
         self.render_to(self._fbo, (0, 0, self.width, self.height), mode, yaw, pitch, roll, zoom,
                        light_dir, background)
+        if not readback:
+            self.ctx.finish()
+            return None
         src = self._fbo
         if self._resolve_fbo is not None:
             self.ctx.copy_framebuffer(self._resolve_fbo, self._fbo)

@@ -10,7 +10,7 @@ new blendshape weights so normals, curvature and the vertex buffer really change
 Timings are medians over ``--frames`` frames:
 
 * ``deform_ms``: normals + curvature (:class:`animator.curvature.MeshCurvature`) + upload
-* ``draw_ms``: draw call until the GPU is done (``ctx.finish()``), skin and Lambert
+* ``draw_*_ms``: ``render(readback=False)``: draw until the GPU is done (``ctx.finish()``)
 * ``render_readback_ms``: :meth:`HeadRenderer.render` incl. reading the image back to numpy
 * ``draw_*_cpu_ms``: CPU time all threads of this process (llvmpipe's rasteriser threads
   included) spent per draw.  On a software renderer it hardly depends on how busy the machine
@@ -101,6 +101,7 @@ def main(argv=None):
     r.set_mesh(verts, faces, uvs=uvs, colors=colors)
     r.mm_per_unit = mm_per_unit
     ctx = r.ctx
+    info = r.gl_info()
     est = MeshCurvature(faces, len(verts))
     rng = np.random.default_rng(1)
 
@@ -117,14 +118,10 @@ def main(argv=None):
         est.curvature(v, n, smooth=r.curvature_smooth)
         curv_only.append(time.perf_counter() - t0)
         for mode, acc, cpu in (("skin", draw_skin, cpu_skin), ("lambert", draw_lambert, cpu_lambert)):
-            with ctx:                      # the renderer keeps its headless context detached
-                r._offscreen()
-                ctx.finish()
-                t0, c0 = time.perf_counter(), time.process_time()
-                r.render_to(r._fbo, (0, 0, r.width, r.height), mode=mode, yaw=20 * np.sin(i / 10))
-                ctx.finish()
-                acc.append(time.perf_counter() - t0)
-                cpu.append(time.process_time() - c0)
+            t0, c0 = time.perf_counter(), time.process_time()
+            r.render(mode=mode, yaw=20 * np.sin(i / 10), readback=False)   # draw + ctx.finish()
+            acc.append(time.perf_counter() - t0)
+            cpu.append(time.process_time() - c0)
         t0 = time.perf_counter()
         r.render(yaw=20 * np.sin(i / 10))
         full.append(time.perf_counter() - t0)
@@ -145,8 +142,8 @@ def main(argv=None):
         "vertices": int(len(verts)),
         "faces": int(len(faces)),
         "size": [args.width, args.height],
-        "gl_renderer": ctx.info.get("GL_RENDERER"),
-        "gl_version": ctx.info.get("GL_VERSION"),
+        "gl_renderer": info["GL_RENDERER"],
+        "gl_version": info["GL_VERSION"],
         "frames": args.frames,
         "lut_bake_s": None if bake_s is None else round(bake_s, 3),
         "normals_curvature_ms": ms(curv_only),

@@ -160,6 +160,18 @@ def test_side_by_side_modes_texture_and_per_pixel_curvature(renderer):
         renderer.render(mode="toon")
 
 
+def test_culling_timing_path_and_gl_info(renderer):
+    v, f, n = uv_sphere(1.0, 24, 48)
+    renderer.set_mesh(v, f, normals=n)
+    both = renderer.render(background=BG)
+    renderer.cull_back_faces = True                      # a closed sphere looks the same culled
+    culled = renderer.render(background=BG)
+    assert np.abs(both.astype(int) - culled).max() <= 1
+    assert renderer.render(readback=False) is None
+    info = renderer.gl_info()
+    assert info["GL_VERSION"] and info["GL_RENDERER"]
+
+
 def test_errors_before_and_with_bad_meshes(renderer):
     with pytest.raises(MeshError):
         renderer.render()
