@@ -7,7 +7,9 @@ Run as a program it is the *victim*::
 It saves version ``START``, ``START + 1``, ... of one file per family into ``FOLDER`` through the
 workbench's own writers (``write_pts``, ``write_asf``, ``write_coco``, ``save_template``,
 ``atomic_write_json``, ``atomic_write_bytes``, ``save_image`` and, once it exists, ``save_aam``),
-and after each complete round prints the version number on stdout.
+and after each complete round prints the version number on stdout. With ``--server FOLDER
+[FAMILIES]`` it imports once and, for every ``run START`` line on stdin, forks such a saving
+process and reports ``pid N``, ``ack V`` lines and ``exit N STATUS`` (faster trials).
 
 Imported, :func:`run_kill_trials` is the *killer* used by ``tests/test_atomic_kill.py`` (a few
 dozen trials) and ``benchmarks/robustness.py`` (hundreds): it starts the victim, waits a random
@@ -32,9 +34,15 @@ REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 BASE_FAMILIES = ("pts", "asf", "coco", "template", "manifest", "blob", "image")
 FILE_NAMES = {"pts": "shape.pts", "asf": "shape.asf", "coco": "faces.json", "template": "scheme.json",
               "manifest": "project.json", "blob": "arrays.bin", "image": "face.png", "aam": "model.aam"}
-BLOB_BYTES = 3_000_000  # a few MB widens the window in which a kill lands mid-write
+# File sizes: a few MB widens the window in which a kill lands mid-write. AAM_KILL_SCALE (read by
+# the victim and the checker alike; the killer passes it on) shrinks them for quick CI runs.
+BLOB_BYTES = 3_000_000
 COCO_FACES = 120
 MANIFEST_IMAGES = 3000
+
+
+def _scaled(n):
+    return max(int(n * float(os.environ.get("AAM_KILL_SCALE", "1"))), 1)
 
 
 def have_model_io():
@@ -63,7 +71,7 @@ def _coco(v):
     from aam.templates import IBUG68
 
     anns = []
-    for k in range(COCO_FACES):
+    for k in range(_scaled(COCO_FACES)):
         s = _shape(v * 1000 + k)
         vis = np.full(68, 2, dtype=np.uint8)
         vis[k % 68] = 1
@@ -83,7 +91,7 @@ def _template(v):
 def _manifest(v):
     return {"format": "aam-workbench-project", "version": 1, "revision": v,
             "images": [{"file": f"images/img_{k:05d}.jpg", "labelled": (k + v) % 3 == 0,
-                        "annotation": f"labels/img_{k:05d}.pts"} for k in range(MANIFEST_IMAGES)]}
+                        "annotation": f"labels/img_{k:05d}.pts"} for k in range(_scaled(MANIFEST_IMAGES))]}
 
 
 def _image(v):
@@ -125,7 +133,7 @@ def write_version(family, folder, v):
 
 
 def _blob(v):
-    return v.to_bytes(8, "little") + np.random.default_rng(v).bytes(BLOB_BYTES)
+    return v.to_bytes(8, "little") + np.random.default_rng(v).bytes(_scaled(BLOB_BYTES))
 
 
 # ----------------------------------------------------------------------------- .aam support
@@ -273,7 +281,7 @@ def verify_folder(folder, families, expected, held, acked, start):
     return found, problems
 
 
-def run_kill_trials(n_trials, folder=None, seed=0, families=None, max_delay_s=0.4, progress=None):
+def run_kill_trials(n_trials, folder=None, seed=0, families=None, max_delay_s=None, progress=None, fresh=False):
     """SIGKILL a saving process ``n_trials`` times and check every file after each kill.
 
     Parameters
@@ -286,10 +294,15 @@ def run_kill_trials(n_trials, folder=None, seed=0, families=None, max_delay_s=0.
         Seeds the random kill moments.
     families : sequence of str, optional
         Default :func:`default_families`.
-    max_delay_s : float
-        Each kill lands uniformly in ``[0, max_delay_s]`` after the victim announced it was ready.
+    max_delay_s : float, optional
+        Cap on the random delay; by default each kill lands uniformly within 1.2 times the
+        measured length of a saving round, after 0 to 2 complete rounds.
     progress : callable, optional
         ``progress(done, total, message)``.
+    fresh : bool
+        Start a new interpreter for every trial. By default one server process imports
+        everything once and ``fork``s a new saving process per trial (same writers, same
+        kill, several times faster on a busy machine).
 
     Returns
     -------
@@ -298,7 +311,7 @@ def run_kill_trials(n_trials, folder=None, seed=0, families=None, max_delay_s=0.
         ``problems`` (their descriptions), ``versions_written`` (complete rounds over all trials),
         ``torn_rounds`` (kills that left files at different versions, i.e. landed mid-round),
         ``stale_temp_files`` (temp files a kill left behind; removed after counting),
-        ``families``.
+        ``families``, ``mode``.
     """
     families = tuple(families or default_families())
     folder = folder or tempfile.mkdtemp(prefix="aam-kill-")
@@ -307,71 +320,236 @@ def run_kill_trials(n_trials, folder=None, seed=0, families=None, max_delay_s=0.
         make_seed_aam(folder)
     expected = Expected(folder)
     rng = random.Random(seed)
+    round_s = [0.2]  # running estimate of one saving round, so kills spread over a round on any machine
     for fam in families:  # version 0 of everything, written by us, before the first kill
         write_version(fam, folder, 0)
     held = {fam: 0 for fam in families}
     start = 1
     out = {"trials": 0, "lost_or_corrupt": 0, "problems": [], "versions_written": 0, "torn_rounds": 0,
-           "stale_temp_files": 0, "families": list(families)}
-    for t in range(n_trials):
-        proc = _spawn(folder, start, families)
+           "stale_temp_files": 0, "families": list(families), "mode": "fresh" if fresh else "fork"}
+    server = None if fresh else _Server(folder, families)
+    try:
+        for t in range(n_trials):
+            victim = _FreshVictim(folder, start, families) if fresh else server.victim(start)
+            try:
+                acks, failure = victim.kill_at_random(rng, round_s, max_delay_s)
+            finally:
+                victim.close()
+            if failure:
+                out["problems"].append(f"trial {t}: {failure}")
+                out["lost_or_corrupt"] += 1
+            acked = acks[-1] if acks else None
+            out["versions_written"] += len(acks)
+            found, problems = verify_folder(folder, families, expected, held, acked, start)
+            out["lost_or_corrupt"] += len(problems)
+            out["problems"] += [f"trial {t}: {p}" for p in problems]
+            held.update(found)
+            if len(set(found.values())) > 1:
+                out["torn_rounds"] += 1
+            for name in os.listdir(folder):
+                if name.endswith(".tmp"):
+                    out["stale_temp_files"] += 1
+                    os.unlink(os.path.join(folder, name))
+            start = (acked + 2) if acked is not None else start + 1
+            out["trials"] += 1
+            if progress is not None:
+                progress(t + 1, n_trials, f"kill {t + 1}/{n_trials}: {out['lost_or_corrupt']} lost or corrupt")
+    finally:
+        if server is not None:
+            server.close()
+    return out
+
+
+def _kill_schedule(rng, round_s, max_delay_s, wait_ack):
+    """Let 0-2 rounds complete (``wait_ack()`` blocks for one), then sleep into the next one."""
+    t0 = time.perf_counter()
+    n = rng.randint(0, 2)
+    for _ in range(n):
+        if not wait_ack():
+            return
+    if n:
+        round_s[0] = 0.7 * round_s[0] + 0.3 * (time.perf_counter() - t0) / n
+    cap = 1.2 * round_s[0]
+    time.sleep(rng.uniform(0, min(max_delay_s, cap) if max_delay_s else cap))
+
+
+class _FreshVictim:
+    """A new interpreter running :func:`main` (imports included in its start-up)."""
+
+    def __init__(self, folder, start, families):
+        self.proc = _spawn(folder, start, families)
+        self.lines = []
+
+    def kill_at_random(self, rng, round_s, max_delay_s):
+        proc = self.proc
+        line = proc.stdout.readline()
+        if line.strip() != b"ready":
+            err = proc.stderr.read().decode(errors="replace")
+            raise RuntimeError(f"kill writer did not start: {line!r} {err[-2000:]}")
+
+        def wait_ack():
+            ln = proc.stdout.readline()
+            self.lines.append(ln)
+            return ln.endswith(b"\n")
+
         try:
-            line = proc.stdout.readline()
-            if line.strip() != b"ready":
-                err = proc.stderr.read().decode(errors="replace")
-                raise RuntimeError(f"kill writer did not start: {line!r} {err[-2000:]}")
-            time.sleep(rng.uniform(0, max_delay_s))
+            _kill_schedule(rng, round_s, max_delay_s, wait_ack)
             proc.send_signal(signal.SIGKILL)
         finally:
             if proc.poll() is None:
                 proc.kill()
             proc.wait()
-        if proc.returncode != -signal.SIGKILL:  # it stopped by itself: a writer failed
-            out["problems"].append(f"trial {t}: writer exited with {proc.returncode} before the kill: "
-                                   f"{proc.stderr.read().decode(errors='replace')[-1500:]}")
-            out["lost_or_corrupt"] += 1
-        rest = proc.stdout.read().decode(errors="replace").split("\n")
-        proc.stdout.close()
-        proc.stderr.close()
+        failure = None
+        if proc.returncode != -signal.SIGKILL:
+            failure = (f"writer exited with {proc.returncode} before the kill: "
+                       f"{proc.stderr.read().decode(errors='replace')[-1500:]}")
+        rest = (b"".join(self.lines) + proc.stdout.read()).decode(errors="replace").split("\n")
         # Only newline-terminated lines are complete acknowledgements.
-        acks = [int(s) for s in rest[:-1] if s.strip().isdigit()]
-        acked = acks[-1] if acks else None
-        out["versions_written"] += len(acks)
-        found, problems = verify_folder(folder, families, expected, held, acked, start)
-        out["lost_or_corrupt"] += len(problems)
-        out["problems"] += [f"trial {t}: {p}" for p in problems]
-        held.update(found)
-        if len(set(found.values())) > 1:
-            out["torn_rounds"] += 1
-        for name in os.listdir(folder):
-            if name.endswith(".tmp"):
-                out["stale_temp_files"] += 1
-                os.unlink(os.path.join(folder, name))
-        start = (acked + 2) if acked is not None else start + 1
-        out["trials"] += 1
-        if progress is not None:
-            progress(t + 1, n_trials, f"kill {t + 1}/{n_trials}: {out['lost_or_corrupt']} lost or corrupt")
-    return out
+        return [int(x) for x in rest[:-1] if x.strip().isdigit()], failure
+
+    def close(self):
+        self.proc.stdout.close()
+        self.proc.stderr.close()
+
+
+class _Server:
+    """One interpreter that imports once and forks a saving child per trial (``--server`` mode)."""
+
+    def __init__(self, folder, families):
+        env = dict(os.environ)
+        env["PYTHONPATH"] = REPO + os.pathsep + env.get("PYTHONPATH", "")
+        self.proc = subprocess.Popen([sys.executable, "-m", "benchmarks._kill_writer", "--server", folder,
+                                      ",".join(families)], stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+                                     stderr=subprocess.PIPE, cwd=REPO, env=env)
+        line = self.proc.stdout.readline()
+        if line.strip() != b"ready-server":
+            self.proc.kill()
+            raise RuntimeError(f"kill server did not start: {line!r} {self.proc.stderr.read().decode(errors='replace')[-2000:]}")
+
+    def victim(self, start):
+        self.proc.stdin.write(f"run {start}\n".encode())
+        self.proc.stdin.flush()
+        return _ForkedVictim(self.proc)
+
+    def close(self):
+        try:
+            self.proc.stdin.close()
+        except OSError:
+            pass
+        try:
+            self.proc.wait(timeout=30)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+            self.proc.wait()
+        self.proc.stdout.close()
+        self.proc.stderr.close()
+
+
+class _ForkedVictim:
+    """The forked child of :class:`_Server`: lines ``pid N``, ``ack V``..., then ``exit N STATUS``."""
+
+    def __init__(self, proc):
+        self.proc = proc
+        self.pid = None
+        self.acks = []
+        self.status = None
+
+    def _event(self):
+        ln = self.proc.stdout.readline()
+        if not ln:
+            raise RuntimeError(f"kill server died: {self.proc.stderr.read().decode(errors='replace')[-2000:]}")
+        kind, *rest = ln.decode().split()
+        if kind == "pid":
+            self.pid = int(rest[0])
+        elif kind == "ack":
+            self.acks.append(int(rest[0]))
+        elif kind == "exit":
+            self.status = int(rest[1])
+        return kind
+
+    def kill_at_random(self, rng, round_s, max_delay_s):
+        while self.pid is None or "ready" not in getattr(self, "_seen", ()):
+            kind = self._event()
+            self._seen = getattr(self, "_seen", set()) | {kind}
+            if kind == "exit":
+                return self.acks, f"writer exited with status {self.status} before the kill"
+
+        def wait_ack():
+            n = len(self.acks)
+            while len(self.acks) == n:
+                if self._event() == "exit":
+                    return False
+            return True
+
+        _kill_schedule(rng, round_s, max_delay_s, wait_ack)
+        if self.status is None:
+            try:
+                os.kill(self.pid, signal.SIGKILL)
+            except ProcessLookupError:
+                pass
+        while self.status is None:
+            self._event()
+        failure = None
+        if not (os.WIFSIGNALED(self.status) and os.WTERMSIG(self.status) == signal.SIGKILL):
+            failure = f"writer exited with status {self.status} before the kill"
+        return self.acks, failure
+
+    def close(self):
+        pass
 
 
 # ---------------------------------------------------------------------------- the victim
+def _write_forever(folder, families, start, say):
+    v = start
+    parent = os.getppid()
+    while v < start + 100_000 and os.getppid() == parent:  # stop if the killer itself died
+        for fam in families:
+            write_version(fam, folder, v)
+        say(v)
+        v += 1
+
+
+def _server(folder, families):
+    """Fork a saving child for every ``run START`` line on stdin; report its pid, acks and exit status."""
+    if "aam" in families:
+        _aam_for_version(folder, 0)
+    from aam import atomic, imageio, landmarks, templates  # noqa: F401
+
+    def emit(text):
+        os.write(1, (text + "\n").encode())  # unbuffered: a fork must not duplicate pending output
+
+    emit("ready-server")
+    for line in sys.stdin:
+        if not line.startswith("run "):
+            continue
+        start = int(line.split()[1])
+        pid = os.fork()
+        if pid == 0:  # the victim
+            try:
+                emit("ready")
+                _write_forever(folder, families, start, lambda v: emit(f"ack {v}"))
+            finally:
+                os._exit(3)
+        emit(f"pid {pid}")
+        _, status = os.waitpid(pid, 0)
+        emit(f"exit {pid} {status}")
+
+
 def main(argv=None):
     argv = sys.argv[1:] if argv is None else argv
+    if argv and argv[0] == "--server":
+        families = argv[2].split(",") if len(argv) > 2 and argv[2] else list(default_families())
+        _server(argv[1], families)
+        return
     folder, start = argv[0], int(argv[1])
     families = argv[2].split(",") if len(argv) > 2 and argv[2] else list(default_families())
-    parent = os.getppid()
     if "aam" in families:
         _aam_for_version(folder, start)  # load the seed before announcing readiness
     # Warm the writers' imports so the kill window covers saving, not importing.
     from aam import atomic, imageio, landmarks, templates  # noqa: F401
 
     print("ready", flush=True)
-    v = start
-    while v < start + 100_000 and os.getppid() == parent:  # stop if the killer itself died
-        for fam in families:
-            write_version(fam, folder, v)
-        print(v, flush=True)
-        v += 1
+    _write_forever(folder, families, start, lambda v: print(v, flush=True))
 
 
 if __name__ == "__main__":

@@ -16,9 +16,10 @@ from benchmarks import _kill_writer as kw
 pytestmark = pytest.mark.skipif(not hasattr(__import__("signal"), "SIGKILL"), reason="needs POSIX SIGKILL")
 
 
-def test_kill_during_saves_loses_nothing(tmp_path):
+def test_kill_during_saves_loses_nothing(tmp_path, monkeypatch):
+    monkeypatch.setenv("AAM_KILL_SCALE", "0.3")  # smaller files: quicker rounds on a busy CI machine
     families = kw.BASE_FAMILIES  # .aam has its own, smaller trial below (training the seed costs time)
-    r = kw.run_kill_trials(20, folder=str(tmp_path), seed=1234, families=families, max_delay_s=0.3)
+    r = kw.run_kill_trials(20, folder=str(tmp_path), seed=1234, families=families)
     assert r["trials"] == 20
     assert r["lost_or_corrupt"] == 0, "\n".join(r["problems"])
     # The trials must actually have cut saves short, or they prove nothing.
@@ -29,8 +30,9 @@ def test_kill_during_saves_loses_nothing(tmp_path):
 
 @pytest.mark.skipif(not kw.have_model_io(), reason="aam.model_io (save_aam/load_aam) not written yet")
 def test_kill_during_model_saves_loses_nothing(tmp_path):
-    r = kw.run_kill_trials(8, folder=str(tmp_path), seed=99, families=("aam", "pts"), max_delay_s=0.3)
+    r = kw.run_kill_trials(8, folder=str(tmp_path), seed=99, families=("aam", "pts"))
     assert r["lost_or_corrupt"] == 0, "\n".join(r["problems"])
+    assert r["versions_written"] > 0
 
 
 def test_verifier_detects_a_torn_file(tmp_path):
