@@ -17,7 +17,8 @@ class FitResult:
     shapes : list of (N, 2) ndarray
         The shape after each iteration (image pixels), first the start shape.
     costs : list of float
-        Mean squared residual per pixel and channel at each iteration (the fitter's own cost).
+        The fitter's guard cost per iteration, per pixel and channel: the projected-out residual
+        (accurate fitter; fast fitter on small frames) or the plain residual (fast fitter, large frames).
     n_iters : int
         Iterations run over all scales.
     converged : bool

@@ -87,29 +87,40 @@ class ProjectOutInverseCompositional(_LevelFitter):
         self.R = (self.H_inv @ sd.T.astype(np.float64)).astype(np.float32)  # (n_p, P*C)
         self.RU = np.ascontiguousarray(np.vstack([self.R, self.Ut]))  # step and appearance in one product
 
+    #: Frames with more values than this guard with the plain residual (see :meth:`run`).
+    PROJECTED_GUARD_MAX_VALUES = 10_000
+
     def run(self, features, shape, max_iters, tol, record):
         """Iterate from ``shape`` (canvas coordinates); return ``(shape, n_iters, converged, None)``.
 
         Project-out steps come from the *mean* appearance's gradients, so they can overshoot on a
-        face far from the mean. The projected-out cost is therefore checked every iteration (one
-        product ``[R; U.T] @ e`` gives both the step and the cost): when it rises, the fitter goes
-        back to the best parameters and stops.
+        face far from the mean. Each iteration therefore checks a cost: when it rises, the fitter
+        goes back to the best parameters and stops. On small frames the cost is the projected-out
+        residual (one product ``[R; U.T] @ e`` gives step and cost together); on large frames that
+        product would double the iteration's price, so the plain residual ``|e|^2`` guards instead
+        (measured on LFPW: 0.062 vs 0.061 mean NME, at half the time per iteration).
         """
         p = self.params(shape)
         D = self.P * self.C
         n_p = len(p)
+        projected = D <= self.PROJECTED_GUARD_MAX_VALUES
         best_p, best_cost = p, np.inf
         for it in range(max_iters):
             e = self.sample(features, p) - self.A0
-            y = self.RU @ e
-            c = y[n_p:]
-            cost = float(max(e @ e - c @ c, 0.0)) / D
+            if projected:
+                y = self.RU @ e
+                c = y[n_p:]
+                cost = float(max(e @ e - c @ c, 0.0)) / D
+                step = y[:n_p]
+            else:
+                cost = float(e @ e) / D
+                step = self.R @ e
             if record is not None:
                 record(self.shape(p), cost)
             if cost > best_cost * (1.0 + 1e-4):
                 return self.shape(best_p), it + 1, True, None
             best_p, best_cost = p, cost
-            new = self.compose(p, y[:n_p].astype(np.float64))
+            new = self.compose(p, step.astype(np.float64))
             done = converged(self.shape(p), self.shape(new), tol)
             p = new
             if done:
