@@ -9,6 +9,7 @@ are verified the project model is (re)trained in the background
 """
 
 import os
+import time
 
 import numpy as np
 from PySide6.QtCore import QSettings, Qt, QTimer, Signal
@@ -77,9 +78,11 @@ class LabelTab(QWidget):
         self.docs = {}
         self.async_placement = True
         self.auto_train = True
-        self.recovery_policy = "restore"  # or "discard"; the main window asks the user
+        self.recovery_policy = "restore"  # "restore", "discard" or "ask" (calls ask_restore(list of images))
+        self.ask_restore = None
         self.last_error = None
         self.restored = []
+        self.detector = None  # None: the default rotation-invariant detector
         self._place_task = None
         self._train_task = None
         self._train_disabled = None
@@ -227,7 +230,8 @@ class LabelTab(QWidget):
             self.close_project()
         self.project = project
         self.journal = RecoveryJournal(project.folder)
-        self.service = PlacementService(project.template, RetrainPolicy(self.min_spin.value(), self.every_spin.value()))
+        self.service = PlacementService(project.template, RetrainPolicy(self.min_spin.value(), self.every_spin.value()),
+                                        detector=self.detector)
         self.editor.set_template(project.template)
         self.group_combo.clear()
         self.group_combo.addItem("(choose a group)", None)
@@ -241,9 +245,18 @@ class LabelTab(QWidget):
             pending = {}
             self.report_error("Recovery journal unreadable", e)
         if pending:
-            if self.recovery_policy == "restore":
+            restore = self.recovery_policy == "restore"
+            if self.recovery_policy == "ask" and callable(self.ask_restore):
+                restore = bool(self.ask_restore(sorted(pending)))
+            if restore:
                 restored = self.journal.restore(project)
-            self.journal.clear()
+                self.journal.clear()
+            else:
+                # declined edits are kept aside, never silently destroyed
+                aside = self.journal.path + time.strftime(".declined-%Y%m%d-%H%M%S")
+                self.journal.close()
+                os.replace(self.journal.path, aside)
+                self.status_message.emit(f"Unsaved edits from the last session were not restored (kept in {aside}).")
         if restored:
             self.status_message.emit(f"Recovered unsaved edits of {len(restored)} image(s) from the last session: "
                                      + ", ".join(restored[:5]))

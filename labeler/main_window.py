@@ -80,6 +80,8 @@ class MainWindow(QMainWindow):
 
         self.tabs = QTabWidget()
         self.label_tab = LabelTab(self.settings)
+        self.label_tab.recovery_policy = "ask"
+        self.label_tab.ask_restore = self._ask_restore
         self.train_tab = TrainTab(self.settings)
         self.tabs.addTab(self.label_tab, "Label")
         self.tabs.addTab(self.train_tab, "Train")
@@ -184,6 +186,16 @@ class MainWindow(QMainWindow):
     def report_error(self, title, exc):
         """Slot guard target (see :func:`labeler.workers.guarded`)."""
         self.show_error(title, str(exc) if isinstance(exc, WorkbenchError) else f"{type(exc).__name__}: {exc}")
+
+    def _ask_restore(self, images):
+        """Offer to restore journalled edits found after a crash (restores without asking in tests)."""
+        if not self.show_error_dialogs:
+            return True
+        r = QMessageBox.question(self, "Recover unsaved work",
+                                 f"The last session ended without saving edits of {len(images)} image(s):\n"
+                                 + "\n".join(images[:10]) + ("\n..." if len(images) > 10 else "")
+                                 + "\n\nRestore them?", QMessageBox.Yes | QMessageBox.No, QMessageBox.Yes)
+        return r == QMessageBox.Yes
 
     # ------------------------------------------------------------------ project
     @guarded("Cannot open the project")

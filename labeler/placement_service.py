@@ -148,18 +148,21 @@ class PlacementService:
         Fitter used to refine with the project model (``'accurate'`` or ``'fast'``).
     max_iters : int
         Fitting iterations.
+    detector : object, optional
+        Anything with ``detect(image) -> list of detections`` (default:
+        ``aam.detection.RotationInvariantDetector()``, or an upright cascade if that is missing).
     """
 
-    def __init__(self, template, policy=None, fitter="accurate", max_iters=20):
+    def __init__(self, template, policy=None, fitter="accurate", max_iters=20, detector=None):
         self.template = template
         self.policy = policy or RetrainPolicy()
         self.fitter = fitter
         self.max_iters = max_iters
         self.model = None
         self.trained_on = 0
-        self._det = None
-        self._det_tried = False
-        self.detector_name = None
+        self._det = detector
+        self._det_tried = detector is not None
+        self.detector_name = None if detector is None else type(detector).__name__
 
     # -- model -------------------------------------------------------------------------
     def set_model(self, model, trained_on):

@@ -77,6 +77,16 @@ def settings(tmp_path):
     return make_settings(tmp_path / "settings.ini")
 
 
+def _quick_detector():
+    """The real rotation-invariant detector limited to +-30 degrees of roll: the synthetic test
+    images have no face, and a full sweep of every orientation bin costs seconds per image."""
+    try:
+        from aam.detection import RotationInvariantDetector
+    except ImportError:
+        return None
+    return RotationInvariantDetector(max_roll_deg=30.0)
+
+
 @pytest.fixture
 def make_window(qtbot, settings):
     """Factory: a shown MainWindow with synchronous placement and no modal boxes."""
@@ -89,9 +99,11 @@ def make_window(qtbot, settings):
         w.show_error_dialogs = False
         w.label_tab.async_placement = False
         w.label_tab.auto_train = auto_train
+        w.label_tab.detector = _quick_detector()
         w.label_tab.set_autosave_interval(0)
         qtbot.addWidget(w)
-        w.resize(1300, 820)
+        if settings.value("geometry") is None:
+            w.resize(1300, 820)
         w.show()
         qtbot.waitExposed(w)
         if project is not None:

@@ -275,6 +275,7 @@ def test_background_model_refines_placement(imm_project, make_window, qtbot):
     assert doc.status == "auto"
     e_model, e_base = nme_errors([doc.points, base], [gts[11], gts[11]], p.template)
     assert e_model < e_base and e_model < 0.06, (e_model, e_base)
+    shot(w, "label_autoplaced.png")
     # lock a point somewhere else, re-place: it stays
     lt.editor.set_selection([0])
     lt.editor.nudge(5, 5)
@@ -284,3 +285,61 @@ def test_background_model_refines_placement(imm_project, make_window, qtbot):
     np.testing.assert_array_equal(doc.points[0], kept)
     lt.actions["undo"].trigger()  # the re-place is one undo step
     np.testing.assert_array_equal(doc.points[0], kept)
+
+
+def test_keyboard_shortcuts_drive_editor(synth_project, make_window, qtbot):
+    from PySide6.QtCore import Qt
+
+    w = make_window(synth_project.folder)
+    lt = w.label_tab
+    w.activateWindow()
+    lt.editor.view.setFocus()
+    qtbot.waitUntil(lambda: lt.editor.view.hasFocus(), timeout=2000)
+    doc, stack = lt.current_doc()
+    lt.editor.set_selection([12])
+    before = doc.points[12].copy()
+    qtbot.keyClick(lt.editor.view, Qt.Key_Right)
+    qtbot.keyClick(lt.editor.view, Qt.Key_Right)
+    qtbot.keyClick(lt.editor.view, Qt.Key_Down, Qt.ShiftModifier)
+    np.testing.assert_allclose(doc.points[12], before + [2, 10])
+    qtbot.keyClick(lt.editor.view, Qt.Key_O)
+    assert doc.visibility[12] == 1
+    qtbot.keyClick(lt.editor.view, Qt.Key_Z, Qt.ControlModifier)
+    assert doc.visibility[12] == 2
+    qtbot.keyClick(lt.editor.view, Qt.Key_F1)
+    assert lt.editor.help.isVisible()
+    qtbot.keyClick(lt.editor.view, Qt.Key_Escape)
+    assert not lt.editor.help.isVisible()
+    qtbot.keyClick(lt.editor.view, Qt.Key_S, Qt.ControlModifier)
+    assert not lt.dirty_images()
+    qtbot.keyClick(lt.editor.view, Qt.Key_D)
+    assert lt.current == 1
+
+
+def test_wheel_zoom(synth_project, make_window):
+    from PySide6.QtCore import QPoint, QPointF, Qt
+    from PySide6.QtGui import QWheelEvent
+
+    w = make_window(synth_project.folder)
+    ed = w.label_tab.editor
+    r0 = ed.vb.viewRect()
+    vp = ed.view.viewport()
+    c = QPointF(vp.width() / 2, vp.height() / 2)
+    ev = QWheelEvent(c, vp.mapToGlobal(c), QPoint(0, 0), QPoint(0, 240), Qt.NoButton, Qt.NoModifier,
+                     Qt.NoScrollPhase, False)
+    QApplication.sendEvent(vp, ev)
+    r1 = ed.vb.viewRect()
+    assert r1.width() < r0.width() * 0.95  # zoomed in
+    w.label_tab.actions["fit"].trigger()
+    assert abs(ed.vb.viewRect().width() - r0.width()) < 0.05 * r0.width()
+
+
+def test_settings_persist(synth_project, make_window, settings):
+    w = make_window(synth_project.folder)
+    w.resize(790, 560)  # inside the offscreen screen (800 x 600), which restoreGeometry clamps to
+    size = w.size()
+    w.close()
+    settings.sync()
+    assert settings.value("last_project") == synth_project.folder
+    w2 = make_window()
+    assert w2.size() == size and settings.value("geometry") is not None

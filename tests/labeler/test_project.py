@@ -210,3 +210,26 @@ def test_open_many_images_is_lazy(tmp_path):
     q = Project.open(folder)
     assert len(q) == 5000 and q._records == {}
     assert q.counts()["unlabelled"] == 5000
+
+
+def test_exported_pts_load_in_menpo(synth_project, tmp_path):
+    """A real client written elsewhere: menpo (in the benchmarks' cached peer venv) reads our .pts."""
+    import subprocess
+
+    from benchmarks.peers import cache_dir
+
+    py = os.path.join(cache_dir("peers", "menpofit"), "bin", "python")
+    if not os.path.exists(py):
+        pytest.skip("menpo peer venv not built (python -m benchmarks.vs_menpofit builds it)")
+    p = synth_project
+    for i in range(2):
+        _label(p, i, seed=10 + i)
+    paths = p.export_pts(tmp_path / "pts")
+    script = ("import sys, json, menpo.io as mio\n"
+              "print(json.dumps([mio.import_landmark_file(f)['PTS'].points.tolist() for f in sys.argv[1:]]))\n")
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
+    out = subprocess.run([py, "-c", script, *paths], capture_output=True, text=True, env=env, timeout=300, check=True)
+    loaded = json.loads(out.stdout.strip().splitlines()[-1])
+    for i, pts in enumerate(loaded):
+        # menpo keeps (y, x), 0-based; ours is (x, y)
+        np.testing.assert_allclose(np.array(pts)[:, ::-1], p.record(i).points, atol=1e-4)
