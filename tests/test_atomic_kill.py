@@ -58,3 +58,40 @@ def test_verifier_detects_a_torn_file(tmp_path):
     assert any(p.startswith("coco: does not parse") for p in problems)
     assert any(p.startswith("pts: is neither") for p in problems)
     assert any(p.startswith("blob: is neither") for p in problems)
+
+
+# ---------------------------------------------------------------------- atomic writes, directly
+def test_atomic_write_keeps_the_file_mode_and_honours_umask(tmp_path, monkeypatch):
+    import stat
+
+    import aam.atomic as atomic_mod
+
+    assert atomic_mod._UMASK == os.umask(os.umask(0o022))  # read correctly at import
+    monkeypatch.setattr(atomic_mod, "_UMASK", 0o027)
+    p = tmp_path / "labels.pts"
+    atomic_mod.atomic_write_bytes(p, b"new")  # a new file gets 0666 & ~umask, not mkstemp's 0600
+    assert stat.S_IMODE(p.stat().st_mode) == 0o640
+    os.chmod(p, 0o664)  # a group-shared annotation stays group-writable after a save
+    atomic_mod.atomic_write_bytes(p, b"again")
+    assert stat.S_IMODE(p.stat().st_mode) == 0o664 and p.read_bytes() == b"again"
+
+
+def test_atomic_write_with_the_longest_file_name(tmp_path):
+    from aam.atomic import atomic_write_text
+
+    p = tmp_path / ("a" * 251 + ".pts")  # 255 characters, the usual limit
+    atomic_write_text(p, "ok")
+    assert p.read_text() == "ok"
+
+
+def test_failed_write_leaves_the_old_file_and_no_temp(tmp_path):
+    from aam.atomic import atomic_write_bytes, atomic_write_json
+
+    p = tmp_path / "project.json"
+    atomic_write_json(p, {"v": 1})
+    with pytest.raises(TypeError):
+        atomic_write_bytes(p, "not bytes")  # fails inside the write
+    with pytest.raises(ValueError):
+        atomic_write_json(p, {"v": float("nan")})  # NaN is refused before anything is written
+    assert p.read_text().strip() == '{\n "v": 1\n}'
+    assert os.listdir(tmp_path) == ["project.json"]
