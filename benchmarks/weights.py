@@ -130,7 +130,7 @@ def evaluate_head(name, head, seed, n):
     return res
 
 
-def images_part(head, seed=0, n_train=120, n_test=60, face_px=FACE_PX, progress=None):
+def images_part(head, seed=0, n_train=120, n_test=60, n_calib=30, face_px=FACE_PX, progress=None):
     """Weights through images: render, detect, fit an AAM trained on renders, solve.
 
     The head is rendered by :class:`animator.renderer.HeadRenderer` (skin shader, 640x480) with
@@ -197,6 +197,24 @@ def images_part(head, seed=0, n_train=120, n_test=60, face_px=FACE_PX, progress=
     spose = PoseAwareSolver(head, camera=cam)
     s2d = WeightSolver(ExpressionDatabase.from_head(head))
     det = RotationInvariantDetector(max_roll_deg=45)
+    # where the detector's box sits on a rendered face differs from a photographed one: calibrate
+    # the placement constants on some training renders (their landmarks are known)
+    say(0, 1, "calibrating the placement on training renders")
+
+    class _Item:
+        def __init__(self, img, shape):
+            self.img, self.shape = img, shape
+
+        def load(self):
+            return self.img, self.shape
+
+    try:
+        from aam.placement import fit_calibration
+        calibration = fit_calibration([_Item(i, s) for i, s in zip(tr_imgs, tr_shapes)], det, IBUG68,
+                                      max_images=n_calib)["constants"]
+    except Exception as e:  # too few detections: fall back to the photo calibration
+        print(f"placement calibration failed ({e}); using the default", file=sys.stderr)
+        calibration = None
     fitted, keep, errs, t_fit, t_det = [], [], [], [], []
     for k, img in enumerate(te_imgs):
         t0 = time.perf_counter()
@@ -205,7 +223,7 @@ def images_part(head, seed=0, n_train=120, n_test=60, face_px=FACE_PX, progress=
         if not faces:
             continue
         face = max(faces, key=lambda f: f.size)  # false positives on renders are small (mouth, eye)
-        init = place_shape(model.reference_shape, face, IBUG68)
+        init = place_shape(model.reference_shape, face, IBUG68, calibration=calibration)
         t0 = time.perf_counter()
         fit = model.fit(img, init, fitter="accurate", max_iters=30, record_costs=False)
         t_fit.append(time.perf_counter() - t0)
@@ -227,6 +245,8 @@ def images_part(head, seed=0, n_train=120, n_test=60, face_px=FACE_PX, progress=
         "mae_images_2d": float(np.abs(s2d.solve_raw(F) - B[keep]).mean()),
         "fit_nme_median": float(np.median(errs)), "fit_nme_mean": float(np.mean(errs)),
         "fit_ms_median": 1e3 * float(np.median(t_fit)),
+        "fit_nme_per_frame": [round(float(e), 4) for e in errs],
+        "placement_calibrated": calibration is not None,
     })
     return out
 
@@ -244,6 +264,7 @@ def main(argv=None):
         heads["ict_facekit"] = load_ict_facekit(ict, with_faces=False)
     heads["default_head"] = default_head(progress=lambda d, t, m: print(f"[{d}/{t}] {m}", file=sys.stderr))
 
+    load_before = os.getloadavg()[0]
     per_head = {name: evaluate_head(name, h, args.seed + k, args.frames) for k, (name, h) in enumerate(heads.items())}
     out = {
         "benchmark": "weights",
@@ -258,6 +279,9 @@ def main(argv=None):
         "solver_ms_per_frame": float(np.mean([r["ms_per_frame_2d_single"] for r in per_head.values()])),
         "pose_aware_solver_ms_per_frame": float(np.mean([r["ms_per_frame_pose_aware_single"] for r in per_head.values()])),
         "target_mae": 0.05,
+        # timings share the CPU with whatever else runs; the load average says how much
+        "cpu_count": os.cpu_count(),
+        "load_average_1min": [round(load_before, 2), round(os.getloadavg()[0], 2)],
         "heads": per_head,
     }
     out["mae_landmarks_per_head"] = {k: r["mae_posed_noisy_pose_aware"] for k, r in per_head.items()}

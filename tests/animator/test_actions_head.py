@@ -9,7 +9,7 @@ from aam.errors import MeshError
 from animator.actions import ACTIONS, EXPRESSIVE_ACTIONS, MIRROR, action_index
 from animator.head import (HeadMesh, default_head, load_head, load_ict_facekit, load_obj_head, save_head,
                            vertex_normals)
-from animator.obj_io import format_obj, read_obj, read_target, write_obj
+from animator.obj_io import read_obj, read_target, write_obj
 from animator.projection import (Camera, Pose, angles_from_rotation, distance_for_face_size, landmarks_2d,
                                  project, rotation_matrix)
 from tests.conftest import dataset_path
