@@ -486,3 +486,126 @@ def test_every_error_family_is_a_workbench_value_error():
     for name in ("LandmarkFileError", "TemplateError", "ImageLoadError", "AAMFileError", "ProjectError"):
         cls = getattr(errors, name)
         assert issubclass(cls, WorkbenchError) and issubclass(cls, ValueError)
+
+
+# ------------------------------------------------------------------------------- .aam models
+try:
+    from aam import model_io
+except ImportError:  # pragma: no cover - written by the lead; older checkouts lack it
+    model_io = None
+
+import functools
+import zipfile
+import zlib
+
+# Reported to the lead, documented by xfail tests in test_hostile_files.py; tolerated here only so
+# the property keeps guarding everything else. Remove once aam.model_io catches them.
+KNOWN_AAM_BUGS = (zlib.error, RecursionError, AttributeError, OverflowError)
+
+
+@functools.lru_cache(maxsize=1)
+def _seed_aam():
+    from benchmarks._kill_writer import make_seed_aam
+
+    folder = tempfile.mkdtemp(prefix="aam-prop-model-")
+    make_seed_aam(folder)
+    with open(os.path.join(folder, "seed.aam"), "rb") as f:
+        return f.read()
+
+
+def _aam_checked(path):
+    try:
+        m = model_io.load_aam(path)
+    except AAMFileError as e:
+        assert os.path.basename(path) in str(e)
+        return None
+    except KNOWN_AAM_BUGS:
+        return None
+    assert np.all(np.isfinite(m.reference_shape)) and m.n_points == m.template.n_points
+    return m
+
+
+from aam.errors import AAMFileError, ProjectError  # noqa: E402
+
+
+@pytest.mark.skipif(model_io is None, reason="aam.model_io not written yet")
+def test_aam_round_trip(tmp_path):
+    p = _file("seed.aam", _seed_aam())
+    m = model_io.load_aam(p)
+    model_io.save_aam(m, tmp_path / "again.aam")
+    m2 = model_io.load_aam(tmp_path / "again.aam")
+    for name, a in model_io.model_arrays(m).items():
+        np.testing.assert_array_equal(model_io.model_arrays(m2)[name], a)
+    assert m2.template == m.template and m2.features == m.features
+
+
+@pytest.mark.skipif(model_io is None, reason="aam.model_io not written yet")
+@QUICK
+@given(st.data())
+def test_aam_mutated_bytes_raise_only_aam_errors(data):
+    d = data.draw(mutated_bytes({"aam": _seed_aam()}))
+    _aam_checked(_file("mut.aam", d))
+
+
+@pytest.mark.skipif(model_io is None, reason="aam.model_io not written yet")
+@QUICK
+@given(st.data())
+def test_aam_mutated_manifest_raises_only_aam_errors(data):
+    with zipfile.ZipFile(io.BytesIO(_seed_aam())) as z:
+        members = {i.filename: z.read(i.filename) for i in z.infolist()}
+    manifest = json.loads(members["manifest.json"])
+    manifest.pop("template")  # keep node picking on the model's own fields; templates have their own tests
+    obj = data.draw(mutated_json(manifest))
+    if isinstance(obj, dict) and "template" not in obj:
+        obj["template"] = json.loads(members["manifest.json"])["template"]
+    members["manifest.json"] = _json_bytes(obj).encode()
+    buf = io.BytesIO()
+    with zipfile.ZipFile(buf, "w", zipfile.ZIP_DEFLATED) as z:
+        for name, body in members.items():
+            z.writestr(name, body)
+    _aam_checked(_file("mut_manifest.aam", buf.getvalue()))
+
+
+# ------------------------------------------------------------------------------- projects
+try:
+    from labeler import project as project_mod
+except ImportError:  # pragma: no cover
+    project_mod = None
+
+_PROJECT_ROOT = os.path.realpath(tempfile.mkdtemp(prefix="aam-prop-project-"))
+path_parts = st.sampled_from(["..", ".", "", "a", "images", "x.png", "/", "\\", "C:", "\x00", "~", "link", "é"])
+
+
+@pytest.mark.skipif(project_mod is None, reason="labeler.project not written yet")
+@FAST
+@given(st.lists(path_parts | st.text(max_size=4), min_size=1, max_size=6).map("/".join) | st.text(max_size=12))
+def test_project_paths_stay_inside_the_folder(rel):
+    if not os.path.lexists(os.path.join(_PROJECT_ROOT, "link")):
+        os.symlink("/", os.path.join(_PROJECT_ROOT, "link"))
+    try:
+        full = project_mod.check_relative_path(_PROJECT_ROOT, rel)
+    except ProjectError:
+        return
+    real = os.path.realpath(full)
+    assert real == _PROJECT_ROOT or real.startswith(_PROJECT_ROOT + os.sep), (rel, real)
+
+
+_RECORD = {"format": "aam-workbench-annotation", "version": 1, "image": "images/a.png",
+           "points": [[1.5, 2.5], None, [3, 4]], "visibility": [2, 0, 1], "status": "verified",
+           "action": "smile", "locked": [0], "size": [40, 30], "stamp": {"size": 10, "mtime": 1.0, "hash": "ab"}}
+
+
+@pytest.mark.skipif(project_mod is None, reason="labeler.project not written yet")
+@FAST
+@given(mutated_json(_RECORD))
+def test_project_record_from_dict_raises_only_project_errors(d):
+    try:
+        rec = project_mod.ImageRecord.from_dict(d, 3, source="rec.json")
+    except ProjectError as e:
+        assert "rec.json" in str(e)
+        return
+    except OverflowError:  # reported: int(1e999) as 'version' (xfail in test_hostile_files.py)
+        return
+    assert rec.points.shape == (3, 2) and not np.any(np.isinf(rec.points))
+    assert set(np.unique(rec.visibility)) <= {0, 1, 2}
+    json.dumps(rec.to_dict(), allow_nan=False)  # accepted means savable
