@@ -271,6 +271,13 @@ class LandmarkEditor(QWidget):
         hit = self.point_at(p)
         mods = ev.modifiers()
         if hit is None:
+            sel = self.selection()
+            if (len(sel) == 1 and not np.isfinite(self.doc.points[sel[0], 0]) and not self.read_only):
+                # the one selected point has no position yet: the click places it
+                self.stack.push(MovePointsCommand(self.doc, sel, self.doc.points[sel], [[p.x(), p.y()]],
+                                                  f"Place point {sel[0] + 1}"))
+                self.set_selection([sel[0] + 1] if sel[0] + 1 < self.template.n_points else [])
+                return
             if not (mods & (Qt.ShiftModifier | Qt.ControlModifier)):
                 self.set_selection([])
             return

@@ -291,6 +291,8 @@ class MainWindow(QMainWindow):
     def _import_dialog(self, kind):
         if self.project is None:
             raise WorkbenchError("open a project first")
+        if not self.label_tab.save_all():
+            raise WorkbenchError("could not save the current edits; nothing imported")
         if kind == "coco":
             path, _ = QFileDialog.getOpenFileName(self, "COCO keypoints", self.project.folder, "JSON (*.json)")
             if not path:
@@ -304,7 +306,8 @@ class MainWindow(QMainWindow):
         self._after_import(res)
 
     def _after_import(self, res):
-        self.label_tab.docs.clear()
+        # edits were saved before the import; reload so the editor shows the imported points
+        self.label_tab.close_project()
         self.label_tab.set_project(self.project)
         msg = f"Imported {res['imported']}, skipped {res['skipped']} already verified."
         if res["errors"]:

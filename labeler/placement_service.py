@@ -16,6 +16,7 @@ Examples
 ...     svc.set_model(train_project_model(images, shapes, template), n_verified)
 """
 
+import threading
 from dataclasses import dataclass
 
 import numpy as np
@@ -160,6 +161,9 @@ class PlacementService:
         self.max_iters = max_iters
         self.model = None
         self.trained_on = 0
+        # placements may run in worker threads; OpenCV cascades and the fitter caches are not
+        # meant to be shared by concurrent calls
+        self._lock = threading.RLock()
         self._det = detector
         self._det_tried = detector is not None
         self.detector_name = None if detector is None else type(detector).__name__
@@ -178,6 +182,11 @@ class PlacementService:
 
     # -- detection ---------------------------------------------------------------------
     def detect(self, image):
+        """The largest face of ``image`` (RGB uint8 or gray) or ``None`` (thread-safe)."""
+        with self._lock:
+            return self._detect(image)
+
+    def _detect(self, image):
         """The largest face of ``image`` (RGB uint8 or gray) or ``None``; uses
         ``aam.detection.RotationInvariantDetector`` when present, an upright cascade otherwise."""
         if not self._det_tried:
@@ -242,11 +251,13 @@ class PlacementService:
         With three or more locked points, the start shape is first moved by the similarity that
         best maps its locked points onto where the user put them, so the fit starts nearer.
         """
-        if self.model is None:
+        model = self.model
+        if model is None:
             return np.asarray(shape, dtype=np.float64).copy()
         start = np.asarray(shape, dtype=np.float64).copy()
         lk = np.zeros(len(start), bool) if locked is None else np.asarray(locked, bool)
-        res = self.model.fit(image, start, fitter=self.fitter, max_iters=self.max_iters)
+        with self._lock:
+            res = model.fit(image, start, fitter=self.fitter, max_iters=self.max_iters)
         out = np.asarray(res.shape, dtype=np.float64).copy()
         if lk.any():
             if lk.sum() >= 3:

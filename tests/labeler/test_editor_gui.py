@@ -11,7 +11,7 @@ from PySide6.QtWidgets import QApplication  # noqa: E402
 from aam.templates import IMM73  # noqa: E402
 from labeler.editor import LandmarkEditor  # noqa: E402
 from labeler.project import ImageRecord  # noqa: E402
-from labeler.undo_commands import AnnotationDoc, MovePointsCommand  # noqa: E402
+from labeler.undo_commands import AnnotationDoc, MovePointsCommand, ReplaceShapeCommand  # noqa: E402
 
 from .conftest import drag, synthetic_face, synthetic_shape  # noqa: E402
 
@@ -136,3 +136,25 @@ def test_levels_and_help(editor, qtbot):
     assert editor.help.isVisible() and "Undo" in editor.help.toPlainText()
     editor.select_none()
     assert not editor.help.isVisible()
+
+
+def test_click_places_selected_unlabelled_point(editor):
+    from PySide6.QtCore import QEvent, Qt
+
+    from .conftest import send_mouse
+
+    doc, stack = editor.doc, editor.stack
+    pts = doc.points
+    pts[20] = np.nan
+    stack.push(ReplaceShapeCommand(doc, pts))
+    assert doc.visibility[20] == 0
+    editor.set_selection([20])
+    vp = editor.view.viewport()
+    target = (30.0, 40.0)
+    pos = editor.map_to_viewport(*target)
+    send_mouse(vp, QEvent.MouseButtonPress, pos)
+    send_mouse(vp, QEvent.MouseButtonRelease, pos, buttons=Qt.NoButton)
+    np.testing.assert_allclose(doc.points[20], target, atol=1.0)
+    assert doc.visibility[20] == 2 and editor.selection() == [21]
+    stack.undo()
+    assert np.isnan(doc.points[20]).all()

@@ -233,3 +233,59 @@ def test_exported_pts_load_in_menpo(synth_project, tmp_path):
     for i, pts in enumerate(loaded):
         # menpo keeps (y, x), 0-based; ours is (x, y)
         np.testing.assert_allclose(np.array(pts)[:, ::-1], p.record(i).points, atol=1e-4)
+
+
+# ------------------------------------------------------------------ placement service (no Qt)
+def test_retrain_policy():
+    from labeler.placement_service import RetrainPolicy
+
+    p = RetrainPolicy(min_verified=5, every=3)
+    assert not p.should_train(4, 0)
+    assert p.should_train(5, 0)
+    assert not p.should_train(7, 5) and p.should_train(8, 5)
+
+
+def test_no_face_falls_back_to_centre():
+    from aam.templates import IMM73
+    from labeler.placement_service import PlacementService
+
+    from .conftest import synthetic_face
+
+    pytest.importorskip("aam.detection")
+    from aam.detection import RotationInvariantDetector
+
+    img = synthetic_face(200, 150)
+    svc = PlacementService(IMM73, detector=RotationInvariantDetector(max_roll_deg=15.0))
+    res = svc.place(img)
+    assert res.method == "centre" and "No face" in res.message
+    assert np.all(np.isfinite(res.shape)) and res.shape.shape == (73, 2)
+    c = res.shape.mean(0)
+    assert abs(c[0] - 100) < 15 and abs(c[1] - 75) < 20
+
+
+def test_detector_places_mean_shape_on_real_face():
+    from aam.dataset import find_labelled_images
+    from aam.templates import IMM73
+    from labeler.placement_service import PlacementService
+
+    from tests.conftest import dataset_path
+
+    item = find_labelled_images(dataset_path("imm_frontal"))[0]
+    img, gt = item.load(73)
+    res = PlacementService(IMM73).initial(img)
+    assert res.method == "detector"
+    nme = np.mean(np.linalg.norm(res.shape - gt, axis=1)) / IMM73.normalising_distance(gt)
+    assert nme < 0.25, nme  # the face is found and the mean shape lands on it
+
+
+def test_similarity_to_is_exact():
+    from labeler.placement_service import _similarity_to
+
+    rng = np.random.default_rng(0)
+    s = rng.normal(size=(10, 2))
+    a = np.deg2rad(20)
+    M = 1.7 * np.array([[np.cos(a), -np.sin(a)], [np.sin(a), np.cos(a)]])
+    t = s @ M.T + [5, -3]
+    mask = np.zeros(10, bool)
+    mask[:4] = True
+    np.testing.assert_allclose(_similarity_to(s, mask, t[mask]), t, atol=1e-9)
