@@ -1,0 +1,1022 @@
+"""Live animation pipeline: frames -> detect/track -> fit -> solve -> blended head mesh.
+
+No Qt here: :class:`animator.live_dock.LiveDock` runs this in a worker thread, scripts and
+benchmarks call it directly.
+
+Sources
+-------
+:func:`open_source` turns what a user typed into a :class:`FrameSource`: a webcam index
+(``0`` or ``"0"``, :class:`CameraSource`), a video file (:class:`VideoSource`), a folder of
+images or one image (:class:`FolderSource`), or any iterable of RGB frames
+(:class:`GeneratorSource`). A camera that cannot be opened or a file that cannot be decoded
+raises :class:`SourceError` (an :class:`aam.errors.ImageLoadError`) naming it.
+
+Per frame (:meth:`LivePipeline.process`)
+----------------------------------------
+1. gray conversion once (OpenCV), shared by the detector and the fitter;
+2. *track*: start the fast AAM fitter from the previous frame's fitted shape
+   (:meth:`aam.detection.FaceTracker.update_from_shape` keeps the tracker's region of
+   interest there); *detect* only on the first frame or after a loss
+   (:meth:`~aam.detection.FaceTracker.update`: region of interest around the last face, then
+   the full priority search) and place the model's reference shape on the box;
+3. judge the fit: finite, a plausible eye distance, inside the frame, close to the model's
+   shape space (similarity-aligned distance to the reference shape), and a fit cost not far
+   above the running median of accepted fits. A tracked fit that fails is retried from a fresh
+   detection in the same frame;
+4. solve the basic-action weights (:class:`animator.solver.WeightSolver` on the rig-derived
+   expression database by default);
+5. blend the head ``M0 + sum b_i M_i`` and recompute normals and curvature
+   (:class:`animator.curvature.MeshCurvature`), so a renderer uploads them as they are.
+
+Every stage is timed (:attr:`LiveResult.timings`, milliseconds).
+
+Threads and latency (:meth:`LivePipeline.run`)
+----------------------------------------------
+``threaded=True`` runs decode, detect/fit/solve and mesh in three threads joined by bounded
+queues; ``on_result`` runs in the calling thread (give it the render, or a Qt signal emit).
+With ``drop_frames=True`` (the default for cameras) a full queue drops its *oldest* frame, so
+what is shown is always the newest frame and latency stays at a few frames however slow a
+stage is; files and folders default to processing every frame. :meth:`LivePipeline.stop` (or
+``stop_event``) ends a run cleanly from any thread; an exception in any stage stops the run and
+is re-raised by :meth:`~LivePipeline.run`. Statistics keep a bounded history, so a run of hours
+does not grow memory.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import queue
+import threading
+import time
+from collections import deque
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from aam.errors import ImageLoadError, ModelError
+
+#: stages timed per frame, in order (``render`` is added by a GL consumer)
+STAGES = ("decode", "detect_track", "fit", "solve", "mesh")
+
+
+class SourceError(ImageLoadError):
+    """A frame source cannot be opened or read: missing camera, missing or undecodable video, empty folder."""
+
+
+# ============================================================================ sources
+
+
+@dataclass
+class Frame:
+    """One frame of a source.
+
+    Attributes
+    ----------
+    index : int
+        Position in the source (0-based, counting from the start of this run).
+    name : str
+        File name or ``frame_000123``.
+    image : (H, W, 3) uint8 RGB
+    t_capture : float
+        ``time.perf_counter()`` when reading began (latency is measured from here).
+    decode_ms : float
+        Time spent reading/decoding it.
+    """
+
+    index: int
+    name: str
+    image: np.ndarray
+    t_capture: float
+    decode_ms: float = 0.0
+
+
+class FrameSource:
+    """Base class: ``open()``, ``read() -> Frame or None`` (end), ``close()``; a context manager.
+
+    Attributes
+    ----------
+    live : bool
+        Frames arrive in real time (a camera): drop old frames rather than queue them.
+    continuous : bool
+        Consecutive frames show the same face (video, camera), so tracking from the previous
+        fit makes sense; False for a folder of unrelated photos.
+    fps : float or None
+        Nominal frame rate (for smoothing filters), None when unknown.
+    description : str
+    """
+
+    live = False
+    continuous = True
+    fps = None
+    description = "frames"
+
+    def __init__(self):
+        self._index = 0
+        self._opened = False
+
+    def open(self):
+        """Open the source; raises :class:`SourceError` when it cannot be used."""
+        self._opened = True
+        self._index = 0
+        return self
+
+    def _next_image(self):
+        """``(name, rgb)`` or None at the end; subclasses implement."""
+        raise NotImplementedError
+
+    def read(self):
+        """The next :class:`Frame`, or None at the end."""
+        if not self._opened:
+            self.open()
+        t0 = time.perf_counter()
+        item = self._next_image()
+        if item is None:
+            return None
+        name, img = item
+        fr = Frame(self._index, name, img, t0, (time.perf_counter() - t0) * 1e3)
+        self._index += 1
+        return fr
+
+    def close(self):
+        """Release the device or file (safe to call twice)."""
+        self._opened = False
+
+    def __enter__(self):
+        if not self._opened:
+            self.open()
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+    def __iter__(self):
+        with self:
+            while True:
+                fr = self.read()
+                if fr is None:
+                    return
+                yield fr
+
+    def __repr__(self):
+        return f"{type(self).__name__}({self.description})"
+
+
+class _CaptureSource(FrameSource):
+    """Shared code of camera and video file sources (``cv2.VideoCapture``)."""
+
+    def __init__(self):
+        super().__init__()
+        self._cap = None
+        self._first = None
+
+    def _capture(self):
+        raise NotImplementedError
+
+    def _fail(self, problem):
+        raise SourceError(f"{self.description}: {problem}")
+
+    def open(self):
+        import cv2
+
+        self.close()
+        cap = self._capture()
+        if cap is None or not cap.isOpened():
+            if cap is not None:
+                cap.release()
+            self._fail(self._open_problem)
+        ok, bgr = cap.read()
+        if not ok or bgr is None or bgr.size == 0:
+            cap.release()
+            self._fail(self._read_problem)
+        self._cap = cap
+        self._first = bgr
+        fps = cap.get(cv2.CAP_PROP_FPS)
+        self.fps = float(fps) if fps and math.isfinite(fps) and 1.0 <= fps <= 1000.0 else None
+        return super().open()
+
+    def _grab(self):
+        if self._first is not None:
+            bgr, self._first = self._first, None
+            return bgr
+        ok, bgr = self._cap.read()
+        return bgr if ok and bgr is not None and bgr.size else None
+
+    def _next_image(self):
+        import cv2
+
+        bgr = self._grab()
+        if bgr is None:
+            return None
+        if bgr.ndim == 2:
+            rgb = cv2.cvtColor(bgr, cv2.COLOR_GRAY2RGB)
+        else:
+            rgb = cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
+        return f"frame_{self._index:06d}", rgb
+
+    def close(self):
+        if self._cap is not None:
+            self._cap.release()
+        self._cap = None
+        self._first = None
+        super().close()
+
+
+class CameraSource(_CaptureSource):
+    """A webcam by index (``cv2.VideoCapture(index)``).
+
+    Parameters
+    ----------
+    index : int
+        0 for the first camera.
+    width, height : int, optional
+        Requested capture size (the driver may choose another).
+    """
+
+    live = True
+    _open_problem = "cannot be opened (no camera with this index, no permission, or in use by another program)"
+    _read_problem = "opened but delivers no frames"
+
+    def __init__(self, index=0, width=None, height=None):
+        super().__init__()
+        if isinstance(index, bool) or not isinstance(index, (int, np.integer)) or index < 0:
+            raise SourceError(f"camera index must be a non-negative integer, got {index!r}")
+        self.index = int(index)
+        self.width, self.height = width, height
+        self.description = f"camera {self.index}"
+
+    def _capture(self):
+        import cv2
+
+        cap = cv2.VideoCapture(self.index)
+        if cap.isOpened():
+            if self.width:
+                cap.set(cv2.CAP_PROP_FRAME_WIDTH, int(self.width))
+            if self.height:
+                cap.set(cv2.CAP_PROP_FRAME_HEIGHT, int(self.height))
+        return cap
+
+
+class VideoSource(_CaptureSource):
+    """A video file.
+
+    Parameters
+    ----------
+    path : str
+    loop : bool
+        Start again at the end (a looping preview, or a soak test).
+    """
+
+    _open_problem = "cannot be opened as a video (unknown format or not a video)"
+    _read_problem = "no frame can be decoded (empty, truncated or unsupported codec)"
+
+    def __init__(self, path, loop=False):
+        super().__init__()
+        self.path = os.fspath(path)
+        self.loop = bool(loop)
+        self.description = self.path
+
+    def _capture(self):
+        import cv2
+
+        if not os.path.exists(self.path):
+            self._fail("no such file")
+        if os.path.isdir(self.path):
+            self._fail("is a folder, not a video (choose the folder source for images)")
+        if os.path.getsize(self.path) == 0:
+            self._fail("the file is empty")
+        return cv2.VideoCapture(self.path)
+
+    def _grab(self):
+        bgr = super()._grab()
+        if bgr is None and self.loop and self._cap is not None:
+            import cv2
+
+            self._cap.set(cv2.CAP_PROP_POS_FRAMES, 0)
+            ok, bgr = self._cap.read()
+            if not ok:  # some containers cannot seek: reopen
+                self._cap.release()
+                self._cap = cv2.VideoCapture(self.path)
+                ok, bgr = self._cap.read()
+            bgr = bgr if ok else None
+        return bgr
+
+
+class FolderSource(FrameSource):
+    """Images of a folder (sorted by name), one image file, or a list of image paths.
+
+    Unreadable images are skipped and listed in :attr:`skipped` (``(path, message)``), so one
+    bad photo does not end a batch; a folder without images raises :class:`SourceError`.
+
+    Parameters
+    ----------
+    path : str or sequence of str
+    loop : bool
+    """
+
+    continuous = False
+
+    def __init__(self, path, loop=False):
+        super().__init__()
+        from aam.imageio import is_image_file
+
+        self.loop = bool(loop)
+        self.skipped = []
+        if isinstance(path, (list, tuple)):
+            self.paths = [os.fspath(p) for p in path]
+            self.description = f"{len(self.paths)} images"
+        else:
+            p = os.fspath(path)
+            self.description = p
+            if os.path.isdir(p):
+                self.paths = [os.path.join(p, n) for n in sorted(os.listdir(p)) if is_image_file(n)]
+            elif os.path.isfile(p):
+                if not is_image_file(p):
+                    raise SourceError(f"{p}: not an image file")
+                self.paths = [p]
+            else:
+                raise SourceError(f"{p}: no such file or folder")
+        if not self.paths:
+            raise SourceError(f"{self.description}: no images (.png, .jpg, ...) in this folder")
+        self._pos = 0
+
+    def open(self):
+        self._pos = 0
+        self.skipped = []
+        return super().open()
+
+    def _next_image(self):
+        from aam.imageio import load_image
+
+        n = len(self.paths)
+        misses = 0
+        while True:
+            if self._pos >= n:
+                if not self.loop or misses >= n:
+                    return None
+                self._pos = 0
+            p = self.paths[self._pos]
+            self._pos += 1
+            try:
+                return os.path.basename(p), load_image(p)
+            except ImageLoadError as e:
+                misses += 1
+                if len(self.skipped) < 1000:
+                    self.skipped.append((p, str(e)))
+                if misses >= n:
+                    if self._index == 0:
+                        raise SourceError(f"{self.description}: none of the {n} images can be read ({e})") from e
+                    return None
+
+
+class GeneratorSource(FrameSource):
+    """Frames from memory: an iterable (or a zero-argument callable returning one) of RGB uint8
+    images or ``(name, image)`` pairs.
+
+    Parameters
+    ----------
+    frames : iterable or callable
+    fps : float, optional
+    live : bool
+        Treat as real-time (drop frames when behind).
+    continuous : bool
+        Consecutive frames show the same face.
+    """
+
+    def __init__(self, frames, fps=None, live=False, continuous=True, description="frames in memory"):
+        super().__init__()
+        self._frames = frames
+        self._it = None
+        self.fps = fps
+        self.live = bool(live)
+        self.continuous = bool(continuous)
+        self.description = description
+
+    def open(self):
+        src = self._frames() if callable(self._frames) else self._frames
+        self._it = iter(src)
+        return super().open()
+
+    def _next_image(self):
+        try:
+            item = next(self._it)
+        except StopIteration:
+            return None
+        if isinstance(item, tuple) and len(item) == 2:
+            name, img = item
+        else:
+            name, img = f"frame_{self._index:06d}", item
+        img = np.asarray(img)
+        if img.ndim == 2:
+            img = np.repeat(img[..., None], 3, axis=2)
+        if img.ndim != 3 or img.shape[2] != 3 or img.dtype != np.uint8:
+            raise SourceError(f"{self.description}: frame {self._index} is not an (H, W, 3) uint8 image "
+                              f"(got {img.shape} {img.dtype})")
+        return str(name), img
+
+    def close(self):
+        self._it = None
+        super().close()
+
+
+def open_source(spec, loop=False):
+    """A :class:`FrameSource` for ``spec``.
+
+    Parameters
+    ----------
+    spec : int, str, sequence of paths, iterable of frames or FrameSource
+        A camera index (``0`` or ``"0"``), a folder or image file, a video file, a list of image
+        paths, an iterable/callable of frames, or a source (returned as is).
+    loop : bool
+        Loop video files and folders.
+
+    Raises
+    ------
+    SourceError
+        The path does not exist (cameras and videos are opened later, by :meth:`FrameSource.open`).
+    """
+    if isinstance(spec, FrameSource):
+        return spec
+    if isinstance(spec, (int, np.integer)) and not isinstance(spec, bool):
+        return CameraSource(int(spec))
+    if isinstance(spec, (str, os.PathLike)):
+        s = os.fspath(spec).strip()
+        if s.isdigit():
+            return CameraSource(int(s))
+        from aam.imageio import is_image_file
+
+        if os.path.isdir(s) or (os.path.isfile(s) and is_image_file(s)):
+            return FolderSource(s, loop=loop)
+        if not os.path.exists(s):
+            raise SourceError(f"{s}: no such file, folder or camera index")
+        return VideoSource(s, loop=loop)
+    if isinstance(spec, (list, tuple)) and spec and all(isinstance(p, (str, os.PathLike)) for p in spec):
+        return FolderSource(list(spec), loop=loop)
+    if callable(spec) or hasattr(spec, "__iter__"):
+        return GeneratorSource(spec)
+    raise SourceError(f"cannot use {type(spec).__name__} as a frame source")
+
+
+# ============================================================================ results
+
+
+@dataclass
+class LiveResult:
+    """What the pipeline made of one frame.
+
+    Attributes
+    ----------
+    index, name : as in :class:`Frame`
+    image : (H, W, 3) uint8, the frame
+    shape : (N, 2) float64 or None
+        The accepted fitted landmarks (None: no face, or the fit was rejected).
+    initial_shape : (N, 2) or None
+        Where the fitter started.
+    detection : aam.detection.Detection or None
+        The detection used this frame (None when tracked from the previous shape).
+    tracked : bool
+        The fit started from the previous frame's shape.
+    lost_reason : str
+        Why the track was lost or the fit rejected ("" when accepted).
+    cost : float
+        The fast fitter's final cost.
+    weights : animator.solver.WeightResult or None
+    vertices, normals : (V, 3) or None; curvature : (V,) or None
+        The blended head mesh (None without a face or without a head).
+    timings : dict
+        Milliseconds per stage (:data:`STAGES`; a renderer may add ``render``).
+    t_capture, t_done : float
+        ``time.perf_counter()`` at capture and when the result was complete.
+    """
+
+    index: int
+    name: str
+    image: np.ndarray
+    shape: np.ndarray = None
+    initial_shape: np.ndarray = None
+    detection: object = None
+    tracked: bool = False
+    lost_reason: str = ""
+    cost: float = float("nan")
+    weights: object = None
+    vertices: np.ndarray = None
+    normals: np.ndarray = None
+    curvature: np.ndarray = None
+    timings: dict = field(default_factory=dict)
+    t_capture: float = 0.0
+    t_done: float = 0.0
+
+    @property
+    def face_found(self):
+        """Whether a fitted shape was accepted this frame."""
+        return self.shape is not None
+
+    @property
+    def latency_ms(self):
+        """Capture to completion, milliseconds."""
+        return (self.t_done - self.t_capture) * 1e3
+
+    @property
+    def actions(self):
+        """The six action weights (zeros without a face)."""
+        return self.weights.actions if self.weights is not None else np.zeros(6)
+
+
+class RunStats:
+    """Counters and bounded timing history of a run (:meth:`LivePipeline.run`).
+
+    Attributes
+    ----------
+    frames_in, frames_out, frames_dropped, frames_with_face, detections, losses : int
+    wall_s : float
+        From the first frame read to the last result handled.
+    history : int
+        How many recent values each timing history keeps.
+    """
+
+    def __init__(self, history=5000):
+        self.history = int(history)
+        self.frames_in = self.frames_out = self.frames_dropped = 0
+        self.frames_with_face = self.detections = self.losses = 0
+        self.wall_s = 0.0
+        self._t_first = None
+        self._stage = {}
+        self._lat = deque(maxlen=self.history)
+        self._lock = threading.Lock()
+
+    def add(self, res):
+        """Record one finished result."""
+        with self._lock:
+            self.frames_out += 1
+            self.frames_with_face += res.shape is not None
+            self.detections += res.detection is not None
+            self.losses += bool(res.lost_reason) and res.tracked
+            for k, v in res.timings.items():
+                self._stage.setdefault(k, deque(maxlen=self.history)).append(float(v))
+            self._lat.append(res.latency_ms)
+            if self._t_first is not None:
+                self.wall_s = time.perf_counter() - self._t_first
+
+    def stage_ms(self, stage):
+        """Recent milliseconds of one stage (array, possibly empty)."""
+        with self._lock:
+            return np.array(self._stage.get(stage, ()), dtype=np.float64)
+
+    def median_ms(self):
+        """``{stage: median ms}`` of every stage seen."""
+        with self._lock:
+            return {k: float(np.median(v)) for k, v in self._stage.items() if len(v)}
+
+    @property
+    def latencies_ms(self):
+        with self._lock:
+            return list(self._lat)
+
+    @property
+    def fps(self):
+        """Results per second over the run's wall time."""
+        return self.frames_out / self.wall_s if self.wall_s > 0 else 0.0
+
+    def to_dict(self):
+        lat = self.latencies_ms
+        return {"frames_in": self.frames_in, "frames_out": self.frames_out, "frames_dropped": self.frames_dropped,
+                "frames_with_face": self.frames_with_face, "detections": self.detections, "losses": self.losses,
+                "wall_s": self.wall_s, "fps": self.fps, "median_ms": self.median_ms(),
+                "latency_ms_median": float(np.median(lat)) if lat else None}
+
+
+# ============================================================================ pipeline
+
+
+class _Stopped(Exception):
+    pass
+
+
+def _put(q, item, stop, drop, stats=None):
+    """Put ``item`` on bounded queue ``q``; when full either drop the oldest item or wait (until stop)."""
+    while True:
+        if stop.is_set():
+            raise _Stopped
+        try:
+            q.put(item, timeout=0.05)
+            return
+        except queue.Full:
+            if drop:
+                try:
+                    q.get_nowait()
+                    if stats is not None:
+                        with stats._lock:
+                            stats.frames_dropped += 1
+                except queue.Empty:
+                    pass
+
+
+def _get(q, stop):
+    while True:
+        if stop.is_set():
+            raise _Stopped
+        try:
+            return q.get(timeout=0.05)
+        except queue.Empty:
+            continue
+
+
+_END = object()
+
+
+class LivePipeline:
+    """Detect/track -> fit -> solve -> blended head, frame by frame.
+
+    Parameters
+    ----------
+    model : aam.model.AAM
+    solver : animator.solver.WeightSolver or PoseAwareSolver, optional
+        Default: :class:`~animator.solver.WeightSolver` on
+        :meth:`ExpressionDatabase.from_head(head) <animator.expression_db.ExpressionDatabase.from_head>`.
+    head : animator.head.HeadMesh, optional
+        The head to drive (default :func:`animator.head.default_head`); ``False`` for none
+        (weights only, no mesh stage).
+    detector : aam.detection.RotationInvariantDetector, optional
+        Default: rolls up to +-90 degrees.
+    fitter : {"fast", "accurate"}
+    max_iters : int
+        Fitter iterations per scale.
+    tracking : bool
+        Start from the previous fitted shape on continuous sources.
+    placement_calibration : dict, optional
+        Constants for :func:`aam.placement.place_shape` (where the detector's box sits on a face).
+    max_cost_ratio : float
+        Reject a fit whose cost exceeds this multiple of the running median of accepted fits.
+    max_shape_distance : float
+        Reject a shape whose similarity-aligned RMS distance to the model's reference shape,
+        in eye distances, exceeds this (not a face any more).
+    min_eye_px : float
+        Reject shapes whose outer eye corners are closer than this (pixels).
+    curvature_smooth : int
+        One-ring smoothing passes of the per-vertex curvature (the renderer's default is 2).
+    """
+
+    def __init__(self, model, solver=None, head=None, detector=None, fitter="fast", max_iters=10, tracking=True,
+                 placement_calibration=None, max_cost_ratio=3.0, max_shape_distance=0.35, min_eye_px=8.0,
+                 curvature_smooth=2):
+        from aam.detection import FaceTracker, RotationInvariantDetector
+
+        if fitter not in ("fast", "accurate"):
+            raise ModelError(f"unknown fitter {fitter!r}; use 'fast' or 'accurate'")
+        self.model = model
+        self.template = model.template
+        if head is None and (solver is None or head is not False):
+            from .head import default_head
+            head = default_head()
+        self.head = head if head is not False else None
+        if solver is None:
+            if self.head is None:
+                raise ModelError("a solver or a head (to derive the expression database from) is needed")
+            from .expression_db import ExpressionDatabase
+            from .solver import WeightSolver
+            solver = WeightSolver(ExpressionDatabase.from_head(self.head))
+        n = getattr(solver, "n_points", None) or solver.db.n_points
+        if n != model.n_points:
+            raise ModelError(f"the model has {model.n_points} points but the weight solver expects {n}")
+        self.solver = solver
+        self.detector = detector if detector is not None else RotationInvariantDetector(max_roll_deg=90)
+        self.tracker = FaceTracker(self.detector, template=self.template)
+        self.fitter, self.max_iters, self.tracking = fitter, int(max_iters), bool(tracking)
+        self.placement_calibration = placement_calibration
+        self.max_cost_ratio = float(max_cost_ratio)
+        self.max_shape_distance = float(max_shape_distance)
+        self.min_eye_px = float(min_eye_px)
+        self.curvature_smooth = int(curvature_smooth)
+        self._estimator = None
+        if self.head is not None:
+            from .curvature import MeshCurvature
+            self._estimator = MeshCurvature(self.head.faces, self.head.n_vertices)
+        ref = np.asarray(model.reference_shape, dtype=np.float64)
+        self._ref_c = ref - ref.mean(axis=0)
+        self._ref_eye = self.template.normalising_distance(ref)
+        self._stop = threading.Event()
+        self._lock = threading.Lock()
+        self.reset()
+
+    # ---------------------------------------------------------------- state
+
+    def reset(self):
+        """Forget the track, the cost history and the smoothing state (a new video)."""
+        self._prev = None
+        self._costs = deque(maxlen=60)
+        self.tracker.reset()
+        self.solver.reset()
+        self._last_t = None
+
+    def forget_track(self):
+        """Next frame starts from a detection (a folder of unrelated photos does this per image)."""
+        self._prev = None
+        self.tracker.last = None
+
+    def stop(self):
+        """Ask a running :meth:`run` to finish (thread-safe); it returns soon after."""
+        self._stop.set()
+
+    @property
+    def running(self):
+        return getattr(self, "_running", False)
+
+    # ---------------------------------------------------------------- one frame
+
+    def _shape_distance(self, shape):
+        """Similarity-aligned RMS distance of ``shape`` to the reference shape, in eye distances."""
+        y = shape - shape.mean(axis=0)
+        a = np.sum(y * self._ref_c)
+        b = np.sum(y[:, 0] * self._ref_c[:, 1] - y[:, 1] * self._ref_c[:, 0])
+        yy = np.sum(y * y)
+        if yy <= 1e-12:
+            return float("inf")
+        # best similarity taking y onto the reference: scale*rotation = (a + ib) / |y|^2
+        s, t = a / yy, b / yy
+        aligned = np.column_stack([s * y[:, 0] - t * y[:, 1], t * y[:, 0] + s * y[:, 1]])
+        return float(np.sqrt(np.mean(np.sum((aligned - self._ref_c) ** 2, axis=1)))) / self._ref_eye
+
+    def judge(self, shape, cost, image_shape):
+        """Why ``shape`` is not an acceptable face fit ("" when it is)."""
+        if shape is None or not np.all(np.isfinite(shape)):
+            return "fit diverged (non-finite shape)"
+        eye = self.template.normalising_distance(shape)
+        h, w = image_shape[:2]
+        if eye < self.min_eye_px:
+            return f"face too small (eye distance {eye:.1f} px)"
+        if eye > 2.0 * max(h, w):
+            return f"face too large (eye distance {eye:.0f} px)"
+        c = shape.mean(axis=0)
+        if not (0 <= c[0] < w and 0 <= c[1] < h):
+            return "face centre left the frame"
+        d = self._shape_distance(shape)
+        if d > self.max_shape_distance:
+            return f"not a face shape (distance {d:.2f} to the model's mean)"
+        if math.isfinite(cost) and len(self._costs) >= 5:
+            ref = float(np.median(self._costs))
+            if ref > 0 and cost > self.max_cost_ratio * ref:
+                return f"fit cost {cost:.3g} over {self.max_cost_ratio:g}x the recent median {ref:.3g}"
+        return ""
+
+    def _fit(self, grayf, init, image_shape):
+        fit = self.model.fit(grayf, init, fitter=self.fitter, max_iters=self.max_iters, record_costs=True)
+        cost = float(fit.costs[-1]) if fit.costs else float("nan")
+        return fit.shape, cost, self.judge(fit.shape, cost, image_shape)
+
+    def _detect(self, gray):
+        from aam.placement import place_shape
+
+        det = self.tracker.update(gray)
+        if det is None:
+            return None, None
+        init = place_shape(self.model.reference_shape, det, self.template, calibration=self.placement_calibration)
+        return det, init
+
+    def track_fit_solve(self, frame, continuous=True, dt=None):
+        """Stages 1-4 for one :class:`Frame` (or RGB image); returns a :class:`LiveResult` without mesh."""
+        from aam.detection import as_gray_uint8
+
+        if not isinstance(frame, Frame):
+            frame = Frame(0, "image", np.asarray(frame), time.perf_counter())
+        img = frame.image
+        res = LiveResult(frame.index, frame.name, img, t_capture=frame.t_capture)
+        res.timings["decode"] = frame.decode_ms
+        t0 = time.perf_counter()
+        gray = as_gray_uint8(img)
+        grayf = gray.astype(np.float32)
+        grayf *= np.float32(1.0 / 255.0)
+        if not (continuous and self.tracking):
+            self.forget_track()
+        t_det = t_fit = 0.0
+        shape, reason, cost = None, "", float("nan")
+        if self._prev is not None:
+            res.tracked = True
+            res.initial_shape = self._prev
+            t1 = time.perf_counter()
+            t_det += t1 - t0
+            shape, cost, reason = self._fit(grayf, self._prev, img.shape)
+            t_fit += time.perf_counter() - t1
+            t0 = time.perf_counter()
+        if shape is None or reason:
+            lost = reason
+            det, init = self._detect(gray)
+            t1 = time.perf_counter()
+            t_det += t1 - t0
+            res.detection = det
+            if init is None:
+                shape, reason = None, lost or "no face detected"
+            else:
+                res.initial_shape = init
+                shape, cost, reason = self._fit(grayf, init, img.shape)
+                t_fit += time.perf_counter() - t1
+                if reason and lost:
+                    reason = f"{lost}; after re-detection: {reason}"
+        else:
+            t_det += time.perf_counter() - t0
+        res.timings["detect_track"] = t_det * 1e3
+        res.timings["fit"] = t_fit * 1e3
+        res.cost = cost
+        t0 = time.perf_counter()
+        if shape is not None and not reason:
+            res.shape = shape
+            self._costs.append(cost)
+            self._prev = shape if (continuous and self.tracking) else None
+            self.tracker.update_from_shape(shape)
+            res.weights = self.solver.solve(shape, dt=dt)
+        else:
+            res.lost_reason = reason
+            self._prev = None
+        res.timings["solve"] = (time.perf_counter() - t0) * 1e3
+        return res
+
+    def update_mesh(self, res):
+        """Stage 5: fill ``res.vertices``, ``normals``, ``curvature`` from its weights (in place)."""
+        t0 = time.perf_counter()
+        if self.head is not None and res.weights is not None:
+            v = self.head.blend(res.weights.actions)
+            n = self._estimator.normals(v)
+            res.vertices, res.normals = v, n
+            res.curvature = self._estimator.curvature(v, n, smooth=self.curvature_smooth)
+        res.timings["mesh"] = (time.perf_counter() - t0) * 1e3
+        res.t_done = time.perf_counter()
+        return res
+
+    def process(self, frame, continuous=True, dt=None):
+        """All stages for one frame (a :class:`Frame` or an RGB uint8 image); returns a :class:`LiveResult`."""
+        return self.update_mesh(self.track_fit_solve(frame, continuous=continuous, dt=dt))
+
+    # ---------------------------------------------------------------- streams
+
+    def run(self, source, on_result=None, max_frames=None, threaded=True, drop_frames=None, queue_size=2,
+            stop_event=None, stats=None):
+        """Run ``source`` through the pipeline until it ends, ``max_frames``, or :meth:`stop`.
+
+        Parameters
+        ----------
+        source : anything :func:`open_source` accepts
+        on_result : callable(LiveResult), optional
+            Called in the calling thread for every result, in order (render or hand to a GUI here).
+        max_frames : int, optional
+        threaded : bool
+            Decode, detect/fit/solve and mesh in separate threads (see the module docstring).
+        drop_frames : bool, optional
+            Drop the oldest queued frame when a stage falls behind. Default: True for live
+            sources (cameras), False for files.
+        queue_size : int
+            Capacity of each queue between stages.
+        stop_event : threading.Event, optional
+            Another way to stop the run (besides :meth:`stop`).
+        stats : RunStats, optional
+            Filled as the run goes (a GUI reads it while it runs); a new one by default.
+
+        Returns
+        -------
+        RunStats
+
+        Raises
+        ------
+        SourceError
+            The source cannot be opened.
+        Exception
+            Whatever a stage or ``on_result`` raised (the run is stopped first).
+        """
+        src = open_source(source)
+        stats = stats if stats is not None else RunStats()
+        drop = src.live if drop_frames is None else bool(drop_frames)
+        continuous = src.continuous
+        self._stop.clear()
+        external = stop_event
+
+        class _Stop:
+            def is_set(_self):
+                return self._stop.is_set() or (external is not None and external.is_set())
+
+            def set(_self):
+                self._stop.set()
+
+        stop = _Stop()
+        self.reset()
+        self._running = True
+        dt_default = 1.0 / (src.fps or 30.0)
+        try:
+            src.open()
+            stats._t_first = time.perf_counter()
+            if not threaded:
+                self._run_sequential(src, on_result, max_frames, stop, stats, continuous, dt_default)
+            else:
+                self._run_threaded(src, on_result, max_frames, stop, stats, continuous, dt_default, drop,
+                                   max(int(queue_size), 1))
+        finally:
+            self._running = False
+            src.close()
+        return stats
+
+    def _dt(self, frame, dt_default, live):
+        if not live:
+            return dt_default
+        t = frame.t_capture
+        dt = dt_default if self._last_t is None else max(t - self._last_t, 1e-3)
+        self._last_t = t
+        return dt
+
+    def _finish(self, res, on_result, stats):
+        if on_result is not None:
+            on_result(res)
+        res.t_done = time.perf_counter()
+        stats.add(res)
+
+    def _run_sequential(self, src, on_result, max_frames, stop, stats, continuous, dt_default):
+        while not stop.is_set() and (max_frames is None or stats.frames_in < max_frames):
+            fr = src.read()
+            if fr is None:
+                break
+            stats.frames_in += 1
+            res = self.process(fr, continuous=continuous, dt=self._dt(fr, dt_default, src.live))
+            self._finish(res, on_result, stats)
+
+    def _run_threaded(self, src, on_result, max_frames, stop, stats, continuous, dt_default, drop, qsize):
+        q_frames, q_mesh, q_out = (queue.Queue(maxsize=qsize) for _ in range(3))
+        errors = []
+
+        def guard(fn):
+            def body():
+                try:
+                    fn()
+                except _Stopped:
+                    pass
+                except BaseException as e:  # noqa: BLE001 - re-raised by run() in the caller's thread
+                    errors.append(e)
+                    stop.set()
+            return body
+
+        def capture():
+            try:
+                while max_frames is None or stats.frames_in < max_frames:
+                    fr = src.read()
+                    if fr is None:
+                        break
+                    stats.frames_in += 1
+                    _put(q_frames, fr, stop, drop, stats)
+            finally:
+                _put_end(q_frames)
+
+        def fit_solve():
+            try:
+                while True:
+                    fr = _get(q_frames, stop)
+                    if fr is _END:
+                        break
+                    res = self.track_fit_solve(fr, continuous=continuous, dt=self._dt(fr, dt_default, src.live))
+                    _put(q_mesh, res, stop, drop, stats)
+            finally:
+                _put_end(q_mesh)
+
+        def mesh():
+            try:
+                while True:
+                    res = _get(q_mesh, stop)
+                    if res is _END:
+                        break
+                    _put(q_out, self.update_mesh(res), stop, drop, stats)
+            finally:
+                _put_end(q_out)
+
+        def _put_end(q):
+            # the end marker must get through even when the queue is full and the run is stopping
+            while True:
+                try:
+                    q.put(_END, timeout=0.05)
+                    return
+                except queue.Full:
+                    if stop.is_set():
+                        try:
+                            q.get_nowait()
+                        except queue.Empty:
+                            pass
+
+        threads = [threading.Thread(target=guard(f), name=f"live-{f.__name__}", daemon=True)
+                   for f in (capture, fit_solve, mesh)]
+        for t in threads:
+            t.start()
+        try:
+            while True:
+                try:
+                    res = q_out.get(timeout=0.05)
+                except queue.Empty:
+                    if stop.is_set() and not any(t.is_alive() for t in threads):
+                        break
+                    continue
+                if res is _END:
+                    break
+                if stop.is_set():
+                    continue  # drain: results after a stop are not shown
+                self._finish(res, on_result, stats)
+        except BaseException:
+            stop.set()
+            raise
+        finally:
+            stop.set() if errors else None
+            for t in threads:
+                t.join(timeout=5.0)
+        if errors:
+            raise errors[0]

@@ -1,0 +1,327 @@
+"""Live pipeline speed: ``python -m benchmarks.live``.
+
+A 640x480 test video is generated: the default head (:func:`animator.head.default_head`),
+rendered with the skin shader by :class:`animator.renderer.HeadRenderer` (headless EGL, Mesa
+llvmpipe on this machine), animated with smoothly varying weights of the six expressive actions
+and a moving pose (yaw +-15, pitch +-8, roll +-20 degrees, a few pixels of drift), composited
+over a textured background and written with ``cv2.VideoWriter`` (MJPG) to a temporary file.
+An AAM (:func:`aam.training.train_aam`) is trained on other renders of the same head with their
+projected landmark vertices.
+
+The video is then run through :class:`animator.live_pipeline.LivePipeline` (decode -> detect/track
+-> fast fit -> solve -> blend + normals + curvature) twice:
+
+* ``sequential``: every stage one after the other in one thread, plus a GL render of the driven
+  head per frame (the work one frame costs);
+* ``threaded`` (the reported ``fps``): decode, fit+solve, mesh and GL render in four threads
+  connected by bounded queues (no frame dropped: a file source is processed completely), from
+  the first frame decoded to the last frame rendered.
+
+Per-stage medians are in milliseconds. Everything runs on the CPU; the GL render runs on
+whatever ``GL_RENDERER`` reports (llvmpipe here). The machine's load average is printed too,
+since other processes share its cores. The last line is one JSON object.
+"""
+
+import argparse
+import json
+import math
+import os
+import sys
+import tempfile
+import threading
+import time
+
+import numpy as np
+
+WIDTH, HEIGHT = 640, 480
+#: the key colour the head is rendered over, then replaced by the background image
+KEY = (0.0, 1.0, 0.0)
+
+
+def make_background(width=WIDTH, height=HEIGHT, seed=0):
+    """A textured, room-like RGB uint8 background (blurred colour blobs, gradient, fine noise)."""
+    import cv2
+
+    rng = np.random.default_rng(seed)
+    small = rng.uniform(40, 200, (6, 8, 3)).astype(np.float32)
+    img = cv2.resize(small, (width, height), interpolation=cv2.INTER_CUBIC)
+    y = np.linspace(0.8, 1.1, height, dtype=np.float32)[:, None, None]
+    img = img * y + rng.normal(0, 6, (height, width, 3)).astype(np.float32)
+    return np.clip(img, 0, 255).astype(np.uint8)
+
+
+def animated_weights(t):
+    """Six smoothly varying action weights in [0, 1] at time ``t`` seconds (different rates)."""
+    rates = np.array([0.31, 0.23, 0.41, 0.37, 0.19, 0.27])
+    phase = np.array([0.0, 1.3, 2.1, 0.7, 3.1, 4.0])
+    return np.clip(1.3 * np.sin(2 * np.pi * rates * t + phase) - 0.3, 0.0, 1.0)
+
+
+def animated_pose(t):
+    """``(yaw, pitch, roll, dx, dy)`` of the head at time ``t`` seconds."""
+    return (15 * math.sin(2 * math.pi * 0.11 * t), 8 * math.sin(2 * math.pi * 0.07 * t + 1.0),
+            20 * math.sin(2 * math.pi * 0.05 * t + 0.5), 12 * math.sin(2 * math.pi * 0.09 * t),
+            8 * math.sin(2 * math.pi * 0.13 * t + 2.0))
+
+
+class HeadFrames:
+    """Renders of the default head over a background, with their exact 68 landmarks.
+
+    Parameters
+    ----------
+    head : animator.head.HeadMesh, optional
+        Default: :func:`animator.head.default_head`.
+    width, height : int
+    face_px : float
+        Eyes-to-chin height of the face in pixels.
+    seed : int
+        Background.
+    """
+
+    def __init__(self, head=None, width=WIDTH, height=HEIGHT, face_px=170.0, seed=0):
+        from animator.head import default_head
+        from animator.renderer import HeadRenderer, part_colors
+
+        self.head = head if head is not None else default_head()
+        self.width, self.height = width, height
+        self.renderer = HeadRenderer(width=width, height=height)
+        colors = None
+        if self.head.parts is not None:
+            colors = part_colors(self.head.parts, self.head.part_names)
+        self.renderer.set_mesh(self.head.vertices, self.head.faces, uvs=self.head.uvs, colors=colors)
+        self.renderer.background = np.array(KEY)
+        p = self.renderer.project_points(self.head.landmark_points())
+        self.zoom = face_px / float(p[8, 1] - p[36:48, 1].mean())
+        self.background = make_background(width, height, seed)
+
+    def render(self, weights, yaw=0.0, pitch=0.0, roll=0.0, dx=0.0, dy=0.0):
+        """``(image RGB uint8, landmarks (68, 2))`` of the head with ``weights`` in this pose."""
+        r = self.renderer
+        r.update_vertices(self.head.blend(weights))
+        img = r.render(yaw=yaw, pitch=pitch, roll=roll, zoom=self.zoom)
+        pts = r.project_points(self.head.landmark_points(weights), yaw=yaw, pitch=pitch, roll=roll, zoom=self.zoom)
+        key = (img[..., 0] == 0) & (img[..., 1] == 255) & (img[..., 2] == 0)
+        out = np.where(key[..., None], self.background, img)
+        if dx or dy:
+            out = np.roll(out, (int(round(dy)), int(round(dx))), axis=(0, 1))
+            pts = pts + [round(dx), round(dy)]
+        return out, pts
+
+    def sequence(self, n, fps=30.0, t0=0.0):
+        """Yield ``(image, landmarks, weights)`` of ``n`` frames of the animated video."""
+        for k in range(n):
+            t = t0 + k / fps
+            w = animated_weights(t)
+            img, pts = self.render(w, *animated_pose(t))
+            yield img, pts, w
+
+    def random(self, n, seed=1, max_yaw=18.0, max_pitch=10.0, max_roll=25.0):
+        """``n`` renders with random weights and poses: lists of images, landmarks, weights."""
+        rng = np.random.default_rng(seed)
+        imgs, shapes, ws = [], [], []
+        for _ in range(n):
+            w = rng.uniform(0, 1, 6) * (rng.uniform(size=6) < 0.5)
+            img, pts = self.render(w, rng.uniform(-max_yaw, max_yaw), rng.uniform(-max_pitch, max_pitch),
+                                   rng.uniform(-max_roll, max_roll), rng.uniform(-15, 15), rng.uniform(-10, 10))
+            imgs.append(img)
+            shapes.append(pts)
+            ws.append(w)
+        return imgs, shapes, ws
+
+    def release(self):
+        self.renderer.release()
+
+
+def write_video(path, frames, fps=30.0):
+    """Write RGB uint8 frames to ``path`` (MJPG in .avi, mp4v otherwise); returns the frame count."""
+    import cv2
+
+    writer = None
+    n = 0
+    try:
+        for img in frames:
+            if writer is None:
+                fourcc = cv2.VideoWriter_fourcc(*("MJPG" if path.lower().endswith(".avi") else "mp4v"))
+                writer = cv2.VideoWriter(path, fourcc, fps, (img.shape[1], img.shape[0]))
+                if not writer.isOpened():
+                    raise OSError(f"{path}: cannot open a video writer")
+            writer.write(cv2.cvtColor(img, cv2.COLOR_RGB2BGR))
+            n += 1
+    finally:
+        if writer is not None:
+            writer.release()
+    return n
+
+
+def train_render_model(frames, n_train=60, seed=1, diagonal=100.0, scales=(0.5, 1.0), n_shape=(6, 12),
+                       n_appearance=(30, 60)):
+    """An AAM trained on ``n_train`` random renders of :class:`HeadFrames` ``frames``."""
+    from aam.templates import IBUG68
+    from aam.training import train_aam
+
+    imgs, shapes, _ = frames.random(n_train, seed=seed)
+    return train_aam(imgs, shapes, IBUG68, diagonal=diagonal, scales=scales, n_shape=n_shape,
+                     n_appearance=n_appearance)
+
+
+def placement_calibration(frames, detector, n=30, seed=7):
+    """Placement constants fitted on renders (where a Haar box sits on a rendered face), or None."""
+    from aam.placement import fit_calibration
+    from aam.templates import IBUG68
+
+    imgs, shapes, _ = frames.random(n, seed=seed)
+
+    class _Item:
+        def __init__(self, img, shape):
+            self.img, self.shape = img, shape
+
+        def load(self):
+            return self.img, self.shape
+
+    try:
+        return fit_calibration([_Item(i, s) for i, s in zip(imgs, shapes)], detector, IBUG68)["constants"]
+    except Exception as e:  # noqa: BLE001 - too few detections: the photo calibration is used
+        print(f"placement calibration failed ({e}); using the default", file=sys.stderr)
+        return None
+
+
+def _render_consumer(head, width, height, zoom):
+    """A render stage for :meth:`LivePipeline.run`: draws each result's mesh with its own EGL context.
+
+    The context is created in the thread that calls it first (all calls on one renderer must come
+    from one thread), i.e. the pipeline's output thread.
+    """
+    from animator.renderer import HeadRenderer, part_colors
+
+    state = {"r": None, "ms": []}
+
+    def consume(res):
+        if state["r"] is None:
+            r = HeadRenderer(width=width, height=height)
+            colors = part_colors(head.parts, head.part_names) if head.parts is not None else None
+            r.set_mesh(head.vertices, head.faces, uvs=head.uvs, colors=colors)
+            state["r"] = r
+            state["info"] = r.gl_info()
+        if res.vertices is None:
+            return
+        t0 = time.perf_counter()
+        state["r"].update_vertices(res.vertices, res.normals, res.curvature)
+        state["r"].render(zoom=zoom, readback=False)
+        ms = (time.perf_counter() - t0) * 1e3
+        res.timings["render"] = ms
+        state["ms"].append(ms)
+
+    def close():
+        if state["r"] is not None:
+            state["r"].release()
+
+    return consume, close, state
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--frames", type=int, default=300, help="frames in the generated video")
+    ap.add_argument("--train", type=int, default=60, help="renders the AAM is trained on")
+    ap.add_argument("--max-iters", type=int, default=8, help="fast-fitter iterations per scale")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--calibrate", action="store_true",
+                    help="fit the placement constants on renders first (slow: exhaustive detection)")
+    args = ap.parse_args(argv)
+
+    from aam.detection import RotationInvariantDetector
+    from animator.live_pipeline import LivePipeline, VideoSource
+
+    load0 = os.getloadavg()
+    t0 = time.perf_counter()
+    frames = HeadFrames(seed=args.seed)
+    head = frames.head
+    gl = frames.renderer.gl_info()
+    tmp = tempfile.mkdtemp(prefix="aam-live-")
+    video = os.path.join(tmp, "live.avi")
+    truth = []
+
+    def gen():
+        for img, pts, w in frames.sequence(args.frames):
+            truth.append((pts, w))
+            yield img
+
+    n_written = write_video(video, gen())
+    t_video = time.perf_counter() - t0
+    print(f"video: {n_written} frames in {t_video:.1f} s -> {video}", file=sys.stderr)
+    t0 = time.perf_counter()
+    model = train_render_model(frames, n_train=args.train, seed=args.seed + 1)
+    det = RotationInvariantDetector(max_roll_deg=45)
+    calibration = placement_calibration(frames, det) if args.calibrate else None
+    t_train = time.perf_counter() - t0
+    zoom = frames.zoom
+    frames.release()
+    print(f"model trained in {t_train:.1f} s", file=sys.stderr)
+
+    out = {"benchmark": "live", "width": WIDTH, "height": HEIGHT, "frames": n_written,
+           "head_vertices": head.n_vertices, "model_points": model.n_points,
+           "model_scales": list(model.scales), "max_iters": args.max_iters,
+           "where": {"decode": "CPU (OpenCV)", "detect_track": "CPU (OpenCV Haar + numpy)",
+                     "fit": "CPU (numpy/OpenCV)", "solve": "CPU (numpy)",
+                     "mesh": "CPU (numpy/scipy: blend, normals, curvature)",
+                     "render": f"GL: {gl.get('GL_RENDERER', '?')} ({gl.get('GL_VERSION', '?')})"},
+           "cpu_count": os.cpu_count(), "loadavg_before": [round(x, 2) for x in load0]}
+
+    def make_pipeline():
+        return LivePipeline(model, head=head, detector=det, max_iters=args.max_iters, placement_calibration=calibration)
+
+    # --- sequential: one thread does everything, frame after frame
+    pipe = make_pipeline()
+    consume, close, rstate = _render_consumer(head, WIDTH, HEIGHT, zoom)
+    stats_seq = pipe.run(VideoSource(video), on_result=consume, threaded=False)
+    close()
+    # --- threaded: decode | fit+solve | mesh | render
+    pipe = make_pipeline()
+    consume, close, rstate2 = _render_consumer(head, WIDTH, HEIGHT, zoom)
+    results = []
+
+    def keep(res):
+        consume(res)
+        if res.shape is not None:
+            results.append((res.index, res.shape, res.weights.actions))
+
+    stats = pipe.run(VideoSource(video), on_result=keep, threaded=True, drop_frames=False)
+    close()
+
+    errs_px, errs_w = [], []
+    for k, shape, actions in results:
+        pts, w = truth[k]
+        errs_px.append(float(np.sqrt(((shape - pts) ** 2).sum(axis=1)).mean()))
+        errs_w.append(float(np.abs(actions - w).mean()))
+
+    def med(s, stage):
+        v = s.stage_ms(stage)
+        return round(float(np.median(v)), 3) if len(v) else None
+
+    stages = ("decode", "detect_track", "fit", "solve", "mesh", "render")
+    out.update({
+        "sequential": {"fps": round(stats_seq.fps, 2), **{f"{s}_ms": med(stats_seq, s) for s in stages},
+                       "frame_ms": round(1e3 / max(stats_seq.fps, 1e-9), 3)},
+        "threaded": {"fps": round(stats.fps, 2), **{f"{s}_ms": med(stats, s) for s in stages},
+                     "latency_ms_median": round(float(np.median(stats.latencies_ms)), 3) if stats.latencies_ms else None,
+                     "frames_processed": stats.frames_out, "frames_dropped": stats.frames_dropped,
+                     "redetections": stats.detections, "frames_with_face": stats.frames_with_face},
+        "fit_error_px_mean": round(float(np.mean(errs_px)), 3) if errs_px else None,
+        "weight_mae_vs_video": round(float(np.mean(errs_w)), 4) if errs_w else None,
+        "loadavg_after": [round(x, 2) for x in os.getloadavg()],
+    })
+    for s in stages:
+        out[f"{s}_ms"] = out["threaded"][f"{s}_ms"]
+    out["fps"] = out["threaded"]["fps"]
+    out["goal_fps"] = 60
+    out["goal_met"] = bool(out["fps"] >= 60)
+    try:
+        os.unlink(video)
+        os.rmdir(tmp)
+    except OSError:
+        pass
+    print(json.dumps(out))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
