@@ -1,0 +1,438 @@
+"""``aam-workbench demo``: from a fresh machine to an animated head in one command.
+
+Stages (each timed and printed):
+
+1. **materialise** the sample project into the user's cache (:mod:`sample_projects.materialise`;
+   rendered once, then reused);
+2. **train** an AAM on the verified images (:func:`aam.training.train_aam`) -> ``model.aam``;
+3. **fit** the held-out images: rotation-invariant face detection, the model's reference shape
+   placed on the face (placement constants calibrated on the training images), AAM fitting;
+4. **solve** the basic-action weights of every fitted shape -> ``weights.csv``: with the
+   pose-aware solver on the head rig (default), and with the paper's Eq. 1
+   (:class:`animator.solver.WeightSolver`) on an expression database trained from the project's
+   tagged images (paper §3.3) or derived from the rig; both are measured against the true
+   weights of a rendered sample;
+5. **render** the default head driven by the solved weights, pre-integrated skin beside
+   Lambert + Phong (the paper's Fig. 8) -> ``frames/*.png``; ``fits/*.png`` show each held-out
+   image with its fitted landmarks.
+
+Without ``--headless`` and with a display, the workbench window then opens on the sample
+project with the trained model in the Animate tab. With no display it says so and stays
+headless.
+"""
+
+import csv
+import io
+import json
+import os
+import sys
+import time
+
+import numpy as np
+
+from aam.errors import WorkbenchError
+
+#: Small enough to train in well under a minute on two cores, good enough to fit 320-px renders.
+DEMO_TRAINING = {"diagonal": 110.0, "scales": (0.5, 1.0), "n_shape": (8, 16), "n_appearance": (30, 60),
+                 "features": "igo"}
+RENDER_SIZE = (480, 400)
+HOLDOUT_EVERY = 5  # every 5th rendered image is held out (20 %)
+
+
+def add_parser(subparsers):
+    """Register ``demo`` on an ``argparse`` sub-parsers object (called by :mod:`labeler.cli`)."""
+    from .materialise import list_samples
+
+    p = subparsers.add_parser("demo", help="materialise a sample, train, fit, solve and render the head (one command)",
+                              description=__doc__.splitlines()[0])
+    p.add_argument("--headless", action="store_true", help="do not open the window, only write the files")
+    p.add_argument("--out", default=".", help="folder for model.aam, weights.csv, frames/ and fits/ (default: here)")
+    p.add_argument("--sample", default="synthetic-head", choices=list_samples())
+    p.add_argument("--n-images", type=int, help="rendered images in the synthetic sample (reduced runs; >= 7)")
+    p.add_argument("--max-frames", type=int, default=24, help="held-out images to fit, solve and render at most")
+    p.add_argument("--solver", choices=("pose-aware", "2d"), default="pose-aware",
+                   help="weights that drive the head: pose-aware (head rig, removes head turns; default) or the "
+                        "paper's 2-D solver on the expression database")
+    p.add_argument("--db", choices=("tagged", "rig"), default="tagged",
+                   help="expression database of the 2-D solver: trained from the tagged images (paper 3.3, default) "
+                        "or derived from the head rig")
+    p.add_argument("--fitter", choices=("fast", "accurate"), default="accurate")
+    p.add_argument("--refresh", action="store_true", help="materialise the sample again even if cached")
+    p.set_defaults(func=run)
+    return p
+
+
+def display_available():
+    """Whether a window can be opened (an X or Wayland display that answers, or not Linux)."""
+    if not sys.platform.startswith("linux"):
+        return True
+    if os.environ.get("QT_QPA_PLATFORM", "") in ("offscreen", "minimal"):
+        return False
+    if os.environ.get("WAYLAND_DISPLAY"):
+        return True
+    disp = os.environ.get("DISPLAY", "")
+    if not disp:
+        return False
+    # xcb aborts the process when the display does not answer: probe its socket first
+    if disp.startswith(":"):
+        num = disp[1:].split(".")[0]
+        return os.path.exists(f"/tmp/.X11-unix/X{num}")
+    return True  # a remote display (host:0); trust it
+
+
+class _Stages:
+    """Per-stage wall-clock timings, printed as they finish."""
+
+    def __init__(self, stream):
+        self.stream = stream
+        self.seconds = {}
+
+    def start(self, name):
+        self._name, self._t0 = name, time.perf_counter()
+        print(f"== {name}", file=self.stream, flush=True)
+
+    def stop(self, note=""):
+        dt = time.perf_counter() - self._t0
+        self.seconds[self._name] = round(dt, 2)
+        print(f"   {self._name}: {dt:.1f} s{(' - ' + note) if note else ''}", file=self.stream, flush=True)
+
+
+def split_items(project, truth):
+    """``(train, held_out)``: lists of ``(image_path, shape or None, record)``.
+
+    A rendered sample holds out every :data:`HOLDOUT_EVERY`-th verified image; a sample with few
+    verified images (the photos) trains on all of them and fits its unlabelled images.
+    """
+    verified, unlabelled = [], []
+    for i in range(len(project)):
+        rec = project.record(i)
+        item = (project.image_path(i), rec.points.copy(), rec)
+        if rec.status == "verified" and rec.n_labelled == project.template.n_points:
+            verified.append(item)
+        elif rec.status == "unlabelled":
+            unlabelled.append((item[0], None, rec))
+    if truth is not None and len(verified) >= 2 * HOLDOUT_EVERY:
+        held = [it for k, it in enumerate(verified) if k % HOLDOUT_EVERY == HOLDOUT_EVERY - 1]
+        train = [it for k, it in enumerate(verified) if k % HOLDOUT_EVERY != HOLDOUT_EVERY - 1]
+        return train, held + unlabelled
+    return verified, unlabelled
+
+
+def make_solvers(train, head, project, truth, db="tagged"):
+    """The weight solvers the demo runs: ``({name: solver}, {name: description})``.
+
+    * ``pose-aware``: :class:`animator.solver.PoseAwareSolver` on the head rig with the sample's
+      camera (the renderer's focal length for rendered samples, the image width for photos):
+      removes the out-of-plane head pose, so a turned or nodding head does not read as an
+      expression;
+    * ``2d``: the paper's Eq. 1 (:class:`animator.solver.WeightSolver`) on the expression
+      database trained from the tagged training images (``db="tagged"``), or derived from the rig.
+    """
+    import math
+
+    from animator.projection import Camera
+    from animator.solver import PoseAwareSolver, WeightSolver
+
+    edb, db_note = build_expression_db(train, head, db)
+    solvers = {"pose-aware": None, "2d": WeightSolver(edb)}
+    if truth is not None and "fov_y" in truth:
+        W, H = truth["image_size"]
+        focal = (H / 2.0) / math.tan(math.radians(truth["fov_y"]) / 2.0)
+        cam_note = f"renderer camera, focal {focal:.0f} px"
+    else:
+        from aam.imageio import load_image
+
+        H, W = load_image(train[0][0]).shape[:2]
+        focal = float(W)
+        cam_note = "focal = image width"
+    solvers["pose-aware"] = PoseAwareSolver(head, camera=Camera(width=int(W), height=int(H), focal=focal))
+    return solvers, {"pose-aware": f"head rig, {cam_note}", "2d": f"expression database {db_note}"}
+
+
+def build_expression_db(train, head, which="tagged"):
+    """The expression database: from the tagged training shapes, else from the head rig.
+
+    Returns ``(db, description)``.
+    """
+    from animator.expression_db import ExpressionDatabase
+
+    if which == "tagged":
+        tagged = [(s, rec.action) for _, s, rec in train if rec.action]
+        try:
+            db = ExpressionDatabase.from_tagged(tagged, template="ibug68",
+                                                source=f"{len(tagged)} tagged sample images")
+            return db, f"trained from {len(tagged)} tagged images ({dict(zip(_actions(), db.counts))})"
+        except WorkbenchError as e:
+            reason = str(e)
+        db = ExpressionDatabase.from_head(head)
+        return db, f"derived from the head rig (tagged images not usable: {reason})"
+    return ExpressionDatabase.from_head(head), "derived from the head rig"
+
+
+def _actions():
+    from animator.actions import ACTIONS
+
+    return ACTIONS
+
+
+def _draw_fit(image, shape, init=None):
+    import cv2
+
+    out = np.ascontiguousarray(image).copy()
+    scale = max(1, int(round(max(image.shape[:2]) / 400)))
+    if init is not None:
+        for x, y in init:
+            cv2.circle(out, (int(round(x)), int(round(y))), scale, (255, 80, 80), -1, cv2.LINE_AA)
+    from aam.templates import IBUG68
+
+    for a, b in IBUG68.edges:
+        pa, pb = shape[a], shape[b]
+        cv2.line(out, (int(round(pa[0])), int(round(pa[1]))), (int(round(pb[0])), int(round(pb[1]))),
+                 (40, 255, 40), scale, cv2.LINE_AA)
+    return out
+
+
+def run_pipeline(sample="synthetic-head", out=".", n_images=None, max_frames=24, db="tagged", fitter="accurate",
+                 solver_name="pose-aware", refresh=False, stream=None, progress_factory=None):
+    """Run the whole demo without a window; returns a summary dict (also written as ``summary.json``).
+
+    Parameters
+    ----------
+    sample : str
+        Sample name (:func:`sample_projects.materialise.list_samples`).
+    out : str
+        Output folder (created).
+    n_images : int, optional
+        Rendered images of the synthetic sample (reduced runs).
+    max_frames : int
+        Held-out images to fit, solve and render at most.
+    db : {"tagged", "rig"}
+        Expression database of the 2-D solver.
+    solver_name : {"pose-aware", "2d"}
+        Which solver's weights go into ``weights.csv`` and drive the head (both are measured).
+    fitter : {"fast", "accurate"}
+    refresh : bool
+        Materialise the sample again.
+    stream : file, optional
+        Where stage messages go (default stdout).
+    progress_factory : callable, optional
+        ``progress_factory(label) -> progress(done, total, message)``; default a text bar on stderr.
+
+    Returns
+    -------
+    dict
+        Paths (``model``, ``weights_csv``, ``frames``, ``fits``, ``project``), ``timings_s`` per
+        stage, and measurements (``fit_nme_median``, ``weights_mae`` on rendered samples,
+        ``detected``...).
+    """
+    from aam.atomic import atomic_write_json, atomic_write_text
+    from aam.imageio import load_image, save_image
+    from aam.model_io import load_aam, save_aam
+    from aam.training import train_aam
+
+    from .materialise import materialise
+
+    stream = stream or sys.stdout
+    if progress_factory is None:
+        from labeler.progress import TextProgress
+
+        def progress_factory(label):
+            return TextProgress(label=label)
+
+    out = os.path.abspath(out)
+    frames_dir, fits_dir = os.path.join(out, "frames"), os.path.join(out, "fits")
+    os.makedirs(frames_dir, exist_ok=True)
+    os.makedirs(fits_dir, exist_ok=True)
+    st = _Stages(stream)
+    t_all = time.perf_counter()
+
+    st.start("materialise")
+    s = materialise(sample, n_images=n_images, progress=progress_factory("sample "), refresh=refresh)
+    project = s.project()
+    c = project.counts()
+    st.stop(f"{'built' if s.created else 'cached'}: {c['verified']} verified, {c['unlabelled']} unlabelled images "
+            f"in {s.folder}")
+
+    st.start("train")
+    train, held = split_items(project, s.truth)
+    if len(train) < 2:
+        raise WorkbenchError(f"sample {sample}: need at least 2 verified images to train, found {len(train)}")
+    held = held[:max_frames]
+    params = dict(DEMO_TRAINING)
+    model = train_aam([p for p, _, _ in train], [sh for _, sh, _ in train], project.template,
+                      augment_mirror=len(train) < 20, progress=progress_factory("train  "), **params)
+    model_path = os.path.join(out, "model.aam")
+    save_aam(model, model_path)
+    model = load_aam(model_path)  # what the user gets is what we fit with
+    st.stop(f"{len(train)} images{' (+ mirrored)' if len(train) < 20 else ''} -> {model_path}")
+
+    st.start("fit")
+    from aam.detection import RotationInvariantDetector
+    from aam.metrics import nme
+    from aam.placement import fit_calibration, place_shape
+
+    detector = RotationInvariantDetector(max_roll_deg=45)
+    calibration, cal_note = None, "photo calibration"
+
+    class _Item:
+        def __init__(self, path, shape):
+            self.path, self.shape = path, shape
+
+        def load(self):
+            return load_image(self.path), self.shape
+
+    if s.truth is not None:
+        # a Haar box sits differently on a rendered face than on a photographed one: calibrate
+        # the placement on training renders, whose landmarks are known
+        try:
+            calibration = fit_calibration([_Item(p, sh) for p, sh, _ in train], detector, project.template,
+                                          max_images=20)["constants"]
+            cal_note = "placement calibrated on training renders"
+        except WorkbenchError as e:
+            cal_note = f"placement calibration failed ({e}); photo calibration used"
+    fits = []
+    prog = progress_factory("fit    ")
+    for k, (path, gt, rec) in enumerate(held):
+        image = load_image(path)
+        faces = detector.detect(image)
+        entry = {"image": os.path.relpath(path, project.folder), "path": path, "face": bool(faces), "gt": gt}
+        if faces:
+            face = max(faces, key=lambda f: f.size)
+            init = place_shape(model.reference_shape, face, project.template, calibration=calibration)
+            r = model.fit(image, init, fitter=fitter, max_iters=30, record_costs=False)
+            entry.update(shape=r.shape, init=init, n_iters=r.n_iters)
+            if gt is not None:
+                entry["nme"] = float(nme(r.shape, gt, project.template))
+            stem = os.path.splitext(os.path.basename(path))[0]
+            save_image(os.path.join(fits_dir, f"{k:03d}_{stem}.png"), _draw_fit(image, r.shape, init))
+        fits.append(entry)
+        prog(k + 1, len(held), os.path.basename(path))
+    n_face = sum(e["face"] for e in fits)
+    errs = [e["nme"] for e in fits if "nme" in e]
+    st.stop(f"{n_face}/{len(fits)} faces detected and fitted ({cal_note})"
+            + (f", NME median {np.median(errs):.3f}" if errs else ""))
+
+    st.start("solve")
+    from animator.actions import ACTIONS, EXPRESSIVE_ACTIONS
+    from animator.head import default_head
+
+    head = default_head(progress=progress_factory("head   "))
+    solvers, notes = make_solvers(train, head, project, s.truth, db)
+    truth_images = (s.truth or {}).get("images", {})
+    rows, abs_err = [], {k: [] for k in solvers}
+    for k, e in enumerate(fits):
+        true_b = truth_images.get(e["image"], {}).get("weights")
+        row = {"frame": k, "image": e["image"], "face": int(e["face"]), "fit_nme": e.get("nme")}
+        if "shape" in e:
+            for name, solver in solvers.items():
+                res = solver.solve(e["shape"])
+                if true_b is not None:
+                    abs_err[name].append(np.abs(res.actions - np.asarray(true_b)))
+                if name == solver_name:
+                    e["actions"] = res.actions
+                    row.update(zip(ACTIONS, res.weights.tolist()))
+                    row.update({f"b_{a}": v for a, v in zip(EXPRESSIVE_ACTIONS, res.actions.tolist())})
+                    row["residual"] = res.residual
+        if true_b is not None:
+            row.update({f"true_b_{a}": v for a, v in zip(EXPRESSIVE_ACTIONS, true_b)})
+        rows.append(row)
+    cols = (["frame", "image", "face"] + list(ACTIONS) + [f"b_{a}" for a in EXPRESSIVE_ACTIONS]
+            + ["residual", "fit_nme"] + ([f"true_b_{a}" for a in EXPRESSIVE_ACTIONS] if truth_images else []))
+    buf = io.StringIO()
+    w = csv.DictWriter(buf, fieldnames=cols, lineterminator="\n", restval="")
+    w.writeheader()
+    for row in rows:
+        w.writerow({k: (f"{v:.6f}" if isinstance(v, float) else v) for k, v in row.items() if v is not None})
+    csv_path = os.path.join(out, "weights.csv")
+    atomic_write_text(csv_path, buf.getvalue())
+    mae_by = {k: float(np.mean(v)) for k, v in abs_err.items() if v}
+    mae = mae_by.get(solver_name)
+    st.stop(f"{solver_name} solver ({notes[solver_name]}); {len(rows)} rows -> {csv_path}"
+            + ("; weights MAE vs truth " + ", ".join(f"{k} {v:.3f}" for k, v in mae_by.items()) if mae_by else ""))
+
+    st.start("render")
+    from animator.renderer import HeadRenderer, part_colors
+
+    frame_paths = []
+    try:
+        r = HeadRenderer(width=RENDER_SIZE[0], height=RENDER_SIZE[1], progress=progress_factory("luts   "))
+    except Exception as e:  # noqa: BLE001 - no OpenGL here: the model and weights are still useful
+        st.stop(f"skipped: no OpenGL context ({type(e).__name__}: {e})")
+        r = None
+    if r is not None:
+        try:
+            colors = part_colors(head.parts, head.part_names) if head.parts is not None else None
+            r.set_mesh(head.vertices, head.faces, uvs=head.uvs, colors=colors)
+            p = r.project_points(head.landmark_points())
+            zoom = 0.30 * RENDER_SIZE[1] / float(p[8, 1] - p[36:48, 1].mean())
+            prog = progress_factory("render ")
+            for k, e in enumerate(fits):
+                if "actions" not in e:
+                    continue
+                r.update_vertices(head.blend(e["actions"]))
+                img = r.render_side_by_side(zoom=zoom)
+                stem = os.path.splitext(os.path.basename(e["path"]))[0]
+                fp = os.path.join(frames_dir, f"frame_{k:03d}_{stem}.png")
+                save_image(fp, img)
+                frame_paths.append(fp)
+                prog(k + 1, len(fits), os.path.basename(fp))
+        finally:
+            r.release()
+        st.stop(f"{len(frame_paths)} frames (pre-integrated skin | Lambert + Phong) -> {frames_dir}")
+
+    summary = {
+        "sample": sample, "project": s.folder, "model": model_path, "weights_csv": csv_path,
+        "frames": frames_dir, "fits": fits_dir, "n_frames": len(frame_paths), "n_train": len(train),
+        "n_held_out": len(fits), "detected": n_face,
+        "fit_nme_median": float(np.median(errs)) if errs else None,
+        "solver": solver_name, "weights_mae": mae, "weights_mae_by_solver": mae_by, "solvers": notes,
+        "timings_s": dict(st.seconds, total=round(time.perf_counter() - t_all, 2)),
+        "training": {k: (list(v) if isinstance(v, tuple) else v) for k, v in params.items()},
+    }
+    atomic_write_json(os.path.join(out, "summary.json"), summary)
+    print("\nwrote", file=stream)
+    for label, key in (("model", "model"), ("weights", "weights_csv"), ("frames", "frames"), ("fits", "fits")):
+        print(f"  {label:8s} {summary[key]}", file=stream)
+    print(f"  {'project':8s} {s.folder}", file=stream)
+    print("timings: " + ", ".join(f"{k} {v:.1f} s" for k, v in summary["timings_s"].items()), file=stream)
+    return summary
+
+
+def open_gui(project_folder, model_path):
+    """Open the workbench on ``project_folder`` with ``model_path`` loaded, showing the Animate tab.
+
+    Returns the application's exit code.
+    """
+    from aam.model_io import load_aam
+    from labeler.app import get_app, install_excepthook, make_settings
+    from labeler.main_window import MainWindow, offer_model
+
+    app = get_app()
+    settings = make_settings()
+    win = MainWindow(settings)
+    install_excepthook(win)
+    win.show()
+    win.open_project(project_folder)
+    model = load_aam(model_path)
+    # the Train tab shows the model's modes, the Label tab places with it, the Animate tab fits with it
+    win.train_tab.set_model(model)
+    win.label_tab.set_project_model(model, len(win.project.verified_indices()) if win.project else 0)
+    if not offer_model(win.animator_tab, model):
+        win.show_status(f"Model {model_path} loaded in the Train and Label tabs "
+                        f"(the Animate tab is not available: {win.animator_reason})")
+    win.tabs.setCurrentWidget(win.animator_tab)
+    return app.exec()
+
+
+def run(args):
+    """The ``demo`` command; returns the exit status."""
+    headless = args.headless
+    if not headless and not display_available():
+        print("no display found: running the demo headless (writes the files, opens no window)", file=sys.stderr)
+        headless = True
+    summary = run_pipeline(args.sample, args.out, n_images=args.n_images, max_frames=args.max_frames, db=args.db,
+                           fitter=args.fitter, solver_name=args.solver, refresh=args.refresh)
+    if headless:
+        return 0
+    print("opening the workbench on the sample project (Animate tab) ...", file=sys.stderr)
+    return open_gui(summary["project"], summary["model"])
