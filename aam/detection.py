@@ -304,8 +304,10 @@ class RotationInvariantDetector:
         self.refine = bool(refine)
         self.roi_px = int(roi_px)
         self.max_pixels = int(max_pixels)
-        #: Angle offsets (degrees) of the two refinement passes, see :meth:`_refine`.
-        self.refine_windows = ((-20.0, -10.0, 0.0, 10.0, 20.0), (-8.0, -4.0, 0.0, 4.0, 8.0))
+        #: Angle offsets (degrees) tried around a new face's roll, see :meth:`_refine`.
+        self.refine_offsets = (-18.0, -6.0, 6.0, 18.0)
+        #: Cheaper offsets while tracking (the start is already within a few degrees).
+        self.track_offsets = (-18.0, 0.0, 18.0)
         self.full_circle = (hi - lo) >= 360.0 - bin_step_deg - 1e-9
         if self.full_circle:
             n = int(round(360.0 / bin_step_deg))
@@ -362,10 +364,9 @@ class RotationInvariantDetector:
 
     def _work_scale(self, shape):
         h, w = shape[:2]
-        s = min(1.0, self.work_side / float(max(h, w)))
-        # never shrink a min_size face below the cascade window
-        s = max(s, min(1.0, 1.15 * self.window[0] / self.min_size))
-        return s
+        # Faces smaller than window / s are not seen: the effective minimum face size is
+        # max(min_size, cascade window / s); raise work_side to find smaller faces in big images.
+        return min(1.0, self.work_side / float(max(h, w)))
 
     def _run(self, img, min_px, max_px=None):
         """Run the cascade; return ``(boxes (K, 4), neighbours (K,))``."""
@@ -481,30 +482,27 @@ class RotationInvariantDetector:
                 out.append(max(near, key=lambda r: r.neighbours))
         return out
 
-    def _refine(self, gray, det, source="full"):
+    def _refine(self, gray, det, source="full", offsets=None):
         """Sharpen roll, centre and size with cascade runs on de-rolled crops at sub-bin angles.
 
-        The cascade's neighbour count, as a function of the angle a crop is de-rolled by, peaks
-        at the face's roll and falls to zero about 25° either side (measured on LFPW). Its
-        neighbour-weighted mean angle over a window around the first guess estimates the peak;
-        a second, narrower window around that estimate removes the bias of the first one's
-        truncation. Returns ``None`` when the best crop has fewer than ``min_neighbours + 2``
-        neighbours: a false detection that does not survive a closer look.
+        The cascade's neighbour count, as a function of the angle a crop is de-rolled by, is a
+        bell peaking at the face's roll, half height at about ±15° and zero beyond ±27° (mean over
+        40 LFPW faces). The neighbour-weighted mean of a few angles spanning ±18° around the first
+        guess estimates the peak: simulated on those profiles it has a median error under 2° for
+        starts up to 12° off, and a second pass does not improve it. Returns ``None`` when the best
+        crop has fewer than ``min_neighbours + 2`` neighbours: a false detection that does not
+        survive a closer look.
         """
-        est = det.roll_deg
-        samples = []
-        for offs in self.refine_windows:
-            got = self._profile(gray, det.center, det.size, [est + o for o in offs])
-            if not got:
-                return None
-            w = np.array([r.neighbours for r in got], dtype=np.float64)
-            est = _circular_mean([r.angle for r in got], w)
-            samples += got
-        w = np.array([r.neighbours for r in samples], dtype=np.float64)
+        offs = self.refine_offsets if offsets is None else offsets
+        got = self._profile(gray, det.center, det.size, [det.roll_deg + o for o in offs])
+        if not got:
+            return None
+        w = np.array([r.neighbours for r in got], dtype=np.float64)
         if w.max() < self.min_neighbours + 2:
             return None
-        c = np.average([r.center for r in samples], axis=0, weights=w)
-        size = float(np.average([r.size for r in samples], weights=w))
+        est = _circular_mean([r.angle for r in got], w)
+        c = np.average([r.center for r in got], axis=0, weights=w)
+        size = float(np.average([r.size for r in got], weights=w))
         return Detection(center=(float(c[0]), float(c[1])), size=size, roll_deg=wrap_deg(est),
                          neighbours=det.neighbours, score=float(w.max()), bin_deg=det.bin_deg,
                          source=source)
@@ -543,14 +541,22 @@ class RotationInvariantDetector:
         raws = []
         for b in order:
             found = self._search_full_bin(small, scale, b, gray.shape)
-            raws += found
             if stop_at_first and found:
-                break
-        dets = self._merge(raws)
-        if self.refine:
-            dets = [r for r in (self._refine(gray, d) for d in dets) if r is not None] or \
-                   (dets if stop_at_first else [])
+                dets = self._confirm(gray, self._merge(found))
+                if dets:
+                    return self._suppress(dets)
+                # every box of this bin failed the closer look: keep searching the next bins
+                continue
+            raws += found
+        if stop_at_first:
+            return []
+        dets = self._confirm(gray, self._merge(raws))
         return self._suppress(dets)
+
+    def _confirm(self, gray, dets):
+        if not self.refine:
+            return dets
+        return sorted((r for r in (self._refine(gray, d) for d in dets) if r is not None), key=lambda d: -d.score)
 
     def detect_exhaustive(self, image):
         """The baseline: every bin on the full frame, merged (no priorities, no early stop)."""
@@ -576,7 +582,7 @@ class RotationInvariantDetector:
                               roll_deg=wrap_deg(a), neighbours=best.neighbours, score=float(best.neighbours),
                               bin_deg=self.nearest_bin(wrap_deg(a)), source="roi")
                 if self.refine:
-                    r = self._refine(gray, d, source="roi")
+                    r = self._refine(gray, d, source="roi", offsets=self.track_offsets)
                     if r is None:
                         continue
                     d = r
@@ -639,11 +645,13 @@ class FaceTracker:
         self.detector = detector
         self.template = template
         self.last = None
+        self._prev = None
         self.stats = TrackerStats()
 
     def reset(self):
         """Forget the tracked face (the next update runs the full search) and zero the counters."""
         self.last = None
+        self._prev = None
         self.stats = TrackerStats()
 
     @property
@@ -659,7 +667,13 @@ class FaceTracker:
         self.stats.frames += 1
         found = None
         if self.last is not None:
-            found = det.detect_in_roi(None, self.last.center, self.last.size, self.last.roll_deg, gray=gray)
+            # constant-velocity prediction of the roll (bounded by a bin: a jump is the full search's job)
+            v = 0.0
+            if self._prev is not None:
+                v = float(np.clip(wrap_deg(self.last.roll_deg - self._prev.roll_deg), -det.bin_step_deg,
+                                  det.bin_step_deg))
+            found = det.detect_in_roi(None, self.last.center, self.last.size, wrap_deg(self.last.roll_deg + v),
+                                      gray=gray)
             if found is not None:
                 self.stats.roi_hits += 1
         if found is None:
@@ -676,6 +690,7 @@ class FaceTracker:
                 self.stats.full_search_hits += 1
         if found is None:
             self.stats.lost += 1
+        self._prev = self.last if (found is not None and found.source == "roi") else None
         self.last = found
         self.stats.seconds += time.perf_counter() - t0
         return found
@@ -686,6 +701,7 @@ class FaceTracker:
 
         d = shape_to_detection(shape, self.template)
         d.bin_deg = self.detector.nearest_bin(d.roll_deg)
+        self._prev = self.last if self.last is not None and self.last.source in ("roi", "shape") else None
         self.last = d
         self.stats.shape_updates += 1
         return d

@@ -15,7 +15,8 @@ Calibration
 -----------
 The constants live in ``aam/data/placement.json``, one entry per cascade. They were fitted by
 :func:`fit_calibration` on the LFPW training set (``python -m aam.placement --data
-../shared/datasets/lfpw/trainset``): run the detector on each image, keep the detection that
+../shared/datasets/lfpw/trainset --step 4``, i.e. every 4th of the 805 images: 195 of 202
+matched): run the detector (default settings, priority search) on each image, keep the detection that
 matches the annotation (centre within 0.6 outer-eye distances of the inner points' mean), express
 the annotated 68 points in that detection's de-rolled, box-normalised frame, and fit ``eye_scale``
 and ``eye_offset`` (and the per-axis ``affine_scale``/``affine_offset``) per image by least
@@ -37,8 +38,8 @@ from .errors import ModelError, TemplateError
 from .templates import template_for_point_count
 
 #: Used when no calibration is stored for a cascade (rounded values of the alt2 fit).
-DEFAULT_CALIBRATION = {"eye_scale": 0.45, "eye_offset": [0.0, -0.02],
-                       "affine_scale": [0.45, 0.45], "affine_offset": [0.0, -0.02]}
+DEFAULT_CALIBRATION = {"eye_scale": 0.496, "eye_offset": [0.0, -0.106],
+                       "affine_scale": [0.504, 0.495], "affine_offset": [0.0, -0.104]}
 
 _CACHE = {}
 
@@ -193,7 +194,7 @@ def match_detection(faces, shape, template, max_dist=0.6):
     return best
 
 
-def fit_calibration(items, detector=None, template=None, progress=None, max_images=None):
+def fit_calibration(items, detector=None, template=None, progress=None, max_images=None, step=1):
     """Fit the placement constants from annotated images (see the module docstring).
 
     Parameters
@@ -211,13 +212,14 @@ def fit_calibration(items, detector=None, template=None, progress=None, max_imag
         ``{"constants": {...}, "n_images": used, "n_tried": tried, "spread": {...}}``.
     """
     detector = detector or RotationInvariantDetector()
-    items = list(items)[:max_images] if max_images else list(items)
+    items = list(items)[::max(1, int(step))]
+    items = items[:max_images] if max_images else items
     per = []
     for k, it in enumerate(items):
         image, shape = it.load()
         tpl = _template(template, len(shape))
         ref = normalise_reference(tpl.mean_shape, tpl)
-        faces = detector.detect(image, stop_at_first=False)
+        faces = detector.detect(image, stop_at_first=True)
         f = match_detection(faces, shape, tpl)
         if f is not None:
             R = rotation_matrix(f.roll_deg)
@@ -253,16 +255,17 @@ def main(argv=None):
     ap = argparse.ArgumentParser(prog="python -m aam.placement", description=main.__doc__)
     ap.add_argument("--data", required=True, help="annotated image folder (LFPW trainset)")
     ap.add_argument("--max-images", type=int, default=None)
+    ap.add_argument("--step", type=int, default=1, help="use every STEP-th image")
     ap.add_argument("--cascade", default="haarcascade_frontalface_alt2.xml")
     ap.add_argument("--out", default=os.path.join(os.path.dirname(__file__), "data", "placement.json"))
     a = ap.parse_args(argv)
     det = RotationInvariantDetector(cascade=a.cascade)
 
     def bar(done, total, msg):
-        if done % 50 == 0 or done == total:
+        if done % 20 == 0 or done == total:
             print(f"{done}/{total} {msg}", file=sys.stderr)
 
-    res = fit_calibration(find_labelled_images(a.data), det, progress=bar, max_images=a.max_images)
+    res = fit_calibration(find_labelled_images(a.data), det, progress=bar, max_images=a.max_images, step=a.step)
     try:
         with open(a.out) as f:
             data = json.load(f)
