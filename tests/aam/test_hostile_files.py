@@ -628,6 +628,21 @@ def test_wrong_dtypes_and_shapes_even_with_matching_checksums(aam_file, tmp_path
     _refuses(AAMFileError, lambda: model_io.load_aam(p), p)
 
 
+@needs_model_io
+@pytest.mark.xfail(raises=MemoryError, reason="aam.model_io: np.load allocates what a .npy header claims before "
+                                             "checking it against the member size (reported)")
+def test_npy_header_claiming_terabytes(aam_file, tmp_path):
+    """A resigned member whose header claims 2**40 elements must be refused, not allocated."""
+    mem = _members(aam_file)
+    name = "reference_shape.npy" if "reference_shape.npy" in mem else next(n for n in mem if n.endswith(".npy"))
+    a = np.load(io.BytesIO(mem[name]), allow_pickle=False)
+    body = mem[name].replace(str(a.shape).encode(), b"(1099511627776,)", 1)
+    mem[name] = body
+    mem = _resign(mem, name)
+    p = _rezip(tmp_path / "terabytes.aam", mem)
+    _refuses(AAMFileError, lambda: model_io.load_aam(p), p)
+
+
 class _Marker:
     """Unpickling this creates a file: proof that code ran."""
 
