@@ -316,11 +316,12 @@ class FolderSource(FrameSource):
 
     continuous = False
 
-    def __init__(self, path, loop=False):
+    def __init__(self, path, loop=False, fps=None):
         super().__init__()
         from aam.imageio import is_image_file
 
         self.loop = bool(loop)
+        self.fps = fps
         self.skipped = []
         if isinstance(path, (list, tuple)):
             self.paths = [os.fspath(p) for p in path]
@@ -646,7 +647,8 @@ class LivePipeline:
     placement_calibration : dict, optional
         Constants for :func:`aam.placement.place_shape` (where the detector's box sits on a face).
     max_cost_ratio : float
-        Reject a fit whose cost exceeds this multiple of the running median of accepted fits.
+        Reject a fit whose cost exceeds this multiple of the running median of accepted fits
+        (expressions far from the training set raise the cost a few times; a lost face more).
     max_shape_distance : float
         Reject a shape whose similarity-aligned RMS distance to the model's reference shape,
         in eye distances, exceeds this (not a face any more).
@@ -657,7 +659,7 @@ class LivePipeline:
     """
 
     def __init__(self, model, solver=None, head=None, detector=None, fitter="fast", max_iters=10, tracking=True,
-                 placement_calibration=None, max_cost_ratio=3.0, max_shape_distance=0.35, min_eye_px=8.0,
+                 placement_calibration=None, max_cost_ratio=5.0, max_shape_distance=0.35, min_eye_px=8.0,
                  curvature_smooth=2):
         from aam.detection import FaceTracker, RotationInvariantDetector
 
@@ -848,7 +850,7 @@ class LivePipeline:
     # ---------------------------------------------------------------- streams
 
     def run(self, source, on_result=None, max_frames=None, threaded=True, drop_frames=None, queue_size=2,
-            stop_event=None, stats=None):
+            stop_event=None, stats=None, realtime=False):
         """Run ``source`` through the pipeline until it ends, ``max_frames``, or :meth:`stop`.
 
         Parameters
@@ -868,6 +870,10 @@ class LivePipeline:
             Another way to stop the run (besides :meth:`stop`).
         stats : RunStats, optional
             Filled as the run goes (a GUI reads it while it runs); a new one by default.
+        realtime : bool
+            Read files no faster than their frame rate (``source.fps``, else 30 per second), as a
+            camera delivers them: a preview plays a video at its speed instead of as fast as the
+            stages allow. Cameras are paced by themselves.
 
         Returns
         -------
@@ -897,15 +903,16 @@ class LivePipeline:
         stop = _Stop()
         self.reset()
         self._running = True
-        dt_default = 1.0 / (src.fps or 30.0)
         try:
             src.open()
+            dt_default = 1.0 / (src.fps or 30.0)
+            pace = dt_default if (realtime and not src.live) else None
             stats._t_first = time.perf_counter()
             if not threaded:
-                self._run_sequential(src, on_result, max_frames, stop, stats, continuous, dt_default)
+                self._run_sequential(src, on_result, max_frames, stop, stats, continuous, dt_default, pace)
             else:
                 self._run_threaded(src, on_result, max_frames, stop, stats, continuous, dt_default, drop,
-                                   max(int(queue_size), 1))
+                                   max(int(queue_size), 1), pace)
         finally:
             self._running = False
             src.close()
@@ -925,8 +932,27 @@ class LivePipeline:
         res.t_done = time.perf_counter()
         stats.add(res)
 
-    def _run_sequential(self, src, on_result, max_frames, stop, stats, continuous, dt_default):
+    @staticmethod
+    def _pacer(pace, stop):
+        """A function sleeping until the next frame is due (no-op without ``pace`` seconds)."""
+        if not pace:
+            return lambda: None
+        due = [time.perf_counter()]
+
+        def wait():
+            due[0] += pace
+            now = time.perf_counter()
+            if due[0] < now - pace:      # fell behind by more than a frame: do not try to catch up
+                due[0] = now
+            while not stop.is_set() and time.perf_counter() < due[0]:
+                time.sleep(min(0.01, max(due[0] - time.perf_counter(), 0.0)))
+        return wait
+
+    def _run_sequential(self, src, on_result, max_frames, stop, stats, continuous, dt_default, pace=None):
+        wait = self._pacer(pace, stop)
         while not stop.is_set() and (max_frames is None or stats.frames_in < max_frames):
+            if stats.frames_in:
+                wait()
             fr = src.read()
             if fr is None:
                 break
@@ -934,7 +960,7 @@ class LivePipeline:
             res = self.process(fr, continuous=continuous, dt=self._dt(fr, dt_default, src.live))
             self._finish(res, on_result, stats)
 
-    def _run_threaded(self, src, on_result, max_frames, stop, stats, continuous, dt_default, drop, qsize):
+    def _run_threaded(self, src, on_result, max_frames, stop, stats, continuous, dt_default, drop, qsize, pace=None):
         q_frames, q_mesh, q_out = (queue.Queue(maxsize=qsize) for _ in range(3))
         errors = []
 
@@ -949,9 +975,13 @@ class LivePipeline:
                     stop.set()
             return body
 
+        wait = self._pacer(pace, stop)
+
         def capture():
             try:
                 while max_frames is None or stats.frames_in < max_frames:
+                    if stats.frames_in:
+                        wait()
                     fr = src.read()
                     if fr is None:
                         break

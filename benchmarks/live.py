@@ -100,7 +100,7 @@ class HeadFrames:
         r.update_vertices(self.head.blend(weights))
         img = r.render(yaw=yaw, pitch=pitch, roll=roll, zoom=self.zoom)
         pts = r.project_points(self.head.landmark_points(weights), yaw=yaw, pitch=pitch, roll=roll, zoom=self.zoom)
-        key = (img[..., 0] == 0) & (img[..., 1] == 255) & (img[..., 2] == 0)
+        key = (img[..., 1] > 200) & (img[..., 0] < 60) & (img[..., 2] < 60)  # skin is never pure green
         out = np.where(key[..., None], self.background, img)
         if dx or dy:
             out = np.roll(out, (int(round(dy)), int(round(dx))), axis=(0, 1))

@@ -1,0 +1,498 @@
+"""Live preview dock: webcam / video / image folder -> fitted shape, weights and the driven head.
+
+:class:`LiveDock` (a ``QDockWidget``) holds a :class:`LivePanel`: a source chooser (camera
+index, video file, image folder), Start / Stop, an fps and latency readout and the current
+frame with the fitted shape drawn over it. The work runs in a :class:`PipelineThread` (a
+``QThread`` running :meth:`animator.live_pipeline.LivePipeline.run`); the GUI thread only
+paints the newest result, so a slow GUI never queues frames. The head is drawn by the Animate
+tab's shared :class:`animator.gl_view.HeadView` (:meth:`LivePanel.set_animator_tab`, or found in
+the same window on Start), whose sliders and bar plot follow the live weights.
+
+A missing camera, an unreadable video or an exception in any stage arrives as the worker's
+``failed`` signal: the panel shows the message (status bar, a non-modal box) and stays usable.
+"""
+
+from __future__ import annotations
+
+import os
+import threading
+import time
+import traceback
+
+import numpy as np
+from PySide6.QtCore import QThread, QTimer, Qt, Signal, Slot
+from PySide6.QtGui import QColor, QImage, QPainter, QPen, QPixmap
+from PySide6.QtWidgets import (QCheckBox, QComboBox, QDockWidget, QFileDialog, QHBoxLayout, QLabel, QLineEdit,
+                               QMessageBox, QPushButton, QSizePolicy, QSpinBox, QStackedWidget, QVBoxLayout,
+                               QWidget)
+
+from .live_pipeline import CameraSource, FolderSource, LivePipeline, RunStats, VideoSource
+
+SOURCE_KINDS = ("camera", "video", "folder")
+
+
+class PipelineThread(QThread):
+    """Runs :meth:`LivePipeline.run` off the GUI thread.
+
+    Parameters
+    ----------
+    pipeline : LivePipeline
+    source : FrameSource or anything :func:`~animator.live_pipeline.open_source` accepts
+    coalesce : bool
+        Deliver only the newest result when the GUI is still busy with the previous one (live
+        preview); False delivers every result (batch runs over a folder).
+    run_kwargs : dict
+        Passed to :meth:`LivePipeline.run` (``threaded``, ``max_frames``, ``drop_frames``...).
+
+    Signals
+    -------
+    result(object)
+        A :class:`~animator.live_pipeline.LiveResult` (queued to the GUI thread).
+    failed(str, str)
+        A readable message and the traceback; the run has stopped.
+    done(object)
+        The :class:`~animator.live_pipeline.RunStats` after a normal end or a stop.
+    """
+
+    result = Signal(object)
+    failed = Signal(str, str)
+    done = Signal(object)
+
+    def __init__(self, pipeline, source, coalesce=True, parent=None, **run_kwargs):
+        super().__init__(parent)
+        self.pipeline, self.source, self.coalesce = pipeline, source, coalesce
+        self.run_kwargs = run_kwargs
+        self.stats = RunStats()
+        self._lock = threading.Lock()
+        self._pending = None
+        self._in_flight = False
+        self.error = None
+
+    def _deliver(self, res):
+        if not self.coalesce:
+            self.result.emit(res)
+            return
+        with self._lock:
+            self._pending = res
+            if self._in_flight:
+                return          # the GUI picks the newest one up when it is done with the last
+            self._in_flight = True
+        self.result.emit(None)  # a wake-up; the receiver calls take()
+
+    def take(self):
+        """The newest undelivered result (GUI thread, after a ``result(None)`` wake-up), or None."""
+        with self._lock:
+            res, self._pending = self._pending, None
+            return res
+
+    def release(self):
+        """The GUI finished showing a result: the next one may be announced."""
+        with self._lock:
+            self._in_flight = False
+            again = self._pending is not None
+            if again:
+                self._in_flight = True
+        if again:
+            self.result.emit(None)
+
+    def run(self):
+        try:
+            self.pipeline.run(self.source, on_result=self._deliver, stats=self.stats, **self.run_kwargs)
+        except BaseException as e:  # noqa: BLE001 - every failure must reach the GUI as a message
+            self.error = e
+            from aam.errors import WorkbenchError
+            msg = str(e) if isinstance(e, WorkbenchError) else f"{type(e).__name__}: {e}"
+            self.failed.emit(msg, traceback.format_exc())
+            return
+        self.done.emit(self.stats)
+
+    def stop(self, wait_ms=5000):
+        """Stop the pipeline and wait for the thread (returns whether it ended)."""
+        self.pipeline.stop()
+        return self.wait(wait_ms)
+
+
+def rgb_to_qimage(img):
+    """An RGB uint8 ``(H, W, 3)`` array as a QImage (a copy: it outlives the array)."""
+    a = np.ascontiguousarray(img, dtype=np.uint8)
+    h, w = a.shape[:2]
+    return QImage(a.data, w, h, 3 * w, QImage.Format.Format_RGB888).copy()
+
+
+def draw_shape(qimage, shape, edges=None, color=QColor(40, 230, 90), radius=2.0):
+    """Draw landmarks (and template edges) onto ``qimage`` in place."""
+    if shape is None:
+        return qimage
+    p = QPainter(qimage)
+    p.setRenderHint(QPainter.RenderHint.Antialiasing)
+    pen = QPen(color)
+    pen.setWidthF(max(1.0, qimage.width() / 480.0))
+    p.setPen(pen)
+    s = np.asarray(shape, dtype=float)
+    if edges is not None:
+        for i, j in edges:
+            p.drawLine(int(round(s[i, 0])), int(round(s[i, 1])), int(round(s[j, 0])), int(round(s[j, 1])))
+    p.setBrush(color)
+    for x, y in s:
+        p.drawEllipse(int(round(x - radius)), int(round(y - radius)), int(2 * radius), int(2 * radius))
+    p.end()
+    return qimage
+
+
+class LivePanel(QWidget):
+    """The live preview controls and frame view (the content of :class:`LiveDock`).
+
+    Parameters
+    ----------
+    settings : QSettings, optional
+        Remembers the last source.
+    parent : QWidget, optional
+    animator_tab : animator.animator_tab.AnimatorTab, optional
+        Whose head view, sliders and bar plot follow the live weights (found in the window on
+        Start when not given).
+
+    Signals
+    -------
+    status_message(str)
+    error(str, str)
+        Title and message of a failure (also shown in a non-modal box unless
+        :attr:`show_error_dialogs` is False).
+    result_shown(object)
+        A :class:`~animator.live_pipeline.LiveResult` was displayed.
+    running_changed(bool)
+    """
+
+    status_message = Signal(str)
+    error = Signal(str, str)
+    result_shown = Signal(object)
+    running_changed = Signal(bool)
+
+    def __init__(self, settings=None, parent=None, animator_tab=None):
+        super().__init__(parent)
+        self.settings = settings
+        self.model = None
+        self.animator_tab = animator_tab
+        self.thread = None
+        self.pipeline = None
+        self.show_error_dialogs = True
+        self.errors = []
+        self.last_result = None
+        self.frames_shown = 0
+        self._boxes = []
+        self._build()
+        self._timer = QTimer(self)
+        self._timer.setInterval(500)
+        self._timer.timeout.connect(self._update_readout)
+
+    # ---------------------------------------------------------------- layout
+
+    def _build(self):
+        lay = QVBoxLayout(self)
+        row = QHBoxLayout()
+        self.kind = QComboBox()
+        self.kind.addItems(["Camera", "Video file", "Image folder"])
+        row.addWidget(QLabel("Source"))
+        row.addWidget(self.kind)
+        self.stack = QStackedWidget()
+        self.camera_index = QSpinBox()
+        self.camera_index.setRange(0, 63)
+        self.camera_index.setPrefix("index ")
+        self.stack.addWidget(self.camera_index)
+        path_box = QWidget()
+        pl = QHBoxLayout(path_box)
+        pl.setContentsMargins(0, 0, 0, 0)
+        self.path = QLineEdit()
+        self.path.setPlaceholderText("video file or image folder")
+        self.browse = QPushButton("…")
+        self.browse.setToolTip("Choose the file or folder")
+        self.browse.clicked.connect(self._browse)
+        pl.addWidget(self.path, 1)
+        pl.addWidget(self.browse)
+        self.stack.addWidget(path_box)
+        row.addWidget(self.stack, 1)
+        self.kind.currentIndexChanged.connect(lambda i: self.stack.setCurrentIndex(0 if i == 0 else 1))
+        lay.addLayout(row)
+
+        row2 = QHBoxLayout()
+        self.loop = QCheckBox("Loop")
+        self.loop.setToolTip("Start the video or folder again at its end")
+        self.load_button = QPushButton("Load .aam…")
+        self.load_button.clicked.connect(self._load_dialog)
+        self.start_button = QPushButton("Start")
+        self.stop_button = QPushButton("Stop")
+        self.stop_button.setEnabled(False)
+        self.start_button.clicked.connect(lambda: self.start())
+        self.stop_button.clicked.connect(lambda: self.stop())
+        for w in (self.loop, self.load_button, self.start_button, self.stop_button):
+            row2.addWidget(w)
+        lay.addLayout(row2)
+
+        self.readout = QLabel("stopped")
+        self.readout.setTextInteractionFlags(Qt.TextInteractionFlag.TextSelectableByMouse)
+        lay.addWidget(self.readout)
+        self.model_label = QLabel("no model: load a .aam or train one")
+        self.model_label.setWordWrap(True)
+        lay.addWidget(self.model_label)
+        self.frame_view = QLabel("the camera or video frame appears here")
+        self.frame_view.setAlignment(Qt.AlignmentFlag.AlignCenter)
+        self.frame_view.setMinimumSize(240, 180)
+        # Ignored: the pixmap is scaled to the label, it must not push the dock wider
+        self.frame_view.setSizePolicy(QSizePolicy.Policy.Ignored, QSizePolicy.Policy.Ignored)
+        self.frame_view.setStyleSheet("background: #1e1e24; color: #bbb;")
+        lay.addWidget(self.frame_view, 1)
+        self.weights_label = QLabel("")
+        self.weights_label.setWordWrap(True)
+        self.weights_label.setSizePolicy(QSizePolicy.Policy.Ignored, QSizePolicy.Policy.Preferred)
+        lay.addWidget(self.weights_label)
+        if self.settings is not None:
+            try:
+                self.kind.setCurrentIndex(int(self.settings.value("live/kind", 0)))
+                self.path.setText(str(self.settings.value("live/path", "") or ""))
+                self.camera_index.setValue(int(self.settings.value("live/camera", 0)))
+            except (TypeError, ValueError):
+                pass
+
+    def _browse(self):
+        if self.kind.currentIndex() == 2:
+            p = QFileDialog.getExistingDirectory(self, "Folder of images")
+        else:
+            p, _ = QFileDialog.getOpenFileName(self, "Video file", "", "Videos (*.mp4 *.avi *.mov *.mkv *.webm);;All (*)")
+        if p:
+            self.path.setText(p)
+
+    def _load_dialog(self):
+        p, _ = QFileDialog.getOpenFileName(self, "AAM model", "", "AAM models (*.aam)")
+        if p:
+            self.load_model(p)
+
+    # ---------------------------------------------------------------- model
+
+    def set_model(self, model):
+        """Use this trained AAM (e.g. handed over from the Train tab)."""
+        self.model = model
+        self.pipeline = None
+        self.model_label.setText(f"model: {model.n_points} points, scales {', '.join(f'{s:g}' for s in model.scales)}")
+        self.status_message.emit(f"Live preview: model with {model.n_points} points ready")
+
+    def load_model(self, path):
+        """Load a ``.aam`` file; a bad file is reported (returns False), never raised."""
+        from aam.errors import WorkbenchError
+        from aam.model_io import load_aam
+        try:
+            self.set_model(load_aam(path))
+        except (WorkbenchError, OSError) as e:
+            self._report("Cannot load the model", str(e))
+            return False
+        return True
+
+    def set_animator_tab(self, tab):
+        """Drive this Animate tab's head view, sliders and bar plot with the live weights."""
+        self.animator_tab = tab
+
+    def _find_tab(self):
+        if self.animator_tab is not None:
+            return self.animator_tab
+        try:
+            from .animator_tab import AnimatorTab
+        except ImportError:
+            return None
+        win = self.window()
+        found = win.findChildren(AnimatorTab) if win is not None else []
+        return found[0] if found else None
+
+    # ---------------------------------------------------------------- run
+
+    def source_spec(self):
+        """The chosen source as a :class:`~animator.live_pipeline.FrameSource` (not opened yet)."""
+        k = self.kind.currentIndex()
+        if k == 0:
+            return CameraSource(self.camera_index.value())
+        path = self.path.text().strip()
+        if not path:
+            from .live_pipeline import SourceError
+            raise SourceError("choose a video file or an image folder first")
+        return FolderSource(path, loop=self.loop.isChecked()) if k == 2 else VideoSource(path, loop=self.loop.isChecked())
+
+    @property
+    def running(self):
+        return self.thread is not None and self.thread.isRunning()
+
+    def set_source(self, kind, value, loop=False):
+        """Choose the source from a script: ``kind`` in :data:`SOURCE_KINDS`, value an index or a path."""
+        self.kind.setCurrentIndex(SOURCE_KINDS.index(kind))
+        if kind == "camera":
+            self.camera_index.setValue(int(value))
+        else:
+            self.path.setText(os.fspath(value))
+        self.loop.setChecked(bool(loop))
+
+    def start(self, source=None, **run_kwargs):
+        """Start the preview on ``source`` (default: the chooser's); returns whether it started.
+
+        Problems known before the worker starts (no model, empty path) are reported at once; a
+        camera or file that cannot be opened is reported by the worker's ``failed`` signal.
+        """
+        from aam.errors import WorkbenchError
+        if self.running:
+            return False
+        tab = self._find_tab()
+        if self.model is None and tab is not None and getattr(tab, "model", None) is not None:
+            self.set_model(tab.model)
+        if self.model is None:
+            self._report("No model", "Load a .aam model (or train one in the Train tab) before starting the preview.")
+            return False
+        try:
+            src = source if source is not None else self.source_spec()
+            if self.pipeline is None:
+                head = getattr(tab, "head", None) if tab is not None else None
+                self.pipeline = LivePipeline(self.model, head=head if head is not None else None)
+        except (WorkbenchError, OSError) as e:
+            self._report("Cannot start the preview", str(e))
+            return False
+        except Exception as e:  # noqa: BLE001 - e.g. the default head cannot be built offline
+            self._report("Cannot start the preview", f"{type(e).__name__}: {e}")
+            return False
+        if self.settings is not None:
+            self.settings.setValue("live/kind", self.kind.currentIndex())
+            self.settings.setValue("live/path", self.path.text())
+            self.settings.setValue("live/camera", self.camera_index.value())
+        self._tab = tab
+        if tab is not None and hasattr(tab, "begin_live"):
+            tab.begin_live()
+        self.frames_shown = 0
+        # a preview plays files at their own speed and always shows the newest frame
+        kw = {"realtime": True, "drop_frames": True, **run_kwargs}
+        self.thread = PipelineThread(self.pipeline, src, coalesce=True, **kw)
+        self.thread.result.connect(self._on_result)
+        self.thread.failed.connect(self._on_failed)
+        self.thread.done.connect(self._on_done)
+        self.thread.finished.connect(self._on_finished)
+        self.start_button.setEnabled(False)
+        self.stop_button.setEnabled(True)
+        self.readout.setText(f"starting {getattr(src, 'description', src)} …")
+        self.thread.start()
+        self._timer.start()
+        self.running_changed.emit(True)
+        return True
+
+    def stop(self):
+        """Stop the preview (waits for the worker, at most a few seconds)."""
+        t = self.thread
+        if t is None:
+            return
+        t.stop()
+        self._on_finished()
+
+    def shutdown(self):
+        """Stop everything (the main window calls this when it closes)."""
+        self.stop()
+
+    # ---------------------------------------------------------------- results
+
+    @Slot(object)
+    def _on_result(self, res):
+        t = self.thread
+        if res is None and t is not None:
+            res = t.take()
+        try:
+            if res is not None:
+                self.show_result(res)
+        finally:
+            if t is not None:
+                t.release()
+
+    def show_result(self, res):
+        """Paint one :class:`~animator.live_pipeline.LiveResult`: frame + shape, head, weights."""
+        t0 = time.perf_counter()
+        edges = getattr(self.model.template, "edges", None) if self.model is not None else None
+        img = draw_shape(rgb_to_qimage(res.image), res.shape, edges)
+        pm = QPixmap.fromImage(img)
+        size = self.frame_view.size()
+        if size.width() > 10 and size.height() > 10:
+            pm = pm.scaled(size, Qt.AspectRatioMode.KeepAspectRatio, Qt.TransformationMode.FastTransformation)
+        self.frame_view.setPixmap(pm)
+        tab = getattr(self, "_tab", None)
+        if res.weights is not None:
+            from .actions import ACTION_LABELS, ACTIONS
+            self.weights_label.setText("  ".join(f"{ACTION_LABELS[a]} {w:.2f}" for a, w in zip(ACTIONS, res.weights.weights)))
+            if tab is not None and hasattr(tab, "show_live_result"):
+                tab.show_live_result(res)
+        elif res.lost_reason:
+            self.weights_label.setText(f"no face: {res.lost_reason}")
+        self.last_result = res
+        self.frames_shown += 1
+        self.last_show_ms = (time.perf_counter() - t0) * 1e3
+        self.result_shown.emit(res)
+
+    def _update_readout(self):
+        t = self.thread
+        if t is None:
+            return
+        s = t.stats
+        med = s.median_ms()
+        lat = s.latencies_ms[-30:]
+        parts = [f"{s.fps:.1f} fps", f"latency {np.median(lat):.0f} ms" if lat else "latency –"]
+        for k in ("detect_track", "fit", "mesh"):
+            if k in med:
+                parts.append(f"{k.replace('_', '/')} {med[k]:.1f} ms")
+        parts.append(f"shown {self.frames_shown}, dropped {s.frames_dropped}, face {s.frames_with_face}/{s.frames_out}")
+        self.readout.setText(" · ".join(parts))
+
+    def _on_failed(self, message, tb):
+        self._report("Live preview stopped", message)
+
+    def _on_done(self, stats):
+        self._update_readout()
+        self.status_message.emit(f"Live preview finished: {stats.frames_out} frames, {stats.fps:.1f} fps")
+
+    def _on_finished(self):
+        self._timer.stop()
+        if self.thread is not None and not self.thread.isRunning():
+            self._update_readout()
+            self.thread = None
+        self.start_button.setEnabled(True)
+        self.stop_button.setEnabled(False)
+        tab = getattr(self, "_tab", None)
+        if tab is not None and hasattr(tab, "end_live"):
+            tab.end_live()
+        self.running_changed.emit(False)
+
+    def _report(self, title, message):
+        self.errors.append((title, message))
+        self.readout.setText(f"{title}: {message}")
+        self.status_message.emit(f"{title}: {message}")
+        self.error.emit(title, message)
+        if self.show_error_dialogs:
+            box = QMessageBox(QMessageBox.Icon.Warning, title, message, QMessageBox.StandardButton.Ok, self)
+            box.setAttribute(Qt.WidgetAttribute.WA_DeleteOnClose)
+            box.finished.connect(lambda _r, b=box: self._boxes.remove(b) if b in self._boxes else None)
+            self._boxes.append(box)
+            box.open()
+
+
+class LiveDock(QDockWidget):
+    """Dock widget holding a :class:`LivePanel` (``dock.widget()`` / ``dock.panel``).
+
+    The main window calls ``set_model``, ``set_project`` and ``shutdown`` on ``dock.widget()``;
+    the same methods exist on the dock and forward to the panel.
+    """
+
+    def __init__(self, settings=None, parent=None, animator_tab=None):
+        super().__init__("Live preview", parent)
+        self.setObjectName("live_dock")
+        self.panel = LivePanel(settings=settings, parent=self, animator_tab=animator_tab)
+        self.setWidget(self.panel)
+        self.status_message = self.panel.status_message
+
+    def set_model(self, model):
+        self.panel.set_model(model)
+
+    def set_animator_tab(self, tab):
+        self.panel.set_animator_tab(tab)
+
+    def shutdown(self):
+        self.panel.shutdown()
+
+    def closeEvent(self, ev):  # noqa: N802 - closing the dock stops the camera
+        self.panel.stop()
+        super().closeEvent(ev)
