@@ -767,33 +767,87 @@ def kill_trials(n, seed=0, progress=None):
         shutil.rmtree(folder, ignore_errors=True)
 
 
-def live_rss(seconds, progress=None):
-    """RSS (MB) at start and end of the live pipeline looping a video for ``seconds``.
+def live_rss(seconds, progress=None, warmup_frames=30, train_images=40):
+    """RSS (MB) of the live pipeline looping a face video for ``seconds``.
 
-    Returns ``(growth_mb or None, details dict)``; ``None`` with a reason until
-    ``animator.live_pipeline`` exists and offers a headless run over a video file.
+    The pipeline (:class:`animator.live_pipeline.LivePipeline`, threaded, default head and
+    solver) runs an AAM trained here on LFPW images (synthetic faces without the datasets) over
+    a looping :class:`~animator.live_pipeline.VideoSource`. The start RSS is taken after
+    ``warmup_frames`` results (caches and first allocations are not a leak), the end RSS when
+    the run stops.
+
+    Returns
+    -------
+    (float or None, dict)
+        Growth in MB (end - start), and details; ``None`` with a reason when the live pipeline
+        is not available or cannot run here.
     """
     try:
         from animator import live_pipeline
-    except ImportError as e:
+        LivePipeline, VideoSource = live_pipeline.LivePipeline, live_pipeline.VideoSource
+    except (ImportError, AttributeError) as e:
         return None, {"reason": f"animator.live_pipeline not available yet ({e}); the lead wires this measurement"}
-    runner = getattr(live_pipeline, "run_headless", None) or getattr(live_pipeline, "benchmark_rss", None)
-    if runner is None:
-        return None, {"reason": "animator.live_pipeline has no headless entry point (run_headless(video, seconds, "
-                                "on_frame=...)) to drive; the lead wires this measurement",
-                      "module_names": sorted(n for n in dir(live_pipeline) if not n.startswith("_"))[:40]}
-    samples = []
+    import threading
 
-    def on_frame(i, *_):
-        if i % 30 == 0:
-            samples.append(_rss_mb())
-
+    try:
+        model = _live_model(train_images)
+        pipe = LivePipeline(model)
+    except Exception as e:  # noqa: BLE001 - reported instead of measured
+        return None, {"reason": f"cannot build the live pipeline here ({type(e).__name__}: {e})"}
     video = _looping_video()
-    start = _rss_mb()
-    runner(video, seconds, on_frame=on_frame)
+    stop = threading.Event()
+    frames = [0]
+    marks = {}
+
+    def on_result(res):
+        frames[0] += 1
+        if frames[0] == warmup_frames:
+            marks["start"] = (_rss_mb(), time.perf_counter())
+            threading.Timer(seconds, stop.set).start()
+        if frames[0] % 100 == 0:
+            marks.setdefault("samples", []).append(round(_rss_mb(), 1))
+            if progress is not None:
+                progress(frames[0], None, f"live: {frames[0]} frames, RSS {_rss_mb():.0f} MB")
+
+    before = _rss_mb()
+    try:
+        pipe.run(VideoSource(video, loop=True), on_result=on_result, stop_event=stop)
+    except Exception as e:  # noqa: BLE001
+        stop.set()
+        return None, {"reason": f"live pipeline failed ({type(e).__name__}: {e})", "frames": frames[0]}
+    finally:
+        stop.set()
+    if "start" not in marks:
+        return None, {"reason": f"the run ended after {frames[0]} frames, before the warm-up ({warmup_frames})"}
     end = _rss_mb()
-    return round(end - start, 1), {"rss_start_mb": round(start, 1), "rss_end_mb": round(end, 1),
-                                   "samples": len(samples), "seconds": seconds}
+    start, t0 = marks["start"]
+    dur = time.perf_counter() - t0
+    return round(end - start, 1), {"rss_before_mb": round(before, 1), "rss_start_mb": round(start, 1),
+                                   "rss_end_mb": round(end, 1), "seconds": round(dur, 1), "frames": frames[0],
+                                   "fps": round((frames[0] - warmup_frames) / max(dur, 1e-9), 1),
+                                   "rss_samples_mb": marks.get("samples", [])[-20:]}
+
+
+def _live_model(n_images=40):
+    """An AAM for the live run: trained on ``n_images`` LFPW images, or on synthetic faces without them."""
+    from aam.training import train_aam
+
+    folder = os.path.join(DATASETS, "lfpw", "trainset")
+    if os.path.isdir(folder):
+        from aam.dataset import find_labelled_images, load_labelled
+
+        items = find_labelled_images(folder)[:n_images]
+        images, shapes = load_labelled(items, n_points=68)
+        from aam.templates import IBUG68
+
+        return train_aam(images, shapes, IBUG68, diagonal=100, scales=(0.5, 1.0), n_shape=(5, 10),
+                         n_appearance=(20, 40))
+    from benchmarks._kill_writer import make_seed_aam
+    from aam.model_io import load_aam
+
+    d = tempfile.mkdtemp(prefix="aam-live-model-")
+    make_seed_aam(d)
+    return load_aam(os.path.join(d, "seed.aam"))
 
 
 def _rss_mb():

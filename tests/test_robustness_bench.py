@@ -49,7 +49,7 @@ def test_accepted_values_are_checked():
 
 def test_command_line_prints_the_summary_last(tmp_path):
     cmd = [sys.executable, "-m", "benchmarks.robustness", "--fuzz-cases", "60", "--kill-trials", "2",
-           "--rss-seconds", "1", "--open-images", "30", "--quiet", "--mem-limit-gb", "0"]
+           "--rss-seconds", "0", "--open-images", "30", "--quiet", "--mem-limit-gb", "0"]
     p = subprocess.run(cmd, capture_output=True, text=True, timeout=600, cwd=robustness.REPO)
     last = p.stdout.strip().splitlines()[-1]
     out = json.loads(last)
@@ -58,6 +58,22 @@ def test_command_line_prints_the_summary_last(tmp_path):
     assert out["fuzz_cases"] == 60 and out["kill_trials"] == 2
     assert out["lost_or_corrupt"] == 0, out["kill_problems"]
     assert out["open_5000_s"] is None or out["open_5000_s"] > 0
-    if out["rss_growth_mb"] is None:
-        assert out["rss"]["reason"]
+    assert out["rss_growth_mb"] is None and "skipped" in out["rss"]["reason"]
     assert p.returncode == (0 if out["unhandled"] == 0 else 1)
+
+
+def test_live_rss_measures_or_says_why():
+    growth, info = robustness.live_rss(2, warmup_frames=3, train_images=12)
+    if growth is None:
+        assert info["reason"]
+    else:
+        assert info["frames"] > 3 and info["rss_end_mb"] > 0
+        assert abs(growth - (info["rss_end_mb"] - info["rss_start_mb"])) < 0.11
+
+
+def test_open_project_time_small():
+    secs, info = robustness.open_project_time(60, n_labelled=5)
+    if secs is None:
+        assert info["reason"]
+    else:
+        assert secs > 0 and info["images"] == 60 and info["counts"]["verified"] == 5
