@@ -15,9 +15,12 @@ machine precision, which a Procrustes-then-solve pipeline cannot do (aligning ``
 shrinks and shifts it whenever the deltas have a similarity component).
 ``alignment="procrustes"`` keeps that classic two-step variant for comparison.
 
-:class:`PoseAwareSolver` goes further when the head rig is known: it estimates a scaled-orthographic
-out-of-plane head pose from the rig's 3-D landmarks and solves with the deltas seen from that
-pose, alternating a few times (the eos approach). Yaw and pitch then stop leaking into the weights.
+:class:`PoseAwareSolver` goes further when the head rig is known: it estimates the out-of-plane head
+pose from the rig's 3-D landmarks and solves with the deltas seen from that pose. Without a camera
+it alternates a scaled-orthographic pose fit and the joint solve (the eos approach); with a
+pinhole camera (focal length) it runs Gauss-Newton on the pixel reprojection error over pose and
+weights together, each step an exact 12-variable bounded least-squares solve. Yaw, pitch and
+perspective then stop leaking into the weights (measured in ``benchmarks/weights.py``).
 
 After the bounded solve come, in this order: neutral calibration (in shape space), optional
 temporal smoothing (One-Euro or exponential), per-channel gain, clamp, and normalisation:

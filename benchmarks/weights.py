@@ -130,15 +130,17 @@ def evaluate_head(name, head, seed, n):
     return res
 
 
-def images_part(head, seed=0, n_train=120, n_test=60, n_calib=30, face_px=FACE_PX, progress=None):
+def images_part(head, seed=0, n_train=120, n_test=60, n_calib=30, n_starts=1, face_px=FACE_PX, progress=None,
+                debug_dir=None):
     """Weights through images: render, detect, fit an AAM trained on renders, solve.
 
     The head is rendered by :class:`animator.renderer.HeadRenderer` (skin shader, 640x480) with
     random weights and poses (as above). An AAM (:func:`aam.training.train_aam`) is trained on
     ``n_train`` renders with their projected landmark vertices as ground truth; on ``n_test`` new
-    renders the face is detected (:class:`aam.detection.RotationInvariantDetector`, largest face),
-    the model's reference shape is placed on it (:func:`aam.placement.place_shape`), the AAM is
-    fitted and the weights are solved (pose-aware with the renderer's focal length, and 2-D).
+    renders the face is detected (:class:`aam.detection.RotationInvariantDetector`), the model's
+    reference shape is placed (:func:`aam.placement.place_shape`, constants calibrated on
+    ``n_calib`` training renders) on each of the ``n_starts`` largest boxes, the AAM is fitted from
+    each and the fit with the lowest appearance residual is kept, and the weights are solved (pose-aware with the renderer's focal length, and 2-D).
 
     Returns a dict with ``mae_images`` (pose-aware, over the frames with a detection),
     ``mae_images_2d``, ``detection_rate``, the fit error ``fit_nme`` (outer-eye normalised,
@@ -196,7 +198,9 @@ def images_part(head, seed=0, n_train=120, n_test=60, n_calib=30, face_px=FACE_P
     cam = Camera(width=640, height=480, focal=focal, perspective=True)
     spose = PoseAwareSolver(head, camera=cam)
     s2d = WeightSolver(ExpressionDatabase.from_head(head))
-    det = RotationInvariantDetector(max_roll_deg=45)
+    # the faces are ~face_px from eyes to chin (a face box of ~1.3x that): searching boxes from
+    # 0.6x face_px up skips the small false positives the cascade finds on a rendered mouth or eye
+    det = RotationInvariantDetector(max_roll_deg=45, min_size=0.6 * face_px)
     # where the detector's box sits on a rendered face differs from a photographed one: calibrate
     # the placement constants on some training renders (their landmarks are known)
     say(0, 1, "calibrating the placement on training renders")
@@ -222,11 +226,26 @@ def images_part(head, seed=0, n_train=120, n_test=60, n_calib=30, face_px=FACE_P
         t_det.append(time.perf_counter() - t0)
         if not faces:
             continue
-        face = max(faces, key=lambda f: f.size)  # false positives on renders are small (mouth, eye)
-        init = place_shape(model.reference_shape, face, IBUG68, calibration=calibration)
+        # false positives on renders are small boxes (mouth, an eye): fit from the largest few
+        # and keep the fit whose appearance residual is lowest
         t0 = time.perf_counter()
-        fit = model.fit(img, init, fitter="accurate", max_iters=30, record_costs=False)
+        fit = None
+        for face in sorted(faces, key=lambda f: -f.size)[:n_starts]:
+            init = place_shape(model.reference_shape, face, IBUG68, calibration=calibration)
+            f = model.fit(img, init, fitter="accurate", max_iters=30, record_costs=n_starts > 1)
+            if fit is None or (np.isfinite(f.final_cost) and not f.final_cost >= fit.final_cost):
+                fit = f
         t_fit.append(time.perf_counter() - t0)
+        if debug_dir and nme(fit.shape, te_shapes[k], IBUG68) > 0.2:
+            import cv2
+            os.makedirs(debug_dir, exist_ok=True)
+            vis = img.copy()
+            for f2 in faces:
+                cv2.polylines(vis, [np.round(f2.corners()).astype(np.int32)], True, (0, 255, 0), 1)
+            for pts, col in ((te_shapes[k], (0, 0, 255)), (fit.initial_shape, (255, 255, 0)), (fit.shape, (255, 0, 0))):
+                for q in pts:
+                    cv2.circle(vis, (int(round(q[0])), int(round(q[1]))), 2, col, -1)
+            cv2.imwrite(os.path.join(debug_dir, f"fail_{k:03d}.png"), cv2.cvtColor(vis, cv2.COLOR_RGB2BGR))
         fitted.append(fit.shape)
         keep.append(k)
         errs.append(nme(fit.shape, te_shapes[k], IBUG68))
@@ -242,6 +261,10 @@ def images_part(head, seed=0, n_train=120, n_test=60, n_calib=30, face_px=FACE_P
     F = np.stack(fitted)
     out.update({
         "mae_images": float(np.abs(spose.solve_raw(F) - B[keep]).mean()),
+        # a frame without a face counted as a neutral answer (all six weights 0)
+        "mae_images_misses_as_neutral": float(np.concatenate(
+            [np.abs(spose.solve_raw(F) - B[keep]).ravel(),
+             np.abs(B[[k for k in range(n_test) if k not in keep]]).ravel()]).mean()),
         "mae_images_2d": float(np.abs(s2d.solve_raw(F) - B[keep]).mean()),
         "fit_nme_median": float(np.median(errs)), "fit_nme_mean": float(np.mean(errs)),
         "fit_ms_median": 1e3 * float(np.median(t_fit)),
