@@ -49,7 +49,7 @@ def simulate(items, template, every=10, min_verified=8, threshold=0.05, seconds_
         tp = time.perf_counter()
         det = svc.detect(img)
         base = svc.initial(img, detection=det).shape
-        res = svc.place(img, detection=det) if svc.model is not None else None
+        res = svc.place(img, detection=det) if (svc.model is not None or svc.n_examples) else None
         place_s += time.perf_counter() - tp
         placed = res.shape if res is not None else base
         d = template.normalising_distance(gt)
@@ -59,6 +59,7 @@ def simulate(items, template, every=10, min_verified=8, threshold=0.05, seconds_
         verified[dragged] = gt[dragged]
         images.append(img)
         shapes.append(verified)
+        svc.learn(det, verified)  # the verified image joins the project's placement prior, as in the app
         frac.append(dragged.mean())
         base_frac.append(b_dragged.mean())
         methods.append(res.method if res is not None else ("detector" if det is not None else "centre"))

@@ -32,11 +32,20 @@ from .workers import Task, guarded
 DEFAULT_AUTOSAVE_S = 30
 
 
-def _train_from_paths(paths, shapes, template, progress=None):
-    """Load the verified images and train the (small) project model; runs in a worker thread."""
+def _train_from_paths(paths, shapes, template, service=None, keys=None, max_prior=60, progress=None):
+    """Load the verified images and train the (small) project model; runs in a worker thread.
+
+    Verified images that have not yet taught the placement prior (imported annotations, images
+    verified in an earlier session) are run through the detector too, up to ``max_prior`` of them.
+    """
     images = []
+    taught = 0
     for k, p in enumerate(paths):
-        images.append(load_image(p))
+        img = load_image(p)
+        images.append(img)
+        if service is not None and keys is not None and not service.has_example(keys[k]) and taught < max_prior:
+            service.learn(service.detect(img), shapes[k], keys[k])
+            taught += 1
         if progress:
             progress(k + 1, 2 * len(paths), f"loading {os.path.basename(p)}")
 
@@ -394,9 +403,9 @@ class LabelTab(QWidget):
         self.open_image(i)
 
     # ------------------------------------------------------------------ placement
-    def _place_fn(self, image, current, locked, use_model, progress=None):
+    def _place_fn(self, image, current, locked, use_model, key=None, progress=None):
         if use_model:
-            return self.service.place(image, current, locked)
+            return self.service.place(image, current, locked, key=key)
         return self.service.initial(image)
 
     def auto_place(self, use_model=True, text="Auto-place"):
@@ -407,6 +416,7 @@ class LabelTab(QWidget):
             return
         i, image = self.current, self.image
         cur, lk = doc.points, doc.locked
+        key = doc.image
 
         def apply(res):
             d, s = self.current_doc()
@@ -417,14 +427,14 @@ class LabelTab(QWidget):
 
         if not self.async_placement:
             try:
-                apply(self._place_fn(image, cur, lk, use_model))
+                apply(self._place_fn(image, cur, lk, use_model, key))
             except Exception as e:  # noqa: BLE001
                 self.report_error("Placement failed", e)
             return
         if self._place_task is not None and self._place_task.running:
             self._place_task.cancel()
         self.status_message.emit("Placing the initial model ...")
-        t = Task(self._place_fn, image, cur, lk, use_model, parent=self)
+        t = Task(self._place_fn, image, cur, lk, use_model, key, parent=self)
         t.finished.connect(apply)
         t.failed.connect(lambda m, tb: self.report_error("Placement failed", m))
         self._place_task = t.start()
@@ -447,6 +457,7 @@ class LabelTab(QWidget):
         if doc.status != "verified":
             stack.push(SetStatusCommand(doc, "verified"))
         self.save_current()
+        self.service.learn_key(doc.image, doc.points)  # teaches the project's placement prior
         self.maybe_train()
         return True
 
@@ -550,7 +561,8 @@ class LabelTab(QWidget):
             return False
         paths = [p for p, _ in items]
         shapes = [s for _, s in items]
-        t = Task(_train_from_paths, paths, shapes, self.project.template, parent=self)
+        keys = [self.project.images[self.project.index_of(p)] for p in paths]
+        t = Task(_train_from_paths, paths, shapes, self.project.template, self.service, keys, parent=self)
         t.progress.connect(lambda d, tot, m: self.model_label.setText(f"training on {len(items)} images ... {100 * d // max(tot, 1)}%"))
         t.finished.connect(lambda model, n=len(items): self._model_ready(model, n))
         t.failed.connect(lambda m, tb: (self.model_label.setText("training failed"), self.report_error("Project model training failed", m)))

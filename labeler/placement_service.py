@@ -164,6 +164,9 @@ class PlacementService:
         # placements may run in worker threads; OpenCV cascades and the fitter caches are not
         # meant to be shared by concurrent calls
         self._lock = threading.RLock()
+        self._examples = {}
+        self._detections = {}
+        self.min_examples = 3
         self._det = detector
         self._det_tried = detector is not None
         self.detector_name = None if detector is None else type(detector).__name__
@@ -179,6 +182,54 @@ class PlacementService:
     def wants_training(self, n_verified):
         """Policy check against the current model."""
         return self.policy.should_train(n_verified, self.trained_on if self.model is not None else 0)
+
+    # -- project placement prior -----------------------------------------------------------
+    def learn(self, detection, shape, key=None):
+        """Remember where a verified ``shape`` sits in its face ``detection``'s box.
+
+        The median of these box-frame shapes is the project's own initial model: it absorbs how
+        this detector frames this kind of face (and this template's points), which a calibration
+        made on another data set cannot. Detections that are not the labelled face (its centre
+        outside the box, implausible size) are ignored.
+
+        Returns
+        -------
+        bool
+            Whether the example was kept.
+        """
+        if detection is None:
+            return False
+        q = box_frame(shape, detection)
+        if not np.all(np.isfinite(q)):
+            return False
+        c, w = q.mean(0), np.ptp(q[:, 0])
+        if np.abs(c).max() > 0.5 or not 0.3 < w < 2.0:
+            return False
+        with self._lock:
+            self._examples[key if key is not None else f"#{len(self._examples)}"] = q
+        return True
+
+    def learn_key(self, key, shape):
+        """:meth:`learn` with the detection cached by :meth:`place` for ``key`` (``False`` if none)."""
+        det = self._detections.get(key)
+        return self.learn(det, shape, key) if det is not None else False
+
+    def has_example(self, key):
+        """True when ``key`` already contributed to the placement prior."""
+        return key in self._examples
+
+    @property
+    def n_examples(self):
+        """Verified shapes the placement prior is made of."""
+        return len(self._examples)
+
+    def learned_shape(self, detection):
+        """The project prior placed on ``detection`` (``None`` until :attr:`min_examples` exist)."""
+        with self._lock:
+            ex = list(self._examples.values())
+        if len(ex) < self.min_examples or detection is None:
+            return None
+        return from_box_frame(np.median(np.stack(ex), axis=0), detection)
 
     # -- detection ---------------------------------------------------------------------
     def detect(self, image):
@@ -265,7 +316,7 @@ class PlacementService:
             out[lk] = start[lk]
         return out
 
-    def place(self, image, current=None, locked=None, detection=False):
+    def place(self, image, current=None, locked=None, detection=False, key=None):
         """Full placement: detector + mean shape, refined by the project model when there is one.
 
         Parameters
@@ -278,21 +329,34 @@ class PlacementService:
             Points to keep.
         detection : Detection or None, optional
             An already computed detection (``None`` = no face) to skip the face search.
+        key : hashable, optional
+            Names the image, so :meth:`learn_key` can use this detection once it is verified.
+
+        The start shape is the project prior (:meth:`learned_shape`) once enough verified images
+        exist, else the detector + mean shape; the project model (when trained) then fits from it.
         """
         lk = None if locked is None else np.asarray(locked, bool)
         # once a project model exists its mean shape is a better initial model than the template's
         ref = _normalised(self.model.reference_shape, self.template) if self.model is not None else None
         base = self.initial(image, ref, detection)
+        if key is not None:
+            self._detections[key] = base.detection
         shape = base.shape
+        prior = self.learned_shape(base.detection)
+        if prior is not None:
+            shape = prior
+            base = PlacementResult(prior, "prior", base.message.replace(
+                "mean shape placed.", f"placed from {self.n_examples} verified images."), base.detection)
         if lk is not None and lk.any() and current is not None:
             cur = np.asarray(current, dtype=np.float64)
             ok = lk & np.all(np.isfinite(cur), axis=1)
             if ok.sum() >= 2:
                 shape = _similarity_to(shape, ok, cur[ok])
+            shape = shape.copy()
             shape[ok] = cur[ok]
             lk = ok
         if self.model is None:
-            return base if shape is base.shape else PlacementResult(shape, base.method, base.message, base.detection)
+            return PlacementResult(shape, base.method, base.message, base.detection)
         try:
             refined = self.refine(image, shape, lk)
         except Exception as e:  # a fitting failure falls back to the detector placement
@@ -301,6 +365,24 @@ class PlacementService:
             return PlacementResult(shape, base.method, f"{base.message} Model refinement diverged.", base.detection)
         return PlacementResult(refined, "model", f"{base.message} Refined by the project model "
                                f"(trained on {self.trained_on} images).", base.detection)
+
+
+def _roll_matrix(roll_deg):
+    """aam.detection's convention: positive roll is counter-clockwise as seen with y down."""
+    t = np.deg2rad(float(roll_deg))
+    return np.array([[np.cos(t), np.sin(t)], [-np.sin(t), np.cos(t)]])
+
+
+def box_frame(shape, detection):
+    """``shape`` in the detection's de-rolled box frame (box centre at 0, box side 1)."""
+    R = _roll_matrix(getattr(detection, "roll_deg", 0.0))
+    return ((np.asarray(shape, dtype=np.float64) - np.asarray(detection.center, dtype=np.float64)) @ R) / float(detection.size)
+
+
+def from_box_frame(q, detection):
+    """Inverse of :func:`box_frame`: box-frame points to image pixels for ``detection``."""
+    R = _roll_matrix(getattr(detection, "roll_deg", 0.0))
+    return (np.asarray(q, dtype=np.float64) * float(detection.size)) @ R.T + np.asarray(detection.center, dtype=np.float64)
 
 
 def _normalised(shape, template):
