@@ -267,6 +267,12 @@ class RotationInvariantDetector:
         neighbour-weighted mean over the bins that found the face.
     roi_px : int
         In crops (tracking and refinement) the face is resampled to about this many pixels.
+    confirm_neighbours : int
+        With ``refine``, a face is kept only if one of its refinement crops (cascade with
+        ``minNeighbors=1``) merges at least this many windows; this rejects most false faces.
+    strong_neighbours : int
+        ``detect(stop_at_first=True)`` stops at the first bin with a face at least this sure;
+        weaker faces are kept but the search goes on (typical real faces score 20-70).
 
     Examples
     --------
@@ -277,7 +283,7 @@ class RotationInvariantDetector:
 
     def __init__(self, bin_step_deg=15.0, max_roll_deg=180.0, cascade=CASCADES[0], min_size=40.0,
                  work_side=400, min_neighbours=3, scale_factor=1.1, refine=True, roi_px=56,
-                 max_pixels=MAX_PIXELS):
+                 confirm_neighbours=8, strong_neighbours=20, max_pixels=MAX_PIXELS):
         bin_step_deg = float(bin_step_deg)
         if not (1.0 <= bin_step_deg <= 180.0):
             raise ModelError(f"bin_step_deg must be in [1, 180], got {bin_step_deg}")
@@ -302,6 +308,8 @@ class RotationInvariantDetector:
         self.min_neighbours = int(min_neighbours)
         self.scale_factor = float(scale_factor)
         self.refine = bool(refine)
+        self.confirm_neighbours = int(confirm_neighbours)
+        self.strong_neighbours = int(strong_neighbours)
         self.roi_px = int(roi_px)
         self.max_pixels = int(max_pixels)
         #: Angle offsets (degrees) tried around a new face's roll, see :meth:`_refine`.
@@ -490,17 +498,25 @@ class RotationInvariantDetector:
         40 LFPW faces). The neighbour-weighted mean of a few angles spanning ±18° around the first
         guess estimates the peak: simulated on those profiles it has a median error under 2° for
         starts up to 12° off, and a second pass does not improve it. Returns ``None`` when the best
-        crop has fewer than ``min_neighbours + 2`` neighbours: a false detection that does not
-        survive a closer look.
+        crop has fewer than ``confirm_neighbours`` neighbours: a false detection that does not
+        survive a closer look (real faces give 10-70 there, false ones mostly under 10).
         """
         offs = self.refine_offsets if offsets is None else offsets
         got = self._profile(gray, det.center, det.size, [det.roll_deg + o for o in offs])
         if not got:
             return None
         w = np.array([r.neighbours for r in got], dtype=np.float64)
-        if w.max() < self.min_neighbours + 2:
+        if w.max() < self.confirm_neighbours:
             return None
         est = _circular_mean([r.angle for r in got], w)
+        if abs(wrap_deg(est - det.roll_deg)) > 6.0:
+            # the first guess was far off (a coarse bin, a fast turn): the window was lopsided,
+            # so look again centred on the new estimate
+            again = self._profile(gray, det.center, det.size, [est + o for o in self.track_offsets])
+            if again:
+                got = again
+                w = np.array([r.neighbours for r in got], dtype=np.float64)
+                est = _circular_mean([r.angle for r in got], w)
         c = np.average([r.center for r in got], axis=0, weights=w)
         size = float(np.average([r.size for r in got], weights=w))
         return Detection(center=(float(c[0]), float(c[1])), size=size, roll_deg=wrap_deg(est),
@@ -519,8 +535,9 @@ class RotationInvariantDetector:
         start_bin : float, optional
             Roll to start from (e.g. the previous frame's); default upright.
         stop_at_first : bool
-            Stop after the first bin (in priority order) that finds a face: the fast mode for
-            video. Otherwise every bin is searched and faces seen in several bins are merged.
+            Stop after the first bin (in priority order) that finds a sure face (score at least
+            ``strong_neighbours``): the fast mode. Weaker faces found on the way are returned too.
+            Otherwise every bin is searched and faces seen in several bins are merged.
         bins : sequence of float, optional
             Search only these bins (in this order) instead of the priority order.
 
@@ -538,18 +555,20 @@ class RotationInvariantDetector:
         if small is None:
             return []
         order = self.bins_in_priority_order(start_bin) if bins is None else [float(b) for b in bins]
-        raws = []
+        raws, weak = [], []
         for b in order:
             found = self._search_full_bin(small, scale, b, gray.shape)
             if stop_at_first and found:
                 dets = self._confirm(gray, self._merge(found))
-                if dets:
-                    return self._suppress(dets)
-                # every box of this bin failed the closer look: keep searching the next bins
+                if dets and (not self.refine or dets[0].score >= self.strong_neighbours):
+                    return self._suppress(sorted(dets + weak, key=lambda d: -d.score))
+                # nothing here survived a closer look, or only weakly: keep searching the next
+                # bins (a false face must not end the search), remember the weak ones
+                weak += dets
                 continue
             raws += found
         if stop_at_first:
-            return []
+            return self._suppress(sorted(weak, key=lambda d: -d.score))
         dets = self._confirm(gray, self._merge(raws))
         return self._suppress(dets)
 
