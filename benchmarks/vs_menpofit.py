@@ -44,6 +44,7 @@ the peers are still reported.
 import argparse
 import json
 import os
+import subprocess
 import sys
 import tempfile
 import time
@@ -63,6 +64,8 @@ DLIB_WORKER = os.path.join(HERE, "_dlib_landmarks_worker.py")
 MENPOFIT_REQS = ["numpy<2", "scipy<1.14", "menpo==0.11.1", "menpofit==0.7.1",
                  "opencv-python-headless<4.12"]
 DLIB_REQS = ["dlib-bin==20.0.1.post1", "face-recognition-models==0.3.0", "numpy"]
+
+VENV_NAMES = {"menpofit": "menpofit-holistic-aam", "dlib": "dlib-68-landmarks"}
 
 #: our feature names -> menpo's
 FEATURES = {"intensity": "no_op", "igo": "igo"}
@@ -157,7 +160,6 @@ def peer_blas_env(py, enabled=True):
     """
     if not enabled or os.environ.get("OPENBLAS_CORETYPE"):
         return {}, "environment as given"
-    import subprocess
 
     def probe(env):
         e = dict(os.environ, **env)
@@ -211,7 +213,9 @@ def run_peer(name, reqs, worker, task, extra_args, refresh, timeout, fix_blas=Tr
         res["cached"] = True
         log(f"{name}: using cached results {out} (measured {res.get('measured_at')})")
         return res
-    py = ensure_venv(name, reqs)
+    # venv names of our own: another benchmark asking ensure_venv for "dlib" with other
+    # requirements would rebuild a shared one under our feet
+    py = ensure_venv(VENV_NAMES[name], reqs)
     extra_env, blas_note = peer_blas_env(py, fix_blas)
     log(f"{name}: BLAS: {blas_note}")
     with tempfile.TemporaryDirectory() as tmp:
@@ -227,6 +231,9 @@ def run_peer(name, reqs, worker, task, extra_args, refresh, timeout, fix_blas=Tr
         try:
             run_in_venv(py, worker, ["--task", task_path, "--out", part, *extra_args]
                         + (["--log", logf] if name == "menpofit" else []), timeout=timeout)
+        except subprocess.CalledProcessError as exc:
+            raise RuntimeError(f"{name} worker failed (exit {exc.returncode}):\n"
+                               f"{(exc.stderr or '')[-3000:]}") from None
         finally:
             for k, v in saved.items():
                 if v is None:
