@@ -654,13 +654,21 @@ class LivePipeline:
         in eye distances, exceeds this (not a face any more).
     min_eye_px : float
         Reject shapes whose outer eye corners are closer than this (pixels).
+    min_texture : float
+        Reject a fit over an image region whose grey levels (0-255) vary less than this
+        (standard deviation): a blank or covered camera. The fit cost alone cannot tell, since
+        gradient-orientation features of a flat image are zero and leave a moderate residual.
+    verify_every : int
+        While tracking, every this many frames the detector looks for a face in the tracked
+        region (one region search, a few ms); two misses in a row end the track. This catches a
+        fit that clings to a background without a face. 0 turns it off.
     curvature_smooth : int
         One-ring smoothing passes of the per-vertex curvature (the renderer's default is 2).
     """
 
     def __init__(self, model, solver=None, head=None, detector=None, fitter="fast", max_iters=10, tracking=True,
                  placement_calibration=None, max_cost_ratio=5.0, max_shape_distance=0.35, min_eye_px=8.0,
-                 curvature_smooth=2):
+                 min_texture=2.0, verify_every=10, curvature_smooth=2):
         from aam.detection import FaceTracker, RotationInvariantDetector
 
         if fitter not in ("fast", "accurate"):
@@ -689,6 +697,8 @@ class LivePipeline:
         self.max_shape_distance = float(max_shape_distance)
         self.min_eye_px = float(min_eye_px)
         self.curvature_smooth = int(curvature_smooth)
+        self.min_texture = float(min_texture)
+        self.verify_every = int(verify_every)
         self._estimator = None
         if self.head is not None:
             from .curvature import MeshCurvature
@@ -706,6 +716,8 @@ class LivePipeline:
         """Forget the track, the cost history and the smoothing state (a new video)."""
         self._prev = None
         self._costs = deque(maxlen=60)
+        self._since_verify = 0
+        self._misses = 0
         self.tracker.reset()
         self.solver.reset()
         self._last_t = None
@@ -738,8 +750,19 @@ class LivePipeline:
         aligned = np.column_stack([s * y[:, 0] - t * y[:, 1], t * y[:, 0] + s * y[:, 1]])
         return float(np.sqrt(np.mean(np.sum((aligned - self._ref_c) ** 2, axis=1)))) / self._ref_eye
 
-    def judge(self, shape, cost, image_shape):
-        """Why ``shape`` is not an acceptable face fit ("" when it is)."""
+    def judge(self, shape, cost, image_shape, gray=None):
+        """Why ``shape`` is not an acceptable face fit ("" when it is).
+
+        Parameters
+        ----------
+        shape : (N, 2) array
+        cost : float
+            The fitter's final cost (NaN: not checked).
+        image_shape : tuple
+            ``(height, width, ...)`` of the frame.
+        gray : (H, W) uint8, optional
+            The frame, for the texture check.
+        """
         if shape is None or not np.all(np.isfinite(shape)):
             return "fit diverged (non-finite shape)"
         eye = self.template.normalising_distance(shape)
@@ -751,6 +774,12 @@ class LivePipeline:
         c = shape.mean(axis=0)
         if not (0 <= c[0] < w and 0 <= c[1] < h):
             return "face centre left the frame"
+        if gray is not None and self.min_texture > 0:
+            x0, y0 = np.clip(np.floor(shape.min(axis=0)).astype(int), 0, [w - 1, h - 1])
+            x1, y1 = np.clip(np.ceil(shape.max(axis=0)).astype(int) + 1, 1, [w, h])
+            patch = gray[y0:y1:2, x0:x1:2]
+            if patch.size and float(patch.std()) < self.min_texture:
+                return f"no image texture under the shape (grey std {float(patch.std()):.1f})"
         d = self._shape_distance(shape)
         if d > self.max_shape_distance:
             return f"not a face shape (distance {d:.2f} to the model's mean)"
@@ -760,10 +789,23 @@ class LivePipeline:
                 return f"fit cost {cost:.3g} over {self.max_cost_ratio:g}x the recent median {ref:.3g}"
         return ""
 
-    def _fit(self, grayf, init, image_shape):
+    def _fit(self, grayf, init, image_shape, gray=None):
         fit = self.model.fit(grayf, init, fitter=self.fitter, max_iters=self.max_iters, record_costs=True)
         cost = float(fit.costs[-1]) if fit.costs else float("nan")
-        return fit.shape, cost, self.judge(fit.shape, cost, image_shape)
+        return fit.shape, cost, self.judge(fit.shape, cost, image_shape, gray)
+
+    def _verify(self, gray):
+        """Periodic check that the detector still sees a face where the track is ("" or a reason)."""
+        if not self.verify_every:
+            return ""
+        self._since_verify += 1
+        if self._since_verify < self.verify_every or self.tracker.last is None:
+            return ""
+        self._since_verify = 0
+        last = self.tracker.last
+        found = self.detector.detect_in_roi(None, last.center, last.size, last.roll_deg, gray=gray)
+        self._misses = 0 if found is not None else self._misses + 1
+        return "the detector no longer finds a face where the track is" if self._misses >= 2 else ""
 
     def _detect(self, gray):
         from aam.placement import place_shape
@@ -796,9 +838,11 @@ class LivePipeline:
             res.initial_shape = self._prev
             t1 = time.perf_counter()
             t_det += t1 - t0
-            shape, cost, reason = self._fit(grayf, self._prev, img.shape)
+            shape, cost, reason = self._fit(grayf, self._prev, img.shape, gray)
             t_fit += time.perf_counter() - t1
             t0 = time.perf_counter()
+            if not reason:
+                reason = self._verify(gray)
         if shape is None or reason:
             lost = reason
             det, init = self._detect(gray)
@@ -809,8 +853,9 @@ class LivePipeline:
                 shape, reason = None, lost or "no face detected"
             else:
                 res.initial_shape = init
-                shape, cost, reason = self._fit(grayf, init, img.shape)
+                shape, cost, reason = self._fit(grayf, init, img.shape, gray)
                 t_fit += time.perf_counter() - t1
+                self._since_verify = self._misses = 0
                 if reason and lost:
                     reason = f"{lost}; after re-detection: {reason}"
         else:
