@@ -17,6 +17,12 @@ MAX_PIXELS = 268_000_000
 
 IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png", ".bmp", ".tif", ".tiff", ".webp", ".pgm", ".ppm")
 
+#: The only decoders Pillow may pick (by content, whatever the suffix). Others stay out: EPS
+#: hands the file to Ghostscript (a history of code-execution bugs), and the many rarely used
+#: plugins (PSD, FITS, DDS, ...) only widen what a hostile file can reach. (Phone MPO files
+#: open through the JPEG decoder.)
+DECODERS = ("JPEG", "PNG", "BMP", "DIB", "TIFF", "WEBP", "PPM", "GIF")
+
 
 def is_image_file(path):
     """True when ``path`` has one of the image suffixes the workbench reads."""
@@ -52,7 +58,7 @@ def load_image(path, max_pixels=MAX_PIXELS):
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("error", Image.DecompressionBombWarning)
-            with Image.open(path) as im:
+            with Image.open(path, formats=DECODERS) as im:
                 w, h = im.size
                 if w < 1 or h < 1:
                     raise file_error(ImageLoadError, path, f"image has no pixels ({w}x{h})")
