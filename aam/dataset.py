@@ -9,7 +9,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .errors import LandmarkFileError, ModelError
+from .errors import ImageLoadError, LandmarkFileError, ModelError, file_error
 from .imageio import is_image_file, load_image
 from .landmarks import read_asf, read_pts
 from .templates import template_for_point_count
@@ -32,12 +32,24 @@ class LabelledImage:
         if self.annotation_path.lower().endswith(".asf"):
             asf = read_asf(self.annotation_path, n_points)
             if width is None:
-                from PIL import Image
-
-                with Image.open(self.image_path) as im:
-                    width, height = im.size
+                width, height = _image_size(self.image_path)
             return asf.to_pixels(width, height)
         return read_pts(self.annotation_path, n_points)
+
+
+def _image_size(path):
+    """``(width, height)`` from the image header, or :class:`ImageLoadError` naming the file."""
+    from PIL import Image
+
+    from .imageio import DECODERS
+
+    try:
+        with Image.open(path, formats=DECODERS) as im:
+            return im.size
+    except FileNotFoundError:
+        raise file_error(ImageLoadError, path, "no such image file") from None
+    except Exception as e:  # noqa: BLE001 - any decoder failure on a user's file is that file's problem
+        raise file_error(ImageLoadError, path, f"cannot read the image header ({e})") from None
 
 
 def find_labelled_images(folder):
