@@ -30,7 +30,6 @@ The last line printed is the JSON summary ``{"fuzz_cases", "unhandled", "kill_tr
 import argparse
 import io
 import json
-import math
 import os
 import random
 import re

@@ -15,13 +15,12 @@ The long mutation fuzz (tens of thousands of cases) is ``benchmarks/robustness.p
 
 import io
 import json
-import math
 import os
 import tempfile
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, assume, given, settings
+from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from aam.errors import ImageLoadError, LandmarkFileError, TemplateError, WorkbenchError

@@ -18,10 +18,10 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from aam import imageio, landmarks, templates
+from aam import landmarks, templates
 from aam.errors import AAMFileError, ImageLoadError, LandmarkFileError, ProjectError, TemplateError
 from aam.imageio import load_image, save_image
-from aam.landmarks import format_asf, format_pts, read_asf, read_coco, read_landmarks, read_pts
+from aam.landmarks import format_pts, read_asf, read_coco, read_landmarks, read_pts
 from aam.templates import IBUG68, get_template, load_template
 
 
@@ -311,7 +311,6 @@ def test_template_files_that_cannot_be_read(tmp_path):
 
 
 def test_yaml_template_without_pyyaml_is_a_clear_error(tmp_path):
-    pytest.importorskip("PIL")
     try:
         import yaml  # noqa: F401
         pytest.skip("PyYAML is installed")
@@ -452,7 +451,6 @@ def test_corrupt_exif_does_not_stop_the_image(tmp_path):
 
 
 # ============================================================================= .aam models
-model_io = pytest.importorskip("aam.model_io", reason="aam.model_io not written yet") if False else None
 try:
     from aam import model_io
 except ImportError:  # pragma: no cover - the lead's module may not exist in an old checkout
@@ -812,3 +810,44 @@ def test_project_malformed_record_is_reported_and_kept(project_folder, edit):
     _refuses(ProjectError, lambda: q.record(0), path)
     with open(path) as f:
         assert f.read() == text  # the damaged file is left for the user, not overwritten
+
+
+# ============================================================================= decoders allowed
+EPS = b"%!PS-Adobe-3.0 EPSF-3.0\n%%BoundingBox: 0 0 8 8\n0 0 moveto 8 8 lineto stroke\nshowpage\n"
+
+
+@pytest.mark.parametrize("name", ["photo.jpg", "photo.png", "photo.eps"])
+def test_eps_is_never_handed_to_ghostscript(tmp_path, monkeypatch, name):
+    """An EPS file (whatever its suffix) would make Pillow run Ghostscript on it: refused before that."""
+    from PIL import EpsImagePlugin
+
+    calls = []
+    monkeypatch.setattr(EpsImagePlugin, "Ghostscript", lambda *a, **k: calls.append(a) or (_ for _ in ()).throw(
+        AssertionError("Ghostscript was invoked")))
+    p = _write(tmp_path, name, EPS)
+    _refuses(ImageLoadError, lambda: load_image(p), p, "unsupported")
+    assert calls == []
+
+
+@pytest.mark.parametrize("fmt", ["PSD", "ICO", "TGA", "PCX", "SGI", "IM"])
+def test_rare_formats_are_refused(tmp_path, fmt):
+    from PIL import Image
+
+    buf = io.BytesIO()
+    try:
+        Image.fromarray(np.zeros((8, 8, 3), np.uint8)).save(buf, fmt)
+    except (KeyError, OSError, ValueError):
+        pytest.skip(f"Pillow cannot write {fmt}")
+    p = _write(tmp_path, "renamed.jpg", buf.getvalue())
+    _refuses(ImageLoadError, lambda: load_image(p), p, "unsupported")
+
+
+def test_phone_mpo_jpeg_still_loads(tmp_path):
+    from PIL import Image
+
+    frames = [Image.fromarray(np.full((8, 8, 3), v, np.uint8)) for v in (60, 200)]
+    frames[0].save(tmp_path / "phone.jpg", "MPO", save_all=True, append_images=frames[1:])
+    with Image.open(tmp_path / "phone.jpg") as im:
+        assert im.format == "MPO"
+    img = load_image(tmp_path / "phone.jpg")
+    assert img.shape == (8, 8, 3) and abs(int(img.mean()) - 60) <= 3  # the first picture
