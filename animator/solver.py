@@ -136,8 +136,11 @@ def solve_box_qp(H, g, lo=0.0, hi=1.0, max_iter=100):
 def _box_qp_one(H, g, lo, hi, max_iter):
     """:func:`solve_box_qp` for one problem, solving only the free block each step."""
     n = len(g)
-    x = np.clip(np.linalg.solve(H, -g), lo, hi)
+    x = np.linalg.solve(H, -g)
     fixed = (x <= lo) | (x >= hi)
+    if not fixed.any():  # interior minimum: nothing to do
+        return x
+    x = np.minimum(np.maximum(x, lo), hi)
     tol = -1e-12 * (1.0 + np.abs(g).max() + np.abs(H).max())
     for _ in range(max_iter):
         free = np.flatnonzero(~fixed)
@@ -247,7 +250,16 @@ def normalise_weights(actions):
     -------
     (7,) or (K, 7) float64, :data:`animator.actions.ACTIONS` order
     """
-    b = np.clip(np.asarray(actions, dtype=np.float64), 0.0, None)
+    b = np.asarray(actions, dtype=np.float64)
+    if b.ndim == 1:  # one frame: fewer numpy calls (this runs every frame of the live loop)
+        b = np.maximum(b, 0.0)
+        t = float(b.sum())
+        w = np.empty(len(b) + 1)
+        w[0] = max(0.0, 1.0 - t)
+        w[1:] = b
+        w /= max(w[0] + t, 1e-300)
+        return w
+    b = np.clip(b, 0.0, None)
     normal = np.clip(1.0 - b.sum(axis=-1, keepdims=True), 0.0, None)
     w = np.concatenate([normal, b], axis=-1)
     return w / np.maximum(w.sum(axis=-1, keepdims=True), 1e-300)
@@ -359,7 +371,7 @@ class _PostProcessing:
 
     def _post(self, raw, dt):
         b = raw if self.filter is None else self.filter(raw, dt)
-        return np.clip(b * self.gains, self.clamp[:, 0], self.clamp[:, 1])
+        return np.minimum(np.maximum(b * self.gains, self.clamp[:, 0]), self.clamp[:, 1])
 
     def solve(self, shape, dt=None):
         """Weights of one frame (updates the smoothing state).

@@ -130,7 +130,8 @@ def evaluate_head(name, head, seed, n):
     return res
 
 
-def images_part(head, seed=0, n_train=120, n_test=60, n_calib=30, n_starts=1, face_px=FACE_PX, progress=None,
+def images_part(head, seed=0, n_train=120, n_test=60, n_calib=30, n_starts=1, n_shape=(6, 15),
+                n_appearance=(40, 100), face_px=FACE_PX, progress=None,
                 debug_dir=None):
     """Weights through images: render, detect, fit an AAM trained on renders, solve.
 
@@ -192,8 +193,8 @@ def images_part(head, seed=0, n_train=120, n_test=60, n_calib=30, n_starts=1, fa
         r.release()
     say(0, 1, "training the AAM on renders")
     t0 = time.perf_counter()
-    model = train_aam(tr_imgs, list(tr_shapes), IBUG68, diagonal=120, scales=(0.5, 1.0), n_shape=(6, 15),
-                      n_appearance=(40, 100))
+    model = train_aam(tr_imgs, list(tr_shapes), IBUG68, diagonal=120, scales=(0.5, 1.0), n_shape=n_shape,
+                      n_appearance=n_appearance)
     t_train = time.perf_counter() - t0
     cam = Camera(width=640, height=480, focal=focal, perspective=True)
     spose = PoseAwareSolver(head, camera=cam)
@@ -266,6 +267,8 @@ def images_part(head, seed=0, n_train=120, n_test=60, n_calib=30, n_starts=1, fa
             [np.abs(spose.solve_raw(F) - B[keep]).ravel(),
              np.abs(B[[k for k in range(n_test) if k not in keep]]).ravel()]).mean()),
         "mae_images_2d": float(np.abs(s2d.solve_raw(F) - B[keep]).mean()),
+        "mae_images_per_action": {a: round(float(e), 4) for a, e in
+                                  zip(head.actions, np.abs(spose.solve_raw(F) - B[keep]).mean(axis=0))},
         "fit_nme_median": float(np.median(errs)), "fit_nme_mean": float(np.mean(errs)),
         "fit_ms_median": 1e3 * float(np.median(t_fit)),
         "fit_nme_per_frame": [round(float(e), 4) for e in errs],
