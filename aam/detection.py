@@ -165,6 +165,8 @@ def as_gray_uint8(image, max_pixels=MAX_PIXELS):
     elif image.dtype in (np.float32, np.float64):
         if not np.all(np.isfinite(image)):
             raise ImageLoadError("image has NaN or infinite values")
+        if image.size and (image.min() < -1e-6 or image.max() > 1.0 + 1e-6):
+            raise ImageLoadError("a float image must have values in [0, 1] (pass uint8 for 0-255)")
         image = np.clip(image * 255.0 + 0.5, 0, 255).astype(np.uint8)
     else:
         raise ImageLoadError(f"unsupported image dtype {image.dtype}: pass uint8 (0-255) or float in [0, 1]")
@@ -324,6 +326,7 @@ class RotationInvariantDetector:
             k0, k1 = math.ceil(lo / bin_step_deg - 1e-9), math.floor(hi / bin_step_deg + 1e-9)
             bins = [k * bin_step_deg for k in range(k0, k1 + 1)] or [0.5 * (lo + hi)]
         self.bins = sorted(set(float(b) for b in bins))
+        self._pyr_cache = None
         #: Number of cascade runs (full frames, ROIs and refinement crops) since construction.
         self.cascade_runs = 0
 
@@ -414,9 +417,15 @@ class RotationInvariantDetector:
         out_px = int(round(roi_scale * self.roi_px))
         M = _roi_affine(center, roi_scale * size, angle, out_px)
         k = out_px / (roi_scale * size)
-        # Anti-alias: when the crop shrinks the image a lot, pre-blur by the sampling step.
-        img = cv2.warpAffine(gray, M, (out_px, out_px), flags=cv2.INTER_AREA if k < 1 else cv2.INTER_LINEAR,
-                             borderMode=cv2.BORDER_REPLICATE)
+        # Sample from a pyramid level so the warp never shrinks by more than 2 (bilinear sampling
+        # of a big face straight down to ~56 px would alias). pyrDown's pixel i sits on 2i.
+        level = 0
+        while k * 2 ** (level + 1) <= 1.0 and level < 6:
+            level += 1
+        src = self._pyramid(gray, level)
+        ML = M.copy()
+        ML[:, :2] *= 2 ** level
+        img = cv2.warpAffine(src, ML, (out_px, out_px), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
         lo = max(self.window[0], size_range[0] * self.roi_px)
         hi = size_range[1] * self.roi_px
         old = self.min_neighbours
@@ -432,6 +441,18 @@ class RotationInvariantDetector:
             co = Minv @ np.array([x + (w - 1) / 2.0, y + (h - 1) / 2.0, 1.0])
             out.append(_Raw(co, w / k, float(angle), int(n)))
         return out
+
+    def _pyramid(self, gray, level):
+        """Level ``level`` of a Gaussian pyramid of ``gray``, cached for the last image seen."""
+        if level == 0:
+            return gray
+        cache = self._pyr_cache
+        if cache is None or cache[0] is not gray:
+            cache = self._pyr_cache = (gray, [gray])
+        levels = cache[1]
+        while len(levels) <= level:
+            levels.append(cv2.pyrDown(levels[-1]))
+        return levels[level]
 
     def _prepare(self, image):
         gray = as_gray_uint8(image, self.max_pixels)
@@ -551,6 +572,7 @@ class RotationInvariantDetector:
         ImageLoadError
             The image is not a usable array (see :func:`as_gray_uint8`).
         """
+        self._pyr_cache = None  # the caller may reuse its frame buffer: never trust an old pyramid
         gray, small, scale = self._prepare(image)
         if small is None:
             return []
@@ -587,6 +609,7 @@ class RotationInvariantDetector:
 
         Returns the best :class:`Detection` or ``None``.
         """
+        self._pyr_cache = None
         if gray is None:
             gray = as_gray_uint8(image, self.max_pixels)
         if angles is None:
