@@ -32,8 +32,12 @@ REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 #: Families written by default; "aam" is added when aam.model_io exists.
 BASE_FAMILIES = ("pts", "asf", "coco", "template", "manifest", "blob", "image")
+#: Written through labeler.project (a record and the index per save) and labeler.recovery (an
+#: fsynced journal line per edit); added when those modules exist.
+LABELER_FAMILIES = ("project", "journal")
 FILE_NAMES = {"pts": "shape.pts", "asf": "shape.asf", "coco": "faces.json", "template": "scheme.json",
-              "manifest": "project.json", "blob": "arrays.bin", "image": "face.png", "aam": "model.aam"}
+              "manifest": "project.json", "blob": "arrays.bin", "image": "face.png", "aam": "model.aam",
+              "project": "proj", "journal": os.path.join("proj", "recovery.jsonl")}
 # File sizes: a few MB widens the window in which a kill lands mid-write. AAM_KILL_SCALE (read by
 # the victim and the checker alike; the killer passes it on) shrinks them for quick CI runs.
 BLOB_BYTES = 3_000_000
@@ -54,9 +58,51 @@ def have_model_io():
     return hasattr(model_io, "save_aam") and hasattr(model_io, "load_aam")
 
 
+def have_labeler():
+    """True when ``labeler.project`` and ``labeler.recovery`` can be imported."""
+    try:
+        from labeler import project, recovery  # noqa: F401
+    except ImportError:
+        return False
+    return True
+
+
 def default_families():
     """The families to test in this checkout."""
-    return BASE_FAMILIES + (("aam",) if have_model_io() else ())
+    return BASE_FAMILIES + (("aam",) if have_model_io() else ()) + (LABELER_FAMILIES if have_labeler() else ())
+
+
+# ------------------------------------------------------------------ labelling project + journal
+_LABELER = {}
+
+
+def ensure_project(folder):
+    """Create ``folder/proj``: one image and an iBUG-68 project (once)."""
+    from aam.imageio import save_image
+    from labeler.project import Project
+
+    proj = os.path.join(folder, "proj")
+    if not os.path.exists(os.path.join(proj, "project.json")):
+        os.makedirs(os.path.join(proj, "images"), exist_ok=True)
+        save_image(os.path.join(proj, "images", "face.png"), np.full((480, 640, 3), 120, np.uint8))
+        Project.create(proj, template="ibug68")
+    return proj
+
+
+def _labeler(folder):
+    """The victim's open project and journal (kept across rounds, as the editor keeps them)."""
+    if folder not in _LABELER:
+        from labeler.project import Project
+        from labeler.recovery import RecoveryJournal
+
+        proj = ensure_project(folder)
+        _LABELER[folder] = (Project.open(proj), RecoveryJournal(proj))
+    return _LABELER[folder]
+
+
+def _record_points(v):
+    """Version ``v`` of image 0's points as the project stores them (4 decimals)."""
+    return np.array([[round(x, 4), round(y, 4)] for x, y in _shape(v).tolist()])
 
 
 # ------------------------------------------------------------------------- version contents
@@ -128,6 +174,15 @@ def write_version(family, folder, v):
         from aam.model_io import save_aam
 
         save_aam(_aam_for_version(folder, v), path)
+    elif family == "project":
+        project, _ = _labeler(folder)
+        project.set_points(0, _record_points(v), status="verified")
+    elif family == "journal":
+        project, journal = _labeler(folder)
+        rec = project.record(0).copy()
+        rec.points = _record_points(v)
+        rec.visibility = np.full(len(rec.points), 2, np.uint8)
+        journal.append(rec)
     else:
         raise ValueError(f"unknown family {family!r}")
 
@@ -206,6 +261,15 @@ def read_back(family, path):
         from aam.model_io import load_aam
 
         return load_aam(path)
+    if family == "project":
+        from labeler.project import Project
+
+        return Project.open(path).record(0)
+    if family == "journal":
+        from labeler.recovery import RecoveryJournal
+
+        entries, _ = RecoveryJournal(os.path.dirname(path)).entries(68)
+        return entries
     raise ValueError(family)
 
 
@@ -234,6 +298,11 @@ class Expected:
         """True when the file at ``path`` is version ``v`` of ``family``."""
         if family == "aam":
             return _same_aam(read_back("aam", path), _aam_for_version(self._scratch, v))
+        if family == "project":
+            return bool(np.array_equal(read_back("project", path).points, _record_points(v)))
+        if family == "journal":  # the newest intact line is version v (a torn tail is skipped)
+            entries = read_back("journal", path)
+            return bool(entries) and bool(np.array_equal(entries[-1][2].points, _record_points(v)))
         with open(path, "rb") as f:
             return f.read() == self.bytes(family, v)
 
@@ -318,6 +387,8 @@ def run_kill_trials(n_trials, folder=None, seed=0, families=None, max_delay_s=No
     os.makedirs(folder, exist_ok=True)
     if "aam" in families and not os.path.exists(os.path.join(folder, "seed.aam")):
         make_seed_aam(folder)
+    if set(LABELER_FAMILIES) & set(families):
+        ensure_project(folder)
     expected = Expected(folder)
     rng = random.Random(seed)
     round_s = [0.2]  # running estimate of one saving round, so kills spread over a round on any machine
@@ -346,10 +417,11 @@ def run_kill_trials(n_trials, folder=None, seed=0, families=None, max_delay_s=No
             held.update(found)
             if len(set(found.values())) > 1:
                 out["torn_rounds"] += 1
-            for name in os.listdir(folder):
-                if name.endswith(".tmp"):
-                    out["stale_temp_files"] += 1
-                    os.unlink(os.path.join(folder, name))
+            for dirpath, _, names in os.walk(folder):
+                for name in names:
+                    if name.endswith(".tmp"):
+                        out["stale_temp_files"] += 1
+                        os.unlink(os.path.join(dirpath, name))
             start = (acked + 2) if acked is not None else start + 1
             out["trials"] += 1
             if progress is not None:

@@ -35,6 +35,19 @@ def test_kill_during_model_saves_loses_nothing(tmp_path):
     assert r["versions_written"] > 0
 
 
+@pytest.mark.skipif(not kw.have_labeler(), reason="labeler.project / labeler.recovery not written yet")
+def test_kill_during_project_saves_and_journal_appends_loses_nothing(tmp_path):
+    """Project records (record + index per save) and the recovery journal (fsynced line per edit)."""
+    r = kw.run_kill_trials(10, folder=str(tmp_path), seed=7, families=("project", "journal", "pts"))
+    assert r["lost_or_corrupt"] == 0, "\n".join(r["problems"])
+    assert r["versions_written"] > 0
+    from labeler.recovery import RecoveryJournal
+
+    entries, damaged = RecoveryJournal(tmp_path / "proj").entries(68)
+    assert len(entries) >= r["versions_written"]  # every acknowledged edit is in the journal
+    assert damaged <= r["trials"]  # at most the one line each kill tore
+
+
 def test_verifier_detects_a_torn_file(tmp_path):
     """Negative control: a truncated or foreign file must be reported, or the kill test is blind."""
     families = ("pts", "coco", "blob")
