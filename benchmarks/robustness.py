@@ -579,6 +579,14 @@ class ProjectSeeds:
             pts = ms.copy()
             pts[3] = np.nan
             p.set_points(k, pts, status="verified" if k == 0 else "auto", action="smile" if k == 0 else None)
+        from labeler.recovery import RecoveryJournal
+
+        journal = RecoveryJournal(src)  # unsaved edits of two images, as after a crash
+        for k in range(2):
+            rec = p.record(k).copy()
+            rec.points = rec.points + 0.5
+            journal.append(rec)
+        journal.close()
         self.files = {}
         for dirpath, _, files in os.walk(src):
             for f in files:
@@ -616,6 +624,10 @@ class ProjectSeeds:
             root = os.path.realpath(p.folder)
             _check(os.path.realpath(full).startswith(root + os.sep), f"path escapes the project: {full}")
         p.counts()
+        from labeler.recovery import RecoveryJournal
+
+        for rel, rec in RecoveryJournal(self.work).pending(p).items():
+            _check(rec.points.shape == (p.template.n_points, 2), "journalled record of wrong size")
         return p
 
 
