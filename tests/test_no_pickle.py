@@ -49,8 +49,16 @@ def _dotted(node):
     return None
 
 
-def scan_source(source, filename="<string>"):
-    """List of ``"file:line: problem"`` strings for every pickle use in ``source``."""
+SAVE_NAMES = {"save", "savez", "savez_compressed"}
+
+
+def scan_source(source, filename="<string>", allow_pickle_writes=False):
+    """List of ``"file:line: problem"`` strings for every pickle use in ``source``.
+
+    ``allow_pickle_writes`` lets ``np.save(..., allow_pickle=True)`` pass: tests and benchmarks
+    write pickled ``.npy`` payloads on purpose, to prove the loaders refuse them. Reading with
+    pickle is flagged everywhere.
+    """
     tree = ast.parse(source, filename=filename)
     problems = []
     numpy_load_aliases = set()  # names bound by "from numpy import load [as x]"
@@ -91,7 +99,8 @@ def scan_source(source, filename="<string>"):
                 flag(node, f"imports {a0.value} dynamically")
         if "allow_pickle" in kw:
             v = kw["allow_pickle"]
-            if not (isinstance(v, ast.Constant) and v.value is False):
+            is_write = parts[-1] in SAVE_NAMES
+            if not (isinstance(v, ast.Constant) and v.value is False) and not (is_write and allow_pickle_writes):
                 flag(node, f"passes allow_pickle={ast.unparse(v)}")
         is_np_load = (len(parts) == 2 and parts[0] in NUMPY_NAMES and parts[1] == "load") or \
                      (len(parts) == 1 and parts[0] in numpy_load_aliases)
@@ -111,10 +120,12 @@ def test_repository_has_no_pickle():
     for path in files:
         with open(path, "rb") as f:
             source = f.read()
+        rel_path = os.path.relpath(path, ROOT).replace(os.sep, "/")
         try:
-            problems += scan_source(source, os.path.relpath(path, ROOT))
+            problems += scan_source(source, rel_path,
+                                    allow_pickle_writes=rel_path.startswith(("tests/", "benchmarks/")))
         except SyntaxError as e:  # a file we cannot parse cannot be vouched for
-            problems.append(f"{os.path.relpath(path, ROOT)}: cannot parse ({e.msg}, line {e.lineno})")
+            problems.append(f"{rel_path}: cannot parse ({e.msg}, line {e.lineno})")
     assert problems == [], "pickle (or an unpickling loader) found:\n" + "\n".join(problems)
 
 
@@ -157,3 +168,11 @@ def test_scanner_flags_each_pattern(snippet):
 ])
 def test_scanner_allows_safe_code(snippet):
     assert scan_source(snippet) == []
+
+
+def test_pickled_payloads_may_be_written_only_by_tests():
+    write = "import numpy as np\nnp.save(buf, objs, allow_pickle=True)"
+    read = "import numpy as np\nnp.load(buf, allow_pickle=True)"
+    assert scan_source(write) and scan_source(write, allow_pickle_writes=False)  # never in the packages
+    assert scan_source(write, allow_pickle_writes=True) == []  # tests build hostile files on purpose
+    assert scan_source(read, allow_pickle_writes=True)  # but nothing may read with pickle

@@ -496,9 +496,16 @@ def _resign(members, name):
     return members
 
 
-def _npy(a, allow_pickle=False):
+def _npy(a):
     buf = io.BytesIO()
-    np.save(buf, a, allow_pickle=allow_pickle)
+    np.save(buf, a, allow_pickle=False)
+    return buf.getvalue()
+
+
+def _pickled_npy(objects):
+    """A ``.npy`` holding a pickled object array: the hostile payload under test."""
+    buf = io.BytesIO()
+    np.save(buf, np.array(objects, dtype=object), allow_pickle=True)
     return buf.getvalue()
 
 
@@ -656,7 +663,7 @@ def test_pickled_payload_is_never_executed(aam_file, tmp_path):
     marker = tmp_path / "pwned"
     mem = _members(aam_file)
     name = next(n for n in mem if n.endswith(".npy"))
-    mem[name] = _npy(np.array([_Marker(str(marker))], dtype=object), allow_pickle=True)
+    mem[name] = _pickled_npy([_Marker(str(marker))])
     mem = _resign(mem, name)
     m = json.loads(mem["manifest.json"])
     m["arrays"][name[:-4]].update(dtype="object", shape=[1])
