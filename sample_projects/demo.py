@@ -33,7 +33,7 @@ import numpy as np
 from aam.errors import WorkbenchError
 
 #: Small enough to train in well under a minute on two cores, good enough to fit 320-px renders.
-DEMO_TRAINING = {"diagonal": 110.0, "scales": (0.5, 1.0), "n_shape": (8, 16), "n_appearance": (30, 60),
+DEMO_TRAINING = {"diagonal": 130.0, "scales": (0.5, 1.0), "n_shape": (10, 20), "n_appearance": (40, 100),
                  "features": "igo"}
 RENDER_SIZE = (480, 400)
 HOLDOUT_EVERY = 5  # every 5th rendered image is held out (20 %)
@@ -286,7 +286,7 @@ def run_pipeline(sample="synthetic-head", out=".", n_images=None, max_frames=24,
         # the placement on training renders, whose landmarks are known
         try:
             calibration = fit_calibration([_Item(p, sh) for p, sh, _ in train], detector, project.template,
-                                          max_images=20)["constants"]
+                                          max_images=12)["constants"]
             cal_note = "placement calibrated on training renders"
         except WorkbenchError as e:
             cal_note = f"placement calibration failed ({e}); photo calibration used"
@@ -364,7 +364,7 @@ def run_pipeline(sample="synthetic-head", out=".", n_images=None, max_frames=24,
             colors = part_colors(head.parts, head.part_names) if head.parts is not None else None
             r.set_mesh(head.vertices, head.faces, uvs=head.uvs, colors=colors)
             p = r.project_points(head.landmark_points())
-            zoom = 0.30 * RENDER_SIZE[1] / float(p[8, 1] - p[36:48, 1].mean())
+            zoom = 0.37 * RENDER_SIZE[1] / float(p[8, 1] - p[36:48, 1].mean())
             prog = progress_factory("render ")
             for k, e in enumerate(fits):
                 if "actions" not in e:
@@ -383,7 +383,7 @@ def run_pipeline(sample="synthetic-head", out=".", n_images=None, max_frames=24,
     summary = {
         "sample": sample, "project": s.folder, "model": model_path, "weights_csv": csv_path,
         "frames": frames_dir, "fits": fits_dir, "n_frames": len(frame_paths), "n_train": len(train),
-        "n_held_out": len(fits), "detected": n_face,
+        "n_held_out": len(fits), "detected": n_face, "held_out_images": [e["path"] for e in fits],
         "fit_nme_median": float(np.median(errs)) if errs else None,
         "solver": solver_name, "weights_mae": mae, "weights_mae_by_solver": mae_by, "solvers": notes,
         "timings_s": dict(st.seconds, total=round(time.perf_counter() - t_all, 2)),
@@ -398,10 +398,11 @@ def run_pipeline(sample="synthetic-head", out=".", n_images=None, max_frames=24,
     return summary
 
 
-def open_gui(project_folder, model_path):
+def open_gui(project_folder, model_path, run_on=None):
     """Open the workbench on ``project_folder`` with ``model_path`` loaded, showing the Animate tab.
 
-    Returns the application's exit code.
+    ``run_on`` (an image or folder) is fitted in the Animate tab at once, so the head moves with
+    a real result. Returns the application's exit code.
     """
     from aam.model_io import load_aam
     from labeler.app import get_app, install_excepthook, make_settings
@@ -421,6 +422,8 @@ def open_gui(project_folder, model_path):
         win.show_status(f"Model {model_path} loaded in the Train and Label tabs "
                         f"(the Animate tab is not available: {win.animator_reason})")
     win.tabs.setCurrentWidget(win.animator_tab)
+    if run_on and hasattr(win.animator_tab, "run_on"):
+        win.animator_tab.run_on(run_on)
     return app.exec()
 
 
@@ -435,4 +438,5 @@ def run(args):
     if headless:
         return 0
     print("opening the workbench on the sample project (Animate tab) ...", file=sys.stderr)
-    return open_gui(summary["project"], summary["model"])
+    first = next((f for f in summary.get("held_out_images", [])), None)
+    return open_gui(summary["project"], summary["model"], run_on=first)
