@@ -17,6 +17,7 @@ import io
 import json
 import os
 import zipfile
+import zlib
 
 import numpy as np
 
@@ -110,8 +111,11 @@ def _read_member(z, info, path, limit):
 
 def read_manifest(path):
     """Read and check only the manifest of a ``.aam`` file (cheap: for file dialogs and listings)."""
-    with _open_zip(path) as z:
-        return _manifest(z, path)
+    try:
+        with _open_zip(path) as z:
+            return _manifest(z, path)
+    except (zipfile.BadZipFile, zipfile.LargeZipFile, zlib.error, EOFError, OSError) as e:
+        raise _fail(path, f"model file is corrupt or truncated ({e})") from None
 
 
 def _open_zip(path):
@@ -139,8 +143,8 @@ def _manifest(z, path):
     try:
         m = json.loads(_read_member(z, info, path, MAX_MANIFEST_BYTES).decode("utf-8"),
                        parse_constant=lambda c: (_ for _ in ()).throw(ValueError(f"{c} is not allowed")))
-    except (UnicodeDecodeError, ValueError) as e:
-        raise _fail(path, f"manifest.json is not valid JSON ({e})") from None
+    except (UnicodeDecodeError, ValueError, RecursionError) as e:
+        raise _fail(path, f"manifest.json is not valid JSON ({type(e).__name__}: {str(e)[:200]})") from None
     if not isinstance(m, dict) or m.get("format") != FORMAT_NAME:
         raise _fail(path, "manifest does not describe an aam-workbench model")
     v = m.get("format_version")
@@ -170,7 +174,7 @@ def load_aam(path):
         return _load(path)
     except AAMFileError:
         raise
-    except (zipfile.BadZipFile, zipfile.LargeZipFile, EOFError, OSError) as e:
+    except (zipfile.BadZipFile, zipfile.LargeZipFile, zlib.error, EOFError, OSError) as e:
         raise _fail(path, f"model file is corrupt or truncated ({e})") from None
     except (KeyError, TypeError, ValueError, IndexError, np.linalg.LinAlgError) as e:
         raise _fail(path, f"model file is inconsistent ({type(e).__name__}: {e})") from None
@@ -202,10 +206,7 @@ def _load(path):
             data = _read_member(z, info, path, MAX_MEMBER_BYTES)
             if hashlib.sha256(data).hexdigest() != spec.get("sha256"):
                 raise _fail(path, f"array {name!r} fails its checksum (file damaged or edited)")
-            try:
-                a = np.load(io.BytesIO(data), allow_pickle=False)
-            except ValueError as e:
-                raise _fail(path, f"array {name!r} is not a plain numeric .npy ({e})") from None
+            a = _parse_npy(data, name, path)
             if str(a.dtype) not in ALLOWED_DTYPES or str(a.dtype) != spec.get("dtype"):
                 raise _fail(path, f"array {name!r} has dtype {a.dtype}, manifest says {spec.get('dtype')}")
             if list(a.shape) != spec.get("shape"):
@@ -239,6 +240,29 @@ def _load(path):
         levels.append(lv)
     return AAM(template, m["features"], ref, frame_size, levels, float(m.get("diagonal", 150.0)),
                dict(m.get("provenance") or {}))
+
+
+def _parse_npy(data, name, path):
+    """Decode one ``.npy`` member, checking its header against its size *before* allocating."""
+    from numpy.lib import format as npy
+
+    f = io.BytesIO(data)
+    try:
+        version = npy.read_magic(f)
+        if version == (1, 0):
+            shape, fortran, dtype = npy.read_array_header_1_0(f)
+        elif version in ((2, 0), (3, 0)):
+            shape, fortran, dtype = npy.read_array_header_2_0(f)
+        else:
+            raise ValueError(f"unsupported .npy version {version}")
+    except ValueError as e:
+        raise _fail(path, f"array {name!r} is not a plain numeric .npy ({e})") from None
+    if dtype.hasobject or str(dtype) not in ALLOWED_DTYPES:
+        raise _fail(path, f"array {name!r} is not a plain numeric .npy (dtype {dtype})")
+    count = int(np.prod(shape, dtype=object))
+    if count * dtype.itemsize != len(data) - f.tell():
+        raise _fail(path, f"array {name!r} header claims {shape} but the member holds {len(data) - f.tell()} bytes")
+    return np.load(io.BytesIO(data), allow_pickle=False)
 
 
 def _need(arrays, name, path, shape):

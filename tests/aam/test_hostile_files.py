@@ -538,7 +538,6 @@ def test_flipped_bits_in_compressed_member(aam_file, tmp_path):
 
 
 @needs_model_io
-@pytest.mark.xfail(raises=zlib.error, reason="aam.model_io.load_aam lets zlib.error escape (reported to the lead)")
 def test_broken_deflate_stream(aam_file, tmp_path):
     """A member whose deflate stream itself is invalid (zlib.error, not a CRC mismatch)."""
     data = aam_file.read_bytes()
@@ -585,9 +584,7 @@ def test_future_version_and_foreign_manifest(aam_file, tmp_path):
 
 @needs_model_io
 @pytest.mark.parametrize("payload", [
-    pytest.param("[" * 50_000 + "]" * 50_000, marks=pytest.mark.xfail(
-        raises=RecursionError, reason="aam.model_io: deeply nested manifest.json escapes as RecursionError (reported)")),
-    '{"format": 1e999}', "\xff\xfe"], ids=["deep", "inf", "bad_utf8"])
+    "[" * 50_000 + "]" * 50_000, '{"format": 1e999}', "\xff\xfe"], ids=["deep", "inf", "bad_utf8"])
 def test_hostile_manifest_text(aam_file, tmp_path, payload):
     mem = _members(aam_file)
     mem["manifest.json"] = payload.encode("latin-1") if payload.startswith("\xff") else payload.encode()
@@ -634,8 +631,6 @@ def test_wrong_dtypes_and_shapes_even_with_matching_checksums(aam_file, tmp_path
 
 
 @needs_model_io
-@pytest.mark.xfail(raises=MemoryError, reason="aam.model_io: np.load allocates what a .npy header claims before "
-                                             "checking it against the member size (reported)")
 def test_npy_header_claiming_terabytes(aam_file, tmp_path):
     """A resigned member whose header claims 2**40 elements must be refused, not allocated."""
     mem = _members(aam_file)
