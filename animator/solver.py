@@ -566,7 +566,10 @@ class PoseAwareSolver(_PostProcessing):
         self.D = head.landmark_deltas()            # (6, N, 3)
         self._Dflat = self.D.reshape(N_ACTIONS, -1)
         self._Dpts = self.D.reshape(-1, 3)
-        self.iterations = int(iterations if iterations is not None else (4 if camera is not None else 4))
+        self.iterations = int(iterations if iterations is not None else 4)
+        self.warm_iterations = 2
+        self.warm_tolerance = 0.05
+        self._prev = None
         self.lower, self.upper = float(lower), float(upper)
         self._init_post(smoothing, gains, clamp, **filter_args)
 
@@ -601,19 +604,22 @@ class PoseAwareSolver(_PostProcessing):
         rad = np.sqrt(np.mean(np.sum((s0 - s0.mean(1, keepdims=True)) ** 2, -1), -1))
         return b, res / rad, R2, sv.mean(axis=1), A[:, 3, :] * np.array([1.0, -1.0])
 
-    def _perspective(self, Y, iterations):
+    def _perspective(self, Y, iterations, start=None):
         cam = self.camera
         f = float(cam.focal)
         cx, cy = cam.centre
         K, N = len(Y), self.n_points
-        # start: weak-perspective pose with b = 0 refined by two alternations
-        b, _, R2, scale, origin = self._weak(Y, 2)
-        r3 = np.cross(R2[:, 0], R2[:, 1])
-        R = np.stack([R2[:, 0], R2[:, 1], r3], axis=1)
-        depth = f / np.maximum(scale, 1e-12)
-        z_face = (self.X0 @ np.swapaxes(R, 1, 2))[..., 2].mean(axis=1)  # face in front of the origin
-        depth = depth + z_face
-        t = np.stack([(origin[:, 0] - cx) * depth / f, -(origin[:, 1] - cy) * depth / f, -depth], axis=1)
+        if start is not None:  # warm start (previous frame of a video): (R, t, b) batches
+            R, t, b = (a.copy() for a in start)
+        else:
+            # start: weak-perspective pose with b = 0 refined by two alternations
+            b, _, R2, scale, origin = self._weak(Y, 2)
+            r3 = np.cross(R2[:, 0], R2[:, 1])
+            R = np.stack([R2[:, 0], R2[:, 1], r3], axis=1)
+            depth = f / np.maximum(scale, 1e-12)
+            z_face = (self.X0 @ np.swapaxes(R, 1, 2))[..., 2].mean(axis=1)  # face in front of the origin
+            depth = depth + z_face
+            t = np.stack([(origin[:, 0] - cx) * depth / f, -(origin[:, 1] - cy) * depth / f, -depth], axis=1)
         lo = np.r_[np.full(6, -np.inf), np.full(N_ACTIONS, self.lower)]
         hi = np.r_[np.full(6, np.inf), np.full(N_ACTIONS, self.upper)]
         yf = Y.reshape(K, 2 * N)
@@ -662,7 +668,32 @@ class PoseAwareSolver(_PostProcessing):
         proj = np.stack([cx + f * P[..., 0] / d, cy - f * P[..., 1] / d], axis=-1)
         rms = np.sqrt(np.mean(np.sum((proj - Y) ** 2, -1), -1))
         rad = np.sqrt(np.mean(np.sum((Y - Y.mean(1, keepdims=True)) ** 2, -1), -1))
+        self._last_pose = (R, t, b)
         return b, rms / rad, R
+
+    def solve(self, shape, dt=None):
+        """Weights of one video frame (see :meth:`WeightSolver.solve`).
+
+        With a camera, the previous frame's pose and weights start the Gauss-Newton solve
+        (``warm_iterations`` steps instead of the full start); a poor result (relative residual
+        above ``warm_tolerance``) is redone from scratch. :meth:`reset` forgets the previous frame.
+        """
+        if self.camera is None or self._prev is None:
+            r = super().solve(shape, dt)
+        else:
+            Y, _ = _as_batch(shape, self.n_points)
+            raw, res, _ = self._perspective(Y, self.warm_iterations, start=self._prev)
+            if not (np.isfinite(res[0]) and res[0] <= self.warm_tolerance):
+                raw, res, _ = self._perspective(Y, self.iterations)
+            b = self._post(raw[0], dt)
+            r = WeightResult(actions=b, weights=normalise_weights(b), raw=raw[0], residual=float(res[0]))
+        self._prev = getattr(self, "_last_pose", None) if self.camera is not None else None
+        return r
+
+    def reset(self):
+        """Forget the smoothing history and the previous frame's pose."""
+        super().reset()
+        self._prev = None
 
     def solve_raw(self, shapes, return_residual=False, return_pose=False):
         """Bounded weights of one or many shapes.

@@ -16,7 +16,9 @@ For each head (the ICT-FaceKit research head with its exact 68 landmark vertices
   and weights by Gauss-Newton on the pixel error);
 * report the mean absolute error over the six action weights (``mae_landmarks`` is solver (c)
   averaged over the heads; every solver and head is reported too), the same for frontal faces,
-  the noise-free exactness, and solver time per frame (one call per frame, and vectorised).
+  the noise-free exactness, and solver time per frame: one call per independent frame, one call
+  per frame of a smooth video (the pose-aware solver then starts from the previous frame), and
+  vectorised over all frames; wall-clock and this process's CPU time (the machine may be shared).
 
 ``--images`` adds the through-images part (:func:`images_part`: render the default head with the
 skin shader, detect, fit an AAM trained on renders, solve -> ``mae_images``).
@@ -74,25 +76,42 @@ def make_frames(head, rng, n, posed=True, noise=(1.0, 2.0)):
     return B, poses, Y
 
 
+def smooth_sequence(head, rng, n, fps=30.0):
+    """A noisy synthetic video: weights and head pose drifting smoothly, ``(n, 68, 2)`` landmarks."""
+    t = np.arange(n) / fps
+    B = np.clip(0.5 + 0.5 * np.sin(t[:, None] * rng.uniform(0.5, 2.5, 6) + rng.uniform(0, 6, 6)), 0, 1)
+    dist = distance_for_face_size(head, FACE_PX, CAMERA.focal)
+    Y = np.stack([project(head.landmark_points(b), Pose(yaw=15 * np.sin(0.5 * tt), pitch=10 * np.sin(0.3 * tt),
+                                                        roll=20 * np.sin(0.2 * tt), translation=np.array([0, 0, -dist])),
+                          CAMERA) for b, tt in zip(B, t)])
+    return Y + rng.normal(size=Y.shape) * 1.5
+
+
 def time_per_frame(fn, frames, repeats=3):
-    """Median over ``repeats`` of the mean milliseconds per call of ``fn(frame)``."""
-    ts = []
+    """Milliseconds per call of ``fn(frame)``: ``(wall, cpu)``, medians over ``repeats``.
+
+    ``cpu`` is this process's CPU time (``time.process_time``): on a machine shared with other
+    jobs the wall time also counts the waits for a core, the CPU time does not.
+    """
+    wall, cpu = [], []
     for _ in range(repeats):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         for y in frames:
             fn(y)
-        ts.append((time.perf_counter() - t0) / len(frames) * 1e3)
-    return float(np.median(ts))
+        wall.append((time.perf_counter() - t0) / len(frames) * 1e3)
+        cpu.append((time.process_time() - c0) / len(frames) * 1e3)
+    return float(np.median(wall)), float(np.median(cpu))
 
 
 def time_batch(fn, Y, repeats=3):
-    """Median milliseconds per frame of one vectorised call over all frames."""
-    ts = []
+    """Milliseconds per frame of one vectorised call over all frames: ``(wall, cpu)``."""
+    wall, cpu = [], []
     for _ in range(repeats):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         fn(Y)
-        ts.append((time.perf_counter() - t0) / len(Y) * 1e3)
-    return float(np.median(ts))
+        wall.append((time.perf_counter() - t0) / len(Y) * 1e3)
+        cpu.append((time.process_time() - c0) / len(Y) * 1e3)
+    return float(np.median(wall)), float(np.median(cpu))
 
 
 def evaluate_head(name, head, seed, n):
@@ -122,10 +141,13 @@ def evaluate_head(name, head, seed, n):
     err = np.abs(spose.solve_raw(Yp) - Bp).mean(axis=0)
     res["mae_posed_noisy_pose_aware_per_action"] = {a: round(float(e), 4) for a, e in zip(head.actions, err)}
     frames = list(Yp[:300])
-    res["ms_per_frame_2d_single"] = time_per_frame(s2d.solve, frames)
-    res["ms_per_frame_2d_batch"] = time_batch(s2d.solve_raw, Yp)
-    res["ms_per_frame_pose_aware_single"] = time_per_frame(spose.solve, frames[:100])
-    res["ms_per_frame_pose_aware_batch"] = time_batch(spose.solve_raw, Yp)
+    for key, (w, c) in (("2d_single", time_per_frame(s2d.solve, frames)),
+                        ("2d_batch", time_batch(s2d.solve_raw, Yp)),
+                        ("pose_aware_single", time_per_frame(lambda y: (spose.reset(), spose.solve(y)), frames[:100])),
+                        ("pose_aware_video", time_per_frame(spose.solve, list(smooth_sequence(head, rng, 200)))),
+                        ("pose_aware_batch", time_batch(spose.solve_raw, Yp))):
+        res[f"ms_per_frame_{key}"] = w
+        res[f"cpu_ms_per_frame_{key}"] = c
     print(name, json.dumps(res), file=sys.stderr)
     return res
 
@@ -304,6 +326,11 @@ def main(argv=None):
         "mae_landmarks_frontal_2d_solver": float(np.mean([r["mae_frontal_noisy_2d"] for r in per_head.values()])),
         "solver_ms_per_frame": float(np.mean([r["ms_per_frame_2d_single"] for r in per_head.values()])),
         "pose_aware_solver_ms_per_frame": float(np.mean([r["ms_per_frame_pose_aware_single"] for r in per_head.values()])),
+        "solver_cpu_ms_per_frame": float(np.mean([r["cpu_ms_per_frame_2d_single"] for r in per_head.values()])),
+        "solver_cpu_ms_per_frame_batch": float(np.mean([r["cpu_ms_per_frame_2d_batch"] for r in per_head.values()])),
+        "pose_aware_solver_cpu_ms_per_frame": float(np.mean([r["cpu_ms_per_frame_pose_aware_single"] for r in per_head.values()])),
+        "pose_aware_solver_cpu_ms_per_frame_batch": float(np.mean([r["cpu_ms_per_frame_pose_aware_batch"] for r in per_head.values()])),
+        "pose_aware_solver_cpu_ms_per_frame_video": float(np.mean([r["cpu_ms_per_frame_pose_aware_video"] for r in per_head.values()])),
         "target_mae": 0.05,
         # timings share the CPU with whatever else runs; the load average says how much
         "cpu_count": os.cpu_count(),

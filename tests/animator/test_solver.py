@@ -289,3 +289,22 @@ def test_cli_animate_writes_weights_csv(tmp_path):
         assert abs(sum(w) - 1) < 1e-5 and min(w) >= 0
     bad = ap.parse_args(["animate", str(tmp_path / "none.aam"), str(tmp_path / "imgs"), "--out", str(tmp_path / "x.csv")])
     assert bad.func(bad) == 2 and not (tmp_path / "x.csv").exists()
+
+
+def test_pose_aware_warm_start_matches_cold_solve(head):
+    cam = Camera(focal=800)
+    d = distance_for_face_size(head, 200, cam.focal)
+    t = np.arange(40) / 30
+    B = np.clip(0.5 + 0.5 * np.sin(t[:, None] * np.array([1, 1.3, 2, 2.2, 0.7, 0.9]) + np.arange(6)), 0, 1)
+    Y = np.stack([project(head.landmark_points(b), Pose(yaw=15 * np.sin(tt), pitch=5, roll=10 * np.sin(tt),
+                                                       translation=np.array([0, 0, -d])), cam)
+                  for b, tt in zip(B, t)])
+    s = PoseAwareSolver(head, camera=cam)
+    warm = np.array([s.solve(y).raw for y in Y])      # video: each frame starts from the last
+    np.testing.assert_allclose(warm, B, atol=1e-6)
+    s.reset()
+    assert s._prev is None
+    # a jump to an unrelated pose still gives the exact answer (falls back to the full start)
+    s.solve(Y[0])
+    far = project(head.landmark_points(B[5]), Pose(yaw=-18, pitch=-15, roll=-28, translation=np.array([4, -3, -d])), cam)
+    np.testing.assert_allclose(s.solve(far).raw, B[5], atol=1e-6)
