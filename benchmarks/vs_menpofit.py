@@ -11,7 +11,10 @@ budget: menpofit's ``max_iters=20`` means 10 iterations at each of the two scale
 same preprocessing, the one the reference figures were measured with: greyscale (menpo's
 luminosity weights) and cropped to the annotated landmarks with a 50 % margin (menpo's
 ``crop_to_landmarks_proportion(0.5)``); the start shapes are moved into the crop and the fitted
-shapes back. Every side is scored by the same code (``benchmarks.common``).
+shapes back. Every side is scored by the same code (``benchmarks.common``). The start-shape file
+was made from the original LFPW images; 8 of the 224 test images here were stored downscaled (to
+1000 px), so their start shapes are moved by the scale that maps the file's ground truth onto the
+local one (``common.match_to_dataset``; errors are unchanged), counted as ``n_test_rescaled``.
 
 menpofit (numpy<2, scipy<1.14, menpo 0.11.1, menpofit 0.7.1) and dlib live in their own cached
 venvs (``benchmarks.peers``), never in ours. Training menpofit takes several minutes per feature

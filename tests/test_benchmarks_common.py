@@ -111,3 +111,46 @@ def test_agrees_with_aam_metrics_when_present():
     errs = np.array([0.01, 0.03, 0.05, 0.07, 0.09, 0.2])
     assert metrics.failure_rate(errs, 0.08) == pytest.approx(common.failure_rate(errs))
     assert metrics.auc(errs, 0.08) == pytest.approx(common.auc(errs), abs=2e-3)
+
+
+def test_vs_menpofit_ratios_follow_the_issue_definitions():
+    from benchmarks.vs_menpofit import ratios
+
+    def row(ms, nme, cpu=None):
+        return {"fit_ms_median": ms, "fit_cpu_ms_median": cpu or ms, "nme_mean": nme}
+
+    theirs = {"igo/project_out": row(36.0, 0.078), "igo/wiberg": row(180.0, 0.050),
+              "intensity/project_out": row(26.0, 0.160), "intensity/wiberg": row(100.0, 0.059)}
+    ours = {"igo/fast": row(4.0, 0.070), "igo/accurate": row(30.0, 0.045),
+            "intensity/fast": row(2.0, 0.090), "intensity/accurate": row(20.0, 0.055)}
+    per, top = ratios(ours, theirs, ["intensity", "igo"])
+    assert per["igo"]["fast_speedup"] == pytest.approx(9.0)
+    assert per["igo"]["fast_nme_ratio"] == pytest.approx(0.070 / 0.078)
+    assert per["intensity"]["fast_speedup"] == pytest.approx(13.0)
+    # accurate: menpofit's most accurate configuration against our most accurate one
+    assert top["menpofit_most_accurate"] == "igo/wiberg"
+    assert top["ours_most_accurate"] == "igo/accurate"
+    assert top["accurate_speedup"] == pytest.approx(6.0)
+    assert top["accurate_nme_ratio"] == pytest.approx(0.9)
+    # without our side (core not importable) only the peers' best is named
+    per, top = ratios({}, theirs, ["igo"])
+    assert per == {} and "accurate_speedup" not in top
+
+
+def test_peer_cache_key_ignores_where_the_data_lives(tmp_path, monkeypatch):
+    from benchmarks import vs_menpofit
+
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path))
+    task = {"settings": {"diagonal": 150},
+            "train": [{"image": "/a/trainset/image_0001.jpg", "gt": [[1.0, 2.0]]}],
+            "test": [{"image": "/a/testset/image_0001.jpg", "gt": [[1.0, 2.0]],
+                      "init": [[1.5, 2.5]], "crop": [0, 0, 5, 5]}]}
+    moved = {**task, "train": [{**task["train"][0], "image": "/b/trainset/image_0001.jpg"}],
+             "test": [{**task["test"][0], "image": "/b/testset/image_0001.jpg"}]}
+    worker = vs_menpofit.MENPOFIT_WORKER
+    a = vs_menpofit.peer_cache_path("menpofit", ["x"], worker, task, [])
+    assert a == vs_menpofit.peer_cache_path("menpofit", ["x"], worker, moved, [])
+    assert a.startswith(str(tmp_path))
+    changed = {**task, "settings": {"diagonal": 100}}
+    assert a != vs_menpofit.peer_cache_path("menpofit", ["x"], worker, changed, [])
+    assert a != vs_menpofit.peer_cache_path("menpofit", ["y"], worker, task, [])
