@@ -176,7 +176,7 @@ def load_aam(path):
         raise
     except (zipfile.BadZipFile, zipfile.LargeZipFile, zlib.error, EOFError, OSError) as e:
         raise _fail(path, f"model file is corrupt or truncated ({e})") from None
-    except (KeyError, TypeError, ValueError, IndexError, np.linalg.LinAlgError) as e:
+    except (KeyError, TypeError, ValueError, IndexError, AttributeError, OverflowError, np.linalg.LinAlgError) as e:
         raise _fail(path, f"model file is inconsistent ({type(e).__name__}: {e})") from None
 
 

@@ -497,11 +497,6 @@ import functools
 import zipfile
 import zlib
 
-# Reported to the lead, documented by xfail tests in test_hostile_files.py; tolerated here only so
-# the property keeps guarding everything else. Remove once aam.model_io catches them.
-KNOWN_AAM_BUGS = (zlib.error, RecursionError, AttributeError, OverflowError)
-
-
 @functools.lru_cache(maxsize=1)
 def _seed_aam():
     from benchmarks._kill_writer import make_seed_aam
@@ -517,8 +512,6 @@ def _aam_checked(path):
         m = model_io.load_aam(path)
     except AAMFileError as e:
         assert os.path.basename(path) in str(e)
-        return None
-    except KNOWN_AAM_BUGS:
         return None
     assert np.all(np.isfinite(m.reference_shape)) and m.n_points == m.template.n_points
     return m
