@@ -17,7 +17,8 @@ Conventions
   screen** (the subject's left eye, on the image's right, moves up). It is measured along the eye
   line: ``roll = degrees(atan2(-(yl - yr), xl - xr))`` with ``r`` the eye on the image's left.
   A bin angle is the roll it assumes; to search it the image is rotated clockwise by that angle.
-* Bins are multiples of ``bin_step_deg``; the full circle uses ``(-180, 180]``.
+* Bins are multiples of ``bin_step_deg`` inside the detection range. The full circle (a range
+  within one bin of 360°) uses ``round(360 / bin_step_deg)`` equal bins in ``(-180, 180]``.
 
 Errors
 ------
@@ -29,7 +30,7 @@ smaller than ``min_size`` pixels, so too small to contain a face, gives an empty
 import math
 import os
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -67,8 +68,9 @@ class Detection:
         Number of raw cascade windows merged into the box (OpenCV's ``numDetections``); a
         confidence measure, larger is surer.
     score : float
-        Confidence used to rank faces: the neighbour count summed over the bins and sub-angles
-        that found this face.
+        Confidence used to rank faces: with refinement (the default), the largest neighbour
+        count among the de-rolled refinement crops (``minNeighbors=1``; real faces typically
+        20-70); without, the neighbour count summed over the bins that found the face.
     bin_deg : float
         The orientation bin (roll hypothesis) whose search found the face.
     source : str
@@ -605,9 +607,12 @@ class RotationInvariantDetector:
 
     def detect_in_roi(self, image, center, size, roll_deg, angles=None, gray=None):
         """Look for one face near ``center`` (side about ``size``) at rolls ``angles`` (default
-        ``roll_deg``, then ±1 and ±2 bins), stopping at the first angle that finds it.
+        ``roll_deg``, then one bin either side), stopping at the first angle that finds it.
 
-        Returns the best :class:`Detection` or ``None``.
+        Only a de-rolled crop of ``2.2 * size`` around ``center`` is searched, for faces of 0.6
+        to 1.7 times ``size``: the tracker's region of interest.
+
+        Returns the best :class:`Detection` (``source="roi"``) or ``None``.
         """
         self._pyr_cache = None
         if gray is None:

@@ -26,7 +26,6 @@ are part of what the constants absorb.
 """
 
 import json
-import math
 import os
 from importlib import resources
 

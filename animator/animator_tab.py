@@ -58,6 +58,7 @@ class AnimatorTab(QWidget):
     head : HeadMesh or None
     actions : (6,) float64, the action weights on the sliders
     vertices : (V, 3) float64 or None, the mesh last sent to the view
+    view_error : str or None, why the head view could not take the mesh (no OpenGL)
     results : list of LiveResult, the last image run's results
 
     Signals
@@ -92,6 +93,7 @@ class AnimatorTab(QWidget):
         self._boxes = []
         self._updating = False
         self._live = False
+        self.view_error = None
         self._build(luts)
         self._headLoaded.connect(self._install_head)
         if head is not None:
@@ -254,8 +256,18 @@ class AnimatorTab(QWidget):
         self.head = head
         self.pipeline = None
         colors = part_colors(head.parts, head.part_names) if head.parts is not None else None
-        self.view.set_mesh(head.vertices, head.faces, uvs=head.uvs, colors=colors)
+        self._view_call(self.view.set_mesh, head.vertices, head.faces, uvs=head.uvs, colors=colors)
         self._apply_actions(self.actions)
+
+    def _view_call(self, fn, *args, **kwargs):
+        # the view is a window onto the state, not the state: without usable OpenGL (offscreen
+        # platform, broken driver) the sliders, fitting and plots keep working
+        try:
+            fn(*args, **kwargs)
+        except Exception as e:  # noqa: BLE001 - reported once, then the tab goes on without the head view
+            if self.view_error is None:
+                self.view_error = f"{type(e).__name__}: {e}"
+                self.status_message.emit(f"Head view unavailable: {self.view_error}")
 
     # ---------------------------------------------------------------- weights
 
@@ -304,7 +316,7 @@ class AnimatorTab(QWidget):
         self._refresh_bars()
         if self.head is not None:
             self.vertices = self.head.blend(self.actions) if vertices is None else vertices
-            self.view.update_vertices(self.vertices, normals, curvature)
+            self._view_call(self.view.update_vertices, self.vertices, normals, curvature)
         self.weights_changed.emit(self.actions.copy())
 
     def _refresh_bars(self):

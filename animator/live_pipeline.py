@@ -82,6 +82,8 @@ class Frame:
         ``time.perf_counter()`` when reading began (latency is measured from here).
     decode_ms : float
         Time spent reading/decoding it.
+    cut : bool
+        The picture jumps here (a looping source started again): tracking starts afresh.
     """
 
     index: int
@@ -89,6 +91,7 @@ class Frame:
     image: np.ndarray
     t_capture: float
     decode_ms: float = 0.0
+    cut: bool = False
 
 
 class FrameSource:
@@ -114,6 +117,7 @@ class FrameSource:
     def __init__(self):
         self._index = 0
         self._opened = False
+        self._cut = False
 
     def open(self):
         """Open the source; raises :class:`SourceError` when it cannot be used."""
@@ -134,7 +138,8 @@ class FrameSource:
         if item is None:
             return None
         name, img = item
-        fr = Frame(self._index, name, img, t0, (time.perf_counter() - t0) * 1e3)
+        fr = Frame(self._index, name, img, t0, (time.perf_counter() - t0) * 1e3, cut=self._cut)
+        self._cut = False
         self._index += 1
         return fr
 
@@ -292,6 +297,7 @@ class VideoSource(_CaptureSource):
         if bgr is None and self.loop and self._cap is not None:
             import cv2
 
+            self._cut = True
             self._cap.set(cv2.CAP_PROP_POS_FRAMES, 0)
             ok, bgr = self._cap.read()
             if not ok:  # some containers cannot seek: reopen
@@ -356,6 +362,7 @@ class FolderSource(FrameSource):
                 if not self.loop or misses >= n:
                     return None
                 self._pos = 0
+                self._cut = True
             p = self.paths[self._pos]
             self._pos += 1
             try:
@@ -660,8 +667,10 @@ class LivePipeline:
         gradient-orientation features of a flat image are zero and leave a moderate residual.
     verify_every : int
         While tracking, every this many frames the detector looks for a face in the tracked
-        region (one region search, a few ms); two misses in a row end the track. This catches a
-        fit that clings to a background without a face. 0 turns it off.
+        region (one region search, a few ms). Two misses in a row end the track (a fit clinging
+        to a background without a face). A hit is fitted too, from the placement on that box,
+        and replaces the tracked fit when its cost is clearly lower (a track that converged to
+        a wrong, face-like minimum after a fast motion). 0 turns it off.
     curvature_smooth : int
         One-ring smoothing passes of the per-vertex curvature (the renderer's default is 2).
     """
@@ -794,18 +803,32 @@ class LivePipeline:
         cost = float(fit.costs[-1]) if fit.costs else float("nan")
         return fit.shape, cost, self.judge(fit.shape, cost, image_shape, gray)
 
-    def _verify(self, gray):
-        """Periodic check that the detector still sees a face where the track is ("" or a reason)."""
+    def _verify(self, gray, grayf, image_shape, shape, cost):
+        """Periodic check of a tracked fit against the detector.
+
+        Returns ``(shape, cost, reason, detection)``: the tracked fit, or a better one from a
+        fresh detection; ``reason`` is non-empty when the track is to be given up.
+        """
         if not self.verify_every:
-            return ""
+            return shape, cost, "", None
         self._since_verify += 1
         if self._since_verify < self.verify_every or self.tracker.last is None:
-            return ""
+            return shape, cost, "", None
         self._since_verify = 0
+        from aam.placement import place_shape
+
         last = self.tracker.last
         found = self.detector.detect_in_roi(None, last.center, last.size, last.roll_deg, gray=gray)
-        self._misses = 0 if found is not None else self._misses + 1
-        return "the detector no longer finds a face where the track is" if self._misses >= 2 else ""
+        if found is None:
+            self._misses += 1
+            reason = "the detector no longer finds a face where the track is" if self._misses >= 2 else ""
+            return shape, cost, reason, None
+        self._misses = 0
+        init = place_shape(self.model.reference_shape, found, self.template, calibration=self.placement_calibration)
+        s2, c2, r2 = self._fit(grayf, init, image_shape, gray)
+        if not r2 and math.isfinite(c2) and (not math.isfinite(cost) or c2 < 0.8 * cost):
+            return s2, c2, "", found
+        return shape, cost, "", None
 
     def _detect(self, gray):
         from aam.placement import place_shape
@@ -829,7 +852,7 @@ class LivePipeline:
         gray = as_gray_uint8(img)
         grayf = gray.astype(np.float32)
         grayf *= np.float32(1.0 / 255.0)
-        if not (continuous and self.tracking):
+        if not (continuous and self.tracking) or frame.cut:
             self.forget_track()
         t_det = t_fit = 0.0
         shape, reason, cost = None, "", float("nan")
@@ -842,7 +865,9 @@ class LivePipeline:
             t_fit += time.perf_counter() - t1
             t0 = time.perf_counter()
             if not reason:
-                reason = self._verify(gray)
+                shape, cost, reason, det = self._verify(gray, grayf, img.shape, shape, cost)
+                if det is not None:
+                    res.detection, res.tracked = det, False
         if shape is None or reason:
             lost = reason
             det, init = self._detect(gray)

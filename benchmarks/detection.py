@@ -88,7 +88,7 @@ def make_sequences(items, n_frames, seq_len, seed, skipped=None):
         t = np.arange(length)
         # smooth drift over +-90 with random phase, plus 2 abrupt jumps per sequence
         phase = rng.uniform(0, 2 * np.pi)
-        period = rng.uniform(0.7, 1.3) * length
+        period = rng.uniform(0.7, 1.3) * max(length, 60)
         roll = 75.0 * np.sin(2 * np.pi * t / period + phase)
         for j in rng.choice(np.arange(5, length - 5), size=2, replace=False):
             roll[j:] += rng.choice([-1, 1]) * rng.uniform(30, 50)
@@ -150,7 +150,7 @@ def main(argv=None):
     ap = argparse.ArgumentParser(prog="python -m benchmarks.detection", description=__doc__.split("\n\n")[0])
     ap.add_argument("--data", default=os.path.join("..", "shared", "datasets", "helen", "testset"))
     ap.add_argument("--frames", type=int, default=150, help="total frames (default 150)")
-    ap.add_argument("--seq-len", type=int, default=50, help="frames per sequence (default 50)")
+    ap.add_argument("--seq-len", type=int, default=30, help="frames per sequence (default 30)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--bin-step", type=float, default=20.0, help="orientation bin width, degrees (default 20)")
     ap.add_argument("--no-dlib", action="store_true", help="skip the dlib peer row")
@@ -196,6 +196,12 @@ def main(argv=None):
     nmes_aff = [nme(place_shape(IBUG68.mean_shape, d, IBUG68, transform="affine"), g)
                 for d, g in zip(pr_dets, gts) if d is not None]
     n = len(frames)
+    by_roll = {}
+    absroll = np.array([abs(gt_roll(g)) for g in gts])
+    for lo, hi in ((0, 30), (30, 60), (60, 90.01)):
+        sel = [i for i in range(n) if lo <= absroll[i] < hi]
+        if sel:
+            by_roll[f"{lo}-{int(hi)}"] = round(sum(pr_dets[i] is not None for i in sel) / len(sel), 4)
     out = {
         "frames": n,
         "recall_exhaustive": round(rec_ex, 4),
@@ -207,6 +213,7 @@ def main(argv=None):
         "roll_error_deg_median_exhaustive": None if roll_ex is None else round(roll_ex, 2),
         "placement_nme_median": round(float(np.median(nmes)), 4) if nmes else None,
         "placement_nme_median_affine": round(float(np.median(nmes_aff)), 4) if nmes_aff else None,
+        "recall_priority_by_abs_roll": by_roll,
         "full_searches": int(full),
         "sequences": len(set(seqs)),
         "skipped_multi_face_images": len(skipped),

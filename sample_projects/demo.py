@@ -119,7 +119,7 @@ def split_items(project, truth):
 
 
 def make_solvers(train, head, project, truth, db="tagged"):
-    """The weight solvers the demo runs: ``({name: solver}, {name: description})``.
+    """The weight solvers the demo runs: ``({name: solver_for(image_size)}, {name: description})``.
 
     * ``pose-aware``: :class:`animator.solver.PoseAwareSolver` on the head rig with the sample's
       camera (the renderer's focal length for rendered samples, the image width for photos):
@@ -134,18 +134,25 @@ def make_solvers(train, head, project, truth, db="tagged"):
     from animator.solver import PoseAwareSolver, WeightSolver
 
     edb, db_note = build_expression_db(train, head, db)
-    solvers = {"pose-aware": None, "2d": WeightSolver(edb)}
+    two_d = WeightSolver(edb)
+    cache = {}
     if truth is not None and "fov_y" in truth:
         W, H = truth["image_size"]
         focal = (H / 2.0) / math.tan(math.radians(truth["fov_y"]) / 2.0)
         cam_note = f"renderer camera, focal {focal:.0f} px"
     else:
-        from aam.imageio import load_image
+        focal = None
+        cam_note = "a camera per photo, focal = image width"
 
-        H, W = load_image(train[0][0]).shape[:2]
-        focal = float(W)
-        cam_note = "focal = image width"
-    solvers["pose-aware"] = PoseAwareSolver(head, camera=Camera(width=int(W), height=int(H), focal=focal))
+    def pose_aware(size):
+        # photos differ in size: each gets its own camera (principal point at its centre)
+        w, h = (int(v) for v in size)
+        key = (w, h)
+        if key not in cache:
+            cache[key] = PoseAwareSolver(head, camera=Camera(width=w, height=h, focal=focal or float(w)))
+        return cache[key]
+
+    solvers = {"pose-aware": pose_aware, "2d": lambda size: two_d}
     return solvers, {"pose-aware": f"head rig, {cam_note}", "2d": f"expression database {db_note}"}
 
 
@@ -295,7 +302,8 @@ def run_pipeline(sample="synthetic-head", out=".", n_images=None, max_frames=24,
     for k, (path, gt, rec) in enumerate(held):
         image = load_image(path)
         faces = detector.detect(image)
-        entry = {"image": os.path.relpath(path, project.folder), "path": path, "face": bool(faces), "gt": gt}
+        entry = {"image": os.path.relpath(path, project.folder).replace(os.sep, "/"), "path": path,
+                 "face": bool(faces), "gt": gt, "size": (image.shape[1], image.shape[0])}
         if faces:
             face = max(faces, key=lambda f: f.size)
             init = place_shape(model.reference_shape, face, project.template, calibration=calibration)
@@ -324,8 +332,8 @@ def run_pipeline(sample="synthetic-head", out=".", n_images=None, max_frames=24,
         true_b = truth_images.get(e["image"], {}).get("weights")
         row = {"frame": k, "image": e["image"], "face": int(e["face"]), "fit_nme": e.get("nme")}
         if "shape" in e:
-            for name, solver in solvers.items():
-                res = solver.solve(e["shape"])
+            for name, solver_for in solvers.items():
+                res = solver_for(e["size"]).solve(e["shape"])
                 if true_b is not None:
                     abs_err[name].append(np.abs(res.actions - np.asarray(true_b)))
                 if name == solver_name:

@@ -495,7 +495,6 @@ except ImportError:  # pragma: no cover - written by the lead; older checkouts l
 
 import functools
 import zipfile
-import zlib
 
 @functools.lru_cache(maxsize=1)
 def _seed_aam():
