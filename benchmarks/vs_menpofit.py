@@ -227,6 +227,8 @@ def run_peer(name, reqs, worker, task, extra_args, refresh, timeout, fix_blas=Tr
             json.dump(task, f)
         part = out + ".partial"
         logf = out + ".log"
+        if os.path.exists(logf):
+            os.remove(logf)  # the worker appends; keep only this run's progress
         log(f"{name}: running {os.path.basename(worker)} (progress in {logf})")
         t0 = time.perf_counter()
         saved = {k: os.environ.get(k) for k in extra_env}
