@@ -1,0 +1,251 @@
+"""The Animate tab and the live preview dock, driven through their widgets (pytest-qt).
+
+Everything except the OpenGL pixels works on the offscreen platform. The head view needs a
+real window system: under Xvfb (``xcb``) the GL test reads the rendered head back; when this
+session runs offscreen (another test folder forces it), one test re-runs this file in an xcb
+child process on the same X display, as ``test_gl_view.py`` does. Screenshots go to
+``$AAM_SHOTS`` (default ``/tmp/shots``).
+"""
+
+import os
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+pytest.importorskip("PySide6")
+pytest.importorskip("pyqtgraph")
+
+from tests.animator.conftest import x_display_problem  # noqa: E402
+
+_PROBLEM = x_display_problem()
+if _PROBLEM and os.environ.get("QT_QPA_PLATFORM", "xcb").startswith("xcb"):
+    os.environ["QT_QPA_PLATFORM"] = "offscreen"   # no X display: the widgets still work without GL
+
+from PySide6.QtWidgets import QApplication, QMainWindow  # noqa: E402
+
+from tests.animator.test_live_pipeline import DATA_ENV, live_data_folder  # noqa: E402
+
+pytestmark = [pytest.mark.gui]
+
+REPO = os.path.abspath(os.path.join(os.path.dirname(__file__), "..", ".."))
+SHOTS = os.environ.get("AAM_SHOTS", "/tmp/shots")
+CHILD_FLAG = "AAM_ANIMATOR_TAB_SUBPROCESS"
+
+
+def _gl_possible():
+    if x_display_problem():
+        return False
+    app = QApplication.instance()
+    if app is not None:
+        return app.platformName() == "xcb"
+    return os.environ.get("QT_QPA_PLATFORM", "xcb").startswith("xcb")
+
+
+@pytest.fixture(scope="module")
+def data(tmp_path_factory):
+    import json
+
+    from aam.model_io import load_aam
+    from animator.head import default_head
+    from animator.skin_luts import bake_beckmann_lut, bake_diffuse_lut
+
+    folder = live_data_folder(tmp_path_factory)
+    with open(os.path.join(folder, "placement.json"), encoding="utf-8") as fh:
+        cal = json.load(fh)
+    luts = bake_diffuse_lut(n_ndotl=64, n_curvature=32, n_samples=129), bake_beckmann_lut(64, 32)
+    return {"folder": folder, "model_path": os.path.join(folder, "model.aam"),
+            "model": load_aam(os.path.join(folder, "model.aam")), "head": default_head(), "luts": luts,
+            "images": os.path.join(folder, "images"), "video": os.path.join(folder, "clip.avi"),
+            "placement": cal}
+
+
+@pytest.fixture
+def tab(qtbot, data):
+    from animator.animator_tab import AnimatorTab
+    t = AnimatorTab(head=data["head"], luts=data["luts"])
+    t.show_error_dialogs = False
+    qtbot.addWidget(t)
+    t.resize(1100, 700)
+    t.show()
+    qtbot.waitExposed(t)
+    yield t
+    t.shutdown()
+
+
+def _save(widget, name):
+    os.makedirs(SHOTS, exist_ok=True)
+    path = os.path.join(SHOTS, name)
+    assert widget.grab().save(path)
+    return path
+
+
+def _wait_run(qtbot, tab):
+    qtbot.waitUntil(lambda: tab.thread is None, timeout=60000)
+
+
+def test_sliders_change_the_mesh(tab, data, qtbot):
+    head = data["head"]
+    np.testing.assert_allclose(tab.vertices, head.vertices)
+    tab.sliders["mouth_opened"].setValue(80)
+    b = np.array([0.8, 0, 0, 0, 0, 0])
+    np.testing.assert_allclose(tab.actions, b)
+    np.testing.assert_allclose(tab.vertices, head.blend(b))
+    jaw = head.landmarks[8]
+    assert tab.vertices[jaw, 1] < head.vertices[jaw, 1] - 0.1     # the chin went down
+    assert tab.sliders["normal"].value() == 20                   # normalised neutral share
+    np.testing.assert_allclose(tab.bar_heights, [0.2, 0.8, 0, 0, 0, 0, 0])
+    tab.sliders["left_eye_closed"].setValue(40)
+    np.testing.assert_allclose(tab.bar_heights.sum(), 1.0)
+    # the normal slider rescales the six: all the way up is the neutral face
+    tab.sliders["normal"].setValue(100)
+    np.testing.assert_allclose(tab.actions, 0, atol=1e-12)
+    np.testing.assert_allclose(tab.vertices, head.vertices)
+    with pytest.raises(ValueError):
+        tab.set_action_weights([0.1, 0.2])
+
+
+def test_light_and_shading_controls_drive_the_view(tab):
+    tab.light_az.setValue(60)
+    tab.light_el.setValue(-10)
+    assert (tab.view.light_azimuth, tab.view.light_elevation) == (60, -10)
+    tab.lambert_radio.setChecked(True)
+    assert tab.view.mode == "lambert"
+    tab.view.set_mode("skin")                    # the key 'M' in the view: the radios follow
+    assert tab.skin_radio.isChecked()
+    tab.view.set_light_angles(-30, 20)           # right drag in the view: the sliders follow
+    assert (tab.light_az.value(), tab.light_el.value()) == (-30, 20)
+
+
+def test_load_model_and_bad_model(tab, data, tmp_path):
+    assert not tab.image_button.isEnabled()
+    bad = tmp_path / "broken.aam"
+    bad.write_bytes(b"PK\x03\x04 this is not a model")
+    assert tab.load_model(str(bad)) is False
+    assert tab.errors and "broken.aam" in tab.errors[-1][1] and tab.model is None
+    assert tab.load_model(data["model_path"]) is True
+    assert tab.model.n_points == 68 and tab.image_button.isEnabled() and tab.folder_button.isEnabled()
+    assert "model.aam" in tab.model_label.text()
+
+
+def test_run_on_image_and_folder_shows_shape_and_weights(tab, data, qtbot):
+    tab.set_model(data["model"])
+    tab.pipeline = None
+    from animator.live_pipeline import LivePipeline
+    tab.pipeline = LivePipeline(data["model"], head=data["head"], placement_calibration=data["placement"])
+    with qtbot.waitSignal(tab.results_ready, timeout=60000):
+        assert tab.run_on(os.path.join(data["images"], "face_0.png"))
+    assert len(tab.results) == 1
+    res = tab.results[0]
+    assert res.face_found
+    xs, ys = tab.shape_points.getData()
+    np.testing.assert_allclose(np.c_[xs, ys], res.shape)
+    np.testing.assert_allclose(tab.bar_heights, res.weights.weights)
+    np.testing.assert_allclose(tab.actions, res.weights.actions)
+    np.testing.assert_allclose(tab.vertices, data["head"].blend(res.weights.actions))
+    assert tab.image_item.image.shape == res.image.shape
+    with qtbot.waitSignal(tab.results_ready, timeout=60000):
+        tab.run_on(data["images"])
+    assert [r.name for r in tab.results] == ["face_0.png", "face_1.png", "face_2.png"]
+    assert tab.result_list.count() == 3 and tab.image_button.isEnabled()
+    tab.result_list.setCurrentRow(2)
+    np.testing.assert_allclose(tab.bar_heights, tab.results[2].weights.weights)
+    qtbot.wait(100)
+    _save(tab, "animator_tab.png")
+    # a folder without images is reported, the tab stays usable
+    empty = os.path.join(data["folder"], "empty_dir")
+    os.makedirs(empty, exist_ok=True)
+    assert tab.run_on(empty) is False and "no images" in tab.errors[-1][1]
+    assert tab.image_button.isEnabled()
+
+
+def test_live_dock_drives_the_tab(tab, data, qtbot):
+    from animator.live_dock import LiveDock
+    from animator.live_pipeline import LivePipeline
+    win = QMainWindow()
+    qtbot.addWidget(win)
+    dock = LiveDock()
+    panel = dock.widget()
+    panel.show_error_dialogs = False
+    win.addDockWidget(__import__("PySide6.QtCore", fromlist=["Qt"]).Qt.RightDockWidgetArea, dock)
+    win.resize(560, 640)
+    win.show()
+    panel.set_animator_tab(tab)
+    # no model yet: reported, nothing starts
+    assert panel.start() is False and panel.errors[-1][0] == "No model"
+    panel.set_model(data["model"])
+    panel.pipeline = LivePipeline(data["model"], head=data["head"], placement_calibration=data["placement"])
+    panel.set_source("video", data["video"], loop=True)
+    assert panel.start()
+    assert not panel.start_button.isEnabled() and panel.stop_button.isEnabled()
+    qtbot.waitUntil(lambda: panel.frames_shown >= 5, timeout=30000)
+    qtbot.wait(600)                                  # one readout refresh
+    assert "fps" in panel.readout.text() and "latency" in panel.readout.text()
+    shown = panel.last_result
+    assert shown is not None and panel.frame_view.pixmap() is not None and not panel.frame_view.pixmap().isNull()
+    _save(win, "animator_live_dock.png")
+    panel.stop()
+    assert not panel.running and panel.start_button.isEnabled()
+    assert tab.actions.shape == (6,) and np.all((tab.actions >= 0) & (tab.actions <= 1))
+    # a missing camera: a message, the dock stays usable
+    panel.set_source("camera", 63)
+    with qtbot.waitSignal(panel.error, timeout=20000):
+        panel.start()
+    qtbot.waitUntil(lambda: panel.thread is None, timeout=10000)
+    assert "camera 63" in panel.errors[-1][1] and panel.start_button.isEnabled()
+    # an unreadable video the same way
+    bad = os.path.join(data["folder"], "bad.avi")
+    with open(bad, "wb") as fh:
+        fh.write(b"RIFF\x00\x00 not a video")
+    panel.set_source("video", bad)
+    with qtbot.waitSignal(panel.error, timeout=20000):
+        panel.start()
+    qtbot.waitUntil(lambda: panel.thread is None, timeout=10000)
+    assert "bad.avi" in panel.errors[-1][1] and panel.start_button.isEnabled()
+    dock.shutdown()
+
+
+def test_head_view_renders_the_expression(tab, data, qtbot):
+    if not _gl_possible():
+        pytest.skip("needs OpenGL widgets (xcb under Xvfb); covered by the xcb child test")
+    qtbot.waitUntil(lambda: tab.view.renderer is not None, timeout=10000)
+    tab.set_action_weights(np.zeros(6))
+    qtbot.wait(50)
+    neutral = tab.view.grabFramebuffer()
+    assert not neutral.isNull()
+    tab.sliders["mouth_opened"].setValue(100)
+    qtbot.wait(50)
+    opened = tab.view.grabFramebuffer()
+
+    def arr(img):
+        img = img.convertToFormat(img.Format.Format_RGB888)
+        w, h = img.width(), img.height()
+        return np.frombuffer(img.constBits(), np.uint8).reshape(h, img.bytesPerLine())[:, :3 * w].reshape(h, w, 3)
+
+    a, b = arr(neutral).astype(int), arr(opened).astype(int)
+    bg = a[2, 2]
+    face = np.abs(a - bg).sum(axis=2) > 30
+    assert face.mean() > 0.05                         # the head covers part of the view
+    changed = np.abs(a - b).sum(axis=2) > 40
+    assert changed.mean() > 0.002                     # the open mouth changed pixels ...
+    ys = np.nonzero(changed)[0]
+    assert ys.mean() > np.nonzero(face)[0].mean()    # ... in the lower half of the face
+    _save(tab, "animator_tab_gl.png")
+
+
+def test_gl_parts_in_an_xcb_child_when_this_process_is_offscreen(data):
+    if os.environ.get(CHILD_FLAG):
+        pytest.skip("already the child process")
+    if x_display_problem():
+        pytest.skip(x_display_problem())
+    if _gl_possible():
+        pytest.skip("this process runs the GL test itself")
+    env = dict(os.environ, QT_QPA_PLATFORM="xcb", **{CHILD_FLAG: "1", DATA_ENV: data["folder"]})
+    cmd = [sys.executable, "-m", "pytest", "-q", "-rs", "-p", "no:cacheprovider", "-p", "no:xvfb",
+           f"{__file__}::test_head_view_renders_the_expression", f"{__file__}::test_live_dock_drives_the_tab"]
+    run = subprocess.run(cmd, cwd=REPO, env=env, capture_output=True, text=True, timeout=300)
+    tail = (run.stdout + run.stderr)[-4000:]
+    assert run.returncode == 0, tail
+    assert "2 passed" in run.stdout, tail
