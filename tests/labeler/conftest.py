@@ -90,6 +90,8 @@ def _quick_detector():
 @pytest.fixture
 def make_window(qtbot, settings):
     """Factory: a shown MainWindow with synchronous placement and no modal boxes."""
+    from PySide6.QtWidgets import QApplication
+
     from labeler.main_window import MainWindow
 
     made = []
@@ -108,6 +110,10 @@ def make_window(qtbot, settings):
         qtbot.waitExposed(w)
         if project is not None:
             w.open_project(project)
+        # let pending layouts settle so view-to-widget mappings are final (matters on a loaded machine)
+        qtbot.wait(100)
+        w.label_tab.editor.fit_to_window()
+        QApplication.processEvents()
         made.append(w)
         return w
 

@@ -322,6 +322,8 @@ def test_wheel_zoom(synth_project, make_window):
 
     w = make_window(synth_project.folder)
     ed = w.label_tab.editor
+    w.label_tab.actions["fit"].trigger()
+    QApplication.processEvents()
     r0 = ed.vb.viewRect()
     vp = ed.view.viewport()
     c = QPointF(vp.width() / 2, vp.height() / 2)
