@@ -156,6 +156,36 @@ def make_solvers(train, head, project, truth, db="tagged"):
     return solvers, {"pose-aware": f"head rig, {cam_note}", "2d": f"expression database {db_note}"}
 
 
+def _sample_camera(truth):
+    """``{"width", "height", "focal"}`` of a rendered sample's camera, or None for photos."""
+    import math
+
+    if truth is None or "fov_y" not in truth:
+        return None
+    W, H = truth["image_size"]
+    return {"width": int(W), "height": int(H), "focal": (H / 2.0) / math.tan(math.radians(truth["fov_y"]) / 2.0)}
+
+
+def animate_pipeline(model, head, camera=None, placement_calibration=None):
+    """The :class:`animator.live_pipeline.LivePipeline` the demo hands to the Animate tab.
+
+    With the sample's ``camera`` (rendered samples) the weights come from the pose-aware solver,
+    as in the headless demo; otherwise the pipeline's default (2-D solver on the rig). Images of
+    a folder are independent faces, so no tracking; the accurate fitter, as in the demo.
+    """
+    from animator.live_pipeline import LivePipeline
+
+    solver = None
+    if camera is not None:
+        from animator.projection import Camera
+        from animator.solver import PoseAwareSolver
+
+        solver = PoseAwareSolver(head, camera=Camera(width=camera["width"], height=camera["height"],
+                                                     focal=camera["focal"]))
+    return LivePipeline(model, solver=solver, head=head, fitter="accurate", max_iters=30, tracking=False,
+                        placement_calibration=placement_calibration)
+
+
 def build_expression_db(train, head, which="tagged"):
     """The expression database: from the tagged training shapes, else from the head rig.
 
@@ -396,6 +426,8 @@ def run_pipeline(sample="synthetic-head", out=".", n_images=None, max_frames=24,
         "solver": solver_name, "weights_mae": mae, "weights_mae_by_solver": mae_by, "solvers": notes,
         "timings_s": dict(st.seconds, total=round(time.perf_counter() - t_all, 2)),
         "training": {k: (list(v) if isinstance(v, tuple) else v) for k, v in params.items()},
+        "placement_calibration": calibration,
+        "camera": _sample_camera(s.truth),
     }
     atomic_write_json(os.path.join(out, "summary.json"), summary)
     print("\nwrote", file=stream)
@@ -406,11 +438,13 @@ def run_pipeline(sample="synthetic-head", out=".", n_images=None, max_frames=24,
     return summary
 
 
-def open_gui(project_folder, model_path, run_on=None):
+def open_gui(project_folder, model_path, run_on=None, camera=None, placement_calibration=None):
     """Open the workbench on ``project_folder`` with ``model_path`` loaded, showing the Animate tab.
 
     ``run_on`` (an image or folder) is fitted in the Animate tab at once, so the head moves with
-    a real result. Returns the application's exit code.
+    a real result; ``camera`` and ``placement_calibration`` (from :func:`run_pipeline`'s summary)
+    make the tab solve as the headless demo does (:func:`animate_pipeline`). Returns the
+    application's exit code.
     """
     from aam.model_io import load_aam
     from labeler.app import get_app, install_excepthook, make_settings
@@ -430,8 +464,15 @@ def open_gui(project_folder, model_path, run_on=None):
         win.show_status(f"Model {model_path} loaded in the Train and Label tabs "
                         f"(the Animate tab is not available: {win.animator_reason})")
     win.tabs.setCurrentWidget(win.animator_tab)
-    if run_on and hasattr(win.animator_tab, "run_on"):
-        win.animator_tab.run_on(run_on)
+    tab = win.animator_tab
+    if getattr(tab, "model", None) is model and getattr(tab, "head", None) is not None and hasattr(tab, "pipeline"):
+        try:
+            # AnimatorTab builds its pipeline lazily only when none is set: give it the demo's
+            tab.pipeline = animate_pipeline(model, tab.head, camera, placement_calibration)
+        except WorkbenchError as e:
+            win.show_status(f"Animate tab keeps its default pipeline: {e}")
+    if run_on and hasattr(tab, "run_on"):
+        tab.run_on(run_on)
     return app.exec()
 
 
@@ -447,4 +488,5 @@ def run(args):
         return 0
     print("opening the workbench on the sample project (Animate tab) ...", file=sys.stderr)
     first = next((f for f in summary.get("held_out_images", [])), None)
-    return open_gui(summary["project"], summary["model"], run_on=first)
+    return open_gui(summary["project"], summary["model"], run_on=first, camera=summary.get("camera"),
+                    placement_calibration=summary.get("placement_calibration"))
