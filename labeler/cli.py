@@ -277,7 +277,8 @@ def cmd_gui(args):
 
 def build_parser():
     """The argument parser with every subcommand."""
-    parser = argparse.ArgumentParser(prog="aam-workbench", description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(prog="aam-workbench", description="Label faces, train Active Appearance Models, "
+                                     "fit them and drive a skin-shaded 3-D head.")
     sub = parser.add_subparsers(dest="command", required=True)
     _add_train(sub)
     _add_fit(sub)
@@ -286,7 +287,9 @@ def build_parser():
     for module in ("animator.cli_animate", "sample_projects.demo"):
         try:
             mod = __import__(module, fromlist=["add_parser"])
-        except ImportError:
+        except ModuleNotFoundError as e:  # an optional part not installed; a bug inside it must still show
+            if e.name != module:
+                raise
             continue
         mod.add_parser(sub)
     return parser
