@@ -15,7 +15,8 @@ import numpy as np
 import pyqtgraph as pg
 from PySide6.QtCore import QPointF, QRectF, Qt, Signal
 from PySide6.QtGui import QColor
-from PySide6.QtWidgets import QHBoxLayout, QLabel, QPushButton, QSlider, QTextBrowser, QVBoxLayout, QWidget
+from PySide6.QtWidgets import (QHBoxLayout, QLabel, QPushButton, QSizePolicy, QSlider, QTextBrowser, QVBoxLayout,
+                               QWidget)
 
 from .shortcuts import help_html
 from .undo_commands import (MovePointsCommand, ReplaceShapeCommand, SetLockedCommand, SetVisibilityCommand)
@@ -121,6 +122,10 @@ class LandmarkEditor(QWidget):
         fit.setToolTip("Fit image to window (F)")
         fit.clicked.connect(self.fit_to_window)
         self.info = QLabel("")
+        # the point read-out may be cut, the sliders must stay usable when the window is narrow
+        self.info.setSizePolicy(QSizePolicy.Ignored, QSizePolicy.Preferred)
+        self.contrast_slider.setMinimumWidth(70)
+        self.brightness_slider.setMinimumWidth(70)
         bar = QHBoxLayout()
         bar.addWidget(QLabel("Contrast"))
         bar.addWidget(self.contrast_slider, 1)

@@ -105,10 +105,18 @@ class MainWindow(QMainWindow):
         for src in (self.label_tab, self.train_tab):
             src.status_message.connect(self.show_status)
             src.error.connect(self.show_error)
+        if self.animator_reason is None and hasattr(self.live_dock, "set_animator_tab"):
+            try:
+                self.live_dock.set_animator_tab(self.animator_tab)
+            except Exception as e:  # noqa: BLE001
+                self.live_reason = f"could not connect to the Animate tab ({e})"
         for w in (self.animator_tab, self.live_dock.widget()):
             sig = getattr(w, "status_message", None)
             if sig is not None and hasattr(sig, "connect"):
                 sig.connect(self.show_status)
+            err = getattr(w, "error", None)
+            if err is not None and hasattr(err, "connect"):
+                err.connect(self.show_error)
         self.train_tab.model_trained.connect(self._model_trained)
         self.label_tab.image_changed.connect(lambda i: self._update_title())
 

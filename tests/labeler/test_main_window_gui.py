@@ -242,6 +242,9 @@ def test_screenshots_of_tabs(imm_project, make_window):
     shot(w, "animate_tab.png")
     anim = w.animator_tab
     assert anim is not None
+    w.live_dock.setVisible(True)
+    w.tabs.setCurrentIndex(0)
+    shot(w, "label_with_live_dock.png")
     if anim.objectName() == "animator_placeholder":
         assert anim.text().startswith("Animator unavailable:")
 
@@ -338,10 +341,12 @@ def test_wheel_zoom(synth_project, make_window):
 
 def test_settings_persist(synth_project, make_window, settings):
     w = make_window(synth_project.folder)
-    w.resize(790, 560)  # inside the offscreen screen (800 x 600), which restoreGeometry clamps to
-    size = w.size()
+    w.live_dock.setVisible(True)
+    w.label_tab.min_spin.setValue(6)
     w.close()
     settings.sync()
     assert settings.value("last_project") == synth_project.folder
+    assert settings.value("geometry") is not None and int(settings.value("placement/min_verified")) == 6
     w2 = make_window()
-    assert w2.size() == size and settings.value("geometry") is not None
+    assert w2.live_dock.isVisible() and w2.label_tab.min_spin.value() == 6
+    assert w2.restoreGeometry(settings.value("geometry"))
