@@ -111,7 +111,7 @@ def split_items(project, truth):
             verified.append(item)
         elif rec.status == "unlabelled":
             unlabelled.append((item[0], None, rec))
-    if truth is not None and len(verified) >= 2 * HOLDOUT_EVERY:
+    if truth is not None and len(verified) >= HOLDOUT_EVERY:
         held = [it for k, it in enumerate(verified) if k % HOLDOUT_EVERY == HOLDOUT_EVERY - 1]
         train = [it for k, it in enumerate(verified) if k % HOLDOUT_EVERY != HOLDOUT_EVERY - 1]
         return train, held + unlabelled
@@ -297,11 +297,11 @@ def run_pipeline(sample="synthetic-head", out=".", n_images=None, max_frames=24,
     held = held[:max_frames]
     params = dict(DEMO_TRAINING)
     model = train_aam([p for p, _, _ in train], [sh for _, sh, _ in train], project.template,
-                      augment_mirror=len(train) < 20, progress=progress_factory("train  "), **params)
+                      augment_mirror=True, progress=progress_factory("train  "), **params)
     model_path = os.path.join(out, "model.aam")
     save_aam(model, model_path)
     model = load_aam(model_path)  # what the user gets is what we fit with
-    st.stop(f"{len(train)} images{' (+ mirrored)' if len(train) < 20 else ''} -> {model_path}")
+    st.stop(f"{len(train)} images (+ mirrored) -> {model_path}")
 
     st.start("fit")
     from aam.detection import RotationInvariantDetector
