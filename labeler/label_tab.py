@@ -322,7 +322,9 @@ class LabelTab(QWidget):
         if rel not in self.docs:
             return  # a stack of a closed project
         doc, stack = self.docs[rel]
-        if not stack.isClean() and self.journal is not None:
+        # journal every state, clean ones too: after "edit, undo back to saved" the last entry
+        # must be the saved state, or a crash would bring back the undone edit
+        if self.journal is not None:
             try:
                 self.journal.append(doc.record())
             except OSError as e:

@@ -350,3 +350,21 @@ def test_settings_persist(synth_project, make_window, settings):
     w2 = make_window()
     assert w2.live_dock.isVisible() and w2.label_tab.min_spin.value() == 6
     assert w2.restoreGeometry(settings.value("geometry"))
+
+
+def test_undone_edit_is_not_recovered(synth_project, make_window):
+    """Edit, save, edit, undo back to the saved state, 'crash': nothing stale comes back."""
+    from labeler.recovery import RecoveryJournal
+
+    w = make_window(synth_project.folder)
+    lt = w.label_tab
+    lt.save_all()
+    doc, stack = lt.current_doc()
+    saved = doc.points
+    lt.editor.set_selection([3])
+    lt.editor.nudge(4, 4)
+    stack.undo()
+    assert stack.isClean()
+    p = Project.open(synth_project.folder)
+    assert RecoveryJournal(p.folder).pending(p) == {}
+    np.testing.assert_allclose(p.record(0).points, saved, atol=1e-4)
