@@ -23,7 +23,6 @@ headless.
 
 import csv
 import io
-import json
 import os
 import sys
 import time
@@ -280,6 +279,13 @@ def run_pipeline(sample="synthetic-head", out=".", n_images=None, max_frames=24,
     frames_dir, fits_dir = os.path.join(out, "frames"), os.path.join(out, "fits")
     os.makedirs(frames_dir, exist_ok=True)
     os.makedirs(fits_dir, exist_ok=True)
+    import re
+
+    # frames of an earlier run into the same folder would mix with this run's: remove ours only
+    for folder, pattern in ((frames_dir, r"frame_\d{3}_.*\.png"), (fits_dir, r"\d{3}_.*\.png")):
+        for name in os.listdir(folder):
+            if re.fullmatch(pattern, name):
+                os.unlink(os.path.join(folder, name))
     st = _Stages(stream)
     t_all = time.perf_counter()
 
