@@ -398,7 +398,7 @@ class AnimatorTab(QWidget):
     def _make_pipeline(self):
         from .live_pipeline import LivePipeline
         if self.pipeline is None:
-            self.pipeline = LivePipeline(self.model, head=self.head if self.head is not None else None)
+            self.pipeline = LivePipeline(self.model, head=self.head)
         return self.pipeline
 
     def run_on(self, path):

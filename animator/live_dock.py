@@ -345,7 +345,7 @@ class LivePanel(QWidget):
             src = source if source is not None else self.source_spec()
             if self.pipeline is None:
                 head = getattr(tab, "head", None) if tab is not None else None
-                self.pipeline = LivePipeline(self.model, head=head if head is not None else None)
+                self.pipeline = LivePipeline(self.model, head=head)
         except (WorkbenchError, OSError) as e:
             self._report("Cannot start the preview", str(e))
             return False

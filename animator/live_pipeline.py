@@ -677,7 +677,7 @@ class LivePipeline:
 
     def __init__(self, model, solver=None, head=None, detector=None, fitter="fast", max_iters=10, tracking=True,
                  placement_calibration=None, max_cost_ratio=5.0, max_shape_distance=0.35, min_eye_px=8.0,
-                 min_texture=2.0, verify_every=10, curvature_smooth=2):
+                 min_texture=2.0, verify_every=30, curvature_smooth=2):
         from aam.detection import FaceTracker, RotationInvariantDetector
 
         if fitter not in ("fast", "accurate"):
