@@ -204,7 +204,21 @@ def test_live_dock_drives_the_tab(tab, data, qtbot):
         panel.start()
     qtbot.waitUntil(lambda: panel.thread is None, timeout=10000)
     assert "bad.avi" in panel.errors[-1][1] and panel.start_button.isEnabled()
+    # an unexpected exception inside a stage (fault injected into the solver): reported with its
+    # type, the worker ends, the dock can start again
+    def explode(*a, **k):
+        raise RuntimeError("solver exploded")
+    panel.pipeline.solver.solve = explode
+    panel.set_source("video", data["video"])
+    with qtbot.waitSignal(panel.error, timeout=20000):
+        assert panel.start()
+    qtbot.waitUntil(lambda: panel.thread is None, timeout=10000)
+    assert panel.errors[-1][1] == "RuntimeError: solver exploded" and panel.start_button.isEnabled()
+    del panel.pipeline.solver.solve
+    assert panel.start()
+    qtbot.waitUntil(lambda: panel.frames_shown >= 2, timeout=30000)
     dock.shutdown()
+    assert not panel.running
 
 
 def test_head_view_renders_the_expression(tab, data, qtbot):
