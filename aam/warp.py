@@ -195,13 +195,14 @@ class PiecewiseAffineWarp:
         Each point ``reference_points[i]`` belongs to vertex ``i``; it is mapped by the affine maps
         of all triangles around vertex ``i`` and the results are averaged (Matthews & Baker 2004,
         the standard approximation of inverse-compositional updates for piecewise-affine warps).
+        Every such map takes reference vertex ``i`` exactly to ``shape[i]``, so the average is
+        ``shape[i] + J_i (q_i - ref_i)`` with ``J_i`` the mean linear part of those maps.
         """
-        cur = np.asarray(shape, dtype=np.float64)[self.triangles]  # (T, 3, 2)
-        A = np.matmul(cur.transpose(0, 2, 1), self._ref_inv)  # (T, 2, 3): reference -> shape per triangle
-        q = np.asarray(reference_points, dtype=np.float64)
-        qh = np.concatenate([q, np.ones((len(q), 1))], axis=1)[self._pair_vertex]  # (pairs, 3)
-        mapped = np.matmul(A[self._pair_triangle], qh[:, :, None])[:, :, 0]  # (pairs, 2)
-        return self._average @ mapped
+        cur = np.asarray(shape, dtype=np.float64)
+        lin = np.matmul(cur[self.triangles].transpose(0, 2, 1), self._ref_inv[:, :, :2])  # (T, 2, 2)
+        J = (self._average @ lin[self._pair_triangle].reshape(-1, 4)).reshape(-1, 2, 2)  # (N, 2, 2)
+        d = np.asarray(reference_points, dtype=np.float64) - self.reference_shape
+        return cur + np.matmul(J, d[:, :, None])[:, :, 0]
 
 
 def _expand(a, like):
