@@ -15,7 +15,7 @@ Calibration
 -----------
 The constants live in ``aam/data/placement.json``, one entry per cascade. They were fitted by
 :func:`fit_calibration` on the LFPW training set (``python -m aam.placement --data
-../shared/datasets/lfpw/trainset --step 4``, i.e. every 4th of the 805 images: 195 of 202
+../shared/datasets/lfpw/trainset --step 4``, i.e. every 4th of the 805 images: 193 of 202
 matched): run the detector (default settings, priority search) on each image, keep the detection that
 matches the annotation (centre within 0.6 outer-eye distances of the inner points' mean), express
 the annotated 68 points in that detection's de-rolled, box-normalised frame, and fit ``eye_scale``
@@ -37,8 +37,8 @@ from .errors import ModelError, TemplateError
 from .templates import template_for_point_count
 
 #: Used when no calibration is stored for a cascade (rounded values of the alt2 fit).
-DEFAULT_CALIBRATION = {"eye_scale": 0.496, "eye_offset": [0.0, -0.106],
-                       "affine_scale": [0.504, 0.495], "affine_offset": [0.0, -0.104]}
+DEFAULT_CALIBRATION = {"eye_scale": 0.498, "eye_offset": [-0.004, -0.106],
+                       "affine_scale": [0.502, 0.495], "affine_offset": [-0.004, -0.106]}
 
 _CACHE = {}
 
