@@ -64,6 +64,9 @@ class AnimatorTab(QWidget):
     Signals
     -------
     status_message(str)
+    error(str, str)
+        Title and message of a failure (a bad model file, no face...). Unconnected, the tab shows
+        it in a non-modal box itself (unless :attr:`show_error_dialogs` is False).
     model_changed(object)
     weights_changed(object)
         The (6,) action weights changed (slider, fit or live).
@@ -72,6 +75,7 @@ class AnimatorTab(QWidget):
     """
 
     status_message = Signal(str)
+    error = Signal(str, str)
     model_changed = Signal(object)
     weights_changed = Signal(object)
     results_ready = Signal(object)
@@ -350,7 +354,11 @@ class AnimatorTab(QWidget):
     # ---------------------------------------------------------------- model
 
     def set_model(self, model):
-        """Use a trained AAM (from the Train tab or :meth:`load_model`)."""
+        """Use a trained AAM (from the Train tab or :meth:`load_model`).
+
+        A pipeline assigned to :attr:`pipeline` (e.g. with a pose-aware solver) is dropped, since
+        it belongs to the previous model; assign it after this call.
+        """
         self.model = model
         self.pipeline = None
         self.model_label.setText(f"model: {model.n_points} points, template {model.template.name}, "
@@ -518,9 +526,11 @@ class AnimatorTab(QWidget):
             t.stop()
 
     def _report(self, title, message):
+        from .live_dock import _signal_connected
         self.errors.append((title, message))
         self.status_message.emit(f"{title}: {message}")
-        if self.show_error_dialogs:
+        self.error.emit(title, message)
+        if self.show_error_dialogs and not _signal_connected(self, "error(QString,QString)"):
             box = QMessageBox(QMessageBox.Icon.Warning, title, message, QMessageBox.StandardButton.Ok, self)
             box.setAttribute(Qt.WidgetAttribute.WA_DeleteOnClose)
             box.finished.connect(lambda _r, b=box: self._boxes.remove(b) if b in self._boxes else None)

@@ -112,6 +112,13 @@ class PipelineThread(QThread):
         return self.wait(wait_ms)
 
 
+def _signal_connected(obj, signature):
+    """Whether a signal of ``obj`` has a receiver (the main window shows errors itself then)."""
+    meta = obj.metaObject()
+    idx = meta.indexOfSignal(signature)
+    return idx >= 0 and obj.isSignalConnected(meta.method(idx))
+
+
 def rgb_to_qimage(img):
     """An RGB uint8 ``(H, W, 3)`` array as a QImage (a copy: it outlives the array)."""
     a = np.ascontiguousarray(img, dtype=np.uint8)
@@ -155,8 +162,9 @@ class LivePanel(QWidget):
     -------
     status_message(str)
     error(str, str)
-        Title and message of a failure (also shown in a non-modal box unless
-        :attr:`show_error_dialogs` is False).
+        Title and message of a failure. Unconnected, the panel shows it in a non-modal box
+        itself (unless :attr:`show_error_dialogs` is False); a connected receiver (the main
+        window) shows it instead.
     result_shown(object)
         A :class:`~animator.live_pipeline.LiveResult` was displayed.
     running_changed(bool)
@@ -462,7 +470,7 @@ class LivePanel(QWidget):
         self.readout.setText(f"{title}: {message}")
         self.status_message.emit(f"{title}: {message}")
         self.error.emit(title, message)
-        if self.show_error_dialogs:
+        if self.show_error_dialogs and not _signal_connected(self, "error(QString,QString)"):
             box = QMessageBox(QMessageBox.Icon.Warning, title, message, QMessageBox.StandardButton.Ok, self)
             box.setAttribute(Qt.WidgetAttribute.WA_DeleteOnClose)
             box.finished.connect(lambda _r, b=box: self._boxes.remove(b) if b in self._boxes else None)
