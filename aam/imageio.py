@@ -108,13 +108,19 @@ def _to_rgb8(im, path):
     return np.ascontiguousarray(a)
 
 
-def to_gray(image):
-    """RGB uint8 (or gray) image to float64 gray in [0, 1] (ITU-R 601 luma)."""
+def to_gray(image, dtype=np.float64):
+    """RGB (or gray) image to gray in [0, 1] for uint8 input (ITU-R 601 luma), as ``dtype``.
+
+    OpenCV does the weighted sum in float32 (about 10x faster than numpy on a video frame).
+    """
+    import cv2
+
     a = np.asarray(image)
-    if a.ndim == 3:
-        a = a[:, :, 0] * 0.299 + a[:, :, 1] * 0.587 + a[:, :, 2] * 0.114
-    a = a.astype(np.float64)
-    return a / 255.0 if np.asarray(image).dtype == np.uint8 else a
+    scale = 1.0 / 255.0 if a.dtype == np.uint8 else 1.0
+    f = a.astype(np.float32) * np.float32(scale)
+    if f.ndim == 3:
+        f = cv2.cvtColor(np.ascontiguousarray(f[:, :, :3]), cv2.COLOR_RGB2GRAY)
+    return f.astype(dtype, copy=False)
 
 
 def save_image(path, image):
