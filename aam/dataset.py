@@ -101,6 +101,6 @@ def load_labelled(items, n_points=None, gray=False):
     images, shapes = [], []
     for it in items:
         im, s = it.load(n_points)
-        images.append(to_gray(im).astype(np.float32) if gray else im)
+        images.append(to_gray(im, np.float32) if gray else im)
         shapes.append(s)
     return images, shapes

@@ -103,7 +103,7 @@ class AAM:
         The finest canvas is cut from the image; each coarser one from the next finer canvas, so
         the expensive anti-aliased resampling of a large image happens once.
         """
-        gray = image if (image.ndim == 2 and image.dtype == np.float32) else to_gray(image).astype(np.float32)
+        gray = image if (image.ndim == 2 and image.dtype == np.float32) else to_gray(image, np.float32)
         feat, _ = feature_function(self.features)
         out = [None] * len(self.levels)
         src, src_M = gray, np.hstack([np.eye(2), np.zeros((2, 1))])

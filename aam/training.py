@@ -116,7 +116,7 @@ def train_aam(images, shapes, template, *, diagonal=150.0, scales=(0.5, 1.0), n_
     row = 0
     for i, (im, s) in enumerate(zip(images, shapes)):
         img = load_image(im) if isinstance(im, (str, bytes)) or hasattr(im, "__fspath__") else np.asarray(im)
-        gray = img if (img.ndim == 2 and img.dtype == np.float32) else to_gray(img).astype(np.float32)
+        gray = img if (img.ndim == 2 and img.dtype == np.float32) else to_gray(img, np.float32)
         if s[:, 0].max() > gray.shape[1] * 1.5 or s[:, 1].max() > gray.shape[0] * 1.5 or s.min() < -0.5 * max(gray.shape):
             raise ModelError(f"training shape {i} lies far outside its image ({gray.shape[1]}x{gray.shape[0]})")
         variants = [(gray, s)]

@@ -215,7 +215,7 @@ def evaluate(model, data, init="perturbed", fitter="accurate", limit=None, progr
     detector = None
     for i, it in enumerate(items):
         image, gt = it.load(model.n_points)
-        gray = to_gray(image).astype(np.float32)
+        gray = to_gray(image, np.float32)
         if init == "perturbed":
             s0 = perturbed_start(model.reference_shape, gt, seed=i)
         elif init == "detect":
