@@ -68,8 +68,8 @@ def _read_json(path, limit, cls=ProjectError):
         return json.loads(text, parse_constant=_no_constants)
     except UnicodeDecodeError:
         raise file_error(cls, path, "not UTF-8 text") from None
-    except (json.JSONDecodeError, ValueError) as e:
-        raise file_error(cls, path, f"not valid JSON ({e})") from None
+    except (json.JSONDecodeError, ValueError, RecursionError) as e:
+        raise file_error(cls, path, f"not valid JSON ({type(e).__name__}: {str(e)[:200]})") from None
     except OSError as e:
         raise file_error(cls, path, f"cannot read ({e.strerror or e})") from None
 
@@ -275,7 +275,7 @@ class ImageRecord:
             return cls(image, pts, vis, status, action, locked, size, stamp)
         except ProjectError:
             raise
-        except (KeyError, TypeError, ValueError) as e:
+        except (KeyError, TypeError, ValueError, OverflowError) as e:
             what = f"missing key {e}" if isinstance(e, KeyError) else str(e)
             raise file_error(ProjectError, source, f"malformed annotation ({what})") from None
 

@@ -767,9 +767,7 @@ def test_project_malformed_manifest(project_folder, edit):
 @needs_project
 @pytest.mark.parametrize("text", [
     '{"format": ',
-    pytest.param("[" * 100_000 + "]" * 100_000, marks=pytest.mark.xfail(
-        raises=RecursionError, reason="labeler.project._read_json: nested JSON escapes as RecursionError (reported)")),
-    "\xff\xfe{}", "1e999"], ids=["truncated", "deep", "bad_utf8", "inf"])
+    "[" * 100_000 + "]" * 100_000, "\xff\xfe{}", "1e999"], ids=["truncated", "deep", "bad_utf8", "inf"])
 def test_project_manifest_that_is_not_json(project_folder, text):
     (project_folder / "project.json").write_bytes(text.encode("latin-1"))
     with pytest.raises(ProjectError):
@@ -794,8 +792,7 @@ def test_project_huge_manifest(project_folder):
     lambda d: d.__setitem__("status", "hacked"),
     lambda d: d.__setitem__("locked", [68]),
     lambda d: d.__setitem__("version", 99),
-    pytest.param(lambda d: d.__setitem__("version", 1e999), marks=pytest.mark.xfail(
-        raises=OverflowError, reason="labeler.project.ImageRecord.from_dict: int(1e999) escapes (reported)")),
+    lambda d: d.__setitem__("version", 1e999),
     lambda d: d.__setitem__("size", [-1, 5]),
 ], ids=["other_image", "inf", "nan_literal", "three_coords", "short", "visibility", "status", "locked",
         "future", "version_inf", "size"])
