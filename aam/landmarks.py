@@ -22,6 +22,7 @@ import numpy as np
 
 from .atomic import atomic_write_json, atomic_write_text
 from .errors import LandmarkFileError, file_error
+from .safe_read import read_limited_text
 
 #: Landmark files larger than this are refused before reading (a 100k-point file is ~3 MB).
 MAX_LANDMARK_BYTES = 64_000_000
@@ -39,25 +40,7 @@ _EXACT = Context(prec=800)
 
 
 def _read_text(path, what):
-    path = os.fspath(path)
-    try:
-        size = os.path.getsize(path)
-    except (OSError, ValueError) as e:  # ValueError: a NUL byte in the path
-        raise file_error(LandmarkFileError, path, f"cannot open {what} file ({getattr(e, 'strerror', None) or e})") from None
-    if size > MAX_LANDMARK_BYTES:
-        raise file_error(LandmarkFileError, path, f"{what} file is too large ({size:,} bytes)")
-    try:
-        with open(path, "rb") as f:
-            # Read at most one byte past the limit: a device or a file still growing has no honest size.
-            data = f.read(MAX_LANDMARK_BYTES + 1)
-    except OSError as e:
-        raise file_error(LandmarkFileError, path, f"cannot read {what} file ({e.strerror or e})") from None
-    if len(data) > MAX_LANDMARK_BYTES:
-        raise file_error(LandmarkFileError, path, f"{what} file is too large (over {MAX_LANDMARK_BYTES:,} bytes)")
-    try:
-        return data.decode("utf-8-sig")
-    except UnicodeDecodeError:
-        raise file_error(LandmarkFileError, path, f"{what} file is not text (bad UTF-8)") from None
+    return read_limited_text(path, MAX_LANDMARK_BYTES, LandmarkFileError, f"{what} file")
 
 
 def _float(tok, path, where):

@@ -24,6 +24,7 @@ from importlib import resources
 import numpy as np
 
 from .errors import TemplateError, file_error
+from .safe_read import read_limited_text
 
 MAX_TEMPLATE_BYTES = 1_000_000
 MAX_POINTS = 10_000
@@ -214,18 +215,7 @@ def load_template(path):
         Unreadable, too large, or inconsistent (indices out of range, overlapping mirror pairs...).
     """
     path = os.fspath(path)
-    try:
-        size = os.path.getsize(path)
-        if size > MAX_TEMPLATE_BYTES:
-            raise file_error(TemplateError, path, f"template file is too large ({size} bytes)")
-        with open(path, "rb") as f:
-            text = f.read().decode("utf-8")
-    except OSError as e:
-        raise file_error(TemplateError, path, f"cannot read template ({e.strerror or e})") from None
-    except UnicodeDecodeError:
-        raise file_error(TemplateError, path, "template is not UTF-8 text") from None
-    except ValueError as e:  # e.g. a NUL byte in the path
-        raise file_error(TemplateError, path, f"cannot read template ({e})") from None
+    text = read_limited_text(path, MAX_TEMPLATE_BYTES, TemplateError, "template")
     if path.lower().endswith((".yaml", ".yml")):
         try:
             import yaml

@@ -23,6 +23,7 @@ import numpy as np
 
 from aam.atomic import atomic_write_bytes, atomic_write_json
 from aam.errors import ModelError, file_error
+from aam.safe_read import read_limited
 
 from .actions import ACTIONS, EXPRESSIVE_ACTIONS
 
@@ -273,23 +274,17 @@ class ExpressionDatabase:
     @classmethod
     def load(cls, path):
         """Read a database written by :meth:`save` (JSON or ``.npz``, never pickle)."""
-        try:
-            size = os.path.getsize(path)
-        except OSError as e:
-            raise file_error(ModelError, path, f"cannot read: {e.strerror or e}") from None
-        if size > MAX_DB_BYTES:
-            raise file_error(ModelError, path, f"file too large ({size} bytes)")
+        data = read_limited(path, MAX_DB_BYTES, ModelError, "expression database")
         if os.fspath(path).lower().endswith(".npz"):
             try:
-                with np.load(path, allow_pickle=False) as z:
+                with np.load(io.BytesIO(data), allow_pickle=False) as z:
                     d = json.loads(str(z["meta"]))
                     d["mean_shapes"] = z["mean_shapes"]
             except (OSError, KeyError, ValueError, zipfile.BadZipFile, EOFError) as e:
                 raise file_error(ModelError, path, f"not a readable expression database ({e})") from None
         else:
             try:
-                with open(path, encoding="utf-8") as f:
-                    d = json.load(f)
-            except (OSError, ValueError, UnicodeDecodeError) as e:
+                d = json.loads(data.decode("utf-8"))
+            except (ValueError, UnicodeDecodeError, RecursionError) as e:
                 raise file_error(ModelError, path, f"not a readable expression database ({e})") from None
         return cls.from_dict(d, path)

@@ -14,6 +14,7 @@ import numpy as np
 
 from aam.atomic import atomic_write_text
 from aam.errors import MeshError, file_error
+from aam.safe_read import read_limited
 
 MAX_MESH_BYTES = 200_000_000
 MAX_TARGET_BYTES = 50_000_000
@@ -70,20 +71,10 @@ class ObjMesh:
 
 
 def _read_text(path, limit):
-    try:
-        size = os.path.getsize(path)
-    except OSError as e:
-        raise file_error(MeshError, path, f"cannot read: {e.strerror or e}") from None
-    if size > limit:
-        raise file_error(MeshError, path, f"file too large ({size} bytes, limit {limit})")
-    try:
-        with open(path, "rb") as f:
-            data = f.read()
-    except OSError as e:
-        raise file_error(MeshError, path, f"cannot read: {e.strerror or e}") from None
+    data = read_limited(path, limit, MeshError, "mesh file")
     try:
         return data.decode("utf-8")
-    except UnicodeDecodeError:
+    except UnicodeDecodeError:  # OBJ exporters also write Latin-1 comments and group names
         return data.decode("latin-1")
 
 

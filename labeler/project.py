@@ -34,6 +34,7 @@ import numpy as np
 from aam.atomic import atomic_write_json
 from aam.errors import ImageLoadError, LandmarkFileError, ProjectError, TemplateError, file_error
 from aam.imageio import is_image_file
+from aam.safe_read import read_limited_text
 from aam.templates import Template, get_template, template_from_dict
 
 PROJECT_FILE = "project.json"
@@ -56,22 +57,11 @@ def _no_constants(c):
 
 
 def _read_json(path, limit, cls=ProjectError):
+    text = read_limited_text(path, limit, cls, "file")
     try:
-        size = os.path.getsize(path)
-    except OSError as e:
-        raise file_error(cls, path, f"cannot read ({e.strerror or e})") from None
-    if size > limit:
-        raise file_error(cls, path, f"file is too large ({size} bytes, limit {limit})")
-    try:
-        with open(path, "rb") as f:
-            text = f.read().decode("utf-8")
         return json.loads(text, parse_constant=_no_constants)
-    except UnicodeDecodeError:
-        raise file_error(cls, path, "not UTF-8 text") from None
     except (json.JSONDecodeError, ValueError, RecursionError) as e:
         raise file_error(cls, path, f"not valid JSON ({type(e).__name__}: {str(e)[:200]})") from None
-    except OSError as e:
-        raise file_error(cls, path, f"cannot read ({e.strerror or e})") from None
 
 
 def quick_hash(path, chunk=65536):
