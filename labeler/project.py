@@ -36,6 +36,7 @@ from aam.errors import ImageLoadError, LandmarkFileError, ProjectError, Template
 from aam.imageio import is_image_file
 from aam.safe_read import read_limited_text
 from aam.templates import Template, get_template, template_from_dict
+from animator.actions import ACTIONS
 
 PROJECT_FILE = "project.json"
 ANNOTATIONS_DIR = "annotations"
@@ -48,8 +49,7 @@ MAX_IMAGES = 1_000_000
 
 STATUSES = ("unlabelled", "auto", "verified")
 #: Basic-action ids of the animator's expression database (paper section 3.1).
-ACTION_TAGS = ("normal", "mouth_opened", "smile", "right_eye_closed", "left_eye_closed",
-               "right_eyebrow_raised", "left_eyebrow_raised")
+ACTION_TAGS = ACTIONS
 
 
 def _no_constants(c):
