@@ -33,6 +33,7 @@ from aam.errors import MeshError, file_error
 
 from .actions import ANNY_TARGETS, EXPRESSIVE_ACTIONS, ICT_TARGETS
 from .cache import user_cache_dir
+from .curvature import vertex_normals  # noqa: F401  (re-exported: HeadMesh.normals and users of head)
 from .obj_io import read_obj, read_target
 
 ANNY_REQUIREMENT = "anny==0.6.2"
@@ -178,33 +179,6 @@ class HeadMesh:
     def normals(self, vertices=None):
         """Area-weighted unit vertex normals of ``vertices`` (default: the neutral mesh)."""
         return vertex_normals(self.vertices if vertices is None else vertices, self.faces)
-
-
-def vertex_normals(vertices, faces):
-    """Area-weighted unit vertex normals of a triangle mesh.
-
-    Parameters
-    ----------
-    vertices : (V, 3) array
-    faces : (F, 3) int array
-
-    Returns
-    -------
-    (V, 3) float64
-        Unit normals; vertices in no face get (0, 0, 1).
-    """
-    v = np.asarray(vertices, dtype=np.float64)
-    f = np.asarray(faces, dtype=np.int64)
-    fn = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])  # length = 2 * area
-    n = np.zeros_like(v)
-    for k in range(3):
-        np.add.at(n, f[:, k], fn)
-    length = np.linalg.norm(n, axis=1)
-    out = np.zeros_like(v)
-    out[:, 2] = 1.0
-    ok = length > 1e-20
-    out[ok] = n[ok] / length[ok, None]
-    return out
 
 
 def submesh(vertices, faces, keep):
