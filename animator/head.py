@@ -19,10 +19,6 @@ import hashlib
 import io
 import json
 import os
-import shutil
-import subprocess
-import sys
-import tempfile
 import zipfile
 from dataclasses import dataclass, field
 
@@ -32,7 +28,7 @@ from aam.atomic import atomic_write_bytes
 from aam.errors import MeshError, file_error
 
 from .actions import ANNY_TARGETS, EXPRESSIVE_ACTIONS, ICT_TARGETS
-from .cache import user_cache_dir
+from .cache import fetch_pinned, user_cache_dir
 from .curvature import vertex_normals  # noqa: F401  (re-exported: HeadMesh.normals and users of head)
 from .obj_io import read_obj, read_target
 
@@ -258,14 +254,6 @@ def _report(progress, done, total, message):
         progress(done, total, message)
 
 
-def _sha256(path):
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for chunk in iter(lambda: f.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()
-
-
 def ensure_anny_wheel(progress=None, timeout=600):
     """Path of the ``anny==0.6.2`` wheel in the user's cache, downloading it if needed.
 
@@ -278,36 +266,9 @@ def ensure_anny_wheel(progress=None, timeout=600):
     aam.errors.MeshError
         pip failed (no network, no index) or the file is not the expected wheel.
     """
-    folder = user_cache_dir("anny")
-    dest = os.path.join(folder, ANNY_WHEEL)
-    given = os.environ.get("AAM_WORKBENCH_ANNY_WHEEL")
-    if given and not os.path.exists(dest):
-        if _sha256(given) != ANNY_WHEEL_SHA256:
-            raise file_error(MeshError, given, f"not the {ANNY_REQUIREMENT} wheel (sha256 differs)")
-        shutil.copyfile(given, dest + ".part")
-        os.replace(dest + ".part", dest)
-    if os.path.exists(dest):
-        if _sha256(dest) == ANNY_WHEEL_SHA256:
-            return dest
-        os.unlink(dest)  # a damaged earlier download: fetch it again
-    _report(progress, 0, 1, f"downloading {ANNY_REQUIREMENT} (about 48 MB) with pip")
-    with tempfile.TemporaryDirectory(dir=folder) as tmp:
-        cmd = [sys.executable, "-m", "pip", "download", "--no-deps", "--only-binary=:all:",
-               "--disable-pip-version-check", "-q", ANNY_REQUIREMENT, "-d", tmp]
-        try:
-            r = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout)
-        except (OSError, subprocess.TimeoutExpired) as e:
-            raise MeshError(f"cannot download {ANNY_REQUIREMENT} for the default head: {e}") from None
-        got = os.path.join(tmp, ANNY_WHEEL)
-        if r.returncode != 0 or not os.path.exists(got):
-            tail = (r.stderr or r.stdout or "").strip().splitlines()[-3:]
-            raise MeshError(f"cannot download {ANNY_REQUIREMENT} for the default head (pip exit {r.returncode}): "
-                            + " | ".join(tail))
-        if _sha256(got) != ANNY_WHEEL_SHA256:
-            raise MeshError(f"downloaded {ANNY_WHEEL} has an unexpected sha256; refusing to use it")
-        os.replace(got, dest)
-    _report(progress, 1, 1, f"downloaded {ANNY_WHEEL}")
-    return dest
+    return fetch_pinned(ANNY_REQUIREMENT, ANNY_WHEEL, ANNY_WHEEL_SHA256, subfolder="anny",
+                        env_var="AAM_WORKBENCH_ANNY_WHEEL", error=MeshError, binary=True, progress=progress,
+                        timeout=timeout)
 
 
 def _read_member(zf, name, path):
