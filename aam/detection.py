@@ -35,6 +35,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .errors import ImageLoadError, ModelError
+from .imageio import MAX_PIXELS as _IMAGE_MAX_PIXELS
 
 try:  # cv2 is a hard dependency of aam/, but keep the import error readable
     import cv2
@@ -42,7 +43,7 @@ except ImportError as e:  # pragma: no cover
     raise ImportError("aam.detection needs OpenCV (opencv-python-headless)") from e
 
 #: Largest image accepted (pixels), the same guard as :func:`aam.imageio.load_image`.
-MAX_PIXELS = 268_000_000
+MAX_PIXELS = _IMAGE_MAX_PIXELS  # the same limit as image files
 
 #: Cascades shipped with OpenCV that make sense as face detectors here.
 CASCADES = ("haarcascade_frontalface_alt2.xml", "haarcascade_frontalface_alt.xml",

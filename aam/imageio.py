@@ -12,8 +12,9 @@ from PIL import Image, ImageOps, UnidentifiedImageError
 
 from .errors import ImageLoadError, file_error
 
-#: Largest image accepted, in pixels (about 16k x 16k). Larger ones are refused, not decoded.
-MAX_PIXELS = 268_000_000
+#: Largest image accepted, in pixels (Pillow's own decompression-bomb limit, about 9,500 x 9,500).
+#: Larger ones are refused from the header, before any pixel is decoded.
+MAX_PIXELS = Image.MAX_IMAGE_PIXELS
 
 IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png", ".bmp", ".tif", ".tiff", ".webp", ".pgm", ".ppm")
 
