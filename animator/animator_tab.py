@@ -28,7 +28,7 @@ import numpy as np
 import pyqtgraph as pg
 from PySide6.QtCore import Qt, Signal, Slot
 from PySide6.QtWidgets import (QButtonGroup, QFileDialog, QFormLayout, QGridLayout, QGroupBox, QHBoxLayout,
-                               QLabel, QListWidget, QMessageBox, QPushButton, QRadioButton, QSlider, QSplitter,
+                               QLabel, QListWidget, QPushButton, QRadioButton, QSlider, QSplitter,
                                QVBoxLayout, QWidget)
 
 from .actions import ACTION_LABELS, ACTIONS, EXPRESSIVE_ACTIONS
@@ -526,13 +526,8 @@ class AnimatorTab(QWidget):
             t.stop()
 
     def _report(self, title, message):
-        from .live_dock import _signal_connected
+        from .live_dock import warn_unless_handled
         self.errors.append((title, message))
         self.status_message.emit(f"{title}: {message}")
         self.error.emit(title, message)
-        if self.show_error_dialogs and not _signal_connected(self, "error(QString,QString)"):
-            box = QMessageBox(QMessageBox.Icon.Warning, title, message, QMessageBox.StandardButton.Ok, self)
-            box.setAttribute(Qt.WidgetAttribute.WA_DeleteOnClose)
-            box.finished.connect(lambda _r, b=box: self._boxes.remove(b) if b in self._boxes else None)
-            self._boxes.append(box)
-            box.open()
+        warn_unless_handled(self, title, message)

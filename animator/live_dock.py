@@ -119,6 +119,21 @@ def _signal_connected(obj, signature):
     return idx >= 0 and obj.isSignalConnected(meta.method(idx))
 
 
+def warn_unless_handled(owner, title, message):
+    """Open a non-modal warning on ``owner`` unless something listens to its ``error`` signal.
+
+    ``owner`` keeps the open boxes in ``owner._boxes`` (so they are not garbage-collected) and may
+    switch dialogs off with ``owner.show_error_dialogs = False`` (tests, headless runs).
+    """
+    if not owner.show_error_dialogs or _signal_connected(owner, "error(QString,QString)"):
+        return
+    box = QMessageBox(QMessageBox.Icon.Warning, title, message, QMessageBox.StandardButton.Ok, owner)
+    box.setAttribute(Qt.WidgetAttribute.WA_DeleteOnClose)
+    box.finished.connect(lambda _r, b=box: owner._boxes.remove(b) if b in owner._boxes else None)
+    owner._boxes.append(box)
+    box.open()
+
+
 def rgb_to_qimage(img):
     """An RGB uint8 ``(H, W, 3)`` array as a QImage (a copy: it outlives the array)."""
     a = np.ascontiguousarray(img, dtype=np.uint8)
@@ -470,12 +485,7 @@ class LivePanel(QWidget):
         self.readout.setText(f"{title}: {message}")
         self.status_message.emit(f"{title}: {message}")
         self.error.emit(title, message)
-        if self.show_error_dialogs and not _signal_connected(self, "error(QString,QString)"):
-            box = QMessageBox(QMessageBox.Icon.Warning, title, message, QMessageBox.StandardButton.Ok, self)
-            box.setAttribute(Qt.WidgetAttribute.WA_DeleteOnClose)
-            box.finished.connect(lambda _r, b=box: self._boxes.remove(b) if b in self._boxes else None)
-            self._boxes.append(box)
-            box.open()
+        warn_unless_handled(self, title, message)
 
 
 class LiveDock(QDockWidget):
