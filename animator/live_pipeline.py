@@ -1060,26 +1060,24 @@ class LivePipeline:
             finally:
                 _put_end(q_frames)
 
-        def fit_solve():
-            try:
-                while True:
-                    fr = _get(q_frames, stop)
-                    if fr is _END:
-                        break
-                    res = self.track_fit_solve(fr, continuous=continuous, dt=self._dt(fr, dt_default, src.live))
-                    _put(q_mesh, res, stop, drop, stats)
-            finally:
-                _put_end(q_mesh)
+        def stage(q_in, work, q_out):
+            """A worker loop: take from ``q_in``, apply ``work``, pass on; always pass the end marker on."""
+            def loop():
+                try:
+                    while True:
+                        item = _get(q_in, stop)
+                        if item is _END:
+                            break
+                        _put(q_out, work(item), stop, drop, stats)
+                finally:
+                    _put_end(q_out)
+            return loop
 
-        def mesh():
-            try:
-                while True:
-                    res = _get(q_mesh, stop)
-                    if res is _END:
-                        break
-                    _put(q_out, self.update_mesh(res), stop, drop, stats)
-            finally:
-                _put_end(q_out)
+        fit_solve = stage(q_frames, lambda fr: self.track_fit_solve(
+            fr, continuous=continuous, dt=self._dt(fr, dt_default, src.live)), q_mesh)
+        fit_solve.__name__ = "fit_solve"
+        mesh = stage(q_mesh, self.update_mesh, q_out)
+        mesh.__name__ = "mesh"
 
         def _put_end(q):
             # the end marker must get through even when the queue is full and the run is stopping
