@@ -198,7 +198,9 @@ def fit_calibration(items, detector=None, template=None, progress=None, max_imag
 
     Parameters
     ----------
-    items : list of aam.dataset.LabelledImage
+    items : list
+        :class:`aam.dataset.LabelledImage` objects (anything with ``.load() -> (image, shape)``), or
+        ``(image, shape)`` pairs where the image is an array or a file path.
     detector : RotationInvariantDetector, optional
     template : Template, optional
         Default by point count of the first annotation.
@@ -215,7 +217,11 @@ def fit_calibration(items, detector=None, template=None, progress=None, max_imag
     items = items[:max_images] if max_images else items
     per = []
     for k, it in enumerate(items):
-        image, shape = it.load()
+        image, shape = it.load() if hasattr(it, "load") else it
+        if not hasattr(image, "shape"):
+            from .imageio import load_image
+
+            image = load_image(image)
         tpl = _template(template, len(shape))
         ref = normalise_reference(tpl.mean_shape, tpl)
         faces = detector.detect(image, stop_at_first=True)

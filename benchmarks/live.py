@@ -186,15 +186,8 @@ def placement_calibration(frames, detector, n=30, seed=7):
 
     imgs, shapes, _ = frames.random(n, seed=seed)
 
-    class _Item:
-        def __init__(self, img, shape):
-            self.img, self.shape = img, shape
-
-        def load(self):
-            return self.img, self.shape
-
     try:
-        return fit_calibration([_Item(i, s) for i, s in zip(imgs, shapes)], detector, IBUG68)["constants"]
+        return fit_calibration(list(zip(imgs, shapes)), detector, IBUG68)["constants"]
     except Exception as e:  # noqa: BLE001 - too few detections: the photo calibration is used
         print(f"placement calibration failed ({e}); using the default", file=sys.stderr)
         return None

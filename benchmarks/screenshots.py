@@ -162,19 +162,11 @@ def main(argv=None):
         tab.show_error_dialogs = False
         pump(app, until=lambda: tab.head is not None, timeout=60)
         # solve as the demo does: pose-aware on the renderer's camera, placement calibrated on renders
-        from aam.imageio import load_image
         from aam.placement import fit_calibration
         from sample_projects.demo import _sample_camera, animate_pipeline
 
-        class _Item:
-            def __init__(self, path, shape):
-                self.path, self.shape = path, shape
-
-            def load(self):
-                return load_image(self.path), self.shape
-
         try:
-            cal = fit_calibration([_Item(p, s) for p, s in win.train_tab.trained_items], None, proj.template,
+            cal = fit_calibration(list(win.train_tab.trained_items), None, proj.template,
                                   max_images=12)["constants"]
         except Exception as e:  # noqa: BLE001 - too few detections: the stored photo calibration
             cal, animate["calibration_error"] = None, str(e)

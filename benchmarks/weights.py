@@ -228,16 +228,9 @@ def images_part(head, seed=0, n_train=120, n_test=60, n_calib=30, n_starts=1, n_
     # the placement constants on some training renders (their landmarks are known)
     say(0, 1, "calibrating the placement on training renders")
 
-    class _Item:
-        def __init__(self, img, shape):
-            self.img, self.shape = img, shape
-
-        def load(self):
-            return self.img, self.shape
-
     try:
         from aam.placement import fit_calibration
-        calibration = fit_calibration([_Item(i, s) for i, s in zip(tr_imgs, tr_shapes)], det, IBUG68,
+        calibration = fit_calibration(list(zip(tr_imgs, tr_shapes)), det, IBUG68,
                                       max_images=n_calib)["constants"]
     except Exception as e:  # too few detections: fall back to the photo calibration
         print(f"placement calibration failed ({e}); using the default", file=sys.stderr)

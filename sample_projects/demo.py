@@ -317,18 +317,11 @@ def run_pipeline(sample="synthetic-head", out=".", n_images=None, max_frames=24,
     detector = RotationInvariantDetector(max_roll_deg=45)
     calibration, cal_note = None, "photo calibration"
 
-    class _Item:
-        def __init__(self, path, shape):
-            self.path, self.shape = path, shape
-
-        def load(self):
-            return load_image(self.path), self.shape
-
     if s.truth is not None:
         # a Haar box sits differently on a rendered face than on a photographed one: calibrate
         # the placement on training renders, whose landmarks are known
         try:
-            calibration = fit_calibration([_Item(p, sh) for p, sh, _ in train], detector, project.template,
+            calibration = fit_calibration([(p, sh) for p, sh, _ in train], detector, project.template,
                                           max_images=12)["constants"]
             cal_note = "placement calibrated on training renders"
         except WorkbenchError as e:
