@@ -698,15 +698,19 @@ class HeadRenderer:
         self.last_camera = cam
         return cam
 
-    def _offscreen(self):
-        if self._fbo is not None and self._fbo.size == (self.width, self.height):
-            return
+    def _release_framebuffers(self):
+        """Release the offscreen framebuffers and their attachments (textures, renderbuffers)."""
         for obj in (self._fbo, self._resolve_fbo):
             if obj is not None:
                 for att in list(obj.color_attachments) + [obj.depth_attachment]:
                     if att is not None:
                         att.release()
                 obj.release()
+
+    def _offscreen(self):
+        if self._fbo is not None and self._fbo.size == (self.width, self.height):
+            return
+        self._release_framebuffers()
         size = (self.width, self.height)
         samples = self.samples if self.samples > 1 and self.ctx.max_samples >= self.samples else 0
         self._fbo = self.ctx.framebuffer(color_attachments=[self.ctx.renderbuffer(size, 4, samples=samples)],
@@ -800,10 +804,5 @@ class HeadRenderer:
                     self._albedo_tex, self.program):
             if obj is not None:
                 obj.release()
-        for obj in (self._fbo, self._resolve_fbo):
-            if obj is not None:
-                for att in list(obj.color_attachments) + [obj.depth_attachment]:
-                    if att is not None:
-                        att.release()
-                obj.release()
+        self._release_framebuffers()
         self._vao = self._fbo = self._resolve_fbo = None

@@ -150,3 +150,15 @@ def gl_display():
     elif platform and not platform.startswith("xcb"):
         pytest.skip(f"QT_QPA_PLATFORM={platform!r} has no OpenGL widgets; xcb under Xvfb is needed")
     return os.environ["DISPLAY"]
+
+
+def gl_widgets_possible():
+    """Whether this process can host a QOpenGLWidget (xcb platform on a reachable display)."""
+    if x_display_problem():
+        return False
+    from PySide6.QtWidgets import QApplication
+
+    app = QApplication.instance()
+    if app is not None:
+        return app.platformName() == "xcb"
+    return os.environ.get("QT_QPA_PLATFORM", "xcb").startswith("xcb")

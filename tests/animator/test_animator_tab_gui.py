@@ -18,7 +18,7 @@ import pytest
 pytest.importorskip("PySide6")
 pytest.importorskip("pyqtgraph")
 
-from tests.animator.conftest import x_display_problem  # noqa: E402
+from tests.animator.conftest import gl_widgets_possible, x_display_problem  # noqa: E402
 
 _PROBLEM = x_display_problem()
 if _PROBLEM and os.environ.get("QT_QPA_PLATFORM", "xcb").startswith("xcb"):
@@ -33,15 +33,6 @@ pytestmark = [pytest.mark.gui]
 REPO = os.path.abspath(os.path.join(os.path.dirname(__file__), "..", ".."))
 SHOTS = os.environ.get("AAM_SHOTS", "/tmp/shots")
 CHILD_FLAG = "AAM_ANIMATOR_TAB_SUBPROCESS"
-
-
-def _gl_possible():
-    if x_display_problem():
-        return False
-    app = QApplication.instance()
-    if app is not None:
-        return app.platformName() == "xcb"
-    return os.environ.get("QT_QPA_PLATFORM", "xcb").startswith("xcb")
 
 
 @pytest.fixture(scope="module")
@@ -222,7 +213,7 @@ def test_live_dock_drives_the_tab(tab, data, qtbot):
 
 
 def test_head_view_renders_the_expression(tab, data, qtbot):
-    if not _gl_possible():
+    if not gl_widgets_possible():
         pytest.skip("needs OpenGL widgets (xcb under Xvfb); covered by the xcb child test")
     qtbot.waitUntil(lambda: tab.view.renderer is not None, timeout=10000)
     tab.set_action_weights(np.zeros(6))
@@ -254,7 +245,7 @@ def test_gl_parts_in_an_xcb_child_when_this_process_is_offscreen(data):
         pytest.skip("already the child process")
     if x_display_problem():
         pytest.skip(x_display_problem())
-    if _gl_possible():
+    if gl_widgets_possible():
         pytest.skip("this process runs the GL test itself")
     env = dict(os.environ, QT_QPA_PLATFORM="xcb", **{CHILD_FLAG: "1", DATA_ENV: data["folder"]})
     cmd = [sys.executable, "-m", "pytest", "-q", "-rs", "-p", "no:cacheprovider", "-p", "no:xvfb",

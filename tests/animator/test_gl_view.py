@@ -14,7 +14,7 @@ import pytest
 pytest.importorskip("PySide6")
 pytest.importorskip("moderngl")
 
-from tests.animator.conftest import x_display_problem  # noqa: E402
+from tests.animator.conftest import gl_widgets_possible, x_display_problem  # noqa: E402
 
 # before anything can create the QApplication: xcb without a reachable display aborts the process
 _PROBLEM = x_display_problem()
@@ -34,16 +34,6 @@ REPO = os.path.abspath(os.path.join(os.path.dirname(__file__), "..", ".."))
 SUBPROCESS_FLAG = "AAM_GL_VIEW_SUBPROCESS"
 
 
-def _in_process_possible():
-    """Whether this process can host a QOpenGLWidget (xcb platform on a display)."""
-    if x_display_problem():
-        return False
-    app = QApplication.instance()
-    if app is not None:
-        return app.platformName() == "xcb"
-    return os.environ.get("QT_QPA_PLATFORM", "xcb").startswith("xcb")
-
-
 def test_headview_in_an_xcb_subprocess_when_this_process_cannot():
     """Other test folders may force QT_QPA_PLATFORM=offscreen for the whole session (no OpenGL).
 
@@ -54,7 +44,7 @@ def test_headview_in_an_xcb_subprocess_when_this_process_cannot():
         pytest.skip("already the child process")
     if x_display_problem():
         pytest.skip(x_display_problem())
-    if _in_process_possible():
+    if gl_widgets_possible():
         pytest.skip("this process runs the HeadView tests itself")
     env = dict(os.environ, QT_QPA_PLATFORM="xcb", **{SUBPROCESS_FLAG: "1"})
     cmd = [sys.executable, "-m", "pytest", "-q", "-rs", "-p", "no:cacheprovider", "-p", "no:xvfb", __file__]
