@@ -162,3 +162,15 @@ def gl_widgets_possible():
     if app is not None:
         return app.platformName() == "xcb"
     return os.environ.get("QT_QPA_PLATFORM", "xcb").startswith("xcb")
+
+
+@pytest.fixture(scope="session")
+def head():
+    """The default head; the download is cached in the user's cache folder after the first run."""
+    from aam.errors import MeshError
+    from animator.head import default_head
+
+    try:
+        return default_head()
+    except MeshError as e:  # no network and no cached copy
+        pytest.skip(f"default head unavailable: {e}")

@@ -15,15 +15,6 @@ from animator.projection import (Camera, Pose, angles_from_rotation, distance_fo
 from tests.conftest import dataset_path
 
 
-@pytest.fixture(scope="module")
-def head():
-    """The default head; the download is cached in the user's cache folder after the first run."""
-    try:
-        return default_head()
-    except MeshError as e:  # no network and no cached copy
-        pytest.skip(f"default head unavailable: {e}")
-
-
 def tiny_head():
     v = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [1, 1, 0.5]], float)
     f = np.array([[0, 1, 2], [1, 3, 2]])

@@ -5,19 +5,10 @@ import json
 import numpy as np
 import pytest
 
-from aam.errors import MeshError, ModelError
+from aam.errors import ModelError
 from animator.actions import ACTIONS
 from animator.expression_db import ExpressionDatabase, generalised_procrustes, similarity_align
-from animator.head import default_head
 from animator.solver import WeightSolver
-
-
-@pytest.fixture(scope="module")
-def head():
-    try:
-        return default_head()
-    except MeshError as e:
-        pytest.skip(f"default head unavailable: {e}")
 
 
 def random_similarity(shape, rng):

@@ -6,18 +6,9 @@ from scipy.optimize import lsq_linear
 
 from aam.errors import MeshError, ModelError
 from animator.expression_db import ExpressionDatabase
-from animator.head import default_head
 from animator.projection import Camera, Pose, distance_for_face_size, project
 from animator.solver import (ExponentialFilter, OneEuroFilter, PoseAwareSolver, WeightSolver, normalise_weights,
                              solve_box_qp)
-
-
-@pytest.fixture(scope="module")
-def head():
-    try:
-        return default_head()
-    except MeshError as e:
-        pytest.skip(f"default head unavailable: {e}")
 
 
 def synthetic_db(seed=0, n=30):
