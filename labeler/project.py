@@ -795,36 +795,34 @@ class Project:
     def _export_indices(self, statuses):
         return [i for i, s in enumerate(self.statuses()) if s in statuses]
 
-    def export_pts(self, folder, statuses=("verified",)):
-        """Write one ``.pts`` per fully labelled image (same stem) into ``folder``; returns the paths."""
-        from aam.landmarks import write_pts
-
+    def _export_each(self, folder, statuses, suffix, write):
+        """Call ``write(path, index, record)`` for every fully labelled image; returns the paths."""
         os.makedirs(folder, exist_ok=True)
         out = []
         for i in self._export_indices(statuses):
             rec = self.record(i)
             if rec.n_labelled != self.template.n_points:
                 continue
-            p = os.path.join(folder, os.path.splitext(os.path.basename(self.images[i]))[0] + ".pts")
-            write_pts(p, rec.points)
+            p = os.path.join(folder, os.path.splitext(os.path.basename(self.images[i]))[0] + suffix)
+            write(p, i, rec)
             out.append(p)
         return out
+
+    def export_pts(self, folder, statuses=("verified",)):
+        """Write one ``.pts`` per fully labelled image (same stem) into ``folder``; returns the paths."""
+        from aam.landmarks import write_pts
+
+        return self._export_each(folder, statuses, ".pts", lambda p, i, rec: write_pts(p, rec.points))
 
     def export_asf(self, folder, statuses=("verified",)):
         """Write one ``.asf`` per fully labelled image into ``folder`` (paths from the template)."""
         from aam.landmarks import write_asf
 
-        os.makedirs(folder, exist_ok=True)
-        out = []
-        for i in self._export_indices(statuses):
-            rec = self.record(i)
-            if rec.n_labelled != self.template.n_points:
-                continue
+        def write(p, i, rec):
             w, h = self._size_of(i)
-            p = os.path.join(folder, os.path.splitext(os.path.basename(self.images[i]))[0] + ".asf")
             write_asf(p, rec.points, w, h, template=self.template, host_image=os.path.basename(self.images[i]))
-            out.append(p)
-        return out
+
+        return self._export_each(folder, statuses, ".asf", write)
 
     def coco(self, statuses=("verified", "auto")):
         """The project as :class:`aam.landmarks.CocoKeypoints` (names and skeleton from the template)."""
