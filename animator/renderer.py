@@ -393,15 +393,16 @@ class HeadRenderer:
         if beckmann is None:
             beckmann = beckmann_lut(m_min=m_min, progress=progress)
 
-        try:
-            self.program = self.ctx.program(vertex_shader=load_shader("skin.vert"),
-                                            fragment_shader=load_shader("skin.frag"))
-        except moderngl.Error as exc:
-            raise RenderError(f"skin shader failed to compile: {exc}") from exc
+        self._sources = (load_shader("skin.vert"), load_shader("skin.frag"))
+        self._programs = {}  # feature set -> program (see _program)
+        self._vaos = {}      # feature set -> vertex array of the current mesh
+        self._use_texture = False
+        self._use_vertex_color = False
+        self.curvature_source = "vertex"
+        self._program("skin")  # fail here, not at the first frame, when the shaders do not compile
         self._diffuse_tex = self._beckmann_tex = None
         self.set_luts(diffuse, beckmann, r_min_mm, m_min)
         self._albedo_tex = self.ctx.texture((1, 1), 3, bytes([255, 255, 255]))
-        self._use_texture = False
 
         self.mode = "skin"
         self.light_dir = np.array([-0.6, 0.45, 0.65])
@@ -413,7 +414,6 @@ class HeadRenderer:
         self.phong_specular = 0.25
         self.phong_shininess = 30.0
         self.curvature_scale = 2.0
-        self.curvature_source = "vertex"
         self.mm_per_unit = None
         self.exposure = 1.0
         self.background = np.array([0.12, 0.12, 0.14])
@@ -423,9 +423,7 @@ class HeadRenderer:
         # a head about a third faster (the far side of the head is not shaded)
         self.cull_back_faces = False
 
-        self._vao = None
         self._vbo = self._uvbo = self._ibo = None
-        self._use_vertex_color = False
         self._n_vertices = 0
         self._estimator = None
         self._center = np.zeros(3)
@@ -522,9 +520,7 @@ class HeadRenderer:
                 raise MeshError(f"uvs must be ({len(v)}, 2), got shape {uv.shape}")
         self._estimator = MeshCurvature(f, len(v))
         self._n_vertices = len(v)
-        for obj in (self._vao, self._vbo, self._uvbo, self._ibo):
-            if obj is not None:
-                obj.release()
+        self._release_mesh()
         self._use_vertex_color = colors is not None
         if colors is None:
             col = np.ones((len(v), 3), dtype="f4")
@@ -536,12 +532,10 @@ class HeadRenderer:
         self._vbo = self.ctx.buffer(reserve=len(v) * 7 * 4, dynamic=True)
         # uv and colour never change with the expression: one static buffer, 5 floats a vertex
         self._uvbo = self.ctx.buffer(np.ascontiguousarray(np.c_[uv, col], dtype="f4").tobytes())
-        self._ibo = self.ctx.buffer(np.ascontiguousarray(f, dtype="u4").tobytes())
-        self._vao = self.ctx.vertex_array(
-            self.program,
-            [(self._vbo, "3f 3f 1f", "in_position", "in_normal", "in_curvature"),
-             (self._uvbo, "2f 3f", "in_uv", "in_color")],
-            index_buffer=self._ibo, index_element_size=4, skip_errors=True)
+        # nearest triangles first (the camera looks down -z): the depth test then rejects most
+        # hidden fragments before they are shaded (llvmpipe draws a head ~30 % faster)
+        order = np.argsort(-v[f].mean(axis=1)[:, 2], kind="stable")
+        self._ibo = self.ctx.buffer(np.ascontiguousarray(f[order], dtype="u4").tobytes())
         if reframe:
             lo, hi = v.min(axis=0), v.max(axis=0)
             self._center = (lo + hi) / 2.0
@@ -558,7 +552,7 @@ class HeadRenderer:
         -------
         (normals, curvature) : the arrays uploaded, (V, 3) and (V,)
         """
-        if self._vao is None:
+        if self._vbo is None:
             raise MeshError("update_vertices before set_mesh")
         v = np.asarray(vertices, dtype=np.float64)
         if v.shape != (self._n_vertices, 3):
@@ -617,32 +611,62 @@ class HeadRenderer:
 
     # ---------------------------------------------------------------- drawing
 
-    def _set_uniforms(self, cam: CameraMatrices, mode: str, light_dir):
-        prog = self.program
+    def _features(self, mode: str) -> tuple:
         if mode not in ("skin", "lambert"):
             raise ValueError(f"mode must be 'skin' or 'lambert', got {mode!r}")
+        return (("SKIN_MODE", int(mode == "skin")), ("USE_TEXTURE", int(self._use_texture)),
+                ("USE_VERTEX_COLOR", int(self._use_vertex_color)),
+                ("PIXEL_CURVATURE", int(mode == "skin" and self.curvature_source == "pixel")))
 
+    def _program(self, mode: str):
+        """The program for ``mode`` and the current texture/colour/curvature settings (compiled once)."""
+        import moderngl
+        key = self._features(mode)
+        prog = self._programs.get(key)
+        if prog is None:
+            vert, frag = self._sources
+            head, _, body = frag.partition("\n")  # the #version line must stay first
+            defines = "".join(f"#define {name} {value}\n" for name, value in key)
+            try:
+                prog = self.ctx.program(vertex_shader=vert, fragment_shader=f"{head}\n{defines}{body}")
+            except moderngl.Error as exc:
+                raise RenderError(f"skin shader failed to compile ({dict(key)}): {exc}") from exc
+            self._programs[key] = prog
+        return prog
+
+    def _vertex_array(self, mode: str):
+        """The program for ``mode`` and the current mesh bound to it (one vertex array per program)."""
+        prog = self._program(mode)
+        key = self._features(mode)
+        vao = self._vaos.get(key)
+        if vao is None:
+            vao = self.ctx.vertex_array(
+                prog,
+                [(self._vbo, "3f 3f 1f", "in_position", "in_normal", "in_curvature"),
+                 (self._uvbo, "2f 3f", "in_uv", "in_color")],
+                index_buffer=self._ibo, index_element_size=4, skip_errors=True)
+            self._vaos[key] = vao
+        return prog, vao
+
+    def _set_uniforms(self, prog, cam: CameraMatrices, light_dir):
         def put(name, value):
-            if name in prog:  # the GLSL compiler drops unused uniforms
-                prog[name].value = value
+            uniform = prog.get(name, None)  # the GLSL compiler drops unused uniforms
+            if uniform is not None:
+                uniform.value = value
 
         prog["u_model"].write(_gl_matrix(cam.model))
         prog["u_view"].write(_gl_matrix(cam.view))
         prog["u_proj"].write(_gl_matrix(cam.proj))
         ld = np.asarray(self.light_dir if light_dir is None else light_dir, dtype=np.float64)
         ld = ld / max(np.linalg.norm(ld), 1e-12)
-        put("u_mode", 0 if mode == "skin" else 1)
         put("u_camera", tuple(cam.eye))
         put("u_light_dir", tuple(ld))
         put("u_light_color", tuple(np.asarray(self.light_color, dtype=float)))
         put("u_ambient", tuple(np.asarray(self.ambient, dtype=float)))
         put("u_albedo", tuple(srgb_to_linear(self.albedo)))
-        put("u_use_texture", self._use_texture)
-        put("u_use_vertex_color", self._use_vertex_color)
         put("u_diffuse_lut_size", self._lut_sizes[0])
         put("u_beckmann_lut_size", self._lut_sizes[1])
         put("u_curvature_scale", self.r_min_mm * self.curvature_scale / self._mm_per_unit())
-        put("u_curvature_source", 1 if self.curvature_source == "pixel" else 0)
         put("u_roughness", float(np.clip(self.roughness, self.m_min, 1.0)))
         put("u_m_min", self.m_min)
         put("u_specular", float(self.specular))
@@ -677,8 +701,9 @@ class HeadRenderer:
         CameraMatrices used for the frame.
         """
         import moderngl
-        if self._vao is None:
+        if self._vbo is None:
             raise MeshError("render before set_mesh")
+        prog, vao = self._vertex_array(mode or self.mode)
         if viewport is None:
             viewport = (0, 0) + tuple(framebuffer.size)
         w, h = int(viewport[2]), int(viewport[3])
@@ -693,8 +718,8 @@ class HeadRenderer:
             self.ctx.enable(moderngl.CULL_FACE)
         else:
             self.ctx.disable(moderngl.CULL_FACE)
-        self._set_uniforms(cam, mode or self.mode, light_dir)
-        self._vao.render(moderngl.TRIANGLES)
+        self._set_uniforms(prog, cam, light_dir)
+        vao.render(moderngl.TRIANGLES)
         self.last_camera = cam
         return cam
 
@@ -799,10 +824,19 @@ class HeadRenderer:
         if self._owns_ctx:
             self.ctx.release()
 
-    def _release_objects(self):
-        for obj in (self._vao, self._vbo, self._uvbo, self._ibo, self._diffuse_tex, self._beckmann_tex,
-                    self._albedo_tex, self.program):
+    def _release_mesh(self):
+        """Release the mesh buffers and the vertex arrays that bind them."""
+        for obj in list(self._vaos.values()) + [self._vbo, self._uvbo, self._ibo]:
             if obj is not None:
                 obj.release()
+        self._vaos = {}
+        self._vbo = self._uvbo = self._ibo = None
+
+    def _release_objects(self):
+        self._release_mesh()
+        for obj in [self._diffuse_tex, self._beckmann_tex, self._albedo_tex] + list(self._programs.values()):
+            if obj is not None:
+                obj.release()
+        self._programs = {}
         self._release_framebuffers()
-        self._vao = self._fbo = self._resolve_fbo = None
+        self._fbo = self._resolve_fbo = None

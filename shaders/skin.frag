@@ -1,10 +1,30 @@
 #version 330 core
-// Skin fragment shader.  u_mode 0: pre-integrated skin (Penner & Borshukov 2011) diffuse from a
+// Skin fragment shader.  SKIN_MODE 1: pre-integrated skin (Penner & Borshukov 2011) diffuse from a
 // LUT indexed by (N.L, curvature), plus Kelemen/Szirmay-Kalos specular with a Beckmann LUT and
-// Schlick Fresnel F0 = 0.028 (d'Eon & Luebke, GPU Gems 3 ch. 14).  u_mode 1: Lambert diffuse
+// Schlick Fresnel F0 = 0.028 (d'Eon & Luebke, GPU Gems 3 ch. 14).  SKIN_MODE 0: Lambert diffuse
 // plus Phong specular, for the side-by-side of the paper's Fig. 8.
 // All lighting is in linear RGB; the output is encoded to sRGB here (the framebuffer is plain
 // RGBA8, so the encoding is explicit rather than relying on GL_FRAMEBUFFER_SRGB).
+//
+// The renderer compiles one program per feature set, prepending these defines after #version
+// (a software rasteriser such as llvmpipe evaluates both sides of a uniform branch, texture
+// fetches included, so unused features must not be in the program):
+//   SKIN_MODE          1: pre-integrated skin, 0: Lambert + Phong
+//   USE_TEXTURE        1: multiply the albedo by u_albedo_tex
+//   USE_VERTEX_COLOR   1: per-vertex albedo (eyes, teeth ...) instead of u_albedo
+//   PIXEL_CURVATURE    1: curvature per pixel from derivatives instead of per vertex
+#ifndef SKIN_MODE
+#define SKIN_MODE 1
+#endif
+#ifndef USE_TEXTURE
+#define USE_TEXTURE 0
+#endif
+#ifndef USE_VERTEX_COLOR
+#define USE_VERTEX_COLOR 0
+#endif
+#ifndef PIXEL_CURVATURE
+#define PIXEL_CURVATURE 0
+#endif
 
 in vec3 v_world;
 in vec3 v_normal;
@@ -14,21 +34,17 @@ in vec3 v_color;
 
 out vec4 frag_color;
 
-uniform int u_mode;                // 0 skin, 1 Lambert + Phong
 uniform vec3 u_camera;             // eye position, world
 uniform vec3 u_light_dir;          // unit vector towards the light, world
 uniform vec3 u_light_color;        // linear
 uniform vec3 u_ambient;            // linear
 uniform vec3 u_albedo;             // linear
-uniform bool u_use_texture;
-uniform bool u_use_vertex_color;   // per-vertex albedo (eyes, teeth ...) instead of u_albedo
 uniform sampler2D u_albedo_tex;    // sRGB-encoded albedo
 uniform sampler2D u_diffuse_lut;   // RGB, u = N.L * 0.5 + 0.5, v = curvature * r_min
 uniform sampler2D u_beckmann_lut;  // 0.5 * P_H^0.1, u = N.H, v = (m - m_min) / (1 - m_min)
 uniform vec2 u_diffuse_lut_size;   // (columns, rows)
 uniform vec2 u_beckmann_lut_size;
 uniform float u_curvature_scale;   // curvature (1 / mesh units) -> LUT v
-uniform int u_curvature_source;    // 0 per vertex, 1 per pixel from derivatives
 uniform float u_roughness;         // Beckmann m
 uniform float u_m_min;
 uniform float u_specular;          // rho_s of the skin specular
@@ -73,25 +89,32 @@ void main() {
     if (!gl_FrontFacing) N = -N;          // open meshes (neck, mouth) show their inside
     vec3 L = normalize(u_light_dir);
     vec3 V = normalize(u_camera - v_world);
-    vec3 albedo = u_use_vertex_color ? v_color : u_albedo;
-    if (u_use_texture) albedo *= srgb_decode(texture(u_albedo_tex, v_uv).rgb);
+#if USE_VERTEX_COLOR
+    vec3 albedo = v_color;
+#else
+    vec3 albedo = u_albedo;
+#endif
+#if USE_TEXTURE
+    albedo *= srgb_decode(texture(u_albedo_tex, v_uv).rgb);
+#endif
 
     vec3 color;
     float ndotl = dot(N, L);
-    if (u_mode == 0) {
-        float curvature = v_curvature;
-        if (u_curvature_source == 1) {
-            // Penner's per-pixel estimate |dN| / |dP| from screen-space derivatives
-            curvature = length(fwidth(v_normal)) / max(length(fwidth(v_world)), 1e-8);
-        }
-        vec2 t = vec2(ndotl * 0.5 + 0.5, curvature * u_curvature_scale);
-        vec3 diffuse = texture(u_diffuse_lut, lut_coord(t, u_diffuse_lut_size)).rgb;
-        color = albedo * (diffuse * u_light_color + u_ambient) + ks_specular(N, L, V) * u_light_color;
-    } else {
-        float lambert = max(ndotl, 0.0);
-        vec3 R = reflect(-L, N);
-        float phong = ndotl > 0.0 ? pow(max(dot(R, V), 0.0), u_phong_shininess) : 0.0;
-        color = albedo * (lambert * u_light_color + u_ambient) + u_phong_specular * phong * u_light_color;
-    }
+#if SKIN_MODE
+#if PIXEL_CURVATURE
+    // Penner's per-pixel estimate |dN| / |dP| from screen-space derivatives
+    float curvature = length(fwidth(v_normal)) / max(length(fwidth(v_world)), 1e-8);
+#else
+    float curvature = v_curvature;
+#endif
+    vec2 t = vec2(ndotl * 0.5 + 0.5, curvature * u_curvature_scale);
+    vec3 diffuse = texture(u_diffuse_lut, lut_coord(t, u_diffuse_lut_size)).rgb;
+    color = albedo * (diffuse * u_light_color + u_ambient) + ks_specular(N, L, V) * u_light_color;
+#else
+    float lambert = max(ndotl, 0.0);
+    vec3 R = reflect(-L, N);
+    float phong = ndotl > 0.0 ? pow(max(dot(R, V), 0.0), u_phong_shininess) : 0.0;
+    color = albedo * (lambert * u_light_color + u_ambient) + u_phong_specular * phong * u_light_color;
+#endif
     frag_color = vec4(srgb_encode(color * u_exposure), 1.0);
 }

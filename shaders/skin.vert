@@ -11,7 +11,7 @@ in vec3 in_position;
 in vec3 in_normal;
 in float in_curvature;   // 1 / mesh units, per vertex (animator.curvature)
 in vec2 in_uv;
-in vec3 in_color;        // linear per-vertex albedo (used when u_use_vertex_color)
+in vec3 in_color;        // linear per-vertex albedo (used when USE_VERTEX_COLOR)
 
 out vec3 v_world;
 out vec3 v_normal;
