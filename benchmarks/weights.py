@@ -154,7 +154,9 @@ def evaluate_head(name, head, seed, n):
 
 def images_part(head, seed=0, n_train=120, n_test=60, n_calib=30, n_starts=1, n_shape=(6, 15),
                 n_appearance=(40, 100), face_px=FACE_PX, progress=None,
-                debug_dir=None):
+                debug_dir=None, colors=True, scales=(0.5, 1.0), augment_mirror=False,
+                fitter="accurate", max_iters=30, n_refits=0, diagonal=120, arrays_path=None, debug_nme=0.2,
+                start_scales=(1.0,), start_rolls=(0.0,)):
     """Weights through images: render, detect, fit an AAM trained on renders, solve.
 
     The head is rendered by :class:`animator.renderer.HeadRenderer` (skin shader, 640x480) with
@@ -171,6 +173,7 @@ def images_part(head, seed=0, n_train=120, n_test=60, n_calib=30, n_starts=1, n_
     much of the error is fitting), and timings; or ``{"mae_images": None, "reason": ...}`` when
     rendering or training is not available.
     """
+    import dataclasses
     import math
 
     try:
@@ -188,7 +191,9 @@ def images_part(head, seed=0, n_train=120, n_test=60, n_calib=30, n_starts=1, n_
     except Exception as e:  # no OpenGL context on this machine
         return {"mae_images": None, "reason": f"cannot render: {e}"}
     try:
-        r.set_mesh(head.vertices, head.faces, uvs=head.uvs)
+        from animator.renderer import part_colors
+        cols = part_colors(head.parts, head.part_names) if colors and head.parts is not None else None
+        r.set_mesh(head.vertices, head.faces, uvs=head.uvs, colors=cols)
         p = r.project_points(head.landmark_points())
         zoom = face_px / float(p[8, 1] - p[36:48, 1].mean())
         rng = np.random.default_rng(seed + 100)
@@ -215,8 +220,8 @@ def images_part(head, seed=0, n_train=120, n_test=60, n_calib=30, n_starts=1, n_
         r.release()
     say(0, 1, "training the AAM on renders")
     t0 = time.perf_counter()
-    model = train_aam(tr_imgs, list(tr_shapes), IBUG68, diagonal=120, scales=(0.5, 1.0), n_shape=n_shape,
-                      n_appearance=n_appearance)
+    model = train_aam(tr_imgs, list(tr_shapes), IBUG68, diagonal=diagonal, scales=scales, n_shape=n_shape,
+                      n_appearance=n_appearance, augment_mirror=augment_mirror)
     t_train = time.perf_counter() - t0
     cam = Camera(width=640, height=480, focal=focal, perspective=True)
     spose = PoseAwareSolver(head, camera=cam)
@@ -235,7 +240,7 @@ def images_part(head, seed=0, n_train=120, n_test=60, n_calib=30, n_starts=1, n_
     except Exception as e:  # too few detections: fall back to the photo calibration
         print(f"placement calibration failed ({e}); using the default", file=sys.stderr)
         calibration = None
-    fitted, keep, errs, t_fit, t_det = [], [], [], [], []
+    fitted, inits, keep, errs, t_fit, t_det = [], [], [], [], [], []
     for k, img in enumerate(te_imgs):
         t0 = time.perf_counter()
         faces = det.detect(img)
@@ -246,13 +251,19 @@ def images_part(head, seed=0, n_train=120, n_test=60, n_calib=30, n_starts=1, n_
         # and keep the fit whose appearance residual is lowest
         t0 = time.perf_counter()
         fit = None
+        many = n_starts > 1 or len(start_scales) > 1 or len(start_rolls) > 1
         for face in sorted(faces, key=lambda f: -f.size)[:n_starts]:
-            init = place_shape(model.reference_shape, face, IBUG68, calibration=calibration)
-            f = model.fit(img, init, fitter="accurate", max_iters=30, record_costs=n_starts > 1)
-            if fit is None or (np.isfinite(f.final_cost) and not f.final_cost >= fit.final_cost):
-                fit = f
+            for sc in start_scales:
+                for dr in start_rolls:
+                    box = dataclasses.replace(face, size=face.size * sc, roll_deg=face.roll_deg + dr)
+                    init = place_shape(model.reference_shape, box, IBUG68, calibration=calibration)
+                    f = model.fit(img, init, fitter=fitter, max_iters=max_iters, record_costs=many)
+                    for _ in range(n_refits):
+                        f = model.fit(img, f.shape, fitter=fitter, max_iters=max_iters, record_costs=many)
+                    if fit is None or (np.isfinite(f.final_cost) and not f.final_cost >= fit.final_cost):
+                        fit = f
         t_fit.append(time.perf_counter() - t0)
-        if debug_dir and nme(fit.shape, te_shapes[k], IBUG68) > 0.2:
+        if debug_dir and nme(fit.shape, te_shapes[k], IBUG68) > debug_nme:
             import cv2
             os.makedirs(debug_dir, exist_ok=True)
             vis = img.copy()
@@ -263,6 +274,7 @@ def images_part(head, seed=0, n_train=120, n_test=60, n_calib=30, n_starts=1, n_
                     cv2.circle(vis, (int(round(q[0])), int(round(q[1]))), 2, col, -1)
             cv2.imwrite(os.path.join(debug_dir, f"fail_{k:03d}.png"), cv2.cvtColor(vis, cv2.COLOR_RGB2BGR))
         fitted.append(fit.shape)
+        inits.append(fit.initial_shape)
         keep.append(k)
         errs.append(nme(fit.shape, te_shapes[k], IBUG68))
         if k % 10 == 0:
@@ -275,6 +287,12 @@ def images_part(head, seed=0, n_train=120, n_test=60, n_calib=30, n_starts=1, n_
         out.update(mae_images=None, reason="no face detected in the renders")
         return out
     F = np.stack(fitted)
+    if arrays_path:
+        np.savez(arrays_path, fitted=F, initial=np.stack(inits), truth=te_shapes, weights=B, keep=np.array(keep), focal=focal)
+    groups = {"jaw": slice(0, 17), "brows": slice(17, 27), "nose": slice(27, 36), "eyes": slice(36, 48),
+              "mouth": slice(48, 68)}
+    d = np.linalg.norm(F - te_shapes[keep], axis=2)
+    out["fit_px_error_per_group"] = {g: round(float(d[:, sl].mean()), 3) for g, sl in groups.items()}
     out.update({
         "mae_images": float(np.abs(spose.solve_raw(F) - B[keep]).mean()),
         # a frame without a face counted as a neutral answer (all six weights 0)
