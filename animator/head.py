@@ -288,12 +288,13 @@ def convert_anny_head(wheel_path, progress=None):
     """Build the default :class:`HeadMesh` from the anny wheel (see the module docstring).
 
     Keeps the body vertices above :data:`ANNY_HEAD_MIN_Y` plus eyes, lashes, teeth and tongue,
-    triangulates the quads, converts to centimetres centred on the head, and turns the face
+    triangulates the quads, caps the neck cut, converts to centimetres centred on the head, and turns the face
     units into the six action deltas with :data:`animator.actions.ANNY_TARGETS`. The *Left
     face units move vertices at x > 0, which is the subject's left (+z faces the viewer, so the
     subject's left is the viewer's right): ``left_eye_closed`` <- ``eyeBlinkLeft``.
     """
     from .head_landmarks import ANNY_LANDMARK_SOURCE_VERTICES
+    from .mesh_topology import boundary_loops, cap_boundary_loops
 
     names = sorted({t for parts in ANNY_TARGETS.values() for t, _ in parts})
     total = 3 + len(names)
@@ -331,6 +332,10 @@ def convert_anny_head(wheel_path, progress=None):
         for g in gnames:
             part[group_ids(g)] = PART_NAMES.index(p)
     index, faces = submesh(V0, obj.faces, part >= 0)
+    # the cut leaves one hole in the skin, at the neck: closing it makes the skin a closed surface,
+    # so the renderer may skip its back faces (a third of the drawing work) without showing a hole
+    skin_faces = faces[(part[index][faces] == 0).all(axis=1)]
+    faces = cap_boundary_loops(faces, len(index), boundary_loops(skin_faces, len(index)))
 
     # centimetres, origin at the centre of the head's (skin) bounding box
     skin = V0[index][part[index] == 0]
@@ -367,7 +372,7 @@ def _conversion_fingerprint():
     """Short hash of everything the conversion depends on, so a changed recipe rebuilds the cache."""
     from .head_landmarks import ANNY_LANDMARK_SOURCE_VERTICES
 
-    recipe = json.dumps([HEAD_FORMAT_VERSION, ANNY_WHEEL_SHA256, ANNY_SCALE, ANNY_HEAD_MIN_Y, ANNY_HELPER_PARTS,
+    recipe = json.dumps([HEAD_FORMAT_VERSION, "neck capped", ANNY_WHEEL_SHA256, ANNY_SCALE, ANNY_HEAD_MIN_Y, ANNY_HELPER_PARTS,
                          {k: list(v) for k, v in ANNY_TARGETS.items()}, list(ANNY_LANDMARK_SOURCE_VERTICES)],
                         sort_keys=True)
     return hashlib.sha256(recipe.encode()).hexdigest()[:12]

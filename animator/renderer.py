@@ -55,6 +55,7 @@ import numpy as np
 
 from aam.errors import MeshError, WorkbenchError
 from animator.curvature import MeshCurvature
+from animator.mesh_topology import closed_faces
 from animator.skin_luts import DEFAULT_M_MIN, DEFAULT_R_MIN_MM, beckmann_lut, diffuse_lut
 
 #: diagonal of a typical head-with-neck bounding box in mm, for guessing mesh units.
@@ -368,7 +369,11 @@ class HeadRenderer:
     exposure : float
     background : (3,) sRGB in [0, 1]
     curvature_smooth : int, one-ring smoothing passes of computed curvature
-    cull_back_faces : bool, skip triangles facing away (faster; open meshes show holes)
+    cull_back_faces : {"auto", True, False}, skip triangles facing away. "auto" (default)
+        skips them on the closed parts of the mesh only (:func:`animator.mesh_topology.closed_faces`:
+        their backs cannot be seen from outside) and draws open parts (lashes, teeth, a neck
+        cut) from both sides, so the picture is the same as False and llvmpipe draws the
+        default head about a third faster; True culls everything (open parts show holes)
     """
 
     def __init__(self, ctx=None, width: int = 640, height: int = 480, samples: int = 0,
@@ -419,11 +424,11 @@ class HeadRenderer:
         self.background = np.array([0.12, 0.12, 0.14])
         self.fov_y = 30.0
         self.curvature_smooth = 2
-        # off by default: open meshes (neck, mouth socket) would show holes; on, llvmpipe draws
-        # a head about a third faster (the far side of the head is not shaded)
-        self.cull_back_faces = False
+        self.cull_back_faces = "auto"
 
         self._vbo = self._uvbo = self._ibo = None
+        self._n_closed = 0   # the index buffer holds the closed parts' faces first (see set_mesh)
+        self._n_faces = 0
         self._n_vertices = 0
         self._estimator = None
         self._center = np.zeros(3)
@@ -532,9 +537,12 @@ class HeadRenderer:
         self._vbo = self.ctx.buffer(reserve=len(v) * 7 * 4, dynamic=True)
         # uv and colour never change with the expression: one static buffer, 5 floats a vertex
         self._uvbo = self.ctx.buffer(np.ascontiguousarray(np.c_[uv, col], dtype="f4").tobytes())
-        # nearest triangles first (the camera looks down -z): the depth test then rejects most
-        # hidden fragments before they are shaded (llvmpipe draws a head ~30 % faster)
-        order = np.argsort(-v[f].mean(axis=1)[:, 2], kind="stable")
+        # closed parts first, so that they can be drawn with back faces culled and the open rest
+        # without; in each, nearest triangles first (the camera looks down -z): the depth test
+        # then rejects most hidden fragments before they are shaded (llvmpipe: ~30 % faster)
+        closed = closed_faces(f, len(v))
+        order = np.lexsort((-v[f].mean(axis=1)[:, 2], ~closed))
+        self._n_closed, self._n_faces = int(closed.sum()), len(f)
         self._ibo = self.ctx.buffer(np.ascontiguousarray(f[order], dtype="u4").tobytes())
         if reframe:
             lo, hi = v.min(axis=0), v.max(axis=0)
@@ -714,12 +722,20 @@ class HeadRenderer:
             bg = np.asarray(self.background if background is None else background, dtype=float)
             framebuffer.clear(float(bg[0]), float(bg[1]), float(bg[2]), 1.0, depth=1.0)
         self.ctx.enable(moderngl.DEPTH_TEST)
-        if self.cull_back_faces:
-            self.ctx.enable(moderngl.CULL_FACE)
-        else:
-            self.ctx.disable(moderngl.CULL_FACE)
         self._set_uniforms(prog, cam, light_dir)
-        vao.render(moderngl.TRIANGLES)
+        cull = self.cull_back_faces
+        if cull not in ("auto", True, False):
+            raise ValueError(f"cull_back_faces must be 'auto', True or False, got {cull!r}")
+        # (first face, face count, cull) of each draw: see set_mesh for the index order
+        if cull == "auto":
+            draws = ((0, self._n_closed, True), (self._n_closed, self._n_faces - self._n_closed, False))
+        else:
+            draws = ((0, self._n_faces, bool(cull)),)
+        for first, count, culled in draws:
+            if count:
+                (self.ctx.enable if culled else self.ctx.disable)(moderngl.CULL_FACE)
+                vao.render(moderngl.TRIANGLES, vertices=3 * count, first=3 * first)
+        self.ctx.disable(moderngl.CULL_FACE)
         self.last_camera = cam
         return cam
 
