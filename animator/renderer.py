@@ -141,6 +141,33 @@ def detach_current_context() -> None:
             continue
 
 
+_GL_FINISH = []
+
+
+def gl_finish_releasing_gil(ctx) -> None:
+    """``glFinish`` on the current context, letting other Python threads run while it waits.
+
+    moderngl's ``ctx.finish()`` keeps the GIL while a software rasteriser (llvmpipe) draws,
+    which stops every other Python thread (decoding, fitting) for the whole frame. A ctypes
+    call releases the GIL. Falls back to ``ctx.finish()`` without a GL library to call.
+    """
+    import ctypes
+    if not _GL_FINISH:
+        fn = None
+        for name in ("libOpenGL.so.0", "libGL.so.1"):  # libglvnd dispatches to EGL and GLX contexts alike
+            try:
+                fn = ctypes.CDLL(name).glFinish
+                fn.restype, fn.argtypes = None, []
+                break
+            except (OSError, AttributeError):
+                continue
+        _GL_FINISH.append(fn)
+    if _GL_FINISH[0] is None:
+        ctx.finish()
+    else:
+        _GL_FINISH[0]()
+
+
 def create_headless_context(require: int = 330, detach: bool = True):
     """A standalone moderngl context: EGL (no display needed), else the default backend.
 
@@ -783,7 +810,7 @@ class HeadRenderer:
             World direction towards the light; defaults to :attr:`light_dir`.
         background : (3,) sRGB in [0, 1], optional
         readback : bool
-            False: only draw and wait for the GPU (``ctx.finish()``), return None (timing).
+            False: only draw and wait for the GPU (:func:`gl_finish_releasing_gil`), return None.
 
         Returns
         -------
@@ -792,8 +819,8 @@ class HeadRenderer:
         self._offscreen()
         self.render_to(self._fbo, (0, 0, self.width, self.height), mode, yaw, pitch, roll, zoom,
                        light_dir, background)
+        gl_finish_releasing_gil(self.ctx)
         if not readback:
-            self.ctx.finish()
             return None
         src = self._fbo
         if self._resolve_fbo is not None:
