@@ -687,11 +687,17 @@ class FaceTracker:
     detector : RotationInvariantDetector
     template : aam.templates.Template, optional
         Needed by :meth:`update_from_shape` (default: chosen by point count).
+    calibration : dict, optional
+        Placement constants (:func:`aam.placement.place_shape`) that :meth:`update_from_shape`
+        inverts to turn a shape into a detection box; default: the stored photo calibration.
+        Pass the same constants the shapes were placed with, or the box drifts from the one
+        the detector would find.
     """
 
-    def __init__(self, detector, template=None):
+    def __init__(self, detector, template=None, calibration=None):
         self.detector = detector
         self.template = template
+        self.calibration = calibration
         self.last = None
         self._prev = None
         self.stats = TrackerStats()
@@ -747,7 +753,7 @@ class FaceTracker:
         """Track from a fitted shape instead of detecting; returns the derived :class:`Detection`."""
         from .placement import shape_to_detection
 
-        d = shape_to_detection(shape, self.template)
+        d = shape_to_detection(shape, self.template, calibration=self.calibration)
         d.bin_deg = self.detector.nearest_bin(d.roll_deg)
         self._prev = self.last if self.last is not None and self.last.source in ("roi", "shape") else None
         self.last = d

@@ -699,7 +699,7 @@ class LivePipeline:
             raise ModelError(f"the model has {model.n_points} points but the weight solver expects {n}")
         self.solver = solver
         self.detector = detector if detector is not None else RotationInvariantDetector(max_roll_deg=90)
-        self.tracker = FaceTracker(self.detector, template=self.template)
+        self.tracker = FaceTracker(self.detector, template=self.template, calibration=placement_calibration)
         self.fitter, self.max_iters, self.tracking = fitter, int(max_iters), bool(tracking)
         self.placement_calibration = placement_calibration
         self.max_cost_ratio = float(max_cost_ratio)

@@ -53,6 +53,21 @@ def test_shape_to_detection_inverts_placement(roll):
         assert abs(wrap_deg(back.roll_deg - roll)) < 1e-9 and back.source == "shape"
 
 
+def test_tracker_from_shape_uses_its_calibration():
+    """A tracker turns a fitted shape back into the box it was placed from, with the same constants."""
+    from aam.detection import FaceTracker
+    cal = dict(load_calibration(), eye_scale=0.62, eye_offset=[0.03, -0.11])
+    det = Detection(center=(300.0, 200.0), size=120.0, roll_deg=20.0)
+    shape = place_shape(IBUG68.mean_shape, det, IBUG68, calibration=cal)
+    tracker = FaceTracker(RotationInvariantDetector(), template=IBUG68, calibration=cal)
+    back = tracker.update_from_shape(shape)
+    assert np.allclose(back.center, det.center) and back.size == pytest.approx(det.size)
+    assert abs(wrap_deg(back.roll_deg - 20.0)) < 1e-9
+    # with the photo calibration instead, the box is off by several pixels and percent
+    photo = FaceTracker(RotationInvariantDetector(), template=IBUG68).update_from_shape(shape)
+    assert np.linalg.norm(np.subtract(photo.center, det.center)) > 5 or abs(photo.size / det.size - 1) > 0.05
+
+
 def test_affine_and_errors():
     det = Detection(center=(0.0, 0.0), size=100.0, roll_deg=0.0)
     a = place_shape(IBUG68.mean_shape, det, IBUG68, transform="affine")
