@@ -8,29 +8,27 @@ over a textured background and written with ``cv2.VideoWriter`` (MJPG) to a temp
 An AAM (:func:`aam.training.train_aam`) is trained on other renders of the same head with their
 projected landmark vertices.
 
-The video is then run through :class:`animator.live_pipeline.LivePipeline` (decode -> detect/track
--> fast fit -> solve -> blend + normals + curvature) twice:
+The video is then run through the live pipeline (decode -> detect/track -> fast fit -> solve ->
+blend + normals + curvature -> GL render of the driven head) four ways:
 
-* ``sequential``: every stage one after the other in one thread, plus a GL render of the driven
-  head per frame (the work one frame costs);
-* ``threaded``: decode, fit+solve, mesh and GL render in four threads connected by bounded
-  queues (no frame dropped: a file source is processed completely), from the first frame
-  decoded to the last frame rendered;
-* ``render_process``: the same with the GL render in a child process fed through shared memory
-  (:class:`RenderProcess`), one frame in flight.
+* ``sequential``: every stage one after the other in one thread (the work one frame costs);
+* ``threaded``: :class:`animator.live_pipeline.LivePipeline` with decode, fit+solve and mesh in
+  three threads connected by bounded queues, the GL render in the calling thread;
+* ``process``: :class:`animator.live_process.ProcessPipeline`, what the live preview dock uses:
+  the same three threads in a worker process, results back through shared memory, the GL
+  render in this process (no GIL shared between fitting and drawing);
+* ``no_render``: threaded without the render (what detect/fit/solve/mesh sustain).
 
-The reported ``fps`` is the better of the two threaded variants (``fps_from`` names it).
-
-and a third time threaded without the render (``no_render``: what detect/fit/solve/mesh sustain).
+No frame is dropped (a file source is processed completely); ``fps`` counts frames from the
+first frame decoded to the last frame rendered. The reported ``fps`` is the better of
+``threaded`` and ``process`` (``fps_from`` names it).
 
 Per-stage medians are wall milliseconds. Everything runs on the CPU; the GL render runs on
 whatever ``GL_RENDERER`` reports (llvmpipe here, software rasterising on the same two cores).
-``cpu_ms_per_frame`` is the process CPU time (every thread, llvmpipe's included) per frame, and
-``fps_bound_2_cores`` = 2000 / that: the most two otherwise idle cores could give. Other
-processes share this machine's cores, so the load average before and after is printed too.
-moderngl holds the GIL while it waits for llvmpipe, so the render stage blocks the Python stages
-for its duration; the threads still overlap decoding and numpy/OpenCV work. The last line is
-one JSON object.
+``cpu_ms_per_frame`` is the CPU time (every thread, llvmpipe's and the worker process's
+included) per frame, and ``fps_bound_2_cores`` = 2000 / that: the most two otherwise idle
+cores could give. Other processes share this machine's cores, so the load average before and
+after is printed too. The last line is one JSON object.
 """
 
 import argparse
@@ -226,89 +224,6 @@ def _render_consumer(head, width, height, zoom):
     return consume, close, state
 
 
-def _render_worker(conn, shm_name, n_vertices, width, height, zoom):
-    """Child process: owns the GL context, renders each mesh the parent puts in shared memory."""
-    from multiprocessing import shared_memory
-
-    from animator.head import default_head
-    from animator.renderer import HeadRenderer, part_colors
-
-    shm = shared_memory.SharedMemory(name=shm_name)
-    try:
-        buf = np.ndarray((2, n_vertices, 7), dtype=np.float64, buffer=shm.buf)
-        head = default_head()
-        r = HeadRenderer(width=width, height=height)
-        colors = part_colors(head.parts, head.part_names) if head.parts is not None else None
-        r.set_mesh(head.vertices, head.faces, uvs=head.uvs, colors=colors)
-        conn.send(("ready", r.gl_info()))
-        while True:
-            msg = conn.recv()
-            if msg is None:
-                break
-            t0 = time.perf_counter()
-            slot = buf[msg]
-            r.update_vertices(slot[:, :3], slot[:, 3:6], slot[:, 6])
-            r.render(zoom=zoom, readback=False)
-            conn.send(("done", (time.perf_counter() - t0) * 1e3))
-        r.release()
-    finally:
-        shm.close()
-
-
-class RenderProcess:
-    """The GL render stage in its own process, one frame in flight.
-
-    moderngl holds the GIL while llvmpipe draws, so a render *thread* stops the fitting threads
-    for the whole draw; a process does not. The parent copies vertices, normals and curvature
-    into one of two shared-memory slots and goes on; the child draws the previous slot meanwhile.
-    """
-
-    def __init__(self, n_vertices, width, height, zoom):
-        import multiprocessing as mp
-        from multiprocessing import shared_memory
-
-        self.n = n_vertices
-        self.shm = shared_memory.SharedMemory(create=True, size=2 * n_vertices * 7 * 8)
-        self.buf = np.ndarray((2, n_vertices, 7), dtype=np.float64, buffer=self.shm.buf)
-        ctx = mp.get_context("spawn")
-        self.conn, child = ctx.Pipe()
-        self.proc = ctx.Process(target=_render_worker, args=(child, self.shm.name, n_vertices, width, height, zoom),
-                                daemon=True)
-        self.proc.start()
-        kind, info = self.conn.recv()
-        self.info = info
-        self.slot = 0
-        self.in_flight = False
-        self.ms = []
-
-    def _collect(self):
-        if self.in_flight:
-            _, ms = self.conn.recv()
-            self.ms.append(ms)
-            self.in_flight = False
-
-    def __call__(self, res):
-        if res.vertices is None:
-            return
-        t0 = time.perf_counter()
-        out = self.buf[self.slot]
-        out[:, :3] = res.vertices
-        out[:, 3:6] = res.normals
-        out[:, 6] = res.curvature
-        self._collect()                    # the previous frame is drawn before its slot is reused
-        self.conn.send(self.slot)
-        self.in_flight = True
-        self.slot ^= 1
-        res.timings["render_handoff"] = (time.perf_counter() - t0) * 1e3
-
-    def close(self):
-        self._collect()
-        self.conn.send(None)
-        self.proc.join(10)
-        self.shm.close()
-        self.shm.unlink()
-
-
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--frames", type=int, default=300, help="frames in the generated video")
@@ -322,6 +237,7 @@ def main(argv=None):
 
     from aam.detection import RotationInvariantDetector
     from animator.live_pipeline import LivePipeline, VideoSource
+    from animator.live_process import ProcessPipeline
 
     load0 = os.getloadavg()
     t0 = time.perf_counter()
@@ -364,7 +280,7 @@ def main(argv=None):
     rw, rh = (int(v) for v in args.render_size.lower().split("x"))
     # short thread switches: a stage waiting for the GIL (moderngl never releases it while it
     # waits for llvmpipe) gets it back sooner
-    sys.setswitchinterval(0.001)
+    sys.setswitchinterval(float(os.environ.get("LIVE_SWITCH_S", "0.001")))
     cpu = {}
     # --- sequential: one thread does everything, frame after frame
     pipe = make_pipeline()
@@ -387,16 +303,16 @@ def main(argv=None):
     stats = pipe.run(VideoSource(video), on_result=keep, threaded=True, drop_frames=False)
     cpu["threaded"] = (time.process_time() - c0) * 1e3 / max(stats.frames_out, 1)
     close()
-    # --- threaded, GL render in its own process
-    pipe = make_pipeline()
-    rp = RenderProcess(head.n_vertices, rw, rh, zoom)
+    # --- worker process (decode | fit+solve | mesh threads there), GL render here
+    pipe = ProcessPipeline(model, head=None, detector={"max_roll_deg": 45}, max_iters=args.max_iters,
+                           placement_calibration=calibration)
+    consume, close, rstate3 = _render_consumer(head, rw, rh, zoom)
     c0 = time.process_time()
     t_children0 = os.times().children_user + os.times().children_system
-    stats_proc = pipe.run(VideoSource(video), on_result=rp, threaded=True, drop_frames=False)
-    rp.close()
+    stats_proc = pipe.run(video, on_result=consume, drop_frames=False)
+    close()
     child_cpu = os.times().children_user + os.times().children_system - t_children0
-    cpu["render_process"] = ((time.process_time() - c0) + child_cpu) * 1e3 / max(stats_proc.frames_out, 1)
-    render_proc_ms = float(np.median(rp.ms)) if rp.ms else None
+    cpu["process"] = ((time.process_time() - c0) + child_cpu) * 1e3 / max(stats_proc.frames_out, 1)
     # --- without the GL render (what the fitting side alone sustains), threaded
     pipe = make_pipeline()
     c0 = time.process_time()
@@ -425,23 +341,22 @@ def main(argv=None):
                      "latency_ms_median": round(float(np.median(stats.latencies_ms)), 3) if stats.latencies_ms else None,
                      "frames_processed": stats.frames_out, "frames_dropped": stats.frames_dropped,
                      "redetections": stats.detections, "frames_with_face": stats.frames_with_face},
-        "render_process": {"fps": round(stats_proc.fps, 2),
-                           **{f"{s}_ms": med(stats_proc, s) for s in stages[:-1]},
-                           "render_ms": round(render_proc_ms, 3) if render_proc_ms else None,
-                           "latency_ms_median": round(float(np.median(stats_proc.latencies_ms)), 3)},
+        "process": {"fps": round(stats_proc.fps, 2), **{f"{s}_ms": med(stats_proc, s) for s in stages},
+                    "latency_ms_median": round(float(np.median(stats_proc.latencies_ms)), 3),
+                    "frames_processed": stats_proc.frames_out, "frames_dropped": stats_proc.frames_dropped},
         "no_render": {"fps": round(stats_nr.fps, 2), **{f"{s}_ms": med(stats_nr, s) for s in stages[:-1]}},
         "cpu_ms_per_frame": {k: round(v, 2) for k, v in cpu.items()},
         # process CPU time (all threads, llvmpipe's included) per frame: what the pipeline costs
         # whatever else runs on the machine; with both cores to itself and perfect overlap the
         # threaded pipeline could not exceed 2000 / that many frames per second
-        "fps_bound_2_cores": round(2000.0 / max(min(cpu["threaded"], cpu["render_process"]), 1e-9), 1),
+        "fps_bound_2_cores": round(2000.0 / max(min(cpu["threaded"], cpu["process"]), 1e-9), 1),
         "render_size": [rw, rh],
         "fit_error_px_mean": round(float(np.mean(errs_px)), 3) if errs_px else None,
         "weight_mae_vs_video": round(float(np.mean(errs_w)), 4) if errs_w else None,
         "weight_mae_true_landmarks": round(float(np.mean(errs_w_true)), 4) if errs_w_true else None,
         "loadavg_after": [round(x, 2) for x in os.getloadavg()],
     })
-    best = max(("threaded", "render_process"), key=lambda k: out[k]["fps"])
+    best = max(("threaded", "process"), key=lambda k: out[k]["fps"])
     out["fps_from"] = best
     for s in stages:
         out[f"{s}_ms"] = out[best][f"{s}_ms"]

@@ -1,0 +1,421 @@
+"""The live pipeline in a child process: capture -> track -> fit -> solve -> mesh there, results here.
+
+Why a process: CPython runs one thread's Python code at a time (the GIL). In one process the
+renderer (``HeadView`` in the GUI thread, or an offscreen :class:`~animator.renderer.HeadRenderer`)
+and the fitting threads of :class:`~animator.live_pipeline.LivePipeline` take turns instead of
+using both cores. :class:`ProcessPipeline` runs :meth:`LivePipeline.run` (threaded) in a spawned
+child with its own interpreter; the calling thread only receives the results and renders them.
+
+Nothing is pickled. The model travels as an ``.aam`` file (:func:`aam.model_io.save_aam`), a head
+other than the default one as a head ``.npz`` (:func:`animator.head.save_head`), the source and
+the settings as JSON. Each result comes back as a JSON header over a pipe plus its arrays (frame,
+shapes, weights, mesh) in one slot of a shared-memory ring; the parent copies them out and
+acknowledges, which frees the slot. The child recreates the ring when a bigger frame arrives.
+
+Errors raised in the child (a camera that cannot be opened, an exception in a stage) are raised
+again by :meth:`ProcessPipeline.run` in the caller, with the same type for the workbench's own
+errors and Python's built-in ones, and the child's traceback as a note.
+"""
+
+from __future__ import annotations
+
+import builtins
+import json
+import os
+import shutil
+import tempfile
+import threading
+import time
+import traceback
+
+import numpy as np
+
+from aam import errors as aam_errors
+
+from .live_pipeline import (CameraSource, FolderSource, LiveResult, RunStats, SourceError, VideoSource,
+                            open_source)
+
+#: result slots in flight between the child and the parent
+RING_SLOTS = 4
+
+_RESULT_ARRAYS = ("image", "shape", "initial_shape", "vertices", "normals", "curvature")
+_WEIGHT_ARRAYS = ("actions", "weights", "raw")
+
+
+def source_spec(source, loop=False):
+    """A JSON-able description of ``source`` from which the child process opens the same source.
+
+    Raises
+    ------
+    SourceError
+        For sources that live in this process's memory (frames from a generator).
+    """
+    src = open_source(source, loop=loop)
+    if isinstance(src, CameraSource):
+        return {"camera": src.index, "width": src.width, "height": src.height}
+    if isinstance(src, VideoSource):
+        return {"video": src.path, "loop": src.loop}
+    if isinstance(src, FolderSource):
+        return {"folder": list(src.paths), "loop": src.loop, "fps": src.fps}
+    raise SourceError(f"{getattr(src, 'description', type(src).__name__)}: frames held in memory cannot be "
+                      "read by a worker process; run a LivePipeline in this process instead")
+
+
+def _open_spec(spec):
+    if "camera" in spec:
+        return CameraSource(spec["camera"], spec.get("width"), spec.get("height"))
+    if "video" in spec:
+        return VideoSource(spec["video"], loop=spec.get("loop", False))
+    return FolderSource(spec["folder"], loop=spec.get("loop", False), fps=spec.get("fps"))
+
+
+# ============================================================================ child
+
+
+def _pack(res):
+    """``(fields, [(name, array)])`` of a :class:`LiveResult` (arrays go to shared memory)."""
+    det = res.detection
+    fields = {"index": res.index, "name": res.name, "tracked": bool(res.tracked), "lost_reason": res.lost_reason,
+              "cost": None if not np.isfinite(res.cost) else float(res.cost), "timings": res.timings,
+              "t_capture": res.t_capture, "t_done": res.t_done,
+              "detection": None if det is None else {"center": [float(c) for c in det.center], "size": float(det.size),
+                                                     "roll_deg": float(det.roll_deg), "neighbours": int(det.neighbours),
+                                                     "score": float(det.score), "bin_deg": float(det.bin_deg),
+                                                     "source": det.source},
+              "residual": None if res.weights is None else float(res.weights.residual)}
+    arrays = [(k, getattr(res, k)) for k in _RESULT_ARRAYS if getattr(res, k) is not None]
+    if res.weights is not None:
+        arrays += [("w_" + k, getattr(res.weights, k)) for k in _WEIGHT_ARRAYS]
+    return fields, [(k, np.ascontiguousarray(a)) for k, a in arrays]
+
+
+class _Ring:
+    """The child's shared-memory slots; a slot is written only after the parent freed it."""
+
+    def __init__(self, conn, n_slots):
+        self.conn, self.n_slots = conn, n_slots
+        self.shm, self.slot_bytes, self.seq = None, 0, 0
+        self.free = threading.Semaphore(n_slots)
+
+    def _grow(self, nbytes, stop):
+        from multiprocessing import shared_memory
+
+        for _ in range(self.n_slots):  # every slot of the old ring must be back first
+            while not self.free.acquire(timeout=0.05):
+                if stop.is_set():
+                    return False
+        self.close()
+        self.slot_bytes = int(nbytes * 1.25) + 4096  # room for a somewhat larger frame
+        self.shm = shared_memory.SharedMemory(create=True, size=self.n_slots * self.slot_bytes)
+        self.conn.send_bytes(json.dumps({"kind": "ring", "name": self.shm.name, "slots": self.n_slots,
+                                         "slot_bytes": self.slot_bytes}).encode())
+        self.seq = 0
+        for _ in range(self.n_slots):
+            self.free.release()
+        return True
+
+    def send(self, res, stop, counters):
+        fields, arrays = _pack(res)
+        nbytes = sum(a.nbytes for _, a in arrays)
+        if nbytes > self.slot_bytes and not self._grow(nbytes, stop):
+            return
+        while not self.free.acquire(timeout=0.05):
+            if stop.is_set():
+                return
+        slot = self.seq % self.n_slots
+        self.seq += 1
+        base = slot * self.slot_bytes
+        layout, off = [], 0
+        for name, a in arrays:
+            np.frombuffer(self.shm.buf, dtype=a.dtype, count=a.size, offset=base + off)[:] = a.ravel()
+            layout.append([name, a.dtype.str, list(a.shape), off])
+            off += a.nbytes
+        self.conn.send_bytes(json.dumps({"kind": "result", "slot": slot, "fields": fields, "arrays": layout,
+                                         **counters()}).encode())
+
+    def close(self):
+        if self.shm is not None:
+            self.shm.close()
+            try:
+                self.shm.unlink()
+            except FileNotFoundError:
+                pass
+            self.shm = None
+
+
+def _child_main(res_conn, ctl_conn, config_json):
+    """Entry point of the worker process (see the module docstring)."""
+    stop = threading.Event()
+    ring = _Ring(res_conn, RING_SLOTS)
+
+    def control():
+        # acknowledgements free slots; "stop", or the parent going away, ends the run
+        try:
+            while True:
+                msg = ctl_conn.recv_bytes()
+                if msg == b"ack":
+                    ring.free.release()
+                else:
+                    break
+        except (EOFError, OSError):
+            pass
+        stop.set()
+
+    threading.Thread(target=control, name="live-control", daemon=True).start()
+    stats = None
+    try:
+        cfg = json.loads(config_json)
+        from aam.detection import RotationInvariantDetector
+        from aam.model_io import load_aam
+
+        from .head import default_head, load_head
+        from .live_pipeline import LivePipeline
+
+        model = load_aam(cfg["model_path"])
+        head = cfg["head"]  # "default", False (no head) or the path of a saved head
+        if head == "default":
+            head = default_head()
+        elif head is not False:
+            head = load_head(head)
+        solver = None
+        if cfg.get("solver") is not None:
+            from .expression_db import ExpressionDatabase
+            from .solver import WeightSolver
+            solver = WeightSolver(ExpressionDatabase.from_head(head if head else default_head()), **cfg["solver"])
+        pipe = LivePipeline(model, solver=solver, head=head, detector=RotationInvariantDetector(**cfg["detector"]),
+                            **cfg["pipeline"])
+        stats = RunStats()
+
+        def counters():
+            return {"frames_in": stats.frames_in, "frames_dropped": stats.frames_dropped, "t_first": stats._t_first}
+
+        run = cfg["run"]
+        pipe.run(_open_spec(cfg["source"]), on_result=lambda res: ring.send(res, stop, counters), threaded=True,
+                 stop_event=stop, stats=stats, **run)
+        res_conn.send_bytes(json.dumps({"kind": "end", **counters()}).encode())
+    except BaseException as e:  # noqa: BLE001 - everything goes back to the parent, which raises it
+        try:
+            res_conn.send_bytes(json.dumps({"kind": "error", "type": type(e).__name__, "message": str(e),
+                                            "traceback": traceback.format_exc()}).encode())
+        except (OSError, ValueError):
+            pass
+    finally:
+        # the parent may still be copying the last slots: wait for its acknowledgements, briefly
+        deadline, freed = time.monotonic() + 2.0, 0
+        while ring.shm is not None and freed < RING_SLOTS and time.monotonic() < deadline:
+            freed += ring.free.acquire(timeout=0.05)
+        ring.close()
+
+
+# ============================================================================ parent
+
+
+def _rebuild_error(msg):
+    """The child's exception as an exception of the same type where it is one of ours or a builtin."""
+    name, text = msg.get("type", "RuntimeError"), msg.get("message", "")
+    cls = getattr(aam_errors, name, None) or (SourceError if name == "SourceError" else None)
+    if cls is None:
+        cls = getattr(builtins, name, None)
+    if not (isinstance(cls, type) and issubclass(cls, Exception)):
+        cls, text = RuntimeError, f"{name}: {text}"
+    try:
+        err = cls(text)
+    except Exception:  # noqa: BLE001 - an exception type with another constructor
+        err = RuntimeError(f"{name}: {text}")
+    if msg.get("traceback"):
+        err.add_note("in the live worker process:\n" + msg["traceback"])
+    return err
+
+
+class ProcessPipeline:
+    """:class:`~animator.live_pipeline.LivePipeline` run in a worker process (see the module docstring).
+
+    Parameters
+    ----------
+    model : aam.model.AAM
+    head : animator.head.HeadMesh, optional
+        The head to drive; default :func:`animator.head.default_head`; ``False`` for none.
+    model_path : str, optional
+        An ``.aam`` file holding ``model`` (saves writing a temporary copy).
+    detector : dict, optional
+        Keyword arguments of :class:`aam.detection.RotationInvariantDetector` (default: rolls up
+        to +-90 degrees, as :class:`LivePipeline`).
+    solver : dict, optional
+        Keyword arguments of :class:`animator.solver.WeightSolver` (smoothing, gains, clamp ...);
+        default: LivePipeline's default solver.
+    **pipeline_kwargs
+        JSON-able keyword arguments of :class:`LivePipeline` (``fitter``, ``max_iters``,
+        ``placement_calibration`` ...).
+    """
+
+    def __init__(self, model, head=None, model_path=None, detector=None, solver=None, **pipeline_kwargs):
+        self.model, self.head, self.model_path = model, head, model_path
+        self.template = model.template
+        self.detector_kwargs = dict(detector or {"max_roll_deg": 90})
+        self.solver_kwargs = solver
+        self.pipeline_kwargs = pipeline_kwargs
+        json.dumps([self.detector_kwargs, solver, pipeline_kwargs])  # fail here, not in the child
+        self._stop = threading.Event()
+        self._running = False
+
+    def stop(self):
+        """Ask a running :meth:`run` to finish (thread-safe); it returns soon after."""
+        self._stop.set()
+
+    @property
+    def running(self):
+        return self._running
+
+    def _files(self, tmp):
+        from aam.model_io import save_aam
+
+        from .head import save_head
+        model_path = self.model_path
+        if model_path is None:
+            model_path = os.path.join(tmp, "model.aam")
+            save_aam(self.model, model_path)
+        head = self.head
+        if head is None:
+            head = "default"
+        elif head is not False:
+            path = os.path.join(tmp, "head.npz")
+            save_head(head, path)
+            head = path
+        return model_path, head
+
+    def run(self, source, on_result=None, max_frames=None, threaded=True, drop_frames=None, queue_size=2,
+            stop_event=None, stats=None, realtime=False, loop=False, start_timeout=120.0):
+        """Run ``source`` through the pipeline in a worker process; the same contract as
+        :meth:`LivePipeline.run <animator.live_pipeline.LivePipeline.run>`.
+
+        ``threaded`` is accepted for compatibility (the worker always runs threaded);
+        ``start_timeout`` bounds the wait for the worker's first message (imports, model, head).
+
+        Returns
+        -------
+        RunStats
+            Filled here, from the results received (and the worker's frame counters).
+        """
+        import multiprocessing as mp
+        from multiprocessing import shared_memory
+
+        spec = source_spec(source, loop=loop)
+        stats = stats if stats is not None else RunStats()
+        self._stop.clear()
+        self._running = True
+        tmp = tempfile.mkdtemp(prefix="aam-live-")
+        ctx = mp.get_context("spawn")
+        res_r, res_w = ctx.Pipe(duplex=False)
+        ctl_r, ctl_w = ctx.Pipe(duplex=False)
+        shm, proc, stop_sent = None, None, False
+        try:
+            model_path, head = self._files(tmp)
+            cfg = {"model_path": model_path, "head": head, "detector": self.detector_kwargs,
+                   "solver": self.solver_kwargs, "pipeline": self.pipeline_kwargs, "source": spec,
+                   "run": {"max_frames": max_frames, "drop_frames": drop_frames, "queue_size": queue_size,
+                           "realtime": realtime}}
+            # the worker inherits this environment (OPENBLAS_NUM_THREADS included, which the
+            # command line sets to 1), so it computes exactly what a LivePipeline here would
+            proc = ctx.Process(target=_child_main, args=(res_w, ctl_r, json.dumps(cfg)), name="aam-live-worker",
+                               daemon=True)
+            proc.start()
+            res_w.close()
+            ctl_r.close()
+            started = time.monotonic()
+            got_any = False
+            while True:
+                if not stop_sent and (self._stop.is_set() or (stop_event is not None and stop_event.is_set())):
+                    ctl_w.send_bytes(b"stop")
+                    stop_sent = True
+                if not res_r.poll(0.05):
+                    if not proc.is_alive() and not res_r.poll(0):
+                        raise RuntimeError(f"the live worker process ended unexpectedly (exit code {proc.exitcode})")
+                    if not got_any and time.monotonic() - started > start_timeout:
+                        raise RuntimeError(f"the live worker process did not start within {start_timeout:.0f} s")
+                    continue
+                try:
+                    msg = json.loads(res_r.recv_bytes())
+                except EOFError:
+                    raise RuntimeError(f"the live worker process ended unexpectedly (exit code {proc.exitcode})") from None
+                got_any = True
+                kind = msg["kind"]
+                if kind == "ring":
+                    if shm is not None:
+                        shm.close()
+                    # the worker owns and unlinks the ring (a spawned worker shares this process's
+                    # resource tracker, which cleans up after a worker that died)
+                    shm = shared_memory.SharedMemory(name=msg["name"])
+                    slot_bytes = msg["slot_bytes"]
+                elif kind == "result":
+                    res = self._result(msg, shm, slot_bytes)
+                    ctl_w.send_bytes(b"ack")
+                    self._count(stats, msg)
+                    if stop_sent:
+                        continue  # results after a stop are not shown
+                    if on_result is not None:
+                        on_result(res)
+                    res.t_done = time.perf_counter()
+                    stats.add(res)
+                elif kind == "end":
+                    self._count(stats, msg)
+                    break
+                elif kind == "error":
+                    raise _rebuild_error(msg)
+        finally:
+            self._running = False
+            try:
+                if proc is not None and proc.is_alive() and not stop_sent:
+                    ctl_w.send_bytes(b"stop")
+            except OSError:
+                pass
+            ctl_w.close()
+            if proc is not None:
+                proc.join(5.0)
+                if proc.is_alive():
+                    proc.terminate()
+                    proc.join(2.0)
+            res_r.close()
+            if shm is not None:
+                shm.close()
+                if proc is not None and proc.exitcode not in (0, None):
+                    try:  # a worker that died cannot unlink its ring
+                        shm.unlink()
+                    except FileNotFoundError:
+                        pass
+            shutil.rmtree(tmp, ignore_errors=True)
+        return stats
+
+    @staticmethod
+    def _count(stats, msg):
+        with stats._lock:
+            stats.frames_in = msg.get("frames_in", stats.frames_in)
+            stats.frames_dropped = msg.get("frames_dropped", stats.frames_dropped)
+            if stats._t_first is None and msg.get("t_first") is not None:
+                # perf_counter is CLOCK_MONOTONIC, one clock for every process on the machine
+                stats._t_first = msg["t_first"]
+
+    @staticmethod
+    def _result(msg, shm, slot_bytes):
+        from aam.detection import Detection
+
+        from .solver import WeightResult
+        f = msg["fields"]
+        base = msg["slot"] * slot_bytes
+        arrays = {}
+        for name, dtype, shape, off in msg["arrays"]:
+            dt = np.dtype(dtype)
+            count = int(np.prod(shape, dtype=np.int64))
+            arrays[name] = np.frombuffer(shm.buf, dtype=dt, count=count, offset=base + off).reshape(shape).copy()
+        res = LiveResult(f["index"], f["name"], arrays.get("image"), tracked=f["tracked"],
+                         lost_reason=f["lost_reason"], cost=float("nan") if f["cost"] is None else f["cost"],
+                         timings=f["timings"], t_capture=f["t_capture"], t_done=f["t_done"])
+        for k in _RESULT_ARRAYS[1:]:
+            setattr(res, k, arrays.get(k))
+        if f["detection"] is not None:
+            d = f["detection"]
+            res.detection = Detection(center=tuple(d["center"]), size=d["size"], roll_deg=d["roll_deg"],
+                                      neighbours=d["neighbours"], score=d["score"], bin_deg=d["bin_deg"],
+                                      source=d["source"])
+        if "w_actions" in arrays:
+            res.weights = WeightResult(arrays["w_actions"], arrays["w_weights"], arrays["w_raw"], f["residual"])
+        return res
