@@ -3,7 +3,8 @@
 :class:`LiveDock` (a ``QDockWidget``) holds a :class:`LivePanel`: a source chooser (camera
 index, video file, image folder), Start / Stop, an fps and latency readout and the current
 frame with the fitted shape drawn over it. The work runs in a :class:`PipelineThread` (a
-``QThread`` running :meth:`animator.live_pipeline.LivePipeline.run`); the GUI thread only
+``QThread`` running :meth:`animator.live_pipeline.LivePipeline.run`, by default inside a worker
+process: :class:`animator.live_process.ProcessPipeline`); the GUI thread only
 paints the newest result, so a slow GUI never queues frames. The head is drawn by the Animate
 tab's shared :class:`animator.gl_view.HeadView` (:meth:`LivePanel.set_animator_tab`, or found in
 the same window on Start), whose sliders and bar plot follow the live weights.
@@ -26,7 +27,8 @@ from PySide6.QtWidgets import (QCheckBox, QComboBox, QDockWidget, QFileDialog, Q
                                QMessageBox, QPushButton, QSizePolicy, QSpinBox, QStackedWidget, QVBoxLayout,
                                QWidget)
 
-from .live_pipeline import CameraSource, FolderSource, LivePipeline, RunStats, VideoSource
+from .live_pipeline import CameraSource, FolderSource, LivePipeline, RunStats, SourceError, VideoSource
+from .live_process import ProcessPipeline, source_spec
 
 SOURCE_KINDS = ("camera", "video", "folder")
 
@@ -173,6 +175,15 @@ class LivePanel(QWidget):
         Whose head view, sliders and bar plot follow the live weights (found in the window on
         Start when not given).
 
+    Attributes
+    ----------
+    use_worker_process : bool
+        Detect/track/fit/solve in a worker process (:class:`~animator.live_process.ProcessPipeline`,
+        the default), so that they and the head drawn in this GUI thread use both cores instead
+        of taking turns for the GIL; False keeps them in a thread of this process.
+    pipeline : LivePipeline or ProcessPipeline or None
+        Made on the first Start (assign one to choose its settings).
+
     Signals
     -------
     status_message(str)
@@ -194,9 +205,11 @@ class LivePanel(QWidget):
         super().__init__(parent)
         self.settings = settings
         self.model = None
+        self.model_path = None
         self.animator_tab = animator_tab
         self.thread = None
         self.pipeline = None
+        self.use_worker_process = True
         self.show_error_dialogs = True
         self.errors = []
         self.last_result = None
@@ -293,6 +306,7 @@ class LivePanel(QWidget):
     def set_model(self, model):
         """Use this trained AAM (e.g. handed over from the Train tab)."""
         self.model = model
+        self.model_path = None
         self.pipeline = None
         self.model_label.setText(f"model: {model.n_points} points, scales {', '.join(f'{s:g}' for s in model.scales)}")
         self.status_message.emit(f"Live preview: model with {model.n_points} points ready")
@@ -306,6 +320,7 @@ class LivePanel(QWidget):
         except (WorkbenchError, OSError) as e:
             self._report("Cannot load the model", str(e))
             return False
+        self.model_path = os.fspath(path)  # the worker process reads the model from here
         return True
 
     def set_animator_tab(self, tab):
@@ -367,8 +382,7 @@ class LivePanel(QWidget):
         try:
             src = source if source is not None else self.source_spec()
             if self.pipeline is None:
-                head = getattr(tab, "head", None) if tab is not None else None
-                self.pipeline = LivePipeline(self.model, head=head)
+                self.pipeline = self._make_pipeline(src, tab)
         except (WorkbenchError, OSError) as e:
             self._report("Cannot start the preview", str(e))
             return False
@@ -397,6 +411,19 @@ class LivePanel(QWidget):
         self._timer.start()
         self.running_changed.emit(True)
         return True
+
+    def _make_pipeline(self, src, tab):
+        """A :class:`~animator.live_process.ProcessPipeline` (fitting in a worker process, so that
+        drawing the head here does not hold it up), or an in-thread
+        :class:`~animator.live_pipeline.LivePipeline` for sources a worker cannot open."""
+        head = getattr(tab, "head", None) if tab is not None else None
+        if self.use_worker_process:
+            try:
+                source_spec(src)
+                return ProcessPipeline(self.model, head=head, model_path=getattr(self, "model_path", None))
+            except SourceError:
+                pass
+        return LivePipeline(self.model, head=head)
 
     def stop(self):
         """Stop the preview (waits for the worker, at most a few seconds)."""

@@ -212,6 +212,34 @@ def test_live_dock_drives_the_tab(tab, data, qtbot):
     assert not panel.running
 
 
+def test_live_dock_fits_in_a_worker_process(tab, data, qtbot):
+    """By default the dock's pipeline runs in a worker process; results reach the tab the same way."""
+    from animator.live_dock import LiveDock
+    from animator.live_process import ProcessPipeline
+    dock = LiveDock()
+    panel = dock.widget()
+    panel.show_error_dialogs = False
+    qtbot.addWidget(dock)
+    panel.set_animator_tab(tab)
+    panel.set_model(data["model"])
+    panel.set_source("video", data["video"], loop=True)
+    assert panel.start()
+    assert isinstance(panel.pipeline, ProcessPipeline)
+    qtbot.waitUntil(lambda: panel.frames_shown >= 5, timeout=60000)
+    res = panel.last_result
+    assert res.image.shape[2] == 3 and res.weights is not None and res.vertices is not None
+    assert tab.actions.shape == (6,) and np.all((tab.actions >= 0) & (tab.actions <= 1))
+    panel.stop()
+    assert not panel.running and panel.start_button.isEnabled()
+    # a missing camera, reported by the worker: a message, the dock stays usable
+    panel.set_source("camera", 63)
+    with qtbot.waitSignal(panel.error, timeout=60000):
+        panel.start()
+    qtbot.waitUntil(lambda: panel.thread is None, timeout=10000)
+    assert "camera 63" in panel.errors[-1][1] and panel.start_button.isEnabled()
+    dock.shutdown()
+
+
 def test_head_view_renders_the_expression(tab, data, qtbot):
     if not gl_widgets_possible():
         pytest.skip("needs OpenGL widgets (xcb under Xvfb); covered by the xcb child test")
