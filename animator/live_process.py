@@ -190,9 +190,10 @@ def _child_main(res_conn, ctl_conn, config_json):
             return {"frames_in": stats.frames_in, "frames_dropped": stats.frames_dropped, "t_first": stats._t_first}
 
         run = cfg["run"]
+        cpu0 = time.process_time()
         pipe.run(_open_spec(cfg["source"]), on_result=lambda res: ring.send(res, stop, counters), threaded=True,
                  stop_event=stop, stats=stats, **run)
-        res_conn.send_bytes(json.dumps({"kind": "end", **counters()}).encode())
+        res_conn.send_bytes(json.dumps({"kind": "end", "cpu_s": time.process_time() - cpu0, **counters()}).encode())
     except BaseException as e:  # noqa: BLE001 - everything goes back to the parent, which raises it
         try:
             res_conn.send_bytes(json.dumps({"kind": "error", "type": type(e).__name__, "message": str(e),
@@ -257,6 +258,8 @@ class ProcessPipeline:
         json.dumps([self.detector_kwargs, solver, pipeline_kwargs])  # fail here, not in the child
         self._stop = threading.Event()
         self._running = False
+        #: CPU seconds the worker spent in its last complete run (all its threads; start-up excluded)
+        self.worker_cpu_s = None
 
     def stop(self):
         """Ask a running :meth:`run` to finish (thread-safe); it returns soon after."""
@@ -358,6 +361,7 @@ class ProcessPipeline:
                     stats.add(res)
                 elif kind == "end":
                     self._count(stats, msg)
+                    self.worker_cpu_s = msg.get("cpu_s")
                     break
                 elif kind == "error":
                     raise _rebuild_error(msg)

@@ -308,11 +308,10 @@ def main(argv=None):
                            placement_calibration=calibration)
     consume, close, rstate3 = _render_consumer(head, rw, rh, zoom)
     c0 = time.process_time()
-    t_children0 = os.times().children_user + os.times().children_system
     stats_proc = pipe.run(video, on_result=consume, drop_frames=False)
     close()
-    child_cpu = os.times().children_user + os.times().children_system - t_children0
-    cpu["process"] = ((time.process_time() - c0) + child_cpu) * 1e3 / max(stats_proc.frames_out, 1)
+    # this process (receiving, rendering) plus the worker's run (its start-up excluded)
+    cpu["process"] = ((time.process_time() - c0) + (pipe.worker_cpu_s or 0.0)) * 1e3 / max(stats_proc.frames_out, 1)
     # --- without the GL render (what the fitting side alone sustains), threaded
     pipe = make_pipeline()
     c0 = time.process_time()
