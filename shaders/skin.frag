@@ -53,8 +53,14 @@ uniform float u_phong_shininess;
 uniform float u_exposure;
 
 vec3 srgb_encode(vec3 c) {
+    // 1.055 c^(1/2.4) - 0.055 from three square roots (Taylor's fit): within 0.25 of an 8-bit
+    // level over the curved part, and a software rasteriser's pow costs a tenth of the frame
     c = clamp(c, 0.0, 1.0);
-    return mix(12.92 * c, 1.055 * pow(c, vec3(1.0 / 2.4)) - 0.055, step(0.0031308, c));
+    vec3 s1 = sqrt(c);
+    vec3 s2 = sqrt(s1);
+    vec3 s3 = sqrt(s2);
+    vec3 curved = 0.662002687 * s1 + 0.684122060 * s2 - 0.323583601 * s3 - 0.0225411470 * c;
+    return mix(12.92 * c, curved, step(0.0031308, c));
 }
 
 vec3 srgb_decode(vec3 c) {
@@ -68,7 +74,8 @@ vec2 lut_coord(vec2 t, vec2 size) {
 
 float fresnel_schlick(vec3 H, vec3 V, float F0) {
     float base = 1.0 - max(dot(V, H), 0.0);
-    float e = pow(base, 5.0);
+    float b2 = base * base;
+    float e = b2 * b2 * base;
     return e + F0 * (1.0 - e);
 }
 
@@ -79,7 +86,10 @@ float ks_specular(vec3 N, vec3 L, vec3 V) {
     vec3 H = normalize(h);
     float ndoth = max(dot(N, H), 0.0);
     float v = (u_roughness - u_m_min) / (1.0 - u_m_min);
-    float ph = pow(2.0 * texture(u_beckmann_lut, lut_coord(vec2(ndoth, v), u_beckmann_lut_size)).r, 10.0);
+    float p1 = 2.0 * texture(u_beckmann_lut, lut_coord(vec2(ndoth, v), u_beckmann_lut_size)).r;
+    float p2 = p1 * p1;
+    float p4 = p2 * p2;
+    float ph = p4 * p4 * p2;              // (2 t)^10 undoes the table's encoding t = 0.5 P^0.1
     float F = fresnel_schlick(H, V, 0.028);
     return ndotl * u_specular * max(ph * F / dot(h, h), 0.0);
 }
