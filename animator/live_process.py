@@ -22,7 +22,11 @@ from __future__ import annotations
 import builtins
 import json
 import os
+import queue
 import shutil
+import struct
+import subprocess
+import sys
 import tempfile
 import threading
 import time
@@ -39,6 +43,26 @@ from .live_pipeline import (CameraSource, FolderSource, LiveResult, RunStats, So
 RING_SLOTS = 4
 
 _RESULT_ARRAYS = ("image", "shape", "initial_shape", "vertices", "normals", "curvature")
+_HEADER = struct.Struct("<I")  # each message: its length, then that many bytes
+MAX_MESSAGE = 1 << 24
+
+
+def write_message(stream, payload: bytes):
+    """Write one length-prefixed message (bytes) to a binary stream and flush it."""
+    stream.write(_HEADER.pack(len(payload)) + payload)
+    stream.flush()
+
+
+def read_message(stream):
+    """Read one length-prefixed message from a binary stream; None at the end of the stream."""
+    head = stream.read(_HEADER.size)
+    if len(head) < _HEADER.size:
+        return None
+    (n,) = _HEADER.unpack(head)
+    if n > MAX_MESSAGE:
+        raise OSError(f"live worker message of {n} bytes (at most {MAX_MESSAGE})")
+    body = stream.read(n)
+    return body if len(body) == n else None
 _WEIGHT_ARRAYS = ("actions", "weights", "raw")
 
 
@@ -92,8 +116,8 @@ def _pack(res):
 class _Ring:
     """The child's shared-memory slots; a slot is written only after the parent freed it."""
 
-    def __init__(self, conn, n_slots):
-        self.conn, self.n_slots = conn, n_slots
+    def __init__(self, send, n_slots):
+        self.send_message, self.n_slots = send, n_slots
         self.shm, self.slot_bytes, self.seq = None, 0, 0
         self.free = threading.Semaphore(n_slots)
 
@@ -107,7 +131,7 @@ class _Ring:
         self.close()
         self.slot_bytes = int(nbytes * 1.25) + 4096  # room for a somewhat larger frame
         self.shm = shared_memory.SharedMemory(create=True, size=self.n_slots * self.slot_bytes)
-        self.conn.send_bytes(json.dumps({"kind": "ring", "name": self.shm.name, "slots": self.n_slots,
+        self.send_message(json.dumps({"kind": "ring", "name": self.shm.name, "slots": self.n_slots,
                                          "slot_bytes": self.slot_bytes}).encode())
         self.seq = 0
         for _ in range(self.n_slots):
@@ -130,7 +154,7 @@ class _Ring:
             np.frombuffer(self.shm.buf, dtype=a.dtype, count=a.size, offset=base + off)[:] = a.ravel()
             layout.append([name, a.dtype.str, list(a.shape), off])
             off += a.nbytes
-        self.conn.send_bytes(json.dumps({"kind": "result", "slot": slot, "fields": fields, "arrays": layout,
+        self.send_message(json.dumps({"kind": "result", "slot": slot, "fields": fields, "arrays": layout,
                                          **counters()}).encode())
 
     def close(self):
@@ -143,26 +167,31 @@ class _Ring:
             self.shm = None
 
 
-def _child_main(res_conn, ctl_conn, config_json):
-    """Entry point of the worker process (see the module docstring)."""
+def _child_main(config_json, inbox, outbox):
+    """The worker: run the configured pipeline, results to ``outbox``, acknowledgements from ``inbox``."""
     stop = threading.Event()
-    ring = _Ring(res_conn, RING_SLOTS)
+    lock = threading.Lock()
+
+    def send(payload):
+        with lock:
+            write_message(outbox, payload)
+
+    ring = _Ring(send, RING_SLOTS)
 
     def control():
         # acknowledgements free slots; "stop", or the parent going away, ends the run
         try:
             while True:
-                msg = ctl_conn.recv_bytes()
+                msg = read_message(inbox)
                 if msg == b"ack":
                     ring.free.release()
                 else:
                     break
-        except (EOFError, OSError):
+        except (OSError, ValueError):
             pass
         stop.set()
 
     threading.Thread(target=control, name="live-control", daemon=True).start()
-    stats = None
     try:
         cfg = json.loads(config_json)
         from aam.detection import RotationInvariantDetector
@@ -189,15 +218,14 @@ def _child_main(res_conn, ctl_conn, config_json):
         def counters():
             return {"frames_in": stats.frames_in, "frames_dropped": stats.frames_dropped, "t_first": stats._t_first}
 
-        run = cfg["run"]
         cpu0 = time.process_time()
         pipe.run(_open_spec(cfg["source"]), on_result=lambda res: ring.send(res, stop, counters), threaded=True,
-                 stop_event=stop, stats=stats, **run)
-        res_conn.send_bytes(json.dumps({"kind": "end", "cpu_s": time.process_time() - cpu0, **counters()}).encode())
+                 stop_event=stop, stats=stats, **cfg["run"])
+        send(json.dumps({"kind": "end", "cpu_s": time.process_time() - cpu0, **counters()}).encode())
     except BaseException as e:  # noqa: BLE001 - everything goes back to the parent, which raises it
         try:
-            res_conn.send_bytes(json.dumps({"kind": "error", "type": type(e).__name__, "message": str(e),
-                                            "traceback": traceback.format_exc()}).encode())
+            send(json.dumps({"kind": "error", "type": type(e).__name__, "message": str(e),
+                             "traceback": traceback.format_exc()}).encode())
         except (OSError, ValueError):
             pass
     finally:
@@ -206,6 +234,17 @@ def _child_main(res_conn, ctl_conn, config_json):
         while ring.shm is not None and freed < RING_SLOTS and time.monotonic() < deadline:
             freed += ring.free.acquire(timeout=0.05)
         ring.close()
+
+
+def _worker():
+    """``python -m animator.live_process``: the config, then acknowledgements, on stdin; messages on stdout."""
+    # the protocol owns the real stdout; anything a library prints goes to stderr instead
+    outbox = os.fdopen(os.dup(1), "wb")
+    os.dup2(2, 1)
+    inbox = sys.stdin.buffer
+    config = read_message(inbox)
+    if config is not None:
+        _child_main(config.decode("utf-8"), inbox, outbox)
 
 
 # ============================================================================ parent
@@ -299,59 +338,71 @@ class ProcessPipeline:
         RunStats
             Filled here, from the results received (and the worker's frame counters).
         """
-        import multiprocessing as mp
-        from multiprocessing import shared_memory
+        from multiprocessing import resource_tracker, shared_memory
 
         spec = source_spec(source, loop=loop)
         stats = stats if stats is not None else RunStats()
         self._stop.clear()
         self._running = True
         tmp = tempfile.mkdtemp(prefix="aam-live-")
-        ctx = mp.get_context("spawn")
-        res_r, res_w = ctx.Pipe(duplex=False)
-        ctl_r, ctl_w = ctx.Pipe(duplex=False)
-        shm, proc, stop_sent = None, None, False
+        shm, proc, stop_sent, slot_bytes = None, None, False, 0
+        inbox = queue.Queue()
         try:
             model_path, head = self._files(tmp)
             cfg = {"model_path": model_path, "head": head, "detector": self.detector_kwargs,
                    "solver": self.solver_kwargs, "pipeline": self.pipeline_kwargs, "source": spec,
                    "run": {"max_frames": max_frames, "drop_frames": drop_frames, "queue_size": queue_size,
                            "realtime": realtime}}
-            # the worker inherits this environment (OPENBLAS_NUM_THREADS included, which the
-            # command line sets to 1), so it computes exactly what a LivePipeline here would
-            proc = ctx.Process(target=_child_main, args=(res_w, ctl_r, json.dumps(cfg)), name="aam-live-worker",
-                               daemon=True)
-            proc.start()
-            res_w.close()
-            ctl_r.close()
+            # a fresh interpreter (not multiprocessing: nothing is pickled, no __main__ re-import);
+            # it inherits this environment, OPENBLAS_NUM_THREADS included (the command line sets
+            # it to 1), so it computes what a LivePipeline here would
+            env = dict(os.environ)
+            root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))  # where `animator` is
+            env["PYTHONPATH"] = os.pathsep.join(p for p in (root, env.get("PYTHONPATH")) if p)
+            proc = subprocess.Popen([sys.executable, "-m", "animator.live_process"], stdin=subprocess.PIPE,
+                                    stdout=subprocess.PIPE, env=env)
+            write_message(proc.stdin, json.dumps(cfg).encode())
+
+            def reader():
+                try:
+                    while True:
+                        msg = read_message(proc.stdout)
+                        inbox.put(msg)
+                        if msg is None:
+                            return
+                except (OSError, ValueError) as e:
+                    inbox.put(e)
+
+            threading.Thread(target=reader, name="live-reader", daemon=True).start()
             started = time.monotonic()
             got_any = False
             while True:
                 if not stop_sent and (self._stop.is_set() or (stop_event is not None and stop_event.is_set())):
-                    ctl_w.send_bytes(b"stop")
+                    write_message(proc.stdin, b"stop")
                     stop_sent = True
-                if not res_r.poll(0.05):
-                    if not proc.is_alive() and not res_r.poll(0):
-                        raise RuntimeError(f"the live worker process ended unexpectedly (exit code {proc.exitcode})")
-                    if not got_any and time.monotonic() - started > start_timeout:
-                        raise RuntimeError(f"the live worker process did not start within {start_timeout:.0f} s")
-                    continue
                 try:
-                    msg = json.loads(res_r.recv_bytes())
-                except EOFError:
-                    raise RuntimeError(f"the live worker process ended unexpectedly (exit code {proc.exitcode})") from None
+                    raw = inbox.get(timeout=0.05)
+                except queue.Empty:
+                    if not got_any and time.monotonic() - started > start_timeout:
+                        raise RuntimeError(f"the live worker process did not start within {start_timeout:.0f} s") from None
+                    continue
+                if raw is None or isinstance(raw, Exception):
+                    proc.wait(5.0)
+                    raise RuntimeError(f"the live worker process ended unexpectedly (exit code {proc.returncode})")
                 got_any = True
+                msg = json.loads(raw)
                 kind = msg["kind"]
                 if kind == "ring":
                     if shm is not None:
                         shm.close()
-                    # the worker owns and unlinks the ring (a spawned worker shares this process's
-                    # resource tracker, which cleans up after a worker that died)
+                    # the worker owns and unlinks the ring: attaching must not make this process's
+                    # resource tracker unlink it (again) or warn about it at exit
                     shm = shared_memory.SharedMemory(name=msg["name"])
+                    resource_tracker.unregister(shm._name, "shared_memory")
                     slot_bytes = msg["slot_bytes"]
                 elif kind == "result":
                     res = self._result(msg, shm, slot_bytes)
-                    ctl_w.send_bytes(b"ack")
+                    write_message(proc.stdin, b"ack")
                     self._count(stats, msg)
                     if stop_sent:
                         continue  # results after a stop are not shown
@@ -367,21 +418,20 @@ class ProcessPipeline:
                     raise _rebuild_error(msg)
         finally:
             self._running = False
-            try:
-                if proc is not None and proc.is_alive() and not stop_sent:
-                    ctl_w.send_bytes(b"stop")
-            except OSError:
-                pass
-            ctl_w.close()
             if proc is not None:
-                proc.join(5.0)
-                if proc.is_alive():
-                    proc.terminate()
-                    proc.join(2.0)
-            res_r.close()
+                try:
+                    proc.stdin.close()  # the worker's control thread sees the end and stops
+                except OSError:
+                    pass
+                try:
+                    proc.wait(5.0)
+                except subprocess.TimeoutExpired:
+                    proc.kill()
+                    proc.wait(2.0)
+                proc.stdout.close()
             if shm is not None:
                 shm.close()
-                if proc is not None and proc.exitcode not in (0, None):
+                if proc is not None and proc.returncode != 0:
                     try:  # a worker that died cannot unlink its ring
                         shm.unlink()
                     except FileNotFoundError:
@@ -423,3 +473,7 @@ class ProcessPipeline:
         if "w_actions" in arrays:
             res.weights = WeightResult(arrays["w_actions"], arrays["w_weights"], arrays["w_raw"], f["residual"])
         return res
+
+
+if __name__ == "__main__":
+    _worker()
