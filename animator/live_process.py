@@ -250,6 +250,25 @@ def _worker():
 # ============================================================================ parent
 
 
+def _remove_orphaned_ring(name, wait_s=1.0):
+    """Make sure a dead worker's ring goes: its resource tracker normally removes it, else here."""
+    from multiprocessing import resource_tracker, shared_memory
+
+    deadline = time.monotonic() + wait_s
+    while True:
+        try:
+            shm = shared_memory.SharedMemory(name=name)  # registers it with this process's tracker
+        except FileNotFoundError:
+            return
+        if time.monotonic() > deadline:
+            shm.close()
+            shm.unlink()                                  # ... and this unregisters it again
+            return
+        resource_tracker.unregister(shm._name, "shared_memory")
+        shm.close()
+        time.sleep(0.05)
+
+
 def _rebuild_error(msg):
     """The child's exception as an exception of the same type where it is one of ours or a builtin."""
     name, text = msg.get("type", "RuntimeError"), msg.get("message", "")
@@ -299,6 +318,10 @@ class ProcessPipeline:
         self._running = False
         #: CPU seconds the worker spent in its last complete run (all its threads; start-up excluded)
         self.worker_cpu_s = None
+        #: the worker (``subprocess.Popen``) while :meth:`run` runs, else None
+        self.process = None
+        #: name of the worker's current shared-memory ring (None before the first result)
+        self.ring_name = None
 
     def stop(self):
         """Ask a running :meth:`run` to finish (thread-safe); it returns soon after."""
@@ -361,6 +384,7 @@ class ProcessPipeline:
             env["PYTHONPATH"] = os.pathsep.join(p for p in (root, env.get("PYTHONPATH")) if p)
             proc = subprocess.Popen([sys.executable, "-m", "animator.live_process"], stdin=subprocess.PIPE,
                                     stdout=subprocess.PIPE, env=env)
+            self.process = proc
             write_message(proc.stdin, json.dumps(cfg).encode())
 
             def reader():
@@ -398,6 +422,7 @@ class ProcessPipeline:
                     # the worker owns and unlinks the ring: attaching must not make this process's
                     # resource tracker unlink it (again) or warn about it at exit
                     shm = shared_memory.SharedMemory(name=msg["name"])
+                    self.ring_name = msg["name"]
                     resource_tracker.unregister(shm._name, "shared_memory")
                     slot_bytes = msg["slot_bytes"]
                 elif kind == "result":
@@ -418,6 +443,7 @@ class ProcessPipeline:
                     raise _rebuild_error(msg)
         finally:
             self._running = False
+            self.process = None
             if proc is not None:
                 try:
                     proc.stdin.close()  # the worker's control thread sees the end and stops
@@ -432,10 +458,7 @@ class ProcessPipeline:
             if shm is not None:
                 shm.close()
                 if proc is not None and proc.returncode != 0:
-                    try:  # a worker that died cannot unlink its ring
-                        shm.unlink()
-                    except FileNotFoundError:
-                        pass
+                    _remove_orphaned_ring(self.ring_name)
             shutil.rmtree(tmp, ignore_errors=True)
         return stats
 

@@ -94,3 +94,21 @@ def test_stop_from_another_thread(live_data):
     stats = pipe.run(VideoSource(live_data["video"], loop=True), on_result=on_result)
     assert 3 <= len(got) < 200 and not pipe.running
     assert stats.frames_out == len(got)
+
+
+def test_a_killed_worker_is_reported_and_cleaned_up(live_data):
+    import signal
+    from multiprocessing import shared_memory
+    pipe = make_process_pipeline(live_data)
+    got = []
+
+    def on_result(res):
+        got.append(res)
+        if len(got) == 3:
+            os.kill(pipe.process.pid, signal.SIGKILL)
+
+    with pytest.raises(RuntimeError, match="ended unexpectedly"):
+        pipe.run(VideoSource(live_data["video"], loop=True), on_result=on_result)
+    assert not pipe.running and pipe.process is None
+    with pytest.raises(FileNotFoundError):       # its shared memory did not outlive it
+        shared_memory.SharedMemory(name=pipe.ring_name)
