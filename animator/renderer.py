@@ -605,7 +605,7 @@ class HeadRenderer:
         data[:, :3] = v
         data[:, 3:6] = n
         data[:, 6] = k
-        self._vbo.write(data.tobytes())
+        self._vbo.write(data)  # the buffer itself, no bytes copy
         return n, k
 
     @_gl
