@@ -21,7 +21,8 @@ For each head (the ICT-FaceKit research head with its exact 68 landmark vertices
   vectorised over all frames; wall-clock and this process's CPU time (the machine may be shared).
 
 ``--images`` adds the through-images part (:func:`images_part`: render the default head with the
-skin shader, detect, fit an AAM trained on renders, solve -> ``mae_images``).
+skin shader, detect, fit an AAM trained on renders, solve -> ``mae_images``, target 0.12;
+``--n-train``/``--n-test`` size it, ``--debug-dir`` writes overlays of the badly fitted frames).
 
 The last line printed is one JSON object.
 """
@@ -152,26 +153,44 @@ def evaluate_head(name, head, seed, n):
     return res
 
 
-def images_part(head, seed=0, n_train=120, n_test=60, n_calib=30, n_starts=1, n_shape=(6, 15),
-                n_appearance=(40, 100), face_px=FACE_PX, progress=None,
-                debug_dir=None, colors=True, scales=(0.5, 1.0), augment_mirror=False,
-                fitter="accurate", max_iters=30, n_refits=0, diagonal=120, arrays_path=None, debug_nme=0.2,
-                start_scales=(1.0,), start_rolls=(0.0,)):
+def images_part(head, seed=0, n_train=600, n_test=200, n_calib=30, n_starts=1, n_shape=(6, 12, 15),
+                n_appearance=(30, 60, 100), scales=(0.25, 0.5, 1.0), diagonal=240,
+                start_scales=(1.0, 1.15, 1.3), start_rolls=(0.0,), fitter="accurate", max_iters=30,
+                n_refits=0, augment_mirror=False, colors=True, face_px=FACE_PX, progress=None,
+                debug_dir=None, debug_nme=0.2, arrays_path=None):
     """Weights through images: render, detect, fit an AAM trained on renders, solve.
 
-    The head is rendered by :class:`animator.renderer.HeadRenderer` (skin shader, 640x480) with
-    random weights and poses (as above). An AAM (:func:`aam.training.train_aam`) is trained on
+    The head is rendered by :class:`animator.renderer.HeadRenderer` (skin shader, 640x480) as the
+    product draws it (per-part albedo from :func:`animator.renderer.part_colors`: white eyes, dark
+    lashes, teeth, tongue; without them closed eyes and an open mouth hardly show) with random
+    weights and poses (as above). An AAM (:func:`aam.training.train_aam`; ``diagonal``,
+    ``scales``, ``n_shape``, ``n_appearance``, ``augment_mirror`` are its arguments) is trained on
     ``n_train`` renders with their projected landmark vertices as ground truth; on ``n_test`` new
-    renders the face is detected (:class:`aam.detection.RotationInvariantDetector`), the model's
-    reference shape is placed (:func:`aam.placement.place_shape`, constants calibrated on
-    ``n_calib`` training renders) on each of the ``n_starts`` largest boxes, the AAM is fitted from
-    each and the fit with the lowest appearance residual is kept, and the weights are solved (pose-aware with the renderer's focal length, and 2-D).
+    renders (drawn after the training ones from the same generator, so never the same frames) the
+    face is detected (:class:`aam.detection.RotationInvariantDetector`), the model's reference
+    shape is placed (:func:`aam.placement.place_shape`, constants calibrated on ``n_calib``
+    training renders) on each of the ``n_starts`` largest boxes, with the box side scaled by each
+    of ``start_scales`` and its roll offset by each of ``start_rolls`` (degrees), the AAM is fitted
+    (``fitter``, ``max_iters`` per level, then ``n_refits`` more fits from the result) from every
+    start, the fit with the lowest appearance residual is kept, and the weights are solved
+    (pose-aware with the renderer's focal length, and 2-D). Nothing about the test frame but its
+    image is used.
 
-    Returns a dict with ``mae_images`` (pose-aware, over the frames with a detection),
-    ``mae_images_2d``, ``detection_rate``, the fit error ``fit_nme`` (outer-eye normalised,
-    median), ``mae_images_true_landmarks`` (the same solver on the renders' exact landmarks: how
-    much of the error is fitting), and timings; or ``{"mae_images": None, "reason": ...}`` when
-    rendering or training is not available.
+    Why several box scales: on these renders the placed shape is most often too small (the
+    cascade's box hugs the inner face; with yaw and pitch up to 20 degrees the face spreads
+    beyond it), and a fit that starts 15-25 % too small settles with the mouth closed. Measured
+    (seed 0, 400 training renders, 100 test frames): one start 0.126, scales (1, 1.15, 1.3) 0.076.
+
+    Returns a dict with ``mae_images`` (pose-aware, over the frames with a detection; a false
+    detection counts as a detection), ``mae_images_per_action``, ``mae_images_2d``,
+    ``mae_images_misses_as_neutral`` (frames without a face scored as all-zero weights),
+    ``detection_rate``, the fit error ``fit_nme_median``/``fit_nme_mean`` (outer-eye normalised)
+    and ``fit_px_error_per_group`` (mean pixel error of jaw, brows, nose, eyes, mouth),
+    ``mae_images_true_landmarks`` (the same solver on the renders' exact landmarks: the solver's
+    own floor), and timings; or ``{"mae_images": None, "reason": ...}`` when rendering or
+    training is not available. ``debug_dir`` receives an overlay (green: boxes, blue: truth,
+    yellow: start, red: fit) of every frame fitted worse than ``debug_nme``; ``arrays_path``
+    an ``.npz`` of the fitted and true shapes and weights, for offline solver experiments.
     """
     import dataclasses
     import math
@@ -315,6 +334,9 @@ def main(argv=None):
     ap.add_argument("--frames", type=int, default=1000, help="random frames per head and condition")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--images", action="store_true", help="also run the through-images part")
+    ap.add_argument("--n-train", type=int, default=600, help="training renders of the images part")
+    ap.add_argument("--n-test", type=int, default=200, help="test renders of the images part")
+    ap.add_argument("--debug-dir", default=None, help="images part: write overlays of badly fitted frames here")
     args = ap.parse_args(argv)
 
     heads = {}
@@ -350,10 +372,11 @@ def main(argv=None):
     }
     out["mae_landmarks_per_head"] = {k: r["mae_posed_noisy_pose_aware"] for k, r in per_head.items()}
     if args.images:
-        img = images_part(heads["default_head"], args.seed,
-                          progress=lambda d, t, m: print(f"[images {d}/{t}] {m}", file=sys.stderr))
+        img = images_part(heads["default_head"], args.seed, n_train=args.n_train, n_test=args.n_test,
+                          debug_dir=args.debug_dir, progress=lambda d, t, m: print(f"[images {d}/{t}] {m}", file=sys.stderr))
         out["images"] = img
         out["mae_images"] = img.get("mae_images")
+        out["target_mae_images"] = 0.12
     print(json.dumps(out))
 
 
