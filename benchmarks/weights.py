@@ -155,7 +155,7 @@ def evaluate_head(name, head, seed, n):
 
 def images_part(head, seed=0, n_train=600, n_test=200, n_calib=30, n_starts=1, n_shape=(6, 12, 15),
                 n_appearance=(30, 60, 100), scales=(0.25, 0.5, 1.0), diagonal=240,
-                start_scales=(1.0, 1.15, 1.3), start_rolls=(0.0,), fitter="accurate", max_iters=30,
+                start_scales=(0.95, 1.1, 1.25, 1.4), start_rolls=(0.0,), fitter="accurate", max_iters=30,
                 n_refits=0, augment_mirror=False, colors=True, face_px=FACE_PX, progress=None,
                 debug_dir=None, debug_nme=0.2, arrays_path=None):
     """Weights through images: render, detect, fit an AAM trained on renders, solve.
@@ -179,7 +179,9 @@ def images_part(head, seed=0, n_train=600, n_test=200, n_calib=30, n_starts=1, n
     Why several box scales: on these renders the placed shape is most often too small (the
     cascade's box hugs the inner face; with yaw and pitch up to 20 degrees the face spreads
     beyond it), and a fit that starts 15-25 % too small settles with the mouth closed. Measured
-    (seed 0, 400 training renders, 100 test frames): one start 0.126, scales (1, 1.15, 1.3) 0.076.
+    (seed 0, 400 training renders, 100 test frames): one start 0.126, scales (1, 1.15, 1.3) 0.076;
+    with the defaults (600 renders, 200 test frames) scales (1, 1.15, 1.3) give 0.058 (seed 1:
+    0.072), (0.95, 1.1, 1.25, 1.4) 0.051 (seed 1: 0.070).
 
     Returns a dict with ``mae_images`` (pose-aware, over the frames with a detection; a false
     detection counts as a detection), ``mae_images_per_action``, ``mae_images_2d``,
