@@ -203,7 +203,7 @@ def images_part(head, seed=0, n_train=600, n_test=200, n_calib=30, n_starts=1, n
         from aam.placement import place_shape
         from aam.templates import IBUG68
         from aam.training import train_aam
-        from animator.renderer import HeadRenderer
+        from animator.renderer import HeadRenderer, part_colors
     except ImportError as e:
         return {"mae_images": None, "reason": f"not available: {e}"}
     say = progress or (lambda d, t, m: None)
@@ -212,7 +212,6 @@ def images_part(head, seed=0, n_train=600, n_test=200, n_calib=30, n_starts=1, n
     except Exception as e:  # no OpenGL context on this machine
         return {"mae_images": None, "reason": f"cannot render: {e}"}
     try:
-        from animator.renderer import part_colors
         cols = part_colors(head.parts, head.part_names) if colors and head.parts is not None else None
         r.set_mesh(head.vertices, head.faces, uvs=head.uvs, colors=cols)
         p = r.project_points(head.landmark_points())
@@ -268,8 +267,9 @@ def images_part(head, seed=0, n_train=600, n_test=200, n_calib=30, n_starts=1, n
         t_det.append(time.perf_counter() - t0)
         if not faces:
             continue
-        # false positives on renders are small boxes (mouth, an eye): fit from the largest few
-        # and keep the fit whose appearance residual is lowest
+        # false positives on renders are small boxes (mouth, an eye): fit from the largest few,
+        # each at several box scales (see the docstring), and keep the fit whose appearance
+        # residual is lowest
         t0 = time.perf_counter()
         fit = None
         many = n_starts > 1 or len(start_scales) > 1 or len(start_rolls) > 1
