@@ -489,7 +489,12 @@ class HeadRenderer:
             if (comps == 3 and (arr.ndim != 3 or arr.shape[2] != 3)) or (comps == 1 and arr.ndim != 2) \
                     or min(arr.shape[:2]) < 2 or not np.isfinite(arr).all():
                 raise ValueError("diffuse LUT must be (rows, cols, 3), Beckmann LUT (rows, cols), both >= 2x2 finite")
-            tex = self.ctx.texture((arr.shape[1], arr.shape[0]), comps, arr.tobytes(), dtype="f4")
+            if arr.min() >= 0.0 and arr.max() <= 1.0:
+                # 16-bit normalised integers: 1.5e-5 steps, and llvmpipe filters them faster than floats
+                data = np.round(arr.astype(np.float64) * 65535.0).astype("<u2")
+                tex = self.ctx.texture((arr.shape[1], arr.shape[0]), comps, data.tobytes(), dtype="nu2")
+            else:
+                tex = self.ctx.texture((arr.shape[1], arr.shape[0]), comps, arr.tobytes(), dtype="f4")
             tex.filter = (moderngl.LINEAR, moderngl.LINEAR)
             tex.repeat_x = tex.repeat_y = False
             attr = "_diffuse_tex" if comps == 3 else "_beckmann_tex"

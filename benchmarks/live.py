@@ -230,6 +230,9 @@ def main(argv=None):
     ap.add_argument("--train", type=int, default=60, help="renders the AAM is trained on")
     ap.add_argument("--max-iters", type=int, default=8, help="fast-fitter iterations per scale")
     ap.add_argument("--seed", type=int, default=0)
+    # a file is processed completely (no frame dropped): four frames of slack between stages let
+    # one stage's hiccup (a re-detection, the scheduler) pass without stalling the others
+    ap.add_argument("--queue-size", type=int, default=4, help="capacity of each queue between the pipeline's stages")
     ap.add_argument("--render-size", default="640x480", help="size of the GL render of the driven head")
     ap.add_argument("--calibrate", action="store_true",
                     help="fit the placement constants on renders first (slow: exhaustive detection)")
@@ -267,7 +270,7 @@ def main(argv=None):
 
     out = {"benchmark": "live", "width": WIDTH, "height": HEIGHT, "frames": n_written,
            "head_vertices": head.n_vertices, "model_points": model.n_points,
-           "model_scales": list(model.scales), "max_iters": args.max_iters,
+           "model_scales": list(model.scales), "max_iters": args.max_iters, "queue_size": args.queue_size,
            "where": {"decode": "CPU (OpenCV)", "detect_track": "CPU (OpenCV Haar + numpy)",
                      "fit": "CPU (numpy/OpenCV)", "solve": "CPU (numpy)",
                      "mesh": "CPU (numpy/scipy: blend, normals, curvature)",
@@ -278,9 +281,6 @@ def main(argv=None):
         return LivePipeline(model, head=head, detector=det, max_iters=args.max_iters, placement_calibration=calibration)
 
     rw, rh = (int(v) for v in args.render_size.lower().split("x"))
-    # short thread switches: a stage waiting for the GIL (moderngl never releases it while it
-    # waits for llvmpipe) gets it back sooner
-    sys.setswitchinterval(float(os.environ.get("LIVE_SWITCH_S", "0.001")))
     cpu = {}
     # --- sequential: one thread does everything, frame after frame
     pipe = make_pipeline()
@@ -300,7 +300,7 @@ def main(argv=None):
             results.append((res.index, res.shape, res.weights.actions))
 
     c0 = time.process_time()
-    stats = pipe.run(VideoSource(video), on_result=keep, threaded=True, drop_frames=False)
+    stats = pipe.run(VideoSource(video), on_result=keep, threaded=True, drop_frames=False, queue_size=args.queue_size)
     cpu["threaded"] = (time.process_time() - c0) * 1e3 / max(stats.frames_out, 1)
     close()
     # --- worker process (decode | fit+solve | mesh threads there), GL render here
@@ -308,14 +308,14 @@ def main(argv=None):
                            placement_calibration=calibration)
     consume, close, rstate3 = _render_consumer(head, rw, rh, zoom)
     c0 = time.process_time()
-    stats_proc = pipe.run(video, on_result=consume, drop_frames=False)
+    stats_proc = pipe.run(video, on_result=consume, drop_frames=False, queue_size=args.queue_size)
     close()
     # this process (receiving, rendering) plus the worker's run (its start-up excluded)
     cpu["process"] = ((time.process_time() - c0) + (pipe.worker_cpu_s or 0.0)) * 1e3 / max(stats_proc.frames_out, 1)
     # --- without the GL render (what the fitting side alone sustains), threaded
     pipe = make_pipeline()
     c0 = time.process_time()
-    stats_nr = pipe.run(VideoSource(video), threaded=True, drop_frames=False)
+    stats_nr = pipe.run(VideoSource(video), threaded=True, drop_frames=False, queue_size=args.queue_size)
     cpu["no_render"] = (time.process_time() - c0) * 1e3 / max(stats_nr.frames_out, 1)
 
     errs_px, errs_w, errs_w_true = [], [], []
