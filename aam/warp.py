@@ -11,13 +11,32 @@ from scipy import sparse
 from scipy.spatial import Delaunay
 
 
-def delaunay_triangles(points):
-    """``(T, 3)`` int triangles of the Delaunay triangulation of ``points``, counter-clockwise."""
-    tri = Delaunay(np.asarray(points, dtype=np.float64)).simplices.astype(np.int64)
-    p = np.asarray(points, dtype=np.float64)[tri]
+#: triangles flatter than this (height / longest side) are dropped from a triangulation
+MIN_TRIANGLE_ASPECT = 0.02
+
+
+def delaunay_triangles(points, min_aspect=MIN_TRIANGLE_ASPECT):
+    """``(T, 3)`` int triangles of the Delaunay triangulation of ``points``, counter-clockwise.
+
+    Slivers, triangles whose height is under ``min_aspect`` times their longest side, are left
+    out: Delaunay makes them on the hull where points are nearly collinear (a chin, a brow). They
+    cover almost no pixels, but their affine maps are nearly singular, and the inverse of one
+    spoils the warp composition of the fitters at its corners. A sliver is kept when leaving it
+    out would leave one of its corners in no triangle.
+    """
+    p_all = np.asarray(points, dtype=np.float64)
+    tri = Delaunay(p_all).simplices.astype(np.int64)
+    p = p_all[tri]
     cross = (p[:, 1, 0] - p[:, 0, 0]) * (p[:, 2, 1] - p[:, 0, 1]) - (p[:, 1, 1] - p[:, 0, 1]) * (p[:, 2, 0] - p[:, 0, 0])
     tri[cross < 0] = tri[cross < 0][:, [0, 2, 1]]
-    return tri
+    longest2 = np.max([np.sum((p[:, a] - p[:, b]) ** 2, axis=1) for a, b in ((0, 1), (1, 2), (2, 0))], axis=0)
+    keep = np.abs(cross) > min_aspect * longest2
+    for k in np.flatnonzero(~keep):
+        covered = np.zeros(len(p_all), dtype=bool)
+        covered[tri[keep].ravel()] = True
+        if not covered[tri[k]].all():
+            keep[k] = True
+    return tri[keep]
 
 
 class PiecewiseAffineWarp:

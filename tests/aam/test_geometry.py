@@ -103,3 +103,27 @@ def test_masked_gradient_of_a_ramp_is_exact():
     v = 2.0 * warp.pixels[:, 0] - 3.0 * warp.pixels[:, 1]
     gx, gy = warp.gradient(v)
     assert np.allclose(gx, 2.0) and np.allclose(gy, -3.0)
+
+
+def test_delaunay_drops_slivers_but_covers_every_point():
+    """A chin point just inside the line of its neighbours makes a sliver: left out, no point orphaned."""
+    from aam.warp import PiecewiseAffineWarp, delaunay_triangles
+
+    def aspects(pts, tri):
+        p = pts[tri]
+        cross = (p[:, 1, 0] - p[:, 0, 0]) * (p[:, 2, 1] - p[:, 0, 1]) - (p[:, 1, 1] - p[:, 0, 1]) * (p[:, 2, 0] - p[:, 0, 0])
+        longest2 = np.max([np.sum((p[:, a] - p[:, b]) ** 2, axis=1) for a, b in ((0, 1), (1, 2), (2, 0))], axis=0)
+        return cross / longest2
+
+    pts = IBUG68.mean_shape.copy()
+    pts[8] = (pts[7] + pts[9]) / 2 - [0.0, 0.001]           # y down: just above the 7-9 line
+    every = delaunay_triangles(pts, min_aspect=0.0)
+    assert aspects(pts, every).min() < 0.005                # Delaunay makes the sliver 7-8-9
+    tri = delaunay_triangles(pts)
+    assert len(tri) == len(every) - 1
+    assert (aspects(pts, tri) > 0.02).all()                 # counter-clockwise, no sliver
+    assert set(tri.ravel()) == set(range(68))               # every point still in a triangle
+    # the warp built on it still maps the reference shape onto itself
+    ref = (pts - pts.min(axis=0)) * 80 + 5
+    warp = PiecewiseAffineWarp(ref, (int(ref[:, 0].max()) + 6, int(ref[:, 1].max()) + 6), triangles=tri)
+    np.testing.assert_allclose(warp.matrix @ ref, warp.pixels, atol=1e-9)
