@@ -129,7 +129,7 @@ class _Ring:
                 if stop.is_set():
                     return False
         self.close()
-        self.slot_bytes = int(nbytes * 1.25) + 4096  # room for a somewhat larger frame
+        self.slot_bytes = (int(nbytes * 1.25) + 4096) // 8 * 8  # room for a larger frame; slots 8-aligned
         self.shm = shared_memory.SharedMemory(create=True, size=self.n_slots * self.slot_bytes)
         self.send_message(json.dumps({"kind": "ring", "name": self.shm.name, "slots": self.n_slots,
                                          "slot_bytes": self.slot_bytes}).encode())
@@ -140,7 +140,7 @@ class _Ring:
 
     def send(self, res, stop, counters):
         fields, arrays = _pack(res)
-        nbytes = sum(a.nbytes for _, a in arrays)
+        nbytes = sum(a.nbytes + 8 for _, a in arrays)  # each array starts 8-byte aligned
         if nbytes > self.slot_bytes and not self._grow(nbytes, stop):
             return
         while not self.free.acquire(timeout=0.05):
@@ -153,7 +153,7 @@ class _Ring:
         for name, a in arrays:
             np.frombuffer(self.shm.buf, dtype=a.dtype, count=a.size, offset=base + off)[:] = a.ravel()
             layout.append([name, a.dtype.str, list(a.shape), off])
-            off += a.nbytes
+            off = (off + a.nbytes + 7) // 8 * 8
         self.send_message(json.dumps({"kind": "result", "slot": slot, "fields": fields, "arrays": layout,
                                          **counters()}).encode())
 
