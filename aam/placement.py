@@ -127,6 +127,58 @@ def place_shape(reference_shape, detection, template=None, transform="similarity
     return (p * size) @ R.T + np.asarray(detection.center, dtype=np.float64)
 
 
+#: box scalings :func:`fit_from_detection` tries where accuracy matters more than speed: a
+#: Haar box often hugs the inner face, and a fit that starts 15-25 % too small settles short
+#: (on posed renders, mean weight error 0.126 from one start, 0.051 from these four)
+MULTI_START_SCALES = (0.95, 1.1, 1.25, 1.4)
+
+
+def fit_from_detection(model, image, detection, template=None, calibration=None, box_scales=(1.0,),
+                       transform="similarity", **fit_kwargs):
+    """Fit ``model`` from its reference shape placed on ``detection``, at one or more box scales.
+
+    Parameters
+    ----------
+    model : aam.model.AAM
+    image : array
+        What :meth:`AAM.fit <aam.model.AAM.fit>` accepts.
+    detection : Detection
+    template, calibration, transform
+        As for :func:`place_shape` (``template`` defaults to the model's).
+    box_scales : sequence of float
+        The box side is multiplied by each in turn; the fit with the lowest final cost (the
+        fitter's appearance residual) is kept. ``(1.0,)``: one start; :data:`MULTI_START_SCALES`
+        for better accuracy at a few times the cost.
+    **fit_kwargs
+        ``fitter``, ``max_iters``, ``tol`` of :meth:`AAM.fit`.
+
+    Returns
+    -------
+    aam.fitting.FitResult
+        With ``initial_shape`` the start it came from.
+    """
+    import dataclasses
+
+    template = template if template is not None else model.template
+    scales = [float(s) for s in box_scales]
+    if not scales or not all(np.isfinite(s) and s > 0 for s in scales):
+        raise ModelError(f"box scales must be positive numbers, got {box_scales!r}")
+    fit_kwargs["record_costs"] = fit_kwargs.get("record_costs", True) or len(scales) > 1
+    best = None
+    for scale in scales:
+        if scale == 1.0:
+            box = detection
+        elif dataclasses.is_dataclass(detection):
+            box = dataclasses.replace(detection, size=detection.size * scale)
+        else:
+            box = Detection(tuple(detection.center), float(detection.size) * scale, float(detection.roll_deg))
+        init = place_shape(model.reference_shape, box, template, transform=transform, calibration=calibration)
+        fit = model.fit(image, init, **fit_kwargs)
+        if best is None or (np.isfinite(fit.final_cost) and not fit.final_cost >= best.final_cost):
+            best = fit
+    return best
+
+
 def shape_to_detection(shape, template=None, calibration=None):
     """The detection a shape corresponds to (inverse of the similarity :func:`place_shape`).
 

@@ -404,9 +404,13 @@ class AnimatorTab(QWidget):
     # ---------------------------------------------------------------- fitting images
 
     def _make_pipeline(self):
+        from aam.placement import MULTI_START_SCALES
+
         from .live_pipeline import LivePipeline
         if self.pipeline is None:
-            self.pipeline = LivePipeline(self.model, head=self.head)
+            # images and folders are fitted one by one from detections: several starts (see
+            # aam.placement.fit_from_detection) cost a few times more and fit far better
+            self.pipeline = LivePipeline(self.model, head=self.head, start_scales=MULTI_START_SCALES)
         return self.pipeline
 
     def run_on(self, path):

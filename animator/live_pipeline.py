@@ -673,11 +673,16 @@ class LivePipeline:
         a wrong, face-like minimum after a fast motion). 0 turns it off.
     curvature_smooth : int
         One-ring smoothing passes of the per-vertex curvature (the renderer's default is 2).
+    start_scales : sequence of float
+        A fit from a detection starts from the box scaled by each of these and keeps the lowest
+        cost (:func:`aam.placement.fit_from_detection`); tracked frames start from the last
+        shape. ``(1.0,)`` (default) for speed; :data:`aam.placement.MULTI_START_SCALES` for
+        unrelated photos, where every frame is a detection and accuracy matters more.
     """
 
     def __init__(self, model, solver=None, head=None, detector=None, fitter="fast", max_iters=10, tracking=True,
                  placement_calibration=None, max_cost_ratio=5.0, max_shape_distance=0.35, min_eye_px=8.0,
-                 min_texture=2.0, verify_every=30, curvature_smooth=2):
+                 min_texture=2.0, verify_every=30, curvature_smooth=2, start_scales=(1.0,)):
         from aam.detection import FaceTracker, RotationInvariantDetector
 
         if fitter not in ("fast", "accurate"):
@@ -708,6 +713,9 @@ class LivePipeline:
         self.curvature_smooth = int(curvature_smooth)
         self.min_texture = float(min_texture)
         self.verify_every = int(verify_every)
+        self.start_scales = tuple(float(x) for x in start_scales)
+        if not self.start_scales or not all(math.isfinite(x) and x > 0 for x in self.start_scales):
+            raise ModelError(f"start scales must be positive numbers, got {start_scales!r}")
         self._estimator = None
         if self.head is not None:
             from .curvature import MeshCurvature
@@ -799,9 +807,17 @@ class LivePipeline:
         return ""
 
     def _fit(self, grayf, init, image_shape, gray=None):
-        fit = self.model.fit(grayf, init, fitter=self.fitter, max_iters=self.max_iters, record_costs=True)
+        """Fit from a shape, or from a detection (at each of :attr:`start_scales`); returns
+        ``(shape, cost, reason, initial_shape)``."""
+        from aam.placement import fit_from_detection
+
+        if isinstance(init, np.ndarray):
+            fit = self.model.fit(grayf, init, fitter=self.fitter, max_iters=self.max_iters, record_costs=True)
+        else:
+            fit = fit_from_detection(self.model, grayf, init, self.template, calibration=self.placement_calibration,
+                                     box_scales=self.start_scales, fitter=self.fitter, max_iters=self.max_iters)
         cost = float(fit.costs[-1]) if fit.costs else float("nan")
-        return fit.shape, cost, self.judge(fit.shape, cost, image_shape, gray)
+        return fit.shape, cost, self.judge(fit.shape, cost, image_shape, gray), fit.initial_shape
 
     def _verify(self, gray, grayf, image_shape, shape, cost):
         """Periodic check of a tracked fit against the detector.
@@ -815,8 +831,6 @@ class LivePipeline:
         if self._since_verify < self.verify_every or self.tracker.last is None:
             return shape, cost, "", None
         self._since_verify = 0
-        from aam.placement import place_shape
-
         last = self.tracker.last
         found = self.detector.detect_in_roi(None, last.center, last.size, last.roll_deg, gray=gray)
         if found is None:
@@ -824,20 +838,13 @@ class LivePipeline:
             reason = "the detector no longer finds a face where the track is" if self._misses >= 2 else ""
             return shape, cost, reason, None
         self._misses = 0
-        init = place_shape(self.model.reference_shape, found, self.template, calibration=self.placement_calibration)
-        s2, c2, r2 = self._fit(grayf, init, image_shape, gray)
+        s2, c2, r2, _ = self._fit(grayf, found, image_shape, gray)
         if not r2 and math.isfinite(c2) and (not math.isfinite(cost) or c2 < 0.8 * cost):
             return s2, c2, "", found
         return shape, cost, "", None
 
     def _detect(self, gray):
-        from aam.placement import place_shape
-
-        det = self.tracker.update(gray)
-        if det is None:
-            return None, None
-        init = place_shape(self.model.reference_shape, det, self.template, calibration=self.placement_calibration)
-        return det, init
+        return self.tracker.update(gray)
 
     def track_fit_solve(self, frame, continuous=True, dt=None):
         """Stages 1-4 for one :class:`Frame` (or RGB image); returns a :class:`LiveResult` without mesh."""
@@ -861,7 +868,7 @@ class LivePipeline:
             res.initial_shape = self._prev
             t1 = time.perf_counter()
             t_det += t1 - t0
-            shape, cost, reason = self._fit(grayf, self._prev, img.shape, gray)
+            shape, cost, reason, _ = self._fit(grayf, self._prev, img.shape, gray)
             t_fit += time.perf_counter() - t1
             t0 = time.perf_counter()
             if not reason:
@@ -870,15 +877,14 @@ class LivePipeline:
                     res.detection, res.tracked = det, False
         if shape is None or reason:
             lost = reason
-            det, init = self._detect(gray)
+            det = self._detect(gray)
             t1 = time.perf_counter()
             t_det += t1 - t0
             res.detection = det
-            if init is None:
+            if det is None:
                 shape, reason = None, lost or "no face detected"
             else:
-                res.initial_shape = init
-                shape, cost, reason = self._fit(grayf, init, img.shape, gray)
+                shape, cost, reason, res.initial_shape = self._fit(grayf, det, img.shape, gray)
                 t_fit += time.perf_counter() - t1
                 self._since_verify = self._misses = 0
                 if reason and lost:

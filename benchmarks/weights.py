@@ -35,6 +35,7 @@ import time
 
 import numpy as np
 
+from aam.placement import MULTI_START_SCALES, fit_from_detection
 from animator.expression_db import ExpressionDatabase
 from animator.head import default_head, load_ict_facekit
 from animator.projection import Camera, Pose, distance_for_face_size, project
@@ -155,7 +156,7 @@ def evaluate_head(name, head, seed, n):
 
 def images_part(head, seed=0, n_train=600, n_test=200, n_calib=30, n_starts=1, n_shape=(6, 12, 15),
                 n_appearance=(30, 60, 100), scales=(0.25, 0.5, 1.0), diagonal=240,
-                start_scales=(0.95, 1.1, 1.25, 1.4), start_rolls=(0.0,), fitter="accurate", max_iters=30,
+                start_scales=MULTI_START_SCALES, start_rolls=(0.0,), fitter="accurate", max_iters=30,
                 n_refits=0, augment_mirror=False, colors=True, face_px=FACE_PX, progress=None,
                 debug_dir=None, debug_nme=0.2, arrays_path=None):
     """Weights through images: render, detect, fit an AAM trained on renders, solve.
@@ -200,7 +201,6 @@ def images_part(head, seed=0, n_train=600, n_test=200, n_calib=30, n_starts=1, n
     try:
         from aam.detection import RotationInvariantDetector
         from aam.metrics import nme
-        from aam.placement import place_shape
         from aam.templates import IBUG68
         from aam.training import train_aam
         from animator.renderer import HeadRenderer, part_colors
@@ -274,15 +274,14 @@ def images_part(head, seed=0, n_train=600, n_test=200, n_calib=30, n_starts=1, n
         fit = None
         many = n_starts > 1 or len(start_scales) > 1 or len(start_rolls) > 1
         for face in sorted(faces, key=lambda f: -f.size)[:n_starts]:
-            for sc in start_scales:
-                for dr in start_rolls:
-                    box = dataclasses.replace(face, size=face.size * sc, roll_deg=face.roll_deg + dr)
-                    init = place_shape(model.reference_shape, box, IBUG68, calibration=calibration)
-                    f = model.fit(img, init, fitter=fitter, max_iters=max_iters, record_costs=many)
-                    for _ in range(n_refits):
-                        f = model.fit(img, f.shape, fitter=fitter, max_iters=max_iters, record_costs=many)
-                    if fit is None or (np.isfinite(f.final_cost) and not f.final_cost >= fit.final_cost):
-                        fit = f
+            for dr in start_rolls:
+                box = dataclasses.replace(face, roll_deg=face.roll_deg + dr)
+                f = fit_from_detection(model, img, box, IBUG68, calibration=calibration, box_scales=start_scales,
+                                       fitter=fitter, max_iters=max_iters, record_costs=many)
+                for _ in range(n_refits):
+                    f = model.fit(img, f.shape, fitter=fitter, max_iters=max_iters, record_costs=many)
+                if fit is None or (np.isfinite(f.final_cost) and not f.final_cost >= fit.final_cost):
+                    fit = f
         t_fit.append(time.perf_counter() - t0)
         if debug_dir and nme(fit.shape, te_shapes[k], IBUG68) > debug_nme:
             import cv2

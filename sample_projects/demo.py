@@ -181,8 +181,9 @@ def animate_pipeline(model, head, camera=None, placement_calibration=None):
 
         solver = PoseAwareSolver(head, camera=Camera(width=camera["width"], height=camera["height"],
                                                      focal=camera["focal"]))
+    from aam.placement import MULTI_START_SCALES
     return LivePipeline(model, solver=solver, head=head, fitter="accurate", max_iters=30, tracking=False,
-                        placement_calibration=placement_calibration)
+                        placement_calibration=placement_calibration, start_scales=MULTI_START_SCALES)
 
 
 def build_expression_db(train, head, which="tagged"):
@@ -312,7 +313,7 @@ def run_pipeline(sample="synthetic-head", out=".", n_images=None, max_frames=24,
     st.start("fit")
     from aam.detection import RotationInvariantDetector
     from aam.metrics import nme
-    from aam.placement import fit_calibration, place_shape
+    from aam.placement import MULTI_START_SCALES, fit_calibration, fit_from_detection
 
     detector = RotationInvariantDetector(max_roll_deg=45)
     calibration, cal_note = None, "photo calibration"
@@ -335,8 +336,9 @@ def run_pipeline(sample="synthetic-head", out=".", n_images=None, max_frames=24,
                  "face": bool(faces), "gt": gt, "size": (image.shape[1], image.shape[0])}
         if faces:
             face = max(faces, key=lambda f: f.size)
-            init = place_shape(model.reference_shape, face, project.template, calibration=calibration)
-            r = model.fit(image, init, fitter=fitter, max_iters=30, record_costs=False)
+            r = fit_from_detection(model, image, face, project.template, calibration=calibration,
+                                   box_scales=MULTI_START_SCALES, fitter=fitter, max_iters=30)
+            init = r.initial_shape
             entry.update(shape=r.shape, init=init, n_iters=r.n_iters)
             if gt is not None:
                 entry["nme"] = float(nme(r.shape, gt, project.template))

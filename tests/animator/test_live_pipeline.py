@@ -196,6 +196,35 @@ def test_image_folder_fits_every_face(pipeline, live_data):
         assert set(r.timings) >= {"decode", "detect_track", "fit", "solve", "mesh"}
 
 
+def test_several_start_scales_keep_the_lowest_cost_fit(live_data):
+    """fit_from_detection tries each box scale and keeps the best; a box 30 % too small recovers."""
+    import dataclasses
+
+    from aam.imageio import load_image, to_gray
+    from aam.placement import MULTI_START_SCALES, fit_from_detection
+    from animator.live_pipeline import FolderSource
+    model, cal = live_data["model"], live_data["placement"]
+    pipe = make_pipeline(live_data)
+    img = load_image(os.path.join(live_data["images"], "face_0.png"))
+    truth = live_data["image_shapes"][0]
+    det = pipe.detector.detect(img)[0]
+    small = dataclasses.replace(det, size=det.size * 0.7)
+    gray = to_gray(img)
+    kw = dict(calibration=cal, fitter="fast", max_iters=10)
+    single = {s: fit_from_detection(model, gray, small, box_scales=(s,), **kw) for s in (1.0,) + MULTI_START_SCALES}
+    best = fit_from_detection(model, gray, small, box_scales=(1.0,) + MULTI_START_SCALES, **kw)
+    assert best.final_cost == min(f.final_cost for f in single.values())
+    assert _nme(best.shape, truth) <= _nme(single[1.0].shape, truth)
+    assert _nme(best.shape, truth) < 0.08
+    # the pipeline's option: every image of a folder is a detection, fitted from each scale
+    multi = make_pipeline(live_data, start_scales=MULTI_START_SCALES)
+    got = []
+    multi.run(FolderSource(live_data["images"]), on_result=got.append)
+    assert all(r.face_found and _nme(r.shape, t) < 0.08 for r, t in zip(got, live_data["image_shapes"]))
+    with pytest.raises(WorkbenchError, match="start scales"):
+        make_pipeline(live_data, start_scales=(0.0,))
+
+
 def test_video_is_tracked_and_threads_match_sequential(live_data):
     model, head, video = live_data["model"], live_data["head"], live_data["video"]
     truth = live_data["video_shapes"]
