@@ -309,7 +309,6 @@ class ProcessPipeline:
 
     def __init__(self, model, head=None, model_path=None, detector=None, solver=None, **pipeline_kwargs):
         self.model, self.head, self.model_path = model, head, model_path
-        self.template = model.template
         self.detector_kwargs = dict(detector or {"max_roll_deg": 90})
         self.solver_kwargs = solver
         self.pipeline_kwargs = pipeline_kwargs

@@ -431,7 +431,7 @@ class HeadRenderer:
         self._use_texture = False
         self._use_vertex_color = False
         self.curvature_source = "vertex"
-        self._program("skin")  # fail here, not at the first frame, when the shaders do not compile
+        self._program(self._features("skin"))  # fail here, not at the first frame, when the shaders do not compile
         self._diffuse_tex = self._beckmann_tex = None
         self.set_luts(diffuse, beckmann, r_min_mm, m_min)
         self._albedo_tex = self.ctx.texture((1, 1), 3, bytes([255, 255, 255]))
@@ -658,10 +658,9 @@ class HeadRenderer:
                 ("USE_VERTEX_COLOR", int(self._use_vertex_color)),
                 ("PIXEL_CURVATURE", int(mode == "skin" and self.curvature_source == "pixel")))
 
-    def _program(self, mode: str):
-        """The program for ``mode`` and the current texture/colour/curvature settings (compiled once)."""
+    def _program(self, key: tuple):
+        """The program for a feature set (:meth:`_features`), compiled on first use."""
         import moderngl
-        key = self._features(mode)
         prog = self._programs.get(key)
         if prog is None:
             vert, frag = self._sources
@@ -676,8 +675,8 @@ class HeadRenderer:
 
     def _vertex_array(self, mode: str):
         """The program for ``mode`` and the current mesh bound to it (one vertex array per program)."""
-        prog = self._program(mode)
         key = self._features(mode)
+        prog = self._program(key)
         vao = self._vaos.get(key)
         if vao is None:
             vao = self.ctx.vertex_array(
