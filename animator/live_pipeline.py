@@ -1024,15 +1024,20 @@ class LivePipeline:
                 time.sleep(min(0.01, max(due[0] - time.perf_counter(), 0.0)))
         return wait
 
-    def _run_sequential(self, src, on_result, max_frames, stop, stats, continuous, dt_default, pace=None):
-        wait = self._pacer(pace, stop)
-        while not stop.is_set() and (max_frames is None or stats.frames_in < max_frames):
+    @staticmethod
+    def _read_frames(src, max_frames, stats, wait, stop=None):
+        """Frames of ``src`` until it ends, ``max_frames`` or ``stop``, paced by ``wait``; counts them."""
+        while (stop is None or not stop.is_set()) and (max_frames is None or stats.frames_in < max_frames):
             if stats.frames_in:
                 wait()
             fr = src.read()
             if fr is None:
-                break
+                return
             stats.frames_in += 1
+            yield fr
+
+    def _run_sequential(self, src, on_result, max_frames, stop, stats, continuous, dt_default, pace=None):
+        for fr in self._read_frames(src, max_frames, stats, self._pacer(pace, stop), stop):
             res = self.process(fr, continuous=continuous, dt=self._dt(fr, dt_default, src.live))
             self._finish(res, on_result, stats)
 
@@ -1055,13 +1060,8 @@ class LivePipeline:
 
         def capture():
             try:
-                while max_frames is None or stats.frames_in < max_frames:
-                    if stats.frames_in:
-                        wait()
-                    fr = src.read()
-                    if fr is None:
-                        break
-                    stats.frames_in += 1
+                # no stop check here: _put raises _Stopped, and the end marker still goes out
+                for fr in self._read_frames(src, max_frames, stats, wait):
                     _put(q_frames, fr, stop, drop, stats)
             finally:
                 _put_end(q_frames)
