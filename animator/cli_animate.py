@@ -4,11 +4,11 @@ For every frame of SOURCE (an image, a folder of images, a video file, or a webc
 ``0``): detect/track the face, place the model's reference shape on it (or start from the last
 fitted shape), fit the AAM, solve the basic-action weights, and write one CSV row per frame.
 With ``--render`` the default head, driven by the weights, is rendered with the skin shader into a
-video (needs :mod:`animator.renderer` and an OpenGL context; imported only then).
+video (needs :mod:`animator.render.renderer` and an OpenGL context; imported only then).
 
 The expression database comes from ``--db`` (a file saved by
-:meth:`animator.expression_db.ExpressionDatabase.save`) or, by default, from the default head's
-rig. ``--pose-aware`` uses :class:`animator.solver.PoseAwareSolver` with a pinhole camera whose
+:meth:`animator.solve.expression_db.ExpressionDatabase.save`) or, by default, from the default head's
+rig. ``--pose-aware`` uses :class:`animator.solve.solver.PoseAwareSolver` with a pinhole camera whose
 focal length is ``--focal`` (default: the frame width, about a 53 degree webcam).
 """
 
@@ -20,7 +20,7 @@ import time
 
 import numpy as np
 
-from .actions import ACTIONS, EXPRESSIVE_ACTIONS
+from animator.rig.actions import ACTIONS, EXPRESSIVE_ACTIONS
 
 MAX_FRAMES_DEFAULT = 100_000
 
@@ -88,16 +88,16 @@ def iter_frames(source, max_frames=MAX_FRAMES_DEFAULT):
 
 
 def _make_solver(args, width, height):
-    from .expression_db import ExpressionDatabase
-    from .solver import PoseAwareSolver, WeightSolver
+    from animator.solve.expression_db import ExpressionDatabase
+    from animator.solve.solver import PoseAwareSolver, WeightSolver
 
     smoothing = None if args.smoothing == "none" else args.smoothing
     head = None
     if args.pose_aware or args.render or not args.db:
-        from .head import default_head
+        from animator.rig.head import default_head
         head = default_head(progress=lambda d, t, m: print(f"[head {d}/{t}] {m}", file=sys.stderr))
     if args.pose_aware:
-        from .projection import Camera
+        from animator.solve.projection import Camera
         cam = Camera(width=width, height=height, focal=args.focal or float(width))
         return PoseAwareSolver(head, camera=cam, smoothing=smoothing, alpha=args.alpha), head
     db = ExpressionDatabase.load(args.db) if args.db else ExpressionDatabase.from_head(head)
@@ -108,7 +108,7 @@ class _VideoOut:
     """The driven head rendered into a video, created on the first frame."""
 
     def __init__(self, path, head, fps):
-        from . import renderer as R  # GL needed only here
+        from animator.render import renderer as R  # GL needed only here
 
         self.path, self.head, self.fps = path, head, fps
         self.r = R.HeadRenderer(width=640, height=480)

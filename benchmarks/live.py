@@ -1,7 +1,7 @@
 """Live pipeline speed: ``python -m benchmarks.live``.
 
-A 640x480 test video is generated: the default head (:func:`animator.head.default_head`),
-rendered with the skin shader by :class:`animator.renderer.HeadRenderer` (headless EGL, Mesa
+A 640x480 test video is generated: the default head (:func:`animator.rig.head.default_head`),
+rendered with the skin shader by :class:`animator.render.renderer.HeadRenderer` (headless EGL, Mesa
 llvmpipe on this machine), animated with smoothly varying weights of the six expressive actions
 and a moving pose (yaw +-15, pitch +-8, roll +-20 degrees, a few pixels of drift), composited
 over a textured background and written with ``cv2.VideoWriter`` (MJPG) to a temporary file.
@@ -12,9 +12,9 @@ The video is then run through the live pipeline (decode -> detect/track -> fast 
 blend + normals + curvature -> GL render of the driven head) four ways:
 
 * ``sequential``: every stage one after the other in one thread (the work one frame costs);
-* ``threaded``: :class:`animator.live_pipeline.LivePipeline` with decode, fit+solve and mesh in
+* ``threaded``: :class:`animator.live.pipeline.LivePipeline` with decode, fit+solve and mesh in
   three threads connected by bounded queues, the GL render in the calling thread;
-* ``process``: :class:`animator.live_process.ProcessPipeline`, what the live preview dock uses:
+* ``process``: :class:`animator.live.worker.ProcessPipeline`, what the live preview dock uses:
   the same three threads in a worker process, results back through shared memory, the GL
   render in this process (no GIL shared between fitting and drawing);
 * ``no_render``: threaded without the render (what detect/fit/solve/mesh sustain).
@@ -82,8 +82,8 @@ class HeadFrames:
 
     Parameters
     ----------
-    head : animator.head.HeadMesh, optional
-        Default: :func:`animator.head.default_head`.
+    head : animator.rig.head.HeadMesh, optional
+        Default: :func:`animator.rig.head.default_head`.
     width, height : int
     face_px : float
         Eyes-to-chin height of the face in pixels.
@@ -92,8 +92,8 @@ class HeadFrames:
     """
 
     def __init__(self, head=None, width=WIDTH, height=HEIGHT, face_px=170.0, seed=0):
-        from animator.head import default_head
-        from animator.renderer import HeadRenderer, part_colors
+        from animator.rig.head import default_head
+        from animator.render.renderer import HeadRenderer, part_colors
 
         self.head = head if head is not None else default_head()
         self.width, self.height = width, height
@@ -197,7 +197,7 @@ def _render_consumer(head, width, height, zoom):
     The context is created in the thread that calls it first (all calls on one renderer must come
     from one thread), i.e. the pipeline's output thread.
     """
-    from animator.renderer import HeadRenderer, part_colors
+    from animator.render.renderer import HeadRenderer, part_colors
 
     state = {"r": None, "ms": []}
 
@@ -239,8 +239,9 @@ def main(argv=None):
     args = ap.parse_args(argv)
 
     from aam.detection import RotationInvariantDetector
-    from animator.live_pipeline import LivePipeline, VideoSource
-    from animator.live_process import ProcessPipeline
+    from animator.live.pipeline import LivePipeline
+    from animator.live.sources import VideoSource
+    from animator.live.worker import ProcessPipeline
 
     load0 = os.getloadavg()
     t0 = time.perf_counter()

@@ -18,7 +18,7 @@ What it measures:
   when present, else synthetic ones.
 * **kill** - ``SIGKILL`` a real process saving every family at random moments
   (:mod:`benchmarks._kill_writer`); afterwards each file must parse and be the old or new version.
-* **rss** - resident memory of the live pipeline over a looping video (``animator.live_pipeline``);
+* **rss** - resident memory of the live pipeline over a looping video (``animator.live.pipeline``);
   ``null`` with a reason until that module exists.
 * **open** - time to open a project of 5,000 images (``labeler.project.Project.open`` plus the
   status of every image).
@@ -781,9 +781,9 @@ def kill_trials(n, seed=0, progress=None):
 def live_rss(seconds, progress=None, warmup_frames=30, train_images=40):
     """RSS (MB) of the live pipeline looping a face video for ``seconds``.
 
-    The pipeline (:class:`animator.live_pipeline.LivePipeline`, threaded, default head and
+    The pipeline (:class:`animator.live.pipeline.LivePipeline`, threaded, default head and
     solver) runs an AAM trained here on LFPW images (synthetic faces without the datasets) over
-    a looping :class:`~animator.live_pipeline.VideoSource`. The start RSS is taken after
+    a looping :class:`~animator.live.pipeline.VideoSource`. The start RSS is taken after
     ``warmup_frames`` results (caches and first allocations are not a leak), the end RSS when
     the run stops.
 
@@ -794,10 +794,10 @@ def live_rss(seconds, progress=None, warmup_frames=30, train_images=40):
         is not available or cannot run here.
     """
     try:
-        from animator import live_pipeline
+        from animator.live import pipeline as live_pipeline
         LivePipeline, VideoSource = live_pipeline.LivePipeline, live_pipeline.VideoSource
     except (ImportError, AttributeError) as e:
-        return None, {"reason": f"animator.live_pipeline not available yet ({e}); the lead wires this measurement"}
+        return None, {"reason": f"animator.live.pipeline not available yet ({e}); the lead wires this measurement"}
     import threading
 
     try:

@@ -4,12 +4,12 @@
 
 Renders the head (default: the MakeHuman head from the anny wheel; ``ict``: the ICT-FaceKit face
 and neck from ``../shared/datasets``; ``sphere``: a generated 6,000-vertex sphere) through
-:class:`animator.renderer.HeadRenderer` on a headless context (EGL, else GLX), each frame with
+:class:`animator.render.renderer.HeadRenderer` on a headless context (EGL, else GLX), each frame with
 new blendshape weights so normals, curvature and the vertex buffer really change.
 
 Timings are medians over ``--frames`` frames:
 
-* ``deform_ms``: normals + curvature (:class:`animator.curvature.MeshCurvature`) + upload
+* ``deform_ms``: normals + curvature (:class:`animator.rig.curvature.MeshCurvature`) + upload
 * ``draw_*_ms``: ``render(readback=False)``: draw until the GPU is done (``ctx.finish()``)
 * ``render_readback_ms``: :meth:`HeadRenderer.render` incl. reading the image back to numpy
 * ``draw_*_cpu_ms``: CPU time all threads of this process (llvmpipe's rasteriser threads
@@ -32,16 +32,16 @@ import numpy as np
 
 def _load_mesh(kind):
     if kind == "default":
-        from animator.head import default_head
+        from animator.rig.head import default_head
         head = default_head()
         mm = {"cm": 10.0, "mm": 1.0, "m": 1000.0, "dm": 100.0}.get(head.units, None)
-        from animator.renderer import part_colors
+        from animator.render.renderer import part_colors
         colors = part_colors(head.parts, head.part_names) if head.parts is not None else None
         return head.vertices, head.faces, head.uvs, colors, head.blend, mm, "anny 0.6.2 MakeHuman head"
     if kind == "ict":
         path = os.path.abspath(os.path.join(os.path.dirname(__file__), "..", "..", "shared", "datasets",
                                             "ict_facekit", "generic_neutral_mesh.obj"))
-        from animator.obj_io import read_obj
+        from animator.rig.obj_io import read_obj
         obj = read_obj(path)
         keep = (obj.faces < 11248).all(axis=1)       # face + head and neck (see the dataset's NOTES.md)
         faces = obj.faces[keep]
@@ -85,9 +85,9 @@ def main(argv=None):
     ap.add_argument("--no-bake", action="store_true", help="skip timing an uncached LUT bake")
     args = ap.parse_args(argv)
 
-    from animator.curvature import MeshCurvature
-    from animator.renderer import HeadRenderer
-    from animator.skin_luts import bake_diffuse_lut, beckmann_lut, diffuse_lut
+    from animator.rig.curvature import MeshCurvature
+    from animator.render.renderer import HeadRenderer
+    from animator.render.skin_luts import bake_diffuse_lut, beckmann_lut, diffuse_lut
 
     bake_s = None
     if not args.no_bake:

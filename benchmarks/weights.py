@@ -9,9 +9,9 @@ For each head (the ICT-FaceKit research head with its exact 68 landmark vertices
   (640x480, focal 800 px) at the distance that makes the face ~200 px from eyes to chin;
 * project the blended landmark vertices with full perspective, add Gaussian pixel noise with a
   per-frame sigma uniform in [1, 2] px;
-* solve with (a) the paper's 2-D solver (:class:`animator.solver.WeightSolver` on the expression
+* solve with (a) the paper's 2-D solver (:class:`animator.solve.solver.WeightSolver` on the expression
   database derived from the rig, similarity removed jointly with the weights), (b) the
-  weak-perspective pose-aware solver (:class:`animator.solver.PoseAwareSolver` without a camera)
+  weak-perspective pose-aware solver (:class:`animator.solve.solver.PoseAwareSolver` without a camera)
   and (c) the perspective pose-aware solver (the same with the camera's focal length: rigid pose
   and weights by Gauss-Newton on the pixel error);
 * report the mean absolute error over the six action weights (``mae_landmarks`` is solver (c)
@@ -36,10 +36,10 @@ import time
 import numpy as np
 
 from aam.placement import MULTI_START_SCALES, fit_from_detection
-from animator.expression_db import ExpressionDatabase
-from animator.head import default_head, load_ict_facekit
-from animator.projection import Camera, Pose, distance_for_face_size, project
-from animator.solver import PoseAwareSolver, WeightSolver
+from animator.solve.expression_db import ExpressionDatabase
+from animator.rig.head import default_head, load_ict_facekit
+from animator.solve.projection import Camera, Pose, distance_for_face_size, project
+from animator.solve.solver import PoseAwareSolver, WeightSolver
 
 DATASETS = os.environ.get("AAM_DATASETS") or os.path.abspath(
     os.path.join(os.path.dirname(__file__), "..", "..", "shared", "datasets"))
@@ -161,8 +161,8 @@ def images_part(head, seed=0, n_train=600, n_test=200, n_calib=30, n_starts=1, n
                 debug_dir=None, debug_nme=0.2, arrays_path=None):
     """Weights through images: render, detect, fit an AAM trained on renders, solve.
 
-    The head is rendered by :class:`animator.renderer.HeadRenderer` (skin shader, 640x480) as the
-    product draws it (per-part albedo from :func:`animator.renderer.part_colors`: white eyes, dark
+    The head is rendered by :class:`animator.render.renderer.HeadRenderer` (skin shader, 640x480) as the
+    product draws it (per-part albedo from :func:`animator.render.renderer.part_colors`: white eyes, dark
     lashes, teeth, tongue; without them closed eyes and an open mouth hardly show) with random
     weights and poses (as above). An AAM (:func:`aam.training.train_aam`; ``diagonal``,
     ``scales``, ``n_shape``, ``n_appearance``, ``augment_mirror`` are its arguments) is trained on
@@ -203,7 +203,7 @@ def images_part(head, seed=0, n_train=600, n_test=200, n_calib=30, n_starts=1, n
         from aam.metrics import nme
         from aam.templates import IBUG68
         from aam.training import train_aam
-        from animator.renderer import HeadRenderer, part_colors
+        from animator.render.renderer import HeadRenderer, part_colors
     except ImportError as e:
         return {"mae_images": None, "reason": f"not available: {e}"}
     say = progress or (lambda d, t, m: None)

@@ -85,13 +85,13 @@ class MainWindow(QMainWindow):
         self.train_tab = TrainTab(self.settings)
         self.tabs.addTab(self.label_tab, "Label")
         self.tabs.addTab(self.train_tab, "Train")
-        w, reason = _load_widget("animator.animator_tab", ("AnimatorTab", "AnimateTab"), self.settings, None)
+        w, reason = _load_widget("animator.ui.animate_tab", ("AnimatorTab", "AnimateTab"), self.settings, None)
         self.animator_tab = w if w is not None else _placeholder(reason)
         self.animator_reason = reason
         self.tabs.addTab(self.animator_tab, "Animate")
         self.setCentralWidget(self.tabs)
 
-        d, reason = _load_widget("animator.live_dock", ("LiveDock", "LivePreviewDock", "LivePreview"), self.settings, None)
+        d, reason = _load_widget("animator.ui.live_dock", ("LiveDock", "LivePreviewDock", "LivePreview"), self.settings, None)
         if isinstance(d, QDockWidget):
             self.live_dock = d
         else:

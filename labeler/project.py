@@ -36,7 +36,7 @@ from aam.errors import ImageLoadError, LandmarkFileError, ProjectError, Template
 from aam.imageio import is_image_file
 from aam.safe_read import read_limited_text
 from aam.templates import Template, get_template, template_from_dict
-from animator.actions import ACTIONS
+from animator.rig.actions import ACTIONS
 
 PROJECT_FILE = "project.json"
 ANNOTATIONS_DIR = "annotations"

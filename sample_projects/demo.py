@@ -9,7 +9,7 @@ Stages (each timed and printed):
    placed on the face (placement constants calibrated on the training images), AAM fitting;
 4. **solve** the basic-action weights of every fitted shape -> ``weights.csv``: with the
    pose-aware solver on the head rig (default), and with the paper's Eq. 1
-   (:class:`animator.solver.WeightSolver`) on an expression database trained from the project's
+   (:class:`animator.solve.solver.WeightSolver`) on an expression database trained from the project's
    tagged images (paper §3.3) or derived from the rig; both are measured against the true
    weights of a rendered sample;
 5. **render** the default head driven by the solved weights, pre-integrated skin beside
@@ -120,17 +120,17 @@ def split_items(project, truth):
 def make_solvers(train, head, project, truth, db="tagged"):
     """The weight solvers the demo runs: ``({name: solver_for(image_size)}, {name: description})``.
 
-    * ``pose-aware``: :class:`animator.solver.PoseAwareSolver` on the head rig with the sample's
+    * ``pose-aware``: :class:`animator.solve.solver.PoseAwareSolver` on the head rig with the sample's
       camera (the renderer's focal length for rendered samples, the image width for photos):
       removes the out-of-plane head pose, so a turned or nodding head does not read as an
       expression;
-    * ``2d``: the paper's Eq. 1 (:class:`animator.solver.WeightSolver`) on the expression
+    * ``2d``: the paper's Eq. 1 (:class:`animator.solve.solver.WeightSolver`) on the expression
       database trained from the tagged training images (``db="tagged"``), or derived from the rig.
     """
     import math
 
-    from animator.projection import Camera
-    from animator.solver import PoseAwareSolver, WeightSolver
+    from animator.solve.projection import Camera
+    from animator.solve.solver import PoseAwareSolver, WeightSolver
 
     edb, db_note = build_expression_db(train, head, db)
     two_d = WeightSolver(edb)
@@ -166,18 +166,18 @@ def _sample_camera(truth):
 
 
 def animate_pipeline(model, head, camera=None, placement_calibration=None):
-    """The :class:`animator.live_pipeline.LivePipeline` the demo hands to the Animate tab.
+    """The :class:`animator.live.pipeline.LivePipeline` the demo hands to the Animate tab.
 
     With the sample's ``camera`` (rendered samples) the weights come from the pose-aware solver,
     as in the headless demo; otherwise the pipeline's default (2-D solver on the rig). Images of
     a folder are independent faces, so no tracking; the accurate fitter, as in the demo.
     """
-    from animator.live_pipeline import LivePipeline
+    from animator.live.pipeline import LivePipeline
 
     solver = None
     if camera is not None:
-        from animator.projection import Camera
-        from animator.solver import PoseAwareSolver
+        from animator.solve.projection import Camera
+        from animator.solve.solver import PoseAwareSolver
 
         solver = PoseAwareSolver(head, camera=Camera(width=camera["width"], height=camera["height"],
                                                      focal=camera["focal"]))
@@ -191,7 +191,7 @@ def build_expression_db(train, head, which="tagged"):
 
     Returns ``(db, description)``.
     """
-    from animator.expression_db import ExpressionDatabase
+    from animator.solve.expression_db import ExpressionDatabase
 
     if which == "tagged":
         tagged = [(s, rec.action) for _, s, rec in train if rec.action]
@@ -207,7 +207,7 @@ def build_expression_db(train, head, which="tagged"):
 
 
 def _actions():
-    from animator.actions import ACTIONS
+    from animator.rig.actions import ACTIONS
 
     return ACTIONS
 
@@ -352,8 +352,8 @@ def run_pipeline(sample="synthetic-head", out=".", n_images=None, max_frames=24,
             + (f", NME median {np.median(errs):.3f}" if errs else ""))
 
     st.start("solve")
-    from animator.actions import ACTIONS, EXPRESSIVE_ACTIONS
-    from animator.head import default_head
+    from animator.rig.actions import ACTIONS, EXPRESSIVE_ACTIONS
+    from animator.rig.head import default_head
 
     head = default_head(progress=progress_factory("head   "))
     solvers, notes = make_solvers(train, head, project, s.truth, db)
@@ -390,7 +390,7 @@ def run_pipeline(sample="synthetic-head", out=".", n_images=None, max_frames=24,
             + ("; weights MAE vs truth " + ", ".join(f"{k} {v:.3f}" for k, v in mae_by.items()) if mae_by else ""))
 
     st.start("render")
-    from animator.renderer import HeadRenderer, part_colors
+    from animator.render.renderer import HeadRenderer, part_colors
 
     frame_paths = []
     try:

@@ -5,8 +5,8 @@ its name, description, landmark template, the recipe that produces its files, an
 of what ends up on disk. :func:`materialise` turns a manifest into a labelling project
 (:class:`labeler.project.Project`) under ``<cache>/samples/<name>-<recipe hash>/``:
 
-* ``synthetic-head`` renders the default head (:func:`animator.head.default_head`) with the
-  workbench's own renderer (:class:`animator.renderer.HeadRenderer`, headless EGL) under random
+* ``synthetic-head`` renders the default head (:func:`animator.rig.head.default_head`) with the
+  workbench's own renderer (:class:`animator.render.renderer.HeadRenderer`, headless EGL) under random
   basic-action weights, poses, lights and backgrounds. The 68 landmarks are the head's landmark
   vertices projected with the renderer's own camera, so they are exact; a jaw landmark whose vertex
   normal turns away from the camera is marked occluded (visibility 1, :func:`jaw_visibility`). Each image is tagged with
@@ -167,7 +167,7 @@ def recipe_hash(manifest):
     """12 hex digits over everything that decides the sample's files."""
     recipe = {"materialise": MATERIALISE_VERSION, "template": manifest["template"], "source": manifest["source"]}
     if any(s["kind"] == "render" for s in manifest["source"]):
-        from animator.head import default_head_cache_path
+        from animator.rig.head import default_head_cache_path
 
         # the head conversion's own recipe fingerprint is in its cache file name
         recipe["head"] = os.path.basename(default_head_cache_path())
@@ -340,7 +340,7 @@ def sample_weights(rng, tag_index, recipe):
 
 def dominant_action(weights):
     """The basic-action tag of a 6-vector of weights: the largest if it reaches 0.5, else 'normal'."""
-    from animator.actions import ACTIONS
+    from animator.rig.actions import ACTIONS
 
     w = np.asarray(weights, dtype=np.float64)
     k = int(np.argmax(w))
@@ -369,8 +369,8 @@ def jaw_visibility(vertices, normals, landmarks, cam, threshold=JAW_OCCLUDED_COS
 
 def _build_rendered(folder, manifest, progress):
     from aam.imageio import save_image
-    from animator.actions import ACTIONS, EXPRESSIVE_ACTIONS
-    from animator.head import default_head
+    from animator.rig.actions import ACTIONS, EXPRESSIVE_ACTIONS
+    from animator.rig.head import default_head
     from labeler.project import Project
 
     recipe = manifest["source"][0]
@@ -383,7 +383,7 @@ def _build_rendered(folder, manifest, progress):
     except WorkbenchError as e:
         raise SampleError(f"cannot get the default head for the synthetic sample: {e}") from None
     try:
-        from animator.renderer import HeadRenderer, part_colors, project_points
+        from animator.render.renderer import HeadRenderer, part_colors, project_points
 
         r = HeadRenderer(width=W, height=H, progress=_sub_progress(progress, 5, 8, total))
     except Exception as e:  # noqa: BLE001 - any GL start-up failure means "cannot render here"

@@ -19,7 +19,7 @@ import numpy as np
 import pytest
 
 try:  # the default GL format must be set before any QApplication exists (pytest-qt makes it lazily)
-    from animator.gl_view import set_default_gl_format
+    from animator.ui.head_view import set_default_gl_format
     set_default_gl_format()
 except ImportError:  # no PySide6: the GL widget tests skip on their own
     pass
@@ -101,7 +101,7 @@ def gl_ctx():
     ``manage_current=True``.
     """
     pytest.importorskip("moderngl")
-    from animator.renderer import RenderError, create_headless_context
+    from animator.render.renderer import RenderError, create_headless_context
     try:
         ctx = create_headless_context(detach=True)
     except RenderError as exc:
@@ -168,7 +168,7 @@ def gl_widgets_possible():
 def head():
     """The default head; the download is cached in the user's cache folder after the first run."""
     from aam.errors import MeshError
-    from animator.head import default_head
+    from animator.rig.head import default_head
 
     try:
         return default_head()

@@ -6,11 +6,11 @@ import numpy as np
 import pytest
 
 from aam.errors import MeshError
-from animator.actions import ACTIONS, EXPRESSIVE_ACTIONS, MIRROR, action_index
-from animator.head import (HeadMesh, default_head, load_head, load_ict_facekit, load_obj_head, save_head,
+from animator.rig.actions import ACTIONS, EXPRESSIVE_ACTIONS, MIRROR, action_index
+from animator.rig.head import (HeadMesh, default_head, load_head, load_ict_facekit, load_obj_head, save_head,
                            vertex_normals)
-from animator.obj_io import read_obj, read_target, write_obj
-from animator.projection import (Camera, Pose, angles_from_rotation, distance_for_face_size, landmarks_2d,
+from animator.rig.obj_io import read_obj, read_target, write_obj
+from animator.solve.projection import (Camera, Pose, angles_from_rotation, distance_for_face_size, landmarks_2d,
                                  project, rotation_matrix)
 from tests.conftest import dataset_path
 
@@ -220,7 +220,7 @@ def test_default_head_actions_move_the_right_landmarks(head):
 
 
 def test_default_head_is_cached(head):
-    from animator.head import default_head_cache_path
+    from animator.rig.head import default_head_cache_path
     assert os.path.exists(default_head_cache_path())
     h2 = default_head()
     np.testing.assert_array_equal(h2.vertices, head.vertices)
@@ -281,7 +281,7 @@ def test_cache_dir_honours_environment(tmp_path, monkeypatch):
 
 
 def test_wrong_wheel_is_refused(tmp_path, monkeypatch):
-    from animator.head import convert_anny_head, ensure_anny_wheel
+    from animator.rig.head import convert_anny_head, ensure_anny_wheel
     fake = tmp_path / "anny-0.6.2-py3-none-any.whl"
     fake.write_bytes(b"not a wheel")
     monkeypatch.setenv("AAM_WORKBENCH_CACHE", str(tmp_path / "c"))

@@ -40,8 +40,8 @@ def data(tmp_path_factory):
     import json
 
     from aam.model_io import load_aam
-    from animator.head import default_head
-    from animator.skin_luts import bake_beckmann_lut, bake_diffuse_lut
+    from animator.rig.head import default_head
+    from animator.render.skin_luts import bake_beckmann_lut, bake_diffuse_lut
 
     folder = live_data_folder(tmp_path_factory)
     with open(os.path.join(folder, "placement.json"), encoding="utf-8") as fh:
@@ -55,7 +55,7 @@ def data(tmp_path_factory):
 
 @pytest.fixture
 def tab(qtbot, data):
-    from animator.animator_tab import AnimatorTab
+    from animator.ui.animate_tab import AnimatorTab
     t = AnimatorTab(head=data["head"], luts=data["luts"])
     t.show_error_dialogs = False
     qtbot.addWidget(t)
@@ -124,7 +124,7 @@ def test_load_model_and_bad_model(tab, data, tmp_path):
 def test_run_on_image_and_folder_shows_shape_and_weights(tab, data, qtbot):
     tab.set_model(data["model"])
     tab.pipeline = None
-    from animator.live_pipeline import LivePipeline
+    from animator.live.pipeline import LivePipeline
     tab.pipeline = LivePipeline(data["model"], head=data["head"], placement_calibration=data["placement"])
     with qtbot.waitSignal(tab.results_ready, timeout=60000):
         assert tab.run_on(os.path.join(data["images"], "face_0.png"))
@@ -153,8 +153,8 @@ def test_run_on_image_and_folder_shows_shape_and_weights(tab, data, qtbot):
 
 
 def test_live_dock_drives_the_tab(tab, data, qtbot):
-    from animator.live_dock import LiveDock
-    from animator.live_pipeline import LivePipeline
+    from animator.ui.live_dock import LiveDock
+    from animator.live.pipeline import LivePipeline
     win = QMainWindow()
     qtbot.addWidget(win)
     dock = LiveDock()
@@ -214,8 +214,8 @@ def test_live_dock_drives_the_tab(tab, data, qtbot):
 
 def test_live_dock_fits_in_a_worker_process(tab, data, qtbot):
     """By default the dock's pipeline runs in a worker process; results reach the tab the same way."""
-    from animator.live_dock import LiveDock
-    from animator.live_process import ProcessPipeline
+    from animator.ui.live_dock import LiveDock
+    from animator.live.worker import ProcessPipeline
     dock = LiveDock()
     panel = dock.widget()
     panel.show_error_dialogs = False

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from aam.errors import MeshError
-from animator.curvature import MeshCurvature, face_normals, mean_curvature, mesh_edges, vertex_curvature, vertex_normals
+from animator.rig.curvature import MeshCurvature, face_normals, mean_curvature, mesh_edges, vertex_curvature, vertex_normals
 from tests.animator.conftest import uv_sphere
 
 

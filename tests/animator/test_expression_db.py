@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 
 from aam.errors import ModelError
-from animator.actions import ACTIONS
-from animator.expression_db import ExpressionDatabase, generalised_procrustes, similarity_align
-from animator.solver import WeightSolver
+from animator.rig.actions import ACTIONS
+from animator.solve.expression_db import ExpressionDatabase, generalised_procrustes, similarity_align
+from animator.solve.solver import WeightSolver
 
 
 def random_similarity(shape, rng):

@@ -25,7 +25,7 @@ from PySide6.QtCore import QEvent, QPoint, QPointF, Qt  # noqa: E402
 from PySide6.QtGui import QImage, QMouseEvent, QWheelEvent  # noqa: E402
 from PySide6.QtWidgets import QApplication  # noqa: E402
 
-from animator.skin_luts import bake_beckmann_lut, bake_diffuse_lut  # noqa: E402
+from animator.render.skin_luts import bake_beckmann_lut, bake_diffuse_lut  # noqa: E402
 from tests.animator.conftest import uv_sphere  # noqa: E402
 
 pytestmark = [pytest.mark.gui, pytest.mark.gl]
@@ -65,7 +65,7 @@ def luts():
 
 @pytest.fixture
 def view(gl_display, qtbot, luts):
-    from animator.gl_view import HeadView
+    from animator.ui.head_view import HeadView
     v = HeadView(luts=luts)
     v.resize(W, H)
     qtbot.addWidget(v)
@@ -150,7 +150,7 @@ def test_orbit_zoom_and_light_from_mouse(view):
 
 
 def test_update_vertices_fps_and_pending_mesh(gl_display, qtbot, luts):
-    from animator.gl_view import HeadView
+    from animator.ui.head_view import HeadView
     view = HeadView(luts=luts)
     view.resize(W, H)
     qtbot.addWidget(view)
@@ -176,7 +176,7 @@ def test_update_vertices_fps_and_pending_mesh(gl_display, qtbot, luts):
 def test_luts_bake_in_the_background(gl_display, qtbot, tmp_path, monkeypatch):
     monkeypatch.setenv("AAM_WORKBENCH_CACHE", str(tmp_path))
     monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path))
-    from animator.gl_view import HeadView
+    from animator.ui.head_view import HeadView
     view = HeadView(lut_size=(16, 8))
     qtbot.addWidget(view)
     view.resize(W, H)
@@ -208,7 +208,7 @@ def test_ict_head_screenshot(view, tmp_path):
 
 def test_headless_renderer_and_headview_in_one_thread(view, luts):
     """A standalone EGL renderer must not leave its context current (glvnd: one API per thread)."""
-    from animator.renderer import HeadRenderer
+    from animator.render.renderer import HeadRenderer
     v, f, _ = uv_sphere(1.0, 16, 32)
     offscreen = HeadRenderer(width=64, height=48, diffuse=luts[0], beckmann=luts[1])
     offscreen.set_mesh(v, f)

@@ -16,8 +16,8 @@ import numpy as np
 import pytest
 
 from aam.errors import ImageLoadError, WorkbenchError
-from animator.live_pipeline import (CameraSource, FolderSource, GeneratorSource, LivePipeline, SourceError,
-                                    VideoSource, open_source)
+from animator.live.pipeline import LivePipeline
+from animator.live.sources import CameraSource, FolderSource, GeneratorSource, SourceError, VideoSource, open_source
 
 W, H = 320, 240
 N_TRAIN, N_VIDEO, N_IMAGES = 20, 30, 3
@@ -73,7 +73,7 @@ def live_data_folder(tmp_path_factory):
         return given
     pytest.importorskip("moderngl")
     from aam.errors import MeshError
-    from animator.renderer import RenderError
+    from animator.render.renderer import RenderError
     folder = str(tmp_path_factory.mktemp("live_data"))
     try:
         return make_live_data(folder)
@@ -84,7 +84,7 @@ def live_data_folder(tmp_path_factory):
 @pytest.fixture(scope="session")
 def live_data(tmp_path_factory):
     from aam.model_io import load_aam
-    from animator.head import default_head
+    from animator.rig.head import default_head
 
     folder = live_data_folder(tmp_path_factory)
     truth = np.load(os.path.join(folder, "truth.npz"), allow_pickle=False)
@@ -170,8 +170,8 @@ def test_generator_and_folder_sources(live_data):
 
 
 def _solver(data):
-    from animator.expression_db import ExpressionDatabase
-    from animator.solver import WeightSolver
+    from animator.solve.expression_db import ExpressionDatabase
+    from animator.solve.solver import WeightSolver
     return WeightSolver(ExpressionDatabase.from_head(data["head"]))
 
 
@@ -202,7 +202,7 @@ def test_several_start_scales_keep_the_lowest_cost_fit(live_data):
 
     from aam.imageio import load_image, to_gray
     from aam.placement import MULTI_START_SCALES, fit_from_detection
-    from animator.live_pipeline import FolderSource
+    from animator.live.sources import FolderSource
     model, cal = live_data["model"], live_data["placement"]
     pipe = make_pipeline(live_data)
     img = load_image(os.path.join(live_data["images"], "face_0.png"))

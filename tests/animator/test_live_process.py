@@ -6,8 +6,8 @@ import threading
 import numpy as np
 import pytest
 
-from animator.live_pipeline import GeneratorSource, SourceError, VideoSource
-from animator.live_process import ProcessPipeline, source_spec
+from animator.live.sources import GeneratorSource, SourceError, VideoSource
+from animator.live.worker import ProcessPipeline, source_spec
 from tests.animator.test_live_pipeline import N_VIDEO, live_data, make_pipeline  # noqa: F401 - fixture
 
 

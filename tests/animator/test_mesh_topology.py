@@ -1,11 +1,11 @@
-"""Closed parts, holes and caps (:mod:`animator.mesh_topology`), and the renderer's culling of closed parts."""
+"""Closed parts, holes and caps (:mod:`animator.rig.mesh_topology`), and the renderer's culling of closed parts."""
 
 from collections import Counter
 
 import numpy as np
 import pytest
 
-from animator.mesh_topology import boundary_loops, cap_boundary_loops, closed_faces
+from animator.rig.mesh_topology import boundary_loops, cap_boundary_loops, closed_faces
 from tests.animator.conftest import uv_sphere
 
 
@@ -57,7 +57,7 @@ def test_non_manifold_edge_is_not_closed():
 @pytest.mark.gl
 def test_auto_culling_draws_what_no_culling_draws(gl_ctx):
     """A closed sphere in front of an open bowl seen from inside: 'auto' culls only the sphere."""
-    from animator.renderer import HeadRenderer
+    from animator.render.renderer import HeadRenderer
     vs, fs, _ = uv_sphere(0.4, 16, 32, center=(-0.6, 0.0, 0.5))
     vb, fb, _ = uv_sphere(1.0, 16, 32, center=(0.6, 0.0, 0.0))
     fb = fb[vb[fb].mean(axis=1)[:, 2] < 0.0]    # the back half: the camera looks into the bowl

@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 
 from aam.errors import MeshError
-from animator.renderer import HeadRenderer, camera_matrices, linear_to_srgb, project_points, srgb_to_linear
-from animator.skin_luts import bake_beckmann_lut, bake_diffuse_lut
+from animator.render.renderer import HeadRenderer, camera_matrices, linear_to_srgb, project_points, srgb_to_linear
+from animator.render.skin_luts import bake_beckmann_lut, bake_diffuse_lut
 from tests.animator.conftest import uv_sphere
 
 pytestmark = pytest.mark.gl
@@ -186,7 +186,7 @@ def test_errors_before_and_with_bad_meshes(renderer):
 
 
 def test_per_vertex_colours_replace_the_uniform_albedo(renderer):
-    from animator.renderer import part_colors
+    from animator.render.renderer import part_colors
     v, f, n = uv_sphere(1.0, 24, 48)
     parts = (v[:, 0] > 0).astype(int)                   # right half "eye", left half "skin"
     colors = part_colors(parts, ("skin", "eye"), table={"eye": (0.0, 0.0, 1.0)})

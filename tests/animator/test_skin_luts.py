@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 
-from animator import skin_luts
-from animator.skin_luts import (SKIN_PROFILE, bake_beckmann_lut, bake_diffuse_lut, beckmann_lut, beckmann_ph,
+from animator.render import skin_luts
+from animator.render.skin_luts import (SKIN_PROFILE, bake_beckmann_lut, bake_diffuse_lut, beckmann_lut, beckmann_ph,
                                 decode_beckmann, diffuse_lut, diffuse_lut_values)
 
 

@@ -25,7 +25,7 @@ from aam.atomic import atomic_write_bytes, atomic_write_json
 from aam.errors import ModelError, file_error
 from aam.safe_read import read_limited
 
-from .actions import ACTIONS, EXPRESSIVE_ACTIONS
+from animator.rig.actions import ACTIONS, EXPRESSIVE_ACTIONS
 
 DB_FORMAT = "aam-workbench-expression-db"
 DB_FORMAT_VERSION = 1
@@ -127,7 +127,7 @@ class ExpressionDatabase:
     Parameters
     ----------
     mean_shapes : (7, N, 2) array
-        Mean aligned shape of each of :data:`animator.actions.ACTIONS`, in that order ('normal'
+        Mean aligned shape of each of :data:`animator.rig.actions.ACTIONS`, in that order ('normal'
         first). It is re-expressed so that ``s0`` is centred with unit RMS radius.
     counts : sequence of int, optional
         How many examples each mean came from (0 for a rig-derived database: it is exact).
@@ -221,8 +221,8 @@ class ExpressionDatabase:
 
         Parameters
         ----------
-        head : animator.head.HeadMesh
-        pose, camera : animator.projection.Pose, Camera, optional
+        head : animator.rig.head.HeadMesh
+        pose, camera : animator.solve.projection.Pose, Camera, optional
             Default: frontal orthographic view (x right, y down), for which the 2-D deltas are
             exactly linear in the weights.
         """
@@ -232,7 +232,7 @@ class ExpressionDatabase:
         if pose is None and camera is None:
             shapes = np.stack([pts[..., 0], -pts[..., 1]], axis=-1)
         else:
-            from .projection import Camera, Pose, project
+            from animator.solve.projection import Camera, Pose, project
             shapes = project(pts, pose or Pose(), camera or Camera())
         return cls(shapes, counts=[0] * len(ACTIONS), source=f"rig: {head.name}", template=template)
 

@@ -1,6 +1,6 @@
 """The Animate tab: the skin-shaded head, basic-action sliders, and fitting images with a model.
 
-Left: the :class:`animator.gl_view.HeadView` (left drag orbits, wheel zooms, right drag moves
+Left: the :class:`animator.ui.head_view.HeadView` (left drag orbits, wheel zooms, right drag moves
 the light, ``M`` switches skin / Lambert + Phong). Right: one slider per basic action, the light
 direction, the shading switch, **Load .aam…**, **Run on image…** / **Run on folder…**, the
 image with the fitted shape over it and a pyqtgraph bar plot of the seven normalised weights.
@@ -9,11 +9,11 @@ Sliders
 -------
 The six expressive sliders are the action weights ``b`` that drive the head
 ``M' = M0 + sum b_i M_i``. The *Normal* slider shows the normalised neutral weight
-(:func:`animator.solver.normalise_weights`: ``max(0, 1 - sum b)`` before normalising);
+(:func:`animator.solve.solver.normalise_weights`: ``max(0, 1 - sum b)`` before normalising);
 dragging it rescales the six so that their sum is ``1 - normal`` (all the way up: neutral face).
 
-Fitting runs in a worker thread (:class:`animator.live_dock.PipelineThread` with
-:class:`animator.live_pipeline.LivePipeline`), one result per image; the list under the image
+Fitting runs in a worker thread (:class:`animator.ui.live_dock.PipelineThread` with
+:class:`animator.live.pipeline.LivePipeline`), one result per image; the list under the image
 browses a folder's results. Everything the buttons do is a method (:meth:`AnimatorTab.load_model`,
 :meth:`~AnimatorTab.run_on`, :meth:`~AnimatorTab.set_action_weights`...), so tests and scripts
 drive the tab without dialogs.
@@ -31,7 +31,7 @@ from PySide6.QtWidgets import (QButtonGroup, QFileDialog, QFormLayout, QGridLayo
                                QLabel, QListWidget, QPushButton, QRadioButton, QSlider, QSplitter,
                                QVBoxLayout, QWidget)
 
-from .actions import ACTION_LABELS, ACTIONS, EXPRESSIVE_ACTIONS
+from animator.rig.actions import ACTION_LABELS, ACTIONS, EXPRESSIVE_ACTIONS
 
 #: slider resolution (steps over [0, 1])
 STEPS = 100
@@ -46,8 +46,8 @@ class AnimatorTab(QWidget):
     ----------
     settings : QSettings, optional
     parent : QWidget, optional
-    head : animator.head.HeadMesh, optional
-        Default: :func:`animator.head.default_head` (loaded from its cache at once, converted on
+    head : animator.rig.head.HeadMesh, optional
+        Default: :func:`animator.rig.head.default_head` (loaded from its cache at once, converted on
         a worker thread the first time).
     luts : (diffuse, beckmann), optional
         Skin tables for the head view (baked/loaded in the background when omitted).
@@ -108,7 +108,7 @@ class AnimatorTab(QWidget):
     # ---------------------------------------------------------------- layout
 
     def _build(self, luts):
-        from .gl_view import HeadView
+        from animator.ui.head_view import HeadView
 
         outer = QHBoxLayout(self)
         split = QSplitter(Qt.Orientation.Horizontal)
@@ -230,7 +230,7 @@ class AnimatorTab(QWidget):
     # ---------------------------------------------------------------- head
 
     def _load_default_head(self):
-        from .head import default_head, default_head_cache_path
+        from animator.rig.head import default_head, default_head_cache_path
         if os.path.exists(default_head_cache_path()):
             try:
                 self._install_head(default_head())
@@ -256,7 +256,7 @@ class AnimatorTab(QWidget):
         if isinstance(head, Exception):
             self._report("No head", f"The default head could not be prepared: {head}")
             return
-        from .renderer import part_colors
+        from animator.render.renderer import part_colors
         self.head = head
         self.pipeline = None
         colors = part_colors(head.parts, head.part_names) if head.parts is not None else None
@@ -302,7 +302,7 @@ class AnimatorTab(QWidget):
 
     def weights(self):
         """The seven normalised weights (:data:`ACTIONS` order) of the current actions."""
-        from .solver import normalise_weights
+        from animator.solve.solver import normalise_weights
         return normalise_weights(self.actions)
 
     def _apply_actions(self, b, vertices=None, normals=None, curvature=None):
@@ -406,7 +406,7 @@ class AnimatorTab(QWidget):
     def _make_pipeline(self):
         from aam.placement import MULTI_START_SCALES
 
-        from .live_pipeline import LivePipeline
+        from animator.live.pipeline import LivePipeline
         if self.pipeline is None:
             # images and folders are fitted one by one from detections: several starts (see
             # aam.placement.fit_from_detection) cost a few times more and fit far better
@@ -420,8 +420,8 @@ class AnimatorTab(QWidget):
         fires at the end.
         """
         from aam.errors import WorkbenchError
-        from .live_dock import PipelineThread
-        from .live_pipeline import FolderSource
+        from animator.ui.live_dock import PipelineThread
+        from animator.live.sources import FolderSource
         if self.thread is not None:
             return False
         if self.model is None:
@@ -475,7 +475,7 @@ class AnimatorTab(QWidget):
             self.show_result(self.results[k])
 
     def show_result(self, res):
-        """Show a :class:`~animator.live_pipeline.LiveResult`: image, fitted shape, weights, head."""
+        """Show a :class:`~animator.live.pipeline.LiveResult`: image, fitted shape, weights, head."""
         self.current_result = res
         self.image_item.setImage(res.image, autoLevels=False, levels=(0, 255))
         h, w = res.image.shape[:2]
@@ -530,7 +530,7 @@ class AnimatorTab(QWidget):
             t.stop()
 
     def _report(self, title, message):
-        from .live_dock import warn_unless_handled
+        from animator.ui.live_dock import warn_unless_handled
         self.errors.append((title, message))
         self.status_message.emit(f"{title}: {message}")
         self.error.emit(title, message)

@@ -27,10 +27,10 @@ import numpy as np
 from aam.atomic import atomic_write_bytes
 from aam.errors import MeshError, file_error
 
-from .actions import ANNY_TARGETS, EXPRESSIVE_ACTIONS, ICT_TARGETS
-from .cache import fetch_pinned, user_cache_dir
-from .curvature import vertex_normals  # noqa: F401  (re-exported: HeadMesh.normals and users of head)
-from .obj_io import read_obj, read_target
+from animator.rig.actions import ANNY_TARGETS, EXPRESSIVE_ACTIONS, ICT_TARGETS
+from animator.cache import fetch_pinned, user_cache_dir
+from animator.rig.curvature import vertex_normals  # noqa: F401  (re-exported: HeadMesh.normals and users of head)
+from animator.rig.obj_io import read_obj, read_target
 
 ANNY_REQUIREMENT = "anny==0.6.2"
 ANNY_WHEEL = "anny-0.6.2-py3-none-any.whl"
@@ -70,7 +70,7 @@ class HeadMesh:
     faces : (F, 3) int64
         Triangles, counter-clockwise seen from outside.
     deltas : (6, V, 3) float64
-        ``M_i`` for :data:`animator.actions.EXPRESSIVE_ACTIONS`, in that order.
+        ``M_i`` for :data:`animator.rig.actions.EXPRESSIVE_ACTIONS`, in that order.
     uvs : (V, 2) float64 or None
     landmarks : (68,) int64 or None
         iBUG-68 landmark vertex ids (0-based into ``vertices``), subject's right first.
@@ -138,7 +138,7 @@ class HeadMesh:
         ----------
         weights : array_like, (6,) or (7,)
             Action weights ``b`` in :data:`EXPRESSIVE_ACTIONS` order; a 7-vector in
-            :data:`animator.actions.ACTIONS` order has its first ('normal') entry ignored, since the
+            :data:`animator.rig.actions.ACTIONS` order has its first ('normal') entry ignored, since the
             neutral mesh carries no delta.
 
         Returns
@@ -289,12 +289,12 @@ def convert_anny_head(wheel_path, progress=None):
 
     Keeps the body vertices above :data:`ANNY_HEAD_MIN_Y` plus eyes, lashes, teeth and tongue,
     triangulates the quads, caps the neck cut, converts to centimetres centred on the head, and turns the face
-    units into the six action deltas with :data:`animator.actions.ANNY_TARGETS`. The *Left
+    units into the six action deltas with :data:`animator.rig.actions.ANNY_TARGETS`. The *Left
     face units move vertices at x > 0, which is the subject's left (+z faces the viewer, so the
     subject's left is the viewer's right): ``left_eye_closed`` <- ``eyeBlinkLeft``.
     """
-    from .head_landmarks import ANNY_LANDMARK_SOURCE_VERTICES
-    from .mesh_topology import boundary_loops, cap_boundary_loops
+    from animator.rig.head_landmarks import ANNY_LANDMARK_SOURCE_VERTICES
+    from animator.rig.mesh_topology import boundary_loops, cap_boundary_loops
 
     names = sorted({t for parts in ANNY_TARGETS.values() for t, _ in parts})
     total = 3 + len(names)
@@ -370,7 +370,7 @@ def convert_anny_head(wheel_path, progress=None):
 
 def _conversion_fingerprint():
     """Short hash of everything the conversion depends on, so a changed recipe rebuilds the cache."""
-    from .head_landmarks import ANNY_LANDMARK_SOURCE_VERTICES
+    from animator.rig.head_landmarks import ANNY_LANDMARK_SOURCE_VERTICES
 
     recipe = json.dumps([HEAD_FORMAT_VERSION, "neck capped", ANNY_WHEEL_SHA256, ANNY_SCALE, ANNY_HEAD_MIN_Y, ANNY_HELPER_PARTS,
                          {k: list(v) for k, v in ANNY_TARGETS.items()}, list(ANNY_LANDMARK_SOURCE_VERTICES)],
@@ -466,7 +466,7 @@ def load_obj_head(neutral_path, targets, landmarks=None, name=None, scale=1.0):
 def load_ict_facekit(folder, with_faces=True):
     """The ICT-FaceKit head (centimetres, same axes as ours) with its exact 68 landmark vertices.
 
-    Actions map to its expressions with :data:`animator.actions.ICT_TARGETS`.
+    Actions map to its expressions with :data:`animator.rig.actions.ICT_TARGETS`.
 
     Parameters
     ----------

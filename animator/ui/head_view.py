@@ -1,7 +1,7 @@
 """HeadView: the animator's OpenGL widget showing the skin-shaded head.
 
 A ``QOpenGLWidget`` whose ``paintGL`` hands the widget's framebuffer to
-:class:`animator.renderer.HeadRenderer` through a moderngl context wrapping Qt's.
+:class:`animator.render.renderer.HeadRenderer` through a moderngl context wrapping Qt's.
 
 Controls: left drag orbits the head (yaw / pitch), the wheel zooms, right drag moves the light
 (azimuth / elevation), ``M`` toggles skin / Lambert + Phong, ``R`` resets the view.  Everything
@@ -11,7 +11,7 @@ Requirements: an OpenGL 3.3 core context.  Call :func:`set_default_gl_format` be
 ``QApplication`` exists (Qt otherwise picks a compatibility context, which Mesa caps at 3.0).
 Under ``QT_QPA_PLATFORM=offscreen`` Qt has no OpenGL: the widget shows nothing and
 ``grabFramebuffer()`` returns a null image; use Xvfb with the ``xcb`` platform instead, or
-:class:`~animator.renderer.HeadRenderer` with its own headless context.
+:class:`~animator.render.renderer.HeadRenderer` with its own headless context.
 
 The pre-integrated diffuse table takes a few seconds to bake the first time; unless tables are
 passed in, the view loads or bakes it on a worker thread and shows Lambert-like diffuse (a
@@ -30,7 +30,7 @@ from PySide6.QtCore import QPointF, Qt, Signal
 from PySide6.QtGui import QColor, QPainter, QSurfaceFormat
 from PySide6.QtOpenGLWidgets import QOpenGLWidget
 
-from animator.skin_luts import DEFAULT_M_MIN, DEFAULT_R_MIN_MM, beckmann_lut, diffuse_lut
+from animator.render.skin_luts import DEFAULT_M_MIN, DEFAULT_R_MIN_MM, beckmann_lut, diffuse_lut
 
 
 def gl_surface_format(samples: int = 4) -> QSurfaceFormat:
@@ -62,7 +62,7 @@ class HeadView(QOpenGLWidget):
     ----------
     parent : QWidget, optional
     luts : (diffuse, beckmann), optional
-        Tables as :func:`animator.skin_luts.diffuse_lut` / ``beckmann_lut`` return them; loaded
+        Tables as :func:`animator.render.skin_luts.diffuse_lut` / ``beckmann_lut`` return them; loaded
         from the cache or baked on a worker thread when omitted.
     lut_size : (n_ndotl, n_curvature)
         Size of the diffuse table to load/bake when ``luts`` is omitted.
@@ -146,7 +146,7 @@ class HeadView(QOpenGLWidget):
 
     def initializeGL(self):
         import moderngl
-        from animator.renderer import HeadRenderer
+        from animator.render.renderer import HeadRenderer
         try:
             self._ctx = moderngl.create_context()
             diffuse, beckmann = self._luts if self._luts is not None else (_lambert_table(), beckmann_lut())
@@ -204,7 +204,7 @@ class HeadView(QOpenGLWidget):
     def set_mesh(self, vertices, faces, normals=None, curvature=None, uvs=None, colors=None):
         """Show a new mesh (any topology); the camera frames its bounding box.
 
-        Arguments as for :meth:`animator.renderer.HeadRenderer.set_mesh`.
+        Arguments as for :meth:`animator.render.renderer.HeadRenderer.set_mesh`.
         """
         args = (np.asarray(vertices, dtype=np.float64), np.asarray(faces), normals, curvature, uvs, colors)
         if self.renderer is None:
@@ -234,7 +234,7 @@ class HeadView(QOpenGLWidget):
                         "mm_per_unit", "exposure", "background", "fov_y", "cull_back_faces")
 
     def set_renderer_option(self, name: str, value):
-        """Set a :class:`~animator.renderer.HeadRenderer` look attribute (see :attr:`RENDERER_OPTIONS`)."""
+        """Set a :class:`~animator.render.renderer.HeadRenderer` look attribute (see :attr:`RENDERER_OPTIONS`)."""
         if name not in self.RENDERER_OPTIONS:
             raise AttributeError(f"not a renderer option: {name!r} (one of {', '.join(self.RENDERER_OPTIONS)})")
         self._options[name] = value

@@ -1,7 +1,7 @@
 """The iBUG-68 landmark vertices of the default head (MakeHuman hm08 base mesh from anny 0.6.2).
 
 The ids index ``base.obj`` of the wheel (0-based), so they do not depend on how much of the body
-:mod:`animator.head` keeps; the head maps them through its ``source_index``. Order is iBUG/Multi-PIE
+:mod:`animator.rig.head` keeps; the head maps them through its ``source_index``. Order is iBUG/Multi-PIE
 68: 0-16 jaw, 17-21 subject's right brow, 22-26 left brow, 27-30 nose bridge, 31-35 lower nose,
 36-41 right eye, 42-47 left eye, 48-59 outer lips, 60-67 inner lips. The subject's right lies at
 x < 0 and appears on the image's left.

@@ -3,10 +3,10 @@
 :class:`LiveDock` (a ``QDockWidget``) holds a :class:`LivePanel`: a source chooser (camera
 index, video file, image folder), Start / Stop, an fps and latency readout and the current
 frame with the fitted shape drawn over it. The work runs in a :class:`PipelineThread` (a
-``QThread`` running :meth:`animator.live_pipeline.LivePipeline.run`, by default inside a worker
-process: :class:`animator.live_process.ProcessPipeline`); the GUI thread only
+``QThread`` running :meth:`animator.live.pipeline.LivePipeline.run`, by default inside a worker
+process: :class:`animator.live.worker.ProcessPipeline`); the GUI thread only
 paints the newest result, so a slow GUI never queues frames. The head is drawn by the Animate
-tab's shared :class:`animator.gl_view.HeadView` (:meth:`LivePanel.set_animator_tab`, or found in
+tab's shared :class:`animator.ui.head_view.HeadView` (:meth:`LivePanel.set_animator_tab`, or found in
 the same window on Start), whose sliders and bar plot follow the live weights.
 
 A missing camera, an unreadable video or an exception in any stage arrives as the worker's
@@ -27,8 +27,9 @@ from PySide6.QtWidgets import (QCheckBox, QComboBox, QDockWidget, QFileDialog, Q
                                QMessageBox, QPushButton, QSizePolicy, QSpinBox, QStackedWidget, QVBoxLayout,
                                QWidget)
 
-from .live_pipeline import CameraSource, FolderSource, LivePipeline, RunStats, SourceError, VideoSource
-from .live_process import ProcessPipeline, source_spec
+from animator.live.pipeline import LivePipeline, RunStats
+from animator.live.sources import CameraSource, FolderSource, SourceError, VideoSource
+from animator.live.worker import ProcessPipeline, source_spec
 
 SOURCE_KINDS = ("camera", "video", "folder")
 
@@ -39,7 +40,7 @@ class PipelineThread(QThread):
     Parameters
     ----------
     pipeline : LivePipeline
-    source : FrameSource or anything :func:`~animator.live_pipeline.open_source` accepts
+    source : FrameSource or anything :func:`~animator.live.pipeline.open_source` accepts
     coalesce : bool
         Deliver only the newest result when the GUI is still busy with the previous one (live
         preview); False delivers every result (batch runs over a folder).
@@ -49,11 +50,11 @@ class PipelineThread(QThread):
     Signals
     -------
     result(object)
-        A :class:`~animator.live_pipeline.LiveResult` (queued to the GUI thread).
+        A :class:`~animator.live.pipeline.LiveResult` (queued to the GUI thread).
     failed(str, str)
         A readable message and the traceback; the run has stopped.
     done(object)
-        The :class:`~animator.live_pipeline.RunStats` after a normal end or a stop.
+        The :class:`~animator.live.pipeline.RunStats` after a normal end or a stop.
     """
 
     result = Signal(object)
@@ -171,14 +172,14 @@ class LivePanel(QWidget):
     settings : QSettings, optional
         Remembers the last source.
     parent : QWidget, optional
-    animator_tab : animator.animator_tab.AnimatorTab, optional
+    animator_tab : animator.ui.animate_tab.AnimatorTab, optional
         Whose head view, sliders and bar plot follow the live weights (found in the window on
         Start when not given).
 
     Attributes
     ----------
     use_worker_process : bool
-        Detect/track/fit/solve in a worker process (:class:`~animator.live_process.ProcessPipeline`,
+        Detect/track/fit/solve in a worker process (:class:`~animator.live.worker.ProcessPipeline`,
         the default), so that they and the head drawn in this GUI thread use both cores instead
         of taking turns for the GIL; False keeps them in a thread of this process.
     pipeline : LivePipeline or ProcessPipeline or None
@@ -192,7 +193,7 @@ class LivePanel(QWidget):
         itself (unless :attr:`show_error_dialogs` is False); a connected receiver (the main
         window) shows it instead.
     result_shown(object)
-        A :class:`~animator.live_pipeline.LiveResult` was displayed.
+        A :class:`~animator.live.pipeline.LiveResult` was displayed.
     running_changed(bool)
     """
 
@@ -331,7 +332,7 @@ class LivePanel(QWidget):
         if self.animator_tab is not None:
             return self.animator_tab
         try:
-            from .animator_tab import AnimatorTab
+            from animator.ui.animate_tab import AnimatorTab
         except ImportError:
             return None
         win = self.window()
@@ -341,13 +342,13 @@ class LivePanel(QWidget):
     # ---------------------------------------------------------------- run
 
     def source_spec(self):
-        """The chosen source as a :class:`~animator.live_pipeline.FrameSource` (not opened yet)."""
+        """The chosen source as a :class:`~animator.live.pipeline.FrameSource` (not opened yet)."""
         k = self.kind.currentIndex()
         if k == 0:
             return CameraSource(self.camera_index.value())
         path = self.path.text().strip()
         if not path:
-            from .live_pipeline import SourceError
+            from animator.live.sources import SourceError
             raise SourceError("choose a video file or an image folder first")
         return FolderSource(path, loop=self.loop.isChecked()) if k == 2 else VideoSource(path, loop=self.loop.isChecked())
 
@@ -413,9 +414,9 @@ class LivePanel(QWidget):
         return True
 
     def _make_pipeline(self, src, tab):
-        """A :class:`~animator.live_process.ProcessPipeline` (fitting in a worker process, so that
+        """A :class:`~animator.live.worker.ProcessPipeline` (fitting in a worker process, so that
         drawing the head here does not hold it up), or an in-thread
-        :class:`~animator.live_pipeline.LivePipeline` for sources a worker cannot open."""
+        :class:`~animator.live.pipeline.LivePipeline` for sources a worker cannot open."""
         head = getattr(tab, "head", None) if tab is not None else None
         if self.use_worker_process:
             try:
@@ -452,7 +453,7 @@ class LivePanel(QWidget):
                 t.release()
 
     def show_result(self, res):
-        """Paint one :class:`~animator.live_pipeline.LiveResult`: frame + shape, head, weights."""
+        """Paint one :class:`~animator.live.pipeline.LiveResult`: frame + shape, head, weights."""
         t0 = time.perf_counter()
         edges = getattr(self.model.template, "edges", None) if self.model is not None else None
         img = draw_shape(rgb_to_qimage(res.image), res.shape, edges)
@@ -463,7 +464,7 @@ class LivePanel(QWidget):
         self.frame_view.setPixmap(pm)
         tab = getattr(self, "_tab", None)
         if res.weights is not None:
-            from .actions import ACTION_LABELS, ACTIONS
+            from animator.rig.actions import ACTION_LABELS, ACTIONS
             self.weights_label.setText("  ".join(f"{ACTION_LABELS[a]} {w:.2f}" for a, w in zip(ACTIONS, res.weights.weights)))
             if tab is not None and hasattr(tab, "show_live_result"):
                 tab.show_live_result(res)

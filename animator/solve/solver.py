@@ -36,145 +36,13 @@ import numpy as np
 
 from aam.errors import ModelError
 
-from .actions import ACTIONS, EXPRESSIVE_ACTIONS
-from .expression_db import similarity_align
+from animator.rig.actions import ACTIONS, EXPRESSIVE_ACTIONS
+from animator.solve.boxqp import solve_box_qp, solve_box_qp_one
+from animator.solve.expression_db import similarity_align
+from animator.solve.filters import ExponentialFilter, OneEuroFilter
 
 N_ACTIONS = len(EXPRESSIVE_ACTIONS)
 
-
-# ------------------------------------------------------------------ exact box-constrained QP
-
-def solve_box_qp(H, g, lo=0.0, hi=1.0, max_iter=100):
-    """Exact minimiser of ``0.5 x^T H x + g^T x`` subject to ``lo <= x <= hi``.
-
-    A primal active-set method (Nocedal & Wright, Alg. 16.3) specialised to bounds and run on all
-    problems of a batch at once: each step solves the equality problem with the working set held
-    at its bounds, then either steps to the first blocking bound or, at a feasible stationary
-    point, frees the bound with the most negative multiplier. It ends at a KKT point, which is the
-    unique minimiser for positive definite ``H``.
-
-    Parameters
-    ----------
-    H : (n, n) or (K, n, n) array
-        Symmetric positive definite Hessians.
-    g : (n,) or (K, n) array
-    lo, hi : float or (n,) array
-        Bounds (``lo <= hi``).
-    max_iter : int
-
-    Returns
-    -------
-    x : (n,) or (K, n) float64
-
-    Examples
-    --------
-    >>> solve_box_qp(np.eye(2), np.array([-2.0, 0.5]))
-    array([1., 0.])
-    """
-    H = np.asarray(H, dtype=np.float64)
-    g = np.asarray(g, dtype=np.float64)
-    single = g.ndim == 1
-    if single:
-        H, g = H[None], g[None]
-    if H.ndim == 2:
-        H = np.broadcast_to(H, (len(g),) + H.shape)
-    K, n = g.shape
-    lo = np.broadcast_to(np.asarray(lo, dtype=np.float64), (n,))
-    hi = np.broadcast_to(np.asarray(hi, dtype=np.float64), (n,))
-    if K == 1:  # live use: one frame; the per-problem version does far fewer numpy calls
-        x = _box_qp_one(H[0], g[0], lo, hi, max_iter)
-        return x if single else x[None]
-    eye = np.eye(n)
-    x = np.clip(np.linalg.solve(H, -g[..., None])[..., 0], lo, hi)
-    fixed = (x <= lo) | (x >= hi)
-    active = np.ones(K, dtype=bool)
-    scale = 1.0 + np.abs(g).max(axis=1) + np.abs(H).max(axis=(1, 2))
-    for _ in range(max_iter):
-        idx = np.flatnonzero(active)
-        if idx.size == 0:
-            break
-        fs, xs = fixed[idx], x[idx]
-        # rows of fixed variables become "x_j = bound": one batched solve gives every subproblem
-        A = np.where(fs[:, :, None], eye, H[idx])
-        rhs = np.where(fs, xs, -g[idx])
-        xn = np.linalg.solve(A, rhs[..., None])[..., 0]
-        viol = ~fs & ((xn < lo) | (xn > hi))
-        feas = ~viol.any(axis=1)
-        if feas.any():
-            fi = idx[feas]
-            xf = xn[feas]
-            xf = np.where(fixed[fi], x[fi], xf)  # keep bounds exact
-            x[fi] = xf
-            grad = np.einsum("kij,kj->ki", H[fi], xf) + g[fi]
-            lam = np.where(xf <= lo, grad, -grad)
-            lam = np.where(fixed[fi], lam, np.inf)
-            j = lam.argmin(axis=1)
-            worst = lam[np.arange(len(fi)), j]
-            done = worst >= -1e-12 * scale[fi]
-            active[fi[done]] = False
-            fixed[fi[~done], j[~done]] = False
-        if not feas.all():
-            vi = idx[~feas]
-            x0, x1, vv = xs[~feas], xn[~feas], viol[~feas]
-            d = x1 - x0
-            with np.errstate(divide="ignore", invalid="ignore"):
-                t = np.where(x1 < lo, (lo - x0) / d, (hi - x0) / d)
-            t = np.where(vv, t, np.inf)
-            j = t.argmin(axis=1)
-            r = np.arange(len(vi))
-            alpha = np.clip(t[r, j], 0.0, 1.0)
-            xnew = x0 + alpha[:, None] * d
-            xnew[r, j] = np.where(x1[r, j] < lo[j], lo[j], hi[j])
-            xnew = np.where(fixed[vi], x0, xnew)
-            x[vi] = np.clip(xnew, lo, hi)
-            fixed[vi, j] = True
-    else:
-        raise ModelError("box-constrained solve did not converge (is the Hessian positive definite?)")
-    return x[0] if single else x
-
-
-def _box_qp_one(H, g, lo, hi, max_iter):
-    """:func:`solve_box_qp` for one problem, solving only the free block each step."""
-    n = len(g)
-    x = np.linalg.solve(H, -g)
-    fixed = (x <= lo) | (x >= hi)
-    if not fixed.any():  # interior minimum: nothing to do
-        return x
-    x = np.minimum(np.maximum(x, lo), hi)
-    tol = -1e-12 * (1.0 + np.abs(g).max() + np.abs(H).max())
-    for _ in range(max_iter):
-        free = np.flatnonzero(~fixed)
-        xn = x.copy()
-        if free.size:
-            Hf = H[free]
-            rhs = -g[free] - Hf[:, fixed] @ x[fixed]
-            xn[free] = np.linalg.solve(Hf[:, free], rhs)
-        lo_v, hi_v = xn < lo, xn > hi
-        viol = (lo_v | hi_v) & ~fixed
-        if not viol.any():
-            x = xn
-            if free.size == n:
-                return x
-            grad = H @ x + g
-            lam = np.where(x <= lo, grad, -grad)
-            lam[~fixed] = np.inf
-            j = int(lam.argmin())
-            if lam[j] >= tol:
-                return x
-            fixed[j] = False
-        else:
-            d = xn - x
-            with np.errstate(divide="ignore", invalid="ignore"):
-                t = np.where(lo_v, (lo - x) / d, (hi - x) / d)
-            t[~viol] = np.inf
-            j = int(t.argmin())
-            x = np.clip(x + min(max(t[j], 0.0), 1.0) * d, lo, hi)
-            x[j] = lo[j] if lo_v[j] else hi[j]
-            fixed[j] = True
-    raise ModelError("box-constrained solve did not converge (is the Hessian positive definite?)")
-
-
-# ------------------------------------------------------------------ the joint similarity + weights solve
 
 def _joint_problem(Y, s0, S, ridge=1e-12):
     """Hessians and gradients of ``min_b ||(I - P_Q(Y))(s0 + S b)||^2`` for a batch.
@@ -248,7 +116,7 @@ def normalise_weights(actions):
 
     Returns
     -------
-    (7,) or (K, 7) float64, :data:`animator.actions.ACTIONS` order
+    (7,) or (K, 7) float64, :data:`animator.rig.actions.ACTIONS` order
     """
     b = np.asarray(actions, dtype=np.float64)
     if b.ndim == 1:  # one frame: fewer numpy calls (this runs every frame of the live loop)
@@ -263,61 +131,6 @@ def normalise_weights(actions):
     normal = np.clip(1.0 - b.sum(axis=-1, keepdims=True), 0.0, None)
     w = np.concatenate([normal, b], axis=-1)
     return w / np.maximum(w.sum(axis=-1, keepdims=True), 1e-300)
-
-
-class ExponentialFilter:
-    """``y = alpha x + (1 - alpha) y_prev`` per channel (``alpha`` 1 = no smoothing)."""
-
-    def __init__(self, alpha=0.5):
-        if not 0.0 < alpha <= 1.0:
-            raise ValueError("alpha must be in (0, 1]")
-        self.alpha = float(alpha)
-        self.reset()
-
-    def reset(self):
-        """Forget the history."""
-        self._y = None
-
-    def __call__(self, x, dt=None):
-        x = np.asarray(x, dtype=np.float64)
-        self._y = x.copy() if self._y is None else self.alpha * x + (1 - self.alpha) * self._y
-        return self._y.copy()
-
-
-class OneEuroFilter:
-    """One-Euro filter (Casiez, Roussel & Vogel, CHI 2012) per channel.
-
-    Low ``min_cutoff`` (Hz) removes jitter at rest, ``beta`` raises the cutoff with speed so fast
-    motion lags little. ``dt`` is the frame interval in seconds.
-    """
-
-    def __init__(self, min_cutoff=1.0, beta=0.5, d_cutoff=1.0):
-        self.min_cutoff, self.beta, self.d_cutoff = float(min_cutoff), float(beta), float(d_cutoff)
-        self.reset()
-
-    def reset(self):
-        """Forget the history."""
-        self._x = self._dx = None
-
-    @staticmethod
-    def _alpha(cutoff, dt):
-        tau = 1.0 / (2 * math.pi * cutoff)
-        return 1.0 / (1.0 + tau / dt)
-
-    def __call__(self, x, dt=1 / 30):
-        x = np.asarray(x, dtype=np.float64)
-        if dt is None or dt <= 0:
-            dt = 1 / 30
-        if self._x is None:
-            self._x, self._dx = x.copy(), np.zeros_like(x)
-            return x.copy()
-        dx = (x - self._x) / dt
-        a_d = self._alpha(self.d_cutoff, dt)
-        self._dx = a_d * dx + (1 - a_d) * self._dx
-        cutoff = self.min_cutoff + self.beta * np.abs(self._dx)
-        a = 1.0 / (1.0 + 1.0 / (2 * math.pi * cutoff * dt))
-        self._x = a * x + (1 - a) * self._x
-        return self._x.copy()
 
 
 @dataclass
@@ -409,7 +222,7 @@ class _PostProcessing:
 
 
 class WeightSolver(_PostProcessing):
-    """Paper Eq. 1 on an :class:`~animator.expression_db.ExpressionDatabase`.
+    """Paper Eq. 1 on an :class:`~animator.solve.expression_db.ExpressionDatabase`.
 
     Parameters
     ----------
@@ -499,7 +312,7 @@ class WeightSolver(_PostProcessing):
         Y, single = _as_batch(shapes, self.db.n_points)
         if single and self.alignment == "joint":
             H, g, c = self._joint_one(Y[0])
-            b = _box_qp_one(H, g, self._lo, self._hi, 100)
+            b = solve_box_qp_one(H, g, self._lo, self._hi, 100)
             if not return_residual:
                 return b
             return b, math.sqrt(max(c + 2 * float(g @ b) + float(b @ H @ b), 0.0) / Y.shape[1])
@@ -538,7 +351,7 @@ class PoseAwareSolver(_PostProcessing):
     from the rig's current 3-D landmarks ``X0 + sum b_i D_i`` to the observed points, then solve
     the joint similarity + bounded weights problem with the rig's deltas seen through that camera.
 
-    With a pinhole ``camera`` (:class:`animator.projection.Camera`; a webcam's focal length is
+    With a pinhole ``camera`` (:class:`animator.solve.projection.Camera`; a webcam's focal length is
     about its image width), it minimises the pixel reprojection error over the rigid pose
     (rotation, translation) and the weights together by Gauss-Newton: each step linearises the
     perspective projection and solves the 12-variable problem exactly with
@@ -550,9 +363,9 @@ class PoseAwareSolver(_PostProcessing):
 
     Parameters
     ----------
-    head : animator.head.HeadMesh
+    head : animator.rig.head.HeadMesh
         Must have landmark vertices matching the observed points.
-    camera : animator.projection.Camera, optional
+    camera : animator.solve.projection.Camera, optional
     iterations : int
         Alternations (weak perspective) or Gauss-Newton steps (perspective).
     Other parameters as :class:`WeightSolver`.

@@ -37,7 +37,7 @@ the rendered pixels: pixel ``(x, y)`` has its centre at integer coordinates, ori
 
 Curvature
 ---------
-Per-vertex curvature ``1/r`` (1 / mesh units, :mod:`animator.curvature`) is mapped to the
+Per-vertex curvature ``1/r`` (1 / mesh units, :mod:`animator.rig.curvature`) is mapped to the
 diffuse LUT's row by ``v = curvature / mm_per_unit * r_min_mm * curvature_scale``.
 ``mm_per_unit=None`` guesses the unit from the bounding box (a head with neck is about 400 mm
 across its diagonal); ``curvature_scale`` is an artistic multiplier (1 = physical, default 2).
@@ -54,9 +54,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from aam.errors import MeshError, WorkbenchError
-from animator.curvature import MeshCurvature
-from animator.mesh_topology import closed_faces
-from animator.skin_luts import DEFAULT_M_MIN, DEFAULT_R_MIN_MM, beckmann_lut, diffuse_lut
+from animator.rig.curvature import MeshCurvature
+from animator.rig.mesh_topology import closed_faces
+from animator.render.skin_luts import DEFAULT_M_MIN, DEFAULT_R_MIN_MM, beckmann_lut, diffuse_lut
 
 #: diagonal of a typical head-with-neck bounding box in mm, for guessing mesh units.
 HEAD_DIAGONAL_MM = 400.0
@@ -64,7 +64,7 @@ HEAD_DIAGONAL_MM = 400.0
 DEFAULT_ALBEDO_SRGB = (224 / 255, 172 / 255, 150 / 255)
 
 
-#: sRGB albedo of the non-skin parts of a head (animator.head part names).
+#: sRGB albedo of the non-skin parts of a head (animator.rig.head part names).
 PART_ALBEDO_SRGB = {
     "eye": (0.88, 0.87, 0.84),
     "eyelash": (0.10, 0.08, 0.07),
@@ -365,9 +365,9 @@ class HeadRenderer:
     samples : int
         Multisample anti-aliasing of the offscreen image (0 = none).
     diffuse : (n_curv, n_ndotl, 3) float array, optional
-        Pre-integrated diffuse LUT; :func:`animator.skin_luts.diffuse_lut` (cached) when omitted.
+        Pre-integrated diffuse LUT; :func:`animator.render.skin_luts.diffuse_lut` (cached) when omitted.
     beckmann : (n_m, n_ndoth) float array, optional
-        Encoded Beckmann LUT; :func:`animator.skin_luts.beckmann_lut` when omitted.
+        Encoded Beckmann LUT; :func:`animator.render.skin_luts.beckmann_lut` when omitted.
     r_min_mm, m_min : float
         The parameters the given LUTs were baked with.
     progress : callable(done, total, message), optional
@@ -397,7 +397,7 @@ class HeadRenderer:
     background : (3,) sRGB in [0, 1]
     curvature_smooth : int, one-ring smoothing passes of computed curvature
     cull_back_faces : {"auto", True, False}, skip triangles facing away. "auto" (default)
-        skips them on the closed parts of the mesh only (:func:`animator.mesh_topology.closed_faces`:
+        skips them on the closed parts of the mesh only (:func:`animator.rig.mesh_topology.closed_faces`:
         their backs cannot be seen from outside) and draws open parts (lashes, teeth, a neck
         cut) from both sides, so the picture is the same as False and llvmpipe draws the
         default head about a third faster; True culls everything (open parts show holes)
@@ -470,9 +470,9 @@ class HeadRenderer:
         Parameters
         ----------
         diffuse : (rows, cols, 3) float array, optional
-            Pre-integrated diffuse LUT (:func:`animator.skin_luts.diffuse_lut` layout).
+            Pre-integrated diffuse LUT (:func:`animator.render.skin_luts.diffuse_lut` layout).
         beckmann : (rows, cols) float array, optional
-            Encoded Beckmann LUT (:func:`animator.skin_luts.beckmann_lut` layout).
+            Encoded Beckmann LUT (:func:`animator.render.skin_luts.beckmann_lut` layout).
         r_min_mm, m_min : float, optional
             The parameters the new tables were baked with (unchanged when omitted).
         """
@@ -532,7 +532,7 @@ class HeadRenderer:
         normals : (V, 3) array_like, optional
             Area-weighted normals are computed when omitted.
         curvature : (V,) array_like, optional
-            1 / mesh units; computed (:class:`animator.curvature.MeshCurvature`) when omitted.
+            1 / mesh units; computed (:class:`animator.rig.curvature.MeshCurvature`) when omitted.
         uvs : (V, 2) array_like, optional
             Texture coordinates for an albedo texture.
         colors : (V, 3) array_like, optional

@@ -1,7 +1,7 @@
 """Head pose and camera: rotate a head by yaw/pitch/roll, place it in front of a camera, project.
 
 Head coordinates are right-handed with +y up, +z out of the face and +x toward the subject's left
-(:mod:`animator.head`). The camera sits at the origin looking down -z (the OpenGL convention); the
+(:mod:`animator.rig.head`). The camera sits at the origin looking down -z (the OpenGL convention); the
 image has x to the right and **y down**, in pixels, origin at the top-left corner, like every
 shape in the workbench.
 
@@ -151,7 +151,7 @@ def landmarks_2d(head, weights=None, pose=None, camera=None):
 
     Parameters
     ----------
-    head : animator.head.HeadMesh
+    head : animator.rig.head.HeadMesh
         Must have ``landmarks``.
     weights : array_like, optional
         6 action weights (or 7 with 'normal' first); neutral when omitted.

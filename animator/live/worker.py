@@ -1,13 +1,13 @@
 """The live pipeline in a child process: capture -> track -> fit -> solve -> mesh there, results here.
 
 Why a process: CPython runs one thread's Python code at a time (the GIL). In one process the
-renderer (``HeadView`` in the GUI thread, or an offscreen :class:`~animator.renderer.HeadRenderer`)
-and the fitting threads of :class:`~animator.live_pipeline.LivePipeline` take turns instead of
+renderer (``HeadView`` in the GUI thread, or an offscreen :class:`~animator.render.renderer.HeadRenderer`)
+and the fitting threads of :class:`~animator.live.pipeline.LivePipeline` take turns instead of
 using both cores. :class:`ProcessPipeline` runs :meth:`LivePipeline.run` (threaded) in a spawned
 child with its own interpreter; the calling thread only receives the results and renders them.
 
 Nothing is pickled. The model travels as an ``.aam`` file (:func:`aam.model_io.save_aam`), a head
-other than the default one as a head ``.npz`` (:func:`animator.head.save_head`), the source and
+other than the default one as a head ``.npz`` (:func:`animator.rig.head.save_head`), the source and
 the settings as JSON. Each result comes back as a JSON header over a pipe plus its arrays (frame,
 shapes, weights, mesh) in one slot of a shared-memory ring; the parent copies them out and
 acknowledges, which frees the slot. The child recreates the ring when a bigger frame arrives.
@@ -36,8 +36,8 @@ import numpy as np
 
 from aam import errors as aam_errors
 
-from .live_pipeline import (CameraSource, FolderSource, LiveResult, RunStats, SourceError, VideoSource,
-                            open_source)
+from animator.live.pipeline import LiveResult, RunStats
+from animator.live.sources import CameraSource, FolderSource, SourceError, VideoSource, open_source
 
 #: result slots in flight between the child and the parent
 RING_SLOTS = 4
@@ -197,8 +197,8 @@ def _child_main(config_json, inbox, outbox):
         from aam.detection import RotationInvariantDetector
         from aam.model_io import load_aam
 
-        from .head import default_head, load_head
-        from .live_pipeline import LivePipeline
+        from animator.rig.head import default_head, load_head
+        from animator.live.pipeline import LivePipeline
 
         model = load_aam(cfg["model_path"])
         head = cfg["head"]  # "default", False (no head) or the path of a saved head
@@ -208,8 +208,8 @@ def _child_main(config_json, inbox, outbox):
             head = load_head(head)
         solver = None
         if cfg.get("solver") is not None:
-            from .expression_db import ExpressionDatabase
-            from .solver import WeightSolver
+            from animator.solve.expression_db import ExpressionDatabase
+            from animator.solve.solver import WeightSolver
             solver = WeightSolver(ExpressionDatabase.from_head(head if head else default_head()), **cfg["solver"])
         pipe = LivePipeline(model, solver=solver, head=head, detector=RotationInvariantDetector(**cfg["detector"]),
                             **cfg["pipeline"])
@@ -237,7 +237,7 @@ def _child_main(config_json, inbox, outbox):
 
 
 def _worker():
-    """``python -m animator.live_process``: the config, then acknowledgements, on stdin; messages on stdout."""
+    """``python -m animator.live.worker``: the config, then acknowledgements, on stdin; messages on stdout."""
     # the protocol owns the real stdout; anything a library prints goes to stderr instead
     outbox = os.fdopen(os.dup(1), "wb")
     os.dup2(2, 1)
@@ -287,20 +287,20 @@ def _rebuild_error(msg):
 
 
 class ProcessPipeline:
-    """:class:`~animator.live_pipeline.LivePipeline` run in a worker process (see the module docstring).
+    """:class:`~animator.live.pipeline.LivePipeline` run in a worker process (see the module docstring).
 
     Parameters
     ----------
     model : aam.model.AAM
-    head : animator.head.HeadMesh, optional
-        The head to drive; default :func:`animator.head.default_head`; ``False`` for none.
+    head : animator.rig.head.HeadMesh, optional
+        The head to drive; default :func:`animator.rig.head.default_head`; ``False`` for none.
     model_path : str, optional
         An ``.aam`` file holding ``model`` (saves writing a temporary copy).
     detector : dict, optional
         Keyword arguments of :class:`aam.detection.RotationInvariantDetector` (default: rolls up
         to +-90 degrees, as :class:`LivePipeline`).
     solver : dict, optional
-        Keyword arguments of :class:`animator.solver.WeightSolver` (smoothing, gains, clamp ...);
+        Keyword arguments of :class:`animator.solve.solver.WeightSolver` (smoothing, gains, clamp ...);
         default: LivePipeline's default solver.
     **pipeline_kwargs
         JSON-able keyword arguments of :class:`LivePipeline` (``fitter``, ``max_iters``,
@@ -333,7 +333,7 @@ class ProcessPipeline:
     def _files(self, tmp):
         from aam.model_io import save_aam
 
-        from .head import save_head
+        from animator.rig.head import save_head
         model_path = self.model_path
         if model_path is None:
             model_path = os.path.join(tmp, "model.aam")
@@ -350,7 +350,7 @@ class ProcessPipeline:
     def run(self, source, on_result=None, max_frames=None, threaded=True, drop_frames=None, queue_size=2,
             stop_event=None, stats=None, realtime=False, loop=False, start_timeout=120.0):
         """Run ``source`` through the pipeline in a worker process; the same contract as
-        :meth:`LivePipeline.run <animator.live_pipeline.LivePipeline.run>`.
+        :meth:`LivePipeline.run <animator.live.pipeline.LivePipeline.run>`.
 
         ``threaded`` is accepted for compatibility (the worker always runs threaded);
         ``start_timeout`` bounds the wait for the worker's first message (imports, model, head).
@@ -381,7 +381,7 @@ class ProcessPipeline:
             env = dict(os.environ)
             root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))  # where `animator` is
             env["PYTHONPATH"] = os.pathsep.join(p for p in (root, env.get("PYTHONPATH")) if p)
-            proc = subprocess.Popen([sys.executable, "-m", "animator.live_process"], stdin=subprocess.PIPE,
+            proc = subprocess.Popen([sys.executable, "-m", "animator.live.worker"], stdin=subprocess.PIPE,
                                     stdout=subprocess.PIPE, env=env)
             self.process = proc
             write_message(proc.stdin, json.dumps(cfg).encode())
@@ -474,7 +474,7 @@ class ProcessPipeline:
     def _result(msg, shm, slot_bytes):
         from aam.detection import Detection
 
-        from .solver import WeightResult
+        from animator.solve.solver import WeightResult
         f = msg["fields"]
         base = msg["slot"] * slot_bytes
         arrays = {}

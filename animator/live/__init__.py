@@ -1,0 +1,1 @@
+"""Running the per-frame chain over a stream: frame sources, the threaded stage runner and the worker process."""
