@@ -137,7 +137,8 @@ class _VideoOut:
 def run(args):
     """Run the ``animate`` command; returns the process exit status."""
     from aam.atomic import atomic_write_text
-    from aam.detection import FaceTracker, RotationInvariantDetector
+    from aam.detection import RotationInvariantDetector
+    from aam.tracking import FaceTracker
     from aam.errors import WorkbenchError
     from aam.model_io import load_aam
     from aam.placement import place_shape

@@ -8,7 +8,7 @@ smoothly over ±90° with a few abrupt jumps, the face translates a little and i
 68-point annotation warped with the frame. On the same frames it runs
 
 (a) the exhaustive sweep: every orientation bin on the full frame, merged;
-(b) the priority search with temporal coherence (:class:`aam.detection.FaceTracker`);
+(b) the priority search with temporal coherence (:class:`aam.tracking.FaceTracker`);
 (c) a peer: dlib's HOG frontal detector, rotate-and-redetect (bins in priority order, stop at
     the first bin with a face), in its own venv (``benchmarks/_dlib_detect_worker.py``).
 
@@ -35,7 +35,8 @@ import numpy as np
 import cv2
 
 from aam.dataset import find_labelled_images
-from aam.detection import FaceTracker, RotationInvariantDetector, roll_from_points, wrap_deg
+from aam.detection import RotationInvariantDetector, roll_from_points, wrap_deg
+from aam.tracking import FaceTracker
 from aam.placement import match_detection, place_shape
 from aam.templates import IBUG68
 

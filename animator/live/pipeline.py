@@ -15,9 +15,9 @@ Per frame (:meth:`LivePipeline.process`)
 ----------------------------------------
 1. gray conversion once (OpenCV), shared by the detector and the fitter;
 2. *track*: start the fast AAM fitter from the previous frame's fitted shape
-   (:meth:`aam.detection.FaceTracker.update_from_shape` keeps the tracker's region of
+   (:meth:`aam.tracking.FaceTracker.update_from_shape` keeps the tracker's region of
    interest there); *detect* only on the first frame or after a loss
-   (:meth:`~aam.detection.FaceTracker.update`: region of interest around the last face, then
+   (:meth:`~aam.tracking.FaceTracker.update`: region of interest around the last face, then
    the full priority search) and place the model's reference shape on the box;
 3. judge the fit: finite, a plausible eye distance, inside the frame, close to the model's
    shape space (similarity-aligned distance to the reference shape), and a fit cost not far
@@ -278,7 +278,8 @@ class LivePipeline:
     def __init__(self, model, solver=None, head=None, detector=None, fitter="fast", max_iters=10, tracking=True,
                  placement_calibration=None, max_cost_ratio=5.0, max_shape_distance=0.35, min_eye_px=8.0,
                  min_texture=2.0, verify_every=30, curvature_smooth=2, start_scales=(1.0,)):
-        from aam.detection import FaceTracker, RotationInvariantDetector
+        from aam.detection import RotationInvariantDetector
+        from aam.tracking import FaceTracker
 
         if fitter not in ("fast", "accurate"):
             raise ModelError(f"unknown fitter {fitter!r}; use 'fast' or 'accurate'")

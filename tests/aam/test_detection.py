@@ -7,7 +7,8 @@ import numpy as np
 import pytest
 
 from aam.dataset import LabelledImage
-from aam.detection import (Detection, FaceTracker, RotationInvariantDetector, _affine, _invert,
+from aam.tracking import FaceTracker
+from aam.detection import (Detection, RotationInvariantDetector, _affine, _invert,
                            as_gray_uint8, roll_from_points, rotation_matrix, wrap_deg)
 from aam.errors import ImageLoadError, ModelError
 from aam.placement import match_detection

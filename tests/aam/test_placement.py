@@ -55,7 +55,7 @@ def test_shape_to_detection_inverts_placement(roll):
 
 def test_tracker_from_shape_uses_its_calibration():
     """A tracker turns a fitted shape back into the box it was placed from, with the same constants."""
-    from aam.detection import FaceTracker
+    from aam.tracking import FaceTracker
     cal = dict(load_calibration(), eye_scale=0.62, eye_offset=[0.03, -0.11])
     det = Detection(center=(300.0, 200.0), size=120.0, roll_deg=20.0)
     shape = place_shape(IBUG68.mean_shape, det, IBUG68, calibration=cal)
