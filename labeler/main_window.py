@@ -1,18 +1,20 @@
 """The main window: tabs Label | Train | Animate, a dockable live preview, menus, settings.
 
-The Animate tab and the live-preview dock come from :mod:`animator` and are imported lazily; if
-that fails the window still works and shows "Animator unavailable: <reason>" in their place.
+The Animate tab (:class:`animator.ui.animate_tab.AnimatorTab`) and the live-preview dock
+(:class:`animator.ui.live_dock.LiveDock`) are built here like the other tabs; the window hands
+the tab to the dock, and hands a model trained in the Train tab to the Label tab, the Animate tab
+and the dock.
 """
 
-import importlib
 import os
 
 from PySide6.QtCore import QSettings, Qt, Signal
 from PySide6.QtGui import QAction, QKeySequence
-from PySide6.QtWidgets import (QDockWidget, QFileDialog, QInputDialog, QLabel, QMainWindow, QMessageBox, QTabWidget,
-                               QWidget)
+from PySide6.QtWidgets import QFileDialog, QInputDialog, QMainWindow, QMessageBox, QTabWidget
 
 from aam.errors import WorkbenchError
+from animator.ui.animate_tab import AnimatorTab
+from animator.ui.live_dock import LiveDock
 
 from .label_tab import LabelTab
 from .project import Project
@@ -20,42 +22,14 @@ from .train_tab import TrainTab
 from .workers import guarded
 
 
-def _placeholder(reason):
-    lab = QLabel(f"Animator unavailable: {reason}")
-    lab.setAlignment(Qt.AlignCenter)
-    lab.setWordWrap(True)
-    lab.setObjectName("animator_placeholder")
-    return lab
-
-
-def _load_widget(module, class_names, settings, parent):
-    """Instantiate the first class of ``class_names`` found in ``module``; ``(widget, None)`` or
-    ``(None, reason)``."""
-    try:
-        mod = importlib.import_module(module)
-    except Exception as e:  # noqa: BLE001 - any import problem becomes the placeholder's reason
-        return None, f"{module} could not be imported ({type(e).__name__}: {e})"
-    cls = next((getattr(mod, n) for n in class_names if hasattr(mod, n)), None)
-    if cls is None:
-        return None, f"{module} has none of {', '.join(class_names)}"
-    for kwargs in ({"settings": settings, "parent": parent}, {"parent": parent}, {}):
-        try:
-            return cls(**kwargs), None
-        except TypeError:
-            continue
-        except Exception as e:  # noqa: BLE001
-            return None, f"{cls.__name__} failed to start ({type(e).__name__}: {e})"
-    return None, f"{cls.__name__} could not be constructed"
-
-
 def offer_model(widget, model):
-    """Hand a trained AAM to an animator widget, whatever its method is called."""
-    for name in ("set_model", "set_aam", "load_model", "use_model"):
-        fn = getattr(widget, name, None)
-        if callable(fn):
-            fn(model)
-            return True
-    return False
+    """Give ``model`` to ``widget.set_model`` and return True.
+
+    Only :func:`sample_projects.demo.open_gui` still calls this; new code calls
+    ``window.animator_tab.set_model(model)`` directly.
+    """
+    widget.set_model(model)
+    return True
 
 
 class MainWindow(QMainWindow):
@@ -85,38 +59,18 @@ class MainWindow(QMainWindow):
         self.train_tab = TrainTab(self.settings)
         self.tabs.addTab(self.label_tab, "Label")
         self.tabs.addTab(self.train_tab, "Train")
-        w, reason = _load_widget("animator.ui.animate_tab", ("AnimatorTab", "AnimateTab"), self.settings, None)
-        self.animator_tab = w if w is not None else _placeholder(reason)
-        self.animator_reason = reason
+        self.animator_tab = AnimatorTab(settings=self.settings)
         self.tabs.addTab(self.animator_tab, "Animate")
         self.setCentralWidget(self.tabs)
 
-        d, reason = _load_widget("animator.ui.live_dock", ("LiveDock", "LivePreviewDock", "LivePreview"), self.settings, None)
-        if isinstance(d, QDockWidget):
-            self.live_dock = d
-        else:
-            self.live_dock = QDockWidget("Live preview", self)
-            self.live_dock.setWidget(d if d is not None else _placeholder(reason))
-        self.live_dock.setObjectName("live_dock")
-        self.live_reason = reason
+        # the tab is handed to the dock: the live weights drive its head, sliders and bars
+        self.live_dock = LiveDock(settings=self.settings, parent=self, animator_tab=self.animator_tab)
         self.addDockWidget(Qt.RightDockWidgetArea, self.live_dock)
         self.live_dock.setVisible(self.settings.value("live_dock_visible", "false") in ("true", True))
 
-        for src in (self.label_tab, self.train_tab):
+        for src in (self.label_tab, self.train_tab, self.animator_tab, self.live_dock.panel):
             src.status_message.connect(self.show_status)
             src.error.connect(self.show_error)
-        if self.animator_reason is None and hasattr(self.live_dock, "set_animator_tab"):
-            try:
-                self.live_dock.set_animator_tab(self.animator_tab)
-            except Exception as e:  # noqa: BLE001
-                self.live_reason = f"could not connect to the Animate tab ({e})"
-        for w in (self.animator_tab, self.live_dock.widget()):
-            sig = getattr(w, "status_message", None)
-            if sig is not None and hasattr(sig, "connect"):
-                sig.connect(self.show_status)
-            err = getattr(w, "error", None)
-            if err is not None and hasattr(err, "connect"):
-                err.connect(self.show_error)
         self.train_tab.model_trained.connect(self._model_trained)
         self.label_tab.image_changed.connect(lambda i: self._update_title())
 
@@ -230,13 +184,7 @@ class MainWindow(QMainWindow):
         self.project = proj
         self.label_tab.set_project(proj)
         self.train_tab.set_project(proj)
-        for w in (self.animator_tab, self.live_dock.widget()):
-            fn = getattr(w, "set_project", None)
-            if callable(fn):
-                try:
-                    fn(proj)
-                except Exception as e:  # noqa: BLE001
-                    self.show_status(f"Animator could not take the project: {e}")
+        self.animator_tab.set_project(proj)
         self.settings.setValue("last_project", proj.folder)
         self._update_title()
         restored = getattr(self.label_tab, "restored", [])
@@ -251,13 +199,13 @@ class MainWindow(QMainWindow):
         self.setWindowTitle(f"AAM Workbench — {os.path.basename(self.project.folder)} "
                             f"({c['verified']}/{len(self.project)} verified)")
 
+    @guarded("Cannot use the trained model")
     def _model_trained(self, model):
+        """The Train tab trained ``model``: the Label tab places with it, the Animate tab and the
+        live dock fit with it."""
         self.label_tab.set_project_model(model, len(self.train_tab.trained_items))
-        for w in (self.animator_tab, self.live_dock.widget()):
-            try:
-                offer_model(w, model)
-            except Exception as e:  # noqa: BLE001
-                self.show_status(f"Animator could not take the model: {e}")
+        self.animator_tab.set_model(model)
+        self.live_dock.set_model(model)
         self.model_trained.emit(model)
 
     @guarded("Cannot check the images")
@@ -361,11 +309,6 @@ class MainWindow(QMainWindow):
         self.settings.setValue("geometry", self.saveGeometry())
         self.settings.setValue("window_state", self.saveState())
         self.settings.setValue("live_dock_visible", self.live_dock.isVisible())
-        for w in (self.animator_tab, self.live_dock.widget()):
-            fn = getattr(w, "shutdown", None) or getattr(w, "stop", None)
-            if callable(fn):
-                try:
-                    fn()
-                except Exception:  # noqa: BLE001
-                    pass
+        self.animator_tab.shutdown()
+        self.live_dock.shutdown()
         super().closeEvent(ev)

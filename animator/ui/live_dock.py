@@ -6,8 +6,10 @@ frame with the fitted shape drawn over it. The work runs in a :class:`PipelineTh
 ``QThread`` running :meth:`animator.live.pipeline.LivePipeline.run`, by default inside a worker
 process: :class:`animator.live.worker.ProcessPipeline`); the GUI thread only
 paints the newest result, so a slow GUI never queues frames. The head is drawn by the Animate
-tab's shared :class:`animator.ui.head_view.HeadView` (:meth:`LivePanel.set_animator_tab`, or found in
-the same window on Start), whose sliders and bar plot follow the live weights.
+tab's shared :class:`animator.ui.head_view.HeadView`, whose sliders and bar plot follow the live
+weights: the main window hands the tab to the dock (``LiveDock(animator_tab=tab)`` or
+:meth:`LivePanel.set_animator_tab`). The dock knows the tab only through the small
+:class:`LiveTarget` interface, so this module does not import the tab's.
 
 A missing camera, an unreadable video or an exception in any stage arrives as the worker's
 ``failed`` signal: the panel shows the message (status bar, a non-modal box) and stays usable.
@@ -19,6 +21,7 @@ import os
 import threading
 import time
 import traceback
+from typing import Protocol
 
 import numpy as np
 from PySide6.QtCore import QThread, QTimer, Qt, Signal, Slot
@@ -32,6 +35,30 @@ from animator.live.sources import CameraSource, FolderSource, SourceError, Video
 from animator.live.worker import ProcessPipeline, source_spec
 
 SOURCE_KINDS = ("camera", "video", "folder")
+
+
+class LiveTarget(Protocol):
+    """What the live dock drives: :class:`animator.ui.animate_tab.AnimatorTab` is one.
+
+    Attributes
+    ----------
+    model : aam.model.AAM or None
+        Used when the dock has no model of its own on Start.
+    head : animator.rig.head.HeadMesh or None
+        The mesh the pipeline blends (None: the pipeline's default head).
+    """
+
+    model: object
+    head: object
+
+    def begin_live(self) -> None:
+        """The dock starts driving the target (it may disable its own runs)."""
+
+    def end_live(self) -> None:
+        """The dock stopped."""
+
+    def show_live_result(self, res) -> None:
+        """One :class:`~animator.live.pipeline.LiveResult` with weights: show them on the head."""
 
 
 class PipelineThread(QThread):
@@ -172,9 +199,9 @@ class LivePanel(QWidget):
     settings : QSettings, optional
         Remembers the last source.
     parent : QWidget, optional
-    animator_tab : animator.ui.animate_tab.AnimatorTab, optional
-        Whose head view, sliders and bar plot follow the live weights (found in the window on
-        Start when not given).
+    animator_tab : LiveTarget, optional
+        Whose head view, sliders and bar plot follow the live weights (the Animate tab; the main
+        window passes it). Without one the dock shows the frame, the shape and the weights only.
 
     Attributes
     ----------
@@ -216,6 +243,7 @@ class LivePanel(QWidget):
         self.last_result = None
         self.frames_shown = 0
         self._boxes = []
+        self._tab = None  # the target of the current run (set on Start, cleared at its end)
         self._build()
         self._timer = QTimer(self)
         self._timer.setInterval(500)
@@ -325,19 +353,15 @@ class LivePanel(QWidget):
         return True
 
     def set_animator_tab(self, tab):
-        """Drive this Animate tab's head view, sliders and bar plot with the live weights."""
-        self.animator_tab = tab
+        """Drive this :class:`LiveTarget` (the Animate tab) with the live weights; None: no target.
 
-    def _find_tab(self):
-        if self.animator_tab is not None:
-            return self.animator_tab
-        try:
-            from animator.ui.animate_tab import AnimatorTab
-        except ImportError:
-            return None
-        win = self.window()
-        found = win.findChildren(AnimatorTab) if win is not None else []
-        return found[0] if found else None
+        Parameters
+        ----------
+        tab : LiveTarget or None
+        """
+        if self.running:
+            raise RuntimeError("stop the live preview before changing the tab it drives")
+        self.animator_tab = tab
 
     # ---------------------------------------------------------------- run
 
@@ -374,8 +398,8 @@ class LivePanel(QWidget):
         from aam.errors import WorkbenchError
         if self.running:
             return False
-        tab = self._find_tab()
-        if self.model is None and tab is not None and getattr(tab, "model", None) is not None:
+        tab = self.animator_tab
+        if self.model is None and tab is not None and tab.model is not None:
             self.set_model(tab.model)
         if self.model is None:
             self._report("No model", "Load a .aam model (or train one in the Train tab) before starting the preview.")
@@ -395,7 +419,7 @@ class LivePanel(QWidget):
             self.settings.setValue("live/path", self.path.text())
             self.settings.setValue("live/camera", self.camera_index.value())
         self._tab = tab
-        if tab is not None and hasattr(tab, "begin_live"):
+        if tab is not None:
             tab.begin_live()
         self.frames_shown = 0
         # a preview plays files at their own speed and always shows the newest frame
@@ -417,7 +441,7 @@ class LivePanel(QWidget):
         """A :class:`~animator.live.worker.ProcessPipeline` (fitting in a worker process, so that
         drawing the head here does not hold it up), or an in-thread
         :class:`~animator.live.pipeline.LivePipeline` for sources a worker cannot open."""
-        head = getattr(tab, "head", None) if tab is not None else None
+        head = tab.head if tab is not None else None
         if self.use_worker_process:
             try:
                 source_spec(src)
@@ -462,11 +486,11 @@ class LivePanel(QWidget):
         if size.width() > 10 and size.height() > 10:
             pm = pm.scaled(size, Qt.AspectRatioMode.KeepAspectRatio, Qt.TransformationMode.FastTransformation)
         self.frame_view.setPixmap(pm)
-        tab = getattr(self, "_tab", None)
+        tab = self._tab
         if res.weights is not None:
             from animator.rig.actions import ACTION_LABELS, ACTIONS
             self.weights_label.setText("  ".join(f"{ACTION_LABELS[a]} {w:.2f}" for a, w in zip(ACTIONS, res.weights.weights)))
-            if tab is not None and hasattr(tab, "show_live_result"):
+            if tab is not None:
                 tab.show_live_result(res)
         elif res.lost_reason:
             self.weights_label.setText(f"no face: {res.lost_reason}")
@@ -503,8 +527,8 @@ class LivePanel(QWidget):
             self.thread = None
         self.start_button.setEnabled(True)
         self.stop_button.setEnabled(False)
-        tab = getattr(self, "_tab", None)
-        if tab is not None and hasattr(tab, "end_live"):
+        tab, self._tab = self._tab, None
+        if tab is not None:
             tab.end_live()
         self.running_changed.emit(False)
 
@@ -519,8 +543,14 @@ class LivePanel(QWidget):
 class LiveDock(QDockWidget):
     """Dock widget holding a :class:`LivePanel` (``dock.widget()`` / ``dock.panel``).
 
-    The main window calls ``set_model``, ``set_project`` and ``shutdown`` on ``dock.widget()``;
-    the same methods exist on the dock and forward to the panel.
+    Parameters
+    ----------
+    settings : QSettings, optional
+    parent : QWidget, optional
+    animator_tab : LiveTarget, optional
+        The tab the live weights drive (see :class:`LivePanel`).
+
+    The main window calls :meth:`set_model` and :meth:`shutdown`; they forward to the panel.
     """
 
     def __init__(self, settings=None, parent=None, animator_tab=None):
@@ -531,12 +561,15 @@ class LiveDock(QDockWidget):
         self.status_message = self.panel.status_message
 
     def set_model(self, model):
+        """:meth:`LivePanel.set_model`."""
         self.panel.set_model(model)
 
     def set_animator_tab(self, tab):
+        """:meth:`LivePanel.set_animator_tab`."""
         self.panel.set_animator_tab(tab)
 
     def shutdown(self):
+        """:meth:`LivePanel.shutdown`."""
         self.panel.shutdown()
 
     def closeEvent(self, ev):  # noqa: N802 - closing the dock stops the camera

@@ -241,12 +241,14 @@ def test_screenshots_of_tabs(imm_project, make_window):
     w.tabs.setCurrentIndex(2)
     shot(w, "animate_tab.png")
     anim = w.animator_tab
-    assert anim is not None
+    from animator.ui.animate_tab import AnimatorTab
+    from animator.ui.live_dock import LiveDock
+    # the real widgets, built directly; the window handed the tab to the dock
+    assert type(anim) is AnimatorTab and w.tabs.widget(2) is anim
+    assert type(w.live_dock) is LiveDock and w.live_dock.panel.animator_tab is anim
     w.live_dock.setVisible(True)
     w.tabs.setCurrentIndex(0)
     shot(w, "label_with_live_dock.png")
-    if anim.objectName() == "animator_placeholder":
-        assert anim.text().startswith("Animator unavailable:")
 
 
 def test_background_model_refines_placement(imm_project, make_window, qtbot):
