@@ -2,7 +2,8 @@
 
 ``s0`` is the mean shape of 'normal'; ``s_i = mean_i - s0`` are the action deltas the weight
 solver combines. The database lives in a normalised reference frame: ``s0`` is centred on the
-origin with unit RMS radius (image orientation, y down).
+origin with unit RMS radius (image orientation, y down): :func:`aam.procrustes.normalising_matrix`
+with ``size="rms"``. Alignment and GPA are :mod:`aam.procrustes`'s.
 
 Two ways to build it:
 
@@ -23,6 +24,7 @@ import numpy as np
 
 from aam.atomic import atomic_write_bytes, atomic_write_json
 from aam.errors import ModelError, file_error
+from aam.procrustes import apply_affine, generalised_procrustes, normalising_matrix
 from aam.safe_read import read_limited
 
 from animator.rig.actions import ACTIONS, EXPRESSIVE_ACTIONS
@@ -30,93 +32,6 @@ from animator.rig.actions import ACTIONS, EXPRESSIVE_ACTIONS
 DB_FORMAT = "aam-workbench-expression-db"
 DB_FORMAT_VERSION = 1
 MAX_DB_BYTES = 50_000_000
-
-
-# ------------------------------------------------------------------ similarity helpers (complex)
-
-def _c(shape):
-    """(..., N, 2) real -> (..., N) complex."""
-    s = np.asarray(shape, dtype=np.float64)
-    return s[..., 0] + 1j * s[..., 1]
-
-
-def _r(z):
-    return np.stack([z.real, z.imag], axis=-1)
-
-
-def similarity_align(src, dst):
-    """Least-squares similarity (scale, rotation, translation) taking ``src`` onto ``dst``.
-
-    Parameters
-    ----------
-    src, dst : (N, 2) or (K, N, 2) arrays
-        Broadcast over a leading batch axis.
-
-    Returns
-    -------
-    aligned : same shape as ``src``
-        ``src`` mapped by the transform.
-    a : complex or (K,) complex
-        Scale and rotation as one complex number (``|a|`` scale, ``angle(a)`` rotation).
-    t : complex or (K,) complex
-        Translation; ``aligned = a * src + t`` in complex notation.
-    """
-    zs, zd = _c(src), _c(dst)
-    ms, md = zs.mean(-1, keepdims=True), zd.mean(-1, keepdims=True)
-    cs, cd = zs - ms, zd - md
-    den = np.sum(np.abs(cs) ** 2, axis=-1, keepdims=True)
-    if np.any(den <= 1e-300):
-        raise ModelError("cannot align a shape whose points all coincide")
-    a = np.sum(np.conj(cs) * cd, axis=-1, keepdims=True) / den
-    t = md - a * ms
-    return _r(a * zs + t), a[..., 0], t[..., 0]
-
-
-def normalise_shape(shape):
-    """Centre ``shape`` on the origin and scale it to unit RMS radius (no rotation).
-
-    Returns
-    -------
-    normalised : (N, 2)
-    a, t : complex
-        ``normalised = a * shape + t`` in complex notation (``a`` is real here).
-    """
-    z = _c(shape)
-    m = z.mean()
-    rms = np.sqrt(np.mean(np.abs(z - m) ** 2))
-    if rms <= 1e-300:
-        raise ModelError("cannot normalise a shape whose points all coincide")
-    a = 1.0 / rms
-    return _r(a * (z - m)), complex(a), complex(-a * m)
-
-
-def generalised_procrustes(shapes, max_iters=20, tol=1e-10):
-    """Align ``(K, N, 2)`` shapes to their common mean (GPA), mean normalised like ``s0``.
-
-    Returns
-    -------
-    aligned : (K, N, 2)
-    mean : (N, 2)
-        Centred, unit RMS radius, rotation fixed by the first shape.
-    """
-    X = np.asarray(shapes, dtype=np.float64)
-    if X.ndim != 3 or X.shape[-1] != 2 or len(X) == 0:
-        raise ModelError(f"expected (K, N, 2) shapes, got {X.shape}")
-    mean, _, _ = normalise_shape(X[0])
-    aligned = X
-    for _ in range(max_iters):
-        aligned, _, _ = similarity_align(X, mean[None])
-        new = aligned.mean(0)
-        # re-normalise the mean and keep its orientation tied to the previous one (gauge)
-        new, _, _ = normalise_shape(new)
-        new, _, _ = similarity_align(new, mean)
-        new, _, _ = normalise_shape(new)
-        change = np.sqrt(np.mean((new - mean) ** 2))
-        mean = new
-        if change < tol:
-            break
-    aligned, _, _ = similarity_align(X, mean[None])
-    return aligned, mean
 
 
 # ------------------------------------------------------------------ the database
@@ -143,11 +58,11 @@ class ExpressionDatabase:
             raise ModelError(f"expression database needs ({len(ACTIONS)}, N, 2) mean shapes with N >= 3, got {m.shape}")
         if not np.isfinite(m).all():
             raise ModelError("expression database mean shapes must be finite")
-        _, a, t = normalise_shape(m[0])
-        if abs(a - 1) < 1e-12 and abs(t) < 1e-12:
+        M = normalising_matrix(m[0], size="rms")  # ModelError when s0's points coincide
+        if np.abs(M - np.eye(2, 3)).max() < 1e-12:
             self.mean_shapes = m.copy()  # already normalised (e.g. loaded from a file): keep bits exact
         else:
-            self.mean_shapes = _r(a * _c(m) + t)
+            self.mean_shapes = apply_affine(M, m)  # one similarity for all seven means
         self.counts = tuple(int(c) for c in (counts if counts is not None else [0] * len(ACTIONS)))
         if len(self.counts) != len(ACTIONS):
             raise ModelError("counts must have one entry per basic action")
@@ -211,7 +126,7 @@ class ExpressionDatabase:
         if missing:
             raise ModelError("too few tagged examples for: " + ", ".join(
                 f"{m} ({counts[ACTIONS.index(m)]})" for m in missing))
-        aligned, _ = generalised_procrustes(np.stack(shapes))
+        aligned, _ = generalised_procrustes(np.stack(shapes), size="rms")  # the database frame
         means = np.stack([aligned[tags == i].mean(0) for i in range(len(ACTIONS))])
         return cls(means, counts=counts, source=source, template=template)
 

@@ -35,10 +35,10 @@ from dataclasses import dataclass
 import numpy as np
 
 from aam.errors import ModelError
+from aam.procrustes import similarity_align
 
 from animator.rig.actions import ACTIONS, EXPRESSIVE_ACTIONS
 from animator.solve.boxqp import solve_box_qp, solve_box_qp_one
-from animator.solve.expression_db import similarity_align
 from animator.solve.filters import ExponentialFilter, OneEuroFilter
 
 N_ACTIONS = len(EXPRESSIVE_ACTIONS)
@@ -99,6 +99,8 @@ def _as_batch(shapes, n_points):
         raise ModelError(f"expected ({n_points}, 2) shapes, got {np.asarray(shapes).shape}")
     if not np.isfinite(Y).all():
         raise ModelError("shape has non-finite coordinates")
+    if np.any(np.ptp(Y, axis=1).max(axis=-1) <= 1e-300):
+        raise ModelError("cannot solve weights for a shape whose points all coincide")
     return Y, single
 
 
@@ -297,7 +299,7 @@ class WeightSolver(_PostProcessing):
         ``s0``, so the user's own proportions no longer read as expressions.
         """
         Y, _ = _as_batch(shapes, self.db.n_points)
-        aligned, _, _ = similarity_align(Y, self.db.s0[None])
+        aligned, _ = similarity_align(Y, self.db.s0[None])
         self._set_s0(aligned.mean(axis=0))
 
     def clear_calibration(self):
@@ -319,7 +321,7 @@ class WeightSolver(_PostProcessing):
         if self.alignment == "joint":
             H, g, c = _joint_problem(Y, self._s0, self._S)
         else:
-            aligned, _, _ = similarity_align(Y, self._s0[None])
+            aligned, _ = similarity_align(Y, self._s0[None])
             r = aligned - aligned.mean(axis=1, keepdims=True) - self._s0
             r = np.concatenate([r[..., 0], r[..., 1]], axis=-1)
             H = np.broadcast_to(self._H0, (len(Y), N_ACTIONS, N_ACTIONS))

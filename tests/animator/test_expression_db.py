@@ -7,7 +7,8 @@ import pytest
 
 from aam.errors import ModelError
 from animator.rig.actions import ACTIONS
-from animator.solve.expression_db import ExpressionDatabase, generalised_procrustes, similarity_align
+from aam.procrustes import generalised_procrustes, similarity_align
+from animator.solve.expression_db import ExpressionDatabase
 from animator.solve.solver import WeightSolver
 
 
@@ -32,11 +33,15 @@ def test_gpa_aligns_similar_copies():
     rng = np.random.default_rng(0)
     base = rng.normal(size=(20, 2))
     shapes = np.stack([random_similarity(base, rng) for _ in range(10)])
-    aligned, mean = generalised_procrustes(shapes)
+    aligned, mean = generalised_procrustes(shapes, size="rms")  # the expression database's frame
     np.testing.assert_allclose(aligned, np.broadcast_to(aligned[0], aligned.shape), atol=1e-9)
     np.testing.assert_allclose(mean.mean(0), 0, atol=1e-12)
     np.testing.assert_allclose(np.sqrt((mean ** 2).sum(1).mean()), 1)
-    a, _, _ = similarity_align(base, mean)
+    # the AAM's frame is the same alignment at unit Frobenius norm: sqrt(N) smaller
+    aligned_n, mean_n = generalised_procrustes(shapes)
+    np.testing.assert_allclose(mean_n * np.sqrt(len(base)), mean, atol=1e-9)
+    np.testing.assert_allclose(aligned_n * np.sqrt(len(base)), aligned, atol=1e-9)
+    a, _ = similarity_align(base, mean)
     np.testing.assert_allclose(a, mean, atol=1e-9)
 
 

@@ -168,7 +168,7 @@ def test_neutral_calibration_removes_the_users_identity():
     np.testing.assert_allclose(s.solve_raw(transform(user_neutral[None], rng)[0]), 0, atol=1e-9)
     b = np.array([0, 0.5, 0, 0.8, 0, 0.2])
     # the user's expressions: their own neutral (in the database frame) plus the action deltas
-    from animator.solve.expression_db import similarity_align
+    from aam.procrustes import similarity_align
     own = similarity_align(user_neutral, db.s0)[0]
     expr = transform((own + np.tensordot(b, db.deltas, 1))[None], rng)[0]
     np.testing.assert_allclose(s.solve_raw(expr), b, atol=1e-9)
