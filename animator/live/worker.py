@@ -42,7 +42,7 @@ from animator.live.sources import CameraSource, FolderSource, SourceError, Video
 #: result slots in flight between the child and the parent
 RING_SLOTS = 4
 
-_RESULT_ARRAYS = ("image", "shape", "initial_shape", "vertices", "normals", "curvature")
+_RESULT_ARRAYS = ("image", "fitted_shape", "initial_shape", "vertices", "normals", "curvature")
 _HEADER = struct.Struct("<I")  # each message: its length, then that many bytes
 MAX_MESSAGE = 1 << 24
 
@@ -99,8 +99,8 @@ def _open_spec(spec):
 def _pack(res):
     """``(fields, [(name, array)])`` of a :class:`LiveResult` (arrays go to shared memory)."""
     det = res.detection
-    fields = {"index": res.index, "name": res.name, "tracked": bool(res.tracked), "lost_reason": res.lost_reason,
-              "cost": None if not np.isfinite(res.cost) else float(res.cost), "timings": res.timings,
+    fields = {"index": res.index, "name": res.name, "tracked": bool(res.tracked), "accepted": bool(res.accepted),
+              "reason": res.reason, "n_faces": int(res.n_faces), "cost": None if not np.isfinite(res.cost) else float(res.cost), "timings": res.timings,
               "t_capture": res.t_capture, "t_done": res.t_done,
               "detection": None if det is None else {"center": [float(c) for c in det.center], "size": float(det.size),
                                                      "roll_deg": float(det.roll_deg), "neighbours": int(det.neighbours),
@@ -110,6 +110,8 @@ def _pack(res):
     arrays = [(k, getattr(res, k)) for k in _RESULT_ARRAYS if getattr(res, k) is not None]
     if res.weights is not None:
         arrays += [("w_" + k, getattr(res.weights, k)) for k in _WEIGHT_ARRAYS]
+    if res.pose is not None:
+        arrays += [("pose_" + k, v) for k, v in res.pose.items()]
     return fields, [(k, np.ascontiguousarray(a)) for k, a in arrays]
 
 
@@ -206,13 +208,17 @@ def _child_main(config_json, inbox, outbox):
             head = default_head()
         elif head is not False:
             head = load_head(head)
-        solver = None
-        if cfg.get("solver") is not None:
-            from animator.solve.expression_db import ExpressionDatabase
-            from animator.solve.solver import WeightSolver
-            solver = WeightSolver(ExpressionDatabase.from_head(head if head else default_head()), **cfg["solver"])
-        pipe = LivePipeline(model, solver=solver, head=head, detector=RotationInvariantDetector(**cfg["detector"]),
-                            **cfg["pipeline"])
+        from animator.face_pipeline import FacePipeline
+        from animator.solve.expression_db import ExpressionDatabase
+        from animator.solve.solver import WeightSolver
+
+        # the same per-frame component as in this process: the configured FacePipeline, run by
+        # the stage runner that adds the mesh
+        solver = WeightSolver(ExpressionDatabase.from_head(head if head else default_head()), **(cfg.get("solver") or {}))
+        face_cfg = dict(cfg["pipeline"])
+        curvature_smooth = face_cfg.pop("curvature_smooth", 2)
+        face = FacePipeline(model, solver=solver, detector=RotationInvariantDetector(**cfg["detector"]), **face_cfg)
+        pipe = LivePipeline(head=head, face=face, curvature_smooth=curvature_smooth)
         stats = RunStats()
 
         def counters():
@@ -303,8 +309,9 @@ class ProcessPipeline:
         Keyword arguments of :class:`animator.solve.solver.WeightSolver` (smoothing, gains, clamp ...);
         default: LivePipeline's default solver.
     **pipeline_kwargs
-        JSON-able keyword arguments of :class:`LivePipeline` (``fitter``, ``max_iters``,
-        ``placement_calibration`` ...).
+        JSON-able settings of the worker's :class:`animator.face_pipeline.FacePipeline`
+        (``fitter``, ``max_iters``, ``start_scales``, ``face_choice``, ``placement_calibration``,
+        the judging thresholds ...) and ``curvature_smooth`` of its :class:`LivePipeline`.
     """
 
     def __init__(self, model, head=None, model_path=None, detector=None, solver=None, **pipeline_kwargs):
@@ -482,8 +489,8 @@ class ProcessPipeline:
             dt = np.dtype(dtype)
             count = int(np.prod(shape, dtype=np.int64))
             arrays[name] = np.frombuffer(shm.buf, dtype=dt, count=count, offset=base + off).reshape(shape).copy()
-        res = LiveResult(f["index"], f["name"], arrays.get("image"), tracked=f["tracked"],
-                         lost_reason=f["lost_reason"], cost=float("nan") if f["cost"] is None else f["cost"],
+        res = LiveResult(f["index"], f["name"], arrays.get("image"), tracked=f["tracked"], accepted=f["accepted"],
+                         reason=f["reason"], n_faces=f["n_faces"], cost=float("nan") if f["cost"] is None else f["cost"],
                          timings=f["timings"], t_capture=f["t_capture"], t_done=f["t_done"])
         for k in _RESULT_ARRAYS[1:]:
             setattr(res, k, arrays.get(k))
@@ -494,6 +501,8 @@ class ProcessPipeline:
                                       source=d["source"])
         if "w_actions" in arrays:
             res.weights = WeightResult(arrays["w_actions"], arrays["w_weights"], arrays["w_raw"], f["residual"])
+        if "pose_rotation" in arrays:
+            res.pose = {k[len("pose_"):]: v for k, v in arrays.items() if k.startswith("pose_")}
         return res
 
 

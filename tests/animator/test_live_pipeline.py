@@ -262,16 +262,18 @@ def test_lost_face_is_redetected(live_data):
 
 
 def test_judge_rejects_garbage_shapes(pipeline, live_data):
+    face = pipeline.face            # the judging lives in the per-frame component
     good = live_data["video_shapes"][0]
-    assert pipeline.judge(good, 0.1, (H, W)) == ""
-    assert "non-finite" in pipeline.judge(good * np.nan, 0.1, (H, W))
-    assert "small" in pipeline.judge((good - good.mean(0)) * 0.01 + good.mean(0), 0.1, (H, W))
-    assert "left the frame" in pipeline.judge(good + [2 * W, 0], 0.1, (H, W))
+    assert face.judge(good, 0.1, (H, W)) == ""
+    assert "non-finite" in face.judge(good * np.nan, 0.1, (H, W))
+    assert "small" in face.judge((good - good.mean(0)) * 0.01 + good.mean(0), 0.1, (H, W))
+    assert "left the frame" in face.judge(good + [2 * W, 0], 0.1, (H, W))
     scrambled = good[np.random.default_rng(0).permutation(len(good))]
-    assert "not a face" in pipeline.judge(scrambled, 0.1, (H, W))
+    assert "not a face" in face.judge(scrambled, 0.1, (H, W))
     for _ in range(10):
-        pipeline._costs.append(0.05)
-    assert "cost" in pipeline.judge(good, 1.0, (H, W))
+        face.cost_history.append(0.05)
+    assert "cost" in face.judge(good, 1.0, (H, W))
+    assert face.judge(good, 1.0, (H, W), continuous=False) == ""   # a lone image has no cost history
 
 
 def test_stop_from_another_thread_and_drop_policy(live_data):

@@ -1,0 +1,560 @@
+"""The per-frame chain, once: detect or track -> place -> fit -> judge -> solve (no Qt).
+
+:class:`FacePipeline` is configured once (model, weight solver, detector, fitter, start scales,
+tracking, judging thresholds, placement calibration, which face to take) and turns one frame
+into one :class:`FaceResult`. Every entry point calls it and none re-wires its steps: the
+``fit``, ``evaluate --init detect`` and ``animate`` commands, the demo, the live pipeline (its
+threads and its worker process, :mod:`animator.live.pipeline`), the Animate tab, the Train tab's
+held-out evaluation, the Label tab's placement refinement and the benchmarks. Still images,
+folders, video and camera differ only in ``continuous`` (whether the track, the cost history
+and the solver's temporal state carry over from the previous frame).
+
+Per frame (:meth:`FacePipeline.process`)
+----------------------------------------
+1. gray conversion once (OpenCV), shared by the detector and the fitter;
+2. *start*: from a given start shape; else, on a continuing sequence, from the previous frame's
+   accepted shape (*tracked*); else from a face: a given detection, or the detector's faces
+   (region of interest around the tracked face first when a track is kept, then the full
+   priority search) of which :attr:`~FacePipeline.face_choice` picks one: ``"best"`` (highest
+   detector score), ``"largest"``, or ``"overlap"`` (the largest intersection over union with
+   a given ``face_box``; none overlapping is a miss);
+3. *place* the model's reference shape on the face box (:func:`aam.placement.place_shape`) at each
+   of the start scales and *fit* from each (:func:`aam.placement.fit_from_detection`), keeping
+   the lowest cost;
+4. *judge*: finite, a plausible eye distance, centre inside the frame, image texture under the
+   shape, close to the model's shape space (similarity-aligned distance to the reference shape)
+   and, on a continuing sequence, a cost not far above the running median of accepted fits. A
+   tracked fit that fails is retried from a fresh detection in the same frame; every
+   ``verify_every`` tracked frames the detector checks the tracked region;
+5. *solve* the basic-action weights of an accepted shape (when a solver is configured), with
+   the head pose when the pose-aware solver with a camera gives one.
+
+Every stage is timed (:attr:`FaceResult.timings`, milliseconds: ``detect_track``, ``fit``,
+``solve``, plus ``decode`` when the frame came from a :class:`animator.live.sources.Frame`).
+
+Examples
+--------
+>>> face = FacePipeline(model, solver=None, fitter="accurate", face_choice="largest",  # doctest: +SKIP
+...                     tracking=False)
+>>> res = face.process(image)                                    # doctest: +SKIP
+>>> res.accepted, res.reason, res.shape                          # doctest: +SKIP
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections import deque
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from aam.errors import ModelError
+
+#: the face choices :class:`FacePipeline` knows
+FACE_CHOICES = ("best", "largest", "overlap")
+
+#: timing keys :meth:`FacePipeline.process` fills, in order
+FACE_STAGES = ("detect_track", "fit", "solve")
+
+_SEARCH = object()  # "no detection given: search the frame"
+
+
+# ============================================================================ face choice
+
+
+def box_iou(a, b):
+    """Intersection over union of two axis-aligned boxes ``(x, y, width, height)``.
+
+    Examples
+    --------
+    >>> box_iou((0, 0, 10, 10), (5, 0, 10, 10))
+    0.3333333333333333
+    >>> box_iou((0, 0, 1, 1), (2, 2, 1, 1))
+    0.0
+    """
+    ax, ay, aw, ah = (float(v) for v in a)
+    bx, by, bw, bh = (float(v) for v in b)
+    iw = max(0.0, min(ax + aw, bx + bw) - max(ax, bx))
+    ih = max(0.0, min(ay + ah, by + bh) - max(ay, by))
+    inter = iw * ih
+    union = aw * ah + bw * bh - inter
+    return inter / union if union > 0 else 0.0
+
+
+def shape_box(shape):
+    """Axis-aligned bounding box ``(x, y, width, height)`` of an ``(N, 2)`` shape (NaN rows ignored)."""
+    s = np.asarray(shape, dtype=np.float64)
+    lo, hi = np.nanmin(s, axis=0), np.nanmax(s, axis=0)
+    return (float(lo[0]), float(lo[1]), float(hi[0] - lo[0]), float(hi[1] - lo[1]))
+
+
+def choose_face(faces, choice="best", face_box=None):
+    """The face ``choice`` picks among ``faces`` (detections), or ``None``.
+
+    Parameters
+    ----------
+    faces : sequence of aam.detection.Detection
+    choice : {"best", "largest", "overlap"}
+        ``"best"``: the highest score (ties: the larger); ``"largest"``: the largest box (ties:
+        the higher score); ``"overlap"``: the largest intersection over union of the face's
+        axis-aligned box with ``face_box`` (none overlapping: ``None``, a miss).
+    face_box : (x, y, width, height), optional
+        Needed by ``"overlap"`` (e.g. :func:`shape_box` of an annotated face).
+
+    Raises
+    ------
+    ModelError
+        Unknown ``choice``, or ``"overlap"`` without ``face_box``.
+    """
+    if choice not in FACE_CHOICES:
+        raise ModelError(f"unknown face choice {choice!r}; use one of {', '.join(FACE_CHOICES)}")
+    faces = list(faces)
+    if choice == "overlap":
+        if face_box is None:
+            raise ModelError("face choice 'overlap' needs a face box (x, y, width, height)")
+        scored = [(box_iou(f.box, face_box), f) for f in faces]
+        scored = [(o, f) for o, f in scored if o > 0]
+        return max(scored, key=lambda of: (of[0], of[1].score))[1] if scored else None
+    if not faces:
+        return None
+    if choice == "largest":
+        return max(faces, key=lambda f: (float(f.size), float(f.score)))
+    return max(faces, key=lambda f: (float(f.score), float(f.size)))
+
+
+# ============================================================================ result
+
+
+@dataclass
+class FaceResult:
+    """What :meth:`FacePipeline.process` made of one frame.
+
+    Attributes
+    ----------
+    index : int
+        Position of the frame in its sequence (0 for a lone image).
+    name : str
+        File name, ``frame_000123`` or ``"image"``.
+    image : (H, W, 3) or (H, W) ndarray
+        The frame as given.
+    detection : aam.detection.Detection or None
+        The face the fit started from (None when it started from the previous frame's shape or
+        from a given start shape, or when no face was found).
+    n_faces : int
+        Faces the detector returned this frame (0 when it did not run).
+    tracked : bool
+        The fit started from the previous frame's accepted shape.
+    initial_shape : (N, 2) float64 or None
+        Where the kept fit started.
+    fitted_shape : (N, 2) float64 or None
+        What the fitter converged to (also when the judge rejected it).
+    cost : float
+        The fitter's final cost (NaN without a fit).
+    accepted : bool
+        The judge accepted the fit; :attr:`shape` is then the fitted shape.
+    reason : str
+        Why there is no accepted shape ("" when accepted): no face, or the judge's reason.
+    weights : animator.solve.solver.WeightResult or None
+        The basic-action weights of an accepted shape (None without a solver).
+    pose : dict or None
+        ``{"rotation": (3, 3), "translation": (3,)}`` of the head, from the pose-aware solver with
+        a camera; None otherwise.
+    timings : dict
+        Milliseconds per stage (:data:`FACE_STAGES`, and ``decode`` for a source's frames).
+    t_capture : float
+        ``time.perf_counter()`` when the frame was captured (or handed in).
+    """
+
+    index: int = 0
+    name: str = "image"
+    image: np.ndarray = None
+    detection: object = None
+    n_faces: int = 0
+    tracked: bool = False
+    initial_shape: np.ndarray = None
+    fitted_shape: np.ndarray = None
+    cost: float = float("nan")
+    accepted: bool = False
+    reason: str = ""
+    weights: object = None
+    pose: dict = None
+    timings: dict = field(default_factory=dict)
+    t_capture: float = 0.0
+
+    @property
+    def shape(self):
+        """The accepted fitted landmarks, or None (no face, or the fit was rejected)."""
+        return self.fitted_shape if self.accepted else None
+
+    @property
+    def face_found(self):
+        """Whether a fitted shape was accepted this frame."""
+        return self.accepted
+
+    @property
+    def lost_reason(self):
+        """:attr:`reason` under the live pipeline's older name."""
+        return self.reason
+
+    @property
+    def actions(self):
+        """The six action weights (zeros without accepted weights)."""
+        return self.weights.actions if self.weights is not None else np.zeros(6)
+
+
+# ============================================================================ the component
+
+
+class FacePipeline:
+    """Detect/track -> place -> fit -> judge -> solve for one frame at a time (see the module docstring).
+
+    Parameters
+    ----------
+    model : aam.model.AAM
+    solver : animator.solve.solver.WeightSolver or PoseAwareSolver, optional
+        Solves the weights of accepted shapes; None: no weights (fitting and labelling).
+    detector : aam.detection.RotationInvariantDetector, optional
+        Default: rolls up to +-90 degrees.
+    fitter : {"fast", "accurate"}
+    max_iters : int
+        Fitter iterations per scale.
+    start_scales : sequence of float
+        A fit from a detection starts from the box scaled by each of these and keeps the lowest
+        cost (:func:`aam.placement.fit_from_detection`); tracked frames start from the last
+        shape. ``(1.0,)`` for speed, :data:`aam.placement.MULTI_START_SCALES` for unrelated photos.
+    tracking : bool
+        On a continuing sequence, start from the previous accepted shape and search the region
+        around the last face first.
+    face_choice : {"best", "largest", "overlap"}
+        Which of several detected faces a fresh detection takes (:func:`choose_face`); a
+        ``face_box`` given to :meth:`process` always chooses by overlap.
+    stop_at_first : bool
+        The detector's priority search stops at the first orientation bin with a face (the fast
+        mode); False searches every bin and merges (slower, finds more faces per image).
+    placement_calibration : dict, optional
+        Constants for :func:`aam.placement.place_shape` (where the detector's box sits on a
+        face); default: the stored photo calibration.
+    transform : {"similarity", "affine"}
+        How the reference shape is put on a box (:func:`aam.placement.place_shape`).
+    max_cost_ratio : float
+        On a continuing sequence, reject a fit whose cost exceeds this multiple of the running
+        median of accepted fits (expressions far from the training set raise the cost a few
+        times; a lost face more).
+    max_shape_distance : float
+        Reject a shape whose similarity-aligned RMS distance to the model's reference shape, in
+        eye distances, exceeds this (not a face any more).
+    min_eye_px : float
+        Reject shapes whose outer eye corners are closer than this (pixels).
+    min_texture : float
+        Reject a fit over an image region whose grey levels (0-255) vary less than this
+        (standard deviation): a blank or covered camera.
+    verify_every : int
+        While tracking, every this many frames the detector looks for a face in the tracked
+        region; two misses in a row end the track, and a hit is fitted too and replaces the
+        tracked fit when its cost is clearly lower. 0 turns it off.
+    calibrate_first : bool
+        The first accepted shape after :meth:`reset` is the user's neutral face
+        (``solver.calibrate_neutral``; the 2-D :class:`~animator.solve.solver.WeightSolver`).
+
+    Raises
+    ------
+    ModelError
+        An unknown fitter, face choice or transform, start scales that are not positive, or a
+        solver whose point count differs from the model's.
+    """
+
+    def __init__(self, model, solver=None, detector=None, fitter="fast", max_iters=10, start_scales=(1.0,),
+                 tracking=True, face_choice="best", stop_at_first=True, placement_calibration=None,
+                 transform="similarity", max_cost_ratio=5.0, max_shape_distance=0.35, min_eye_px=8.0,
+                 min_texture=2.0, verify_every=30, calibrate_first=False):
+        from aam.detection import RotationInvariantDetector
+        from aam.tracking import FaceTracker
+
+        if fitter not in ("fast", "accurate"):
+            raise ModelError(f"unknown fitter {fitter!r}; use 'fast' or 'accurate'")
+        if face_choice not in FACE_CHOICES:
+            raise ModelError(f"unknown face choice {face_choice!r}; use one of {', '.join(FACE_CHOICES)}")
+        if transform not in ("similarity", "affine"):
+            raise ModelError(f"transform must be 'similarity' or 'affine', got {transform!r}")
+        self.start_scales = tuple(float(x) for x in start_scales)
+        if not self.start_scales or not all(math.isfinite(x) and x > 0 for x in self.start_scales):
+            raise ModelError(f"start scales must be positive numbers, got {start_scales!r}")
+        if solver is not None:
+            n = getattr(solver, "n_points", None) or solver.db.n_points
+            if n != model.n_points:
+                raise ModelError(f"the model has {model.n_points} points but the weight solver expects {n}")
+        if calibrate_first and not hasattr(solver, "calibrate_neutral"):
+            raise ModelError("calibrate_first needs a solver with a neutral calibration (the 2-D WeightSolver)")
+        self.model = model
+        self.template = model.template
+        self.solver = solver
+        self.detector = detector if detector is not None else RotationInvariantDetector(max_roll_deg=90)
+        self.tracker = FaceTracker(self.detector, template=self.template, calibration=placement_calibration)
+        self.fitter, self.max_iters, self.tracking = fitter, int(max_iters), bool(tracking)
+        self.face_choice, self.stop_at_first, self.transform = face_choice, bool(stop_at_first), transform
+        self.placement_calibration = placement_calibration
+        self.max_cost_ratio = float(max_cost_ratio)
+        self.max_shape_distance = float(max_shape_distance)
+        self.min_eye_px = float(min_eye_px)
+        self.min_texture = float(min_texture)
+        self.verify_every = int(verify_every)
+        self.calibrate_first = bool(calibrate_first)
+        ref = np.asarray(model.reference_shape, dtype=np.float64)
+        self._ref_c = ref - ref.mean(axis=0)
+        self._ref_eye = self.template.normalising_distance(ref)
+        self.reset()
+
+    # ---------------------------------------------------------------- state
+
+    def reset(self):
+        """Start a new sequence: forget the track, the cost history, the solver's temporal state
+        (and its neutral calibration when :attr:`calibrate_first`)."""
+        self._prev = None
+        self._costs = deque(maxlen=60)
+        self._since_verify = 0
+        self._misses = 0
+        self.tracker.reset()
+        if self.solver is not None:
+            self.solver.reset()
+            if self.calibrate_first:
+                self.solver.clear_calibration()
+        self._calibrate_pending = self.calibrate_first
+
+    def forget_track(self):
+        """The next frame starts from a detection (the solver and the cost history are kept)."""
+        self._prev = None
+        self.tracker.reset()
+
+    @property
+    def cost_history(self):
+        """Costs of the recent accepted fits of the current sequence (a deque; oldest first)."""
+        return self._costs
+
+    # ---------------------------------------------------------------- judging
+
+    def shape_distance(self, shape):
+        """Similarity-aligned RMS distance of ``shape`` to the model's reference shape, in eye distances."""
+        from aam.procrustes import similarity_align
+
+        s = np.asarray(shape, dtype=np.float64)
+        if np.sum((s - s.mean(axis=0)) ** 2) <= 1e-12:
+            return float("inf")
+        aligned, _ = similarity_align(s, self._ref_c)
+        return float(np.sqrt(np.mean(np.sum((aligned - self._ref_c) ** 2, axis=1)))) / self._ref_eye
+
+    def judge(self, shape, cost, image_shape, gray=None, continuous=True):
+        """Why ``shape`` is not an acceptable face fit ("" when it is).
+
+        Parameters
+        ----------
+        shape : (N, 2) array or None
+        cost : float
+            The fitter's final cost (NaN: not checked).
+        image_shape : tuple
+            ``(height, width, ...)`` of the frame.
+        gray : (H, W) uint8, optional
+            The frame, for the texture check.
+        continuous : bool
+            Part of a sequence: the cost is compared with the sequence's accepted fits.
+        """
+        if shape is None or not np.all(np.isfinite(shape)):
+            return "fit diverged (non-finite shape)"
+        eye = self.template.normalising_distance(shape)
+        h, w = image_shape[:2]
+        if eye < self.min_eye_px:
+            return f"face too small (eye distance {eye:.1f} px)"
+        if eye > 2.0 * max(h, w):
+            return f"face too large (eye distance {eye:.0f} px)"
+        c = shape.mean(axis=0)
+        if not (0 <= c[0] < w and 0 <= c[1] < h):
+            return "face centre left the frame"
+        if gray is not None and self.min_texture > 0:
+            x0, y0 = np.clip(np.floor(shape.min(axis=0)).astype(int), 0, [w - 1, h - 1])
+            x1, y1 = np.clip(np.ceil(shape.max(axis=0)).astype(int) + 1, 1, [w, h])
+            patch = gray[y0:y1:2, x0:x1:2]
+            if patch.size and float(patch.std()) < self.min_texture:
+                return f"no image texture under the shape (grey std {float(patch.std()):.1f})"
+        d = self.shape_distance(shape)
+        if d > self.max_shape_distance:
+            return f"not a face shape (distance {d:.2f} to the model's mean)"
+        if continuous and math.isfinite(cost) and len(self._costs) >= 5:
+            ref = float(np.median(self._costs))
+            if ref > 0 and cost > self.max_cost_ratio * ref:
+                return f"fit cost {cost:.3g} over {self.max_cost_ratio:g}x the recent median {ref:.3g}"
+        return ""
+
+    # ---------------------------------------------------------------- steps
+
+    def _fit(self, grayf, init, image_shape, gray, continuous):
+        """Fit from a shape or a detection; returns ``(shape, cost, reason, initial_shape)``."""
+        from aam.placement import fit_from_detection
+
+        if isinstance(init, np.ndarray):
+            fit = self.model.fit(grayf, init, fitter=self.fitter, max_iters=self.max_iters, record_costs=True)
+        else:
+            fit = fit_from_detection(self.model, grayf, init, self.template, calibration=self.placement_calibration,
+                                     box_scales=self.start_scales, transform=self.transform, fitter=self.fitter,
+                                     max_iters=self.max_iters)
+        cost = float(fit.costs[-1]) if fit.costs else float("nan")
+        return fit.shape, cost, self.judge(fit.shape, cost, image_shape, gray, continuous), fit.initial_shape
+
+    def _verify(self, gray, grayf, image_shape, shape, cost):
+        """Periodic check of a tracked fit: ``(shape, cost, reason, detection, initial)``."""
+        if not self.verify_every:
+            return shape, cost, "", None, None
+        self._since_verify += 1
+        if self._since_verify < self.verify_every or self.tracker.last is None:
+            return shape, cost, "", None, None
+        self._since_verify = 0
+        last = self.tracker.last
+        found = self.detector.detect_in_roi(None, last.center, last.size, last.roll_deg, gray=gray)
+        if found is None:
+            self._misses += 1
+            reason = "the detector no longer finds a face where the track is" if self._misses >= 2 else ""
+            return shape, cost, reason, None, None
+        self._misses = 0
+        s2, c2, r2, init2 = self._fit(grayf, found, image_shape, gray, True)
+        if not r2 and math.isfinite(c2) and (not math.isfinite(cost) or c2 < 0.8 * cost):
+            return s2, c2, "", found, init2
+        return shape, cost, "", None, None
+
+    def _find_face(self, gray, face_box):
+        """``(detection or None, faces seen)``: the tracker's region first when a track is kept,
+        else a full search and :attr:`face_choice` (overlap with ``face_box`` when given)."""
+        if face_box is None and self.tracker.last is not None:
+            det = self.tracker.update(gray)
+            return det, int(det is not None)
+        faces = self.detector.detect(gray, stop_at_first=self.stop_at_first)
+        det = choose_face(faces, "overlap" if face_box is not None else self.face_choice, face_box)
+        self.tracker.last = det
+        return det, len(faces)
+
+    # ---------------------------------------------------------------- one frame
+
+    def process(self, frame, continuous=False, dt=None, detection=_SEARCH, start_shape=None, face_box=None):
+        """All stages for one frame; returns a :class:`FaceResult`.
+
+        Parameters
+        ----------
+        frame : ndarray or animator.live.sources.Frame
+            RGB uint8 ``(H, W, 3)``, gray uint8 ``(H, W)`` or gray float in [0, 1]; or a source's frame.
+        continuous : bool
+            This frame follows the previous one of the same sequence (video, camera): the track
+            (with :attr:`tracking`), the cost history and the solver's smoothing carry over.
+            False (a still image): the frame is processed on its own.
+        dt : float, optional
+            Seconds since the previous frame (the solver's temporal filter).
+        detection : aam.detection.Detection or None, optional
+            Use this face instead of searching (None: there is no face).
+        start_shape : (N, 2) array, optional
+            Fit from this shape instead of a face (the Label tab's prior or locked points).
+        face_box : (x, y, width, height), optional
+            Take the detected face that overlaps this box most (:func:`choose_face` ``"overlap"``);
+            none overlapping is a miss.
+
+        Returns
+        -------
+        FaceResult
+
+        Raises
+        ------
+        ImageLoadError
+            The frame is not a usable image array.
+        """
+        from aam.detection import as_gray_uint8
+
+        index, name, img, t_cap, cut = 0, "image", frame, time.perf_counter(), False
+        decode_ms = None
+        if hasattr(frame, "image") and hasattr(frame, "t_capture"):
+            index, name, img, t_cap = frame.index, frame.name, frame.image, frame.t_capture
+            decode_ms, cut = frame.decode_ms, bool(getattr(frame, "cut", False))
+        img = np.asarray(img)
+        res = FaceResult(index=index, name=name, image=img, t_capture=t_cap)
+        if decode_ms is not None:
+            res.timings["decode"] = decode_ms
+        if not continuous or cut:
+            # a new sequence or a lone image: nothing of the previous frame carries over
+            if self.solver is not None:
+                self.solver.reset()
+            self._costs.clear()
+        if not (continuous and self.tracking) or cut or start_shape is not None or face_box is not None \
+                or detection is not _SEARCH:
+            self.forget_track()
+        t0 = time.perf_counter()
+        gray = as_gray_uint8(img)
+        grayf = gray.astype(np.float32)
+        grayf *= np.float32(1.0 / 255.0)
+        t_det = t_fit = 0.0
+        shape, cost, reason = None, float("nan"), ""
+        if start_shape is not None:
+            init = np.asarray(start_shape, dtype=np.float64)
+            self.template.check_shape(init, "start shape")
+            t1 = time.perf_counter()
+            t_det += t1 - t0
+            shape, cost, reason, _ = self._fit(grayf, init, img.shape, gray, continuous)
+            res.initial_shape = init
+            t_fit += time.perf_counter() - t1
+        else:
+            if self._prev is not None:
+                res.tracked, res.initial_shape = True, self._prev
+                t1 = time.perf_counter()
+                t_det += t1 - t0
+                shape, cost, reason, _ = self._fit(grayf, self._prev, img.shape, gray, continuous)
+                t_fit += time.perf_counter() - t1
+                t0 = time.perf_counter()
+                if not reason:
+                    shape, cost, reason, det, init = self._verify(gray, grayf, img.shape, shape, cost)
+                    if det is not None:
+                        res.detection, res.tracked, res.initial_shape = det, False, init
+            if shape is None or reason:
+                lost = reason
+                if detection is _SEARCH:
+                    det, res.n_faces = self._find_face(gray, face_box)
+                else:
+                    det = detection
+                t1 = time.perf_counter()
+                t_det += t1 - t0
+                res.detection, res.tracked = det, False
+                if det is None:
+                    shape, reason = None, lost or ("no face overlaps the given box" if face_box is not None
+                                                   else "no face detected")
+                    res.initial_shape = None
+                else:
+                    shape, cost, reason, res.initial_shape = self._fit(grayf, det, img.shape, gray, continuous)
+                    t_fit += time.perf_counter() - t1
+                    self._since_verify = self._misses = 0
+                    if reason and lost:
+                        reason = f"{lost}; after re-detection: {reason}"
+            else:
+                t_det += time.perf_counter() - t0
+        res.timings["detect_track"] = t_det * 1e3
+        res.timings["fit"] = t_fit * 1e3
+        res.fitted_shape, res.cost = shape, cost
+        t0 = time.perf_counter()
+        if shape is not None and not reason:
+            res.accepted = True
+            if continuous:
+                self._costs.append(cost)
+            self._prev = shape if (continuous and self.tracking) else None
+            self.tracker.update_from_shape(shape)
+            if self.solver is not None:
+                if self._calibrate_pending:
+                    self.solver.calibrate_neutral(shape)
+                    self._calibrate_pending = False
+                res.weights = self.solver.solve(shape, dt=dt)
+                res.pose = self._pose()
+        else:
+            res.reason = reason
+            self._prev = None
+        res.timings["solve"] = (time.perf_counter() - t0) * 1e3
+        return res
+
+    def _pose(self):
+        """The head pose of the last solve (pose-aware solver with a camera), else None."""
+        if getattr(self.solver, "camera", None) is None:
+            return None
+        last = getattr(self.solver, "_last_pose", None)  # (R, t, b) batches of the last perspective solve
+        if last is None:
+            return None
+        return {"rotation": np.array(last[0][0]), "translation": np.array(last[1][0])}
