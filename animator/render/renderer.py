@@ -26,14 +26,18 @@ The camera looks down -z (world axes: x right, y up, z towards the viewer) at th
 the mesh's bounding box, taken when :meth:`~HeadRenderer.set_mesh` is called (so expressions do
 not move the camera), from the distance at which the box's bounding sphere just fits the
 vertical and horizontal field of view; ``zoom`` divides that distance.  ``yaw``, ``pitch`` and
-``roll`` (degrees) turn the *head* about that centre: ``R = Rz(roll) Rx(pitch) Ry(yaw)``,
-right-handed, so positive yaw turns the face (+z) towards +x (image right), positive pitch
-tips it down (towards -y) and positive roll turns it counter-clockwise on screen.  The light
-direction is given in world space (towards the light), so it stays fixed on screen while the
-head turns.  :func:`camera_matrices` and
-:func:`project_points` compute the same matrices in numpy, so 2-D landmark positions match
-the rendered pixels: pixel ``(x, y)`` has its centre at integer coordinates, origin top-left
-(the project's shape convention).
+``roll`` (degrees) turn the *head* about that centre with
+:func:`animator.rig.rotation.rotation_matrix` (``R = Rz(roll) Rx(pitch) Ry(yaw)``, the one
+convention shared with :mod:`animator.solve.projection`): positive yaw turns the face (+z)
+towards +x (image right), positive pitch tips it down (towards -y) and positive roll turns it
+counter-clockwise on screen.  The light direction is given in world space (towards the light),
+so it stays fixed on screen while the head turns.  The projection matrix is that of a pinhole
+:class:`animator.solve.projection.Camera` (focal length ``(height / 2) / tan(fov_y / 2)``
+pixels, :func:`gl_projection`); :class:`CameraMatrices` carries that camera and the head's
+:class:`~animator.solve.projection.Pose` in it, so ``projection.project(p, cam.pose, cam.pinhole)``
+gives the rendered pixels too.  :func:`camera_matrices` and :func:`project_points` compute the
+same matrices in numpy, so 2-D landmark positions match the rendered pixels: pixel ``(x, y)``
+has its centre at integer coordinates, origin top-left (the project's shape convention).
 
 Curvature
 ---------
@@ -56,6 +60,8 @@ import numpy as np
 from aam.errors import MeshError, WorkbenchError
 from animator.rig.curvature import MeshCurvature
 from animator.rig.mesh_topology import closed_faces
+from animator.rig.rotation import rotation_matrix
+from animator.solve.projection import Camera, Pose
 from animator.render.skin_luts import DEFAULT_M_MIN, DEFAULT_R_MIN_MM, beckmann_lut, diffuse_lut
 
 #: diagonal of a typical head-with-neck bounding box in mm, for guessing mesh units.
@@ -241,20 +247,32 @@ def _gl(method):
 
 # --------------------------------------------------------------------------- camera (numpy)
 
-def rotation_matrix(yaw: float = 0.0, pitch: float = 0.0, roll: float = 0.0) -> np.ndarray:
-    """``Rz(roll) @ Rx(pitch) @ Ry(yaw)`` (degrees, right-handed), 3x3."""
-    y, p, r = np.radians([yaw, pitch, roll])
-    ry = np.array([[math.cos(y), 0, math.sin(y)], [0, 1, 0], [-math.sin(y), 0, math.cos(y)]])
-    rx = np.array([[1, 0, 0], [0, math.cos(p), -math.sin(p)], [0, math.sin(p), math.cos(p)]])
-    rz = np.array([[math.cos(r), -math.sin(r), 0], [math.sin(r), math.cos(r), 0], [0, 0, 1]])
-    return rz @ rx @ ry
+def gl_projection(camera: Camera, near: float, far: float) -> np.ndarray:
+    """OpenGL projection matrix (column-vector convention, 4x4) of a pinhole :class:`Camera`.
 
+    The matrix maps camera coordinates (looking down -z) to clip space so that, after the
+    viewport transform of a ``camera.width`` x ``camera.height`` image, a point lands on exactly
+    the pixel :func:`animator.solve.projection.project` gives it (pixel centres at integers, y
+    down, principal point ``camera.centre``).
 
-def perspective(fov_y_deg: float, aspect: float, near: float, far: float) -> np.ndarray:
-    """OpenGL perspective projection (column-vector convention), 4x4."""
-    f = 1.0 / math.tan(math.radians(fov_y_deg) / 2.0)
-    return np.array([[f / aspect, 0, 0, 0],
-                     [0, f, 0, 0],
+    Parameters
+    ----------
+    camera : animator.solve.projection.Camera
+        Must be a perspective camera.
+    near, far : float
+        Depth range (positive distances in front of the camera).
+    """
+    if not camera.perspective:
+        raise ValueError("the renderer draws with a perspective camera (Camera.perspective=True)")
+    if not (0 < near < far):
+        raise ValueError(f"need 0 < near < far, got near={near}, far={far}")
+    w, h, f = float(camera.width), float(camera.height), float(camera.focal)
+    cx, cy = camera.centre
+    # x_px = (ndc_x + 1) w / 2 - 1/2 = cx + f x / d  and  y_px = (1 - ndc_y) h / 2 - 1/2 = cy - f y / d
+    off_x = 2.0 * (cx + 0.5) / w - 1.0
+    off_y = 1.0 - 2.0 * (cy + 0.5) / h
+    return np.array([[2.0 * f / w, 0, -off_x, 0],
+                     [0, 2.0 * f / h, -off_y, 0],
                      [0, 0, (far + near) / (near - far), 2 * far * near / (near - far)],
                      [0, 0, -1, 0]])
 
@@ -269,6 +287,10 @@ class CameraMatrices:
     eye: np.ndarray
     width: int
     height: int
+    #: the same camera as a pinhole (:class:`animator.solve.projection.Camera`, focal in pixels)
+    pinhole: Camera = None
+    #: the head's pose in that camera's coordinates (``view @ model`` as yaw/pitch/roll + translation)
+    pose: Pose = None
 
     @property
     def mvp(self) -> np.ndarray:
@@ -315,7 +337,11 @@ def camera_matrices(center, radius: float, width: int, height: int, yaw: float =
     view[:3, 3] = -eye
     near = max(distance - 1.5 * radius, distance * 0.01)
     far = distance + 1.5 * radius
-    return CameraMatrices(model, view, perspective(fov_y, aspect, near, far), eye, int(width), int(height))
+    pinhole = Camera(width=int(width), height=int(height), focal=0.5 * height / math.tan(half_y))
+    # camera coordinates of a mesh point p: view @ model @ p = rot @ p + (c - rot @ c - eye)
+    pose = Pose(yaw=float(yaw), pitch=float(pitch), roll=float(roll), translation=c - rot @ c - eye)
+    return CameraMatrices(model, view, gl_projection(pinhole, near, far), eye, int(width), int(height),
+                          pinhole, pose)
 
 
 def project_points(points3d, camera: CameraMatrices, return_depth: bool = False):

@@ -5,50 +5,18 @@ Head coordinates are right-handed with +y up, +z out of the face and +x toward t
 image has x to the right and **y down**, in pixels, origin at the top-left corner, like every
 shape in the workbench.
 
-Angle conventions (degrees): ``yaw > 0`` turns the nose toward the image's right (the subject
-looks to their left); ``pitch > 0`` lifts the nose; ``roll > 0`` turns the face counter-clockwise
-as the camera sees it.
+Angle conventions (degrees) are :mod:`animator.rig.rotation`'s, shared with the renderer:
+``yaw > 0`` turns the nose toward the image's right (the subject looks to their left);
+``pitch > 0`` tips the nose down; ``roll > 0`` turns the face counter-clockwise as the camera
+sees it. :class:`Camera` is the one pinhole model: the renderer derives its OpenGL projection
+from one (:func:`animator.render.renderer.gl_projection`).
 """
 
 from dataclasses import dataclass, field
 
 import numpy as np
 
-
-def rotation_matrix(yaw=0.0, pitch=0.0, roll=0.0, degrees=True):
-    """The head rotation ``R = Rz(roll) @ Rx(-pitch) @ Ry(yaw)`` (applied as ``R @ x``).
-
-    Parameters
-    ----------
-    yaw, pitch, roll : float
-        Angles, see the module docstring for their signs.
-    degrees : bool
-        Angles in degrees (default) or radians.
-
-    Returns
-    -------
-    (3, 3) float64
-        A proper rotation (orthonormal, determinant +1).
-    """
-    if degrees:
-        yaw, pitch, roll = np.radians([yaw, pitch, roll])
-    cy, sy = np.cos(yaw), np.sin(yaw)
-    cp, sp = np.cos(pitch), np.sin(pitch)
-    cr, sr = np.cos(roll), np.sin(roll)
-    Ry = np.array([[cy, 0, sy], [0, 1, 0], [-sy, 0, cy]])
-    Rx = np.array([[1, 0, 0], [0, cp, sp], [0, -sp, cp]])  # +z -> +y for pitch > 0 (nose up)
-    Rz = np.array([[cr, -sr, 0], [sr, cr, 0], [0, 0, 1]])
-    return Rz @ Rx @ Ry
-
-
-def angles_from_rotation(R):
-    """Inverse of :func:`rotation_matrix`: ``(yaw, pitch, roll)`` in degrees."""
-    R = np.asarray(R, dtype=np.float64)
-    # R = Rz Rx' Ry with Rx' = Rx(-pitch): R[2] = (-cp*sy, -sp, cp*cy)
-    pitch = np.arcsin(np.clip(-R[2, 1], -1, 1))
-    yaw = np.arctan2(-R[2, 0], R[2, 2])
-    roll = np.arctan2(-R[0, 1], R[1, 1])
-    return tuple(float(np.degrees(a)) for a in (yaw, pitch, roll))
+from animator.rig.rotation import angles_from_rotation, rotation_matrix  # noqa: F401  (re-exported)
 
 
 @dataclass
@@ -101,7 +69,7 @@ class Pose:
 
     @property
     def rotation(self):
-        """The 3x3 rotation of :func:`rotation_matrix`."""
+        """The 3x3 rotation of :func:`animator.rig.rotation.rotation_matrix`."""
         return rotation_matrix(self.yaw, self.pitch, self.roll)
 
 

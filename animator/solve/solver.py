@@ -38,6 +38,7 @@ from aam.errors import ModelError
 from aam.procrustes import similarity_align
 
 from animator.rig.actions import ACTIONS, EXPRESSIVE_ACTIONS
+from animator.rig.rotation import axis_angle_matrix
 from animator.solve.boxqp import solve_box_qp, solve_box_qp_one
 from animator.solve.filters import ExponentialFilter, OneEuroFilter
 
@@ -334,17 +335,6 @@ class WeightSolver(_PostProcessing):
         return (b[0], res[0]) if single else (b, res)
 
 
-def _rodrigues(w):
-    """Batched rotation matrices ``exp([w]x)`` of rotation vectors ``(K, 3)``."""
-    th = np.linalg.norm(w, axis=1)
-    k = w / np.maximum(th, 1e-300)[:, None]
-    Kx = np.zeros((len(w), 3, 3))
-    Kx[:, 0, 1], Kx[:, 0, 2], Kx[:, 1, 2] = -k[:, 2], k[:, 1], -k[:, 0]
-    Kx[:, 1, 0], Kx[:, 2, 0], Kx[:, 2, 1] = k[:, 2], -k[:, 1], k[:, 0]
-    s, c = np.sin(th)[:, None, None], (1 - np.cos(th))[:, None, None]
-    return np.eye(3) + s * Kx + c * (Kx @ Kx)
-
-
 class PoseAwareSolver(_PostProcessing):
     """Weights with the out-of-plane head pose taken from the head rig.
 
@@ -384,6 +374,7 @@ class PoseAwareSolver(_PostProcessing):
         self.iterations = int(iterations if iterations is not None else 4)
         self.warm_iterations = 2
         self.warm_tolerance = 0.05
+        self.warm_step_tolerance = 1e-2
         self._prev = None
         self.lower, self.upper = float(lower), float(upper)
         self._init_post(smoothing, gains, clamp, **filter_args)
@@ -474,7 +465,10 @@ class PoseAwareSolver(_PostProcessing):
             H = AT @ A
             g = -(AT @ rhs[..., None])[..., 0]
             z = solve_box_qp(H, g, lo, hi)
-            R = _rodrigues(z[:, :3]) @ R
+            # how far this step moved: pose increments (radians, head units) and the weights
+            # (z holds the new weights themselves); all ~1 at full scale
+            step = np.maximum(np.abs(z[:, :6]).max(axis=1), np.abs(z[:, 6:] - b).max(axis=1))
+            R = axis_angle_matrix(z[:, :3]) @ R
             t = t + z[:, 3:6]
             b = z[:, 6:]
         X = self.X0 + (b @ self._Dflat).reshape(K, N, 3)
@@ -484,21 +478,25 @@ class PoseAwareSolver(_PostProcessing):
         rms = np.sqrt(np.mean(np.sum((proj - Y) ** 2, -1), -1))
         rad = np.sqrt(np.mean(np.sum((Y - Y.mean(1, keepdims=True)) ** 2, -1), -1))
         self._last_pose = (R, t, b)
+        self._last_step = step if iterations else np.zeros(K)
         return b, rms / rad, R
 
     def solve(self, shape, dt=None):
         """Weights of one video frame (see :meth:`WeightSolver.solve`).
 
         With a camera, the previous frame's pose and weights start the Gauss-Newton solve
-        (``warm_iterations`` steps instead of the full start); a poor result (relative residual
-        above ``warm_tolerance``) is redone from scratch. :meth:`reset` forgets the previous frame.
+        (``warm_iterations`` steps instead of the full start). A result that is poor (relative
+        residual above ``warm_tolerance``) or not yet converged (the last Gauss-Newton step still
+        moved a weight, an angle in radians or the translation by more than
+        ``warm_step_tolerance``, as after a jump to an unrelated pose) is redone from scratch. :meth:`reset` forgets the previous frame.
         """
         if self.camera is None or self._prev is None:
             r = super().solve(shape, dt)
         else:
             Y, _ = _as_batch(shape, self.n_points)
             raw, res, _ = self._perspective(Y, self.warm_iterations, start=self._prev)
-            if not (np.isfinite(res[0]) and res[0] <= self.warm_tolerance):
+            converged = self._last_step[0] <= self.warm_step_tolerance
+            if not (np.isfinite(res[0]) and res[0] <= self.warm_tolerance and converged):
                 raw, res, _ = self._perspective(Y, self.iterations)
             b = self._post(raw[0], dt)
             r = WeightResult(actions=b, weights=normalise_weights(b), raw=raw[0], residual=float(res[0]))

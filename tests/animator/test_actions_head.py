@@ -248,7 +248,7 @@ def test_rotation_conventions():
     nose = np.array([[0, 0, 10.0]])
     cx, cy = cam.centre
     assert project(nose, Pose(yaw=20), cam)[0, 0] > cx + 1       # yaw > 0: nose to the image right
-    assert project(nose, Pose(pitch=20), cam)[0, 1] < cy - 1     # pitch > 0: nose up (y down)
+    assert project(nose, Pose(pitch=20), cam)[0, 1] > cy + 1     # pitch > 0: nose down (y down)
     right = project(np.array([[5.0, 0, 0]]), Pose(roll=30), cam)[0]
     assert right[1] < cy                                          # roll > 0: counter-clockwise on screen
 
