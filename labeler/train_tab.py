@@ -15,6 +15,7 @@ from PySide6.QtWidgets import (QComboBox, QDoubleSpinBox, QFileDialog, QFormLayo
 
 from aam.errors import WorkbenchError
 from aam.imageio import load_image
+from aam.training import train_aam
 
 from .placement_service import PlacementService
 from .workers import Task, guarded
@@ -33,21 +34,30 @@ def split_holdout(items, fraction, seed=0):
 
 
 def train_from_items(items, template, progress=None, **params):
-    """Load ``[(image_path, shape)]`` and call :func:`aam.training.train_aam` (worker-thread function)."""
-    from aam.training import train_aam
+    """Train an AAM from ``[(image_path, shape)]`` (the Train tab's worker-thread function).
 
-    images, shapes = [], []
-    for k, (p, s) in enumerate(items):
-        images.append(load_image(p))
-        shapes.append(s)
-        if progress:
-            progress(k + 1, 2 * len(items), f"loaded {os.path.basename(p)}")
+    The paths go to :func:`aam.training.train_aam` as they are: it reads one image at a time, so
+    memory grows with the appearance vectors, not with the decoded images (as the command
+    line's ``train`` does).
 
-    def prog(done, total, message=""):
-        if progress:
-            progress(len(items) + int(done * len(items) / max(total, 1)), 2 * len(items), message)
+    Parameters
+    ----------
+    items : sequence of (str, (N, 2) ndarray)
+        Image file paths and their landmarks.
+    template : aam.templates.Template
+    progress : callable, optional
+        ``progress(done, total, message)``, passed through; it may raise to cancel
+        (:class:`labeler.workers.Cancelled`).
+    **params
+        Keyword arguments of :func:`~aam.training.train_aam` (:meth:`TrainTab.params`).
 
-    return train_aam(images, shapes, template, progress=prog, **params)
+    Returns
+    -------
+    aam.model.AAM
+    """
+    paths = [os.fspath(p) for p, _ in items]
+    shapes = [s for _, s in items]
+    return train_aam(paths, shapes, template, progress=progress, **params)
 
 
 def nme_errors(preds, gts, template):
@@ -299,10 +309,6 @@ class TrainTab(QWidget):
         items = self.project.verified_items()
         if len(items) < 3:
             raise WorkbenchError(f"need at least 3 verified, fully labelled images to train (have {len(items)})")
-        try:
-            import aam.training  # noqa: F401
-        except ImportError as e:
-            raise WorkbenchError(f"the training module is not available ({e})") from None
         train, held = split_holdout(items, self.holdout.value())
         self.trained_items, self.heldout_items = train, held
         params = self.params()
