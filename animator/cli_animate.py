@@ -1,8 +1,12 @@
 """``aam-workbench animate model.aam SOURCE --out weights.csv [--render out.mp4]``.
 
 For every frame of SOURCE (an image, a folder of images, a video file, or a webcam index such as
-``0``): detect/track the face, place the model's reference shape on it (or start from the last
-fitted shape), fit the AAM, solve the basic-action weights, and write one CSV row per frame.
+``0``, read by :func:`animator.live.sources.open_source`): one call of
+:meth:`animator.face_pipeline.FacePipeline.process` (detect or track the face, place the model's
+reference shape on it at several box scales or start from the last fitted shape, fit the AAM,
+judge the fit, solve the basic-action weights), then one CSV row per frame (a frame without an
+accepted fit has ``face`` 0 and says why in ``no_face_reason``). The defaults are the Animate
+tab's (:data:`animator.face_pipeline.ANIMATE_SETTINGS`), so both give the same weights.
 With ``--render`` the default head, driven by the weights, is rendered with the skin shader into a
 video (needs :mod:`animator.render.renderer` and an OpenGL context; imported only then).
 
@@ -14,12 +18,10 @@ focal length is ``--focal`` (default: the frame width, about a 53 degree webcam)
 
 import csv
 import io
-import os
 import sys
 import time
 
-import numpy as np
-
+from animator.face_pipeline import ANIMATE_SETTINGS
 from animator.rig.actions import ACTIONS, EXPRESSIVE_ACTIONS
 
 MAX_FRAMES_DEFAULT = 100_000
@@ -34,8 +36,12 @@ def add_parser(subparsers):
     p.add_argument("--out", required=True, help="CSV file of per-frame weights (written atomically)")
     p.add_argument("--render", help="also render the driven head into this video (.mp4/.avi)")
     p.add_argument("--db", help="expression database (.json/.npz); default: derived from the default head")
-    p.add_argument("--fitter", choices=("fast", "accurate"), default="fast")
-    p.add_argument("--max-iters", type=int, default=20)
+    p.add_argument("--fitter", choices=("fast", "accurate"), default=ANIMATE_SETTINGS["fitter"])
+    p.add_argument("--max-iters", type=int, default=ANIMATE_SETTINGS["max_iters"], help="fitter iterations per scale")
+    p.add_argument("--start-scales", type=float, nargs="+", default=list(ANIMATE_SETTINGS["start_scales"]),
+                   help="a fit from a detection starts from the face box scaled by each and keeps the best")
+    p.add_argument("--face", choices=("best", "largest"), default=ANIMATE_SETTINGS["face_choice"],
+                   help="which of several detected faces to take (highest detector score, or largest)")
     p.add_argument("--smoothing", choices=("none", "exponential", "one_euro"), default="none")
     p.add_argument("--alpha", type=float, default=0.5, help="exponential smoothing factor")
     p.add_argument("--calibrate-first", action="store_true",
@@ -46,45 +52,6 @@ def add_parser(subparsers):
     p.add_argument("--max-frames", type=int, default=MAX_FRAMES_DEFAULT)
     p.set_defaults(func=run)
     return p
-
-
-def is_sequence(source):
-    """Whether consecutive frames of ``source`` show the same face (video, camera) or not (images)."""
-    from aam.imageio import is_image_file
-
-    return not (os.path.isdir(source) or (os.path.isfile(source) and is_image_file(source)))
-
-
-def iter_frames(source, max_frames=MAX_FRAMES_DEFAULT):
-    """Yield ``(name, rgb_uint8_frame)`` from an image, an image folder, a video or a webcam index."""
-    from aam.errors import ImageLoadError
-    from aam.imageio import is_image_file, load_image
-
-    if os.path.isdir(source):
-        names = sorted(n for n in os.listdir(source) if is_image_file(n))
-        if not names:
-            raise ImageLoadError(f"{source}: no images in this folder")
-        for n in names[:max_frames]:
-            yield n, load_image(os.path.join(source, n))
-        return
-    if os.path.isfile(source) and is_image_file(source):
-        yield os.path.basename(source), load_image(source)
-        return
-    import cv2
-
-    cap = cv2.VideoCapture(int(source) if source.isdigit() else source)
-    if not cap.isOpened():
-        raise ImageLoadError(f"{source}: cannot open as image, folder, video or camera")
-    try:
-        k = 0
-        while k < max_frames:
-            ok, bgr = cap.read()
-            if not ok:
-                break
-            yield f"frame_{k:06d}", cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
-            k += 1
-    finally:
-        cap.release()
 
 
 def _make_solver(args, width, height):
@@ -135,73 +102,71 @@ class _VideoOut:
 
 
 def run(args):
-    """Run the ``animate`` command; returns the process exit status."""
+    """Run the ``animate`` command; returns the process exit status.
+
+    Frames come from :func:`animator.live.sources.open_source`; each goes through one
+    :class:`animator.face_pipeline.FacePipeline` (configured from the arguments as the Animate
+    tab configures its own, :data:`animator.face_pipeline.ANIMATE_SETTINGS`), with the track
+    carried over only for videos and cameras.
+    """
     from aam.atomic import atomic_write_text
     from aam.detection import RotationInvariantDetector
-    from aam.tracking import FaceTracker
     from aam.errors import WorkbenchError
     from aam.model_io import load_aam
-    from aam.placement import place_shape
+
+    from animator.face_pipeline import FacePipeline
+    from animator.live.sources import open_source
 
     try:
         model = load_aam(args.model)
+        src = open_source(args.source)
+        src.open()
     except WorkbenchError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
-    tracker = FaceTracker(RotationInvariantDetector(max_roll_deg=90), template=model.template)
-    solver = head = video = None
+    face = video = None
     rows = []
-    prev = None
-    calibrated = False
-    track = is_sequence(args.source)  # a folder of photos: every image is a new face
     t_start = time.perf_counter()
+    dt = 1.0 / (src.fps or args.fps)
     try:
-        for k, (name, frame) in enumerate(iter_frames(args.source, args.max_frames)):
-            if solver is None:
-                solver, head = _make_solver(args, frame.shape[1], frame.shape[0])
-                n_expected = solver.n_points if hasattr(solver, "n_points") else solver.db.n_points
-                if n_expected != model.n_points:
-                    print(f"error: the model has {model.n_points} points, the expression database {n_expected}",
-                          file=sys.stderr)
-                    return 2
+        while len(rows) < args.max_frames:
+            frame = src.read()
+            if frame is None:
+                break
+            if face is None:
+                h, w = frame.image.shape[:2]
+                solver, head = _make_solver(args, w, h)
+                face = FacePipeline(model, solver=solver, detector=RotationInvariantDetector(max_roll_deg=90),
+                                    fitter=args.fitter, max_iters=args.max_iters, start_scales=args.start_scales,
+                                    face_choice=args.face, calibrate_first=args.calibrate_first)
                 if args.render:
                     video = _VideoOut(args.render, head, args.fps)
-            init = prev
-            if init is None:
-                det = tracker.update(frame)
-                if det is not None:
-                    init = place_shape(model.reference_shape, det, model.template)
-            if init is None:
-                rows.append([k, name, 0] + [""] * (len(ACTIONS) + len(EXPRESSIVE_ACTIONS) + 1))
-                if video is not None:
-                    video.add(np.zeros(len(EXPRESSIVE_ACTIONS)))
-                continue
-            fit = model.fit(frame, init, fitter=args.fitter, max_iters=args.max_iters, record_costs=False)
-            shape = fit.shape
-            if args.calibrate_first and not calibrated and hasattr(solver, "calibrate_neutral"):
-                solver.calibrate_neutral(shape)
-                calibrated = True
-            res = solver.solve(shape, dt=1.0 / args.fps)
-            prev = shape if (track and np.all(np.isfinite(shape))) else None
-            if prev is not None:
-                tracker.update_from_shape(prev)
-            elif not track:
-                tracker.reset()
-            rows.append([k, name, 1] + [f"{w:.6f}" for w in res.weights] + [f"{b:.6f}" for b in res.actions]
-                        + [f"{res.residual:.6g}"])
+            res = face.process(frame, continuous=src.continuous, dt=dt)
+            if res.weights is None:
+                rows.append([frame.index, frame.name, 0] + [""] * (len(ACTIONS) + len(EXPRESSIVE_ACTIONS) + 1)
+                            + [res.reason])
+            else:
+                r = res.weights
+                # ten decimals: the file reproduces the weights to 1e-10 (the Animate tab shows the same)
+                rows.append([frame.index, frame.name, 1] + [f"{v:.10f}" for v in r.weights]
+                            + [f"{b:.10f}" for b in r.actions] + [f"{r.residual:.6g}", ""])
             if video is not None:
                 video.add(res.actions)
     except WorkbenchError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
     finally:
+        src.close()
         if video is not None:
             video.close()
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
-    w.writerow(["frame", "source", "face"] + list(ACTIONS) + [f"b_{a}" for a in EXPRESSIVE_ACTIONS] + ["residual"])
+    w.writerow(["frame", "source", "face"] + list(ACTIONS) + [f"b_{a}" for a in EXPRESSIVE_ACTIONS]
+               + ["residual", "no_face_reason"])
     w.writerows(rows)
     atomic_write_text(args.out, buf.getvalue())
     n_face = sum(1 for r in rows if r[2] == 1)
-    print(f"{len(rows)} frames, face in {n_face}, {time.perf_counter() - t_start:.1f} s -> {args.out}", file=sys.stderr)
+    skipped = getattr(src, "skipped", [])
+    print(f"{len(rows)} frames, face in {n_face}" + (f", {len(skipped)} unreadable images skipped" if skipped else "")
+          + f", {time.perf_counter() - t_start:.1f} s -> {args.out}", file=sys.stderr)
     return 0

@@ -50,6 +50,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from aam.errors import ModelError
+from aam.placement import MULTI_START_SCALES
 
 #: the face choices :class:`FacePipeline` knows
 FACE_CHOICES = ("best", "largest", "overlap")
@@ -58,6 +59,12 @@ FACE_CHOICES = ("best", "largest", "overlap")
 FACE_STAGES = ("detect_track", "fit", "solve")
 
 _SEARCH = object()  # "no detection given: search the frame"
+
+#: Settings the Animate tab's image/folder runs and the ``animate`` command share (the command's
+#: defaults): the fast fitter, and each detected face fitted from four box scalings (a Haar box
+#: often hugs the inner face; :data:`aam.placement.MULTI_START_SCALES`), which only costs on
+#: frames that start from a detection
+ANIMATE_SETTINGS = {"fitter": "fast", "max_iters": 10, "start_scales": MULTI_START_SCALES, "face_choice": "best"}
 
 
 # ============================================================================ face choice

@@ -13,7 +13,9 @@ The six expressive sliders are the action weights ``b`` that drive the head
 dragging it rescales the six so that their sum is ``1 - normal`` (all the way up: neutral face).
 
 Fitting runs in a worker thread (:class:`animator.ui.live_dock.PipelineThread` with
-:class:`animator.live.pipeline.LivePipeline`), one result per image; the list under the image
+:class:`animator.live.pipeline.LivePipeline` around the per-frame
+:class:`animator.face_pipeline.FacePipeline`, set up as the ``animate`` command's defaults,
+:data:`animator.face_pipeline.ANIMATE_SETTINGS`), one result per image; the list under the image
 browses a folder's results. Everything the buttons do is a method (:meth:`AnimatorTab.load_model`,
 :meth:`~AnimatorTab.run_on`, :meth:`~AnimatorTab.set_action_weights`...), so tests and scripts
 drive the tab without dialogs.
@@ -404,13 +406,12 @@ class AnimatorTab(QWidget):
     # ---------------------------------------------------------------- fitting images
 
     def _make_pipeline(self):
-        from aam.placement import MULTI_START_SCALES
-
+        from animator.face_pipeline import ANIMATE_SETTINGS
         from animator.live.pipeline import LivePipeline
         if self.pipeline is None:
-            # images and folders are fitted one by one from detections: several starts (see
-            # aam.placement.fit_from_detection) cost a few times more and fit far better
-            self.pipeline = LivePipeline(self.model, head=self.head, start_scales=MULTI_START_SCALES)
+            # the settings the ``animate`` command defaults to, so both give the same weights:
+            # images and folders are fitted one by one from detections, from several box scales
+            self.pipeline = LivePipeline(self.model, head=self.head, **ANIMATE_SETTINGS)
         return self.pipeline
 
     def run_on(self, path):

@@ -1,0 +1,235 @@
+"""The per-frame component (:class:`animator.face_pipeline.FacePipeline`) and the entry points
+that must give the same numbers because they call it: ``aam-workbench animate`` and the Animate
+tab's folder run.
+
+Test data: the live pipeline's renders of the default head with a small AAM trained on renders
+(:func:`tests.animator.test_live_pipeline.make_live_data`), made once per session.
+"""
+
+import csv
+import os
+
+import numpy as np
+import pytest
+
+from aam.detection import Detection
+from aam.errors import ModelError
+from animator.face_pipeline import ANIMATE_SETTINGS, FACE_STAGES, FacePipeline, FaceResult, box_iou, choose_face
+from tests.animator.test_live_pipeline import H, N_IMAGES, W, live_data_folder
+
+
+@pytest.fixture(scope="module")
+def data(tmp_path_factory):
+    import json
+
+    from aam.model_io import load_aam
+    from aam.imageio import load_image
+    from animator.rig.head import default_head
+
+    folder = live_data_folder(tmp_path_factory)
+    truth = np.load(os.path.join(folder, "truth.npz"), allow_pickle=False)
+    with open(os.path.join(folder, "placement.json"), encoding="utf-8") as fh:
+        cal = json.load(fh)
+    images = os.path.join(folder, "images")
+    return {"folder": folder, "model_path": os.path.join(folder, "model.aam"), "placement": cal,
+            "placement_path": os.path.join(folder, "placement.json"),
+            "model": load_aam(os.path.join(folder, "model.aam")), "head": default_head(), "images": images,
+            "stills": [load_image(os.path.join(images, f"face_{k}.png")) for k in range(N_IMAGES)],
+            **{k: truth[k] for k in truth.files}}
+
+
+def _solver(head):
+    from animator.solve.expression_db import ExpressionDatabase
+    from animator.solve.solver import WeightSolver
+    return WeightSolver(ExpressionDatabase.from_head(head))
+
+
+def _face(data, **kw):
+    kw.setdefault("placement_calibration", data["placement"])
+    return FacePipeline(data["model"], **kw)
+
+
+def _nme(pred, truth):
+    return float(np.mean(np.linalg.norm(pred - truth, axis=1)) / np.linalg.norm(truth[45] - truth[36]))
+
+
+# ------------------------------------------------------------------------------- face choice
+
+
+def test_choose_face_by_score_size_and_overlap():
+    small_sure = Detection(center=(50.0, 50.0), size=40.0, roll_deg=0.0, score=60.0)
+    big_weak = Detection(center=(200.0, 80.0), size=120.0, roll_deg=0.0, score=12.0)
+    faces = [small_sure, big_weak]
+    assert choose_face(faces, "best") is small_sure
+    assert choose_face(faces, "largest") is big_weak
+    # the annotated face is the small one: overlap picks it whatever the scores say
+    assert choose_face(faces, "overlap", face_box=(35, 35, 30, 30)) is small_sure
+    assert choose_face(faces, "overlap", face_box=(150, 30, 100, 100)) is big_weak
+    assert choose_face(faces, "overlap", face_box=(400, 400, 20, 20)) is None   # none overlaps: a miss
+    assert choose_face([], "best") is None
+    assert box_iou((0, 0, 10, 10), (0, 0, 10, 10)) == 1.0
+    with pytest.raises(ModelError, match="face box"):
+        choose_face(faces, "overlap")
+    with pytest.raises(ModelError, match="face choice"):
+        choose_face(faces, "nearest")
+
+
+def test_settings_are_checked(data):
+    with pytest.raises(ModelError, match="face choice"):
+        _face(data, face_choice="nearest")
+    with pytest.raises(ModelError, match="fitter"):
+        _face(data, fitter="slow")
+    with pytest.raises(ModelError, match="start scales"):
+        _face(data, start_scales=(1.0, -1.0))
+    from animator.solve.solver import PoseAwareSolver
+    with pytest.raises(ModelError, match="neutral"):
+        _face(data, solver=PoseAwareSolver(data["head"]), calibrate_first=True)
+
+
+# ------------------------------------------------------------------------------- one frame
+
+
+def test_still_image_result_has_every_stage(data):
+    face = _face(data, solver=_solver(data["head"]), fitter="accurate", max_iters=20, tracking=False)
+    res = face.process(data["stills"][0])
+    assert isinstance(res, FaceResult) and res.accepted and res.reason == ""
+    assert res.detection is not None and res.n_faces >= 1 and not res.tracked
+    assert res.initial_shape.shape == (68, 2) and res.shape is res.fitted_shape
+    assert _nme(res.shape, data["image_shapes"][0]) < 0.08
+    assert _nme(res.shape, data["image_shapes"][0]) < _nme(res.initial_shape, data["image_shapes"][0])
+    assert np.isfinite(res.cost) and res.cost > 0
+    w = res.weights.weights
+    assert w.shape == (7,) and abs(w.sum() - 1) < 1e-9 and np.all(w >= 0)
+    assert set(res.timings) == set(FACE_STAGES) and all(v >= 0 for v in res.timings.values())
+    assert res.timings["fit"] > 0 and res.timings["detect_track"] > 0
+    # the same frame again gives the same numbers: a still image carries nothing over
+    again = face.process(data["stills"][0])
+    np.testing.assert_array_equal(again.shape, res.shape)
+    np.testing.assert_array_equal(again.weights.actions, res.weights.actions)
+
+
+def test_without_a_solver_there_are_no_weights(data):
+    res = _face(data).process(data["stills"][1])
+    assert res.accepted and res.weights is None and res.pose is None and res.timings["solve"] < 5
+
+
+def test_pose_aware_solver_gives_the_head_pose(data):
+    from animator.solve.projection import Camera
+    from animator.solve.solver import PoseAwareSolver
+    solver = PoseAwareSolver(data["head"], camera=Camera(width=W, height=H, focal=float(W)))
+    res = _face(data, solver=solver).process(data["stills"][0])
+    assert res.accepted and res.pose is not None
+    R = res.pose["rotation"]
+    np.testing.assert_allclose(R @ R.T, np.eye(3), atol=1e-9)
+    assert res.pose["translation"][2] < 0          # the head is in front of the camera (-z)
+
+
+def test_rejection_reasons(data):
+    face = _face(data, solver=_solver(data["head"]))
+    blank = np.full((H, W, 3), 90, np.uint8)
+    res = face.process(blank)
+    assert not res.accepted and res.reason == "no face detected" and res.shape is None and res.weights is None
+    assert res.detection is None and res.fitted_shape is None and not np.isfinite(res.cost)
+    # a face box where no face is: a miss, named as such
+    res = face.process(data["stills"][0], face_box=(0, 0, 10, 10))
+    assert not res.accepted and "overlaps" in res.reason
+    # a start shape far off the face: the fit runs, the judge says why it is not a face fit
+    shape = data["image_shapes"][0]
+    tiny = (shape - shape.mean(0)) * 0.02 + shape.mean(0)
+    res = face.process(data["stills"][0], start_shape=tiny)
+    assert not res.accepted and "too small" in res.reason and res.fitted_shape is not None
+    # a flat image under a good shape: no texture
+    res = face.process(blank, start_shape=shape)
+    assert not res.accepted and "texture" in res.reason
+    # the judge's cost check works on sequences only
+    good = data["video_shapes"][0]
+    for _ in range(6):
+        face.cost_history.append(0.01)
+    assert "cost" in face.judge(good, 1.0, (H, W))
+    assert face.judge(good, 1.0, (H, W), continuous=False) == ""
+
+
+def test_tracking_carries_over_in_a_sequence_and_reset_starts_again(data):
+    frames = list(data["video_frames"][:6])
+    face = _face(data, solver=_solver(data["head"]))
+    seq = [face.process(f, continuous=True) for f in frames]
+    assert seq[0].detection is not None and not seq[0].tracked
+    assert all(r.accepted for r in seq)
+    assert all(r.tracked and r.detection is None for r in seq[1:])
+    np.testing.assert_array_equal(seq[2].initial_shape, seq[1].shape)   # started from the last shape
+    assert _nme(seq[-1].shape, data["video_shapes"][5]) < 0.08
+    # reset(): the next frame is a detection again, and the whole run repeats exactly
+    face.reset()
+    again = [face.process(f, continuous=True) for f in frames]
+    assert again[0].detection is not None and not again[0].tracked
+    for a, b in zip(seq, again):
+        np.testing.assert_array_equal(a.shape, b.shape)
+    # the same frames as stills: every one a detection, no track kept
+    stills = [face.process(f) for f in frames]
+    assert all(r.detection is not None and not r.tracked for r in stills)
+    # tracking off: a video is detected frame by frame too
+    off = _face(data, tracking=False)
+    assert all(not off.process(f, continuous=True).tracked for f in frames[:3])
+
+
+def test_a_given_detection_or_start_shape_skips_the_search(data):
+    face = _face(data)
+    first = face.process(data["stills"][2])
+    res = face.process(data["stills"][2], detection=first.detection)
+    assert res.n_faces == 0 and res.detection is first.detection
+    np.testing.assert_array_equal(res.shape, first.shape)
+    res = face.process(data["stills"][2], detection=None)
+    assert not res.accepted and res.reason == "no face detected"
+    res = face.process(data["stills"][2], start_shape=first.initial_shape)
+    assert res.detection is None and res.accepted
+    np.testing.assert_array_equal(res.initial_shape, first.initial_shape)
+
+
+# ------------------------------------------------------------------------------- entry points
+
+
+def test_animate_command_and_animate_tab_give_the_same_weights(data, tmp_path, qtbot):
+    """``aam-workbench animate FOLDER`` and the Animate tab's folder run: one component, one answer."""
+    pytest.importorskip("PySide6")
+    from labeler.cli import main
+    from animator.ui.animate_tab import AnimatorTab
+
+    out = tmp_path / "w.csv"
+    assert main(["animate", data["model_path"], data["images"], "--out", str(out)]) == 0
+    rows = list(csv.DictReader(open(out, newline="")))
+    assert [r["source"] for r in rows] == [f"face_{k}.png" for k in range(N_IMAGES)]   # broken file skipped
+
+    from animator.render.skin_luts import bake_beckmann_lut, bake_diffuse_lut
+    luts = bake_diffuse_lut(n_ndotl=64, n_curvature=32, n_samples=129), bake_beckmann_lut(64, 32)
+    tab = AnimatorTab(head=data["head"], luts=luts)
+    qtbot.addWidget(tab)
+    tab.show_error_dialogs = False
+    tab.set_model(data["model"])
+    with qtbot.waitSignal(tab.results_ready, timeout=120000):
+        assert tab.run_on(data["images"])
+    results = tab.results
+    assert [r.name for r in results] == [r["source"] for r in rows]
+    found = 0
+    for r, row in zip(results, rows):
+        assert (row["face"] == "1") == r.face_found, (r.name, r.reason, row["no_face_reason"])
+        if r.face_found:
+            found += 1
+            from animator.rig.actions import ACTIONS, EXPRESSIVE_ACTIONS
+            np.testing.assert_allclose([float(row[a]) for a in ACTIONS], r.weights.weights, rtol=0, atol=1e-9)
+            np.testing.assert_allclose([float(row[f"b_{a}"]) for a in EXPRESSIVE_ACTIONS], r.weights.actions,
+                                       rtol=0, atol=1e-9)
+        else:
+            assert row["no_face_reason"] == r.reason
+    assert found >= 2
+    # and the component itself, configured as the command configures it
+    from aam.detection import RotationInvariantDetector
+    from animator.live.sources import FolderSource
+    face = FacePipeline(data["model"], solver=_solver(data["head"]), detector=RotationInvariantDetector(max_roll_deg=90),
+                        **ANIMATE_SETTINGS)
+    src = FolderSource(data["images"])
+    direct = [face.process(fr, continuous=src.continuous, dt=1 / 30) for fr in src]
+    for a, b in zip(direct, results):
+        assert a.accepted == b.accepted
+        if a.accepted:
+            assert np.abs(a.shape - b.shape).max() < 1e-9
+            assert np.abs(a.weights.weights - b.weights.weights).max() < 1e-9
