@@ -50,6 +50,8 @@ def add_parser(subparsers):
     p.add_argument("--focal", type=float, help="camera focal length in pixels for --pose-aware")
     p.add_argument("--fps", type=float, default=30.0, help="frame rate of image folders and of --render")
     p.add_argument("--max-frames", type=int, default=MAX_FRAMES_DEFAULT)
+    from animator.export.cli import add_export_arguments
+    add_export_arguments(p)  # --export, --export-format, --arkit-names, --channels, --stream
     p.set_defaults(func=run)
     return p
 
@@ -114,10 +116,12 @@ def run(args):
     from aam.errors import WorkbenchError
     from aam.model_io import load_aam
 
+    from animator.export.cli import AnimateExport
     from animator.face_pipeline import FacePipeline
     from animator.live.sources import open_source
 
     try:
+        export = AnimateExport.from_args(args)  # bad --export/--stream/--channels fail before any work
         model = load_aam(args.model)
         src = open_source(args.source)
         src.open()
@@ -142,6 +146,7 @@ def run(args):
                 if args.render:
                     video = _VideoOut(args.render, head, args.fps)
             res = face.process(frame, continuous=src.continuous, dt=dt)
+            export.add(frame, res, solver, head)
             if res.weights is None:
                 rows.append([frame.index, frame.name, 0] + [""] * (len(ACTIONS) + len(EXPRESSIVE_ACTIONS) + 1)
                             + [res.reason])
@@ -165,6 +170,8 @@ def run(args):
                + ["residual", "no_face_reason"])
     w.writerows(rows)
     atomic_write_text(args.out, buf.getvalue())
+    if export.finish(fps=src.fps or args.fps):
+        return 2
     n_face = sum(1 for r in rows if r[2] == 1)
     skipped = getattr(src, "skipped", [])
     print(f"{len(rows)} frames, face in {n_face}" + (f", {len(skipped)} unreadable images skipped" if skipped else "")
