@@ -29,6 +29,8 @@ import time
 
 import numpy as np
 
+# benchmarks/common.py is numpy-only and loads aam/metrics.py by file path, so this venv scores
+# its fits with the workbench's own metrics (a missed face is a failure)
 sys.path.insert(0, os.path.abspath(os.path.join(os.path.dirname(__file__), "..")))
 from benchmarks import common  # noqa: E402
 
@@ -164,13 +166,13 @@ def main(argv=None):
 
     rows = {}
     errs = common.errors_of(hog_shapes, gts)
-    rows["hog"] = dict(common.summarise(errs, hog_ms, fit_cpu_ms=hog_cpu),
+    rows["hog"] = dict(common.summarise(errs, fit_ms=hog_ms, fit_cpu_ms=hog_cpu),
                        detect_ms_median=float(np.median(det_ms)),
                        detect_cpu_ms_median=float(np.median(det_cpu)),
                        errors=errs, fit_ms=hog_ms, fit_cpu_ms=hog_cpu, detect_ms=det_ms,
                        shapes=[None if s is None else s.tolist() for s in hog_shapes])
     errs = common.errors_of(box_shapes, gts)
-    rows["start_box"] = dict(common.summarise(errs, box_ms, fit_cpu_ms=box_cpu), errors=errs,
+    rows["start_box"] = dict(common.summarise(errs, fit_ms=box_ms, fit_cpu_ms=box_cpu), errors=errs,
                              fit_ms=box_ms, fit_cpu_ms=box_cpu,
                              box_relation=rel.tolist(), n_calibration=len(rels),
                              shapes=[s.tolist() for s in box_shapes])

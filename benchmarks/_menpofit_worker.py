@@ -27,7 +27,8 @@ import warnings
 
 import numpy as np
 
-# benchmarks/common.py is numpy-only, so the same scoring code runs in this venv
+# benchmarks/common.py is numpy-only and loads aam/metrics.py by file path, so this venv scores
+# its fits with the workbench's own metrics (a missed face is a failure)
 sys.path.insert(0, os.path.abspath(os.path.join(os.path.dirname(__file__), "..")))
 from benchmarks import common  # noqa: E402
 
@@ -159,7 +160,7 @@ def main(argv=None):
                 shapes.append(r.final_shape.points[:, ::-1] + off)
                 iters.append(int(r.n_iters))
             errs = common.errors_of(shapes, gts)
-            row = common.summarise(errs, ms, fit_cpu_ms=cpu)
+            row = common.summarise(errs, fit_ms=ms, fit_cpu_ms=cpu)
             row.update({"features": feat, "fitter": fit_name, "train_s": train_s,
                         "n_iters_mean": float(np.mean(iters)),
                         "reference_shape_max_diff_px": ref_diff,

@@ -2,8 +2,9 @@
 
 This module needs numpy only (and runs under numpy 1.x too), because the peer workers
 (``_menpofit_worker.py``, ``_dlib_landmarks_worker.py``) import it by path from inside their own
-virtual environments, where our ``aam`` package is not installed. That way every side of a
-benchmark scores its shapes with the very same code.
+virtual environments, where our ``aam`` package is not installed. Its metrics are ``aam/metrics.py``
+itself, loaded by file path (:func:`load_metrics`), so every side of a benchmark scores its shapes
+with the very code the workbench uses.
 
 Conventions: shapes are ``(N, 2)`` float64 arrays of 0-based ``(x, y)`` pixels; the error of a
 68-point shape is the mean point-to-point distance divided by the outer-eye-corner distance of
@@ -11,18 +12,17 @@ the ground truth (300-W convention: iBUG points 37 and 46, 1-based).
 """
 
 import hashlib
+import importlib.util
 import json
 import os
 import platform
+import sys
 
 import numpy as np
 
 #: The shared start shapes for the LFPW test set (see ../shared/benchmarks/README.md).
 DEFAULT_INIT_SHAPES = os.path.abspath(os.path.join(
     os.path.dirname(__file__), "..", "..", "shared", "benchmarks", "lfpw_testset_init_shapes.json"))
-
-#: 0-based indices of the outer eye corners in iBUG-68 (points 37 and 46, 1-based).
-IBUG68_OUTER_EYES = (36, 45)
 
 #: menpo's greyscale "luminosity" weights: first row of the inverse YIQ matrix (as menpo computes them).
 LUMINOSITY = np.linalg.inv(np.array([[1.0, 0.956, 0.621],
@@ -221,85 +221,50 @@ def crop_grey(image, shape, proportion=0.5):
 
 
 # ----------------------------------------------------------------------------------------------
-# metrics (300-W conventions)
+# metrics (300-W conventions): aam/metrics.py, loaded by path
 # ----------------------------------------------------------------------------------------------
 
-def nme(pred, gt, eyes=IBUG68_OUTER_EYES):
-    """Mean point-to-point error over the points, divided by the ground truth's outer-eye distance."""
-    pred = np.asarray(pred, dtype=np.float64)
-    gt = np.asarray(gt, dtype=np.float64)
-    if pred.shape != gt.shape:
-        raise ValueError(f"shape mismatch: {pred.shape} vs {gt.shape}")
-    d = np.linalg.norm(gt[eyes[0]] - gt[eyes[1]])
-    if not d > 0:
-        raise ValueError("ground truth outer eye corners coincide")
-    return float(np.mean(np.linalg.norm(pred - gt, axis=1)) / d)
+#: ``aam/metrics.py`` next to this folder: numpy-only, so it loads by path in the peers' venvs too.
+METRICS_PATH = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "aam", "metrics.py")
 
 
-def auc(errors, threshold=0.08):
-    """Area under the cumulative error distribution on [0, threshold], divided by ``threshold``.
+def load_metrics(path=METRICS_PATH):
+    """The workbench's metrics module (``aam/metrics.py``), loaded from its file.
 
-    This is the exact integral of the CED step curve (a sampled curve only approximates it):
-    ``integral_0^T P(e <= t) dt / T = mean(max(0, 1 - e / T))``. Missing fits (NaN or inf) count as
-    errors above the threshold.
+    Loading by path (``importlib.util.spec_from_file_location``) instead of ``import aam.metrics``
+    works in the peer venvs, where the ``aam`` package and its dependencies are not installed, and
+    gives every side of a benchmark the very same scoring code. The module is cached in
+    ``sys.modules`` under ``_aam_workbench_metrics``.
+
+    Raises
+    ------
+    FileNotFoundError
+        ``path`` does not exist (a broken checkout).
     """
-    e = np.asarray(errors, dtype=np.float64)
-    if e.size == 0:
-        return float("nan")
-    e = np.where(np.isfinite(e), e, np.inf)
-    return float(np.mean(np.clip(1.0 - e / threshold, 0.0, 1.0)))
+    name = "_aam_workbench_metrics"
+    mod = sys.modules.get(name)
+    if mod is not None and os.path.samefile(mod.__file__, path):
+        return mod
+    if not os.path.isfile(path):
+        raise FileNotFoundError(f"{path}: the workbench's metrics module is missing")
+    spec = importlib.util.spec_from_file_location(name, path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    sys.modules[name] = mod
+    return mod
 
 
-def failure_rate(errors, threshold=0.08):
-    """Fraction of errors above ``threshold`` (NaN, i.e. a missed face, counts as a failure)."""
-    e = np.asarray(errors, dtype=np.float64)
-    if e.size == 0:
-        return float("nan")
-    e = np.where(np.isfinite(e), e, np.inf)
-    return float(np.mean(e > threshold))
-
-
-def ced_curve(errors, threshold=0.08, n=81):
-    """``(thresholds, fraction of errors <= threshold)`` on ``n`` points of [0, threshold]."""
-    e = np.asarray(errors, dtype=np.float64)
-    e = np.where(np.isfinite(e), e, np.inf)
-    t = np.linspace(0.0, threshold, n)
-    return t, (e[None, :] <= t[:, None]).mean(axis=1)
-
-
-def summarise(errors, fit_ms=None, threshold=0.08, fit_cpu_ms=None):
-    """The figures a benchmark row reports, from per-image errors (and per-image fit times).
-
-    ``fit_ms`` are wall-clock milliseconds; ``fit_cpu_ms`` the process CPU time of the same calls,
-    which other work sharing the CPUs inflates far less. ``nme_mean``/``nme_median`` are over the finite errors (fits that happened); ``auc`` and the
-    failure rate count a missing fit (NaN) as a failure, and ``n_missed`` says how many there were.
-    """
-    e = np.asarray(errors, dtype=np.float64)
-    fin = e[np.isfinite(e)]
-    row = {
-        "n": int(e.size),
-        "n_missed": int(e.size - fin.size),
-        "nme_mean": float(np.mean(fin)) if fin.size else float("nan"),
-        "nme_median": float(np.median(fin)) if fin.size else float("nan"),
-        f"auc_{threshold:g}": auc(e, threshold),
-        f"failure_rate_{threshold:g}": failure_rate(e, threshold),
-    }
-    if fin.size != e.size:
-        # the same figures over the detected faces only, as dlib's reference row is usually quoted
-        row[f"auc_{threshold:g}_found"] = auc(fin, threshold)
-        row[f"failure_rate_{threshold:g}_found"] = failure_rate(fin, threshold)
-    for name, vals in (("fit_ms", fit_ms), ("fit_cpu_ms", fit_cpu_ms)):
-        if vals is not None:
-            ms = np.asarray(vals, dtype=np.float64)
-            ms = ms[np.isfinite(ms)]
-            row[f"{name}_median"] = float(np.median(ms)) if ms.size else float("nan")
-            row[f"{name}_mean"] = float(np.mean(ms)) if ms.size else float("nan")
-    return row
-
-
-def errors_of(shapes, gts):
-    """Per-image NME of predicted shapes (``None`` for a miss gives NaN)."""
-    return [float("nan") if s is None else nme(s, g) for s, g in zip(shapes, gts)]
+metrics = load_metrics()
+#: see :mod:`aam.metrics`: a missed face (NaN error) is a failure in every figure
+nme = metrics.nme
+auc = metrics.auc
+failure_rate = metrics.failure_rate
+ced_curve = metrics.ced_curve
+errors_of = metrics.errors_of
+#: 0-based indices of the outer eye corners in iBUG-68 (points 37 and 46, 1-based).
+IBUG68_OUTER_EYES = metrics.IBUG68_OUTER_EYES
+#: :func:`aam.metrics.summary` (per-image errors, optionally ``fit_ms`` and ``fit_cpu_ms``)
+summarise = metrics.summary
 
 
 def rounded(obj, digits=4):

@@ -263,7 +263,7 @@ def rescore(configs, gts):
     rows = {}
     for name, c in configs.items():
         shapes = [None if s is None else np.asarray(s) for s in c["shapes"]]
-        row = common.summarise(common.errors_of(shapes, gts), c.get("fit_ms"),
+        row = common.summarise(common.errors_of(shapes, gts), fit_ms=c.get("fit_ms"),
                                fit_cpu_ms=c.get("fit_cpu_ms"))
         for k in ("train_s", "n_iters_mean", "detect_ms_median", "detect_cpu_ms_median","reference_shape_max_diff_px",
                   "box_relation", "n_calibration"):
@@ -325,7 +325,7 @@ def run_ours(settings, train, test, features, progress=True):
                 cpu.append((time.process_time() - c1) * 1e3)
                 out.append(np.asarray(r.shape, dtype=np.float64) + off)
                 iters.append(getattr(r, "n_iters", np.nan))
-            row = common.summarise(common.errors_of(out, gts), ms, fit_cpu_ms=cpu)
+            row = common.summarise(common.errors_of(out, gts), fit_ms=ms, fit_cpu_ms=cpu)
             row["train_s"] = train_s
             row["n_iters_mean"] = float(np.nanmean(np.asarray(iters, dtype=np.float64)))
             rows[f"{feat}/{fitter}"] = row

@@ -15,6 +15,7 @@ from PySide6.QtWidgets import (QComboBox, QDoubleSpinBox, QFileDialog, QFormLayo
 
 from aam.errors import WorkbenchError
 from aam.imageio import load_image
+from aam.metrics import auc, ced_curve, errors_of, failure_rate
 from aam.training import train_aam
 
 from .placement_service import PlacementService
@@ -61,31 +62,13 @@ def train_from_items(items, template, progress=None, **params):
 
 
 def nme_errors(preds, gts, template):
-    """Outer-eye normalised mean point errors (``aam.metrics.nme`` when available)."""
-    try:
-        from aam.metrics import nme
-    except ImportError:
-        nme = None
-    out = []
-    for p, g in zip(preds, gts):
-        if nme is not None:
-            out.append(float(nme(p, g, template)))
-        else:
-            out.append(float(np.mean(np.linalg.norm(np.asarray(p) - g, axis=1)) / template.normalising_distance(g)))
-    return np.array(out)
+    """Outer-eye normalised mean point errors (:func:`aam.metrics.errors_of`); NaN for a missed face (``None``)."""
+    return np.array(errors_of(preds, gts, template))
 
 
 def ced(errors, max_error=0.1, n=101):
-    """``(thresholds, fraction of images with error <= threshold)`` (``aam.metrics.ced_curve`` if present)."""
-    try:
-        from aam.metrics import ced_curve
-
-        r = ced_curve(errors, max_error) if n is None else ced_curve(errors, max_error, n)
-        return np.asarray(r[0]), np.asarray(r[1])
-    except (ImportError, TypeError):
-        x = np.linspace(0, max_error, n)
-        e = np.asarray(errors)
-        return x, np.array([(e <= t).mean() if len(e) else 0.0 for t in x])
+    """``(thresholds, fraction of images with error <= threshold)`` (:func:`aam.metrics.ced_curve`)."""
+    return ced_curve(errors, max_error, n)
 
 
 def evaluate_model(model, items, template, fitter="accurate", progress=None):
@@ -435,13 +418,7 @@ class TrainTab(QWidget):
         self.ced_fit.setData(x, y)
         x, y = ced(ie)
         self.ced_init.setData(x, y)
-        try:
-            from aam.metrics import auc, failure_rate
-
-            a, f = auc(fe, 0.08), failure_rate(fe, 0.08)
-        except ImportError:
-            a = float(np.mean(np.clip(1 - fe / 0.08, 0, 1)))
-            f = float(np.mean(fe > 0.08))
+        a, f = auc(fe, 0.08), failure_rate(fe, 0.08)  # a missed face counts as a failure
         txt = (f"{len(fe)} held-out images: median NME {np.median(fe):.4f} fitted vs {np.median(ie):.4f} "
                f"initial; AUC@0.08 {a:.3f}, failures (>0.08) {100 * f:.0f}%")
         self.ced_label.setText(txt)

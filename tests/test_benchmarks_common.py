@@ -101,16 +101,21 @@ def test_shared_start_shapes_reproduce_the_readme_figures():
     assert row["failure_rate_0.08"] == pytest.approx(0.78, abs=5e-3)
 
 
-def test_agrees_with_aam_metrics_when_present():
-    metrics = pytest.importorskip("aam.metrics")
+def test_scores_with_aam_metrics_itself():
+    from aam import metrics
     from aam.templates import IBUG68
 
+    # the very same code, loaded from aam/metrics.py by path (as the peer venvs do)
+    for name in ("nme", "auc", "failure_rate", "ced_curve", "errors_of"):
+        assert getattr(common, name).__code__.co_filename == metrics.__file__
+    assert common.summarise.__code__.co_filename == metrics.__file__
     gt = face(90.0)
     pred = gt + np.random.default_rng(3).normal(0, 3, gt.shape)
-    assert metrics.nme(pred, gt, IBUG68) == pytest.approx(common.nme(pred, gt))
-    errs = np.array([0.01, 0.03, 0.05, 0.07, 0.09, 0.2])
-    assert metrics.failure_rate(errs, 0.08) == pytest.approx(common.failure_rate(errs))
-    assert metrics.auc(errs, 0.08) == pytest.approx(common.auc(errs), abs=2e-3)
+    assert metrics.nme(pred, gt, IBUG68) == common.nme(pred, gt)
+    errs = np.array([0.01, 0.03, 0.05, 0.07, 0.09, 0.2, np.nan])
+    assert metrics.failure_rate(errs, 0.08) == common.failure_rate(errs) == pytest.approx(3 / 7)
+    assert metrics.auc(errs, 0.08) == common.auc(errs)
+    assert metrics.summary(errs) == common.summarise(errs)
 
 
 def test_vs_menpofit_ratios_follow_the_issue_definitions():
