@@ -282,3 +282,45 @@ def test_gl_parts_in_an_xcb_child_when_this_process_is_offscreen(data):
     tail = (run.stdout + run.stderr)[-4000:]
     assert run.returncode == 0, tail
     assert "2 passed" in run.stdout, tail
+
+
+def test_live_dock_drives_only_the_tab_handed_to_it(data, qtbot):
+    """The main window hands the tab to the dock; the dock never searches its window for one."""
+    from animator.live.pipeline import LivePipeline
+    from animator.ui.animate_tab import AnimatorTab
+    from animator.ui.live_dock import LiveDock
+
+    win = QMainWindow()
+    qtbot.addWidget(win)
+    tab = AnimatorTab(head=data["head"], luts=data["luts"])
+    tab.show_error_dialogs = False
+    win.setCentralWidget(tab)                      # the tab is in the dock's window ...
+    lone = LiveDock(parent=win)                    # ... but not handed to this dock
+    win.addDockWidget(__import__("PySide6.QtCore", fromlist=["Qt"]).Qt.RightDockWidgetArea, lone)
+    win.show()
+    panel = lone.panel
+    panel.show_error_dialogs = False
+    panel.set_model(data["model"])
+    panel.pipeline = LivePipeline(data["model"], head=data["head"], placement_calibration=data["placement"])
+    panel.set_source("video", data["video"])
+    before = tab.actions.copy()
+    assert panel.start(max_frames=4)
+    assert tab._live is False                      # begin_live went nowhere
+    qtbot.waitUntil(lambda: panel.thread is None, timeout=30000)
+    assert panel.animator_tab is None and panel.frames_shown >= 1 and panel.last_result.weights is not None
+    np.testing.assert_array_equal(tab.actions, before)
+
+    handed = LiveDock(parent=win, animator_tab=tab)
+    assert handed.panel.animator_tab is tab
+    handed.panel.show_error_dialogs = False
+    handed.panel.pipeline = LivePipeline(data["model"], head=data["head"], placement_calibration=data["placement"])
+    handed.panel.set_source("video", data["video"])
+    tab.set_model(data["model"])
+    assert handed.panel.start(max_frames=4)        # no model of its own: it takes the tab's
+    assert handed.panel.errors == [] and handed.panel.model is data["model"] and tab._live is True
+    qtbot.waitUntil(lambda: handed.panel.thread is None, timeout=30000)
+    shown = handed.panel.last_result
+    assert shown is not None and shown.weights is not None and tab._live is False
+    np.testing.assert_array_equal(tab.actions, shown.weights.actions)
+    assert not np.array_equal(tab.actions, before)
+    tab.shutdown()

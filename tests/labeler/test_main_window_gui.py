@@ -184,7 +184,8 @@ def test_import_export_from_window(synth_project, make_window, tmp_path):
 
 
 def test_train_from_gui_gives_loadable_model(imm_project, make_window, qtbot, tmp_path):
-    pytest.importorskip("aam.training")
+    from aam import model_io as io
+
     w = make_window(imm_project.folder)
     tt = w.train_tab
     w.tabs.setCurrentIndex(1)
@@ -198,12 +199,12 @@ def test_train_from_gui_gives_loadable_model(imm_project, make_window, qtbot, tm
     model = blocker.args[0]
     assert model.n_points == 73 and len(tt.trained_items) == 9 and len(tt.heldout_items) == 3
     assert w.label_tab.service.model is model  # offered to placement too
+    assert w.animator_tab.model is model and w.live_dock.panel.model is model  # and to the Animate tab and dock
     qtbot.waitUntil(lambda: tt.evaluation is not None, timeout=240000)
     assert len(tt.evaluation["fitted"]) == 3 and np.all(np.isfinite(tt.evaluation["fitted"]))
     tt.shape_slider.setValue(20)
     tt.app_slider.setValue(-15)
     shot(w, "train_tab.png")
-    io = pytest.importorskip("aam.model_io")
     path = tt.export_model(str(tmp_path / "imm.aam"))
     assert path and os.path.isfile(path), w.errors
     loaded = io.load_aam(path)
@@ -216,7 +217,6 @@ def test_train_from_gui_gives_loadable_model(imm_project, make_window, qtbot, tm
 
 
 def test_cancel_training(imm_project, make_window, qtbot):
-    pytest.importorskip("aam.training")
     w = make_window(imm_project.folder)
     tt = w.train_tab
     tt.holdout.setValue(0.0)
@@ -254,7 +254,6 @@ def test_screenshots_of_tabs(imm_project, make_window):
 def test_background_model_refines_placement(imm_project, make_window, qtbot):
     """With enough verified images the project model trains in the background and new placements
     are refined by fitting it; locked points stay where the user put them."""
-    pytest.importorskip("aam.training")
     from aam.imageio import load_image
     from labeler.train_tab import nme_errors
 
