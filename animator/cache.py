@@ -1,19 +1,33 @@
 """Where the animator keeps what it downloads and converts (the default head, baked tables).
 
-The root is ``$AAM_WORKBENCH_CACHE`` when set, else ``$XDG_CACHE_HOME/aam-workbench``, else
+This is the one place that decides where the user's cache folder is: the head, the sample
+projects, the skin LUTs and the peer benchmarks' virtual environments all live under
+:func:`cache_root`. The root is ``$AAM_WORKBENCH_CACHE`` when set, else
+``$XDG_CACHE_HOME/aam-workbench``, else ``%LOCALAPPDATA%\\aam-workbench\\cache`` on Windows, else
 ``~/.cache/aam-workbench``. Nothing here is ever written into the repository.
 """
 
 import os
+import sys
 
 
 def cache_root():
-    """The workbench's cache folder (not created)."""
+    """The workbench's cache folder (not created).
+
+    Returns
+    -------
+    str
+        Absolute path: ``$AAM_WORKBENCH_CACHE``, else ``$XDG_CACHE_HOME/aam-workbench``, else
+        ``%LOCALAPPDATA%\\aam-workbench\\cache`` (Windows), else ``~/.cache/aam-workbench``.
+    """
     root = os.environ.get("AAM_WORKBENCH_CACHE")
     if root:
         return os.path.abspath(os.path.expanduser(root))
-    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
-    return os.path.join(base, "aam-workbench")
+    if os.environ.get("XDG_CACHE_HOME"):
+        return os.path.join(os.path.abspath(os.environ["XDG_CACHE_HOME"]), "aam-workbench")
+    if sys.platform == "win32" and os.environ.get("LOCALAPPDATA"):
+        return os.path.join(os.environ["LOCALAPPDATA"], "aam-workbench", "cache")
+    return os.path.join(os.path.expanduser("~"), ".cache", "aam-workbench")
 
 
 def user_cache_dir(*parts):

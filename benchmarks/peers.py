@@ -1,7 +1,9 @@
 """Peer libraries (menpofit, dlib) live in their own cached virtual environments, never in ours.
 
-``ensure_venv(name, requirements)`` builds ``~/.cache/aam-workbench/peers/NAME`` once and returns
-its python; ``run_in_venv`` runs a worker script there and parses the JSON line it prints last.
+``ensure_venv(name, requirements)`` builds ``peers/NAME`` under the workbench's cache folder
+(:func:`animator.cache.cache_root`: ``$AAM_WORKBENCH_CACHE``, else ``~/.cache/aam-workbench``) once
+and returns its python; ``run_in_venv`` runs a worker script there and parses the JSON line it
+prints last.
 """
 
 import json
@@ -9,18 +11,12 @@ import os
 import subprocess
 import sys
 
-
-def cache_dir(*parts):
-    """A folder under the user's cache (``$XDG_CACHE_HOME`` or ``~/.cache``)/aam-workbench."""
-    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
-    d = os.path.join(base, "aam-workbench", *parts)
-    os.makedirs(d, exist_ok=True)
-    return d
+from animator.cache import user_cache_dir
 
 
 def ensure_venv(name, requirements):
     """Create (once) a venv with ``requirements`` installed; return its python executable."""
-    root = os.path.join(cache_dir("peers"), name)
+    root = os.path.join(user_cache_dir("peers"), name)
     py = os.path.join(root, "bin", "python")
     stamp = os.path.join(root, "requirements.txt")
     want = "\n".join(requirements) + "\n"

@@ -18,7 +18,7 @@ local one (``common.match_to_dataset``; errors are unchanged), counted as ``n_te
 
 menpofit (numpy<2, scipy<1.14, menpo 0.11.1, menpofit 0.7.1) and dlib live in their own cached
 venvs (``benchmarks.peers``), never in ours. Training menpofit takes several minutes per feature
-type, so peer results are cached in ``~/.cache/aam-workbench/peers/results/<hash>.json``, keyed by
+type, so peer results are cached in ``<cache>/peers/results/<hash>.json`` (``animator.cache``), keyed by
 the settings, the inputs, the worker's source, the venv requirements and the CPU model;
 ``--refresh-peers`` measures them again. The output says whether the peer figures came from the
 cache and when they were measured.
@@ -54,8 +54,9 @@ import time
 
 import numpy as np
 
+from animator.cache import user_cache_dir
 from benchmarks import common
-from benchmarks.peers import cache_dir, ensure_venv, run_in_venv
+from benchmarks.peers import ensure_venv, run_in_venv
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 MENPOFIT_WORKER = os.path.join(HERE, "_menpofit_worker.py")
@@ -204,7 +205,7 @@ def peer_cache_path(name, reqs, worker, task, extra_args, fix_blas=True):
         "cpu": common.machine_info()["cpu"], "n_cpus": os.cpu_count(),
         "env": {k: os.environ.get(k) for k in ("OPENBLAS_CORETYPE", "OPENBLAS_L2_SIZE",
                                                "OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS")}})
-    return os.path.join(cache_dir("peers", "results"), f"{name}-{key}.json")
+    return os.path.join(user_cache_dir("peers", "results"), f"{name}-{key}.json")
 
 
 def run_peer(name, reqs, worker, task, extra_args, refresh, timeout, fix_blas=True):

@@ -34,7 +34,8 @@ Two tables are baked with numpy and sampled by ``shaders/skin.frag``:
   column ``j``: ``N·H = j / (n_ndoth - 1)``; row ``k``: ``m = m_min + (1 - m_min) k / (n - 1)``
   (shader: ``v = (m - m_min) / (1 - m_min)``).
 
-Both are cached as ``.npy`` (``allow_pickle=False``) in the user's cache folder, keyed by every
+Both are cached as ``.npy`` (``allow_pickle=False``) under ``luts/`` in the workbench's cache folder
+(:func:`animator.cache.cache_root`, so ``$AAM_WORKBENCH_CACHE`` moves it), keyed by every
 parameter that changes their values.
 """
 
@@ -43,10 +44,11 @@ from __future__ import annotations
 import hashlib
 import json
 import os
-import sys
 from pathlib import Path
 
 import numpy as np
+
+from animator.cache import cache_root
 
 # d'Eon & Luebke, GPU Gems 3 ch. 14, table of the six-Gaussian skin diffusion profile:
 # (variance in mm^2, red weight, green weight, blue weight).  Each colour column sums to 1.
@@ -67,32 +69,10 @@ DEFAULT_M_MIN = 0.05
 _LUT_VERSION = 2
 
 
-def user_cache_dir() -> Path:
-    """The folder for this program's cached files (not necessarily existing yet).
-
-    Uses ``animator.cache.user_cache_dir`` when that module exists; otherwise
-    ``$XDG_CACHE_HOME/aam-workbench`` (``~/.cache/aam-workbench`` when unset), or
-    ``%LOCALAPPDATA%\\aam-workbench\\cache`` on Windows.
-
-    Returns
-    -------
-    pathlib.Path
-    """
-    try:  # the shared helper, once another part of the project provides it
-        from animator.cache import user_cache_dir as shared  # type: ignore
-        return Path(shared())
-    except ImportError:
-        pass
-    if sys.platform == "win32" and os.environ.get("LOCALAPPDATA"):
-        return Path(os.environ["LOCALAPPDATA"]) / "aam-workbench" / "cache"
-    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
-    return Path(base) / "aam-workbench"
-
-
 def _cache_path(kind: str, params: dict) -> Path:
     key = json.dumps({"kind": kind, "version": _LUT_VERSION, **params}, sort_keys=True)
     digest = hashlib.sha256(key.encode()).hexdigest()[:16]
-    return user_cache_dir() / "luts" / f"{kind}-{digest}.npy"
+    return Path(cache_root()) / "luts" / f"{kind}-{digest}.npy"
 
 
 def _load_cached(path: Path, shape: tuple) -> np.ndarray | None:

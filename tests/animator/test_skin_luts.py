@@ -3,7 +3,6 @@
 import numpy as np
 import pytest
 
-from animator.render import skin_luts
 from animator.render.skin_luts import (SKIN_PROFILE, bake_beckmann_lut, bake_diffuse_lut, beckmann_lut, beckmann_ph,
                                 decode_beckmann, diffuse_lut, diffuse_lut_values)
 
@@ -96,10 +95,17 @@ def test_luts_are_cached_without_pickle_and_rebaked_when_corrupt(tmp_path, monke
     np.testing.assert_array_equal(beckmann_lut(n_ndoth=9, n_roughness=5), b)
 
 
-def test_cache_dir_honours_xdg(monkeypatch, tmp_path):
-    monkeypatch.delenv("AAM_WORKBENCH_CACHE", raising=False)
-    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path))
-    assert str(skin_luts.user_cache_dir()).startswith(str(tmp_path))
+def test_luts_go_to_the_workbench_cache_folder(monkeypatch, tmp_path):
+    """``$AAM_WORKBENCH_CACHE`` wins over ``$XDG_CACHE_HOME`` (animator.cache decides, not skin_luts)."""
+    ours, xdg = tmp_path / "ours", tmp_path / "xdg"
+    monkeypatch.setenv("AAM_WORKBENCH_CACHE", str(ours))
+    monkeypatch.setenv("XDG_CACHE_HOME", str(xdg))
+    beckmann_lut(n_ndoth=7, n_roughness=4)
+    assert [p.parent for p in ours.rglob("beckmann-*.npy")] == [ours / "luts"]
+    assert not xdg.exists()
+    monkeypatch.delenv("AAM_WORKBENCH_CACHE")
+    beckmann_lut(n_ndoth=7, n_roughness=4)
+    assert [p.parent for p in xdg.rglob("beckmann-*.npy")] == [xdg / "aam-workbench" / "luts"]
 
 
 def test_bad_parameters_raise():

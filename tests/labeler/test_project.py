@@ -216,9 +216,9 @@ def test_exported_pts_load_in_menpo(synth_project, tmp_path):
     """A real client written elsewhere: menpo (in the benchmarks' cached peer venv) reads our .pts."""
     import subprocess
 
-    from benchmarks.peers import cache_dir
+    from animator.cache import cache_root
 
-    py = os.path.join(cache_dir("peers", "menpofit"), "bin", "python")
+    py = os.path.join(cache_root(), "peers", "menpofit", "bin", "python")
     if not os.path.exists(py):
         pytest.skip("menpo peer venv not built (python -m benchmarks.vs_menpofit builds it)")
     p = synth_project
@@ -278,8 +278,8 @@ def test_detector_places_mean_shape_on_real_face():
     assert nme < 0.25, nme  # the face is found and the mean shape lands on it
 
 
-def test_similarity_to_is_exact():
-    from labeler.placement_service import _similarity_to
+def test_restore_locked_moves_the_fit_onto_the_locked_points():
+    from labeler.placement_service import restore_locked
 
     rng = np.random.default_rng(0)
     s = rng.normal(size=(10, 2))
@@ -288,4 +288,10 @@ def test_similarity_to_is_exact():
     t = s @ M.T + [5, -3]
     mask = np.zeros(10, bool)
     mask[:4] = True
-    np.testing.assert_allclose(_similarity_to(s, mask, t[mask]), t, atol=1e-9)
+    # the fit (s) is a similarity copy of where the user's points are (t): all of it follows them
+    np.testing.assert_allclose(restore_locked(s, t, mask), t, atol=1e-9)
+    two = np.zeros(10, bool)
+    two[:2] = True
+    out = restore_locked(s, t, two)          # two locked points: only they are put back
+    np.testing.assert_array_equal(out[:2], t[:2]) and np.testing.assert_array_equal(out[2:], s[2:])
+    np.testing.assert_array_equal(restore_locked(s, t, None), s)
