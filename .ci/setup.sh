@@ -33,3 +33,25 @@ if [ ! -f "$stamp" ] || [ "$(cat "$stamp")" != "$want" ]; then
   .venv/bin/python -m pip install -q -e '.[test]'
   echo "$want" > "$stamp"
 fi
+
+# Node.js and the Khronos glTF validator (npm "gltf-validator"): the glTF export tests run the real
+# validator. Installed into .cache/node (gitignored); skipped when the pinned version is there.
+GLTF_VALIDATOR_VERSION=2.0.0-dev.3.10
+if ! command -v node >/dev/null || ! command -v npm >/dev/null; then
+  if [ "$(id -u)" = 0 ]; then
+    echo "setup: installing nodejs and npm" >&2
+    apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends nodejs npm >/dev/null
+  elif command -v sudo >/dev/null; then
+    sudo apt-get update -qq && sudo DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends nodejs npm >/dev/null
+  else
+    echo "setup: please install nodejs and npm (the glTF validator tests need them)" >&2
+  fi
+fi
+if command -v npm >/dev/null; then
+  pkg=.cache/node/node_modules/gltf-validator/package.json
+  if [ ! -f "$pkg" ] || ! grep -q "\"version\": \"$GLTF_VALIDATOR_VERSION\"" "$pkg"; then
+    mkdir -p .cache/node
+    npm install --prefix .cache/node --no-audit --no-fund --loglevel=error --no-save \
+      "gltf-validator@$GLTF_VALIDATOR_VERSION" >/dev/null
+  fi
+fi
