@@ -151,7 +151,8 @@ def run_tab(project_folder, out):
     if tab.last_error is not None:
         raise WorkbenchError(f"export failed: {tab.last_error}")
     app.processEvents()
-    return {"train_s": round(seconds, 2), "rss_before_train_mb": round(rss_before, 1),
+    return {"train_s": round(seconds, 2), "train_aam_s": outcome["model"].provenance["train_seconds"],
+            "rss_before_train_mb": round(rss_before, 1),
             "n_images": len(tab.trained_items), "last_progress": tab.progress.value(), "params": params}
 
 

@@ -2,8 +2,10 @@
 
 The function receives a ``progress(done, total, message)`` callback (the workbench convention);
 calling it after :meth:`Task.cancel` raises :class:`Cancelled` inside the worker, so any long
-function that reports progress is cancellable without knowing about Qt. Exceptions never escape
-the thread: they arrive as the ``failed`` signal with a readable message.
+function that reports progress is cancellable without knowing about Qt. Reports reach the GUI
+as the ``progress`` signal at most every :data:`PROGRESS_INTERVAL_S` (the first and the final
+one always), so a function reporting per item does not keep the GUI thread busy. Exceptions
+never escape the thread: they arrive as the ``failed`` signal with a readable message.
 
 Examples
 --------
@@ -12,6 +14,7 @@ Examples
 """
 
 import threading
+import time
 import traceback
 
 from PySide6.QtCore import QObject, QThread, Signal, Slot
@@ -21,21 +24,33 @@ class Cancelled(Exception):
     """Raised inside a worker's progress callback after the task was cancelled."""
 
 
+#: at most one progress signal per this many seconds reaches the GUI (the first and the last
+#: report always do); every report still checks for a cancel
+PROGRESS_INTERVAL_S = 0.05
+
+
 class _Worker(QObject):
     progress = Signal(int, int, str)
     done = Signal(object)
     failed = Signal(str, str)
     cancelled = Signal()
 
-    def __init__(self, fn, args, kwargs, cancel_event):
+    def __init__(self, fn, args, kwargs, cancel_event, min_interval=PROGRESS_INTERVAL_S):
         super().__init__()
         self.fn, self.args, self.kwargs = fn, args, kwargs
         self.cancel_event = cancel_event
+        self.min_interval = float(min_interval)
+        self._last_emit = None
 
     def _progress(self, done, total, message=""):
         if self.cancel_event.is_set():
             raise Cancelled()
-        self.progress.emit(int(done), int(total), str(message))
+        # a report per image of a large training would keep the GUI thread busy repainting the bar
+        # and take the GIL from the worker; the GUI needs a few updates a second
+        now = time.monotonic()
+        if self._last_emit is None or done >= total or now - self._last_emit >= self.min_interval:
+            self._last_emit = now
+            self.progress.emit(int(done), int(total), str(message))
 
     @Slot()
     def run(self):

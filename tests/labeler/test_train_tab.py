@@ -106,7 +106,7 @@ def test_train_tab_trains_from_paths(labelled, spy, qtbot, settings, tmp_path):
     model = blocker.args[0]
     assert model is tab.model and model.provenance["n_training_images"] == 8 == len(tab.trained_items)
     assert spy.args == [p for p, _ in tab.trained_items] and max(spy.alive_at_call) <= 1
-    assert tab.progress.value() == 100 and seen == sorted(seen) and len(seen) >= 3
+    assert tab.progress.value() == 100 and seen == sorted(seen) and seen[-1] == 100
     assert tab.train_btn.isEnabled() and not tab.cancel_btn.isEnabled() and tab.export_btn.isEnabled()
     assert "Trained on 8 images" in tab.info.text()
     np.testing.assert_array_equal(model.levels[-1].shape_model.mean.shape, (73, 2))
