@@ -66,6 +66,13 @@ _SEARCH = object()  # "no detection given: search the frame"
 #: frames that start from a detection
 ANIMATE_SETTINGS = {"fitter": "fast", "max_iters": 10, "start_scales": MULTI_START_SCALES, "face_choice": "best"}
 
+#: Settings of landmark fitting on photos: the ``fit`` command's defaults, ``evaluate --init
+#: detect``, the Label tab's placement refinement and the Train tab's held-out evaluation (these
+#: two choose the face overlapping the annotation instead, where there is one): the accurate
+#: fitter, the largest face (the subject of a photo), one start, no tracking
+FIT_SETTINGS = {"fitter": "accurate", "max_iters": 20, "start_scales": (1.0,), "face_choice": "largest",
+                "tracking": False}
+
 
 # ============================================================================ face choice
 
@@ -158,6 +165,10 @@ class FaceResult:
         What the fitter converged to (also when the judge rejected it).
     cost : float
         The fitter's final cost (NaN without a fit).
+    n_iters : int
+        Iterations of the kept fit, all levels (0 without a fit).
+    converged : bool
+        The kept fit met the convergence test at its last level.
     accepted : bool
         The judge accepted the fit; :attr:`shape` is then the fitted shape.
     reason : str
@@ -182,6 +193,8 @@ class FaceResult:
     initial_shape: np.ndarray = None
     fitted_shape: np.ndarray = None
     cost: float = float("nan")
+    n_iters: int = 0
+    converged: bool = False
     accepted: bool = False
     reason: str = ""
     weights: object = None
@@ -394,7 +407,8 @@ class FacePipeline:
     # ---------------------------------------------------------------- steps
 
     def _fit(self, grayf, init, image_shape, gray, continuous):
-        """Fit from a shape or a detection; returns ``(shape, cost, reason, initial_shape)``."""
+        """Fit from a shape or a detection; returns ``(fit, cost, reason)`` (an
+        :class:`aam.fitting.base.FitResult`, its final cost, the judge's verdict)."""
         from aam.placement import fit_from_detection
 
         if isinstance(init, np.ndarray):
@@ -404,27 +418,28 @@ class FacePipeline:
                                      box_scales=self.start_scales, transform=self.transform, fitter=self.fitter,
                                      max_iters=self.max_iters)
         cost = float(fit.costs[-1]) if fit.costs else float("nan")
-        return fit.shape, cost, self.judge(fit.shape, cost, image_shape, gray, continuous), fit.initial_shape
+        return fit, cost, self.judge(fit.shape, cost, image_shape, gray, continuous)
 
-    def _verify(self, gray, grayf, image_shape, shape, cost):
-        """Periodic check of a tracked fit: ``(shape, cost, reason, detection, initial)``."""
+    def _verify(self, gray, grayf, image_shape, fit, cost):
+        """Periodic check of a tracked fit: ``(fit, cost, reason, detection)``, the tracked fit or
+        a better one from a fresh detection; ``reason`` is non-empty when the track is given up."""
         if not self.verify_every:
-            return shape, cost, "", None, None
+            return fit, cost, "", None
         self._since_verify += 1
         if self._since_verify < self.verify_every or self.tracker.last is None:
-            return shape, cost, "", None, None
+            return fit, cost, "", None
         self._since_verify = 0
         last = self.tracker.last
         found = self.detector.detect_in_roi(None, last.center, last.size, last.roll_deg, gray=gray)
         if found is None:
             self._misses += 1
             reason = "the detector no longer finds a face where the track is" if self._misses >= 2 else ""
-            return shape, cost, reason, None, None
+            return fit, cost, reason, None
         self._misses = 0
-        s2, c2, r2, init2 = self._fit(grayf, found, image_shape, gray, True)
+        f2, c2, r2 = self._fit(grayf, found, image_shape, gray, True)
         if not r2 and math.isfinite(c2) and (not math.isfinite(cost) or c2 < 0.8 * cost):
-            return s2, c2, "", found, init2
-        return shape, cost, "", None, None
+            return f2, c2, "", found
+        return fit, cost, "", None
 
     def _find_face(self, gray, face_box):
         """``(detection or None, faces seen)``: the tracker's region first when a track is kept,
@@ -493,28 +508,27 @@ class FacePipeline:
         grayf = gray.astype(np.float32)
         grayf *= np.float32(1.0 / 255.0)
         t_det = t_fit = 0.0
-        shape, cost, reason = None, float("nan"), ""
+        fit, cost, reason = None, float("nan"), ""
         if start_shape is not None:
             init = np.asarray(start_shape, dtype=np.float64)
             self.template.check_shape(init, "start shape")
             t1 = time.perf_counter()
             t_det += t1 - t0
-            shape, cost, reason, _ = self._fit(grayf, init, img.shape, gray, continuous)
-            res.initial_shape = init
+            fit, cost, reason = self._fit(grayf, init, img.shape, gray, continuous)
             t_fit += time.perf_counter() - t1
         else:
             if self._prev is not None:
-                res.tracked, res.initial_shape = True, self._prev
+                res.tracked = True
                 t1 = time.perf_counter()
                 t_det += t1 - t0
-                shape, cost, reason, _ = self._fit(grayf, self._prev, img.shape, gray, continuous)
+                fit, cost, reason = self._fit(grayf, self._prev, img.shape, gray, continuous)
                 t_fit += time.perf_counter() - t1
                 t0 = time.perf_counter()
                 if not reason:
-                    shape, cost, reason, det, init = self._verify(gray, grayf, img.shape, shape, cost)
+                    fit, cost, reason, det = self._verify(gray, grayf, img.shape, fit, cost)
                     if det is not None:
-                        res.detection, res.tracked, res.initial_shape = det, False, init
-            if shape is None or reason:
+                        res.detection, res.tracked = det, False
+            if fit is None or reason:
                 lost = reason
                 if detection is _SEARCH:
                     det, res.n_faces = self._find_face(gray, face_box)
@@ -524,11 +538,10 @@ class FacePipeline:
                 t_det += t1 - t0
                 res.detection, res.tracked = det, False
                 if det is None:
-                    shape, reason = None, lost or ("no face overlaps the given box" if face_box is not None
-                                                   else "no face detected")
-                    res.initial_shape = None
+                    fit, cost = None, float("nan")
+                    reason = lost or ("no face overlaps the given box" if face_box is not None else "no face detected")
                 else:
-                    shape, cost, reason, res.initial_shape = self._fit(grayf, det, img.shape, gray, continuous)
+                    fit, cost, reason = self._fit(grayf, det, img.shape, gray, continuous)
                     t_fit += time.perf_counter() - t1
                     self._since_verify = self._misses = 0
                     if reason and lost:
@@ -537,9 +550,13 @@ class FacePipeline:
                 t_det += time.perf_counter() - t0
         res.timings["detect_track"] = t_det * 1e3
         res.timings["fit"] = t_fit * 1e3
-        res.fitted_shape, res.cost = shape, cost
+        res.cost = cost
+        if fit is not None:
+            res.fitted_shape, res.initial_shape = fit.shape, fit.initial_shape
+            res.n_iters, res.converged = int(fit.n_iters), bool(fit.converged)
         t0 = time.perf_counter()
-        if shape is not None and not reason:
+        shape = res.fitted_shape
+        if fit is not None and not reason:
             res.accepted = True
             if continuous:
                 self._costs.append(cost)

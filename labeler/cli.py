@@ -77,65 +77,86 @@ def cmd_train(args):
 
 
 def _add_fit(sub):
+    from animator.face_pipeline import FIT_SETTINGS
+
     p = sub.add_parser("fit", help="fit a model to images and write the landmarks")
     p.add_argument("model", help=".aam model file")
     p.add_argument("images", nargs="+")
     p.add_argument("--init", default="detect", choices=["bbox", "detect"],
                    help="start from the face detector (default) or from --bbox (whole image when omitted)")
     p.add_argument("--bbox", help="x,y,width,height of the face, for --init bbox")
-    p.add_argument("--fitter", default="accurate", choices=["fast", "accurate"])
+    p.add_argument("--fitter", default=FIT_SETTINGS["fitter"], choices=["fast", "accurate"])
+    p.add_argument("--max-iters", type=int, default=FIT_SETTINGS["max_iters"], help="fitter iterations per scale")
+    p.add_argument("--face", default=FIT_SETTINGS["face_choice"], choices=["largest", "best"],
+                   help="which of several detected faces to fit (largest, or highest detector score)")
+    p.add_argument("--start-scales", type=float, nargs="+", default=list(FIT_SETTINGS["start_scales"]),
+                   help="fit from the face box scaled by each and keep the lowest cost")
     p.add_argument("--format", default="pts", choices=["pts", "json"])
     p.add_argument("--out", help="output folder (default: next to each image)")
     p.set_defaults(func=cmd_fit)
 
 
-def start_shape(model, image, init, bbox=None, detector=None):
-    """A start shape for ``image``: from the rotation-invariant detector, or a box.
+def bbox_start(model, image, bbox=None):
+    """The model's reference shape in a face box ``"x,y,width,height"`` (the middle 60 % of the
+    image when ``bbox`` is None); returns ``(shape, info)``.
 
-    Returns ``(shape, info)``; ``info`` describes the detection. Raises WorkbenchError when no face.
+    Raises
+    ------
+    WorkbenchError
+        ``bbox`` is not four numbers.
     """
     from aam.start_shapes import shape_in_box
 
-    if init == "detect":
-        from aam.detection import RotationInvariantDetector
-        from aam.placement import place_on_image
-
-        detector = detector or RotationInvariantDetector()
-        shape, det = place_on_image(image, model.reference_shape, detector, model.template)
-        return shape, {"roll_deg": float(det.roll_deg), "center": [float(v) for v in det.center], "size": float(det.size)}
     if bbox is None:
         h, w = image.shape[:2]
         box = (w * 0.2, h * 0.2, w * 0.6, h * 0.6)
     else:
         try:
             box = [float(v) for v in bbox.split(",")]
-            assert len(box) == 4
-        except (ValueError, AssertionError):
-            raise WorkbenchError(f"--bbox must be x,y,width,height, got {bbox!r}") from None
+        except ValueError:
+            box = []
+        if len(box) != 4:
+            raise WorkbenchError(f"--bbox must be x,y,width,height, got {bbox!r}")
     return shape_in_box(model.reference_shape, box), {"bbox": list(box)}
 
 
+def fit_pipeline(model, fitter="accurate", max_iters=20, face="largest", start_scales=(1.0,), detector=None):
+    """The :class:`animator.face_pipeline.FacePipeline` the ``fit`` and ``evaluate`` commands run
+    (no weights, no tracking; the Label tab's :class:`labeler.placement_service.PlacementService`
+    configures the same)."""
+    from aam.detection import RotationInvariantDetector
+    from animator.face_pipeline import FacePipeline
+
+    return FacePipeline(model, solver=None, detector=detector or RotationInvariantDetector(), fitter=fitter,
+                        max_iters=max_iters, start_scales=start_scales, face_choice=face, tracking=False)
+
+
 def cmd_fit(args):
-    """``aam-workbench fit``."""
+    """``aam-workbench fit``: one :meth:`FacePipeline.process <animator.face_pipeline.FacePipeline.process>`
+    per image; a fit the component rejects is reported and not written."""
     from aam.atomic import atomic_write_json
     from aam.imageio import load_image
     from aam.landmarks import write_pts
     from aam.model_io import load_aam
 
     model = load_aam(args.model)
+    face = fit_pipeline(model, args.fitter, args.max_iters, args.face, args.start_scales)
     failures = 0
-    detector = None
     for path in args.images:
         try:
             image = load_image(path)
-            if args.init == "detect" and detector is None:
-                from aam.detection import RotationInvariantDetector
-
-                detector = RotationInvariantDetector()
-            init, info = start_shape(model, image, args.init, args.bbox, detector)
-            result = model.fit(image, init, fitter=args.fitter)
+            if args.init == "detect":
+                res = face.process(image)
+                info = None if res.detection is None else res.detection.to_dict()
+            else:
+                init, info = bbox_start(model, image, args.bbox)
+                res = face.process(image, start_shape=init)
         except WorkbenchError as e:
             print(f"error: {e}", file=sys.stderr)
+            failures += 1
+            continue
+        if not res.accepted:
+            print(f"error: {path}: {res.reason}", file=sys.stderr)
             failures += 1
             continue
         folder = args.out or os.path.dirname(os.path.abspath(path))
@@ -143,12 +164,12 @@ def cmd_fit(args):
         stem = os.path.splitext(os.path.basename(path))[0]
         if args.format == "pts":
             out = os.path.join(folder, stem + ".pts")
-            write_pts(out, result.shape)
+            write_pts(out, res.shape)
         else:
             out = os.path.join(folder, stem + ".json")
             atomic_write_json(out, {"image": os.path.basename(path), "template": model.template.name,
-                                    "points": result.shape.tolist(), "n_iters": result.n_iters,
-                                    "converged": result.converged, "final_cost": result.final_cost, "init": info})
+                                    "points": res.shape.tolist(), "n_iters": res.n_iters,
+                                    "converged": res.converged, "final_cost": res.cost, "init": info})
         print(out)
     return 1 if failures else 0
 
@@ -158,7 +179,9 @@ def _add_evaluate(sub):
     p.add_argument("model")
     p.add_argument("data", help="folder of images with .pts/.asf ground truth")
     p.add_argument("--init", default="perturbed",
-                   help="perturbed (default: 4%% similarity noise, seeded by image index), detect, or a JSON file of start shapes")
+                   help="perturbed (default: 4%% similarity noise, seeded by image index), detect (the fit "
+                        "command's detector and fit, on the face overlapping the annotation), or a JSON file of "
+                        "start shapes")
     p.add_argument("--fitter", default="accurate", choices=["fast", "accurate"])
     p.add_argument("--limit", type=int, help="only the first N images")
     p.add_argument("--json", action="store_true", help="print one JSON line")
@@ -201,7 +224,12 @@ def map_to_image(shape, file_gt, gt):
 
 
 def evaluate(model, data, init="perturbed", fitter="accurate", limit=None, progress=None):
-    """Fit ``model`` to every labelled image of ``data``; return a JSON-ready summary dict."""
+    """Fit ``model`` to every labelled image of ``data``; return a JSON-ready summary dict.
+
+    ``init="detect"`` runs the ``fit`` command's :class:`~animator.face_pipeline.FacePipeline`
+    (:func:`fit_pipeline`) with the detected face that overlaps the annotation most (none: a
+    miss, counted in ``misses`` and scored as a failure); ``"perturbed"`` and start-shape files fit from those shapes.
+    """
     import time
 
     from aam.dataset import find_labelled_images
@@ -211,38 +239,45 @@ def evaluate(model, data, init="perturbed", fitter="accurate", limit=None, progr
 
     items = find_labelled_images(data)[:limit]
     starts = load_start_shapes(init) if init not in ("perturbed", "detect") else None
-    errors, times, misses, skipped = [], [], 0, 0
-    detector = None
+    errors, times, misses, skipped, rejected = [], [], 0, 0, 0
+    face = fit_pipeline(model, fitter) if init == "detect" else None
     for i, it in enumerate(items):
         image, gt = it.load(model.n_points)
-        gray = to_gray(image, np.float32)
-        if init == "perturbed":
-            s0 = perturbed_start(model.reference_shape, gt, seed=i)
-        elif init == "detect":
-            if detector is None:
-                from aam.detection import RotationInvariantDetector
+        if init == "detect":
+            # the detection overlapping the annotated face (none: a miss), then the fit command's chain
+            from animator.face_pipeline import shape_box
 
-                detector = RotationInvariantDetector()
-            try:
-                s0, _ = start_shape(model, image, "detect", detector=detector)
-            except WorkbenchError:
+            res = face.process(image, face_box=shape_box(gt))
+            if res.fitted_shape is None:
                 misses += 1
+                errors.append(float("nan"))  # a missed face is a failure (aam.metrics)
+                if progress:
+                    progress(i + 1, len(items), f"{os.path.basename(it.image_path)} no face: {res.reason}")
                 continue
+            rejected += not res.accepted
+            times.append(res.timings["fit"])
+            errors.append(nme(res.fitted_shape, gt, model.template))
         else:
-            key = os.path.splitext(os.path.basename(it.image_path))[0]
-            if key not in starts:
-                skipped += 1
-                continue
-            s0 = map_to_image(*starts[key], gt)
-        t = time.perf_counter()
-        r = model.fit(gray, s0, fitter=fitter, record_costs=False)
-        times.append((time.perf_counter() - t) * 1000.0)
-        errors.append(nme(r.shape, gt, model.template))
+            gray = to_gray(image, np.float32)
+            if init == "perturbed":
+                s0 = perturbed_start(model.reference_shape, gt, seed=i)
+            else:
+                key = os.path.splitext(os.path.basename(it.image_path))[0]
+                if key not in starts:
+                    skipped += 1
+                    continue
+                s0 = map_to_image(*starts[key], gt)
+            t = time.perf_counter()
+            r = model.fit(gray, s0, fitter=fitter, record_costs=False)
+            times.append((time.perf_counter() - t) * 1000.0)
+            errors.append(nme(r.shape, gt, model.template))
         if progress:
             progress(i + 1, len(items), f"{os.path.basename(it.image_path)} nme {errors[-1]:.3f}")
     out = summary(errors)
     out.update({"fit_ms_median": float(np.median(times)) if times else None, "fitter": fitter, "init": init,
                 "images": len(items), "misses": misses, "skipped": skipped})
+    if init == "detect":
+        out["rejected"] = rejected  # fits the component's judge rejected (scored as fitted)
     return out
 
 

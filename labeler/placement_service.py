@@ -6,7 +6,8 @@ verified images, the AAM trained so far refines the placement by fitting, and is
 labelling proceeds. Points the user locked stay where they are.
 
 Everything here is plain functions and a small class so the labelling-effort benchmark and the
-GUI run exactly the same code.
+GUI run exactly the same code; the refinement is the per-frame component
+(:class:`animator.face_pipeline.FacePipeline`) configured as the ``fit`` command.
 
 Examples
 --------
@@ -21,7 +22,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from aam.imageio import to_gray
+from aam.errors import ModelError
+from animator.face_pipeline import FIT_SETTINGS
 
 
 @dataclass
@@ -79,67 +81,23 @@ class RetrainPolicy:
         return n_verified - trained_on >= max(self.every, 1)
 
 
-@dataclass
-class SimpleDetection:
-    """Fallback detection (upright Haar cascade) with the contract fields of ``aam.detection``."""
-
-    center: tuple
-    size: float
-    roll_deg: float = 0.0
-    score: float = 0.0
-
-
-def _fallback_detect(gray_u8):
-    """Upright frontal-face Haar cascade, used only while ``aam.detection`` is unavailable."""
-    import cv2
-
-    casc = cv2.CascadeClassifier(cv2.data.haarcascades + "haarcascade_frontalface_default.xml")
-    if casc.empty():
-        return []
-    h, w = gray_u8.shape
-    scale = min(1.0, 640.0 / max(h, w))
-    small = cv2.resize(gray_u8, None, fx=scale, fy=scale) if scale < 1 else gray_u8
-    boxes = casc.detectMultiScale(small, 1.1, 4, minSize=(24, 24))
-    out = []
-    for (x, y, bw, bh) in boxes:
-        out.append(SimpleDetection(((x + bw / 2) / scale, (y + bh / 2) / scale), bw / scale, 0.0, float(bw * bh)))
-    out.sort(key=lambda d: -d.size)
-    return out
-
-
-def mean_shape_on_box(template, center, size, roll_deg=0.0, reference_shape=None):
-    """Similarity-place a reference shape on a square face box (fallback for ``aam.placement``).
-
-    The reference shape is scaled so its width spans 0.82 of the box and its centre sits 0.09 box
-    sides below the box centre (measured on IMM and LFPW: Haar boxes start above the brows), rotated by
-    ``roll_deg``.
-    """
-    ref = np.asarray(reference_shape if reference_shape is not None else template.mean_shape, dtype=np.float64)
-    ref = ref - ref.mean(0)
-    width = np.ptp(ref[:, 0]) or 1.0
-    s = 0.82 * float(size) / width
-    t = np.deg2rad(roll_deg)
-    # positive roll is counter-clockwise as seen with y down (aam.detection's convention)
-    R = np.array([[np.cos(t), np.sin(t)], [-np.sin(t), np.cos(t)]])
-    offset = np.array([0.0, 0.09 * float(size)]) @ R.T
-    return (ref * s) @ R.T + np.asarray(center, dtype=np.float64) + offset
-
-
 def centre_placement(template, width, height, reference_shape=None):
-    """Mean shape in the middle of the image, a face about half the image across."""
-    return mean_shape_on_box(template, (width / 2.0, height / 2.0), 0.5 * min(width, height), 0.0, reference_shape)
+    """Mean shape in the middle of the image, a face about half the image across (no face found)."""
+    from aam.detection import Detection
+    from aam.placement import place_shape
 
-
-def _detector():
-    try:
-        from aam.detection import RotationInvariantDetector
-    except ImportError:
-        return None
-    return RotationInvariantDetector()
+    ref = template.mean_shape if reference_shape is None else reference_shape
+    box = Detection(center=(width / 2.0, height / 2.0), size=0.5 * min(width, height), roll_deg=0.0)
+    return place_shape(ref, box, template)
 
 
 class PlacementService:
     """Place shapes on images the way the workbench does (detector, then the project model).
+
+    The refinement is one call of the per-frame component,
+    :meth:`animator.face_pipeline.FacePipeline.process`, configured as the ``fit`` command is
+    (:data:`animator.face_pipeline.FIT_SETTINGS` by default), so the Label tab places what
+    ``aam-workbench fit`` writes.
 
     Parameters
     ----------
@@ -148,36 +106,61 @@ class PlacementService:
     fitter : str
         Fitter used to refine with the project model (``'accurate'`` or ``'fast'``).
     max_iters : int
-        Fitting iterations.
-    detector : object, optional
-        Anything with ``detect(image) -> list of detections`` (default:
-        ``aam.detection.RotationInvariantDetector()``, or an upright cascade if that is missing).
+        Fitting iterations per scale.
+    detector : aam.detection.RotationInvariantDetector, optional
+        Default: ``RotationInvariantDetector()`` (as the ``fit`` command).
+    start_scales : sequence of float
+        Box scalings a fit from a detection starts from (the lowest cost is kept).
+    face_choice : {"largest", "best"}
+        Which of several detected faces to place on.
     """
 
-    def __init__(self, template, policy=None, fitter="accurate", max_iters=20, detector=None):
+    def __init__(self, template, policy=None, fitter=FIT_SETTINGS["fitter"], max_iters=FIT_SETTINGS["max_iters"],
+                 detector=None, start_scales=FIT_SETTINGS["start_scales"], face_choice=FIT_SETTINGS["face_choice"]):
+        from aam.detection import RotationInvariantDetector
+
+        if face_choice not in ("largest", "best"):
+            raise ModelError(f"face choice must be 'largest' or 'best', got {face_choice!r}")
         self.template = template
         self.policy = policy or RetrainPolicy()
         self.fitter = fitter
         self.max_iters = max_iters
+        self.start_scales = tuple(start_scales)
+        self.face_choice = face_choice
         self.model = None
         self.trained_on = 0
+        self.face = None
         # placements may run in worker threads; OpenCV cascades and the fitter caches are not
         # meant to be shared by concurrent calls
         self._lock = threading.RLock()
         self._examples = {}
         self._detections = {}
         self.min_examples = 3
-        self._det = detector
-        self._det_tried = detector is not None
-        self.detector_name = None if detector is None else type(detector).__name__
+        self.detector = detector if detector is not None else RotationInvariantDetector()
+        self.detector_name = "rotation-invariant"
 
     # -- model -------------------------------------------------------------------------
     def set_model(self, model, trained_on):
-        """Use ``model`` (an AAM of this template) to refine placements from now on."""
+        """Use ``model`` (an AAM of this template) to refine placements from now on.
+
+        Raises
+        ------
+        ModelError
+            The model's point count differs from the template's.
+        """
         if model is not None and getattr(model, "n_points", self.template.n_points) != self.template.n_points:
-            raise ValueError(f"model has {model.n_points} points, the project template {self.template.n_points}")
-        self.model = model
-        self.trained_on = int(trained_on) if model is not None else 0
+            raise ModelError(f"model has {model.n_points} points, the project template {self.template.n_points}")
+        with self._lock:
+            self.model = model
+            self.trained_on = int(trained_on) if model is not None else 0
+            self.face = None if model is None else self.make_face_pipeline(model)
+
+    def make_face_pipeline(self, model):
+        """The :class:`animator.face_pipeline.FacePipeline` this service refines with (no weights)."""
+        from animator.face_pipeline import FacePipeline
+
+        return FacePipeline(model, solver=None, detector=self.detector, fitter=self.fitter, max_iters=self.max_iters,
+                            start_scales=self.start_scales, face_choice=self.face_choice, tracking=False)
 
     def wants_training(self, n_verified):
         """Policy check against the current model."""
@@ -233,53 +216,22 @@ class PlacementService:
 
     # -- detection ---------------------------------------------------------------------
     def detect(self, image):
-        """The largest face of ``image`` (RGB uint8 or gray) or ``None`` (thread-safe)."""
-        with self._lock:
-            return self._detect(image)
+        """The face of ``image`` (RGB uint8 or gray) that :attr:`face_choice` picks, or ``None`` (thread-safe).
 
-    def _detect(self, image):
-        """The largest face of ``image`` (RGB uint8 or gray) or ``None``; uses
-        ``aam.detection.RotationInvariantDetector`` when present, an upright cascade otherwise."""
-        if not self._det_tried:
-            self._det_tried = True
-            try:
-                self._det = _detector()
-            except Exception:  # a broken detector module must not stop labelling
-                self._det = None
-            self.detector_name = "rotation-invariant" if self._det is not None else "upright Haar (fallback)"
-        g = image if image.ndim == 2 else to_gray(image)
-        if self._det is not None:
-            try:
-                # Priority search (upright first, then neighbouring bins) stopping at the first bin
-                # with a face: the paper's fast path; the exhaustive sweep is 10-20x slower.
-                try:
-                    dets = list(self._det.detect(image, stop_at_first=True))
-                except TypeError:
-                    dets = list(self._det.detect(image))
-            except Exception:
-                dets = None
-            if dets is not None:
-                if not dets:
-                    return None
-                return max(dets, key=lambda d: float(getattr(d, "size", 0)))
-        g8 = (np.clip(g, 0, 1) * 255).astype(np.uint8) if g.dtype != np.uint8 else g
-        dets = _fallback_detect(g8)
-        return dets[0] if dets else None
+        The detector's priority search (upright first, then neighbouring bins) stops at the
+        first bin with a face: the paper's fast path, and what the fitting component does.
+        """
+        from animator.face_pipeline import choose_face
+
+        with self._lock:
+            return choose_face(self.detector.detect(image, stop_at_first=True), self.face_choice)
 
     def place_on_detection(self, detection, reference_shape=None):
-        """Initial model on a detection (``aam.placement.place_shape`` when present)."""
+        """Initial model on a detection (:func:`aam.placement.place_shape`)."""
+        from aam.placement import place_shape
+
         ref = reference_shape if reference_shape is not None else self.template.mean_shape
-        try:
-            from aam.placement import place_shape
-        except ImportError:
-            place_shape = None
-        if place_shape is not None:
-            try:
-                return np.asarray(place_shape(ref, detection, self.template), dtype=np.float64)
-            except Exception:
-                pass
-        return mean_shape_on_box(self.template, detection.center, detection.size,
-                                 float(getattr(detection, "roll_deg", 0.0)), ref)
+        return np.asarray(place_shape(ref, detection, self.template), dtype=np.float64)
 
     def initial(self, image, reference_shape=None, detection=False):
         """Detector + mean shape (no project model): the baseline placement.
@@ -293,28 +245,41 @@ class PlacementService:
             return PlacementResult(centre_placement(self.template, w, h, reference_shape), "centre",
                                    "No face found: the mean shape was put in the middle; drag it into place.")
         return PlacementResult(self.place_on_detection(det, reference_shape), "detector",
-                               f"Face found ({self.detector_name}), roll {float(getattr(det, 'roll_deg', 0.0)):.0f} deg: "
+                               f"Face found ({self.detector_name}), roll {float(det.roll_deg):.0f} deg: "
                                "mean shape placed.", det)
+
+    def refine_result(self, image, start=None, detection=False):
+        """The component's answer (a :class:`animator.face_pipeline.FaceResult`) with the project model.
+
+        ``start`` (a shape) is fitted from as it is; otherwise the fit starts from ``detection``
+        (``False``: searched here, as the ``fit`` command does).
+
+        Raises
+        ------
+        ModelError
+            There is no project model yet.
+        """
+        if self.face is None:
+            raise ModelError("no project model to refine with yet")
+        with self._lock:
+            if start is not None:
+                return self.face.process(image, start_shape=start)
+            if detection is False:
+                return self.face.process(image)
+            return self.face.process(image, detection=detection)
 
     def refine(self, image, shape, locked=None):
         """Fit the project model from ``shape``; locked points are restored afterwards.
 
-        With three or more locked points, the start shape is first moved by the similarity that
-        best maps its locked points onto where the user put them, so the fit starts nearer.
+        With three or more locked points the fitted shape is first moved by the similarity that
+        best maps its locked points onto where the user put them. Returns ``shape`` unchanged
+        when there is no model or the fit is rejected (see :meth:`place` for the reason).
         """
-        model = self.model
-        if model is None:
-            return np.asarray(shape, dtype=np.float64).copy()
         start = np.asarray(shape, dtype=np.float64).copy()
-        lk = np.zeros(len(start), bool) if locked is None else np.asarray(locked, bool)
-        with self._lock:
-            res = model.fit(image, start, fitter=self.fitter, max_iters=self.max_iters)
-        out = np.asarray(res.shape, dtype=np.float64).copy()
-        if lk.any():
-            if lk.sum() >= 3:
-                out = _similarity_to(out, lk, start[lk])
-            out[lk] = start[lk]
-        return out
+        if self.model is None:
+            return start
+        res = self.refine_result(image, start)
+        return restore_locked(res.shape, start, locked) if res.accepted else start
 
     def place(self, image, current=None, locked=None, detection=False, key=None):
         """Full placement: detector + mean shape, refined by the project model when there is one.
@@ -333,77 +298,72 @@ class PlacementService:
             Names the image, so :meth:`learn_key` can use this detection once it is verified.
 
         The start shape is the project prior (:meth:`learned_shape`) once enough verified images
-        exist, else the detector + mean shape; the project model (when trained) then fits from it.
+        exist, else the detector + mean shape; the project model (when trained) then fits. With
+        no prior and no locked points the fit is the ``fit`` command's (from the detection).
+        A fit the component rejects leaves the start shape, with the reason in the message.
         """
+        from aam.procrustes import apply_affine, similarity_matrix
+
         lk = None if locked is None else np.asarray(locked, bool)
         # once a project model exists its mean shape is a better initial model than the template's
-        ref = _normalised(self.model.reference_shape, self.template) if self.model is not None else None
+        ref = self.model.reference_shape if self.model is not None else None
         base = self.initial(image, ref, detection)
         if key is not None:
             self._detections[key] = base.detection
         shape = base.shape
+        own_start = base.detection is None      # no face: the fit starts from the centre placement
         prior = self.learned_shape(base.detection)
         if prior is not None:
-            shape = prior
+            shape, own_start = prior, True
             base = PlacementResult(prior, "prior", base.message.replace(
                 "mean shape placed.", f"placed from {self.n_examples} verified images."), base.detection)
         if lk is not None and lk.any() and current is not None:
             cur = np.asarray(current, dtype=np.float64)
             ok = lk & np.all(np.isfinite(cur), axis=1)
             if ok.sum() >= 2:
-                shape = _similarity_to(shape, ok, cur[ok])
+                shape = apply_affine(similarity_matrix(shape[ok], cur[ok]), shape)
             shape = shape.copy()
             shape[ok] = cur[ok]
-            lk = ok
+            lk, own_start = ok, True
         if self.model is None:
             return PlacementResult(shape, base.method, base.message, base.detection)
-        try:
-            refined = self.refine(image, shape, lk)
-        except Exception as e:  # a fitting failure falls back to the detector placement
-            return PlacementResult(shape, base.method, f"{base.message} Model refinement failed: {e}", base.detection)
-        if not np.all(np.isfinite(refined)):
-            return PlacementResult(shape, base.method, f"{base.message} Model refinement diverged.", base.detection)
-        return PlacementResult(refined, "model", f"{base.message} Refined by the project model "
-                               f"(trained on {self.trained_on} images).", base.detection)
+        res = self.refine_result(image, shape if own_start else None, base.detection)
+        if not res.accepted:
+            return PlacementResult(shape, base.method, f"{base.message} Model refinement rejected: {res.reason}.",
+                                   base.detection)
+        return PlacementResult(restore_locked(res.shape, shape, lk), "model",
+                               f"{base.message} Refined by the project model (trained on {self.trained_on} images).",
+                               base.detection)
 
 
-def _roll_matrix(roll_deg):
-    """aam.detection's convention: positive roll is counter-clockwise as seen with y down."""
-    t = np.deg2rad(float(roll_deg))
-    return np.array([[np.cos(t), np.sin(t)], [-np.sin(t), np.cos(t)]])
+def restore_locked(fitted, start, locked):
+    """``fitted`` with the ``locked`` points of ``start`` put back (after a similarity onto them
+    when three or more are locked); ``fitted`` itself (a copy) when none is."""
+    from aam.procrustes import apply_affine, similarity_matrix
+
+    out = np.asarray(fitted, dtype=np.float64).copy()
+    lk = np.zeros(len(out), bool) if locked is None else np.asarray(locked, bool)
+    if lk.any():
+        if lk.sum() >= 3:
+            out = apply_affine(similarity_matrix(out[lk], start[lk]), out)
+        out[lk] = start[lk]
+    return out
 
 
 def box_frame(shape, detection):
     """``shape`` in the detection's de-rolled box frame (box centre at 0, box side 1)."""
-    R = _roll_matrix(getattr(detection, "roll_deg", 0.0))
+    from aam.detection import rotation_matrix
+
+    R = rotation_matrix(float(detection.roll_deg))
     return ((np.asarray(shape, dtype=np.float64) - np.asarray(detection.center, dtype=np.float64)) @ R) / float(detection.size)
 
 
 def from_box_frame(q, detection):
     """Inverse of :func:`box_frame`: box-frame points to image pixels for ``detection``."""
-    R = _roll_matrix(getattr(detection, "roll_deg", 0.0))
+    from aam.detection import rotation_matrix
+
+    R = rotation_matrix(float(detection.roll_deg))
     return (np.asarray(q, dtype=np.float64) * float(detection.size)) @ R.T + np.asarray(detection.center, dtype=np.float64)
-
-
-def _normalised(shape, template):
-    """``shape`` centred at the origin with outer-eye distance 1 (the template mean-shape frame)."""
-    s = np.asarray(shape, dtype=np.float64)
-    d = template.normalising_distance(s)
-    return (s - s.mean(0)) / (d if d > 0 else 1.0)
-
-
-def _similarity_to(shape, mask, targets):
-    """Move ``shape`` by the similarity mapping ``shape[mask]`` onto ``targets`` (least squares)."""
-    src = shape[mask]
-    mu_s, mu_t = src.mean(0), targets.mean(0)
-    a, b = src - mu_s, targets - mu_t
-    den = (a ** 2).sum()
-    if den < 1e-12:
-        return shape + (mu_t - mu_s)
-    c = (a * b).sum() / den
-    s = (a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]).sum() / den
-    M = np.array([[c, -s], [s, c]])
-    return (shape - mu_s) @ M.T + mu_t
 
 
 def train_project_model(images, shapes, template, progress=None, small=True, features="igo"):

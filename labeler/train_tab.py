@@ -18,7 +18,6 @@ from aam.imageio import load_image
 from aam.metrics import auc, ced_curve, errors_of, failure_rate
 from aam.training import train_aam
 
-from .placement_service import PlacementService
 from .workers import Task, guarded
 
 SCALE_CHOICES = {"0.5, 1.0": (0.5, 1.0), "1.0": (1.0,), "0.25, 0.5, 1.0": (0.25, 0.5, 1.0)}
@@ -72,25 +71,33 @@ def ced(errors, max_error=0.1, n=101):
 
 
 def evaluate_model(model, items, template, fitter="accurate", progress=None):
-    """Fit ``model`` to held-out ``[(image_path, shape)]`` from the detector placement.
+    """Fit ``model`` to held-out ``[(image_path, shape)]`` as ``aam-workbench evaluate --init detect`` does.
+
+    Each image goes through the ``fit`` command's :class:`animator.face_pipeline.FacePipeline`
+    (:func:`labeler.cli.fit_pipeline`) with the detected face that overlaps the annotation; a
+    face the detector misses counts as a failure (NaN in both arrays, :mod:`aam.metrics`).
 
     Returns
     -------
     dict
-        ``initial`` and ``fitted`` arrays of NME per image.
+        ``initial`` (the placed start) and ``fitted`` arrays of NME per image, and ``misses``.
     """
-    svc = PlacementService(template)
-    init_s, fit_s, gts = [], [], []
+    from animator.face_pipeline import shape_box
+
+    from .cli import fit_pipeline
+
+    face = fit_pipeline(model, fitter)
+    inits, fits, gts, misses = [], [], [], 0
     for k, (p, gt) in enumerate(items):
-        img = load_image(p)
-        init = svc.initial(img).shape
-        fitted = model.fit(img, init, fitter=fitter).shape
-        init_s.append(init)
-        fit_s.append(np.asarray(fitted))
+        gt = np.asarray(gt, dtype=np.float64)
+        res = face.process(load_image(p), face_box=shape_box(gt))
+        misses += res.fitted_shape is None
+        inits.append(res.initial_shape)   # None for a missed face: NaN, a failure in the CED
+        fits.append(res.fitted_shape)
         gts.append(gt)
         if progress:
             progress(k + 1, len(items), f"fitted {os.path.basename(p)}")
-    return {"initial": nme_errors(init_s, gts, template), "fitted": nme_errors(fit_s, gts, template)}
+    return {"initial": nme_errors(inits, gts, template), "fitted": nme_errors(fits, gts, template), "misses": misses}
 
 
 class TrainTab(QWidget):
