@@ -187,7 +187,7 @@ class MainWindow(QMainWindow):
         self.animator_tab.set_project(proj)
         self.settings.setValue("last_project", proj.folder)
         self._update_title()
-        restored = getattr(self.label_tab, "restored", [])
+        restored = self.label_tab.restored
         if restored:
             self.show_status(f"Recovered unsaved edits of {len(restored)} image(s) from the last session.")
 
