@@ -189,25 +189,63 @@ def _add_evaluate(sub):
 
 
 def load_start_shapes(path):
-    """Start shapes from a JSON file: ``{"images": [{"image": name, "init_procrustes" or "init": pts, "gt": ...}]}``
-    or ``{name: pts}``. Keys are matched by file stem. Returns ``{stem: (init, gt or None)}``."""
+    """Start shapes from a JSON file, keyed by image file stem.
+
+    Two layouts: ``{"images": [{"image": name, "init_procrustes" or "init": pts, "gt": pts}, ...]}``
+    (``../shared/benchmarks``' file; ``gt`` optional) or ``{name: pts, ...}``. Points are lists of
+    ``[x, y]`` 0-based pixels.
+
+    Returns
+    -------
+    dict
+        ``{stem: (init (N, 2) float64, gt (N, 2) float64 or None)}``.
+
+    Raises
+    ------
+    aam.errors.LandmarkFileError
+        The file cannot be read, is not JSON, or an entry is malformed; the message names the file
+        and the entry.
+    """
     from aam.errors import LandmarkFileError
+
+    def bad(problem):
+        return LandmarkFileError(f"{path}: malformed start shapes ({problem})")
+
+    def points(value, where):
+        ok = (isinstance(value, list) and len(value) >= 1
+              and all(isinstance(p, list) and len(p) == 2
+                      and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in p) for p in value))
+        if not ok:
+            raise bad(f"{where} must be a list of [x, y] points")
+        a = np.asarray(value, dtype=np.float64)
+        if not np.all(np.isfinite(a)):
+            raise bad(f"{where} has non-finite coordinates")
+        return a
 
     try:
         with open(path, encoding="utf-8") as f:
             d = json.load(f)
-    except (OSError, ValueError) as e:
+    except (OSError, ValueError, RecursionError) as e:
         raise LandmarkFileError(f"{path}: cannot read start shapes ({e})") from None
     out = {}
-    try:
-        if isinstance(d, dict) and "images" in d:
-            for e in d["images"]:
-                key = "init_procrustes" if "init_procrustes" in e else "init"
-                out[os.path.splitext(e["image"])[0]] = (np.asarray(e[key], float), np.asarray(e["gt"], float) if "gt" in e else None)
-        else:
-            out = {os.path.splitext(k)[0]: (np.asarray(v, float), None) for k, v in d.items()}
-    except (KeyError, TypeError, ValueError) as e:
-        raise LandmarkFileError(f"{path}: malformed start shapes ({e})") from None
+    if isinstance(d, dict) and "images" in d:
+        if not isinstance(d["images"], list):
+            raise bad("'images' must be a list")
+        for k, e in enumerate(d["images"]):
+            if not isinstance(e, dict) or not isinstance(e.get("image"), str):
+                raise bad(f"images[{k}] must be an object with an 'image' name")
+            key = "init_procrustes" if "init_procrustes" in e else "init"
+            if key not in e:
+                raise bad(f"{e['image']}: no 'init_procrustes' or 'init' start shape")
+            init = points(e[key], f"{e['image']}: {key!r}")
+            gt = points(e["gt"], f"{e['image']}: 'gt'") if "gt" in e else None
+            if gt is not None and gt.shape != init.shape:
+                raise bad(f"{e['image']}: 'gt' has {len(gt)} points, the start shape {len(init)}")
+            out[os.path.splitext(e["image"])[0]] = (init, gt)
+    elif isinstance(d, dict):
+        out = {os.path.splitext(k)[0]: (points(v, repr(k)), None) for k, v in d.items()}
+    else:
+        raise bad("expected an object")
     return out
 
 

@@ -85,18 +85,23 @@ def file_stamp(path):
 
 def image_size(path):
     """``(width, height)`` from the image header, without decoding the pixels."""
-    from PIL import Image, ImageOps  # noqa: F401  (Pillow reads only the header here)
+    import struct
+
+    from PIL import Image, UnidentifiedImageError  # Pillow reads only the header here
 
     try:
         with Image.open(path) as im:
             w, h = im.size
             try:
                 orient = im.getexif().get(0x0112, 1)
-            except Exception:  # a broken EXIF block must not stop us; load_image ignores it too
-                orient = 1
+            except (OSError, ValueError, SyntaxError, struct.error):
+                orient = 1  # Pillow cannot parse the EXIF block: no orientation to apply
     except FileNotFoundError:
         raise file_error(ImageLoadError, path, "no such image file") from None
-    except Exception as e:
+    except UnidentifiedImageError:
+        raise file_error(ImageLoadError, path, "not an image, or an unsupported image format") from None
+    except (Image.DecompressionBombError, OSError, ValueError, SyntaxError, MemoryError) as e:
+        # the errors Pillow raises for unreadable headers, as aam.imageio.load_image handles them
         raise file_error(ImageLoadError, path, f"cannot read the image header ({e})") from None
     # EXIF orientations 5-8 swap the axes; load_image applies them, so the size must too.
     return (h, w) if orient in (5, 6, 7, 8) else (w, h)
@@ -213,61 +218,79 @@ class ImageRecord:
 
     @classmethod
     def from_dict(cls, d, n_points, source=None):
-        """Validate and build a record; raises :class:`ProjectError` naming ``source``."""
-        try:
-            if not isinstance(d, dict):
-                raise TypeError("top level must be an object")
-            ver = int(d.get("version", 1))
-            if ver > FORMAT_VERSION:
-                raise TypeError(f"written by a newer version of the workbench (format {ver} > {FORMAT_VERSION})")
-            image = d["image"]
-            if not isinstance(image, str):
-                raise TypeError("'image' must be a string")
-            raw = d["points"]
-            if not isinstance(raw, list) or len(raw) != n_points:
-                raise TypeError(f"expected {n_points} points, got {len(raw) if isinstance(raw, list) else type(raw).__name__}")
-            pts = np.full((n_points, 2), np.nan)
-            for i, p in enumerate(raw):
-                if p is None:
-                    continue
-                if not isinstance(p, list) or len(p) != 2 or not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in p):
-                    raise TypeError(f"point {i} must be [x, y] or null")
-                if not all(math.isfinite(v) and abs(v) < 1e7 for v in p):
-                    raise TypeError(f"point {i} is not a finite coordinate")
-                pts[i] = p
-            vis_raw = d.get("visibility")
-            if vis_raw is None:
-                vis = np.where(np.isfinite(pts[:, 0]), 2, 0).astype(np.uint8)
-            else:
-                if not isinstance(vis_raw, list) or len(vis_raw) != n_points or any(v not in (0, 1, 2) or isinstance(v, bool) for v in vis_raw):
-                    raise TypeError("'visibility' must list 0, 1 or 2 for every point")
-                vis = np.array(vis_raw, dtype=np.uint8)
-            vis[~np.isfinite(pts[:, 0])] = 0
-            status = d.get("status", "unlabelled")
-            if status not in STATUSES:
-                raise TypeError(f"unknown status {status!r}")
-            action = d.get("action")
-            if action is not None and action not in ACTION_TAGS:
-                raise TypeError(f"unknown basic-action tag {action!r}")
-            locked = np.zeros(n_points, bool)
-            for i in d.get("locked", []) or []:
-                if not isinstance(i, int) or isinstance(i, bool) or not 0 <= i < n_points:
-                    raise TypeError(f"locked point index {i!r} out of range")
-                locked[i] = True
-            size = d.get("size")
-            if size is not None:
-                if not (isinstance(size, list) and len(size) == 2 and all(isinstance(v, int) and 0 < v <= 1_000_000 for v in size)):
-                    raise TypeError("'size' must be [width, height]")
-                size = tuple(size)
-            stamp = d.get("stamp")
-            if stamp is not None and not (isinstance(stamp, dict) and isinstance(stamp.get("size"), int)):
-                raise TypeError("'stamp' is malformed")
-            return cls(image, pts, vis, status, action, locked, size, stamp)
-        except ProjectError:
-            raise
-        except (KeyError, TypeError, ValueError, OverflowError) as e:
-            what = f"missing key {e}" if isinstance(e, KeyError) else str(e)
-            raise file_error(ProjectError, source, f"malformed annotation ({what})") from None
+        """Validate and build a record.
+
+        Every check is explicit; nothing is inferred from an exception, so a bug in this code
+        surfaces as itself and never as a "malformed annotation".
+
+        Raises
+        ------
+        ProjectError
+            Naming ``source`` and what is wrong with the record.
+        """
+        def bad(problem):
+            return file_error(ProjectError, source, f"malformed annotation ({problem})")
+
+        def is_int(v):
+            return isinstance(v, int) and not isinstance(v, bool)
+
+        if not isinstance(d, dict):
+            raise bad("top level must be an object")
+        ver = d.get("version", 1)
+        if not is_int(ver) or ver < 1:
+            raise bad(f"bad format version {ver!r}")
+        if ver > FORMAT_VERSION:
+            raise bad(f"written by a newer version of the workbench (format {ver} > {FORMAT_VERSION})")
+        for key in ("image", "points"):
+            if key not in d:
+                raise bad(f"missing key {key!r}")
+        image = d["image"]
+        if not isinstance(image, str):
+            raise bad("'image' must be a string")
+        raw = d["points"]
+        if not isinstance(raw, list) or len(raw) != n_points:
+            raise bad(f"expected {n_points} points, got {len(raw) if isinstance(raw, list) else type(raw).__name__}")
+        pts = np.full((n_points, 2), np.nan)
+        for i, p in enumerate(raw):
+            if p is None:
+                continue
+            if not isinstance(p, list) or len(p) != 2 or not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in p):
+                raise bad(f"point {i} must be [x, y] or null")
+            # abs(v) < 1e7 is False for NaN and inf, and compares huge integers without overflow
+            if not all(abs(v) < 1e7 for v in p):
+                raise bad(f"point {i} is not a finite coordinate")
+            pts[i] = p
+        vis_raw = d.get("visibility")
+        if vis_raw is None:
+            vis = np.where(np.isfinite(pts[:, 0]), 2, 0).astype(np.uint8)
+        else:
+            if not isinstance(vis_raw, list) or len(vis_raw) != n_points or not all(is_int(v) and v in (0, 1, 2) for v in vis_raw):
+                raise bad("'visibility' must list 0, 1 or 2 for every point")
+            vis = np.array(vis_raw, dtype=np.uint8)
+        vis[~np.isfinite(pts[:, 0])] = 0
+        status = d.get("status", "unlabelled")
+        if not isinstance(status, str) or status not in STATUSES:
+            raise bad(f"unknown status {status!r}")
+        action = d.get("action")
+        if action is not None and (not isinstance(action, str) or action not in ACTION_TAGS):
+            raise bad(f"unknown basic-action tag {action!r}")
+        locked_raw = d.get("locked") or []
+        if not isinstance(locked_raw, list):
+            raise bad("'locked' must be a list of point indices")
+        locked = np.zeros(n_points, bool)
+        for i in locked_raw:
+            if not is_int(i) or not 0 <= i < n_points:
+                raise bad(f"locked point index {i!r} out of range")
+            locked[i] = True
+        size = d.get("size")
+        if size is not None:
+            if not (isinstance(size, list) and len(size) == 2 and all(is_int(v) and 0 < v <= 1_000_000 for v in size)):
+                raise bad("'size' must be [width, height]")
+            size = tuple(size)
+        stamp = d.get("stamp")
+        if stamp is not None and not (isinstance(stamp, dict) and is_int(stamp.get("size"))):
+            raise bad("'stamp' is malformed")
+        return cls(image, pts, vis, status, action, locked, size, stamp)
 
 
 @dataclass
@@ -384,34 +407,40 @@ class Project:
         if not os.path.isfile(path):
             raise file_error(ProjectError, folder, "not a labelling project (no project.json)")
         d = _read_json(path, MAX_MANIFEST_BYTES)
+
+        def bad(problem):
+            return file_error(ProjectError, path, problem)
+
+        if not isinstance(d, dict) or d.get("format") != FORMAT_NAME:
+            raise bad("not an aam-workbench project manifest")
+        ver = d.get("version")
+        if not isinstance(ver, int) or isinstance(ver, bool) or ver < 1:
+            raise bad(f"bad format version {ver!r}")
+        if ver > FORMAT_VERSION:
+            raise bad(f"written by a newer version of the workbench (format {ver} > {FORMAT_VERSION})")
+        t = d.get("template")
         try:
-            if not isinstance(d, dict) or d.get("format") != FORMAT_NAME:
-                raise TypeError("not an aam-workbench project manifest")
-            ver = d.get("version")
-            if not isinstance(ver, int) or ver < 1:
-                raise TypeError(f"bad format version {ver!r}")
-            if ver > FORMAT_VERSION:
-                raise TypeError(f"written by a newer version of the workbench (format {ver} > {FORMAT_VERSION})")
-            t = d.get("template")
             if isinstance(t, dict):
                 template = template_from_dict(t, source=path)
             elif isinstance(t, str):
                 template = get_template(t)
             else:
-                raise TypeError("'template' must be an object or a built-in name")
-            images = d["images"]
-            if not isinstance(images, list) or len(images) > MAX_IMAGES:
-                raise TypeError("'images' must be a list")
-            if len(set(images)) != len(images):
-                raise TypeError("an image is listed twice")
-            settings = d.get("settings", {})
-            if not isinstance(settings, dict):
-                raise TypeError("'settings' must be an object")
+                raise bad("'template' must be an object or a built-in name")
         except TemplateError as e:
-            raise file_error(ProjectError, path, f"bad template ({e})") from None
-        except (KeyError, TypeError, ValueError) as e:
-            what = f"missing key {e}" if isinstance(e, KeyError) else str(e)
-            raise file_error(ProjectError, path, what) from None
+            raise bad(f"bad template ({e})") from None
+        if "images" not in d:
+            raise bad("missing key 'images'")
+        images = d["images"]
+        if not isinstance(images, list) or len(images) > MAX_IMAGES:
+            raise bad("'images' must be a list")
+        for rel in images:
+            if not isinstance(rel, str):
+                raise bad(f"bad image path {rel!r}: image paths must be strings")
+        if len(set(images)) != len(images):
+            raise bad("an image is listed twice")
+        settings = d.get("settings", {})
+        if not isinstance(settings, dict):
+            raise bad("'settings' must be an object")
         for rel in images:
             check_relative_path(folder, rel)
         proj = cls(folder, template, images, settings=settings)

@@ -29,6 +29,14 @@ JOURNAL_FILE = "recovery.jsonl"
 MAX_JOURNAL_BYTES = 512_000_000
 
 
+class _JournalDamage(Exception):
+    """A journal line holds a JSON constant (NaN, Infinity) the journal never writes."""
+
+
+def _reject_constant(name):
+    raise _JournalDamage(name)
+
+
 def _canon(obj):
     return json.dumps(obj, sort_keys=True, separators=(",", ":"), allow_nan=False)
 
@@ -107,18 +115,40 @@ class RecoveryJournal:
                 raw = raw.strip()
                 if not raw:
                     continue
-                try:
-                    d = json.loads(raw.decode("utf-8"))
-                    crc = d.pop("crc")
-                    if zlib.crc32(_canon(d).encode("utf-8")) & 0xFFFFFFFF != crc:
-                        raise ValueError("checksum mismatch")
-                    rec = ImageRecord.from_dict(d["record"], n_points, source=self.path)
-                    out.append((int(d["seq"]), float(d["time"]), rec))
-                except (ValueError, KeyError, TypeError, AttributeError, UnicodeDecodeError):
+                entry = self._parse_line(raw, n_points)
+                if entry is None:
                     bad += 1
+                else:
+                    out.append(entry)
         if out:
             self._seq = max(self._seq, max(s for s, _, _ in out))
         return out, bad
+
+    def _parse_line(self, raw, n_points):
+        """``(seq, time, ImageRecord)`` of one journal line, or None when it is damaged.
+
+        Damage (a torn write, a flipped bit, a hand edit) is recognised by explicit checks: not
+        UTF-8 JSON, not an object with ``crc``/``seq``/``time``/``record``, checksum mismatch, or
+        a record :meth:`ImageRecord.from_dict` rejects. Anything else is a bug and propagates.
+        """
+        try:
+            d = json.loads(raw.decode("utf-8"), parse_constant=_reject_constant)
+        except (UnicodeDecodeError, json.JSONDecodeError, RecursionError, _JournalDamage):
+            return None
+        if not isinstance(d, dict) or not {"crc", "seq", "time", "record"} <= d.keys():
+            return None
+        crc, seq, stamp = d.pop("crc"), d["seq"], d["time"]
+        if not isinstance(crc, int) or isinstance(crc, bool) or not isinstance(seq, int) or isinstance(seq, bool):
+            return None
+        if not isinstance(stamp, (int, float)) or isinstance(stamp, bool):
+            return None
+        if zlib.crc32(_canon(d).encode("utf-8")) & 0xFFFFFFFF != crc:
+            return None
+        try:
+            rec = ImageRecord.from_dict(d["record"], n_points, source=self.path)
+        except ProjectError:
+            return None
+        return seq, float(stamp), rec
 
     def pending(self, project):
         """``{relative image path: ImageRecord}``: the latest journalled edit of each image that
