@@ -34,6 +34,18 @@ DB_FORMAT_VERSION = 1
 MAX_DB_BYTES = 50_000_000
 
 
+def _nested_shape(value):
+    """Shape of a rectangular nested list of (non-bool) numbers, or None when it is not one."""
+    if isinstance(value, (int, float)) and not isinstance(value, bool):
+        return ()
+    if not isinstance(value, list):
+        return None
+    shapes = {_nested_shape(v) for v in value}
+    if len(shapes) > 1 or None in shapes:
+        return None
+    return (len(value),) + (shapes.pop() if shapes else ())
+
+
 # ------------------------------------------------------------------ the database
 
 class ExpressionDatabase:
@@ -180,11 +192,28 @@ class ExpressionDatabase:
                                                f"(this program reads {DB_FORMAT_VERSION})")
         if list(d.get("actions", [])) != list(ACTIONS):
             raise file_error(ModelError, path, "its basic actions differ from " + ", ".join(ACTIONS))
+        def bad(problem):
+            return file_error(ModelError, path, f"bad expression database: {problem}")
+
+        if "mean_shapes" not in d:
+            raise bad("no 'mean_shapes'")
+        ms = d["mean_shapes"]
+        if isinstance(ms, np.ndarray):
+            if ms.dtype.kind not in "fiu":
+                raise bad(f"'mean_shapes' has dtype {ms.dtype}, expected numbers")
+        elif _nested_shape(ms) is None:
+            raise bad("'mean_shapes' must be a rectangular nested list of numbers")
+        counts = d.get("counts")
+        if counts is not None and not (isinstance(counts, list)
+                                       and all(isinstance(c, int) and not isinstance(c, bool) and c >= 0 for c in counts)):
+            raise bad("'counts' must be a list of non-negative integers")
+        source, template = d.get("source", ""), d.get("template")
+        if not isinstance(source, str) or not (template is None or isinstance(template, str)):
+            raise bad("'source' and 'template' must be strings")
         try:
-            return cls(np.asarray(d["mean_shapes"], dtype=np.float64), counts=d.get("counts"),
-                       source=d.get("source", ""), template=d.get("template"))
-        except (KeyError, TypeError, ValueError) as e:
-            raise file_error(ModelError, path, f"bad expression database: {e}") from None
+            return cls(np.asarray(ms, dtype=np.float64), counts=counts, source=source, template=template)
+        except ModelError as e:  # our own validation of the values: add the file name
+            raise bad(str(e)) from None
 
     @classmethod
     def load(cls, path):

@@ -117,7 +117,11 @@ def test_load_errors(tmp_path):
     for change, match in [({"format": "other"}, "not an expression database"),
                           ({"version": 99}, "version 99"),
                           ({"actions": ["normal", "smile"]}, "basic actions differ"),
-                          ({"mean_shapes": [[1, 2]]}, "bad expression database|mean shapes")]:
+                          ({"mean_shapes": [[1, 2]]}, "bad expression database: expression database needs"),
+                          ({"mean_shapes": [[[1, 2]], [[1]]]}, "rectangular nested list"),
+                          ({"mean_shapes": "abc"}, "rectangular nested list"),
+                          ({"counts": [1, "2"]}, "'counts' must be"),
+                          ({"source": 5}, "'source' and 'template'")]:
         bad = dict(d, **change)
         q = tmp_path / "bad.json"
         q.write_text(json.dumps(bad))
