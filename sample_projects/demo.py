@@ -5,13 +5,15 @@ Stages (each timed and printed):
 1. **materialise** the sample project into the user's cache (:mod:`sample_projects.materialise`;
    rendered once, then reused);
 2. **train** an AAM on the verified images (:func:`aam.training.train_aam`) -> ``model.aam``;
-3. **fit** the held-out images: rotation-invariant face detection, the model's reference shape
-   placed on the face (placement constants calibrated on the training images), AAM fitting;
-4. **solve** the basic-action weights of every fitted shape -> ``weights.csv``: with the
-   pose-aware solver on the head rig (default), and with the paper's Eq. 1
+3. **fit** the held-out images, one :meth:`animator.face_pipeline.FacePipeline.process` each
+   (:func:`face_pipeline`, the same the Animate tab gets): rotation-invariant face detection,
+   the model's reference shape placed on the face (placement constants calibrated on the
+   training images) at four box scalings, AAM fitting, judging, solving;
+4. **solve**: the weights of every accepted fit -> ``weights.csv``: with the
+   pose-aware solver on the head rig (default), or with the paper's Eq. 1
    (:class:`animator.solve.solver.WeightSolver`) on an expression database trained from the project's
    tagged images (paper §3.3) or derived from the rig; both are measured against the true
-   weights of a rendered sample;
+   weights of a rendered sample (the other solver on the same fitted shapes);
 5. **render** the default head driven by the solved weights, pre-integrated skin beside
    Lambert + Phong (the paper's Fig. 8) -> ``frames/*.png``; ``fits/*.png`` show each held-out
    image with its fitted landmarks.
@@ -30,6 +32,7 @@ import time
 import numpy as np
 
 from aam.errors import WorkbenchError
+from aam.placement import MULTI_START_SCALES
 
 #: Small enough to train in well under a minute on two cores, good enough to fit 320-px renders.
 DEMO_TRAINING = {"diagonal": 130.0, "scales": (0.5, 1.0), "n_shape": (10, 20), "n_appearance": (40, 100),
@@ -165,25 +168,44 @@ def _sample_camera(truth):
     return {"width": int(W), "height": int(H), "focal": (H / 2.0) / math.tan(math.radians(truth["fov_y"]) / 2.0)}
 
 
+#: How the demo fits its held-out images, headless and in the Animate tab (:func:`face_pipeline`):
+#: independent photos, so no tracking; every orientation bin searched and the largest face
+#: taken (false positives on renders are small boxes: a mouth, an eye); four box scalings
+DEMO_FACE_SETTINGS = {"max_iters": 30, "start_scales": MULTI_START_SCALES, "face_choice": "largest",
+                      "stop_at_first": False, "tracking": False}
+DEMO_MAX_ROLL_DEG = 45
+
+
+def face_pipeline(model, solver, fitter="accurate", placement_calibration=None, detector=None):
+    """The :class:`animator.face_pipeline.FacePipeline` the demo fits and solves held-out images with."""
+    from aam.detection import RotationInvariantDetector
+    from animator.face_pipeline import FacePipeline
+
+    detector = detector or RotationInvariantDetector(max_roll_deg=DEMO_MAX_ROLL_DEG)
+    return FacePipeline(model, solver=solver, detector=detector, fitter=fitter,
+                        placement_calibration=placement_calibration, **DEMO_FACE_SETTINGS)
+
+
 def animate_pipeline(model, head, camera=None, placement_calibration=None):
     """The :class:`animator.live.pipeline.LivePipeline` the demo hands to the Animate tab.
 
-    With the sample's ``camera`` (rendered samples) the weights come from the pose-aware solver,
-    as in the headless demo; otherwise the pipeline's default (2-D solver on the rig). Images of
-    a folder are independent faces, so no tracking; the accurate fitter, as in the demo.
+    Around the same :func:`face_pipeline` as the headless run (the accurate fitter): with the
+    sample's ``camera`` (rendered samples) the weights come from the pose-aware solver, as in the
+    headless demo; otherwise the 2-D solver on the rig.
     """
     from animator.live.pipeline import LivePipeline
+    from animator.solve.expression_db import ExpressionDatabase
+    from animator.solve.solver import WeightSolver
 
-    solver = None
     if camera is not None:
         from animator.solve.projection import Camera
         from animator.solve.solver import PoseAwareSolver
 
         solver = PoseAwareSolver(head, camera=Camera(width=camera["width"], height=camera["height"],
                                                      focal=camera["focal"]))
-    from aam.placement import MULTI_START_SCALES
-    return LivePipeline(model, solver=solver, head=head, fitter="accurate", max_iters=30, tracking=False,
-                        placement_calibration=placement_calibration, start_scales=MULTI_START_SCALES)
+    else:
+        solver = WeightSolver(ExpressionDatabase.from_head(head))
+    return LivePipeline(head=head, face=face_pipeline(model, solver, "accurate", placement_calibration))
 
 
 def build_expression_db(train, head, which="tagged"):
@@ -204,6 +226,13 @@ def build_expression_db(train, head, which="tagged"):
         db = ExpressionDatabase.from_head(head)
         return db, f"derived from the head rig (tagged images not usable: {reason})"
     return ExpressionDatabase.from_head(head), "derived from the head rig"
+
+
+def _solve_still(solver, shape):
+    """``solver``'s weights of one independent image (its temporal state forgotten first, as the
+    face pipeline does for a still image)."""
+    solver.reset()
+    return solver.solve(shape)
 
 
 def _actions():
@@ -313,11 +342,12 @@ def run_pipeline(sample="synthetic-head", out=".", n_images=None, max_frames=24,
     st.start("fit")
     from aam.detection import RotationInvariantDetector
     from aam.metrics import nme
-    from aam.placement import MULTI_START_SCALES, fit_calibration, fit_from_detection
+    from aam.placement import fit_calibration
+    from animator.rig.actions import ACTIONS, EXPRESSIVE_ACTIONS
+    from animator.rig.head import default_head
 
-    detector = RotationInvariantDetector(max_roll_deg=45)
+    detector = RotationInvariantDetector(max_roll_deg=DEMO_MAX_ROLL_DEG)
     calibration, cal_note = None, "photo calibration"
-
     if s.truth is not None:
         # a Haar box sits differently on a rendered face than on a photographed one: calibrate
         # the placement on training renders, whose landmarks are known
@@ -327,51 +357,55 @@ def run_pipeline(sample="synthetic-head", out=".", n_images=None, max_frames=24,
             cal_note = "placement calibrated on training renders"
         except WorkbenchError as e:
             cal_note = f"placement calibration failed ({e}); photo calibration used"
+    head = default_head(progress=progress_factory("head   "))
+    solvers, notes = make_solvers(train, head, project, s.truth, db)
+    pipelines = {}  # photos differ in size, and the pose-aware solver's camera with them
+
+    def pipeline_for(size):
+        if size not in pipelines:
+            pipelines[size] = face_pipeline(model, solvers[solver_name](size), fitter, calibration, detector)
+        return pipelines[size]
+
     fits = []
     prog = progress_factory("fit    ")
     for k, (path, gt, rec) in enumerate(held):
         image = load_image(path)
-        faces = detector.detect(image)
+        size = (image.shape[1], image.shape[0])
+        res = pipeline_for(size).process(image)   # detect, place, fit, judge, solve: one call
         entry = {"image": os.path.relpath(path, project.folder).replace(os.sep, "/"), "path": path,
-                 "face": bool(faces), "gt": gt, "size": (image.shape[1], image.shape[0])}
-        if faces:
-            face = max(faces, key=lambda f: f.size)
-            r = fit_from_detection(model, image, face, project.template, calibration=calibration,
-                                   box_scales=MULTI_START_SCALES, fitter=fitter, max_iters=30)
-            init = r.initial_shape
-            entry.update(shape=r.shape, init=init, n_iters=r.n_iters)
+                 "face": res.accepted, "detected": res.detection is not None, "gt": gt, "size": size,
+                 "reason": res.reason}
+        if res.accepted:
+            entry.update(shape=res.shape, init=res.initial_shape, n_iters=res.n_iters, weights=res.weights)
             if gt is not None:
-                entry["nme"] = float(nme(r.shape, gt, project.template))
+                entry["nme"] = float(nme(res.shape, gt, project.template))
             stem = os.path.splitext(os.path.basename(path))[0]
-            save_image(os.path.join(fits_dir, f"{k:03d}_{stem}.png"), _draw_fit(image, r.shape, init))
+            save_image(os.path.join(fits_dir, f"{k:03d}_{stem}.png"), _draw_fit(image, res.shape, res.initial_shape))
         fits.append(entry)
         prog(k + 1, len(held), os.path.basename(path))
     n_face = sum(e["face"] for e in fits)
+    n_detected = sum(e["detected"] for e in fits)
     errs = [e["nme"] for e in fits if "nme" in e]
-    st.stop(f"{n_face}/{len(fits)} faces detected and fitted ({cal_note})"
+    st.stop(f"{n_detected}/{len(fits)} faces detected, {n_face} fitted and accepted ({cal_note})"
             + (f", NME median {np.median(errs):.3f}" if errs else ""))
 
     st.start("solve")
-    from animator.rig.actions import ACTIONS, EXPRESSIVE_ACTIONS
-    from animator.rig.head import default_head
-
-    head = default_head(progress=progress_factory("head   "))
-    solvers, notes = make_solvers(train, head, project, s.truth, db)
     truth_images = (s.truth or {}).get("images", {})
     rows, abs_err = [], {k: [] for k in solvers}
     for k, e in enumerate(fits):
         true_b = truth_images.get(e["image"], {}).get("weights")
         row = {"frame": k, "image": e["image"], "face": int(e["face"]), "fit_nme": e.get("nme")}
-        if "shape" in e:
-            for name, solver_for in solvers.items():
-                res = solver_for(e["size"]).solve(e["shape"])
-                if true_b is not None:
-                    abs_err[name].append(np.abs(res.actions - np.asarray(true_b)))
-                if name == solver_name:
-                    e["actions"] = res.actions
-                    row.update(zip(ACTIONS, res.weights.tolist()))
-                    row.update({f"b_{a}": v for a, v in zip(EXPRESSIVE_ACTIONS, res.actions.tolist())})
-                    row["residual"] = res.residual
+        if e["face"]:
+            res = e["weights"]                     # the pipeline's solver: these drive the head
+            e["actions"] = res.actions
+            row.update(zip(ACTIONS, res.weights.tolist()))
+            row.update({f"b_{a}": v for a, v in zip(EXPRESSIVE_ACTIONS, res.actions.tolist())})
+            row["residual"] = res.residual
+            if true_b is not None:
+                for name, solver_for in solvers.items():
+                    # the other solver on the same fitted shape, for comparison (a lone image each)
+                    other = res if name == solver_name else _solve_still(solver_for(e["size"]), e["shape"])
+                    abs_err[name].append(np.abs(other.actions - np.asarray(true_b)))
         if true_b is not None:
             row.update({f"true_b_{a}": v for a, v in zip(EXPRESSIVE_ACTIONS, true_b)})
         rows.append(row)
@@ -422,7 +456,7 @@ def run_pipeline(sample="synthetic-head", out=".", n_images=None, max_frames=24,
     summary = {
         "sample": sample, "project": s.folder, "model": model_path, "weights_csv": csv_path,
         "frames": frames_dir, "fits": fits_dir, "n_frames": len(frame_paths), "n_train": len(train),
-        "n_held_out": len(fits), "detected": n_face, "held_out_images": [e["path"] for e in fits],
+        "n_held_out": len(fits), "detected": n_detected, "fitted": n_face, "held_out_images": [e["path"] for e in fits],
         "fit_nme_median": float(np.median(errs)) if errs else None,
         "solver": solver_name, "weights_mae": mae, "weights_mae_by_solver": mae_by, "solvers": notes,
         "timings_s": dict(st.seconds, total=round(time.perf_counter() - t_all, 2)),
