@@ -21,7 +21,8 @@ For each head (the ICT-FaceKit research head with its exact 68 landmark vertices
   vectorised over all frames; wall-clock and this process's CPU time (the machine may be shared).
 
 ``--images`` adds the through-images part (:func:`images_part`: render the default head with the
-skin shader, detect, fit an AAM trained on renders, solve -> ``mae_images``, target 0.12;
+skin shader; then the per-frame component, :class:`animator.face_pipeline.FacePipeline`, detects,
+places, fits an AAM trained on renders, judges and solves -> ``mae_images``, target 0.12;
 ``--n-train``/``--n-test`` size it, ``--debug-dir`` writes overlays of the badly fitted frames).
 
 The last line printed is one JSON object.
@@ -35,7 +36,7 @@ import time
 
 import numpy as np
 
-from aam.placement import MULTI_START_SCALES, fit_from_detection
+from aam.placement import MULTI_START_SCALES
 from animator.solve.expression_db import ExpressionDatabase
 from animator.rig.head import default_head, load_ict_facekit
 from animator.solve.projection import Camera, Pose, distance_for_face_size, project
@@ -154,12 +155,13 @@ def evaluate_head(name, head, seed, n):
     return res
 
 
-def images_part(head, seed=0, n_train=600, n_test=200, n_calib=30, n_starts=1, n_shape=(6, 12, 15),
+def images_part(head, seed=0, n_train=600, n_test=200, n_calib=30, n_shape=(6, 12, 15),
                 n_appearance=(30, 60, 100), scales=(0.25, 0.5, 1.0), diagonal=240,
-                start_scales=MULTI_START_SCALES, start_rolls=(0.0,), fitter="accurate", max_iters=30,
-                n_refits=0, augment_mirror=False, colors=True, face_px=FACE_PX, progress=None,
+                start_scales=MULTI_START_SCALES, fitter="accurate", max_iters=30,
+                augment_mirror=False, colors=True, face_px=FACE_PX, progress=None,
                 debug_dir=None, debug_nme=0.2, arrays_path=None):
-    """Weights through images: render, detect, fit an AAM trained on renders, solve.
+    """Weights through images: render, then detect, place, fit, judge and solve each test render
+    with one :class:`animator.face_pipeline.FacePipeline` call.
 
     The head is rendered by :class:`animator.render.renderer.HeadRenderer` (skin shader, 640x480) as the
     product draws it (per-part albedo from :func:`animator.render.renderer.part_colors`: white eyes, dark
@@ -167,15 +169,13 @@ def images_part(head, seed=0, n_train=600, n_test=200, n_calib=30, n_starts=1, n
     weights and poses (as above). An AAM (:func:`aam.training.train_aam`; ``diagonal``,
     ``scales``, ``n_shape``, ``n_appearance``, ``augment_mirror`` are its arguments) is trained on
     ``n_train`` renders with their projected landmark vertices as ground truth; on ``n_test`` new
-    renders (drawn after the training ones from the same generator, so never the same frames) the
-    face is detected (:class:`aam.detection.RotationInvariantDetector`), the model's reference
-    shape is placed (:func:`aam.placement.place_shape`, constants calibrated on ``n_calib``
-    training renders) on each of the ``n_starts`` largest boxes, with the box side scaled by each
-    of ``start_scales`` and its roll offset by each of ``start_rolls`` (degrees), the AAM is fitted
-    (``fitter``, ``max_iters`` per level, then ``n_refits`` more fits from the result) from every
-    start, the fit with the lowest appearance residual is kept, and the weights are solved
-    (pose-aware with the renderer's focal length, and 2-D). Nothing about the test frame but its
-    image is used.
+    renders (drawn after the training ones from the same generator, so never the same frames)
+    the face pipeline (pose-aware solver with the renderer's focal length; every orientation
+    bin of :class:`aam.detection.RotationInvariantDetector` searched, the largest face taken,
+    placement constants calibrated on ``n_calib`` training renders, the box side scaled by each
+    of ``start_scales``, ``fitter`` with ``max_iters`` per level, the lowest-cost start kept,
+    the fit judged) turns each image into weights. Nothing about the test frame but its image
+    is used.
 
     Why several box scales: on these renders the placed shape is most often too small (the
     cascade's box hugs the inner face; with yaw and pitch up to 20 degrees the face spreads
@@ -184,32 +184,34 @@ def images_part(head, seed=0, n_train=600, n_test=200, n_calib=30, n_starts=1, n
     with the defaults (600 renders, 200 test frames) scales (1, 1.15, 1.3) give 0.058 (seed 1:
     0.072), (0.95, 1.1, 1.25, 1.4) 0.051 (seed 1: 0.070).
 
-    Returns a dict with ``mae_images`` (pose-aware, over the frames with a detection; a false
-    detection counts as a detection), ``mae_images_per_action``, ``mae_images_2d``,
-    ``mae_images_misses_as_neutral`` (frames without a face scored as all-zero weights),
-    ``detection_rate``, the fit error ``fit_nme_median``/``fit_nme_mean`` (outer-eye normalised)
-    and ``fit_px_error_per_group`` (mean pixel error of jaw, brows, nose, eyes, mouth),
+    Returns a dict with ``mae_images`` (pose-aware weights of the frames whose fit the pipeline
+    accepted; a false detection counts as a detection), ``mae_images_all_fits`` (the same solver
+    on every detected frame's fit, rejected ones included: the figure before fits were judged),
+    ``mae_images_per_action``, ``mae_images_2d``, ``mae_images_misses_as_neutral`` (frames
+    without an accepted fit scored as all-zero weights), ``detection_rate``, ``rejected``, the fit
+    error ``fit_nme_median``/``fit_nme_mean`` (outer-eye normalised, accepted fits) and
+    ``fit_px_error_per_group`` (mean pixel error of jaw, brows, nose, eyes, mouth),
     ``mae_images_true_landmarks`` (the same solver on the renders' exact landmarks: the solver's
     own floor), and timings; or ``{"mae_images": None, "reason": ...}`` when rendering or
-    training is not available. ``debug_dir`` receives an overlay (green: boxes, blue: truth,
+    training is not available. ``debug_dir`` receives an overlay (green: box, blue: truth,
     yellow: start, red: fit) of every frame fitted worse than ``debug_nme``; ``arrays_path``
     an ``.npz`` of the fitted and true shapes and weights, for offline solver experiments.
     """
-    import dataclasses
     import math
 
-    try:
-        from aam.detection import RotationInvariantDetector
-        from aam.metrics import nme
-        from aam.templates import IBUG68
-        from aam.training import train_aam
-        from animator.render.renderer import HeadRenderer, part_colors
-    except ImportError as e:
-        return {"mae_images": None, "reason": f"not available: {e}"}
+    from aam.detection import RotationInvariantDetector
+    from aam.errors import WorkbenchError
+    from aam.metrics import nme
+    from aam.placement import fit_calibration
+    from aam.templates import IBUG68
+    from aam.training import train_aam
+    from animator.face_pipeline import FacePipeline
+    from animator.render.renderer import HeadRenderer, RenderError, part_colors
+
     say = progress or (lambda d, t, m: None)
     try:
         r = HeadRenderer(width=640, height=480)
-    except Exception as e:  # no OpenGL context on this machine
+    except RenderError as e:  # no OpenGL context on this machine
         return {"mae_images": None, "reason": f"cannot render: {e}"}
     try:
         cols = part_colors(head.parts, head.part_names) if colors and head.parts is not None else None
@@ -252,76 +254,70 @@ def images_part(head, seed=0, n_train=600, n_test=200, n_calib=30, n_starts=1, n
     # where the detector's box sits on a rendered face differs from a photographed one: calibrate
     # the placement constants on some training renders (their landmarks are known)
     say(0, 1, "calibrating the placement on training renders")
-
     try:
-        from aam.placement import fit_calibration
-        calibration = fit_calibration(list(zip(tr_imgs, tr_shapes)), det, IBUG68,
-                                      max_images=n_calib)["constants"]
-    except Exception as e:  # too few detections: fall back to the photo calibration
+        calibration = fit_calibration(list(zip(tr_imgs, tr_shapes)), det, IBUG68, max_images=n_calib)["constants"]
+    except WorkbenchError as e:  # too few detections: the photo calibration
         print(f"placement calibration failed ({e}); using the default", file=sys.stderr)
         calibration = None
-    fitted, inits, keep, errs, t_fit, t_det = [], [], [], [], [], []
+    # false positives on renders are small boxes (mouth, an eye): every bin searched, the largest face
+    face = FacePipeline(model, solver=spose, detector=det, fitter=fitter, max_iters=max_iters,
+                        start_scales=start_scales, face_choice="largest", stop_at_first=False, tracking=False,
+                        placement_calibration=calibration)
+    fitted, inits, detected, accepted, weights, errs, t_fit, t_det = [], [], [], [], [], [], [], []
     for k, img in enumerate(te_imgs):
-        t0 = time.perf_counter()
-        faces = det.detect(img)
-        t_det.append(time.perf_counter() - t0)
-        if not faces:
+        res = face.process(img)
+        t_det.append(res.timings["detect_track"] / 1e3)
+        if res.fitted_shape is None:
             continue
-        # false positives on renders are small boxes (mouth, an eye): fit from the largest few,
-        # each at several box scales (see the docstring), and keep the fit whose appearance
-        # residual is lowest
-        t0 = time.perf_counter()
-        fit = None
-        many = n_starts > 1 or len(start_scales) > 1 or len(start_rolls) > 1
-        for face in sorted(faces, key=lambda f: -f.size)[:n_starts]:
-            for dr in start_rolls:
-                box = dataclasses.replace(face, roll_deg=face.roll_deg + dr)
-                f = fit_from_detection(model, img, box, IBUG68, calibration=calibration, box_scales=start_scales,
-                                       fitter=fitter, max_iters=max_iters, record_costs=many)
-                for _ in range(n_refits):
-                    f = model.fit(img, f.shape, fitter=fitter, max_iters=max_iters, record_costs=many)
-                if fit is None or (np.isfinite(f.final_cost) and not f.final_cost >= fit.final_cost):
-                    fit = f
-        t_fit.append(time.perf_counter() - t0)
-        if debug_dir and nme(fit.shape, te_shapes[k], IBUG68) > debug_nme:
+        t_fit.append(res.timings["fit"] / 1e3)
+        e = nme(res.fitted_shape, te_shapes[k], IBUG68)
+        if debug_dir and e > debug_nme:
             import cv2
             os.makedirs(debug_dir, exist_ok=True)
             vis = img.copy()
-            for f2 in faces:
-                cv2.polylines(vis, [np.round(f2.corners()).astype(np.int32)], True, (0, 255, 0), 1)
-            for pts, col in ((te_shapes[k], (0, 0, 255)), (fit.initial_shape, (255, 255, 0)), (fit.shape, (255, 0, 0))):
+            cv2.polylines(vis, [np.round(res.detection.corners()).astype(np.int32)], True, (0, 255, 0), 1)
+            for pts, col in ((te_shapes[k], (0, 0, 255)), (res.initial_shape, (255, 255, 0)),
+                             (res.fitted_shape, (255, 0, 0))):
                 for q in pts:
                     cv2.circle(vis, (int(round(q[0])), int(round(q[1]))), 2, col, -1)
             cv2.imwrite(os.path.join(debug_dir, f"fail_{k:03d}.png"), cv2.cvtColor(vis, cv2.COLOR_RGB2BGR))
-        fitted.append(fit.shape)
-        inits.append(fit.initial_shape)
-        keep.append(k)
-        errs.append(nme(fit.shape, te_shapes[k], IBUG68))
+        fitted.append(res.fitted_shape)
+        inits.append(res.initial_shape)
+        detected.append(k)
+        if res.accepted:
+            accepted.append(k)
+            weights.append(res.weights.actions)
+            errs.append(e)
         if k % 10 == 0:
             say(k, n_test, "detect + fit")
-    out = {"n_train_renders": n_train, "n_test_renders": n_test, "detection_rate": len(keep) / n_test,
+    out = {"n_train_renders": n_train, "n_test_renders": n_test, "detection_rate": len(detected) / n_test,
+           "rejected": len(detected) - len(accepted),
            "render_ms_median": 1e3 * float(np.median(t_render)), "aam_train_s": t_train,
            "detect_ms_median": 1e3 * float(np.median(t_det)),
            "mae_images_true_landmarks": float(np.abs(spose.solve_raw(te_shapes) - B).mean())}
-    if not keep:
-        out.update(mae_images=None, reason="no face detected in the renders")
+    if not accepted:
+        out.update(mae_images=None, reason="no face detected and fitted in the renders")
         return out
-    F = np.stack(fitted)
+    F_all = np.stack(fitted)
     if arrays_path:
-        np.savez(arrays_path, fitted=F, initial=np.stack(inits), truth=te_shapes, weights=B, keep=np.array(keep), focal=focal)
+        np.savez(arrays_path, fitted=F_all, initial=np.stack(inits), truth=te_shapes, weights=B,
+                 keep=np.array(detected), accepted=np.array(accepted), focal=focal)
+    acc = set(accepted)
+    F = np.stack([f for f, k in zip(fitted, detected) if k in acc])
+    Wt = np.stack(weights)
     groups = {"jaw": slice(0, 17), "brows": slice(17, 27), "nose": slice(27, 36), "eyes": slice(36, 48),
               "mouth": slice(48, 68)}
-    d = np.linalg.norm(F - te_shapes[keep], axis=2)
+    d = np.linalg.norm(F - te_shapes[accepted], axis=2)
     out["fit_px_error_per_group"] = {g: round(float(d[:, sl].mean()), 3) for g, sl in groups.items()}
+    err = np.abs(Wt - B[accepted])
     out.update({
-        "mae_images": float(np.abs(spose.solve_raw(F) - B[keep]).mean()),
-        # a frame without a face counted as a neutral answer (all six weights 0)
+        "mae_images": float(err.mean()),
+        "mae_images_all_fits": float(np.abs(spose.solve_raw(F_all) - B[detected]).mean()),
+        # a frame without an accepted fit counted as a neutral answer (all six weights 0)
         "mae_images_misses_as_neutral": float(np.concatenate(
-            [np.abs(spose.solve_raw(F) - B[keep]).ravel(),
-             np.abs(B[[k for k in range(n_test) if k not in keep]]).ravel()]).mean()),
-        "mae_images_2d": float(np.abs(s2d.solve_raw(F) - B[keep]).mean()),
-        "mae_images_per_action": {a: round(float(e), 4) for a, e in
-                                  zip(head.actions, np.abs(spose.solve_raw(F) - B[keep]).mean(axis=0))},
+            [err.ravel(), np.abs(B[[k for k in range(n_test) if k not in acc]]).ravel()]).mean()),
+        "mae_images_2d": float(np.abs(s2d.solve_raw(F) - B[accepted]).mean()),
+        "mae_images_per_action": {a: round(float(e), 4) for a, e in zip(head.actions, err.mean(axis=0))},
         "fit_nme_median": float(np.median(errs)), "fit_nme_mean": float(np.mean(errs)),
         "fit_ms_median": 1e3 * float(np.median(t_fit)),
         "fit_nme_per_frame": [round(float(e), 4) for e in errs],
