@@ -2,7 +2,8 @@
 
 Simulates a user labelling a folder of annotated images in file order with the workbench's real
 placement code (:class:`labeler.placement_service.PlacementService`): each image is placed
-(detector + mean shape, refined by fitting the project model once there is one); every point
+(detector + mean shape, refined by the project model once there is one: the same
+:class:`animator.face_pipeline.FacePipeline` call as ``aam-workbench fit``); every point
 farther than ``threshold`` x the template's normalising distance (outer eye corners) from the
 ground truth counts as dragged and is set to the ground truth; the others stay where they were
 placed; the image is then verified and the model retrained every ``every`` images, as the app
