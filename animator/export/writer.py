@@ -22,6 +22,24 @@ EXPORT_FORMATS = {
 }
 _BY_EXTENSION = {".glb": "glb", ".csv": "livelink"}
 
+#: file-dialog filter -> (format, arkit_names, extension), for the GUI's *Export animation*
+DIALOG_FILTERS = {
+    "glTF binary: head + morph-target animation (*.glb)": ("glb", False, ".glb"),
+    "Live Link Face CSV (*.csv)": ("livelink", False, ".csv"),
+    "Weights CSV, action ids (*.csv)": ("csv", False, ".csv"),
+    "Weights CSV, ARKit names (*.csv)": ("csv", True, ".csv"),
+}
+
+
+def dialog_choice(path, selected_filter):
+    """``(path, format, arkit_names)`` for a save dialog's answer; the filter's extension is
+    appended when the name has none."""
+    fmt, arkit, ext = DIALOG_FILTERS.get(selected_filter, (None, False, ""))
+    p = os.fspath(path)
+    if fmt is not None and not os.path.splitext(p)[1]:
+        p += ext
+    return p, fmt, arkit
+
 
 def export_format_for(path, format=None):
     """The format id :func:`write_export` uses for ``path`` (see the module docstring).

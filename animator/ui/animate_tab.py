@@ -191,6 +191,7 @@ class AnimatorTab(QWidget):
         for b in (self.load_button, self.image_button, self.folder_button):
             row.addWidget(b)
         fl.addLayout(row)
+        self._build_export(fl)
         self.model_label = QLabel("no model loaded")
         self.model_label.setWordWrap(True)
         fl.addWidget(self.model_label)
@@ -518,6 +519,53 @@ class AnimatorTab(QWidget):
         is left to the dock, which shows the frame itself."""
         if res.weights is not None:
             self._apply_actions(res.weights.actions, res.vertices, res.normals, res.curvature)
+
+    # ---------------------------------------------------------------- export (animator.export)
+
+    def _build_export(self, layout):
+        from PySide6.QtGui import QAction
+        self.export_button = QPushButton("Export animation…")
+        self.export_button.setToolTip("Write the fitted frames (or the current face) as glTF (.glb), "
+                                      "Live Link Face CSV or weights CSV")
+        self.export_button.clicked.connect(self._export_dialog)
+        layout.addWidget(self.export_button, 0, Qt.AlignmentFlag.AlignLeft)
+        #: for the window's File menu: *File ▸ Export animation…*
+        self.export_action = QAction("Export animation…", self)
+        self.export_action.triggered.connect(lambda checked=False: self._export_dialog())
+
+    def current_take(self, fps=30.0):
+        """The animation to export: the last image run's results (one frame each, no face = neutral),
+        else the current slider pose as a one-frame take."""
+        from animator.export import Take
+        if self.results:
+            return Take.from_results(self.results, fps, name="animate")
+        return Take(fps=fps, actions=self.actions[None], name="pose")
+
+    def export_animation(self, path, format=None, arkit_names=False, take=None):
+        """Write ``take`` (default :meth:`current_take`) with :func:`animator.export.write_export`;
+        problems are reported (returns False), never raised."""
+        from aam.errors import WorkbenchError
+        from animator.export import export_format_for, write_export
+        try:
+            fmt = export_format_for(path, format)
+            if fmt == "glb" and self.head is None:
+                self._report("Cannot export the animation", "The head is not ready yet.")
+                return False
+            take = take if take is not None else self.current_take()
+            write_export(path, take, fmt, head=self.head, arkit_names=arkit_names)
+        except (WorkbenchError, OSError) as e:
+            self._report("Cannot export the animation", str(e))
+            return False
+        self.status_message.emit(f"Exported {take.n_frames} frame(s) to {path}")
+        return True
+
+    def _export_dialog(self, take=None):
+        from animator.export.writer import DIALOG_FILTERS, dialog_choice
+        p, flt = QFileDialog.getSaveFileName(self, "Export animation", "", ";;".join(DIALOG_FILTERS))
+        if p:
+            path, fmt, arkit = dialog_choice(p, flt)
+            return self.export_animation(path, fmt, arkit, take=take)
+        return False
 
     # ---------------------------------------------------------------- misc
 

@@ -291,6 +291,7 @@ class LivePanel(QWidget):
         for w in (self.loop, self.load_button, self.start_button, self.stop_button):
             row2.addWidget(w)
         lay.addLayout(row2)
+        self._build_recording(lay)
 
         self.readout = QLabel("stopped")
         self.readout.setTextInteractionFlags(Qt.TextInteractionFlag.TextSelectableByMouse)
@@ -538,6 +539,113 @@ class LivePanel(QWidget):
         self.status_message.emit(f"{title}: {message}")
         self.error.emit(title, message)
         warn_unless_handled(self, title, message)
+
+    # ---------------------------------------------------------------- record, export, stream (animator.export)
+
+    def _build_recording(self, layout):
+        """Record / Export take… / Stream VMC: each shown frame is recorded while Record is down
+        and sent over VMC (OSC/UDP) while streaming is on."""
+        from animator.export import TakeRecorder
+        from animator.export.vmc import DEFAULT_PORT
+        self.recorder = TakeRecorder(fps=30.0, name="live")
+        self.last_take = None
+        self.streamer = None
+        row = QHBoxLayout()
+        self.record_button = QPushButton("Record")
+        self.record_button.setCheckable(True)
+        self.record_button.setToolTip("Record the shown frames' weights (press again to stop)")
+        self.record_button.toggled.connect(self.set_recording)
+        self.export_take_button = QPushButton("Export take…")
+        self.export_take_button.setToolTip("Write the last recording as glTF (.glb), Live Link Face CSV or weights CSV")
+        self.export_take_button.setEnabled(False)
+        self.export_take_button.clicked.connect(lambda: self._export_take_dialog())
+        self.stream_check = QCheckBox("Stream VMC to")
+        self.stream_check.setToolTip("Send every frame over the VMC protocol (VSeeFace, Warudo, VMagicMirror)")
+        self.stream_url = QLineEdit(f"osc://127.0.0.1:{DEFAULT_PORT}")
+        self.stream_check.toggled.connect(self.set_streaming)
+        for w in (self.record_button, self.export_take_button, self.stream_check):
+            row.addWidget(w)
+        row.addWidget(self.stream_url, 1)
+        layout.addLayout(row)
+        self.record_label = QLabel("")
+        self.record_label.setSizePolicy(QSizePolicy.Policy.Ignored, QSizePolicy.Policy.Preferred)
+        layout.addWidget(self.record_label)
+        self.result_shown.connect(self._record_and_stream)
+
+    def set_recording(self, on):
+        """Start (True) or stop (False) recording; a stopped recording becomes :attr:`last_take`."""
+        if self.record_button.isChecked() != bool(on):
+            self.record_button.setChecked(bool(on))  # re-enters through toggled
+            return
+        if on:
+            self.recorder.start()
+            self.record_label.setText("recording…")
+        elif self.recorder.recording:
+            self.last_take = self.recorder.stop()
+            self.export_take_button.setEnabled(self.last_take.n_frames > 0)
+            msg = f"recorded {self.last_take.n_frames} frames ({self.last_take.duration:.1f} s)"
+            self.record_label.setText(msg)
+            self.status_message.emit(f"Live preview: {msg}")
+
+    def set_streaming(self, on):
+        """Start or stop the VMC stream to the address in the box; a bad address is reported."""
+        from animator.export import ExportError
+        from animator.export.vmc import VmcStreamer
+        if self.stream_check.isChecked() != bool(on):
+            self.stream_check.setChecked(bool(on))
+            return
+        if self.streamer is not None:
+            self.streamer.close()
+            self.streamer = None
+        if on:
+            try:
+                self.streamer = VmcStreamer(self.stream_url.text().strip(), on_error=self._stream_problem)
+            except ExportError as e:
+                self.stream_check.setChecked(False)
+                self._report("Cannot stream", str(e))
+                return
+            self.record_label.setText(f"streaming to {self.streamer.url}")
+        self.stream_url.setEnabled(not on)
+
+    def _stream_problem(self, message):
+        # once per new problem (e.g. nothing listening yet): say so, keep the preview running
+        self.record_label.setText(message)
+        self.status_message.emit(f"VMC stream: {message}")
+
+    def _record_and_stream(self, res):
+        w = getattr(res, "weights", None)
+        actions = None if w is None else w.actions
+        if self.recorder.recording:
+            self.recorder.add(actions, t=getattr(res, "t_capture", None))
+            if self.recorder.n_frames % 15 == 0:
+                self.record_label.setText(f"recording… {self.recorder.n_frames} frames")
+        if self.streamer is not None:
+            self.streamer.send(actions)
+
+    def export_take(self, path, format=None, arkit_names=False):
+        """Write :attr:`last_take` (see :func:`animator.export.write_export`); returns whether it was written."""
+        from aam.errors import WorkbenchError
+        from animator.export import write_export
+        if self.last_take is None or not self.last_take.n_frames:
+            self._report("Nothing to export", "Record a take first (Record, then Record again to stop).")
+            return False
+        tab = getattr(self, "animator_tab", None)  # its head goes into a .glb
+        if tab is not None and hasattr(tab, "export_animation"):
+            return tab.export_animation(path, format, arkit_names, take=self.last_take)
+        try:
+            write_export(path, self.last_take, format, arkit_names=arkit_names)
+        except (WorkbenchError, OSError) as e:
+            self._report("Cannot export the take", str(e))
+            return False
+        return True
+
+    def _export_take_dialog(self):
+        from animator.export.writer import DIALOG_FILTERS, dialog_choice
+        p, flt = QFileDialog.getSaveFileName(self, "Export take", "", ";;".join(DIALOG_FILTERS))
+        if p:
+            path, fmt, arkit = dialog_choice(p, flt)
+            return self.export_take(path, fmt, arkit)
+        return False
 
 
 class LiveDock(QDockWidget):
