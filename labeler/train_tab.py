@@ -65,11 +65,6 @@ def nme_errors(preds, gts, template):
     return np.array(errors_of(preds, gts, template))
 
 
-def ced(errors, max_error=0.1, n=101):
-    """``(thresholds, fraction of images with error <= threshold)`` (:func:`aam.metrics.ced_curve`)."""
-    return ced_curve(errors, max_error, n)
-
-
 def evaluate_model(model, items, template, fitter="accurate", progress=None):
     """Fit ``model`` to held-out ``[(image_path, shape)]`` as ``aam-workbench evaluate --init detect`` does.
 
@@ -421,9 +416,9 @@ class TrainTab(QWidget):
     def _evaluated(self, res):
         self.evaluation = res
         fe, ie = res["fitted"], res["initial"]
-        x, y = ced(fe)
+        x, y = ced_curve(fe, 0.1, 101)  # misses are never below a threshold
         self.ced_fit.setData(x, y)
-        x, y = ced(ie)
+        x, y = ced_curve(ie, 0.1, 101)
         self.ced_init.setData(x, y)
         a, f = auc(fe, 0.08), failure_rate(fe, 0.08)  # a missed face counts as a failure
         txt = (f"{len(fe)} held-out images: median NME {np.median(fe):.4f} fitted vs {np.median(ie):.4f} "

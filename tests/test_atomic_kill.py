@@ -1,8 +1,8 @@
 """Crash safety, the fast CI version: SIGKILL a real saving process at random moments.
 
 A subprocess (``benchmarks/_kill_writer.py``) keeps saving new versions of a ``.pts``, ``.asf``,
-COCO file, template, project-style manifest, multi-MB binary, PNG image (and ``.aam`` model once
-``aam.model_io`` exists) through the workbench's writers. After each kill every file must parse and
+COCO file, template, project-style manifest, multi-MB binary, PNG image and ``.aam`` model through
+the workbench's writers. After each kill every file must parse and
 be byte-identical to the version it held before or the version being written. The 200+ trial run
 lives in ``benchmarks/robustness.py``.
 """
@@ -11,7 +11,9 @@ import os
 
 import pytest
 
+from aam import model_io  # noqa: F401  (a broken import fails here instead of skipping)
 from benchmarks import _kill_writer as kw
+from labeler.recovery import RecoveryJournal
 
 pytestmark = pytest.mark.skipif(not hasattr(__import__("signal"), "SIGKILL"), reason="needs POSIX SIGKILL")
 
@@ -28,21 +30,17 @@ def test_kill_during_saves_loses_nothing(tmp_path, monkeypatch):
     assert not [n for n in os.listdir(tmp_path) if n.endswith(".tmp")]
 
 
-@pytest.mark.skipif(not kw.have_model_io(), reason="aam.model_io (save_aam/load_aam) not written yet")
 def test_kill_during_model_saves_loses_nothing(tmp_path):
     r = kw.run_kill_trials(8, folder=str(tmp_path), seed=99, families=("aam", "pts"))
     assert r["lost_or_corrupt"] == 0, "\n".join(r["problems"])
     assert r["versions_written"] > 0
 
 
-@pytest.mark.skipif(not kw.have_labeler(), reason="labeler.project / labeler.recovery not written yet")
 def test_kill_during_project_saves_and_journal_appends_loses_nothing(tmp_path):
     """Project records (record + index per save) and the recovery journal (fsynced line per edit)."""
     r = kw.run_kill_trials(10, folder=str(tmp_path), seed=7, families=("project", "journal", "pts"))
     assert r["lost_or_corrupt"] == 0, "\n".join(r["problems"])
     assert r["versions_written"] > 0
-    from labeler.recovery import RecoveryJournal
-
     entries, damaged = RecoveryJournal(tmp_path / "proj").entries(68)
     assert len(entries) >= r["versions_written"]  # every acknowledged edit is in the journal
     assert damaged <= r["trials"]  # at most the one line each kill tore

@@ -62,18 +62,15 @@ def test_command_line_prints_the_summary_last(tmp_path):
     assert p.returncode == (0 if out["unhandled"] == 0 else 1)
 
 
-def test_live_rss_measures_or_says_why():
+def test_live_rss_soak_runs_and_measures():
     growth, info = robustness.live_rss(2, warmup_frames=3, train_images=12)
-    if growth is None:
-        assert info["reason"]
-    else:
-        assert info["frames"] > 3 and info["rss_end_mb"] > 0
-        assert abs(growth - (info["rss_end_mb"] - info["rss_start_mb"])) < 0.11
+    # the soak must run: a crash or a missing pipeline is a failure here, not a skipped figure
+    assert growth is not None, info.get("reason")
+    assert info["frames"] > 3 and info["rss_end_mb"] > 0
+    assert abs(growth - (info["rss_end_mb"] - info["rss_start_mb"])) < 0.11
 
 
 def test_open_project_time_small():
     secs, info = robustness.open_project_time(60, n_labelled=5)
-    if secs is None:
-        assert info["reason"]
-    else:
-        assert secs > 0 and info["images"] == 60 and info["counts"]["verified"] == 5
+    assert secs is not None, info.get("reason")
+    assert secs > 0 and info["images"] == 60 and info["counts"]["verified"] == 5

@@ -488,10 +488,7 @@ def test_every_error_family_is_a_workbench_value_error():
 
 
 # ------------------------------------------------------------------------------- .aam models
-try:
-    from aam import model_io
-except ImportError:  # pragma: no cover - written by the lead; older checkouts lack it
-    model_io = None
+from aam import model_io
 
 import functools
 import zipfile
@@ -519,7 +516,6 @@ def _aam_checked(path):
 from aam.errors import AAMFileError, ProjectError  # noqa: E402
 
 
-@pytest.mark.skipif(model_io is None, reason="aam.model_io not written yet")
 def test_aam_round_trip(tmp_path):
     p = _file("seed.aam", _seed_aam())
     m = model_io.load_aam(p)
@@ -530,7 +526,6 @@ def test_aam_round_trip(tmp_path):
     assert m2.template == m.template and m2.features == m.features
 
 
-@pytest.mark.skipif(model_io is None, reason="aam.model_io not written yet")
 @QUICK
 @given(st.data())
 def test_aam_mutated_bytes_raise_only_aam_errors(data):
@@ -538,7 +533,6 @@ def test_aam_mutated_bytes_raise_only_aam_errors(data):
     _aam_checked(_file("mut.aam", d))
 
 
-@pytest.mark.skipif(model_io is None, reason="aam.model_io not written yet")
 @QUICK
 @given(st.data())
 def test_aam_mutated_manifest_raises_only_aam_errors(data):
@@ -558,16 +552,12 @@ def test_aam_mutated_manifest_raises_only_aam_errors(data):
 
 
 # ------------------------------------------------------------------------------- projects
-try:
-    from labeler import project as project_mod
-except ImportError:  # pragma: no cover
-    project_mod = None
+from labeler import project as project_mod
 
 _PROJECT_ROOT = os.path.realpath(tempfile.mkdtemp(prefix="aam-prop-project-"))
 path_parts = st.sampled_from(["..", ".", "", "a", "images", "x.png", "/", "\\", "C:", "\x00", "~", "link", "é"])
 
 
-@pytest.mark.skipif(project_mod is None, reason="labeler.project not written yet")
 @FAST
 @given(st.lists(path_parts | st.text(max_size=4), min_size=1, max_size=6).map("/".join) | st.text(max_size=12))
 def test_project_paths_stay_inside_the_folder(rel):
@@ -586,7 +576,6 @@ _RECORD = {"format": "aam-workbench-annotation", "version": 1, "image": "images/
            "action": "smile", "locked": [0], "size": [40, 30], "stamp": {"size": 10, "mtime": 1.0, "hash": "ab"}}
 
 
-@pytest.mark.skipif(project_mod is None, reason="labeler.project not written yet")
 @FAST
 @given(mutated_json(_RECORD))
 def test_project_record_from_dict_raises_only_project_errors(d):

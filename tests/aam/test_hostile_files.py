@@ -451,18 +451,11 @@ def test_corrupt_exif_does_not_stop_the_image(tmp_path):
 
 
 # ============================================================================= .aam models
-try:
-    from aam import model_io
-except ImportError:  # pragma: no cover - the lead's module may not exist in an old checkout
-    model_io = None
-
-needs_model_io = pytest.mark.skipif(model_io is None, reason="aam.model_io not written yet")
+from aam import model_io
 
 
 @pytest.fixture(scope="module")
 def aam_file(tmp_path_factory):
-    if model_io is None:
-        pytest.skip("aam.model_io not written yet")
     from benchmarks._kill_writer import make_seed_aam
 
     folder = tmp_path_factory.mktemp("aam")
@@ -509,13 +502,11 @@ def _pickled_npy(objects):
     return buf.getvalue()
 
 
-@needs_model_io
 def test_valid_model_loads(aam_file):
     m = model_io.load_aam(aam_file)
     assert m.n_points == 68 and np.all(np.isfinite(m.reference_shape))
 
 
-@needs_model_io
 @pytest.mark.parametrize("frac", [0.0, 0.1, 0.5, 0.9, 0.999])
 def test_truncated_model(aam_file, tmp_path, frac):
     data = aam_file.read_bytes()
@@ -523,7 +514,6 @@ def test_truncated_model(aam_file, tmp_path, frac):
     _refuses(AAMFileError, lambda: model_io.load_aam(p), p)
 
 
-@needs_model_io
 def test_flipped_bits_in_compressed_member(aam_file, tmp_path):
     """Flipped bits inside a deflate stream are a corrupt file (bad CRC or zlib.error), not a crash."""
     data = aam_file.read_bytes()
@@ -537,7 +527,6 @@ def test_flipped_bits_in_compressed_member(aam_file, tmp_path):
         _refuses(AAMFileError, lambda: model_io.load_aam(p), p)
 
 
-@needs_model_io
 def test_broken_deflate_stream(aam_file, tmp_path):
     """A member whose deflate stream itself is invalid (zlib.error, not a CRC mismatch)."""
     data = aam_file.read_bytes()
@@ -558,7 +547,6 @@ def test_broken_deflate_stream(aam_file, tmp_path):
     _refuses(AAMFileError, lambda: model_io.load_aam(p), p)
 
 
-@needs_model_io
 def test_bad_checksum(aam_file, tmp_path):
     mem = _members(aam_file)
     name = next(n for n in mem if n.endswith(".npy"))
@@ -568,7 +556,6 @@ def test_bad_checksum(aam_file, tmp_path):
     _refuses(AAMFileError, lambda: model_io.load_aam(p), p, "checksum")
 
 
-@needs_model_io
 def test_future_version_and_foreign_manifest(aam_file, tmp_path):
     mem = _members(aam_file)
     m = json.loads(mem["manifest.json"])
@@ -582,7 +569,6 @@ def test_future_version_and_foreign_manifest(aam_file, tmp_path):
         _refuses(AAMFileError, lambda: model_io.load_aam(p), p)
 
 
-@needs_model_io
 @pytest.mark.parametrize("payload", [
     "[" * 50_000 + "]" * 50_000, '{"format": 1e999}', "\xff\xfe"], ids=["deep", "inf", "bad_utf8"])
 def test_hostile_manifest_text(aam_file, tmp_path, payload):
@@ -592,7 +578,6 @@ def test_hostile_manifest_text(aam_file, tmp_path, payload):
     _refuses(AAMFileError, lambda: model_io.load_aam(p), p)
 
 
-@needs_model_io
 def test_zip_bomb_member_with_valid_checksum(aam_file, tmp_path):
     mem = _members(aam_file)
     name = next(n for n in mem if n.endswith(".npy"))
@@ -603,13 +588,11 @@ def test_zip_bomb_member_with_valid_checksum(aam_file, tmp_path):
     _refuses(AAMFileError, lambda: model_io.load_aam(p), p)
 
 
-@needs_model_io
 def test_oversized_member(aam_file, tmp_path, monkeypatch):
     monkeypatch.setattr(model_io, "MAX_MEMBER_BYTES", 1000)
     _refuses(AAMFileError, lambda: model_io.load_aam(aam_file), aam_file, "too large")
 
 
-@needs_model_io
 @pytest.mark.parametrize("change", ["dtype", "complex", "shape", "nan", "fortran_shape", "text"])
 def test_wrong_dtypes_and_shapes_even_with_matching_checksums(aam_file, tmp_path, change):
     mem = _members(aam_file)
@@ -630,7 +613,6 @@ def test_wrong_dtypes_and_shapes_even_with_matching_checksums(aam_file, tmp_path
     _refuses(AAMFileError, lambda: model_io.load_aam(p), p)
 
 
-@needs_model_io
 def test_npy_header_claiming_terabytes(aam_file, tmp_path):
     """A resigned member whose header claims 2**40 elements must be refused, not allocated."""
     mem = _members(aam_file)
@@ -653,7 +635,6 @@ class _Marker:
         return (open, (self.path, "w"))
 
 
-@needs_model_io
 def test_pickled_payload_is_never_executed(aam_file, tmp_path):
     marker = tmp_path / "pwned"
     mem = _members(aam_file)
@@ -670,7 +651,6 @@ def test_pickled_payload_is_never_executed(aam_file, tmp_path):
         assert not marker.exists(), "loading a model executed code from it"
 
 
-@needs_model_io
 def test_members_that_do_not_match_the_manifest(aam_file, tmp_path):
     mem = _members(aam_file)
     name = next(n for n in mem if n.endswith(".npy"))
@@ -684,7 +664,6 @@ def test_members_that_do_not_match_the_manifest(aam_file, tmp_path):
     assert not (tmp_path.parent / "evil.npy").exists()
 
 
-@needs_model_io
 def test_not_a_model(tmp_path):
     for name, data in [("empty.aam", b""), ("text.aam", b"hello"), ("png.aam", _png_with_size(4, 4))]:
         p = _write(tmp_path, name, data)
@@ -696,18 +675,11 @@ def test_not_a_model(tmp_path):
 
 
 # ============================================================================= projects
-try:
-    from labeler import project as project_mod
-except ImportError:  # pragma: no cover
-    project_mod = None
-
-needs_project = pytest.mark.skipif(project_mod is None, reason="labeler.project not written yet")
+from labeler import project as project_mod
 
 
 @pytest.fixture
 def project_folder(tmp_path):
-    if project_mod is None:
-        pytest.skip("labeler.project not written yet")
     (tmp_path / "images").mkdir()
     for k in range(2):
         save_image(tmp_path / "images" / f"f{k}.png", np.full((20, 30, 3), 40 * k, np.uint8))
@@ -724,7 +696,6 @@ def _edit_manifest(folder, fn):
     return path
 
 
-@needs_project
 @pytest.mark.parametrize("rel", ["../outside.png", "images/../../outside.png", "/etc/passwd", "C:\\x.png",
                                  "images\\..\\..\\x.png", "images//f0.png", "", "nul\x00.png", 7, None])
 def test_project_paths_escaping_the_folder(project_folder, rel):
@@ -733,7 +704,6 @@ def test_project_paths_escaping_the_folder(project_folder, rel):
         project_mod.Project.open(project_folder)
 
 
-@needs_project
 def test_project_symlink_escaping_the_folder(project_folder, tmp_path_factory):
     outside = tmp_path_factory.mktemp("outside")
     save_image(outside / "secret.png", np.zeros((4, 4, 3), np.uint8))
@@ -743,7 +713,6 @@ def test_project_symlink_escaping_the_folder(project_folder, tmp_path_factory):
         project_mod.Project.open(project_folder)
 
 
-@needs_project
 @pytest.mark.parametrize("edit", [
     lambda d: d.__setitem__("version", project_mod.FORMAT_VERSION + 1) if project_mod else None,
     lambda d: d.__setitem__("version", "1"),
@@ -764,7 +733,6 @@ def test_project_malformed_manifest(project_folder, edit):
     _refuses(ProjectError, lambda: project_mod.Project.open(project_folder), path)
 
 
-@needs_project
 @pytest.mark.parametrize("text", [
     '{"format": ',
     "[" * 100_000 + "]" * 100_000, "\xff\xfe{}", "1e999"], ids=["truncated", "deep", "bad_utf8", "inf"])
@@ -774,14 +742,12 @@ def test_project_manifest_that_is_not_json(project_folder, text):
         project_mod.Project.open(project_folder)
 
 
-@needs_project
 def test_project_huge_manifest(project_folder):
     _sparse(project_folder / "project.json", project_mod.MAX_MANIFEST_BYTES + 1)
     with pytest.raises(ProjectError, match="too large"):
         project_mod.Project.open(project_folder)
 
 
-@needs_project
 @pytest.mark.parametrize("edit", [
     lambda d: d.__setitem__("image", "images/f1.png"),
     lambda d: d["points"].__setitem__(0, [1e999, 1]),

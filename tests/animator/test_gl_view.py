@@ -51,9 +51,16 @@ def test_headview_in_an_xcb_subprocess_when_this_process_cannot():
     run = subprocess.run(cmd, cwd=REPO, env=env, capture_output=True, text=True, timeout=600)
     tail = (run.stdout + run.stderr)[-4000:]
     assert run.returncode == 0, tail
+    import ast
     import re
+    with open(__file__, encoding="utf-8") as f:
+        tests = [n.name for n in ast.parse(f.read()).body
+                 if isinstance(n, ast.FunctionDef) and n.name.startswith("test_")]
+    expected = len(tests) - 1                    # all but this one, which skips in the child
     passed = re.search(r"(\d+) passed", run.stdout)
-    assert passed and int(passed.group(1)) >= 4, tail
+    skipped = re.search(r"(\d+) skipped", run.stdout)
+    assert passed and int(passed.group(1)) == expected, tail
+    assert skipped and int(skipped.group(1)) == 1, tail   # only "already the child process"
 
 W, H = 320, 240
 
