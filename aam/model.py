@@ -11,6 +11,12 @@ from .errors import ModelError
 from .features import feature_function
 from .fitting.base import FitResult
 from .fitting.lucas_kanade import FITTERS
+
+#: Iteration cap of the AAM refinement after the cascade (``'cascade+accurate'``), finest level only.
+REFINE_MAX_ITERS = 5
+
+#: Iteration cap per level of the plain AAM fitters when ``max_iters`` is not given.
+DEFAULT_MAX_ITERS = 20
 from .imageio import to_gray
 from .procrustes import apply_affine, compose_affine, invert_affine, similarity_matrix
 from .shape_model import ShapeModel
@@ -73,6 +79,8 @@ class AAM:
         Coarse to fine.
     provenance : dict
         How the model was made (images, software version, date...).
+    cascade : aam.fitting.cascade.CascadedRegression or None
+        The learned cascaded fitter, when the model was trained with ``cascade_stages``.
     """
 
     template: object
@@ -82,6 +90,7 @@ class AAM:
     levels: list
     diagonal: float = 150.0
     provenance: dict = field(default_factory=dict)
+    cascade: object = None
 
     @property
     def n_points(self):
@@ -93,29 +102,65 @@ class AAM:
         """Pyramid scales, coarse to fine."""
         return tuple(lv.scale for lv in self.levels)
 
+    @property
+    def fitters(self):
+        """Names of the fitters this model can run, for :meth:`fit`.
+
+        ``'fast'`` (project-out IC) and ``'accurate'`` (Wiberg IC) always; with a cascade also
+        ``'cascade'`` (the learned regressor alone) and ``'cascade+fast'`` / ``'cascade+accurate'``
+        (the cascade, then that AAM fitter at the finest level).
+        """
+        names = ["fast", "accurate"]
+        if self.cascade is not None:
+            names += ["cascade", "cascade+fast", "cascade+accurate"]
+        return tuple(names)
+
+    @property
+    def best_fitter(self):
+        """The most accurate fitter this model has (what placement and the Train tab should use).
+
+        ``'cascade+accurate'`` when the model carries a cascade (on LFPW it beats both the cascade
+        alone and Wiberg alone, see ``benchmarks.cascade``), else ``'accurate'``.
+        """
+        return "cascade+accurate" if self.cascade is not None else "accurate"
+
+    @property
+    def fast_fitter(self):
+        """The fastest fitter worth using: ``'cascade'`` when there is one, else ``'fast'``."""
+        return "cascade" if self.cascade is not None else "fast"
+
     def canvas_matrix(self, shape):
         """Similarity taking image coordinates to scale-1 canvas coordinates, aligning ``shape`` to the reference."""
         return similarity_matrix(shape, self.reference_shape)
 
-    def level_canvases(self, image, matrix):
+    def level_canvases(self, image, matrix, only=None):
         """Feature canvases (one per level, coarse to fine) of ``image`` for the image->canvas ``matrix``.
 
         The finest canvas is cut from the image; each coarser one from the next finer canvas, so
-        the expensive anti-aliased resampling of a large image happens once.
+        the expensive anti-aliased resampling of a large image happens once. ``only`` lists the
+        levels whose features are wanted (the others are ``None``; their canvases are still cut
+        when a coarser wanted level needs them).
         """
         gray = image if (image.ndim == 2 and image.dtype == np.float32) else to_gray(image, np.float32)
         feat, _ = feature_function(self.features)
         out = [None] * len(self.levels)
         src, src_M = gray, np.hstack([np.eye(2), np.zeros((2, 1))])
-        for k in sorted(range(len(self.levels)), key=lambda i: -self.levels[i].scale):
+        want = set(range(len(self.levels)) if only is None else only)
+        order = sorted(range(len(self.levels)), key=lambda i: -self.levels[i].scale)
+        if want:
+            order = order[:max(order.index(k) for k in want) + 1]
+        else:
+            order = []
+        for k in order:
             lv = self.levels[k]
             M = compose_affine(level_matrix(lv.scale), matrix)
             canvas = extract_canvas(src, compose_affine(M, invert_affine(src_M)), lv.frame_size)
-            out[k] = (feat(canvas), M)
+            if k in want:
+                out[k] = (feat(canvas), M)
             src, src_M = canvas, M
         return out
 
-    def fit(self, image, initial_shape, fitter="fast", max_iters=20, tol=0.01, record_costs=True):
+    def fit(self, image, initial_shape, fitter="fast", max_iters=None, tol=0.01, record_costs=True):
         """Fit the model to ``image`` starting from ``initial_shape``.
 
         Parameters
@@ -124,35 +169,71 @@ class AAM:
             RGB uint8 ``(H, W, 3)``, grey uint8 ``(H, W)`` or grey float32 in [0, 1].
         initial_shape : (N, 2) array
             Start shape in image pixels (from a detector, a previous frame, a perturbed truth...).
-        fitter : {'fast', 'accurate'}
-            Project-out IC (fast) or Wiberg IC (accurate).
-        max_iters : int or sequence of int
-            Iteration cap per level.
+        fitter : str
+            One of :attr:`fitters`: ``'fast'`` (project-out IC), ``'accurate'`` (Wiberg IC),
+            ``'cascade'`` (learned cascade alone), ``'cascade+fast'`` or ``'cascade+accurate'``
+            (the cascade, then that AAM fitter at the finest level). :attr:`best_fitter` names
+            the most accurate one the model has.
+        max_iters : int or sequence of int, optional
+            Iteration cap per level of the AAM fitter (default 20; after a cascade, 5 at the
+            finest level only). A sequence gives one cap per level; the cascade always runs all
+            its stages.
         tol : float
             Convergence: stop a level when no point moves more than ``tol`` pixels at that level.
         record_costs : bool
             Keep the per-iteration shapes and costs in the result. The fast fitter's cost needs an
             extra product per iteration, as much as the update itself; per-frame tracking turns it off.
+            The cascade alone records one cost, the projected-out AAM residual of its result at the
+            finest level, so results of different fitters and starts can be compared.
 
         Returns
         -------
         FitResult
         """
-        if fitter not in FITTERS:
-            raise ModelError(f"unknown fitter {fitter!r}; use 'fast' or 'accurate'")
+        use_cascade, aam_fitter = self._parse_fitter(fitter)
         s0 = np.asarray(initial_shape, dtype=np.float64)
         if s0.shape != (self.n_points, 2) or not np.all(np.isfinite(s0)):
             raise ModelError(f"initial shape must be {self.n_points} finite (x, y) points, got {s0.shape}")
         img = np.asarray(image)
         if img.ndim not in (2, 3) or img.shape[0] < 2 or img.shape[1] < 2:
             raise ModelError(f"cannot fit an image of shape {img.shape}")
-        iters = [max_iters] * len(self.levels) if np.isscalar(max_iters) else list(max_iters)
-        M1 = self.canvas_matrix(s0)
-        canvases = self.level_canvases(img, M1)
+        n_lv = len(self.levels)
+        if max_iters is None:
+            iters = ([0] * (n_lv - 1) + [REFINE_MAX_ITERS]) if use_cascade else [DEFAULT_MAX_ITERS] * n_lv
+        elif np.isscalar(max_iters):
+            iters = ([0] * (n_lv - 1) + [int(max_iters)]) if use_cascade else [int(max_iters)] * n_lv
+        else:
+            iters = [int(v) for v in max_iters]
+            if len(iters) != n_lv:
+                raise ModelError(f"max_iters needs one value per level ({n_lv}), got {len(iters)}")
+        gray = img if (img.ndim == 2 and img.dtype == np.float32) else to_gray(img, np.float32)
         result = FitResult(shape=s0, initial_shape=s0.copy(), shapes=[], costs=[], fitter=fitter)
-        shape_c = apply_affine(M1, s0)  # scale-1 canvas coordinates
+        start = s0
+        if use_cascade:
+            if record_costs:
+                result.shapes.append(s0.copy())
+                result.costs.append(float("nan"))
+            stage_shapes = []
+            start = self.cascade.run(gray, s0, record=stage_shapes.append if record_costs else None)
+            if record_costs:
+                result.shapes.extend(stage_shapes[:-1])
+                result.costs.extend([float("nan")] * (len(stage_shapes) - 1))
+            if aam_fitter is None:
+                result.shape = start
+                if record_costs:
+                    result.shapes.append(start)
+                    result.costs.append(self.residual_cost(gray, start))
+                result.n_iters = len(self.cascade)
+                result.converged = True
+                return result
+        M1 = self.canvas_matrix(start)
+        todo = [k for k in range(n_lv) if iters[k] > 0]
+        canvases = self.level_canvases(gray, M1, only=todo)
+        shape_c = apply_affine(M1, start)  # scale-1 canvas coordinates
         total, conv, c = 0, False, None
-        for k, (lv, (feats, M)) in enumerate(zip(self.levels, canvases)):
+        for k in todo:
+            lv = self.levels[k]
+            feats, M = canvases[k]
             Minv = invert_affine(M)
             s_l = apply_affine(level_matrix(lv.scale), shape_c)
 
@@ -160,16 +241,42 @@ class AAM:
                 result.shapes.append(apply_affine(_Minv, shape))
                 result.costs.append(cost)
 
-            s_l, n, conv, c_l = lv.fitter(fitter).run(feats, s_l, iters[k], tol, record if record_costs else None)
+            s_l, n, conv, c_l = lv.fitter(aam_fitter).run(feats, s_l, iters[k], tol, record if record_costs else None)
             c = c_l if c_l is not None else c
             total += n
             shape_c = apply_affine(invert_affine(level_matrix(lv.scale)), s_l)
         result.shape = apply_affine(invert_affine(M1), shape_c)
         result.shapes.append(result.shape)
-        result.n_iters = total
+        result.n_iters = total + (len(self.cascade) if use_cascade else 0)
         result.converged = conv
         result.appearance_params = None if c is None else np.asarray(c)
         return result
+
+    def _parse_fitter(self, fitter):
+        """``(use_cascade, aam_fitter_or_None)`` for a fitter name, or a ModelError naming the choices."""
+        if fitter not in self.fitters:
+            extra = "" if self.cascade is not None else " (cascade fitters need a model trained with cascade_stages)"
+            raise ModelError(f"unknown fitter {fitter!r}; this model has {', '.join(self.fitters)}{extra}")
+        if fitter in FITTERS:
+            return False, fitter
+        head, _, tail = fitter.partition("+")
+        return True, (tail or None)
+
+    def residual_cost(self, gray, shape):
+        """Projected-out AAM residual of ``shape`` (image pixels) at the finest level, per value.
+
+        The cost the accurate fitter minimises; lower is a better fit. Lets callers compare the
+        results of different starts or fitters (e.g. the cascade's, which has no cost of its own).
+        """
+        k = int(np.argmax([lv.scale for lv in self.levels]))
+        lv = self.levels[k]
+        M1 = self.canvas_matrix(shape)
+        feats, M = self.level_canvases(gray, M1, only=[k])[k]
+        f = lv.fitter("fast")
+        p = f.params(apply_affine(M, shape))
+        e = f.sample(feats, p) - f.A0
+        cvec = f.Ut @ e
+        return float(max(e @ e - cvec @ cvec, 0.0)) / len(e)
 
     def fit_timed(self, image, initial_shape, **kw):
         """``(FitResult, milliseconds)``."""

@@ -1,10 +1,22 @@
 """``.aam`` model files: a zip of ``manifest.json`` and ``.npy`` arrays. No pickle, ever.
 
-Layout (format version 1)::
+Layout (format version 2)::
 
     manifest.json   format name and version, template, features, scales, component counts,
-                    provenance, and for every array its shape, dtype and SHA-256
+                    provenance, the cascade's settings (or null), and for every array its shape,
+                    dtype and SHA-256
     <name>.npy      the arrays (read with ``allow_pickle=False``)
+
+Version 2 adds the learned cascaded fitter (:mod:`aam.fitting.cascade`) and the dense ``hog`` /
+``dsift`` features. Its manifest has a ``cascade`` entry, ``null`` or::
+
+    {"descriptor": {"n_bins": 8, "signed": true, "pooling": "triangle", "pad_fraction": 0.12},
+     "stages": [{"scale": 0.5, "cell": 7, "grid": 2}, ...]}
+
+with two arrays per stage ``k``: ``cascade{k}_weights`` ``(N * grid^2 * n_bins, 2N)`` float32 and
+``cascade{k}_bias`` ``(2N,)`` float64. Version-1 files (no cascade) still load; a model without a
+cascade and with version-1 features can still be written as version 1 for older readers
+(``save_aam(..., format_version=1)``).
 
 Loading checks, before anything is used: the zip is intact, members are few, named as expected
 and not oversized (zip bombs), the format version is known, every checksum matches, every array
@@ -25,16 +37,21 @@ from . import __version__
 from .appearance_model import AppearanceModel
 from .atomic import atomic_write_bytes
 from .errors import AAMFileError, TemplateError, file_error
+from .features import FEATURES
+from .fitting import cascade as cascade_mod
 from .model import AAM, AAMLevel
 from .shape_model import ShapeModel
 from .templates import template_from_dict
 
 FORMAT_NAME = "aam-workbench-model"
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
+#: Feature names each format version knows.
+FEATURES_BY_VERSION = {1: ("igo", "intensity", "gradient"), 2: tuple(FEATURES)}
+MAX_CASCADE_STAGES = 10
 MAX_MEMBER_BYTES = 1 << 30  # 1 GiB uncompressed per array
 MAX_TOTAL_BYTES = 2 << 30
 MAX_MANIFEST_BYTES = 4 << 20
-MAX_MEMBERS = 64
+MAX_MEMBERS = 96
 MAX_RATIO = 200  # uncompressed/compressed; real float arrays compress far less
 ALLOWED_DTYPES = {"float32", "float64", "int64", "int32"}
 
@@ -56,22 +73,49 @@ def model_arrays(model):
         arrays[f"level{k}_appearance_mean"] = lv.appearance.mean.astype(np.float32)
         arrays[f"level{k}_appearance_components"] = lv.appearance.components.astype(np.float32)
         arrays[f"level{k}_appearance_eigenvalues"] = lv.appearance.eigenvalues.astype(np.float64)
+    if model.cascade is not None:
+        for k, st in enumerate(model.cascade.stages):
+            arrays[f"cascade{k}_weights"] = np.asarray(st.weights, dtype=np.float32)
+            arrays[f"cascade{k}_bias"] = np.asarray(st.bias, dtype=np.float64)
     return arrays
 
 
-def save_aam(model, path):
+def _descriptor_manifest():
+    """The cascade descriptor settings this software computes (stored, and checked on load)."""
+    return {"n_bins": cascade_mod.N_BINS, "signed": cascade_mod.SIGNED,
+            "pooling": cascade_mod.POOLING, "pad_fraction": cascade_mod.PAD_FRACTION}
+
+
+def _cascade_manifest(casc):
+    if casc is None:
+        return None
+    return {"descriptor": _descriptor_manifest(),
+            "stages": [{"scale": float(st.scale), "cell": int(st.cell), "grid": int(st.grid)} for st in casc.stages]}
+
+
+def save_aam(model, path, format_version=FORMAT_VERSION):
     """Write ``model`` to a ``.aam`` file atomically.
 
     Parameters
     ----------
     model : aam.model.AAM
     path : str or os.PathLike
+    format_version : {2, 1}
+        1 writes the previous format, for older readers; it cannot hold a cascade or the
+        ``hog``/``dsift`` features (:class:`~aam.errors.AAMFileError` says so).
     """
+    if format_version not in (1, 2):
+        raise _fail(path, f"cannot write model format version {format_version!r}; use 1 or 2")
+    if format_version == 1:
+        if model.cascade is not None:
+            raise _fail(path, "format version 1 cannot store the cascaded fitter; save as version 2")
+        if model.features not in FEATURES_BY_VERSION[1]:
+            raise _fail(path, f"format version 1 cannot store {model.features!r} features; save as version 2")
     arrays = model_arrays(model)
     blobs = {name: _npy_bytes(a) for name, a in arrays.items()}
     manifest = {
         "format": FORMAT_NAME,
-        "format_version": FORMAT_VERSION,
+        "format_version": int(format_version),
         "software_version": __version__,
         "template": model.template.to_dict(),
         "features": model.features,
@@ -82,6 +126,7 @@ def save_aam(model, path):
                     "n_appearance": int(lv.appearance.n_components), "n_pixels": int(lv.warp.n_pixels)}
                    for lv in model.levels],
         "provenance": model.provenance,
+        **({"cascade": _cascade_manifest(model.cascade)} if format_version >= 2 else {}),
         "arrays": {name: {"shape": list(arrays[name].shape), "dtype": str(arrays[name].dtype),
                           "sha256": hashlib.sha256(blobs[name]).hexdigest()} for name in arrays},
     }
@@ -187,8 +232,10 @@ def _load(path):
             template = template_from_dict(m["template"], source=f"{path} (template)")
         except TemplateError as e:
             raise _fail(path, f"bad template: {e}") from None
-        if m.get("features") not in ("igo", "intensity", "gradient"):
-            raise _fail(path, f"unknown features {m.get('features')!r}")
+        version = m["format_version"]
+        if m.get("features") not in FEATURES_BY_VERSION[version]:
+            raise _fail(path, f"unknown features {m.get('features')!r} for format version {version}")
+        feature_channels = FEATURES[m["features"]][1]
         levels_meta = m["levels"]
         if not isinstance(levels_meta, list) or not 1 <= len(levels_meta) <= 8:
             raise _fail(path, "manifest must list 1 to 8 levels")
@@ -223,9 +270,9 @@ def _load(path):
     levels = []
     for k, lm in enumerate(levels_meta):
         size = _size(lm["frame_size"], path)
-        n_ch = int(lm["n_channels"])
-        if n_ch not in (1, 2):
-            raise _fail(path, f"level {k}: bad channel count {n_ch}")
+        n_ch = lm["n_channels"]
+        if not isinstance(n_ch, int) or n_ch != feature_channels:
+            raise _fail(path, f"level {k}: {n_ch!r} channels, but {m['features']} features have {feature_channels}")
         mean = _need(arrays, f"level{k}_shape_mean", path, (n, 2))
         comps = _need(arrays, f"level{k}_shape_components", path, (None, 2 * n))
         ev = _need(arrays, f"level{k}_shape_eigenvalues", path, (len(comps),))
@@ -238,8 +285,59 @@ def _load(path):
         if lv.warp.n_pixels * n_ch != len(amean):
             raise _fail(path, f"level {k}: appearance has {len(amean)} values, the frame needs {lv.warp.n_pixels * n_ch}")
         levels.append(lv)
-    return AAM(template, m["features"], ref, frame_size, levels, float(m.get("diagonal", 150.0)),
-               dict(m.get("provenance") or {}))
+    diagonal = m.get("diagonal", 150.0)
+    if not isinstance(diagonal, (int, float)) or isinstance(diagonal, bool) or not 8 <= diagonal <= 4096:
+        raise _fail(path, f"bad reference diagonal {diagonal!r}")
+    casc = _load_cascade(m, arrays, path, ref, frame_size, float(diagonal)) if version >= 2 else None
+    used = _expected_array_names(len(levels), 0 if casc is None else len(casc))
+    if set(arrays) != used:
+        raise _fail(path, f"unexpected arrays {sorted(set(arrays) - used)[:3]}")
+    return AAM(template, m["features"], ref, frame_size, levels, float(diagonal),
+               dict(m.get("provenance") or {}), casc)
+
+
+def _expected_array_names(n_levels, n_stages):
+    names = {"reference_shape", "triangles"}
+    for k in range(n_levels):
+        names |= {f"level{k}_{p}" for p in ("shape_mean", "shape_components", "shape_eigenvalues",
+                                              "appearance_mean", "appearance_components", "appearance_eigenvalues")}
+    for k in range(n_stages):
+        names |= {f"cascade{k}_weights", f"cascade{k}_bias"}
+    return names
+
+
+def _load_cascade(m, arrays, path, ref, frame_size, diagonal):
+    """The cascade of a version-2 manifest, every setting and array checked (None when absent)."""
+    if "cascade" not in m:
+        raise _fail(path, "format version 2 manifest has no 'cascade' entry")
+    c = m["cascade"]
+    if c is None:
+        return None
+    if not isinstance(c, dict) or not isinstance(c.get("stages"), list) or not isinstance(c.get("descriptor"), dict):
+        raise _fail(path, "manifest 'cascade' must be null or an object with 'descriptor' and 'stages'")
+    want = _descriptor_manifest()
+    if c["descriptor"] != want:
+        raise _fail(path, f"cascade descriptor {c['descriptor']!r} is not the one this software computes ({want!r})")
+    if not 1 <= len(c["stages"]) <= MAX_CASCADE_STAGES:
+        raise _fail(path, f"cascade must have 1 to {MAX_CASCADE_STAGES} stages, has {len(c['stages'])}")
+    n = len(ref)
+    stages = []
+    for k, st in enumerate(c["stages"]):
+        if not isinstance(st, dict) or set(st) != {"scale", "cell", "grid"}:
+            raise _fail(path, f"cascade stage {k} must have exactly 'scale', 'cell' and 'grid'")
+        scale, cell, grid = st["scale"], st["cell"], st["grid"]
+        if not (isinstance(scale, (int, float)) and not isinstance(scale, bool) and 0 < scale <= 2):
+            raise _fail(path, f"cascade stage {k}: bad scale {scale!r}")
+        for name, v, hi in (("cell", cell, 32), ("grid", grid, 6)):
+            if not (isinstance(v, int) and not isinstance(v, bool) and 1 <= v <= hi):
+                raise _fail(path, f"cascade stage {k}: bad {name} {v!r}")
+        D = cascade_mod.stage_dimension(n, grid)
+        W = _need(arrays, f"cascade{k}_weights", path, (D, 2 * n))
+        b = _need(arrays, f"cascade{k}_bias", path, (2 * n,))
+        if W.dtype != np.float32 or b.dtype != np.float64:
+            raise _fail(path, f"cascade stage {k}: weights must be float32 and bias float64, got {W.dtype}/{b.dtype}")
+        stages.append(cascade_mod.CascadeStage(float(scale), cell, grid, W, b))
+    return cascade_mod.CascadedRegression(stages, ref, frame_size, diagonal)
 
 
 def _parse_npy(data, name, path):

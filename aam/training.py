@@ -10,6 +10,7 @@ from .appearance_model import build_appearance_model
 from .canvas import extract_canvas, level_matrix
 from .errors import ModelError
 from .features import feature_function
+from .fitting.cascade import DEFAULT_NOISE, DEFAULT_PERTURBATIONS, DEFAULT_RIDGE, default_stages, face_canvas, train_cascade
 from .imageio import load_image, to_gray
 from .model import AAM, AAMLevel
 from .procrustes import apply_affine, compose_affine, generalised_procrustes, similarity_matrix
@@ -47,7 +48,9 @@ def _per_level(value, n_levels, name):
 
 
 def train_aam(images, shapes, template, *, diagonal=150.0, scales=(0.5, 1.0), n_shape=(5, 15),
-              n_appearance=(50, 150), features="igo", augment_mirror=False, progress=None):
+              n_appearance=(50, 150), features="igo", augment_mirror=False, cascade_stages=0,
+              cascade_perturbations=DEFAULT_PERTURBATIONS, cascade_ridge=DEFAULT_RIDGE,
+              cascade_noise=DEFAULT_NOISE, progress=None):
     """Train a multi-scale AAM.
 
     Parameters
@@ -64,9 +67,19 @@ def train_aam(images, shapes, template, *, diagonal=150.0, scales=(0.5, 1.0), n_
         Pyramid levels, coarse to fine.
     n_shape, n_appearance : int, float or per-scale sequence
         Components kept: an int is a count, a float in (0, 1) a fraction of variance.
-    features : {'igo', 'intensity', 'gradient'}
+    features : {'igo', 'intensity', 'gradient', 'hog', 'dsift'}
     augment_mirror : bool
-        Also train on the mirrored images (uses the template's mirror pairs).
+        Also train on the mirrored images (uses the template's mirror pairs), the cascade too.
+    cascade_stages : int or sequence of (scale, cell, grid)
+        Also learn a cascaded regression fitter (:mod:`aam.fitting.cascade`) with this many stages
+        (:func:`~aam.fitting.cascade.default_stages`), or with exactly these stages; 0 for none.
+        Its training faces are kept as small canvases (about 160 kB each) while the images stream.
+    cascade_perturbations : int
+        Perturbed starts per training face (and per mirrored face) for the cascade.
+    cascade_ridge : float
+        Ridge strength of the cascade's regressors, relative to the descriptors' variance.
+    cascade_noise : float
+        Size of the cascade's training perturbations (0.04: like the shared LFPW start shapes).
     progress : callable, optional
         ``progress(done, total, message)``; may raise :class:`TrainingCancelled`.
 
@@ -93,8 +106,19 @@ def train_aam(images, shapes, template, *, diagonal=150.0, scales=(0.5, 1.0), n_
     n_shape = _per_level(n_shape, n_levels, "n_shape")
     n_appearance = _per_level(n_appearance, n_levels, "n_appearance")
     report = progress or (lambda *a: None)
+    if isinstance(cascade_stages, (int, np.integer)) and not isinstance(cascade_stages, bool):
+        if not 0 <= int(cascade_stages) <= 10:
+            raise ModelError(f"cascade_stages must be 0 to 10, got {cascade_stages}")
+        stage_specs = default_stages(int(cascade_stages))
+    else:
+        try:
+            stage_specs = [(float(a), int(b), int(c)) for a, b, c in cascade_stages]
+        except (TypeError, ValueError):
+            raise ModelError(f"cascade_stages must be a count or (scale, cell, grid) triples, got {cascade_stages!r}") from None
+        if len(stage_specs) > 10:
+            raise ModelError(f"at most 10 cascade stages, got {len(stage_specs)}")
     n_img = len(shapes) * (2 if augment_mirror else 1)
-    total = n_img + 2 * n_levels + 1
+    total = n_img + 2 * n_levels + 1 + len(stage_specs) * len(shapes)
 
     report(0, total, "aligning shapes")
     all_shapes = list(shapes)
@@ -113,12 +137,15 @@ def train_aam(images, shapes, template, *, diagonal=150.0, scales=(0.5, 1.0), n_
         warps.append(PiecewiseAffineWarp(ref, size, triangles))
     X = [np.empty((n_img, w.n_pixels * n_ch), dtype=np.float32) for w in warps]
     aligned = []
+    faces = []  # padded ground-truth canvases for the cascade
     row = 0
     for i, (im, s) in enumerate(zip(images, shapes)):
         img = load_image(im) if isinstance(im, (str, bytes)) or hasattr(im, "__fspath__") else np.asarray(im)
         gray = img if (img.ndim == 2 and img.dtype == np.float32) else to_gray(img, np.float32)
         if s[:, 0].max() > gray.shape[1] * 1.5 or s[:, 1].max() > gray.shape[0] * 1.5 or s.min() < -0.5 * max(gray.shape):
             raise ModelError(f"training shape {i} lies far outside its image ({gray.shape[1]}x{gray.shape[0]})")
+        if stage_specs:
+            faces.append(face_canvas(gray, s, ref1, size1, diagonal))
         variants = [(gray, s)]
         if augment_mirror:
             variants.append((np.ascontiguousarray(gray[:, ::-1]), template.flip_shape(s, gray.shape[1])))
@@ -147,11 +174,25 @@ def train_aam(images, shapes, template, *, diagonal=150.0, scales=(0.5, 1.0), n_
         # The mean must be exactly the reference the appearance vectors were warped to.
         sm = ShapeModel(refs[k], sm.components, sm.eigenvalues)
         levels.append(AAMLevel(s, sizes[k], sm, am, triangles, n_ch))
+    cascade = None
+    if stage_specs:
+        def cascade_progress(d, t, msg):
+            report(done + d, total, msg)
+
+        t_c = time.perf_counter()
+        cascade = train_cascade(faces, ref1, size1, diagonal, template, stage_specs, cascade_perturbations,
+                                cascade_noise, cascade_ridge, augment_mirror, seed=0, progress=cascade_progress)
+        cascade_seconds = time.perf_counter() - t_c
+        faces = None
     provenance = {"n_training_images": len(shapes), "augment_mirror": bool(augment_mirror),
                   "software": f"aam-workbench {__version__}", "created": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
                   "train_seconds": round(time.perf_counter() - t_start, 3)}
+    if cascade is not None:
+        provenance["cascade"] = {"stages": len(stage_specs), "perturbations": int(cascade_perturbations),
+                                 "ridge": float(cascade_ridge), "noise": float(cascade_noise),
+                                 "train_seconds": round(cascade_seconds, 3)}
     report(total, total, "done")
-    return AAM(template, features, ref1, size1, levels, float(diagonal), provenance)
+    return AAM(template, features, ref1, size1, levels, float(diagonal), provenance, cascade)
 
 
 def _count_or_fraction(v, count_key):

@@ -30,7 +30,7 @@ def test_round_trip_gives_identical_fits(model_file):
     b = back.fit(images[0], start, fitter="accurate")
     assert np.array_equal(a.shape, b.shape)
     m = read_manifest(path)
-    assert m["format_version"] == 1 and m["provenance"]["n_training_images"] == 12
+    assert m["format_version"] == 2 and m["cascade"] is None and m["provenance"]["n_training_images"] == 12
     assert m["levels"][1]["n_appearance"] == 8
 
 
@@ -88,3 +88,106 @@ def test_pickled_array_is_refused(model_file, tmp_path):
     _rewrite(path, p, edit_manifest=edit, edit_member=("triangles.npy", lambda b: blob))
     with pytest.raises(AAMFileError, match="not a plain numeric"):
         load_aam(p)
+
+
+# ----------------------------------------------------------------------------------------------
+# format version 2: the cascaded fitter; version-1 files
+# ----------------------------------------------------------------------------------------------
+
+@pytest.fixture(scope="module")
+def cascade_file(tmp_path_factory):
+    images, shapes = synthetic.dataset(12, seed=8)
+    model = train_aam(images, shapes, IBUG68, diagonal=80, n_shape=(3, 4), n_appearance=(5, 8),
+                      cascade_stages=[(0.5, 4, 1), (1.0, 3, 2)], cascade_perturbations=3)
+    path = tmp_path_factory.mktemp("c") / "c.aam"
+    save_aam(model, path)
+    return model, path, images, shapes
+
+
+def test_cascade_round_trip_gives_identical_fits(cascade_file):
+    model, path, images, shapes = cascade_file
+    back = load_aam(path)
+    assert back.best_fitter == "cascade+accurate" and len(back.cascade) == 2
+    for a, b in zip(model.cascade.stages, back.cascade.stages):
+        assert (a.scale, a.cell, a.grid) == (b.scale, b.cell, b.grid)
+        assert np.array_equal(a.weights, b.weights) and np.array_equal(a.bias, b.bias)
+    start = shapes[1] + 2.5
+    for fitter in ("cascade", "cascade+accurate"):
+        assert np.array_equal(model.fit(images[1], start, fitter=fitter).shape,
+                              back.fit(images[1], start, fitter=fitter).shape)
+    m = read_manifest(path)
+    assert m["format_version"] == 2
+    assert m["cascade"]["stages"] == [{"scale": 0.5, "cell": 4, "grid": 1}, {"scale": 1.0, "cell": 3, "grid": 2}]
+    assert m["arrays"]["cascade1_weights"] == {**m["arrays"]["cascade1_weights"], "shape": [68 * 4 * 8, 136], "dtype": "float32"}
+
+
+def test_version_1_files_still_load(model_file, cascade_file, tmp_path):
+    model, _, images, shapes = model_file
+    p = tmp_path / "v1.aam"
+    save_aam(model, p, format_version=1)
+    m = read_manifest(p)
+    assert m["format_version"] == 1 and "cascade" not in m
+    back = load_aam(p)
+    assert back.cascade is None and back.best_fitter == "accurate"
+    start = shapes[2] + 3.0
+    assert np.array_equal(model.fit(images[2], start, fitter="accurate").shape,
+                          back.fit(images[2], start, fitter="accurate").shape)
+    # version 1 cannot hold what version 2 added
+    with pytest.raises(AAMFileError, match="cannot store the cascaded fitter"):
+        save_aam(cascade_file[0], tmp_path / "no.aam", format_version=1)
+    with pytest.raises(AAMFileError, match="version 3"):
+        save_aam(model, tmp_path / "no.aam", format_version=3)
+    # a version-1 manifest naming a version-2 feature is refused
+    q = tmp_path / "v1hog.aam"
+    _rewrite(p, q, edit_manifest=lambda m: m.update(features="hog"))
+    with pytest.raises(AAMFileError, match="unknown features 'hog' for format version 1"):
+        load_aam(q)
+
+
+def _with_array(name, array):
+    """Edits that replace one array consistently (member, shape, dtype and checksum)."""
+    import hashlib
+
+    buf = io.BytesIO()
+    np.save(buf, array, allow_pickle=False)
+    blob = buf.getvalue()
+
+    def edit(m):
+        m["arrays"][name] = {"shape": list(array.shape), "dtype": str(array.dtype),
+                             "sha256": hashlib.sha256(blob).hexdigest()}
+    return {"edit_manifest": edit, "edit_member": (f"{name}.npy", lambda b: blob)}
+
+
+def test_malformed_version_2_files(cascade_file, tmp_path):
+    _, path, _, _ = cascade_file
+
+    def stage_edit(**kw):
+        return lambda m: m["cascade"]["stages"][1].update(**kw)
+
+    def drop_cascade_arrays(m):
+        m["cascade"]["stages"].pop()
+
+    cases = {
+        "no cascade entry": ({"edit_manifest": lambda m: m.pop("cascade")}, "no 'cascade' entry"),
+        "cascade not an object": ({"edit_manifest": lambda m: m.update(cascade=[1, 2])}, "must be null or an object"),
+        "other descriptor": ({"edit_manifest": lambda m: m["cascade"]["descriptor"].update(n_bins=9)}, "not the one this software"),
+        "grid mismatch": ({"edit_manifest": stage_edit(grid=3)}, "cascade1_weights"),
+        "bad grid": ({"edit_manifest": stage_edit(grid=0)}, "bad grid"),
+        "bad cell": ({"edit_manifest": stage_edit(cell=2.5)}, "bad cell"),
+        "bad scale": ({"edit_manifest": stage_edit(scale=-1)}, "bad scale"),
+        "extra key": ({"edit_manifest": stage_edit(shift=1)}, "exactly 'scale'"),
+        "no stages": ({"edit_manifest": lambda m: m["cascade"].update(stages=[])}, "1 to 10 stages"),
+        "stage without arrays": ({"edit_manifest": lambda m: m["cascade"]["stages"].append({"scale": 1.0, "cell": 3, "grid": 1})},
+                                 "missing array 'cascade2_weights'"),
+        "arrays without stage": ({"edit_manifest": drop_cascade_arrays}, "unexpected arrays"),
+        "weights shape": (_with_array("cascade0_weights", np.zeros((68 * 8, 100), np.float32)), "cascade0_weights"),
+        "weights dtype": (_with_array("cascade0_weights", np.zeros((68 * 8, 136), np.float64)), "float32"),
+        "bias NaN": (_with_array("cascade0_bias", np.full(136, np.nan)), "NaN"),
+        "too many channels": ({"edit_manifest": lambda m: m["levels"][0].update(n_channels=8)}, "channels"),
+    }
+    for name, (edits, word) in cases.items():
+        p = tmp_path / f"{name.replace(' ', '_')}.aam"
+        _rewrite(path, p, **edits)
+        with pytest.raises(AAMFileError, match=word) as e:
+            load_aam(p)
+        assert p.name in str(e.value), name

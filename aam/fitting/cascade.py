@@ -1,0 +1,425 @@
+"""A learned cascaded fitter: supervised descent on SIFT-like landmark descriptors.
+
+Each stage of the cascade (Xiong & De la Torre, "Supervised Descent Method", CVPR 2013) looks at
+the image around the current landmarks and moves them by a linear function of what it sees::
+
+    x_k = [d(I, s_k)]                 SIFT-like descriptors of a grid of cells at each landmark
+    s_{k+1} = s_k + W_k^T x_k + b_k    a ridge regressor learned from perturbed training starts
+
+Everything happens in a *canvas*: the image resampled by the similarity that puts the current
+shape on the model's reference shape (:mod:`aam.canvas`), at the stage's scale, so the regressors
+see faces of one size and roll and predict displacements in reference-frame pixels. Each stage
+computes the pooled orientation maps of its canvas once (:func:`aam.features.pooled_groups`: soft
+binned gradient orientations, box-filtered into cells) and samples them at the cell centres
+around every landmark (:func:`aam.features.landmark_descriptors`), so a stage costs one canvas
+resampling, a few whole-image filters and one ``(D,) @ (D, 2N)`` product.
+
+Training (:func:`train_cascade`) follows the paper: every training face (and, optionally, its
+mirror) is cut out once as a padded canvas aligned to its ground truth; several perturbed starts
+are drawn per face the way the shared LFPW start shapes were made (the reference shape aligned to
+the ground truth, then scaled, rotated and shifted by about 4 %); stage ``k`` is learned from the
+descriptors at the shapes stage ``k - 1`` left. The regression's normal equations ``X^T X`` and
+``X^T Y`` are accumulated in blocks, so memory is bounded by the descriptor dimension, not by the
+number of samples. During training the descriptors come from the canvas aligned to the ground truth
+(one set of maps per face and stage); when fitting, from the canvas aligned to the current estimate:
+the two frames differ by the remaining error, which the later, finer stages see least of.
+"""
+
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.linalg
+
+from ..canvas import extract_canvas, level_matrix
+from ..errors import ModelError
+from ..features import landmark_descriptors, pooled_groups, pooling_anchor_shift
+from ..procrustes import apply_affine, compose_affine, invert_affine, similarity_matrix
+
+#: Descriptor settings every stage shares (the SIFT recipe): signed orientations, bilinear cells.
+N_BINS = 8
+SIGNED = True
+POOLING = "triangle"
+
+#: Stage schedule, coarse to fine: (canvas scale, cell size in canvas pixels, grid of cells per
+#: landmark). :func:`default_stages` picks from it.
+STAGE_SCHEDULE = ((0.5, 7, 2), (0.5, 5, 2), (1.0, 8, 2), (1.0, 6, 2), (1.0, 5, 2), (1.0, 4, 2))
+DEFAULT_STAGES = STAGE_SCHEDULE[:4]
+DEFAULT_PERTURBATIONS = 8
+DEFAULT_RIDGE = 0.05
+DEFAULT_NOISE = 0.04
+
+
+def default_stages(n):
+    """``n`` stages (0 to 10) from :data:`STAGE_SCHEDULE`, coarse ones first.
+
+    Up to 6 stages, half (rounded down, at least one when ``n >= 2``) come from the coarse
+    (scale 0.5) part of the schedule and the rest from the fine part; more than 6 repeat the
+    finest stage.
+    """
+    n = int(n)
+    if n <= 0:
+        return []
+    coarse = [s for s in STAGE_SCHEDULE if s[0] < 1.0]
+    fine = [s for s in STAGE_SCHEDULE if s[0] >= 1.0]
+    if n == 1:
+        return [coarse[0]]
+    n_coarse = min(max(n // 2, 1), len(coarse))
+    n_fine = n - n_coarse
+    picked_fine = fine[:n_fine] + [fine[-1]] * max(0, n_fine - len(fine))
+    return list(coarse[:n_coarse]) + picked_fine
+
+#: Canvas padding around the model's scale-1 frame, as a fraction of the reference diagonal, so
+#: descriptors of the jaw and brows do not run off the canvas.
+PAD_FRACTION = 0.12
+
+
+@dataclass
+class CascadeStage:
+    """One regression stage.
+
+    Attributes
+    ----------
+    scale : float
+        Canvas scale relative to the model's scale-1 reference frame.
+    cell : int
+        Cell side, canvas pixels at this scale.
+    grid : int
+        Each landmark's patch is ``grid x grid`` cells.
+    weights : (D, 2N) float32
+        ``D = N * grid**2 * N_BINS``; maps descriptors to displacements in scale-1 reference pixels.
+    bias : (2N,) float64
+    """
+
+    scale: float
+    cell: int
+    grid: int
+    weights: np.ndarray
+    bias: np.ndarray
+
+    @property
+    def n_features(self):
+        """Descriptor length per landmark."""
+        return self.grid * self.grid * N_BINS
+
+
+def stage_dimension(n_points, grid):
+    """Length of a stage's descriptor vector for ``n_points`` landmarks."""
+    return int(n_points) * int(grid) ** 2 * N_BINS
+
+
+def padded_frame(frame_size, diagonal, scale):
+    """``(pad_px, (width, height))`` of the padded canvas at ``scale``; pad in scale-1 pixels."""
+    pad = float(round(PAD_FRACTION * diagonal))
+    w = int(np.ceil((frame_size[0] + 2 * pad) * scale))
+    h = int(np.ceil((frame_size[1] + 2 * pad) * scale))
+    return pad, (w, h)
+
+
+def _translate(dx, dy):
+    return np.array([[1.0, 0.0, dx], [0.0, 1.0, dy]])
+
+
+def stage_descriptors(canvas, points, stage_or_params):
+    """Descriptors ``(..., D)`` of ``points`` (canvas pixels at the stage scale, ``(..., N, 2)``)."""
+    if isinstance(stage_or_params, CascadeStage):
+        cell, grid = stage_or_params.cell, stage_or_params.grid
+    else:
+        cell, grid = stage_or_params
+    groups = pooled_groups(canvas, N_BINS, cell, SIGNED, POOLING)
+    d = landmark_descriptors(groups, points, grid, cell, anchor_shift=pooling_anchor_shift(cell, POOLING))
+    pts = np.asarray(points)
+    return d.reshape(pts.shape[:-2] + (-1,))
+
+
+class CascadedRegression:
+    """The cascade of a model: stages plus the frame they work in.
+
+    Parameters
+    ----------
+    stages : list of CascadeStage
+    reference_shape : (N, 2) array
+        The model's scale-1 reference shape (canvas pixels).
+    frame_size : (width, height)
+        The model's scale-1 frame.
+    diagonal : float
+        Reference-shape bounding-box diagonal (sets the canvas padding).
+    """
+
+    name = "cascaded regression"
+
+    def __init__(self, stages, reference_shape, frame_size, diagonal):
+        self.stages = list(stages)
+        self.reference_shape = np.asarray(reference_shape, dtype=np.float64)
+        self.frame_size = (int(frame_size[0]), int(frame_size[1]))
+        self.diagonal = float(diagonal)
+        self.pad = padded_frame(self.frame_size, self.diagonal, 1.0)[0]
+        n = len(self.reference_shape)
+        for k, st in enumerate(self.stages):
+            D = stage_dimension(n, st.grid)
+            if st.weights.shape != (D, 2 * n) or st.bias.shape != (2 * n,):
+                raise ModelError(f"cascade stage {k}: weights {st.weights.shape} / bias {st.bias.shape} "
+                                 f"do not fit {n} points with a {st.grid}x{st.grid} grid (expected {(D, 2 * n)})")
+
+    def __len__(self):
+        return len(self.stages)
+
+    def stage_matrix(self, shape, scale):
+        """Image -> padded stage canvas matrix for the current ``shape`` (image pixels)."""
+        M1 = similarity_matrix(shape, self.reference_shape)
+        return compose_affine(level_matrix(scale), compose_affine(_translate(self.pad, self.pad), M1))
+
+    def run(self, gray, shape, n_stages=None, record=None):
+        """Apply the stages to ``shape`` (image pixels) on the float32 grey ``gray``.
+
+        Parameters
+        ----------
+        gray : (H, W) float32
+        shape : (N, 2) array
+        n_stages : int, optional
+            Run only the first stages.
+        record : callable, optional
+            ``record(shape_in_image)`` after each stage.
+
+        Returns
+        -------
+        (N, 2) ndarray, image pixels.
+        """
+        s = np.asarray(shape, dtype=np.float64)
+        for st in self.stages[:n_stages]:
+            _, size = padded_frame(self.frame_size, self.diagonal, st.scale)
+            M = self.stage_matrix(s, st.scale)
+            canvas = extract_canvas(gray, M, size)
+            x = stage_descriptors(canvas, apply_affine(M, s), st).reshape(-1)
+            delta = (x @ st.weights).astype(np.float64) + st.bias  # scale-1 reference pixels
+            M1 = compose_affine(_translate(self.pad, self.pad), similarity_matrix(s, self.reference_shape))
+            q = apply_affine(M1, s) + delta.reshape(-1, 2)
+            s = apply_affine(invert_affine(M1), q)
+            if record is not None:
+                record(s)
+        return s
+
+
+# ----------------------------------------------------------------------------------------------
+# training
+# ----------------------------------------------------------------------------------------------
+
+def perturb_like_benchmark(reference_shape, gt_shape, rng, noise=0.04):
+    """A start shape drawn the way ``../shared/benchmarks`` made the LFPW start shapes.
+
+    The reference shape is aligned to the ground truth by a similarity, then scaled by
+    ``1 + noise/2 * (2 n - 1)`` with ``n`` standard normal (menpofit's recipe, which draws the
+    scale with ``randn``: 4 % spread, 2 % smaller on average), rotated by ``U(-180 noise, 180 noise)``
+    degrees and shifted by ``U(-noise, noise)`` of the shape's extent per axis, about the centre of
+    its bounding box.
+    """
+    ref = np.asarray(reference_shape, dtype=np.float64)
+    aligned = apply_affine(similarity_matrix(ref, gt_shape), ref)
+    scale = 1.0 + noise * 0.5 * (2.0 * rng.standard_normal() - 1.0)
+    theta = np.deg2rad(180.0 * noise * rng.uniform(-1.0, 1.0))
+    lo, hi = aligned.min(axis=0), aligned.max(axis=0)
+    shift = noise * rng.uniform(-1.0, 1.0, size=2) * (hi - lo)
+    centre = (lo + hi) / 2.0
+    c, s = np.cos(theta), np.sin(theta)
+    R = scale * np.array([[c, -s], [s, c]])
+    return (aligned - centre) @ R.T + centre + shift
+
+
+class NormalEquations:
+    """Running sums for ridge regression ``Y ~ X W + b`` without keeping the samples.
+
+    Rows are buffered and added to ``X^T X`` (float64) ``block`` rows at a time with one float32
+    matrix product, which is as fast as forming the whole product at once.
+    """
+
+    def __init__(self, n_in, n_out, block=1024):
+        self.XtX = np.zeros((n_in, n_in))
+        self.XtY = np.zeros((n_in, n_out))
+        self.sx = np.zeros(n_in)
+        self.sy = np.zeros(n_out)
+        self.n = 0
+        self._bx = np.empty((block, n_in), dtype=np.float32)
+        self._by = np.empty((block, n_out), dtype=np.float64)
+        self._k = 0
+
+    def add(self, X, Y):
+        """Add rows ``X (m, n_in)`` with targets ``Y (m, n_out)``."""
+        X = np.asarray(X, dtype=np.float32)
+        Y = np.asarray(Y, dtype=np.float64)
+        i = 0
+        while i < len(X):
+            take = min(len(X) - i, len(self._bx) - self._k)
+            self._bx[self._k:self._k + take] = X[i:i + take]
+            self._by[self._k:self._k + take] = Y[i:i + take]
+            self._k += take
+            i += take
+            if self._k == len(self._bx):
+                self._flush()
+
+    def _flush(self):
+        k = self._k
+        if not k:
+            return
+        X, Y = self._bx[:k], self._by[:k]
+        self.XtX += X.T @ X
+        self.XtY += X.T.astype(np.float64) @ Y
+        self.sx += X.sum(axis=0, dtype=np.float64)
+        self.sy += Y.sum(axis=0)
+        self.n += k
+        self._k = 0
+
+    def solve(self, ridge):
+        """``(W, b)`` minimising ``|Y - X W - b|^2 + lam |W|^2``, ``lam = ridge * n * mean var(x)``."""
+        self._flush()
+        if self.n < 2:
+            raise ModelError(f"cascade training needs at least 2 samples, got {self.n}")
+        n = self.n
+        mx, my = self.sx / n, self.sy / n
+        C = self.XtX - n * np.outer(mx, mx)
+        Cxy = self.XtY - n * np.outer(mx, my)
+        lam = float(ridge) * max(np.trace(C) / len(C), 1e-12)
+        C[np.diag_indices_from(C)] += lam
+        try:
+            W = scipy.linalg.solve(C, Cxy, assume_a="pos", overwrite_a=True, overwrite_b=True, check_finite=False)
+        except np.linalg.LinAlgError:  # not positive definite in floating point: a general solve
+            W = np.linalg.solve(self.XtX - n * np.outer(mx, mx) + lam * np.eye(len(mx)), self.XtY - n * np.outer(mx, my))
+        return W.astype(np.float32), my - mx @ W
+
+
+def train_cascade(faces, reference_shape, frame_size, diagonal, template=None, stages=DEFAULT_STAGES,
+                  n_perturbations=10, noise=0.04, ridge=0.05, augment_mirror=False, seed=0,
+                  progress=None):
+    """Learn the stages of a :class:`CascadedRegression`.
+
+    Parameters
+    ----------
+    faces : sequence of (canvas, shape)
+        Each training face as a padded scale-1 canvas aligned to its ground truth (float32 grey,
+        see :func:`face_canvas`) and the ground truth in that canvas.
+    reference_shape : (N, 2) array
+        The model's scale-1 reference shape.
+    frame_size : (width, height)
+    diagonal : float
+    template : aam.templates.Template, optional
+        Needed for ``augment_mirror`` (mirror pairs).
+    stages : sequence of (scale, cell, grid)
+    n_perturbations : int
+        Perturbed starts per face (and per mirrored face).
+    noise : float
+        Size of the start perturbation (see :func:`perturb_like_benchmark`).
+    ridge : float
+        Ridge strength relative to the descriptors' mean variance.
+    augment_mirror : bool
+        Also learn from every face mirrored.
+    seed : int
+    progress : callable, optional
+        ``progress(done, total, message)`` once per face and stage; may raise to cancel.
+
+    Returns
+    -------
+    CascadedRegression
+    """
+    ref = np.asarray(reference_shape, dtype=np.float64)
+    n = len(ref)
+    specs = [(float(s), int(c), int(g)) for s, c, g in stages]
+    for s, c, g in specs:
+        if not (0 < s <= 2 and 1 <= c <= 32 and 1 <= g <= 6):
+            raise ModelError(f"bad cascade stage (scale {s}, cell {c}, grid {g}): need 0 < scale <= 2, "
+                             f"1 <= cell <= 32, 1 <= grid <= 6")
+    if n_perturbations < 1:
+        raise ModelError(f"n_perturbations must be at least 1, got {n_perturbations}")
+    if augment_mirror and template is None:
+        raise ModelError("augment_mirror needs the template's mirror pairs")
+    pad = padded_frame(frame_size, diagonal, 1.0)[0]
+    ref_pad = ref + pad
+    report = progress or (lambda *a: None)
+    variants = 2 if augment_mirror else 1
+    rng = np.random.default_rng(seed)
+    # current estimates, per face and variant: (n_perturbations, N, 2) in padded scale-1 canvas pixels
+    current = []
+    for i, (canvas, gt) in enumerate(faces):
+        for v in range(variants):
+            g = _variant_shape(gt, canvas, v, template)
+            current.append(np.stack([perturb_like_benchmark(ref_pad, g, rng, noise)
+                                     for _ in range(n_perturbations)]))
+    done_stages = []
+    total = len(specs) * len(faces)
+    for k, (scale, cell, grid) in enumerate(specs):
+        D = stage_dimension(n, grid)
+        ne = NormalEquations(D, 2 * n)
+        prev = done_stages[-1] if done_stages else None
+        j = 0
+        for i, (canvas, gt) in enumerate(faces):
+            for v in range(variants):
+                img = canvas if v == 0 else np.ascontiguousarray(canvas[:, ::-1])
+                g = _variant_shape(gt, canvas, v, template)
+                cur = current[j]
+                if prev is not None:
+                    cur = cur + _predict(img, cur, prev, ref_pad)
+                    current[j] = cur
+                X = _descriptors_at(img, cur, scale, cell, grid)
+                M = _gt_frames(cur, g, ref_pad)  # targets in the frame of each current estimate
+                ne.add(X, M)
+                j += 1
+            report(k * len(faces) + i + 1, total, f"cascade stage {k + 1}/{len(specs)}: face {i + 1}/{len(faces)}")
+        W, b = ne.solve(ridge)
+        done_stages.append(CascadeStage(scale, cell, grid, W, b))
+    return CascadedRegression(done_stages, ref, frame_size, diagonal)
+
+
+def _variant_shape(gt, canvas, v, template):
+    g = np.asarray(gt, dtype=np.float64)
+    return g if v == 0 else template.flip_shape(g, canvas.shape[1])
+
+
+def _stage_canvas(img, scale):
+    """The padded scale-1 canvas resampled to ``scale`` (matrix from scale-1 to stage pixels)."""
+    M = level_matrix(scale)
+    h, w = img.shape[:2]
+    size = (int(np.ceil(w * scale)), int(np.ceil(h * scale)))
+    return (img if scale == 1.0 else extract_canvas(img, M, size)), M
+
+
+def _descriptors_at(img, shapes, scale, cell, grid):
+    canvas, M = _stage_canvas(img, scale)
+    pts = apply_affine(M, shapes.reshape(-1, 2)).reshape(shapes.shape)
+    return stage_descriptors(canvas, pts, (cell, grid))
+
+
+def _normalising(shape, ref_pad):
+    """Similarity that puts ``shape`` on the padded reference (what fitting's canvas does)."""
+    return similarity_matrix(shape, ref_pad)
+
+
+def _gt_frames(cur, gt, ref_pad):
+    """Regression targets: ground truth minus estimate, in each estimate's normalised frame."""
+    out = np.empty((len(cur), cur.shape[1] * 2))
+    for p, s in enumerate(cur):
+        M = _normalising(s, ref_pad)
+        out[p] = (apply_affine(M, gt) - apply_affine(M, s)).reshape(-1)
+    return out
+
+
+def _predict(img, cur, stage, ref_pad):
+    """Displacements (canvas pixels) a trained stage gives the estimates ``cur`` on a training canvas."""
+    X = _descriptors_at(img, cur, stage.scale, stage.cell, stage.grid)
+    delta = X @ stage.weights + stage.bias.astype(np.float32)  # in each estimate's normalised frame
+    out = np.empty_like(cur)
+    for p, s in enumerate(cur):
+        lin = _normalising(s, ref_pad)[:, :2]
+        # a displacement in the normalised frame maps back by the inverse linear part
+        out[p] = delta[p].reshape(-1, 2).astype(np.float64) @ np.linalg.inv(lin).T
+    return out
+
+
+def face_canvas(gray, shape, reference_shape, frame_size, diagonal):
+    """The padded scale-1 canvas of one training face, aligned to its ground truth.
+
+    Returns
+    -------
+    canvas : (h, w) float32
+    shape : (N, 2) ndarray
+        The ground truth in the canvas.
+    """
+    pad, size = padded_frame(frame_size, diagonal, 1.0)
+    M = compose_affine(_translate(pad, pad), similarity_matrix(shape, reference_shape))
+    return extract_canvas(gray, M, size), apply_affine(M, shape)

@@ -1,0 +1,141 @@
+"""The learned cascaded fitter: it reduces the error of held-out faces, synthetic and real."""
+
+import numpy as np
+import pytest
+
+from aam.dataset import find_labelled_images
+from aam.errors import ModelError
+from aam.fitting.cascade import NormalEquations, default_stages, perturb_like_benchmark
+from aam.imageio import to_gray
+from aam.metrics import nme
+from aam.start_shapes import perturbed_start
+from aam.templates import IBUG68
+from aam.training import TrainingCancelled, train_aam
+from tests.aam import synthetic
+from tests.conftest import dataset_path
+
+#: small stages so the tests train in about a second (grid 1: one cell per landmark)
+SMALL_STAGES = [(0.5, 4, 1), (1.0, 4, 1), (1.0, 3, 1)]
+
+
+@pytest.fixture(scope="module")
+def cascade_model():
+    images, shapes = synthetic.dataset(34, seed=5)
+    model = train_aam(images[:28], shapes[:28], IBUG68, diagonal=80, n_shape=(3, 4), n_appearance=(5, 8),
+                      cascade_stages=SMALL_STAGES, cascade_perturbations=5, augment_mirror=True)
+    return model, images[28:], shapes[28:]
+
+
+def test_cascade_reduces_error_on_held_out_synthetic_faces(cascade_model):
+    model, images, shapes = cascade_model
+    assert model.fitters == ("fast", "accurate", "cascade", "cascade+fast", "cascade+accurate")
+    assert model.best_fitter == "cascade+accurate" and model.fast_fitter == "cascade"
+    before, after, stage_err = [], [], []
+    for i, (img, gt) in enumerate(zip(images, shapes)):
+        start = perturbed_start(model.reference_shape, gt, seed=i, noise=0.04)
+        r = model.fit(img, start, fitter="cascade")
+        before.append(nme(start, gt, IBUG68))
+        after.append(nme(r.shape, gt, IBUG68))
+        # one recorded shape per stage after the start, the last one with the AAM's residual
+        assert len(r.shapes) == len(SMALL_STAGES) + 1 and len(r.costs) == len(r.shapes)
+        assert np.isfinite(r.final_cost) and r.n_iters == len(SMALL_STAGES)
+        stage_err.append([nme(s, gt, IBUG68) for s in r.shapes])
+    assert np.mean(before) > 0.05
+    assert np.mean(after) < 0.15 * np.mean(before), (before, after)
+    assert max(after) < 0.02
+    # every stage helps on average
+    assert np.all(np.diff(np.mean(stage_err, axis=0)) < 0)
+
+
+def test_cascade_then_aam_and_fit_options(cascade_model):
+    model, images, shapes = cascade_model
+    gt = shapes[0]
+    start = perturbed_start(model.reference_shape, gt, seed=3, noise=0.04)
+    r = model.fit(images[0], start, fitter="cascade+fast")
+    assert nme(r.shape, gt, IBUG68) < 0.3 * nme(start, gt, IBUG68)
+    assert r.n_iters >= len(SMALL_STAGES)
+    quiet = model.fit(images[0], start, fitter="cascade", record_costs=False)
+    assert quiet.costs == [] and np.allclose(quiet.shape, model.fit(images[0], start, fitter="cascade").shape)
+    with pytest.raises(ModelError, match="one value per level"):
+        model.fit(images[0], start, fitter="cascade+accurate", max_iters=[3])
+
+
+def test_models_without_cascade_refuse_cascade_fitters():
+    images, shapes = synthetic.dataset(6, seed=2)
+    model = train_aam(images, shapes, IBUG68, diagonal=80, n_shape=(2, 3), n_appearance=(3, 4))
+    assert model.cascade is None and model.best_fitter == "accurate" and model.fast_fitter == "fast"
+    with pytest.raises(ModelError, match="cascade_stages"):
+        model.fit(images[0], shapes[0], fitter="cascade")
+
+
+def test_training_reports_progress_and_can_be_cancelled():
+    images, shapes = synthetic.dataset(6, seed=4)
+    seen = []
+
+    def progress(done, total, msg):
+        seen.append((done, total, msg))
+
+    train_aam(images, shapes, IBUG68, diagonal=80, n_shape=(2, 3), n_appearance=(3, 4),
+              cascade_stages=[(0.5, 4, 1)], cascade_perturbations=2, progress=progress)
+    assert seen[-1][0] == seen[-1][1] and any("cascade stage 1/1" in m for _, _, m in seen)
+    assert all(d <= t for d, t, _ in seen) and [d for d, _, _ in seen] == sorted(d for d, _, _ in seen)
+
+    def cancel(done, total, msg):
+        if msg.startswith("cascade"):
+            raise TrainingCancelled()
+
+    with pytest.raises(TrainingCancelled):
+        train_aam(images, shapes, IBUG68, diagonal=80, n_shape=(2, 3), n_appearance=(3, 4),
+                  cascade_stages=[(0.5, 4, 1)], cascade_perturbations=2, progress=cancel)
+    with pytest.raises(ModelError, match="cascade_stages"):
+        train_aam(images, shapes, IBUG68, cascade_stages=[(0.5, 4)])
+    with pytest.raises(ModelError, match="bad cascade stage"):
+        train_aam(images, shapes, IBUG68, diagonal=80, n_shape=(2, 3), n_appearance=(3, 4),
+                  cascade_stages=[(0.5, 0, 1)])
+
+
+def test_normal_equations_match_a_direct_ridge_solve():
+    rng = np.random.default_rng(0)
+    X = rng.normal(size=(700, 12)) + 3.0
+    W_true = rng.normal(size=(12, 3))
+    Y = X @ W_true + 0.5 + 0.01 * rng.normal(size=(700, 3))
+    ne = NormalEquations(12, 3, block=64)  # many partial blocks
+    for k in range(0, 700, 37):
+        ne.add(X[k:k + 37], Y[k:k + 37])
+    W, b = ne.solve(ridge=1e-6)
+    Xc = X - X.mean(axis=0)
+    lam = 1e-6 * np.trace(Xc.T @ Xc) / 12
+    W_direct = np.linalg.solve(Xc.T @ Xc + lam * np.eye(12), Xc.T @ (Y - Y.mean(axis=0)))
+    np.testing.assert_allclose(W, W_direct, rtol=1e-4, atol=1e-5)
+    np.testing.assert_allclose(X @ W + b, Y, atol=0.05)
+
+
+def test_training_perturbations_look_like_the_shared_start_shapes():
+    """4 % noise: scale spread 4 % about 0.98, rotation within 7.2 degrees (the benchmark's recipe)."""
+    ref = IBUG68.mean_shape * 100
+    rng = np.random.default_rng(1)
+    scales, angles = [], []
+    for _ in range(400):
+        s = perturb_like_benchmark(ref, ref, rng, 0.04)
+        c = s - s.mean(axis=0)
+        r = ref - ref.mean(axis=0)
+        scales.append(np.sqrt(np.sum(c * c) / np.sum(r * r)))
+        angles.append(np.degrees(np.arctan2(np.sum(r[:, 0] * c[:, 1] - r[:, 1] * c[:, 0]), np.sum(r * c))))
+    assert np.mean(scales) == pytest.approx(0.98, abs=0.006) and np.std(scales) == pytest.approx(0.04, abs=0.006)
+    assert max(np.abs(angles)) <= 7.2 + 1e-6 and np.std(angles) > 3.5
+    assert [s[0] for s in default_stages(4)] == [0.5, 0.5, 1.0, 1.0] and default_stages(0) == []
+
+
+def test_cascade_improves_real_photos():
+    train = find_labelled_images(dataset_path("lfpw", "trainset"))[:120]
+    test = find_labelled_images(dataset_path("lfpw", "testset"))[:10]
+    imgs, shapes = zip(*[it.load(68) for it in train])
+    model = train_aam([to_gray(i).astype(np.float32) for i in imgs], shapes, IBUG68, n_appearance=(20, 40),
+                      cascade_stages=[(0.5, 7, 2), (1.0, 6, 2)], cascade_perturbations=4, augment_mirror=True)
+    start_err, casc_err = [], []
+    for i, it in enumerate(test):
+        img, gt = it.load(68)
+        start = perturbed_start(model.reference_shape, gt, seed=i)
+        start_err.append(nme(start, gt, IBUG68))
+        casc_err.append(nme(model.fit(img, start, fitter="cascade").shape, gt, IBUG68))
+    assert np.mean(casc_err) < 0.7 * np.mean(start_err), (start_err, casc_err)
