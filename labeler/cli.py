@@ -22,12 +22,18 @@ def _add_train(sub):
     p.add_argument("data", help="folder of images with same-named .pts/.asf files, or a labelling project folder")
     p.add_argument("--out", required=True, help="the .aam file to write")
     p.add_argument("--template", help="template name (ibug68, imm73) or file; default: guessed from the point count")
-    p.add_argument("--features", default="igo", choices=["igo", "intensity", "gradient"])
+    p.add_argument("--features", default="igo", choices=["igo", "intensity", "gradient", "hog", "dsift"],
+                   help="dense features of the AAM (hog/dsift: 9/8 channels, slower AAM fitting)")
     p.add_argument("--scales", type=float, nargs="+", default=[0.5, 1.0])
     p.add_argument("--n-shape", type=float, nargs="+", default=[5, 15], help="per scale: count, or variance fraction < 1")
     p.add_argument("--n-appearance", type=float, nargs="+", default=[50, 150])
     p.add_argument("--diagonal", type=float, default=150.0, help="reference shape bounding-box diagonal (px)")
     p.add_argument("--mirror", action="store_true", help="also train on mirrored images")
+    p.add_argument("--fitter-stages", type=int, default=0, metavar="N",
+                   help="also learn a cascaded regression fitter of N stages (0-10; 4 is a good choice): "
+                        "the model then fits with 'cascade' (fast) and 'cascade+accurate' (best)")
+    p.add_argument("--fitter-perturbations", type=int, default=None, metavar="K",
+                   help="perturbed starts per training image for the cascade (default 8)")
     p.set_defaults(func=cmd_train)
 
 
@@ -64,15 +70,22 @@ def cmd_train(args):
 
     from .progress import TextProgress
 
+    if not 0 <= args.fitter_stages <= 10:
+        raise WorkbenchError(f"--fitter-stages must be 0 to 10, got {args.fitter_stages}")
+    if args.fitter_perturbations is not None and args.fitter_perturbations < 1:
+        raise WorkbenchError(f"--fitter-perturbations must be at least 1, got {args.fitter_perturbations}")
     pairs, tmpl = load_training_data(args.data, args.template)
     if len(pairs) < 2:
         raise WorkbenchError(f"{args.data}: need at least 2 labelled images to train, found {len(pairs)}")
-    print(f"training on {len(pairs)} images, template {tmpl.name}, features {args.features}", file=sys.stderr)
+    extra = f", cascade of {args.fitter_stages} stages" if args.fitter_stages else ""
+    print(f"training on {len(pairs)} images, template {tmpl.name}, features {args.features}{extra}", file=sys.stderr)
+    cascade_kw = {} if args.fitter_perturbations is None else {"cascade_perturbations": args.fitter_perturbations}
     model = train_aam([p for p, _ in pairs], [s for _, s in pairs], tmpl, diagonal=args.diagonal,
                       scales=tuple(args.scales), n_shape=_counts(args.n_shape), n_appearance=_counts(args.n_appearance),
-                      features=args.features, augment_mirror=args.mirror, progress=TextProgress(label="train "))
+                      features=args.features, augment_mirror=args.mirror, cascade_stages=args.fitter_stages,
+                      progress=TextProgress(label="train "), **cascade_kw)
     save_aam(model, args.out)
-    print(f"wrote {args.out} ({model.provenance['train_seconds']:.1f} s)")
+    print(f"wrote {args.out} ({model.provenance['train_seconds']:.1f} s; best fitter {model.best_fitter})")
     return 0
 
 
