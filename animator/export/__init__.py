@@ -17,3 +17,5 @@ the live dock call these functions.
 from animator.export.errors import ExportError  # noqa: F401
 from animator.export.take import Take, TakeRecorder  # noqa: F401
 from animator.export.writer import EXPORT_FORMATS, export_format_for, write_export  # noqa: F401
+
+__all__ = ["EXPORT_FORMATS", "ExportError", "Take", "TakeRecorder", "export_format_for", "write_export"]
