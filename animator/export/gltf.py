@@ -38,11 +38,6 @@ PART_ROUGHNESS = {"skin": 0.5, "eye": 0.1, "eyelash": 0.8, "teeth": 0.3, "tongue
 GENERATOR = "aam-workbench (pygltflib)"
 
 
-def _srgb_to_linear(c):
-    c = np.asarray(c, dtype=np.float64)
-    return np.where(c <= 0.04045, c / 12.92, ((c + 0.055) / 1.055) ** 2.4)
-
-
 def _unit_normals(vertices, faces):
     n = vertex_normals(vertices, faces)
     n = np.asarray(n, dtype=np.float64)
@@ -112,7 +107,7 @@ def build_gltf(head, take=None, target_names=None, name=None):
     ExportError
         Unknown head units, wrong number of target names, or a take with no frame times.
     """
-    from animator.render.renderer import DEFAULT_ALBEDO_SRGB, PART_ALBEDO_SRGB
+    from animator.render.renderer import DEFAULT_ALBEDO_SRGB, PART_ALBEDO_SRGB, srgb_to_linear
 
     if head.units not in UNIT_SCALE:
         raise ExportError(f"head {head.name!r}: unknown units {head.units!r}; expected one of {', '.join(UNIT_SCALE)}")
@@ -148,7 +143,7 @@ def build_gltf(head, take=None, target_names=None, name=None):
         if not len(faces):
             continue
         srgb = DEFAULT_ALBEDO_SRGB if pname == "skin" else PART_ALBEDO_SRGB.get(pname, DEFAULT_ALBEDO_SRGB)
-        lin = [float(x) for x in _srgb_to_linear(srgb)] + [1.0]
+        lin = [float(x) for x in srgb_to_linear(np.asarray(srgb, dtype=np.float64))] + [1.0]
         b.gltf.materials.append(G.Material(
             name=pname, doubleSided=pname == "eyelash",
             pbrMetallicRoughness=G.PbrMetallicRoughness(baseColorFactor=lin, metallicFactor=0.0,

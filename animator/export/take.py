@@ -7,7 +7,7 @@ from one of our weights CSV files (:func:`read_weights_csv`).
 Head pose
 ---------
 ``pose`` holds ``(yaw, pitch, roll)`` in **radians** per frame, in the renderer's convention
-(:mod:`animator.render.renderer`): the head rotation is ``R = Rz(roll) Rx(pitch) Ry(yaw)``;
+(:mod:`animator.rig.rotation`): the head rotation is ``R = Rz(roll) Rx(pitch) Ry(yaw)``;
 positive yaw turns the face towards the camera's +x (image right, the subject's left), positive
 pitch tips it down, positive roll turns it counter-clockwise on screen. :func:`pose_angles`
 converts a rotation matrix (e.g. the pose-aware solver's) into these angles. Frames without a
@@ -29,7 +29,8 @@ N_ACTIONS = len(EXPRESSIVE_ACTIONS)
 
 
 def pose_angles(R):
-    """``(yaw, pitch, roll)`` in radians of a rotation ``R = Rz(roll) Rx(pitch) Ry(yaw)``.
+    """``(yaw, pitch, roll)`` in radians of a rotation ``R = Rz(roll) Rx(pitch) Ry(yaw)``
+    (:func:`animator.rig.rotation.angles_from_rotation`, in radians).
 
     Parameters
     ----------
@@ -38,15 +39,12 @@ def pose_angles(R):
 
     Examples
     --------
-    >>> from animator.render.renderer import rotation_matrix
+    >>> from animator.rig.rotation import rotation_matrix
     >>> np.round(np.degrees(pose_angles(rotation_matrix(20, -10, 5))), 6)
     array([ 20., -10.,   5.])
     """
-    R = np.asarray(R, dtype=np.float64).reshape(3, 3)
-    pitch = math.asin(max(-1.0, min(1.0, R[2, 1])))
-    yaw = math.atan2(-R[2, 0], R[2, 2])
-    roll = math.atan2(-R[0, 1], R[1, 1])
-    return np.array([yaw, pitch, roll])
+    from animator.rig.rotation import angles_from_rotation  # the one home of the convention
+    return np.radians(angles_from_rotation(np.asarray(R, dtype=np.float64).reshape(3, 3)))
 
 
 def solver_head_pose(solver):

@@ -121,7 +121,7 @@ def test_take_and_recorder():
 
 
 def test_pose_angles_invert_the_renderer_rotation():
-    from animator.render.renderer import rotation_matrix
+    from animator.rig.rotation import rotation_matrix
     for ypr in [(0, 0, 0), (30, -20, 10), (-70, 45, -160)]:
         np.testing.assert_allclose(np.degrees(pose_angles(rotation_matrix(*ypr))), ypr, atol=1e-9)
 
