@@ -35,7 +35,8 @@ import numpy as np
 import cv2
 
 from aam.dataset import find_labelled_images
-from aam.detection import RotationInvariantDetector, roll_from_points, wrap_deg
+from aam import metrics
+from aam.detection import RotationInvariantDetector, roll_from_points, rotation_matrix, wrap_deg
 from aam.tracking import FaceTracker
 from aam.placement import match_detection, place_shape
 from aam.templates import IBUG68
@@ -46,16 +47,6 @@ FRAME_W, FRAME_H = 320, 240
 def gt_roll(shape):
     """Roll of an iBUG-68 shape from its eye centres (degrees, CCW as seen positive)."""
     return roll_from_points(shape[36:42].mean(0), shape[42:48].mean(0))
-
-
-def nme(pred, gt):
-    """Mean point error over the outer-eye-corner distance (as aam.metrics.nme)."""
-    try:
-        from aam.metrics import nme as _nme
-
-        return float(_nme(pred, gt, IBUG68))
-    except ImportError:
-        return float(np.mean(np.linalg.norm(pred - gt, axis=1)) / np.linalg.norm(gt[36] - gt[45]))
 
 
 def make_sequences(items, n_frames, seq_len, seed, skipped=None):
@@ -107,9 +98,8 @@ def make_sequences(items, n_frames, seq_len, seed, skipped=None):
         else:
             small, ks, base, cb = gray, 1.0, shape, c0
         for i in range(length):
-            a = math.radians(roll[i] - roll0)  # rotate the image so the face ends at roll[i]
             sc = eye[i] / (eye0 * ks)
-            R = sc * np.array([[math.cos(a), math.sin(a)], [-math.sin(a), math.cos(a)]])
+            R = sc * rotation_matrix(roll[i] - roll0)  # rotate the image so the face ends at roll[i]
             M = np.hstack([R, (np.array([cx[i], cy[i]]) - R @ cb)[:, None]])
             frame = cv2.warpAffine(small, M, (FRAME_W, FRAME_H), flags=cv2.INTER_LINEAR,
                                    borderMode=cv2.BORDER_REPLICATE)
@@ -193,8 +183,8 @@ def main(argv=None):
 
     rec_ex, roll_ex = evaluate(ex_dets, gts)
     rec_pr, roll_pr = evaluate(pr_dets, gts)
-    nmes = [nme(place_shape(IBUG68.mean_shape, d, IBUG68), g) for d, g in zip(pr_dets, gts) if d is not None]
-    nmes_aff = [nme(place_shape(IBUG68.mean_shape, d, IBUG68, transform="affine"), g)
+    nmes = [metrics.nme(place_shape(IBUG68.mean_shape, d, IBUG68), g, IBUG68) for d, g in zip(pr_dets, gts) if d is not None]
+    nmes_aff = [metrics.nme(place_shape(IBUG68.mean_shape, d, IBUG68, transform="affine"), g, IBUG68)
                 for d, g in zip(pr_dets, gts) if d is not None]
     n = len(frames)
     by_roll = {}
