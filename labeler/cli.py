@@ -284,7 +284,7 @@ def evaluate(model, data, init="perturbed", fitter="accurate", limit=None, progr
     import time
 
     from aam.dataset import find_labelled_images
-    from aam.imageio import load_image, to_gray
+    from aam.imageio import to_gray
     from aam.metrics import nme, summary
     from aam.start_shapes import perturbed_start
 
