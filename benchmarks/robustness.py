@@ -783,28 +783,23 @@ def live_rss(seconds, progress=None, warmup_frames=30, train_images=40):
 
     The pipeline (:class:`animator.live.pipeline.LivePipeline`, threaded, default head and
     solver) runs an AAM trained here on LFPW images (synthetic faces without the datasets) over
-    a looping :class:`~animator.live.pipeline.VideoSource`. The start RSS is taken after
+    a looping :class:`~animator.live.sources.VideoSource`. The start RSS is taken after
     ``warmup_frames`` results (caches and first allocations are not a leak), the end RSS when
     the run stops.
 
     Returns
     -------
     (float or None, dict)
-        Growth in MB (end - start), and details; ``None`` with a reason when the live pipeline
-        is not available or cannot run here.
+        Growth in MB (end - start), and details. A failure of the pipeline is raised, not
+        reported as a missing measurement.
     """
-    try:
-        from animator.live import pipeline as live_pipeline
-        LivePipeline, VideoSource = live_pipeline.LivePipeline, live_pipeline.VideoSource
-    except (ImportError, AttributeError) as e:
-        return None, {"reason": f"animator.live.pipeline not available yet ({e}); the lead wires this measurement"}
     import threading
 
-    try:
-        model = _live_model(train_images)
-        pipe = LivePipeline(model)
-    except Exception as e:  # noqa: BLE001 - reported instead of measured
-        return None, {"reason": f"cannot build the live pipeline here ({type(e).__name__}: {e})"}
+    from animator.live.pipeline import LivePipeline
+    from animator.live.sources import VideoSource
+
+    model = _live_model(train_images)
+    pipe = LivePipeline(model)
     video = _looping_video()
     stop = threading.Event()
     frames = [0]
@@ -823,9 +818,6 @@ def live_rss(seconds, progress=None, warmup_frames=30, train_images=40):
     before = _rss_mb()
     try:
         pipe.run(VideoSource(video, loop=True), on_result=on_result, stop_event=stop)
-    except Exception as e:  # noqa: BLE001
-        stop.set()
-        return None, {"reason": f"live pipeline failed ({type(e).__name__}: {e})", "frames": frames[0]}
     finally:
         stop.set()
     if "start" not in marks:
