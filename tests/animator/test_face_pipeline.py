@@ -233,3 +233,26 @@ def test_animate_command_and_animate_tab_give_the_same_weights(data, tmp_path, q
         if a.accepted:
             assert np.abs(a.shape - b.shape).max() < 1e-9
             assert np.abs(a.weights.weights - b.weights.weights).max() < 1e-9
+
+
+def test_animate_command_tracks_a_video(data, tmp_path):
+    """A video is one sequence: the command keeps the track (one detection to start) and its
+    weights are the component's on the same frames."""
+    from labeler.cli import main
+    from tests.animator.test_live_pipeline import N_VIDEO
+
+    out = tmp_path / "v.csv"
+    video = os.path.join(data["folder"], "clip.avi")
+    assert main(["animate", data["model_path"], video, "--out", str(out)]) == 0
+    rows = list(csv.DictReader(open(out, newline="")))
+    assert len(rows) == N_VIDEO and sum(r["face"] == "1" for r in rows) >= N_VIDEO - 2
+    from aam.detection import RotationInvariantDetector
+    from animator.live.sources import VideoSource
+    face = FacePipeline(data["model"], solver=_solver(data["head"]), detector=RotationInvariantDetector(max_roll_deg=90),
+                        **ANIMATE_SETTINGS)
+    got = [face.process(fr, continuous=True) for fr in VideoSource(video)]
+    assert sum(r.detection is not None for r in got) <= 3 and sum(r.tracked for r in got) >= N_VIDEO - 3
+    for r, row in zip(got, rows):
+        assert (row["face"] == "1") == r.accepted
+        if r.accepted:
+            assert abs(float(row["b_mouth_opened"]) - r.weights.actions[0]) < 1e-9
