@@ -582,3 +582,30 @@ class FacePipeline:
         if last is None:
             return None
         return {"rotation": np.array(last[0][0]), "translation": np.array(last[1][0])}
+
+
+def fit_pipeline(model, detector=None, **overrides):
+    """The landmark-fitting :class:`FacePipeline` of photos: :data:`FIT_SETTINGS`, no weights.
+
+    The ``fit`` and ``evaluate`` commands, the Train tab's held-out evaluation and the Label
+    tab's placement refinement (:class:`labeler.placement_service.PlacementService`) all build
+    their chain here, so the same settings give the same shapes everywhere.
+
+    Parameters
+    ----------
+    model : aam.model.AAM
+    detector : aam.detection.RotationInvariantDetector, optional
+        Default: a new detector with its default settings.
+    **overrides
+        Any :class:`FacePipeline` setting, replacing the :data:`FIT_SETTINGS` value.
+
+    Returns
+    -------
+    FacePipeline
+    """
+    from aam.detection import RotationInvariantDetector
+
+    settings = {**FIT_SETTINGS, **overrides}
+    return FacePipeline(model, solver=None, detector=detector if detector is not None else RotationInvariantDetector(),
+                        **settings)
+

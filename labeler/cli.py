@@ -133,17 +133,6 @@ def bbox_start(model, image, bbox=None):
     return shape_in_box(model.reference_shape, box), {"bbox": list(box)}
 
 
-def fit_pipeline(model, fitter="accurate", max_iters=20, face="largest", start_scales=(1.0,), detector=None):
-    """The :class:`animator.face_pipeline.FacePipeline` the ``fit`` and ``evaluate`` commands run
-    (no weights, no tracking; the Label tab's :class:`labeler.placement_service.PlacementService`
-    configures the same)."""
-    from aam.detection import RotationInvariantDetector
-    from animator.face_pipeline import FacePipeline
-
-    return FacePipeline(model, solver=None, detector=detector or RotationInvariantDetector(), fitter=fitter,
-                        max_iters=max_iters, start_scales=start_scales, face_choice=face, tracking=False)
-
-
 def cmd_fit(args):
     """``aam-workbench fit``: one :meth:`FacePipeline.process <animator.face_pipeline.FacePipeline.process>`
     per image; a fit the component rejects is reported and not written."""
@@ -153,7 +142,10 @@ def cmd_fit(args):
     from aam.model_io import load_aam
 
     model = load_aam(args.model)
-    face = fit_pipeline(model, args.fitter, args.max_iters, args.face, args.start_scales)
+    from animator.face_pipeline import fit_pipeline
+
+    face = fit_pipeline(model, fitter=args.fitter, max_iters=args.max_iters, face_choice=args.face,
+                        start_scales=tuple(args.start_scales))
     failures = 0
     for path in args.images:
         try:
@@ -278,7 +270,7 @@ def evaluate(model, data, init="perturbed", fitter="accurate", limit=None, progr
     """Fit ``model`` to every labelled image of ``data``; return a JSON-ready summary dict.
 
     ``init="detect"`` runs the ``fit`` command's :class:`~animator.face_pipeline.FacePipeline`
-    (:func:`fit_pipeline`) with the detected face that overlaps the annotation most (none: a
+    (:func:`animator.face_pipeline.fit_pipeline`) with the detected face that overlaps the annotation most (none: a
     miss, counted in ``misses`` and scored as a failure); ``"perturbed"`` and start-shape files fit from those shapes.
     """
     import time
@@ -291,7 +283,9 @@ def evaluate(model, data, init="perturbed", fitter="accurate", limit=None, progr
     items = find_labelled_images(data)[:limit]
     starts = load_start_shapes(init) if init not in ("perturbed", "detect") else None
     errors, times, misses, skipped, rejected = [], [], 0, 0, 0
-    face = fit_pipeline(model, fitter) if init == "detect" else None
+    from animator.face_pipeline import fit_pipeline
+
+    face = fit_pipeline(model, fitter=fitter) if init == "detect" else None
     for i, it in enumerate(items):
         image, gt = it.load(model.n_points)
         if init == "detect":

@@ -157,10 +157,10 @@ class PlacementService:
 
     def make_face_pipeline(self, model):
         """The :class:`animator.face_pipeline.FacePipeline` this service refines with (no weights)."""
-        from animator.face_pipeline import FacePipeline
+        from animator.face_pipeline import fit_pipeline
 
-        return FacePipeline(model, solver=None, detector=self.detector, fitter=self.fitter, max_iters=self.max_iters,
-                            start_scales=self.start_scales, face_choice=self.face_choice, tracking=False)
+        return fit_pipeline(model, detector=self.detector, fitter=self.fitter, max_iters=self.max_iters,
+                            start_scales=self.start_scales, face_choice=self.face_choice)
 
     def wants_training(self, n_verified):
         """Policy check against the current model."""

@@ -69,7 +69,7 @@ def evaluate_model(model, items, template, fitter="accurate", progress=None):
     """Fit ``model`` to held-out ``[(image_path, shape)]`` as ``aam-workbench evaluate --init detect`` does.
 
     Each image goes through the ``fit`` command's :class:`animator.face_pipeline.FacePipeline`
-    (:func:`labeler.cli.fit_pipeline`) with the detected face that overlaps the annotation; a
+    (:func:`animator.face_pipeline.fit_pipeline`) with the detected face that overlaps the annotation; a
     face the detector misses counts as a failure (NaN in both arrays, :mod:`aam.metrics`).
 
     Returns
@@ -77,11 +77,9 @@ def evaluate_model(model, items, template, fitter="accurate", progress=None):
     dict
         ``initial`` (the placed start) and ``fitted`` arrays of NME per image, and ``misses``.
     """
-    from animator.face_pipeline import shape_box
+    from animator.face_pipeline import fit_pipeline, shape_box
 
-    from .cli import fit_pipeline
-
-    face = fit_pipeline(model, fitter)
+    face = fit_pipeline(model, fitter=fitter)
     inits, fits, gts, misses = [], [], [], 0
     for k, (p, gt) in enumerate(items):
         gt = np.asarray(gt, dtype=np.float64)
@@ -257,16 +255,47 @@ class TrainTab(QWidget):
         self.error.emit(title, msg)
 
     def set_project(self, project):
-        """Train from this project's verified images."""
+        """Train from this project's verified images (a model of another project is forgotten)."""
+        self.cancel()
+        for t in (self._task, self._eval_task):
+            if t is not None and t.running:
+                t.wait(30000)
         self.project = project
+        self.trained_items, self.heldout_items, self.evaluation = [], [], None
+        self.ced_fit.setData([], [])
+        self.ced_init.setData([], [])
+        self.ced_label.setText("")
+        self.progress.setValue(0)
+        self.set_model(None)
+        for c in (self.shape_curve, self.mean_curve):
+            c.setData([], [])
+        self.shape_scatter.setData([])
+        self.app_image.clear()
+        self.shape_label.setText("")
+        self.app_label.setText("")
         self.update_info()
 
-    def update_info(self):
-        """Refresh the 'how many verified images' line."""
+    def shutdown(self, wait_ms=60000):
+        """Cancel training / evaluation and wait for the threads (the window is closing)."""
+        self.cancel()
+        ok = True
+        for t in (self._task, self._eval_task):
+            if t is not None and t.running:
+                ok = t.wait(wait_ms) and ok
+        return ok
+
+    def showEvent(self, ev):  # noqa: N802 - Qt API
+        self.update_info()
+        super().showEvent(ev)
+
+    def update_info(self, counts=None):
+        """Refresh the 'how many verified images' line (``counts``: the Label tab's live counts)."""
         if self.project is None:
             self.info.setText("Open a project first.")
             return
-        n = len(self.project.verified_indices())
+        if self._task is not None and self._task.running:
+            return  # the progress line is showing
+        n = counts["verified"] if counts is not None else len(self.project.verified_indices())
         self.info.setText(f"{n} verified images in {os.path.basename(self.project.folder)}. "
                           + ("Train to build a model." if self.model is None else
                              f"Model trained on {len(self.trained_items)} images."))
@@ -423,6 +452,10 @@ class TrainTab(QWidget):
         a, f = auc(fe, 0.08), failure_rate(fe, 0.08)  # a missed face counts as a failure
         txt = (f"{len(fe)} held-out images: median NME {np.median(fe):.4f} fitted vs {np.median(ie):.4f} "
                f"initial; AUC@0.08 {a:.3f}, failures (>0.08) {100 * f:.0f}%")
+        if np.isfinite(ie).any() and np.nanmedian(ie) < 1e-3:
+            txt += (". Note: the held-out labels are the initial placements themselves (unedited auto-placements "
+                    "were verified), so 'initial' is 0 and the fitted error only measures how far fitting moves "
+                    "away from them; drag the points onto the face before verifying for a real evaluation.")
         self.ced_label.setText(txt)
         self.info.setText("Evaluation done. " + txt)
         self.progress.setValue(100)

@@ -97,9 +97,8 @@ def test_evaluate_detect_takes_the_face_overlapping_the_annotation(imm):
 
 def test_train_tab_evaluation_runs_the_same_fit(imm):
     from aam.imageio import load_image
-    from labeler.cli import fit_pipeline
+    from animator.face_pipeline import fit_pipeline, shape_box
     from labeler.train_tab import evaluate_model
-    from animator.face_pipeline import shape_box
 
     items = list(zip(imm["images"], imm["truth"]))
     res = evaluate_model(imm["model"], items, imm["template"])
