@@ -487,7 +487,9 @@ class HeadRenderer:
         self._center = np.zeros(3)
         self._radius = 1.0
         self._fbo = self._resolve_fbo = None
+        self._fbo_key = None
         self.last_camera = None
+        self.set_quality(None)
 
     @_gl
     def set_luts(self, diffuse=None, beckmann=None, r_min_mm: float | None = None, m_min: float | None = None):
@@ -806,8 +808,9 @@ class HeadRenderer:
                 obj.release()
 
     def _offscreen(self):
-        if self._fbo is not None and self._fbo.size == (self.width, self.height):
+        if self._fbo is not None and self._fbo_key == (self.width, self.height, self.samples):
             return
+        self._fbo_key = (self.width, self.height, self.samples)
         self._release_framebuffers()
         size = (self.width, self.height)
         samples = self.samples if self.samples > 1 and self.ctx.max_samples >= self.samples else 0
@@ -816,6 +819,18 @@ class HeadRenderer:
         self._resolve_fbo = None
         if samples:
             self._resolve_fbo = self.ctx.framebuffer(color_attachments=[self.ctx.renderbuffer(size, 4)])
+
+    def set_quality(self, quality=None):
+        """Use a quality preset (:mod:`animator.render.quality`): name, :class:`~animator.render.quality.Quality` or None (default).
+
+        Sets :attr:`quality`.  The preset's ``view_scale`` and ``samples`` are for interactive
+        views (:class:`animator.ui.head_view.HeadView` applies them); :meth:`render` keeps the
+        size and ``samples`` it was given.
+        """
+        from animator.render.quality import quality_preset
+        q = quality_preset(quality)
+        self.quality = q
+        return q
 
     @_gl
     def gl_info(self) -> dict:

@@ -1,17 +1,22 @@
-"""HeadView: the animator's OpenGL widget showing the skin-shaded head.
+"""HeadView: the animator's widget showing the skin-shaded head.
 
-A ``QOpenGLWidget`` whose ``paintGL`` hands the widget's framebuffer to
-:class:`animator.render.renderer.HeadRenderer` through a moderngl context wrapping Qt's.
+A plain (raster) ``QWidget`` that draws the head with its own headless
+:class:`animator.render.renderer.HeadRenderer` (EGL, no display needed; else GLX), reads the
+image back and paints it, scaled to the widget, with ``QPainter``.  Not a ``QOpenGLWidget`` on
+purpose: one of those makes Qt compose the *whole* top-level window through OpenGL on every
+repaint of any widget in it (measured here, Mesa llvmpipe under Xvfb, 1500x950 window: 18 ms
+of CPU per repaint against 0.5 ms for a raster window), which capped the live preview at about
+10 updates a second.  The head is drawn at the quality preset's internal resolution
+(:mod:`animator.render.quality`: ``draft`` renders half size and lets the painter scale it up).
 
 Controls: left drag orbits the head (yaw / pitch), the wheel zooms, right drag moves the light
 (azimuth / elevation), ``M`` toggles skin / Lambert + Phong, ``R`` resets the view.  Everything
-is also available as methods, so scripts and tests drive it without a mouse.
+is also available as methods, so scripts and tests drive it without a mouse;
+:meth:`HeadView.grabFramebuffer` returns what the widget shows (as ``QOpenGLWidget``'s did).
 
-Requirements: an OpenGL 3.3 core context.  Call :func:`set_default_gl_format` before the
-``QApplication`` exists (Qt otherwise picks a compatibility context, which Mesa caps at 3.0).
-Under ``QT_QPA_PLATFORM=offscreen`` Qt has no OpenGL: the widget shows nothing and
-``grabFramebuffer()`` returns a null image; use Xvfb with the ``xcb`` platform instead, or
-:class:`~animator.render.renderer.HeadRenderer` with its own headless context.
+Requirements: an OpenGL 3.3 core context from EGL or GLX (:func:`~animator.render.renderer.create_headless_context`);
+without one the widget shows the reason (:attr:`HeadView.gl_error`) instead of the head.
+:func:`set_default_gl_format` is kept for the other OpenGL widgets an application may have.
 
 The pre-integrated diffuse table takes a few seconds to bake the first time; unless tables are
 passed in, the view loads or bakes it on a worker thread and shows Lambert-like diffuse (a
@@ -26,15 +31,21 @@ import time
 from collections import deque
 
 import numpy as np
-from PySide6.QtCore import QPointF, Qt, Signal
-from PySide6.QtGui import QColor, QPainter, QSurfaceFormat
-from PySide6.QtOpenGLWidgets import QOpenGLWidget
+from PySide6.QtCore import QPointF, QRect, Qt, Signal
+from PySide6.QtGui import QColor, QImage, QPainter, QSurfaceFormat
+from PySide6.QtWidgets import QWidget
 
 from animator.render.skin_luts import DEFAULT_M_MIN, DEFAULT_R_MIN_MM, beckmann_lut, diffuse_lut
 
 
-def gl_surface_format(samples: int = 4) -> QSurfaceFormat:
-    """OpenGL 3.3 core profile, 24-bit depth, 8-bit stencil, ``samples`` MSAA."""
+def gl_surface_format(samples: int = 0) -> QSurfaceFormat:
+    """OpenGL 3.3 core profile, 24-bit depth, 8-bit stencil, ``samples`` MSAA.
+
+    The default is no MSAA: the default format is also the format of a top-level window Qt
+    composes ``QOpenGLWidget`` s into, and a multisampled 1500x950 window costs llvmpipe more
+    per frame than a head.  :class:`HeadView` anti-aliases its own image (its quality
+    preset's ``samples``).
+    """
     fmt = QSurfaceFormat()
     fmt.setVersion(3, 3)
     fmt.setProfile(QSurfaceFormat.OpenGLContextProfile.CoreProfile)
@@ -44,7 +55,7 @@ def gl_surface_format(samples: int = 4) -> QSurfaceFormat:
     return fmt
 
 
-def set_default_gl_format(samples: int = 4) -> None:
+def set_default_gl_format(samples: int = 0) -> None:
     """Make 3.3 core (:func:`gl_surface_format`) Qt's default; call before creating the QApplication."""
     QSurfaceFormat.setDefaultFormat(gl_surface_format(samples))
 
@@ -55,7 +66,7 @@ def _lambert_table(n: int = 64) -> np.ndarray:
     return np.repeat(np.repeat(row[None, :, None], 2, axis=0), 3, axis=2).astype(np.float32)
 
 
-class HeadView(QOpenGLWidget):
+class HeadView(QWidget):
     """Interactive view of a (deforming) head mesh with pre-integrated skin shading.
 
     Parameters
@@ -66,11 +77,24 @@ class HeadView(QOpenGLWidget):
         from the cache or baked on a worker thread when omitted.
     lut_size : (n_ndotl, n_curvature)
         Size of the diffuse table to load/bake when ``luts`` is omitted.
+    quality : str or animator.render.quality.Quality, optional
+        Preset (:data:`animator.render.quality.QUALITY_PRESETS`; default ``"draft"``): the
+        internal resolution and MSAA the head is drawn with before it is scaled to the widget.
+
+    Attributes
+    ----------
+    frames_painted : int
+        Paint events that drew the head.
+    live_frames_painted : int
+        Of those, the ones that drew vertices (:meth:`update_vertices`) not drawn before: how
+        many head updates reached the screen.
 
     Signals
     -------
     fpsChanged(float)
         Frames painted per second over the last second, at most twice a second.
+    frameTimed(float)
+        Milliseconds the last paint took (render, read back, draw into the widget).
     viewChanged()
         Yaw, pitch, zoom, light or mode changed.
     lutsReady()
@@ -78,17 +102,19 @@ class HeadView(QOpenGLWidget):
     """
 
     fpsChanged = Signal(float)
+    frameTimed = Signal(float)
     viewChanged = Signal()
     lutsReady = Signal()
     _lutsBaked = Signal(object)
 
-    def __init__(self, parent=None, luts=None, lut_size=(256, 256)):
+    def __init__(self, parent=None, luts=None, lut_size=(256, 256), quality=None):
+        from animator.render.quality import quality_preset
         super().__init__(parent)
         self.setFocusPolicy(Qt.FocusPolicy.StrongFocus)
         self.setMinimumSize(160, 120)
+        self.setAttribute(Qt.WidgetAttribute.WA_OpaquePaintEvent)
         self.renderer = None
         self.gl_error = None
-        self._ctx = None
         self._mesh = None                 # (vertices, faces, normals, curvature, uvs) until GL is up
         self._pending_vertices = None
         self._luts = luts
@@ -105,6 +131,12 @@ class HeadView(QOpenGLWidget):
         self.fps = 0.0
         self.last_frame_ms = float("nan")
         self.last_camera = None
+        #: paintGL calls that drew the head, and those that drew vertices not drawn before
+        self.frames_painted = 0
+        self.live_frames_painted = 0
+        self._vertex_generation = 0
+        self._painted_generation = 0
+        self._quality = quality_preset(quality)
         self._lutsBaked.connect(self._install_luts)
         if luts is None:
             n_ndotl, n_curv = lut_size
@@ -131,9 +163,7 @@ class HeadView(QOpenGLWidget):
         self._luts = tables
         self._luts_final = True
         if self.renderer is not None:
-            self.makeCurrent()
             self.renderer.set_luts(*tables, r_min_mm=DEFAULT_R_MIN_MM, m_min=DEFAULT_M_MIN)
-            self.doneCurrent()
         self.lutsReady.emit()
         self.update()
 
@@ -144,20 +174,24 @@ class HeadView(QOpenGLWidget):
 
     # ---------------------------------------------------------------- GL
 
-    def initializeGL(self):
-        import moderngl
+    def _ensure_renderer(self) -> bool:
+        """Create the headless renderer on first use; False (and :attr:`gl_error`) when impossible."""
+        if self.renderer is not None:
+            return True
+        if self.gl_error is not None:
+            return False
         from animator.render.renderer import HeadRenderer
         try:
-            self._ctx = moderngl.create_context()
             diffuse, beckmann = self._luts if self._luts is not None else (_lambert_table(), beckmann_lut())
-            self.renderer = HeadRenderer(ctx=self._ctx, width=max(self.width(), 1), height=max(self.height(), 1),
+            self.renderer = HeadRenderer(width=max(self.width(), 1), height=max(self.height(), 1),
                                          diffuse=diffuse, beckmann=beckmann)
         except Exception as exc:  # noqa: BLE001 - no GL 3.3 must show a message, not kill the app
             self.renderer = None
             self.gl_error = f"OpenGL 3.3 unavailable: {exc}"
-            return
+            return False
         for name, value in self._options.items():
             setattr(self.renderer, name, value)
+        self.renderer.set_quality(self._quality)
         if self._options_texture is not None:
             self.renderer.set_albedo_texture(self._options_texture)
         if self._mesh is not None:
@@ -166,20 +200,59 @@ class HeadView(QOpenGLWidget):
         if self._pending_vertices is not None:
             self.renderer.update_vertices(*self._pending_vertices)
             self._pending_vertices = None
+        return True
 
-    def paintGL(self):
+    def _pixel_size(self):
+        ratio = self.devicePixelRatioF()
+        return max(int(round(self.width() * ratio)), 1), max(int(round(self.height() * ratio)), 1)
+
+    def render_image(self) -> np.ndarray:
+        """Render the current view at the internal size: (h, w, 3) uint8 RGB (row 0 at the top)."""
+        r = self.renderer
+        r.width, r.height = self.render_size()
+        r.samples = self._quality.samples
+        img = r.render(mode=self.mode, yaw=self.yaw, pitch=self.pitch, roll=self.roll, zoom=self.zoom,
+                       light_dir=self.light_direction())
+        # the renderer's size and camera are left at the widget's pixels: points projected with
+        # it (renderer.project_points, last_camera) land on the picture as shown
+        r.width, r.height = self._pixel_size()
+        self.last_camera = r.camera(self.yaw, self.pitch, self.roll, self.zoom)
+        return img
+
+    def paintEvent(self, event):  # noqa: N802 - Qt API
         t0 = time.perf_counter()
-        if self.renderer is None or self.renderer.n_vertices == 0:
+        if not self._ensure_renderer() or self.renderer.n_vertices == 0:
             self._paint_message(self.gl_error or "no head loaded")
             return
-        ratio = self.devicePixelRatioF()
-        w, h = max(int(self.width() * ratio), 1), max(int(self.height() * ratio), 1)
-        fbo = self._ctx.detect_framebuffer(self.defaultFramebufferObject())
-        self.last_camera = self.renderer.render_to(fbo, (0, 0, w, h), mode=self.mode, yaw=self.yaw,
-                                                   pitch=self.pitch, roll=self.roll, zoom=self.zoom,
-                                                   light_dir=self.light_direction())
+        img = self.render_image()
+        h, w = img.shape[:2]
+        qimg = QImage(img.data, w, h, 3 * w, QImage.Format.Format_RGB888)
+        painter = QPainter(self)
+        if self._quality.view_scale < 1.0:
+            painter.setRenderHint(QPainter.RenderHint.SmoothPixmapTransform)
+        painter.drawImage(QRect(0, 0, self.width(), self.height()), qimg)
+        painter.end()
+        del qimg  # it borrowed img's buffer
         self.last_frame_ms = (time.perf_counter() - t0) * 1e3
+        self.frames_painted += 1
+        if self._painted_generation != self._vertex_generation:
+            self._painted_generation = self._vertex_generation
+            self.live_frames_painted += 1
+        self.frameTimed.emit(self.last_frame_ms)
         self._count_frame()
+
+    def grabFramebuffer(self) -> QImage:  # noqa: N802 - the QOpenGLWidget name, kept for callers
+        """What the widget shows, at its pixel size, as an RGB888 QImage (a null image without OpenGL)."""
+        if not self._ensure_renderer() or self.renderer.n_vertices == 0:
+            return QImage()
+        img = self.render_image()
+        h, w = img.shape[:2]
+        qimg = QImage(img.data, w, h, 3 * w, QImage.Format.Format_RGB888).copy()
+        pw, ph = self._pixel_size()
+        if (w, h) != (pw, ph):
+            qimg = qimg.scaled(pw, ph, Qt.AspectRatioMode.IgnoreAspectRatio,
+                               Qt.TransformationMode.SmoothTransformation)
+        return qimg
 
     def _paint_message(self, text):
         painter = QPainter(self)
@@ -211,9 +284,8 @@ class HeadView(QOpenGLWidget):
             self._mesh = args
             self._pending_vertices = None
         else:
-            self.makeCurrent()
             self.renderer.set_mesh(*args)
-            self.doneCurrent()
+        self._vertex_generation += 1
         self.update()
 
     def update_vertices(self, vertices, normals=None, curvature=None):
@@ -223,9 +295,8 @@ class HeadView(QOpenGLWidget):
                 raise RuntimeError("update_vertices before set_mesh")
             self._pending_vertices = (np.asarray(vertices, dtype=np.float64), normals, curvature)
         else:
-            self.makeCurrent()
             self.renderer.update_vertices(vertices, normals, curvature)
-            self.doneCurrent()
+        self._vertex_generation += 1
         self.update()
 
     #: HeadRenderer attributes :meth:`set_renderer_option` may set
@@ -246,9 +317,7 @@ class HeadView(QOpenGLWidget):
         """Albedo image (H, W, 3) uint8 sRGB through the mesh UVs; None goes back to the uniform albedo."""
         self._options_texture = image
         if self.renderer is not None:
-            self.makeCurrent()
             self.renderer.set_albedo_texture(image)
-            self.doneCurrent()
         self.update()
 
     # ---------------------------------------------------------------- view state
@@ -275,6 +344,25 @@ class HeadView(QOpenGLWidget):
             self.zoom = float(np.clip(zoom, 0.2, 20.0))
         self.viewChanged.emit()
         self.update()
+
+    @property
+    def quality(self) -> str:
+        """Name of the quality preset in use."""
+        return self._quality.name
+
+    def set_quality(self, quality):
+        """Use a quality preset (name or :class:`~animator.render.quality.Quality`); see :mod:`animator.render.quality`."""
+        from animator.render.quality import quality_preset
+        self._quality = quality_preset(quality)
+        if self.renderer is not None:
+            self.renderer.set_quality(self._quality)
+        self.viewChanged.emit()
+        self.update()
+
+    def render_size(self):
+        """``(width, height)`` in pixels of the image the head is drawn into before scaling."""
+        from animator.render.quality import internal_size
+        return internal_size(*self._pixel_size(), self._quality.view_scale)
 
     def reset_view(self):
         self.set_view(0.0, 0.0, 0.0, 1.0)

@@ -24,7 +24,7 @@ import traceback
 from typing import Protocol
 
 import numpy as np
-from PySide6.QtCore import QThread, QTimer, Qt, Signal, Slot
+from PySide6.QtCore import QRect, QThread, QTimer, Qt, Signal, Slot
 from PySide6.QtGui import QColor, QImage, QPainter, QPen, QPixmap
 from PySide6.QtWidgets import (QCheckBox, QComboBox, QDockWidget, QFileDialog, QHBoxLayout, QLabel, QLineEdit,
                                QMessageBox, QPushButton, QSizePolicy, QSpinBox, QStackedWidget, QVBoxLayout,
@@ -191,6 +191,65 @@ def draw_shape(qimage, shape, edges=None, color=QColor(40, 230, 90), radius=2.0)
     return qimage
 
 
+class FrameView(QWidget):
+    """Shows the newest frame, scaled to fit without smoothing, or a message before the first one.
+
+    Cheaper than a ``QLabel`` with a pixmap per frame: no pixmap conversion or pre-scaled copy,
+    and no layout pass (a label asks its layout again on every ``setPixmap``); the frame is
+    drawn scaled by the painter straight into the backing store.
+
+    Parameters
+    ----------
+    text : str
+        Shown until the first frame arrives.
+
+    Attributes
+    ----------
+    frames_set, frames_painted : int
+        Images given with :meth:`set_image`, and paint events that drew an image not drawn before.
+    """
+
+    def __init__(self, text="", parent=None):
+        super().__init__(parent)
+        self._text = text
+        self._image = None
+        self.frames_set = 0
+        self.frames_painted = 0
+        self._painted = 0
+        self.setAttribute(Qt.WidgetAttribute.WA_OpaquePaintEvent)
+
+    def set_image(self, qimage):
+        """Show ``qimage`` (a QImage) from the next paint on."""
+        self._image = qimage
+        self.frames_set += 1
+        self.update()
+
+    def image(self):
+        """The QImage shown (None before the first)."""
+        return self._image
+
+    def pixmap(self):
+        """The shown frame as a QPixmap (an empty one before the first frame)."""
+        return QPixmap() if self._image is None else QPixmap.fromImage(self._image)
+
+    def paintEvent(self, ev):  # noqa: N802 - Qt API
+        p = QPainter(self)
+        p.fillRect(self.rect(), QColor(30, 30, 36))
+        img = self._image
+        if img is None:
+            p.setPen(QColor(187, 187, 187))
+            p.drawText(self.rect(), Qt.AlignmentFlag.AlignCenter | Qt.TextFlag.TextWordWrap, self._text)
+        else:
+            w, h = self.width(), self.height()
+            s = min(w / max(img.width(), 1), h / max(img.height(), 1))
+            tw, th = max(int(img.width() * s), 1), max(int(img.height() * s), 1)
+            p.drawImage(QRect((w - tw) // 2, (h - th) // 2, tw, th), img)  # no SmoothPixmapTransform: nearest
+            if self._painted != self.frames_set:
+                self._painted = self.frames_set
+                self.frames_painted += 1
+        p.end()
+
+
 class LivePanel(QWidget):
     """The live preview controls and frame view (the content of :class:`LiveDock`).
 
@@ -244,7 +303,14 @@ class LivePanel(QWidget):
         self.frames_shown = 0
         self._boxes = []
         self._tab = None  # the target of the current run (set on Start, cleared at its end)
+        self.last_show_ms = float("nan")
+        self.last_show_breakdown = {}
+        self._controls_at = -1e9
+        self._controls_pending = None
         self._build()
+        self._controls_timer = QTimer(self)
+        self._controls_timer.setSingleShot(True)
+        self._controls_timer.timeout.connect(self._flush_controls)
         self._timer = QTimer(self)
         self._timer.setInterval(500)
         self._timer.timeout.connect(self._update_readout)
@@ -299,12 +365,10 @@ class LivePanel(QWidget):
         self.model_label = QLabel("no model: load a .aam or train one")
         self.model_label.setWordWrap(True)
         lay.addWidget(self.model_label)
-        self.frame_view = QLabel("the camera or video frame appears here")
-        self.frame_view.setAlignment(Qt.AlignmentFlag.AlignCenter)
+        self.frame_view = FrameView("the camera or video frame appears here")
         self.frame_view.setMinimumSize(240, 180)
-        # Ignored: the pixmap is scaled to the label, it must not push the dock wider
+        # Ignored: the image is scaled to the view, it must not push the dock wider
         self.frame_view.setSizePolicy(QSizePolicy.Policy.Ignored, QSizePolicy.Policy.Ignored)
-        self.frame_view.setStyleSheet("background: #1e1e24; color: #bbb;")
         lay.addWidget(self.frame_view, 1)
         self.weights_label = QLabel("")
         self.weights_label.setWordWrap(True)
@@ -373,7 +437,6 @@ class LivePanel(QWidget):
             return CameraSource(self.camera_index.value())
         path = self.path.text().strip()
         if not path:
-            from animator.live.sources import SourceError
             raise SourceError("choose a video file or an image folder first")
         return FolderSource(path, loop=self.loop.isChecked()) if k == 2 else VideoSource(path, loop=self.loop.isChecked())
 
@@ -446,7 +509,7 @@ class LivePanel(QWidget):
         if self.use_worker_process:
             try:
                 source_spec(src)
-                return ProcessPipeline(self.model, head=head, model_path=getattr(self, "model_path", None))
+                return ProcessPipeline(self.model, head=head, model_path=self.model_path)
             except SourceError:
                 pass
         return LivePipeline(self.model, head=head)
@@ -477,28 +540,58 @@ class LivePanel(QWidget):
             if t is not None:
                 t.release()
 
+    #: at most this many updates a second of the Animate tab's sliders, bar plot and the weights text
+    #: during a live run (the head and the frame follow every result)
+    CONTROLS_HZ = 10.0
+
     def show_result(self, res):
-        """Paint one :class:`~animator.live.pipeline.LiveResult`: frame + shape, head, weights."""
+        """Paint one :class:`~animator.live.pipeline.LiveResult`: frame + shape, head, weights.
+
+        The frame and the head follow every result; the Animate tab's sliders, labels and bar
+        plot and the weights text (dozens of widgets to lay out and repaint) at most
+        :attr:`CONTROLS_HZ` times a second, the newest result always last (a timer catches up
+        the one a throttled call skipped).
+        """
         t0 = time.perf_counter()
         edges = getattr(self.model.template, "edges", None) if self.model is not None else None
         img = draw_shape(rgb_to_qimage(res.image), res.shape, edges)
-        pm = QPixmap.fromImage(img)
-        size = self.frame_view.size()
-        if size.width() > 10 and size.height() > 10:
-            pm = pm.scaled(size, Qt.AspectRatioMode.KeepAspectRatio, Qt.TransformationMode.FastTransformation)
-        self.frame_view.setPixmap(pm)
-        tab = self._tab
+        self.frame_view.set_image(img)
+        t1 = time.perf_counter()
+        tab = getattr(self, "_tab", None)
+        # a target with a head view (the Animate tab) gets the head every frame, the rest throttled
+        view = getattr(tab, "head_view", None) if tab is not None else None
+        if view is None or time.monotonic() - self._controls_at >= 1.0 / self.CONTROLS_HZ:
+            self._show_controls(res)
+        else:
+            if res.weights is not None and res.vertices is not None:
+                view.update_vertices(res.vertices, res.normals, res.curvature)
+            self._controls_pending = res
+            if not self._controls_timer.isActive():
+                self._controls_timer.start(max(int(1e3 / self.CONTROLS_HZ), 1))
+        t2 = time.perf_counter()
+        self.last_result = res
+        self.frames_shown += 1
+        self.last_show_ms = (t2 - t0) * 1e3
+        self.last_show_breakdown = {"frame_ms": (t1 - t0) * 1e3, "head_and_controls_ms": (t2 - t1) * 1e3}
+        self.result_shown.emit(res)
+
+    def _show_controls(self, res):
+        """Weights text and the Animate tab (sliders, bars and head) for ``res``."""
+        self._controls_at = time.monotonic()
+        self._controls_pending = None
+        tab = getattr(self, "_tab", None)
         if res.weights is not None:
             from animator.rig.actions import ACTION_LABELS, ACTIONS
             self.weights_label.setText("  ".join(f"{ACTION_LABELS[a]} {w:.2f}" for a, w in zip(ACTIONS, res.weights.weights)))
-            if tab is not None:
+            if tab is not None and hasattr(tab, "show_live_result"):
                 tab.show_live_result(res)
         elif res.lost_reason:
             self.weights_label.setText(f"no face: {res.lost_reason}")
-        self.last_result = res
-        self.frames_shown += 1
-        self.last_show_ms = (time.perf_counter() - t0) * 1e3
-        self.result_shown.emit(res)
+
+    def _flush_controls(self):
+        res = self._controls_pending
+        if res is not None:
+            self._show_controls(res)
 
     def _update_readout(self):
         t = self.thread

@@ -1,0 +1,84 @@
+"""Quality presets of the head renderer: what each costs on a software rasteriser.
+
+A preset is a :class:`Quality`; :data:`QUALITY_PRESETS` names them and :func:`quality_preset`
+looks one up (or passes a :class:`Quality` through).  ``draft`` is the default of the live
+views: the head view renders at half its size and scales the image up; ``high`` renders at
+full size with 4x MSAA.  The look features (materials, shadow map, detail maps) that the
+renderer supports are switched by the same preset, so the Animate tab, ``animate --render``
+and the benchmarks mean the same thing by a name.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+
+
+@dataclass(frozen=True)
+class Quality:
+    """One quality setting.
+
+    Attributes
+    ----------
+    name : str
+    view_scale : float in (0, 1]
+        Internal resolution of an interactive view relative to its size (offscreen renders
+        keep the size asked for).
+    samples : int
+        MSAA samples of an interactive view's internal image.
+    shadows : bool
+        Shadow map for the key light (PCF filtered).
+    shadow_size : int
+        Shadow map resolution (square).
+    detail : bool
+        Tiling pore/wrinkle normal and roughness map on the skin.
+    """
+
+    name: str
+    view_scale: float = 1.0
+    samples: int = 0
+    shadows: bool = True
+    shadow_size: int = 1024
+    detail: bool = True
+
+    def with_(self, **changes) -> "Quality":
+        """A copy with some fields changed."""
+        return replace(self, **changes)
+
+
+QUALITY_PRESETS = {
+    "draft": Quality("draft", view_scale=0.5, samples=0, shadows=True, shadow_size=512, detail=False),
+    "high": Quality("high", view_scale=1.0, samples=4, shadows=True, shadow_size=1024, detail=True),
+}
+#: the preset interactive views and the live pipeline use unless told otherwise
+DEFAULT_QUALITY = "draft"
+
+
+def quality_preset(quality=None) -> Quality:
+    """The :class:`Quality` named ``quality`` (default :data:`DEFAULT_QUALITY`); a Quality passes through.
+
+    Raises
+    ------
+    ValueError
+        For an unknown name (the message lists the known ones).
+    """
+    if quality is None:
+        quality = DEFAULT_QUALITY
+    if isinstance(quality, Quality):
+        return quality
+    try:
+        return QUALITY_PRESETS[str(quality)]
+    except KeyError:
+        raise ValueError(f"unknown quality {quality!r} (one of {', '.join(QUALITY_PRESETS)})") from None
+
+
+def internal_size(width: int, height: int, scale: float) -> tuple:
+    """The internal render size for a ``width`` x ``height`` view at ``scale`` (at least 1x1).
+
+    Raises
+    ------
+    ValueError
+        When ``scale`` is not in (0, 1].
+    """
+    if not 0.0 < scale <= 1.0:
+        raise ValueError(f"render scale must be in (0, 1], got {scale!r}")
+    return max(int(round(width * scale)), 1), max(int(round(height * scale)), 1)

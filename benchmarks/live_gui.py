@@ -1,0 +1,218 @@
+"""What the user sees: head/frame updates per second in the real main window, ``python -m benchmarks.live_gui``.
+
+The same generated video as :mod:`benchmarks.live` (the default head rendered with random-ish
+actions and a moving pose over a textured background, 640x480), but written at 60 fps, and an
+AAM trained on other renders of it. Then the real :class:`labeler.main_window.MainWindow`
+(1500x950, Animate tab in front, live-preview dock visible) plays the video through the dock
+(:class:`animator.ui.live_dock.LivePanel`, its worker process, real-time pacing with frame
+dropping, as a user's Start does) for ``--seconds`` seconds.
+
+Counted, all in the GUI thread:
+
+* ``head_frames_painted``: :meth:`animator.ui.head_view.HeadView.paintGL` calls that drew a live
+  result not drawn before (the view's ``live_frames_painted``);
+* ``frame_label_new``: paint events of the dock's frame view that drew a new frame;
+* ``results_shown``: results the dock handed to its widgets.
+
+``frames_shown_per_s`` is the smaller of the first two per second of the run (a result counts
+as shown when both the head and the frame reached the screen). ``pipeline_fps`` is the worker's
+rate (frames fitted per second, dropped ones excluded) from the same run, beside it.
+``gui_ms`` breaks down the GUI thread's time per result (head draw, result display, ...).
+
+Needs an X display with OpenGL 3.3 (Mesa llvmpipe under Xvfb here); without ``DISPLAY`` it
+re-runs itself under ``xvfb-run`` when that exists. The last line printed is one JSON object.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
+
+def _reexec_under_xvfb(argv):
+    """Run this module again under ``xvfb-run`` (returns its exit code), or None without one."""
+    xvfb = shutil.which("xvfb-run")
+    if xvfb is None:
+        return None
+    cmd = [xvfb, "-a", "-s", "-screen 0 1920x1080x24", sys.executable, "-m", "benchmarks.live_gui", *argv]
+    return subprocess.call(cmd)
+
+
+def main(argv=None):
+    argv = list(sys.argv[1:] if argv is None else argv)
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--seconds", type=float, default=10.0, help="how long the preview plays")
+    ap.add_argument("--frames", type=int, default=600, help="frames in the generated 60 fps video (it loops)")
+    ap.add_argument("--train", type=int, default=60, help="renders the AAM is trained on")
+    ap.add_argument("--size", default="1500x950", help="main window size")
+    ap.add_argument("--quality", default=None, help="head view quality preset (default: the view's default)")
+    ap.add_argument("--front", choices=("animate", "label"), default="animate", help="tab in front")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--default-samples", type=int, default=None,
+                    help="MSAA samples of Qt's default surface format (default: set_default_gl_format's)")
+    ap.add_argument("--profile", metavar="FILE", help="write a cProfile of the GUI thread's run to FILE")
+    args = ap.parse_args(argv)
+
+    if not os.environ.get("DISPLAY"):
+        rc = _reexec_under_xvfb(argv)
+        if rc is None:
+            print("benchmarks.live_gui needs an X display (or xvfb-run)", file=sys.stderr)
+            return 2
+        return rc
+    os.environ["QT_QPA_PLATFORM"] = "xcb"
+
+    import numpy as np
+
+    from aam.model_io import save_aam
+    from benchmarks.live import HeadFrames, train_render_model, write_video
+
+    load0 = os.getloadavg()
+    tmp = tempfile.mkdtemp(prefix="aam-live-gui-")
+    video = os.path.join(tmp, "live60.avi")
+    t0 = time.perf_counter()
+    frames = HeadFrames(seed=args.seed)
+    n_written = write_video(video, (img for img, _, _ in frames.sequence(args.frames, fps=60.0)), fps=60.0)
+    model = train_render_model(frames, n_train=args.train, seed=args.seed + 1)
+    frames.release()
+    model_path = os.path.join(tmp, "model.aam")
+    save_aam(model, model_path)
+    print(f"video ({n_written} frames at 60 fps) and model ready in {time.perf_counter() - t0:.1f} s",
+          file=sys.stderr)
+
+    from animator.ui.head_view import set_default_gl_format
+    if args.default_samples is None:
+        set_default_gl_format()
+    else:
+        set_default_gl_format(samples=args.default_samples)
+    from PySide6.QtCore import QSettings
+    from PySide6.QtWidgets import QApplication
+
+    app = QApplication.instance() or QApplication(["live_gui"])
+    settings = QSettings(os.path.join(tmp, "settings.ini"), QSettings.Format.IniFormat)
+    from labeler.main_window import MainWindow
+
+    win = MainWindow(settings)
+    win.show_error_dialogs = False
+    w, h = (int(v) for v in args.size.lower().split("x"))
+    win.resize(w, h)
+    tab = win.animator_tab
+    dock = win.live_dock
+    panel = dock.widget()
+    panel.show_error_dialogs = False
+    tab.show_error_dialogs = False
+    dock.setVisible(True)
+    win.tabs.setCurrentWidget(tab if args.front == "animate" else win.label_tab)
+    win.show()
+    view = tab.view
+    if args.quality is not None:
+        view.set_quality(args.quality)
+
+    def pump(seconds, until=None):
+        end = time.perf_counter() + seconds
+        while time.perf_counter() < end:
+            app.processEvents()
+            if until is not None and until():
+                return True
+            time.sleep(0.002)
+        return until() if until is not None else True
+
+    if not pump(120.0, lambda: tab.head is not None and view.renderer is not None and view.luts_ready):
+        print("the head view did not come up (no head or no OpenGL)", file=sys.stderr)
+        return 1
+    pump(0.5)
+
+    fv = panel.frame_view
+
+    panel.set_source("video", video, loop=True)
+    if not panel.load_model(model_path):
+        print(f"cannot load the model: {panel.errors}", file=sys.stderr)
+        return 1
+    if not panel.start():
+        print(f"the preview did not start: {panel.errors}", file=sys.stderr)
+        return 1
+    # wait for the worker process (imports, model, head) and the first frame shown
+    if not pump(180.0, lambda: panel.frames_shown > 0):
+        print(f"no frame arrived: {panel.errors}", file=sys.stderr)
+        panel.stop()
+        return 1
+    pump(1.0)  # warm-up
+
+    from collections import defaultdict
+    show_ms = defaultdict(list)
+    orig_show = panel.show_result
+
+    def timed_show(res):
+        t = time.perf_counter()
+        orig_show(res)
+        show_ms["show_result"].append((time.perf_counter() - t) * 1e3)
+        for k, v in getattr(panel, "last_show_breakdown", {}).items():
+            show_ms[k].append(v)
+
+    panel.show_result = timed_show
+    paint_ms = []
+    view.frameTimed.connect(lambda ms: paint_ms.append(ms))
+    head0, label0, shown0 = view.live_frames_painted, fv.frames_painted, panel.frames_shown
+    paints0 = view.frames_painted
+    stats = panel.thread.stats
+    out0, drop0 = stats.frames_out, stats.frames_dropped
+    c0 = time.process_time()
+    prof = None
+    if args.profile:
+        import cProfile
+        prof = cProfile.Profile()
+        prof.enable()
+    t_start = time.perf_counter()
+    pump(args.seconds)
+    elapsed = time.perf_counter() - t_start
+    if prof is not None:
+        prof.disable()
+        prof.dump_stats(args.profile)
+    cpu_gui_process = time.process_time() - c0
+    head_new = view.live_frames_painted - head0
+    label_new = fv.frames_painted - label0
+    results_shown = panel.frames_shown - shown0
+    fitted = stats.frames_out - out0
+    dropped = stats.frames_dropped - drop0
+    panel.show_result = orig_show
+    panel.stop()
+    pump(0.5)
+    gl = view.renderer.gl_info() if view.renderer is not None else {}
+    out = {
+        "benchmark": "live_gui", "window": [w, h], "front_tab": args.front, "seconds": round(elapsed, 2),
+        "video_fps": 60, "video_size": [640, 480], "quality": view.quality,
+        "head_view_px": [view.width(), view.height()], "head_render_px": list(view.render_size()),
+        "frame_label_px": [panel.frame_view.width(), panel.frame_view.height()],
+        "frames_shown_per_s": round(min(head_new, label_new) / elapsed, 2),
+        "head_frames_per_s": round(head_new / elapsed, 2),
+        "frame_label_new_per_s": round(label_new / elapsed, 2),
+        "results_shown_per_s": round(results_shown / elapsed, 2),
+        "head_paints_per_s": round((view.frames_painted - paints0) / elapsed, 2),
+        "pipeline_fps": round(fitted / elapsed, 2),
+        "pipeline_frames_dropped": int(dropped),
+        "gui_ms": {k: round(float(np.median(v)), 3) for k, v in sorted(show_ms.items()) if v},
+        "head_paint_ms_median": round(float(np.median(paint_ms)), 3) if paint_ms else None,
+        "gui_process_cpu_per_s": round(cpu_gui_process / elapsed, 3),
+        "gl_renderer": gl.get("GL_RENDERER"), "cpu_count": os.cpu_count(),
+        "loadavg_before": [round(x, 2) for x in load0],
+        "loadavg_after": [round(x, 2) for x in os.getloadavg()],
+        "errors": [f"{t}: {m}" for t, m in panel.errors + tab.errors],
+        "goal_frames_shown_per_s": 30,
+    }
+    out["goal_met"] = bool(out["frames_shown_per_s"] >= 30)
+    win.close()
+    pump(0.3)
+    shutil.rmtree(tmp, ignore_errors=True)
+    print(json.dumps(out))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
