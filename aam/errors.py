@@ -37,6 +37,11 @@ class MeshError(WorkbenchError):
     """A head mesh or blendshape target file is malformed."""
 
 
+class ClusterError(WorkbenchError):
+    """A distributed run cannot start or go on: Dask is not installed, the scheduler cannot be
+    reached, or a ``--workers``/``--scheduler`` setting is invalid."""
+
+
 def file_error(cls, path, problem):
     """Build an error of class ``cls`` whose message names the file and the problem.
 

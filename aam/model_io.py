@@ -164,6 +164,8 @@ def read_manifest(path):
 
 
 def _open_zip(path):
+    if isinstance(path, _ModelBytes):
+        return zipfile.ZipFile(io.BytesIO(path.data), "r")
     path = os.fspath(path)
     if not os.path.isfile(path):
         raise _fail(path, "no such model file")
@@ -223,6 +225,40 @@ def load_aam(path):
         raise _fail(path, f"model file is corrupt or truncated ({e})") from None
     except (KeyError, TypeError, ValueError, IndexError, AttributeError, OverflowError, np.linalg.LinAlgError) as e:
         raise _fail(path, f"model file is inconsistent ({type(e).__name__}: {e})") from None
+
+
+class _ModelBytes:
+    """A ``.aam`` file's content held in memory (:func:`load_aam_bytes`); ``str()`` is the name used in messages."""
+
+    def __init__(self, data, name):
+        self.data, self.name = bytes(data), str(name)
+
+    def __str__(self):
+        return self.name
+
+
+def load_aam_bytes(data, name="<model bytes>"):
+    """Read a ``.aam`` model from its bytes (e.g. sent once to each worker of a cluster).
+
+    The same checks as :func:`load_aam`; nothing is unpickled.
+
+    Parameters
+    ----------
+    data : bytes
+        The complete content of a ``.aam`` file.
+    name : str
+        What error messages call it (typically the original file path).
+
+    Returns
+    -------
+    aam.model.AAM
+
+    Raises
+    ------
+    AAMFileError
+        As :func:`load_aam`.
+    """
+    return load_aam(_ModelBytes(data, name))
 
 
 def _load(path):
