@@ -212,10 +212,13 @@ class LandmarkEditor(QWidget):
             doc.changed.connect(self._doc_changed)
         self.redraw()
         self.selection_changed.emit([])
+        self._report_selection()  # the read-out belongs to the document it describes
 
     def _doc_changed(self, idx):
         self.redraw()
         self.points_edited.emit(idx)
+        if self._drag is None:
+            self._report_selection()  # undo/redo/nudge move the selected point: its read-out follows
 
     def redraw(self):
         """Redraw curves and points from the document."""
@@ -363,6 +366,7 @@ class LandmarkEditor(QWidget):
 
     def _report_selection(self):
         if self.doc is None:
+            self.info.setText("")
             return
         s = self.selection()
         if len(s) == 1:

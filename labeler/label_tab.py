@@ -30,6 +30,9 @@ from .undo_commands import AnnotationDoc, SetActionCommand, SetStatusCommand
 from .workers import Task, guarded
 
 DEFAULT_AUTOSAVE_S = 30
+#: a placement that arrived less than this long ago is not verified by a key press: the user has
+#: not seen it yet (the key may have been queued behind the result)
+MIN_VIEW_S = 0.4
 
 
 def _train_from_paths(paths, shapes, template, service=None, keys=None, max_prior=60, progress=None):
@@ -69,12 +72,15 @@ class LabelTab(QWidget):
         The background-trained project model (an AAM) used for placement.
     image_changed(int)
         The image now shown.
+    counts_changed(dict)
+        ``{status: n}`` over the project as the user sees it (unsaved edits included).
     """
 
     status_message = Signal(str)
     error = Signal(str, str)
     project_model_changed = Signal(object)
     image_changed = Signal(int)
+    counts_changed = Signal(dict)
 
     def __init__(self, settings=None, parent=None):
         super().__init__(parent)
@@ -95,11 +101,16 @@ class LabelTab(QWidget):
         self._place_task = None
         self._train_task = None
         self._train_disabled = None
+        self._placed_at = None  # (image index, time.monotonic()) of the last placement applied
+        self._journal_failing = False
+        self.min_view_s = MIN_VIEW_S
         self.undo_group = QUndoGroup(self)
 
         from aam.templates import IBUG68
 
         self.list_panel = ThumbnailPanel()
+        self.list_panel.model.status_fn = self.live_status
+        self.list_panel.counts_fn = self.live_counts
         self.editor = LandmarkEditor(IBUG68)
         self.list_panel.image_activated.connect(self.open_image)
         self.editor.status_message.connect(self.status_message)
@@ -238,6 +249,9 @@ class LabelTab(QWidget):
         if self.project is not None:
             self.close_project()
         self.project = project
+        self.model_label.setText("none yet")  # a model of the previous project is not this one's
+        self._placed_at = None
+        self._journal_failing = False
         self.journal = RecoveryJournal(project.folder)
         self.service = PlacementService(project.template, RetrainPolicy(self.min_spin.value(), self.every_spin.value()),
                                         detector=self.detector)
@@ -248,8 +262,12 @@ class LabelTab(QWidget):
             self.group_combo.addItem(g.replace("_", " "), g)
         self.list_panel.set_project(project)
         restored = []
+        if project.read_only:
+            pending = {}  # the writer of this project owns its journal
+        else:
+            self.journal.ensure_reserve()
         try:
-            pending = self.journal.pending(project)
+            pending = {} if project.read_only else self.journal.pending(project)
         except ProjectError as e:
             pending = {}
             self.report_error("Recovery journal unreadable", e)
@@ -269,7 +287,11 @@ class LabelTab(QWidget):
         if restored:
             self.status_message.emit(f"Recovered unsaved edits of {len(restored)} image(s) from the last session: "
                                      + ", ".join(restored[:5]))
-        if len(project) <= 2000:
+        if project.root_missing:
+            self.report_error("Image folder not found",
+                              f"{project.image_root}: the project's image folder is missing (moved, renamed or "
+                              "an unplugged drive). Use File ▸ Locate image folder to point the project at it.")
+        elif len(project) <= 2000:
             rep = project.check_images()
             if not rep.ok:
                 self.report_error("Some images changed or are missing", rep.report())
@@ -301,6 +323,9 @@ class LabelTab(QWidget):
         self.current = None
         self.editor.set_document(None, None)
         self.editor.set_image(None)
+        self.list_panel.set_project(None)
+        self.model_label.setText("none yet")
+        self._update_side()
         return ok
 
     # ------------------------------------------------------------------ images
@@ -324,11 +349,21 @@ class LabelTab(QWidget):
         doc, stack = self.docs[rel]
         # journal every state, clean ones too: after "edit, undo back to saved" the last entry
         # must be the saved state, or a crash would bring back the undone edit
-        if self.journal is not None:
+        if self.journal is not None and not self.project.read_only:
             try:
                 self.journal.append(doc.record())
             except OSError as e:
-                self.report_error("Cannot write the recovery journal", e)
+                if not self._journal_failing:  # once, not a message box per drag
+                    self.report_error("Cannot write the recovery journal",
+                                      f"{self.journal.path}: {e.strerror or e}. Your edits are kept in memory; "
+                                      "free space or fix the folder and save (Ctrl+S).")
+                self._journal_failing = True
+            else:
+                self._journal_failing = False
+                if self.journal.used_reserve:
+                    self.journal.used_reserve = False
+                    self.status_message.emit("The disk is full: the recovery journal used its reserve. "
+                                             "Free some space and save (Ctrl+S).")
         self._update_side()
 
     @guarded("Cannot open the image")
@@ -345,10 +380,12 @@ class LabelTab(QWidget):
         try:
             self.image = load_image(self.project.image_path(self.current))
             self.list_panel.model.set_error(self.current, None)
+            self.project.set_broken(self.current, None)
         except ImageLoadError as e:
             self.image = None
             banner.append(f"Cannot show this image: {e}")
             self.list_panel.model.set_error(self.current, str(e))
+            self.project.set_broken(self.current, str(e))  # kept with the project: still red after reopening
             self.status_message.emit(str(e))
         try:
             doc, stack = self._doc_for(self.current)
@@ -368,12 +405,15 @@ class LabelTab(QWidget):
                 banner.append("This image changed on disk since it was annotated: check the points.")
         except OSError:
             pass
+        if self.project.read_only:
+            banner.append(f"Read-only: {self.project.read_only_reason}.")
         self.editor.set_image(self.image, " ".join(banner) or None)
         self.undo_group.setActiveStack(stack)
-        self.editor.set_document(doc, stack if self.image is not None else None)
+        editable = self.image is not None and not self.project.read_only
+        self.editor.set_document(doc, stack if editable else None)
         self._update_side()
         self.image_changed.emit(self.current)
-        if self.image is not None and doc.status == "unlabelled" and not np.isfinite(doc.points).any():
+        if editable and doc.status == "unlabelled" and not np.isfinite(doc.points).any():
             self.auto_place()
 
     def go(self, step, unverified=False):
@@ -400,6 +440,7 @@ class LabelTab(QWidget):
         if os.path.exists(p):
             os.replace(p, p + ".corrupt")
         self.project._records.pop(self.project.images[i], None)
+        self.project._seen.pop(self.project.images[i], None)
         self.list_panel.model.set_error(i, None)
         self.status_message.emit(f"Moved the damaged annotation to {os.path.basename(p)}.corrupt")
         self.open_image(i)
@@ -425,12 +466,13 @@ class LabelTab(QWidget):
             if self.current != i or d is not doc:
                 return  # the user moved on; the placement is stale
             self.editor.place_all(res.shape, status="auto", text=text)
+            self._placed_at = (i, time.monotonic())
             self.status_message.emit(res.message)
 
         if not self.async_placement:
             try:
                 apply(self._place_fn(image, cur, lk, use_model, key))
-            except Exception as e:  # noqa: BLE001
+            except (WorkbenchError, OSError, ValueError) as e:
                 self.report_error("Placement failed", e)
             return
         if self._place_task is not None and self._place_task.running:
@@ -449,8 +491,18 @@ class LabelTab(QWidget):
     def verify(self):
         """Mark the current image verified (one undo step) and save it."""
         doc, stack = self.current_doc()
-        if doc is None:
+        if doc is None or stack is None:
             self.status_message.emit("Nothing to verify.")
+            return False
+        if self.project.read_only:
+            self.status_message.emit(f"Not verified: the project is {self.project.read_only_reason}.")
+            return False
+        if self.placement_running():
+            self.status_message.emit("The placement is still running: look at it when it arrives, then verify.")
+            return False
+        if (self._placed_at is not None and self._placed_at[0] == self.current
+                and time.monotonic() - self._placed_at[1] < self.min_view_s):
+            self.status_message.emit("The placement has just arrived: check it, then verify.")
             return False
         n_missing = self.project.template.n_points - int(np.isfinite(doc.points[:, 0]).sum())
         if n_missing:
@@ -462,6 +514,10 @@ class LabelTab(QWidget):
         self.service.learn_key(doc.image, doc.points)  # teaches the project's placement prior
         self.maybe_train()
         return True
+
+    def placement_running(self):
+        """True while a placement for the image shown is being computed."""
+        return self._place_task is not None and self._place_task.running and not self._place_task.is_cancelled
 
     def verify_and_next(self):
         """Verify, then go to the next image that is not verified."""
@@ -481,10 +537,29 @@ class LabelTab(QWidget):
             self.editor.select_group(g)
             self.editor.view.setFocus()
 
+    def live_status(self, i):
+        """Status of image ``i`` as the user sees it: the edited document's when it is open."""
+        entry = self.docs.get(self.project.images[i]) if self.project is not None else None
+        return entry[0].status if entry is not None else self.project.status(i)
+
+    def live_counts(self):
+        """``{status: n}`` over the project including unsaved edits (the footer, the Train tab)."""
+        if self.project is None:
+            return {"unlabelled": 0, "auto": 0, "verified": 0}
+        c = self.project.counts()
+        for rel, (doc, _stack) in self.docs.items():
+            saved = self.project.status(rel)
+            if doc.status != saved:
+                c[saved] -= 1
+                c[doc.status] += 1
+        return c
+
     def _update_side(self):
         if self.project is None:
             self.name_label.setText("No project open. File ▸ New project or Open project.")
             self.status_label.setText("")
+            self.list_panel.update_counts()
+            self.counts_changed.emit(self.live_counts())
             return
         doc, stack = self.current_doc()
         rel = self.project.images[self.current] if self.current is not None else ""
@@ -499,6 +574,8 @@ class LabelTab(QWidget):
             self.tag_combo.setCurrentIndex(max(k, 0))
             if self.current is not None:
                 self.list_panel.refresh(self.current)
+        self.list_panel.update_counts()
+        self.counts_changed.emit(self.live_counts())
 
     # ------------------------------------------------------------------ saving
     def dirty_images(self):
@@ -522,6 +599,8 @@ class LabelTab(QWidget):
         """Save every changed image; the journal is cleared when all saved. Returns True on success."""
         if self.project is None:
             return True
+        if self.project.read_only:
+            return not self.dirty_images()
         ok = True
         for rel in self.dirty_images():
             doc, stack = self.docs[rel]
@@ -530,8 +609,9 @@ class LabelTab(QWidget):
             except (OSError, WorkbenchError) as e:
                 ok = False
                 self.report_error(f"Cannot save {rel}", e)
-        if ok and self.journal is not None:
+        if ok and self.journal is not None and not self.project.read_only:
             self.journal.clear()
+            self.journal.ensure_reserve()
             self.status_message.emit("Saved.")
         self._update_side()
         return ok

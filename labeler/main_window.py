@@ -8,18 +8,20 @@ and the dock.
 
 import os
 
-from PySide6.QtCore import QSettings, Qt, Signal
-from PySide6.QtGui import QAction, QKeySequence
-from PySide6.QtWidgets import QFileDialog, QInputDialog, QMainWindow, QMessageBox, QTabWidget
+from PySide6.QtCore import QSettings, Qt, QTimer, Signal
+from PySide6.QtGui import QAction, QGuiApplication, QKeySequence
+from PySide6.QtWidgets import QFileDialog, QFrame, QInputDialog, QMainWindow, QMessageBox, QScrollArea, QTabWidget
 
 from aam.errors import WorkbenchError
 from animator.ui.animate_tab import AnimatorTab
 from animator.ui.live_dock import LiveDock
 
 from .label_tab import LabelTab
-from .project import Project
+from .project import PROJECT_FILE, Project, ProjectLockedError, ProjectReadOnlyError, _writable_folder
 from .train_tab import TrainTab
 from .workers import guarded
+
+MAX_RECENT = 8
 
 
 def offer_model(widget, model):
@@ -57,10 +59,11 @@ class MainWindow(QMainWindow):
         self.label_tab.recovery_policy = "ask"
         self.label_tab.ask_restore = self._ask_restore
         self.train_tab = TrainTab(self.settings)
-        self.tabs.addTab(self.label_tab, "Label")
-        self.tabs.addTab(self.train_tab, "Train")
         self.animator_tab = AnimatorTab(settings=self.settings)
-        self.tabs.addTab(self.animator_tab, "Animate")
+        # each tab scrolls when the screen is smaller than its minimum size, so the window always
+        # fits the screen (with the live dock too) and nothing is squeezed until it clips
+        for tab, name in ((self.label_tab, "Label"), (self.train_tab, "Train"), (self.animator_tab, "Animate")):
+            self.tabs.addTab(self._scrolled(tab), name)
         self.setCentralWidget(self.tabs)
 
         # the tab is handed to the dock: the live weights drive its head, sliders and bars
@@ -73,6 +76,9 @@ class MainWindow(QMainWindow):
             src.error.connect(self.show_error)
         self.train_tab.model_trained.connect(self._model_trained)
         self.label_tab.image_changed.connect(lambda i: self._update_title())
+        self.label_tab.counts_changed.connect(self._counts_changed)
+        #: what to do when another window holds the project: "ask" (a dialog), "read_only" or "refuse"
+        self.locked_policy = "ask"
 
         self._build_menus()
         self.statusBar().showMessage("Ready. File ▸ Open project (Ctrl+O) or New project (Ctrl+N).")
@@ -84,6 +90,51 @@ class MainWindow(QMainWindow):
         st = self.settings.value("window_state")
         if st is not None:
             self.restoreState(st)
+        self.fit_to_screen()
+        # showing the live dock must not push the window past the screen (and hiding it gives the width back)
+        self.live_dock.visibilityChanged.connect(lambda _v: QTimer.singleShot(0, self.fit_to_screen))
+
+    @staticmethod
+    def _scrolled(widget):
+        area = QScrollArea()
+        area.setWidget(widget)
+        area.setWidgetResizable(True)
+        area.setFrameShape(QFrame.NoFrame)
+        area.setMinimumSize(320, 240)
+        return area
+
+    def tab_widget(self, index):
+        """The tab widget itself (Label, Train or Animate), not the scroll area around it."""
+        return self.tabs.widget(index).widget()
+
+    # ------------------------------------------------------------------ geometry
+    def available_geometry(self):
+        """The available geometry of the screen the window is on (or the primary screen)."""
+        scr = self.screen() if self.windowHandle() is not None else None
+        scr = scr or QGuiApplication.primaryScreen()
+        return scr.availableGeometry() if scr is not None else None
+
+    def fit_to_screen(self):
+        """Shrink (and move) the window so it fits the screen it is on; returns the new size."""
+        avail = self.available_geometry()
+        if avail is None or self.isMaximized() or self.isFullScreen():
+            return self.size()
+        frame_extra_w = max(self.frameGeometry().width() - self.width(), 0)
+        frame_extra_h = max(self.frameGeometry().height() - self.height(), 0)
+        w = min(self.width(), avail.width() - frame_extra_w)
+        h = min(self.height(), avail.height() - frame_extra_h)
+        if (w, h) != (self.width(), self.height()):
+            self.resize(w, h)
+        g = self.frameGeometry()
+        x = min(max(g.x(), avail.x()), avail.right() - g.width() + 1)
+        y = min(max(g.y(), avail.y()), avail.bottom() - g.height() + 1)
+        if (x, y) != (g.x(), g.y()):
+            self.move(x, y)
+        return self.size()
+
+    def _counts_changed(self, counts):
+        self.train_tab.update_info(counts)
+        self._update_title(counts)
 
     # ------------------------------------------------------------------ menus
     def _act(self, menu, text, fn, key=None):
@@ -99,6 +150,9 @@ class MainWindow(QMainWindow):
         f = mb.addMenu("&File")
         self._act(f, "New project ...", self._new_project_dialog, "Ctrl+N")
         self._act(f, "Open project ...", self._open_project_dialog, "Ctrl+O")
+        self.recent_menu = f.addMenu("Recent projects")
+        self._update_recent_menu()
+        self._act(f, "Locate image folder ...", self._locate_images_dialog)
         f.addAction(self.label_tab.actions["save"])
         f.addSeparator()
         self._act(f, "Import .pts / .asf files ...", lambda: self._import_dialog("landmarks"))
@@ -161,43 +215,130 @@ class MainWindow(QMainWindow):
 
     # ------------------------------------------------------------------ project
     @guarded("Cannot open the project")
-    def open_project(self, path):
-        """Open a project folder (or its ``project.json``)."""
-        proj = Project.open(path)
-        self._set_project(proj)
+    def open_project(self, path, read_only=False):
+        """Open a project folder (or its ``project.json``) for writing.
+
+        When another window holds the project (:class:`labeler.project.ProjectLockedError`) it
+        opens read-only after asking (:attr:`locked_policy`); a folder that cannot be written
+        opens read-only with a message. A lock left by a crashed window is taken over.
+        """
+        proj = Project.open(path, read_only=read_only)
+        if not read_only:
+            try:
+                stale = proj.lock_for_writing()
+            except ProjectLockedError as e:
+                if not self._accept_read_only(str(e)):
+                    raise
+                proj = Project.open(path, read_only=True)
+                proj.read_only_reason = "open read-only: another window writes it"
+                self.show_status(str(e))
+            except ProjectReadOnlyError as e:
+                proj = Project.open(path, read_only=True)
+                proj.read_only_reason = "open read-only: its folder is not writable"
+                self.show_error("Project opened read-only", str(e))
+            else:
+                if stale:
+                    self.show_status(f"Took over the lock left by {proj.lock.describe(stale)} "
+                                     "(that session ended without closing the project).")
+        try:
+            self._set_project(proj)
+        except WorkbenchError:
+            proj.close()
+            raise
         return proj
+
+    def _accept_read_only(self, message):
+        if self.locked_policy == "read_only":
+            return True
+        if self.locked_policy == "refuse" or not self.show_error_dialogs:
+            return False
+        r = QMessageBox.question(self, "Project in use", message + "\n\nOpen it read-only?",
+                                 QMessageBox.Yes | QMessageBox.No, QMessageBox.Yes)
+        return r == QMessageBox.Yes
 
     @guarded("Cannot create the project")
     def new_project(self, folder, images=None, template="ibug68"):
-        """Create a project over the images in ``folder`` and open it."""
+        """Create a project in ``folder`` over the images in ``images`` (a folder, possibly read-only
+        and elsewhere; default ``folder`` itself) and open it."""
         proj = Project.create(folder, images, template)
+        proj.lock_for_writing()
         for kind in ("asf", "pts"):
             res = proj.import_landmark_files(suffixes=(f".{kind}",))
             if res["imported"]:
                 self.show_status(f"Imported {res['imported']} existing .{kind} annotations.")
-        self._set_project(proj)
+        try:
+            self._set_project(proj)
+        except WorkbenchError:
+            proj.close()
+            raise
         return proj
 
     def _set_project(self, proj):
-        if self.project is not None and not self.label_tab.close_project():
+        old = self.project
+        if old is not None and not self.label_tab.close_project():
             raise WorkbenchError("the current project could not be saved; fix that first")
+        if old is not None and old is not proj:
+            old.close()
         self.project = proj
         self.label_tab.set_project(proj)
         self.train_tab.set_project(proj)
         self.animator_tab.set_project(proj)
         self.settings.setValue("last_project", proj.folder)
+        self.add_recent(proj.folder)
         self._update_title()
         restored = self.label_tab.restored
         if restored:
             self.show_status(f"Recovered unsaved edits of {len(restored)} image(s) from the last session.")
 
-    def _update_title(self):
+    def _update_title(self, counts=None):
         if self.project is None:
             self.setWindowTitle("AAM Workbench")
             return
-        c = self.project.counts()
-        self.setWindowTitle(f"AAM Workbench — {os.path.basename(self.project.folder)} "
+        c = counts if counts is not None else self.label_tab.live_counts()
+        ro = " [read-only]" if self.project.read_only else ""
+        self.setWindowTitle(f"AAM Workbench — {os.path.basename(self.project.folder)}{ro} "
                             f"({c['verified']}/{len(self.project)} verified)")
+
+    # ------------------------------------------------------------------ recent projects, image folder
+    def recent_projects(self):
+        """Recently opened project folders, newest first (only those that still exist)."""
+        v = self.settings.value("recent_projects") or []
+        if isinstance(v, str):
+            v = [v]
+        return [p for p in v if isinstance(p, str) and os.path.isfile(os.path.join(p, PROJECT_FILE))]
+
+    def add_recent(self, folder):
+        """Put ``folder`` first in File ▸ Recent projects."""
+        v = [p for p in self.recent_projects() if os.path.abspath(p) != os.path.abspath(folder)]
+        self.settings.setValue("recent_projects", [folder] + v[:MAX_RECENT - 1])
+        self._update_recent_menu()
+
+    def _update_recent_menu(self):
+        self.recent_menu.clear()
+        items = self.recent_projects()
+        for p in items:
+            a = self.recent_menu.addAction(f"{os.path.basename(p)}  —  {p}")
+            a.triggered.connect(lambda checked=False, path=p: self.open_project(path))
+        self.recent_menu.setEnabled(bool(items))
+
+    @guarded("Cannot use that image folder")
+    def locate_images(self, folder):
+        """Point the open project at its moved image folder; returns how many images were found."""
+        if self.project is None:
+            raise WorkbenchError("open a project first")
+        n = self.project.relocate_images(folder)
+        self.label_tab.close_project()
+        self.label_tab.set_project(self.project)
+        self.show_status(f"Image folder set to {folder}: {n} of {len(self.project)} images found.")
+        return n
+
+    def _locate_images_dialog(self):
+        if self.project is None:
+            return
+        folder = QFileDialog.getExistingDirectory(self, "Where is the image folder now?",
+                                                  os.path.dirname(self.project.image_root))
+        if folder:
+            self.locate_images(folder)
 
     @guarded("Cannot use the trained model")
     def _model_trained(self, model):
@@ -222,9 +363,17 @@ class MainWindow(QMainWindow):
 
     # ------------------------------------------------------------------ dialogs
     def _new_project_dialog(self):
-        folder = QFileDialog.getExistingDirectory(self, "Folder with the images (the project is created in it)")
-        if not folder:
+        images = QFileDialog.getExistingDirectory(self, "Folder with the images")
+        if not images:
             return
+        folder = images
+        if not _writable_folder(images) or os.path.isfile(os.path.join(images, PROJECT_FILE)):
+            # a read-only dataset: the project (annotations, journal) goes elsewhere, the images stay
+            folder = QFileDialog.getExistingDirectory(
+                self, "The image folder is read-only: choose a folder for the project (the images are not copied)",
+                os.path.expanduser("~"))
+            if not folder:
+                return
         from aam.templates import BUILTIN_TEMPLATES
 
         names = list(BUILTIN_TEMPLATES) + ["custom template file ..."]
@@ -235,7 +384,7 @@ class MainWindow(QMainWindow):
             name, _ = QFileDialog.getOpenFileName(self, "Template file", folder, "Template (*.json *.yaml *.yml)")
             if not name:
                 return
-        self.new_project(folder, None, name)
+        self.new_project(folder, images, name)
 
     def _open_project_dialog(self):
         start = self.settings.value("last_project", os.getcwd())
@@ -300,12 +449,17 @@ class MainWindow(QMainWindow):
     # ------------------------------------------------------------------ closing
     def closeEvent(self, ev):  # noqa: N802
         if not self.label_tab.save_all():
-            r = QMessageBox.question(self, "Unsaved work", "Some annotations could not be saved (see the message). "
-                                     "They are kept in the recovery journal. Quit anyway?")
+            r = (QMessageBox.Yes if not self.show_error_dialogs else
+                 QMessageBox.question(self, "Unsaved work", "Some annotations could not be saved (see the message). "
+                                      "They are kept in the recovery journal. Quit anyway?"))
             if r != QMessageBox.Yes:
                 ev.ignore()
                 return
+        # background work stops before its widgets go (a running QThread destroyed aborts Qt)
+        self.train_tab.shutdown()
         self.label_tab.close_project()
+        if self.project is not None:
+            self.project.close()
         self.settings.setValue("geometry", self.saveGeometry())
         self.settings.setValue("window_state", self.saveState())
         self.settings.setValue("live_dock_visible", self.live_dock.isVisible())

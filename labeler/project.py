@@ -8,7 +8,19 @@ Layout::
             _index.json         cache of status/tag/file stamp per image (fast open, rebuilt if lost)
             <name>.<hash>.json  one record per image: points, visibility, status, tag, locks, stamp
         recovery.jsonl          unsaved edits journal (see :mod:`labeler.recovery`)
-        *.jpg ...               the images (anywhere inside the folder, never outside)
+        .aam-workbench.lock     who writes the project now (one writer at a time, see :class:`ProjectLock`)
+        *.jpg ...               the images (anywhere inside the image root, never outside)
+
+The image root is the project folder itself, or a folder elsewhere (``image_root`` in
+``project.json``, stored relative to the project when possible and absolute as a fallback) so a
+project can live beside a read-only dataset. Image files are never written. A root that is
+missing or moved is reported (:attr:`Project.root_missing`) and can be pointed at its new place
+with :meth:`Project.relocate_images`.
+
+Saving never damages what is on disk: a full disk, a folder that turned read-only or vanished
+raise :class:`ProjectSaveError` naming the file and the cause, the previous version stays, and
+saving again after the cause is fixed succeeds. A record changed on disk by another program
+since this one read it is not overwritten (:class:`ProjectConflictError`).
 
 Opening reads ``project.json`` and the index only; records are read when first asked for and
 images are never decoded, so a project of thousands of images opens quickly. Every write is
@@ -23,15 +35,18 @@ Examples
 [('/tmp/faces/01_01.jpg', array(...))]
 """
 
+import errno
 import hashlib
 import json
 import math
 import os
+import socket
+import time
 from dataclasses import dataclass, field
 
 import numpy as np
 
-from aam.atomic import atomic_write_json
+from aam.atomic import atomic_write_json, atomic_write_text
 from aam.errors import ImageLoadError, LandmarkFileError, ProjectError, TemplateError, file_error
 from aam.imageio import is_image_file
 from aam.safe_read import read_limited_text
@@ -47,9 +62,186 @@ MAX_MANIFEST_BYTES = 64_000_000
 MAX_RECORD_BYTES = 4_000_000
 MAX_IMAGES = 1_000_000
 
+LOCK_FILE = ".aam-workbench.lock"
+
 STATUSES = ("unlabelled", "auto", "verified")
 #: Basic-action ids of the animator's expression database (paper section 3.1).
 ACTION_TAGS = ACTIONS
+
+
+class ProjectSaveError(ProjectError):
+    """A project file could not be written (disk full, read-only or vanished folder, ...).
+
+    The previous version of the file is intact; the caller keeps the edits (in memory and in the
+    recovery journal) and can save again once the cause is fixed.
+    """
+
+
+class ProjectReadOnlyError(ProjectError):
+    """The project was opened read-only (another window writes it, or its folder is not writable)."""
+
+
+class ProjectLockedError(ProjectError):
+    """Another workbench window (or process) holds the project's write lock.
+
+    Attributes
+    ----------
+    holder : dict
+        ``pid``, ``host`` and ``since`` of the holder, as far as known.
+    """
+
+    def __init__(self, message, holder=None):
+        super().__init__(message)
+        self.holder = dict(holder or {})
+
+
+class ProjectConflictError(ProjectError):
+    """A record changed on disk (another program wrote it) since this project read it."""
+
+
+_WRITE_CAUSES = {
+    errno.ENOSPC: "the disk is full",
+    errno.EDQUOT: "the disk quota is exceeded",
+    errno.EROFS: "the folder is on a read-only file system",
+    errno.EACCES: "no permission to write there (the folder is read-only)",
+    errno.EPERM: "the operation is not permitted (the folder is read-only or protected)",
+    errno.ENOENT: "the folder no longer exists (moved, deleted or an unplugged drive)",
+    errno.EIO: "an input/output error (failing disk or lost network share)",
+}
+
+
+def save_error(path, exc):
+    """A :class:`ProjectSaveError` for an ``OSError`` raised while writing ``path``."""
+    cause = _WRITE_CAUSES.get(exc.errno, exc.strerror or str(exc))
+    return ProjectSaveError(f"{path}: cannot save: {cause} [{errno.errorcode.get(exc.errno, exc.errno)}]. "
+                            "The previous version on disk is intact and your edits are kept; "
+                            "fix the cause and save again.")
+
+
+def _pid_alive(pid):
+    if not isinstance(pid, int) or pid <= 0:
+        return False
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True  # it exists, it belongs to someone else
+    return True
+
+
+class ProjectLock:
+    """The write lock of one project folder: at most one writer, a clear message for the others.
+
+    An advisory ``flock`` on ``.aam-workbench.lock`` (held for as long as the project is open; the
+    kernel drops it when the process dies, so a crashed window never blocks the next one). The
+    file also records who holds it (pid, host, time) for the message. Where ``flock`` is not
+    available (some network shares) the recorded pid decides: a holder process that no longer
+    runs on this host is a stale lock and is taken over.
+    """
+
+    def __init__(self, folder):
+        self.folder = os.path.abspath(os.fspath(folder))
+        self.path = os.path.join(self.folder, LOCK_FILE)
+        self._fd = None
+        self.took_over_from = None
+
+    @property
+    def held(self):
+        """True while this object holds the lock."""
+        return self._fd is not None
+
+    def holder(self):
+        """``{'pid', 'host', 'since'}`` recorded in the lock file, or ``None``."""
+        try:
+            with open(self.path, "rb") as f:
+                raw = f.read(4096)
+        except OSError:
+            return None
+        try:
+            d = json.loads(raw.decode("utf-8")) if raw.strip() else None
+        except (UnicodeDecodeError, json.JSONDecodeError):
+            return None
+        return d if isinstance(d, dict) else None
+
+    @staticmethod
+    def describe(h):
+        """Who holds a lock, in words."""
+        if not h:
+            return "another workbench window"
+        since = time.strftime("%Y-%m-%d %H:%M", time.localtime(h["since"])) if isinstance(h.get("since"), (int, float)) else "?"
+        return f"process {h.get('pid')} on {h.get('host')} (since {since})"
+
+    def acquire(self, take_over=False):
+        """Take the lock.
+
+        Parameters
+        ----------
+        take_over : bool
+            Where only the recorded pid can tell (no ``flock``), take a lock recorded by another
+            host (the user confirmed that session is gone).
+
+        Raises
+        ------
+        ProjectLockedError
+            Another live window or process holds it.
+        ProjectReadOnlyError
+            The folder is not writable (the project can only be opened read-only).
+        """
+        if self._fd is not None:
+            return self.took_over_from
+        try:
+            fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
+        except OSError as e:
+            raise ProjectReadOnlyError(f"{self.folder}: the project folder is not writable "
+                                       f"({_WRITE_CAUSES.get(e.errno, e.strerror)}); open it read-only") from None
+        try:
+            import fcntl
+        except ImportError:
+            fcntl = None
+        flocked = False
+        if fcntl is not None:
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+                flocked = True
+            except BlockingIOError:
+                h = self.holder()
+                os.close(fd)
+                raise ProjectLockedError(
+                    f"{self.folder}: this project is open for writing in {self.describe(h)}. "
+                    "Open it read-only, or close the other window first.", h) from None
+            except OSError as e:
+                if e.errno not in (errno.ENOLCK, errno.EOPNOTSUPP, errno.EINVAL):
+                    os.close(fd)
+                    raise save_error(self.path, e) from None
+        prev = self.holder()
+        if not flocked and prev and prev.get("token") != id(self):
+            same_host = prev.get("host") == socket.gethostname()
+            if (same_host and _pid_alive(prev.get("pid"))) or (not same_host and not take_over):
+                os.close(fd)
+                raise ProjectLockedError(
+                    f"{self.folder}: this project is open for writing in {self.describe(prev)}. Open it read-only"
+                    + ("" if same_host else ", or take the lock over if that session is gone") + ".", prev)
+        self.took_over_from = prev if prev else None
+        info = {"pid": os.getpid(), "host": socket.gethostname(), "since": time.time(), "token": id(self)}
+        try:
+            os.ftruncate(fd, 0)
+            os.pwrite(fd, json.dumps(info).encode(), 0)
+        except OSError:
+            pass  # the lock itself is held; only the note for other windows is missing (disk full)
+        self._fd = fd
+        return self.took_over_from
+
+    def release(self):
+        """Give the lock back (the file stays: unlinking it would let two writers lock two inodes)."""
+        if self._fd is None:
+            return
+        try:
+            os.ftruncate(self._fd, 0)
+        except OSError:
+            pass
+        os.close(self._fd)  # closing drops the flock
+        self._fd = None
 
 
 def _no_constants(c):
@@ -138,9 +330,19 @@ def _rel_of(folder, path):
     root = os.path.realpath(folder)
     real = os.path.realpath(path)
     if not real.startswith(root + os.sep):
-        raise ProjectError(f"{path}: the image is not inside the project folder {folder}; "
-                           "put the project file beside the images (or in a folder above them)")
+        raise ProjectError(f"{path}: the image is not inside the project's image folder {folder}")
     return os.path.relpath(real, root).replace(os.sep, "/")
+
+
+def _writable_folder(folder):
+    """True when files can be created in ``folder`` (tries it: permission bits lie to root and on shares)."""
+    try:
+        fd, p = __import__("tempfile").mkstemp(prefix=".aam-write-test.", dir=folder)
+    except OSError:
+        return False
+    os.close(fd)
+    os.unlink(p)
+    return True
 
 
 def record_filename(rel):
@@ -324,76 +526,178 @@ class ImageCheck:
 class Project:
     """A labelling project folder. Use :meth:`create` or :meth:`open`, not the constructor."""
 
-    def __init__(self, folder, template, images, index=None, settings=None):
+    def __init__(self, folder, template, images, index=None, settings=None, image_root=None, read_only=False):
         self.folder = os.path.abspath(os.fspath(folder))
+        self.image_root = os.path.abspath(os.fspath(image_root)) if image_root is not None else self.folder
         self.template = template
         self.images = list(images)
         self._pos = {rel: i for i, rel in enumerate(self.images)}
         self._records = {}
+        self._seen = {}  # rel -> (size, mtime_ns) of the record file as this project last read/wrote it
         self._index = dict(index or {})
+        self._broken = {}
         self.settings = dict(settings or {})
         self.load_errors = {}
+        self.read_only = bool(read_only)
+        self.read_only_reason = "opened read-only" if read_only else None
+        self.lock = ProjectLock(self.folder)
+        self._index_dirty = False
+
+    # -- the image root and writing ---------------------------------------------------------
+    @property
+    def external_images(self):
+        """True when the images live outside the project folder (e.g. a read-only dataset)."""
+        return os.path.realpath(self.image_root) != os.path.realpath(self.folder)
+
+    @property
+    def root_missing(self):
+        """True when the image root folder does not exist (moved, renamed, unplugged drive)."""
+        return not os.path.isdir(self.image_root)
+
+    def _root_entry(self):
+        if not self.external_images:
+            return None
+        entry = {"absolute": self.image_root}
+        try:
+            entry["relative"] = os.path.relpath(self.image_root, self.folder).replace(os.sep, "/")
+        except ValueError:  # another drive on Windows: only the absolute path exists
+            pass
+        return entry
+
+    def relocate_images(self, new_root):
+        """Point the project at its image folder's new place ("locate folder"); returns how many images are there.
+
+        Raises
+        ------
+        ProjectError
+            ``new_root`` is not a folder or holds none of the project's images.
+        """
+        new_root = os.path.abspath(os.fspath(new_root))
+        if not os.path.isdir(new_root):
+            raise ProjectError(f"{new_root}: not a folder")
+        found = sum(os.path.isfile(check_relative_path(new_root, rel)) for rel in self.images)
+        if self.images and found == 0:
+            raise ProjectError(f"{new_root}: none of the project's {len(self.images)} images is in this folder "
+                               f"(looked for e.g. {self.images[0]})")
+        self.image_root = new_root
+        self.save_manifest()
+        return found
+
+    def lock_for_writing(self, take_over=False):
+        """Take the project's write lock (the GUI does at open); returns the stale holder taken over, or None.
+
+        Raises
+        ------
+        ProjectLockedError, ProjectReadOnlyError
+            See :meth:`ProjectLock.acquire`; :meth:`open` with ``read_only=True`` opens it anyway.
+        """
+        if self.read_only:
+            raise ProjectReadOnlyError(f"{self.folder}: {self.read_only_reason}")
+        return self.lock.acquire(take_over=take_over)
+
+    def close(self):
+        """Release the write lock (the project object stays readable)."""
+        self.lock.release()
+
+    def _check_writable(self, path):
+        if self.read_only:
+            raise ProjectReadOnlyError(f"{path}: not saved: the project is {self.read_only_reason}")
+
+    def _write_json(self, path, obj, indent=1):
+        self._check_writable(path)
+        try:
+            os.makedirs(os.path.dirname(path), exist_ok=True)
+            atomic_write_json(path, obj, indent=indent)
+        except OSError as e:
+            raise save_error(path, e) from None
 
     # -- construction ---------------------------------------------------------------------
     @classmethod
-    def create(cls, folder, images=None, template="ibug68", overwrite=False):
+    def create(cls, folder, images=None, template="ibug68", overwrite=False, image_root=None):
         """Create a project in ``folder``.
 
         Parameters
         ----------
         folder : str or os.PathLike
-            Project folder (created if needed). Images must lie inside it.
+            Project folder (created if needed; must be writable).
         images : str, os.PathLike, list or None
-            A folder to scan (recursively) for images, a list of image paths (absolute or
-            relative to ``folder``), or ``None`` to scan ``folder`` itself.
+            A folder to scan (recursively) for images - it becomes the image root, and may lie
+            outside ``folder`` (a read-only dataset) -, a list of image paths (absolute or
+            relative to the image root), or ``None`` to scan ``folder`` itself.
         template : Template or str
             A template or a built-in name / template file path.
         overwrite : bool
             Replace an existing ``project.json``.
+        image_root : str or os.PathLike, optional
+            The folder image paths are relative to (default: the scanned folder, or ``folder``).
 
         Raises
         ------
         ProjectError
-            Images outside the folder, no images, existing project.
+            Images outside the image root, no images, existing project, unwritable folder.
         """
         folder = os.path.abspath(os.fspath(folder))
-        os.makedirs(folder, exist_ok=True)
         if os.path.exists(os.path.join(folder, PROJECT_FILE)) and not overwrite:
             raise ProjectError(f"{folder}: a project already exists here (open it instead)")
         if not isinstance(template, Template):
             template = get_template(template)
         if images is None:
             images = folder
-        if isinstance(images, (str, os.PathLike)):
+        if image_root is not None:
+            root = os.path.abspath(os.fspath(image_root))
+        elif isinstance(images, (str, os.PathLike)):
             root = os.path.abspath(os.fspath(images))
-            if not os.path.isdir(root):
-                raise ProjectError(f"{root}: not a folder")
+        else:
+            root = folder
+        if isinstance(images, (str, os.PathLike)):
+            scan = os.path.abspath(os.fspath(images))
+            if not os.path.isdir(scan):
+                raise ProjectError(f"{scan}: not a folder")
             found = []
-            for dirpath, dirnames, filenames in os.walk(root):
-                dirnames[:] = sorted(d for d in dirnames if not d.startswith(".") and d != ANNOTATIONS_DIR)
+            for dirpath, dirnames, filenames in os.walk(scan):
+                dirnames[:] = sorted(d for d in dirnames if not d.startswith(".") and d != ANNOTATIONS_DIR
+                                     and os.path.realpath(os.path.join(dirpath, d)) != os.path.realpath(folder))
                 found += [os.path.join(dirpath, f) for f in sorted(filenames) if is_image_file(f)]
             paths = found
         else:
-            paths = [p if os.path.isabs(p) else os.path.join(folder, p) for p in map(os.fspath, images)]
+            paths = [p if os.path.isabs(p) else os.path.join(root, p) for p in map(os.fspath, images)]
+        if os.path.realpath(root) != os.path.realpath(folder):
+            rr, rf = os.path.realpath(root), os.path.realpath(folder)
+            if rf.startswith(rr + os.sep):
+                # the project inside its own image folder: keep the old layout (paths from the project)
+                # only when every image is inside the project folder too
+                if all(os.path.realpath(p).startswith(rf + os.sep) for p in paths):
+                    root = folder
         rels = []
         seen = set()
         for p in paths:
-            rel = _rel_of(folder, p)
-            check_relative_path(folder, rel)
+            rel = _rel_of(root, p)
+            check_relative_path(root, rel)
             if rel not in seen:
                 seen.add(rel)
                 rels.append(rel)
         if not rels:
-            raise ProjectError(f"{folder}: no images found")
-        proj = cls(folder, template, rels)
-        os.makedirs(proj.annotations_dir, exist_ok=True)
+            raise ProjectError(f"{root}: no images found")
+        try:
+            os.makedirs(folder, exist_ok=True)
+        except OSError as e:
+            raise file_error(ProjectError, folder, f"cannot create the project folder ({_WRITE_CAUSES.get(e.errno, e.strerror)})") from None
+        if not _writable_folder(folder):
+            hint = (" The images can stay where they are: create the project in a writable folder and "
+                    "choose this one as its image folder." if os.path.realpath(root) == os.path.realpath(folder) else "")
+            raise file_error(ProjectError, folder, "cannot create the project here: the folder is not writable "
+                             "(read-only dataset, share or disk)." + hint)
+        proj = cls(folder, template, rels, image_root=root)
         proj.save_manifest()
         proj._save_index()
         return proj
 
     @classmethod
-    def open(cls, folder):
+    def open(cls, folder, read_only=False):
         """Open an existing project (reads the manifest and the index only).
+
+        ``read_only`` opens it for looking only (every save raises :class:`ProjectReadOnlyError`).
+        Opening takes no lock; a window calls :meth:`lock_for_writing`.
 
         Raises
         ------
@@ -441,9 +745,23 @@ class Project:
         settings = d.get("settings", {})
         if not isinstance(settings, dict):
             raise bad("'settings' must be an object")
+        root = folder
+        entry = d.get("image_root")
+        if entry is not None:
+            if not isinstance(entry, dict) or not all(isinstance(entry.get(k), str) and entry.get(k)
+                                                      for k in entry if k in ("relative", "absolute")):
+                raise bad("'image_root' must be an object with 'relative' and/or 'absolute' paths")
+            cands = []
+            if entry.get("relative"):
+                cands.append(os.path.normpath(os.path.join(folder, entry["relative"])))
+            if entry.get("absolute") and os.path.isabs(entry["absolute"]):
+                cands.append(os.path.normpath(entry["absolute"]))
+            if not cands:
+                raise bad("'image_root' names no usable path")
+            root = next((c for c in cands if os.path.isdir(c)), cands[0])
         for rel in images:
-            check_relative_path(folder, rel)
-        proj = cls(folder, template, images, settings=settings)
+            check_relative_path(root, rel)
+        proj = cls(folder, template, images, settings=settings, image_root=root, read_only=read_only)
         proj._load_index()
         return proj
 
@@ -469,15 +787,15 @@ class Project:
             return int(image)
         rel = os.fspath(image)
         if os.path.isabs(rel):
-            rel = _rel_of(self.folder, rel)
+            rel = _rel_of(self.image_root, rel)
         rel = rel.replace("\\", "/")
         if rel not in self._pos:
             raise ProjectError(f"{image}: not an image of this project")
         return self._pos[rel]
 
     def image_path(self, image):
-        """Absolute path of an image (index or relative path)."""
-        return check_relative_path(self.folder, self.images[self.index_of(image)])
+        """Absolute path of an image (index or relative path), inside the image root."""
+        return check_relative_path(self.image_root, self.images[self.index_of(image)])
 
     def record_path(self, image):
         """Path of an image's annotation file."""
@@ -486,14 +804,34 @@ class Project:
     # -- manifest & index ----------------------------------------------------------------
     def save_manifest(self):
         """Write ``project.json`` atomically."""
-        atomic_write_json(self.manifest_path, {"format": FORMAT_NAME, "version": FORMAT_VERSION,
-                                               "template_name": self.template.name,
-                                               "template": self.template.to_dict(), "images": self.images,
-                                               "settings": self.settings})
+        d = {"format": FORMAT_NAME, "version": FORMAT_VERSION, "template_name": self.template.name,
+             "template": self.template.to_dict(), "images": self.images, "settings": self.settings}
+        root = self._root_entry()
+        if root is not None:
+            d["image_root"] = root
+        self._write_json(self.manifest_path, d)
+
+    @staticmethod
+    def _content_sig(path):
+        """SHA-1 of a record file's bytes, ``None`` when it does not exist."""
+        try:
+            with open(path, "rb") as f:
+                return hashlib.sha1(f.read(MAX_RECORD_BYTES + 1)).hexdigest()
+        except FileNotFoundError:
+            return None
+
+    @staticmethod
+    def _file_sig(path):
+        try:
+            st = os.stat(path)
+        except OSError:
+            return None
+        return [int(st.st_size), int(st.st_mtime_ns)]
 
     def _load_index(self):
         p = os.path.join(self.annotations_dir, INDEX_FILE)
         self._index = {}
+        self._broken = {}
         if not os.path.isfile(p):
             return
         try:
@@ -504,12 +842,50 @@ class Project:
         if isinstance(d, dict) and isinstance(d.get("images"), dict):
             for rel, e in d["images"].items():
                 if rel in self._pos and isinstance(e, dict) and e.get("status") in STATUSES:
-                    self._index[rel] = {"status": e["status"], "action": e.get("action") if e.get("action") in ACTION_TAGS else None}
+                    sig = e.get("file")
+                    if sig is not None and sig != self._file_sig(self.record_path(self._pos[rel])):
+                        continue  # the record was written after this entry (another writer, failed index save)
+                    entry = {"status": e["status"], "action": e.get("action") if e.get("action") in ACTION_TAGS else None}
+                    if sig is not None:
+                        entry["file"] = sig
+                    self._index[rel] = entry
+        if isinstance(d, dict) and isinstance(d.get("broken"), dict):
+            self._broken = {rel: m for rel, m in d["broken"].items() if rel in self._pos and isinstance(m, str)}
 
     def _save_index(self):
-        os.makedirs(self.annotations_dir, exist_ok=True)
-        atomic_write_json(os.path.join(self.annotations_dir, INDEX_FILE),
-                          {"format": "aam-workbench-index", "version": FORMAT_VERSION, "images": self._index}, indent=None)
+        self._write_json(os.path.join(self.annotations_dir, INDEX_FILE),
+                         {"format": "aam-workbench-index", "version": FORMAT_VERSION, "images": self._index,
+                          "broken": self._broken}, indent=None)
+        self._index_dirty = False
+
+    # -- images that cannot be shown ------------------------------------------------------
+    def broken(self, image):
+        """The saved "cannot show this image" message of an image, or ``None``."""
+        return self._broken.get(self.images[self.index_of(image)])
+
+    def broken_images(self):
+        """``{relative path: message}`` of images marked unreadable."""
+        return dict(self._broken)
+
+    def set_broken(self, image, message):
+        """Mark an image unreadable (``message``) or readable again (``None``); saved in the index.
+
+        The marker is saved with the next index write when the project cannot be written now.
+        """
+        rel = self.images[self.index_of(image)]
+        if (self._broken.get(rel) or None) == (message or None):
+            return False
+        if message:
+            self._broken[rel] = str(message)[:500]
+        else:
+            self._broken.pop(rel, None)
+        if self.read_only:
+            return True
+        try:
+            self._save_index()
+        except ProjectSaveError:
+            self._index_dirty = True
+        return True
 
     def status(self, image):
         """Status of an image from the index (no annotation file read when the index knows it)."""
@@ -553,12 +929,15 @@ class Project:
             return self._records[rel]
         p = self.record_path(i)
         if os.path.exists(p):
+            sig = self._content_sig(p)
             d = _read_json(p, MAX_RECORD_BYTES)
             rec = ImageRecord.from_dict(d, self.template.n_points, source=p)
             if rec.image != rel:
                 raise file_error(ProjectError, p, f"belongs to image {rec.image!r}, not {rel!r}")
+            self._seen[rel] = sig
         else:
             rec = ImageRecord.empty(rel, self.template.n_points)
+            self._seen[rel] = None
         self._records[rel] = rec
         return rec
 
@@ -598,11 +977,28 @@ class Project:
                     rec.size = image_size(path)
                 except (OSError, ImageLoadError):
                     pass
-        os.makedirs(self.annotations_dir, exist_ok=True)
-        atomic_write_json(self.record_path(i), rec.to_dict(), indent=None)
+        rp = self.record_path(i)
+        self._check_writable(rp)
+        if rel in self._seen and self._content_sig(rp) != self._seen[rel]:
+            raise ProjectConflictError(
+                f"{rp}: not saved: another program changed this annotation since it was opened here "
+                "(two windows on one project?). Your version is kept; reopen the project to see both.")
+        body = json.dumps(rec.to_dict(), indent=None, allow_nan=False) + "\n"
+        self._check_writable(rp)
+        try:
+            os.makedirs(self.annotations_dir, exist_ok=True)
+            atomic_write_text(rp, body)
+        except OSError as e:
+            raise save_error(rp, e) from None
+        self._seen[rel] = hashlib.sha1(body.encode("utf-8")).hexdigest()
         self._records[rel] = rec
-        self._index[rel] = {"status": rec.status, "action": rec.action}
-        self._save_index()
+        self._index[rel] = {"status": rec.status, "action": rec.action, "file": self._file_sig(rp)}
+        try:
+            self._save_index()
+        except ProjectSaveError:
+            # the record is saved; the index is a cache whose stale entry no longer matches the
+            # record file (see _load_index), so nothing is wrong on disk. Written with the next save.
+            self._index_dirty = True
         return rec
 
     save_image_record = save_record
@@ -627,6 +1023,7 @@ class Project:
         """Forget the cached record and read it again from disk."""
         rel = self.images[self.index_of(image)]
         self._records.pop(rel, None)
+        self._seen.pop(rel, None)
         return self.record(rel)
 
     # -- queries -------------------------------------------------------------------------
@@ -683,7 +1080,7 @@ class Project:
         """
         missing, changed = [], []
         for i, rel in enumerate(self.images):
-            path = check_relative_path(self.folder, rel)
+            path = check_relative_path(self.image_root, rel)
             if not os.path.isfile(path):
                 missing.append(rel)
                 continue
@@ -719,8 +1116,8 @@ class Project:
         added = 0
         for p in paths:
             p = os.fspath(p)
-            rel = _rel_of(self.folder, p if os.path.isabs(p) else os.path.join(self.folder, p))
-            check_relative_path(self.folder, rel)
+            rel = _rel_of(self.image_root, p if os.path.isabs(p) else os.path.join(self.image_root, p))
+            check_relative_path(self.image_root, rel)
             if rel not in self._pos:
                 self._pos[rel] = len(self.images)
                 self.images.append(rel)

@@ -5,6 +5,11 @@ project folder and fsyncs it, so the line is on disk before the editor moves on.
 CRC-32 of the canonical JSON of the other fields: a line torn by a crash mid-write (or damaged
 later) fails the check and is skipped, never trusted. Saving the project clears the journal.
 
+A failed append (disk full, folder read-only) truncates the file back to where it was, so no torn
+line is left and every earlier entry stays. The journal keeps a small emergency reserve file
+(``recovery.reserve``) beside it: when the disk fills up, the reserve is deleted to make room
+and the edit is still journalled; it is put back once there is space again.
+
 On open, :meth:`RecoveryJournal.pending` returns, per image, the last intact journalled record that
 differs from what is saved — what the user would lose without recovery.
 
@@ -16,6 +21,7 @@ Examples
 >>> j.restore(project); j.clear()
 """
 
+import errno
 import json
 import os
 import time
@@ -26,6 +32,8 @@ from aam.errors import ProjectError
 from .project import ImageRecord
 
 JOURNAL_FILE = "recovery.jsonl"
+RESERVE_FILE = "recovery.reserve"
+RESERVE_BYTES = 128 * 1024
 MAX_JOURNAL_BYTES = 512_000_000
 
 
@@ -47,17 +55,48 @@ class RecoveryJournal:
     def __init__(self, folder):
         self.folder = os.path.abspath(os.fspath(folder))
         self.path = os.path.join(self.folder, JOURNAL_FILE)
+        self.reserve_path = os.path.join(self.folder, RESERVE_FILE)
         self._seq = 0
         self._f = None
+        self.used_reserve = False
 
     # -- writing ----------------------------------------------------------------------------
     def _file(self):
         if self._f is None or self._f.closed:
-            self._f = open(self.path, "ab")
+            self._f = open(self.path, "ab", buffering=0)
         return self._f
 
+    def ensure_reserve(self):
+        """Create the emergency reserve file if it is missing (quietly skipped when there is no space)."""
+        if os.path.exists(self.reserve_path):
+            return True
+        try:
+            fd = os.open(self.reserve_path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o644)
+        except OSError:
+            return False
+        try:
+            try:
+                os.posix_fallocate(fd, 0, RESERVE_BYTES)
+            except AttributeError:  # no posix_fallocate (macOS, Windows): write the bytes
+                os.write(fd, b"\0" * RESERVE_BYTES)
+            os.fsync(fd)
+        except OSError:
+            os.close(fd)
+            os.unlink(self.reserve_path)
+            return False
+        os.close(fd)
+        self.used_reserve = False
+        return True
+
     def append(self, record, sync=True):
-        """Journal the current state of one image's record (durable once this returns with ``sync``)."""
+        """Journal the current state of one image's record (durable once this returns with ``sync``).
+
+        Raises
+        ------
+        OSError
+            The line could not be written even after freeing the reserve; the journal is as it
+            was before the call (no partial line).
+        """
         self._seq += 1
         body = {"seq": self._seq, "time": time.time(), "record": record.to_dict()}
         body["crc"] = zlib.crc32(_canon(body).encode("utf-8")) & 0xFFFFFFFF
@@ -67,10 +106,30 @@ class RecoveryJournal:
         # keeps the new entry on a line of its own, and empty lines are ignored on read.
         if f.tell() > 0 and not self._ends_with_newline():
             line = b"\n" + line
-        f.write(line)
-        f.flush()
-        if sync:
-            os.fsync(f.fileno())
+        try:
+            self._write_line(f, line, sync)
+        except OSError as e:
+            if e.errno not in (errno.ENOSPC, errno.EDQUOT) or not os.path.exists(self.reserve_path):
+                raise
+            os.unlink(self.reserve_path)  # the disk is full: give the reserve to the journal
+            self.used_reserve = True
+            self._write_line(f, line, sync)
+
+    def _write_line(self, f, line, sync):
+        start = os.fstat(f.fileno()).st_size
+        try:
+            view = memoryview(line)
+            while view:
+                n = os.write(f.fileno(), view)
+                view = view[n:]
+            if sync:
+                os.fsync(f.fileno())
+        except OSError:
+            try:
+                os.ftruncate(f.fileno(), start)  # never leave a torn line behind
+            except OSError:
+                pass
+            raise
 
     def _ends_with_newline(self):
         try:

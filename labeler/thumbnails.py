@@ -5,7 +5,6 @@ are scrolled into view; statuses come from the project's index (no annotation fi
 Thumbnails are decoded lazily, only for rows that are shown, and cached.
 """
 
-import os
 
 from PySide6.QtCore import QAbstractListModel, QModelIndex, QSize, QSortFilterProxyModel, Qt, Signal
 from PySide6.QtGui import QBrush, QColor, QIcon, QImage, QPainter, QPixmap
@@ -46,14 +45,21 @@ class ImageListModel(QAbstractListModel):
         self._error_icon = status_icon("error")
         self._thumbs = {}
         self.errors = {}
+        #: ``status_fn(i)`` gives the status shown (the Label tab's, unsaved edits included);
+        #: ``None`` shows the saved status
+        self.status_fn = None
 
     def set_project(self, project):
-        """Show another project."""
+        """Show another project (``None``: nothing); images marked unreadable stay marked."""
         self.beginResetModel()
         self.project = project
         self._thumbs = {}
-        self.errors = {}
+        self.errors = project.broken_images() if project is not None else {}
         self.endResetModel()
+
+    def status(self, i):
+        """The status shown for row ``i``."""
+        return self.status_fn(i) if self.status_fn is not None else self.project.status(i)
 
     def rowCount(self, parent=QModelIndex()):  # noqa: N802
         return 0 if (self.project is None or parent.isValid()) else len(self.project.images)
@@ -66,15 +72,15 @@ class ImageListModel(QAbstractListModel):
         if role == Qt.DisplayRole:
             return rel
         if role == self.StatusRole:
-            return self.project.status(i)
+            return self.status(i)
         if role == Qt.DecorationRole:
             if rel in self.errors:
                 return self._error_icon
             if self.thumbnails:
                 return self._thumb(i)
-            return self._icons.get(self.project.status(i))
+            return self._icons.get(self.status(i))
         if role == Qt.ToolTipRole:
-            st = self.project.status(i)
+            st = self.status(i)
             tip = f"{rel}\n{STATUS_LABELS.get(st, st)}"
             rec = self.project._records.get(rel)
             if rec is not None and rec.action:
@@ -89,13 +95,13 @@ class ImageListModel(QAbstractListModel):
     def _thumb(self, i):
         rel = self.project.images[i]
         if rel not in self._thumbs:
-            img = QImage(os.path.join(self.project.folder, rel))
+            img = QImage(self.project.image_path(i))
             if img.isNull():
                 self._thumbs[rel] = self._error_icon
             else:
                 pm = QPixmap.fromImage(img.scaled(THUMB, THUMB, Qt.KeepAspectRatio, Qt.SmoothTransformation))
                 p = QPainter(pm)
-                p.drawPixmap(0, 0, self._icons[self.project.status(i)].pixmap(14, 14))
+                p.drawPixmap(0, 0, self._icons[self.status(i)].pixmap(14, 14))
                 p.end()
                 self._thumbs[rel] = QIcon(pm)
         return self._thumbs[rel]
@@ -160,6 +166,9 @@ class ThumbnailPanel(QWidget):
         self.thumbs = QCheckBox("Thumbnails")
         self.thumbs.toggled.connect(self._thumbs_toggled)
         self.counts = QLabel("")
+        self.counts.setWordWrap(True)
+        #: ``counts_fn()`` gives ``{status: n}`` for the footer (unsaved edits included); ``None``: saved counts
+        self.counts_fn = None
         top = QHBoxLayout()
         top.addWidget(self.filter, 1)
         top.addWidget(self.thumbs)
@@ -210,6 +219,6 @@ class ThumbnailPanel(QWidget):
         if p is None:
             self.counts.setText("")
             return
-        c = p.counts()
+        c = self.counts_fn() if self.counts_fn is not None else p.counts()
         self.counts.setText(f"{c['verified']} verified · {c['auto']} auto · {c['unlabelled']} not labelled "
                             f"· {len(p)} images")

@@ -70,6 +70,10 @@ class _Worker(QObject):
                 self.cancelled.emit()
             else:
                 self.done.emit(result)
+        finally:
+            # end the thread's event loop from here: a GUI thread blocked in Task.wait() (shutdown)
+            # cannot run the queued slot that would quit it
+            self.thread().quit()
 
 
 class Task(QObject):
@@ -129,8 +133,11 @@ class Task(QObject):
         return self._cancel.is_set()
 
     def wait(self, ms=None):
-        """Block until the thread ends (tests and shutdown only)."""
-        return self.thread.wait() if ms is None else self.thread.wait(ms)
+        """Block until the thread ends (tests and shutdown only); True when it ended."""
+        ok = self.thread.wait() if ms is None else self.thread.wait(ms)
+        if ok:
+            self.running = False
+        return ok
 
     def _end(self, outcome):
         self.outcome = outcome

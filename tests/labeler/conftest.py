@@ -100,6 +100,7 @@ def make_window(qtbot, settings):
         w = MainWindow(settings)
         w.show_error_dialogs = False
         w.label_tab.async_placement = False
+        w.label_tab.min_view_s = 0.0  # scripted key presses come right after a placement (tests of the guard set it)
         w.label_tab.auto_train = auto_train
         w.label_tab.detector = _quick_detector()
         w.label_tab.set_autosave_interval(0)

@@ -244,7 +244,7 @@ def test_screenshots_of_tabs(imm_project, make_window):
     from animator.ui.animate_tab import AnimatorTab
     from animator.ui.live_dock import LiveDock
     # the real widgets, built directly; the window handed the tab to the dock
-    assert type(anim) is AnimatorTab and w.tabs.widget(2) is anim
+    assert type(anim) is AnimatorTab and w.tab_widget(2) is anim
     assert type(w.live_dock) is LiveDock and w.live_dock.panel.animator_tab is anim
     w.live_dock.setVisible(True)
     w.tabs.setCurrentIndex(0)

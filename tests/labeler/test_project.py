@@ -110,8 +110,16 @@ def test_images_outside_folder_rejected(tmp_path):
 
     (tmp_path / "imgs").mkdir()
     save_image(str(tmp_path / "imgs" / "a.png"), synthetic_face())
+    # a list of image paths is relative to the project folder (or image_root): one outside is refused
     with pytest.raises(ProjectError, match="not inside"):
-        Project.create(tmp_path / "proj", images=tmp_path / "imgs", template=IMM73)
+        Project.create(tmp_path / "proj", images=[str(tmp_path / "imgs" / "a.png")], template=IMM73)
+    (tmp_path / "other").mkdir()
+    with pytest.raises(ProjectError, match="not inside"):
+        Project.create(tmp_path / "proj", images=[str(tmp_path / "imgs" / "a.png")], template=IMM73,
+                       image_root=tmp_path / "other")
+    # a scanned folder elsewhere becomes the project's image root (issue 17: read-only datasets)
+    p = Project.create(tmp_path / "proj", images=tmp_path / "imgs", template=IMM73)
+    assert p.external_images and p.images == ["a.png"]
 
 
 def test_missing_and_changed_images(synth_project):
