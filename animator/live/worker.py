@@ -53,15 +53,26 @@ def write_message(stream, payload: bytes):
     stream.flush()
 
 
+def _read_exact(stream, n):
+    # a raw (unbuffered) pipe returns what has arrived; loop until n bytes or the end
+    out = b""
+    while len(out) < n:
+        chunk = stream.read(n - len(out))
+        if not chunk:
+            break
+        out += chunk
+    return out
+
+
 def read_message(stream):
     """Read one length-prefixed message from a binary stream; None at the end of the stream."""
-    head = stream.read(_HEADER.size)
+    head = _read_exact(stream, _HEADER.size)
     if len(head) < _HEADER.size:
         return None
     (n,) = _HEADER.unpack(head)
     if n > MAX_MESSAGE:
         raise OSError(f"live worker message of {n} bytes (at most {MAX_MESSAGE})")
-    body = stream.read(n)
+    body = _read_exact(stream, n)
     return body if len(body) == n else None
 _WEIGHT_ARRAYS = ("actions", "weights", "raw")
 
@@ -247,7 +258,10 @@ def _worker():
     # the protocol owns the real stdout; anything a library prints goes to stderr instead
     outbox = os.fdopen(os.dup(1), "wb")
     os.dup2(2, 1)
-    inbox = sys.stdin.buffer
+    # stdin read unbuffered: the control thread may still be blocked reading it when the run ends,
+    # and a daemon thread inside sys.stdin.buffer's lock at exit is a "Fatal Python error:
+    # _enter_buffered_busy" (a raw FileIO has no such lock)
+    inbox = os.fdopen(os.dup(0), "rb", buffering=0)
     config = read_message(inbox)
     if config is not None:
         _child_main(config.decode("utf-8"), inbox, outbox)
