@@ -50,7 +50,7 @@ def _per_level(value, n_levels, name):
 def train_aam(images, shapes, template, *, diagonal=150.0, scales=(0.5, 1.0), n_shape=(5, 15),
               n_appearance=(50, 150), features="igo", augment_mirror=False, cascade_stages=0,
               cascade_perturbations=DEFAULT_PERTURBATIONS, cascade_ridge=DEFAULT_RIDGE,
-              cascade_noise=DEFAULT_NOISE, progress=None):
+              cascade_noise=DEFAULT_NOISE, cascade_mirror=None, cascade_exact_stages=0, progress=None):
     """Train a multi-scale AAM.
 
     Parameters
@@ -80,6 +80,12 @@ def train_aam(images, shapes, template, *, diagonal=150.0, scales=(0.5, 1.0), n_
         Ridge strength of the cascade's regressors, relative to the descriptors' variance.
     cascade_noise : float
         Size of the cascade's training perturbations (0.04: like the shared LFPW start shapes).
+    cascade_mirror : bool, optional
+        Mirror augmentation for the cascade alone (default: ``augment_mirror``). On LFPW the
+        cascade gains from mirrored faces while the AAM's appearance model does not.
+    cascade_exact_stages : int
+        The first stages learn from canvases aligned to each perturbed start, as fitting sees
+        them (see :func:`~aam.fitting.cascade.train_cascade`; slower).
     progress : callable, optional
         ``progress(done, total, message)``; may raise :class:`TrainingCancelled`.
 
@@ -180,8 +186,10 @@ def train_aam(images, shapes, template, *, diagonal=150.0, scales=(0.5, 1.0), n_
             report(done + d, total, msg)
 
         t_c = time.perf_counter()
+        c_mirror = augment_mirror if cascade_mirror is None else bool(cascade_mirror)
         cascade = train_cascade(faces, ref1, size1, diagonal, template, stage_specs, cascade_perturbations,
-                                cascade_noise, cascade_ridge, augment_mirror, seed=0, progress=cascade_progress)
+                                cascade_noise, cascade_ridge, c_mirror, seed=0, exact_stages=int(cascade_exact_stages),
+                                progress=cascade_progress)
         cascade_seconds = time.perf_counter() - t_c
         faces = None
     provenance = {"n_training_images": len(shapes), "augment_mirror": bool(augment_mirror),
@@ -189,6 +197,7 @@ def train_aam(images, shapes, template, *, diagonal=150.0, scales=(0.5, 1.0), n_
                   "train_seconds": round(time.perf_counter() - t_start, 3)}
     if cascade is not None:
         provenance["cascade"] = {"stages": len(stage_specs), "perturbations": int(cascade_perturbations),
+                                 "mirror": c_mirror, "exact_stages": int(cascade_exact_stages),
                                  "ridge": float(cascade_ridge), "noise": float(cascade_noise),
                                  "train_seconds": round(cascade_seconds, 3)}
     report(total, total, "done")

@@ -27,6 +27,7 @@ the two frames differ by the remaining error, which the later, finer stages see 
 
 from dataclasses import dataclass
 
+import cv2
 import numpy as np
 import scipy.linalg
 
@@ -185,18 +186,64 @@ class CascadedRegression:
         (N, 2) ndarray, image pixels.
         """
         s = np.asarray(shape, dtype=np.float64)
-        for st in self.stages[:n_stages]:
-            _, size = padded_frame(self.frame_size, self.diagonal, st.scale)
-            M = self.stage_matrix(s, st.scale)
-            canvas = extract_canvas(gray, M, size)
-            x = stage_descriptors(canvas, apply_affine(M, s), st).reshape(-1)
-            delta = (x @ st.weights).astype(np.float64) + st.bias  # scale-1 reference pixels
+        stages = self.stages[:n_stages]
+        if not stages:
+            return s
+        reduced = {}
+        for st in stages:
             M1 = compose_affine(_translate(self.pad, self.pad), similarity_matrix(s, self.reference_shape))
-            q = apply_affine(M1, s) + delta.reshape(-1, 2)
-            s = apply_affine(invert_affine(M1), q)
+            if st.scale not in reduced:
+                src, R = self._reduced(gray, M1, st.scale)
+                reduced[st.scale] = (src, invert_affine(R))
+            src, Rinv = reduced[st.scale]
+            M = compose_affine(level_matrix(st.scale), M1)
+            pts = apply_affine(M, s)
+            # Only the part of the stage canvas the descriptors read is resampled and filtered:
+            # with this margin every pooling window of every cell lies inside it, so the values
+            # are those of the whole canvas (what training computed).
+            _, (w, h) = padded_frame(self.frame_size, self.diagonal, st.scale)
+            r = (st.grid - 1) / 2.0 * st.cell + pooling_anchor_shift(st.cell, POOLING) + st.cell + 3
+            x0, y0 = np.maximum(np.floor(pts.min(axis=0) - r).astype(int), 0)
+            x1, y1 = np.minimum(np.ceil(pts.max(axis=0) + r).astype(int) + 1, [w, h])
+            if x1 - x0 < 2 or y1 - y0 < 2:  # the shape left the canvas: nothing to look at
+                x0, y0, x1, y1 = 0, 0, w, h
+            Mroi = compose_affine(_translate(-x0, -y0), M)
+            canvas = extract_canvas(src, compose_affine(Mroi, Rinv), (int(x1 - x0), int(y1 - y0)))
+            x = stage_descriptors(canvas, pts - [x0, y0], st).reshape(-1)
+            delta = (x @ st.weights).astype(np.float64) + st.bias  # scale-1 reference pixels
+            s = apply_affine(invert_affine(M1), apply_affine(M1, s) + delta.reshape(-1, 2))
             if record is not None:
                 record(s)
         return s
+
+    def _reduced(self, gray, M1, scale):
+        """The image area-averaged once to about a stage scale's resolution, and its matrix.
+
+        A large face would otherwise be anti-aliased again by every stage's canvas; and the canvas
+        of each stage then is a plain bilinear resampling, the same whatever part of it is cut
+        out (an area-averaging step would depend on where the cut starts). The part kept
+        covers the start's canvas with room for the shape to move (half the canvas on each side).
+        ``M1`` maps the image to the padded scale-1 canvas of the start. Returns ``(image, R)``
+        with ``R`` mapping original to reduced pixels (identity when the face is already small).
+        """
+        M = compose_affine(level_matrix(scale), M1)
+        zoom = float(np.sqrt(abs(np.linalg.det(M[:, :2]))))
+        ident = np.hstack([np.eye(2), np.zeros((2, 1))])
+        if zoom >= 0.75:
+            return gray, ident
+        _, (w, h) = padded_frame(self.frame_size, self.diagonal, scale)
+        corners = apply_affine(invert_affine(M), np.array([[-w / 2, -h / 2], [1.5 * w, -h / 2],
+                                                            [-w / 2, 1.5 * h], [1.5 * w, 1.5 * h]]))
+        H, W = gray.shape[:2]
+        x0, y0 = np.maximum(np.floor(corners.min(axis=0)).astype(int), 0)
+        x1, y1 = np.minimum(np.ceil(corners.max(axis=0)).astype(int), [W, H])
+        if x1 - x0 < 2 or y1 - y0 < 2:
+            return gray, ident
+        nw = max(int(round((x1 - x0) * zoom)), 1)
+        nh = max(int(round((y1 - y0) * zoom)), 1)
+        small = cv2.resize(np.asarray(gray[y0:y1, x0:x1], dtype=np.float32), (nw, nh), interpolation=cv2.INTER_AREA)
+        fx, fy = nw / (x1 - x0), nh / (y1 - y0)
+        return small, np.array([[fx, 0.0, fx * (0.5 - x0) - 0.5], [0.0, fy, fy * (0.5 - y0) - 0.5]])
 
 
 # ----------------------------------------------------------------------------------------------
@@ -286,8 +333,8 @@ class NormalEquations:
 
 
 def train_cascade(faces, reference_shape, frame_size, diagonal, template=None, stages=DEFAULT_STAGES,
-                  n_perturbations=10, noise=0.04, ridge=0.05, augment_mirror=False, seed=0,
-                  progress=None):
+                  n_perturbations=DEFAULT_PERTURBATIONS, noise=DEFAULT_NOISE, ridge=DEFAULT_RIDGE,
+                  augment_mirror=False, seed=0, exact_stages=0, progress=None):
     """Learn the stages of a :class:`CascadedRegression`.
 
     Parameters
@@ -311,6 +358,10 @@ def train_cascade(faces, reference_shape, frame_size, diagonal, template=None, s
     augment_mirror : bool
         Also learn from every face mirrored.
     seed : int
+    exact_stages : int
+        The first ``exact_stages`` stages learn from descriptors of canvases aligned to each
+        perturbed estimate, exactly what fitting computes (one set of maps per sample instead of
+        one per face: slower); later stages use the ground-truth-aligned canvas of each face.
     progress : callable, optional
         ``progress(done, total, message)`` once per face and stage; may raise to cancel.
 
@@ -354,9 +405,9 @@ def train_cascade(faces, reference_shape, frame_size, diagonal, template=None, s
                 g = _variant_shape(gt, canvas, v, template)
                 cur = current[j]
                 if prev is not None:
-                    cur = cur + _predict(img, cur, prev, ref_pad)
+                    cur = cur + _predict(img, cur, prev, ref_pad, k - 1 < exact_stages)
                     current[j] = cur
-                X = _descriptors_at(img, cur, scale, cell, grid)
+                X = _descriptors_at(img, cur, scale, cell, grid, k < exact_stages, ref_pad)
                 M = _gt_frames(cur, g, ref_pad)  # targets in the frame of each current estimate
                 ne.add(X, M)
                 j += 1
@@ -379,36 +430,45 @@ def _stage_canvas(img, scale):
     return (img if scale == 1.0 else extract_canvas(img, M, size)), M
 
 
-def _descriptors_at(img, shapes, scale, cell, grid):
-    canvas, M = _stage_canvas(img, scale)
-    pts = apply_affine(M, shapes.reshape(-1, 2)).reshape(shapes.shape)
-    return stage_descriptors(canvas, pts, (cell, grid))
+def _descriptors_at(img, shapes, scale, cell, grid, exact=False, ref_pad=None):
+    """Descriptors of ``shapes`` ``(P, N, 2)`` on a training face's padded canvas ``img``.
+
+    ``exact=False``: from one set of maps of the ground-truth-aligned canvas. ``exact=True``: each
+    shape from its own canvas, aligned to it, exactly as fitting sees it (one set of maps per shape).
+    """
+    if not exact:
+        canvas, M = _stage_canvas(img, scale)
+        pts = apply_affine(M, shapes.reshape(-1, 2)).reshape(shapes.shape)
+        return stage_descriptors(canvas, pts, (cell, grid))
+    h, w = img.shape[:2]
+    size = (int(np.ceil(w * scale)), int(np.ceil(h * scale)))
+    out = []
+    for s, N in zip(shapes, _normalising(shapes, ref_pad)):
+        M = compose_affine(level_matrix(scale), N)
+        out.append(stage_descriptors(extract_canvas(img, M, size), apply_affine(M, s), (cell, grid)))
+    return np.stack(out)
 
 
 def _normalising(shape, ref_pad):
-    """Similarity that puts ``shape`` on the padded reference (what fitting's canvas does)."""
-    return similarity_matrix(shape, ref_pad)
+    """Similarity that puts ``shape`` on the padded reference (what fitting's canvas does).
+
+    ``shape`` may be ``(N, 2)`` or a batch ``(P, N, 2)`` (then ``(P, 2, 3)`` matrices).
+    """
+    return similarity_matrix(shape, np.broadcast_to(ref_pad, np.shape(shape)))
 
 
 def _gt_frames(cur, gt, ref_pad):
     """Regression targets: ground truth minus estimate, in each estimate's normalised frame."""
-    out = np.empty((len(cur), cur.shape[1] * 2))
-    for p, s in enumerate(cur):
-        M = _normalising(s, ref_pad)
-        out[p] = (apply_affine(M, gt) - apply_affine(M, s)).reshape(-1)
-    return out
+    lin = _normalising(cur, ref_pad)[:, :, :2]  # (P, 2, 2); translation cancels in the difference
+    return np.einsum("pij,pnj->pni", lin, gt[None] - cur).reshape(len(cur), -1)
 
 
-def _predict(img, cur, stage, ref_pad):
+def _predict(img, cur, stage, ref_pad, exact=False):
     """Displacements (canvas pixels) a trained stage gives the estimates ``cur`` on a training canvas."""
-    X = _descriptors_at(img, cur, stage.scale, stage.cell, stage.grid)
-    delta = X @ stage.weights + stage.bias.astype(np.float32)  # in each estimate's normalised frame
-    out = np.empty_like(cur)
-    for p, s in enumerate(cur):
-        lin = _normalising(s, ref_pad)[:, :2]
-        # a displacement in the normalised frame maps back by the inverse linear part
-        out[p] = delta[p].reshape(-1, 2).astype(np.float64) @ np.linalg.inv(lin).T
-    return out
+    X = _descriptors_at(img, cur, stage.scale, stage.cell, stage.grid, exact, ref_pad)
+    delta = (X @ stage.weights).astype(np.float64) + stage.bias  # in each estimate's normalised frame
+    inv = np.linalg.inv(_normalising(cur, ref_pad)[:, :, :2])  # back by the inverse linear part
+    return np.einsum("pij,pnj->pni", inv, delta.reshape(len(cur), -1, 2))
 
 
 def face_canvas(gray, shape, reference_shape, frame_size, diagonal):

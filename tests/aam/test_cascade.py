@@ -60,6 +60,32 @@ def test_cascade_then_aam_and_fit_options(cascade_model):
         model.fit(images[0], start, fitter="cascade+accurate", max_iters=[3])
 
 
+def test_stage_reads_only_the_region_it_needs(cascade_model):
+    """Fitting resamples only the part of each stage canvas around the landmarks; same result as the whole canvas."""
+    from aam.canvas import extract_canvas
+    from aam.fitting.cascade import padded_frame, stage_descriptors
+    from aam.procrustes import apply_affine, invert_affine
+
+    from aam.fitting.cascade import CascadedRegression
+
+    model, images, shapes = cascade_model
+    # the scale-1 stages: the synthetic faces are the model's size, so no stage area-averages
+    full = model.cascade
+    casc = CascadedRegression([st for st in full.stages if st.scale == 1.0], full.reference_shape,
+                              full.frame_size, full.diagonal)
+    gray, gt = images[1], shapes[1]
+    s = perturbed_start(model.reference_shape, gt, seed=9, noise=0.04)
+    got = casc.run(gray, s)
+    for st in casc.stages:  # the plain way: the whole padded canvas at every stage
+        _, size = padded_frame(casc.frame_size, casc.diagonal, st.scale)
+        M = casc.stage_matrix(s, st.scale)
+        x = stage_descriptors(extract_canvas(gray, M, size), apply_affine(M, s), st).reshape(-1)
+        d = (x @ st.weights).astype(np.float64) + st.bias
+        M1 = casc.stage_matrix(s, 1.0)
+        s = apply_affine(invert_affine(M1), apply_affine(M1, s) + d.reshape(-1, 2))
+    np.testing.assert_allclose(got, s, atol=1e-3)
+
+
 def test_models_without_cascade_refuse_cascade_fitters():
     images, shapes = synthetic.dataset(6, seed=2)
     model = train_aam(images, shapes, IBUG68, diagonal=80, n_shape=(2, 3), n_appearance=(3, 4))

@@ -1,0 +1,189 @@
+"""The cascaded fitter against the AAM fitters on LFPW, from the shared start shapes (issue 12).
+
+    python -m benchmarks.cascade --train ../shared/datasets/lfpw/trainset \\
+                                 --test ../shared/datasets/lfpw/testset
+
+Same inputs and preprocessing as ``benchmarks.vs_menpofit`` (its ``load_inputs``: greyscale crops
+with menpo's 50 % margin, the ``init_procrustes`` start shapes moved into the crop), the same model
+size (reference diagonal 150, scales 0.5/1.0, 5/15 shape and 50/150 appearance modes, IGO), and the
+same scoring (``benchmarks.common``). One model is trained with a cascade (``--stages`` stages,
+``--perturbations`` perturbed starts per image, ``--mirror`` to add the mirrored images); its rows:
+
+* ``fast`` / ``accurate`` - the AAM's project-out and Wiberg fitters alone, ``[10, 10]`` iterations
+  (the rows of ``benchmarks.vs_menpofit``);
+* ``cascade`` - the learned cascade alone (``fitter="cascade"``), and ``cascade_stages`` the mean
+  NME after each of its stages;
+* ``cascade+accurate`` / ``cascade+fast`` - the cascade, then that AAM fitter at the finest level
+  (``--refine-iters`` iterations at most).
+
+Timing: only the fit call, per image, after one untimed warm-up, wall-clock (``fit_ms_median``)
+and process CPU (``fit_cpu_ms_median``), BLAS/OpenMP threads set to ``--blas-threads`` (1). The
+training time excludes image loading; ``peak_rss_mb`` is the process's peak resident memory after
+training (images loaded by the benchmark included). The slow menpofit peer is not run here.
+The last stdout line is one JSON object.
+"""
+
+import argparse
+import json
+import os
+import resource
+import sys
+import time
+
+import numpy as np
+
+from benchmarks import common
+from benchmarks.vs_menpofit import THREAD_VARS, load_inputs
+
+SUMMARY_KEYS = ("fit_ms_median", "fit_cpu_ms_median", "nme_mean", "nme_median", "auc_0.08",
+                "failure_rate_0.08")
+
+
+def log(msg):
+    print(f"[cascade {time.strftime('%H:%M:%S')}] {msg}", file=sys.stderr, flush=True)
+
+
+def fit_rows(model, tests, test, fitters, max_iters):
+    """Score each fitter over the test images: ``{name: row}`` and per-stage cascade errors."""
+    gts = [t["gt"] for t in test]
+    rows = {}
+    stage_errors = None
+    for name in fitters:
+        kw = {"max_iters": max_iters[name]} if max_iters.get(name) is not None else {}
+        g0, off0 = tests[0]
+        model.fit(g0, test[0]["init"] - off0, fitter=name, **kw)  # untimed warm-up
+        out, ms, cpu, stage_shapes = [], [], [], []
+        for (g, off), t in zip(tests, test):
+            c1 = time.process_time()
+            t1 = time.perf_counter()
+            r = model.fit(g, t["init"] - off, fitter=name, record_costs=(name == "cascade"), **kw)
+            ms.append((time.perf_counter() - t1) * 1e3)
+            cpu.append((time.process_time() - c1) * 1e3)
+            out.append(np.asarray(r.shape) + off)
+            if name == "cascade":
+                stage_shapes.append([np.asarray(s) + off for s in r.shapes])
+        row = common.summarise(common.errors_of(out, gts), fit_ms=ms, fit_cpu_ms=cpu)
+        rows[name] = {k: row[k] for k in SUMMARY_KEYS}
+        if stage_shapes:
+            stage_errors = [float(np.mean([common.nme(s[k], g) for s, g in zip(stage_shapes, gts)]))
+                            for k in range(len(stage_shapes[0]))]
+        log(f"{name}: nme_mean {row['nme_mean']:.4f} median {row['nme_median']:.4f} "
+            f"fail {row['failure_rate_0.08']:.3f} fit_ms_median {row['fit_ms_median']:.2f}")
+    return rows, stage_errors
+
+
+def parse_stages(text):
+    """``"4"`` (a count) or ``"0.5,7,2;1,6,2"`` (scale,cell,grid per stage)."""
+    if ";" not in text and "," not in text:
+        return int(text)
+    return [(float(a), int(b), int(c)) for a, b, c in (s.split(",") for s in text.split(";") if s)]
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--train", required=True, help="folder of training images with .pts")
+    ap.add_argument("--test", required=True, help="folder of the LFPW test images with .pts")
+    ap.add_argument("--init-shapes", default=common.DEFAULT_INIT_SHAPES)
+    ap.add_argument("--init-key", default="init_procrustes")
+    ap.add_argument("--features", default="igo")
+    ap.add_argument("--stages", default="4", help="stage count, or scale,cell,grid;... per stage")
+    ap.add_argument("--perturbations", type=int, default=8)
+    ap.add_argument("--ridge", type=float, default=None)
+    ap.add_argument("--mirror", action="store_true", help="train on the mirrored images too")
+    ap.add_argument("--cascade-mirror", action="store_true",
+                    help="mirrored images for the cascade only (the AAM without them)")
+    ap.add_argument("--exact-stages", type=int, default=0,
+                    help="first cascade stages trained on canvases aligned to each perturbed start")
+    ap.add_argument("--refine-iters", default=None,
+                    help="AAM iterations after the cascade: N (finest level) or one per level, "
+                         "coarse to fine, e.g. 3,2 (default: the model's)")
+    ap.add_argument("--fitters", default="fast,accurate,cascade,cascade+fast,cascade+accurate")
+    ap.add_argument("--limit-train", type=int, default=None)
+    ap.add_argument("--limit-test", type=int, default=None)
+    ap.add_argument("--save-model", help="also write the trained model here (.aam)")
+    ap.add_argument("--load-model", help="fit with this .aam instead of training one (no training figures)")
+    ap.add_argument("--blas-threads", type=int, default=1)
+    args = ap.parse_args(argv)
+    if args.blas_threads > 0:
+        want = str(args.blas_threads)
+        if any(os.environ.get(k) != want for k in THREAD_VARS):
+            env = dict(os.environ, **{k: want for k in THREAD_VARS})
+            argv = sys.argv[1:] if argv is None else list(argv)
+            os.execve(sys.executable, [sys.executable, "-m", "benchmarks.cascade", *argv], env)
+
+    from aam.imageio import load_image
+
+    train, test = load_inputs(args.train, args.test, args.init_shapes, args.init_key,
+                              args.limit_train, args.limit_test)
+    t0 = time.perf_counter()
+    greys, shapes = [], []
+    for t in train:
+        g, off = common.crop_grey(load_image(t["image"]), t["gt"], 0.5)
+        greys.append(g.astype(np.float32))
+        shapes.append(t["gt"] - off)
+    tests = []
+    for t in test:
+        g, off = common.crop_grey(load_image(t["image"]), t["gt"], 0.5)
+        tests.append((g.astype(np.float32), off))
+    log(f"loaded {len(greys)} training and {len(tests)} test images in {time.perf_counter() - t0:.1f} s")
+    result = {"benchmark": "cascade", "n_train": len(train), "n_test": len(test), "init_key": args.init_key,
+              "machine": common.machine_info()}
+    start = common.summarise(common.errors_of([t["init"] for t in test], [t["gt"] for t in test]))
+    result["start"] = {k: start[k] for k in SUMMARY_KEYS if k in start}
+
+    if args.load_model:
+        from aam.model_io import load_aam
+
+        model = load_aam(args.load_model)
+        result["training"] = {"loaded": os.path.abspath(args.load_model), "provenance": model.provenance}
+    else:
+        model = _train(args, greys, shapes, result)
+    fitters = [f for f in args.fitters.split(",") if f]
+    max_iters = {"fast": [10, 10], "accurate": [10, 10]}
+    if args.refine_iters is not None:
+        it = [int(v) for v in args.refine_iters.split(",")] if "," in args.refine_iters else int(args.refine_iters)
+        max_iters.update({"cascade+fast": it, "cascade+accurate": it})
+    result["loadavg_before"] = common.machine_info()["loadavg"]
+    rows, stage_errors = fit_rows(model, tests, test, fitters, max_iters)
+    result["loadavg_after"] = common.machine_info()["loadavg"]
+    result["rows"] = rows
+    result["cascade_stage_nme_mean"] = stage_errors
+    result["best_fitter"] = model.best_fitter
+    print(json.dumps(common.rounded(result)))
+
+
+def _train(args, greys, shapes, result):
+    from aam.templates import IBUG68
+    from aam.training import train_aam
+
+    stages = parse_stages(args.stages)
+    kw = {} if args.ridge is None else {"cascade_ridge": args.ridge}
+    t0 = time.perf_counter()
+    c0 = time.process_time()
+    model = train_aam(greys, shapes, IBUG68, diagonal=150, scales=(0.5, 1.0), n_shape=(5, 15),
+                      n_appearance=(50, 150), features=args.features, augment_mirror=args.mirror,
+                      cascade_stages=stages, cascade_perturbations=args.perturbations,
+                      cascade_mirror=True if args.cascade_mirror else None,
+                      cascade_exact_stages=args.exact_stages, **kw)
+    train_s = time.perf_counter() - t0
+    train_cpu_s = time.process_time() - c0
+    peak_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+    log(f"trained in {train_s:.1f} s (cascade {model.provenance['cascade']['train_seconds']:.1f} s), "
+        f"peak RSS {peak_mb:.0f} MB")
+    if args.save_model:
+        from aam.model_io import save_aam
+
+        save_aam(model, args.save_model)
+    result["training"] = {"train_s": train_s, "train_cpu_s": train_cpu_s,
+                          "cascade_train_s": model.provenance["cascade"]["train_seconds"],
+                          "peak_rss_mb": peak_mb, "features": args.features, "mirror": args.mirror,
+                          "cascade_mirror": model.provenance["cascade"]["mirror"],
+                          "exact_stages": args.exact_stages,
+                          "perturbations": args.perturbations,
+                          "stages": [[st.scale, st.cell, st.grid] for st in model.cascade.stages],
+                          "ridge": model.provenance["cascade"]["ridge"]}
+    return model
+
+
+if __name__ == "__main__":
+    main()
