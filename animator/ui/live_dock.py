@@ -360,6 +360,7 @@ class LivePanel(QWidget):
         self._build_recording(lay)
 
         self.readout = QLabel("stopped")
+        self.readout.setWordWrap(True)  # the explained counts wrap instead of widening the dock
         self.readout.setTextInteractionFlags(Qt.TextInteractionFlag.TextSelectableByMouse)
         lay.addWidget(self.readout)
         self.model_label = QLabel("no model: load a .aam or train one")
@@ -604,8 +605,14 @@ class LivePanel(QWidget):
         for k in ("detect_track", "fit", "mesh"):
             if k in med:
                 parts.append(f"{k.replace('_', '/')} {med[k]:.1f} ms")
-        parts.append(f"shown {self.frames_shown}, dropped {s.frames_dropped}, face {s.frames_with_face}/{s.frames_out}")
+        parts.append(f"{s.frames_in} frames read, {s.frames_out} fitted, {self.frames_shown} shown")
+        if s.frames_dropped:
+            parts.append(f"{s.frames_dropped} skipped to keep up (by design: fitting is slower than the source plays)")
+        parts.append(f"face found in {s.frames_with_face} of the {s.frames_out} fitted")
         self.readout.setText(" · ".join(parts))
+        self.readout.setToolTip("fps: frames fitted per second. When fitting is slower than the camera or video "
+                                "plays, the newest frame is fitted and older ones are skipped, so the preview "
+                                "stays in real time; 'face found' counts the fitted frames only.")
 
     def _on_failed(self, message, tb):
         self._report("Live preview stopped", message)
