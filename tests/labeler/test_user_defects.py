@@ -207,3 +207,26 @@ def test_quit_during_training_cancels_cleanly(imm_project, make_window, qtbot):
     QApplication.processEvents()
     assert task.outcome == "cancelled"
     assert not w.project.lock.held
+
+
+def test_live_readout_explains_skipped_frames(make_window):
+    """Defect 8: 'face 148/148' for a 180-frame video, with no word about the 32 skipped frames."""
+    from types import SimpleNamespace
+
+    from animator.live.pipeline import RunStats
+
+    w = make_window()
+    panel = w.live_dock.panel
+    s = RunStats()
+    s.frames_in, s.frames_out, s.frames_dropped, s.frames_with_face = 180, 148, 32, 148
+    panel.thread = SimpleNamespace(stats=s)
+    panel.frames_shown = 148
+    try:
+        panel._update_readout()
+    finally:
+        panel.thread = None
+    text = panel.readout.text()
+    assert "180 frames read, 148 fitted, 148 shown" in text
+    assert "32 skipped to keep up (by design" in text
+    assert "face found in 148 of the 148 fitted" in text
+    assert "skipped" in panel.readout.toolTip()
