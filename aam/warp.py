@@ -82,6 +82,7 @@ class PiecewiseAffineWarp:
         self.mask = np.zeros((h, w), dtype=bool)
         self.mask[self.pixels[:, 1], self.pixels[:, 0]] = True
         self._neighbours = self._neighbour_index()
+        self._gradient_index()
         self._vertex_pairs()
 
     @property
@@ -132,6 +133,16 @@ class PiecewiseAffineWarp:
 
         return at(x - 1, y), at(x + 1, y), at(x, y - 1), at(x, y + 1)
 
+    def _gradient_index(self):
+        """Per pixel and axis: the two samples a mask-aware difference uses, and its 1 / spacing."""
+        own = np.arange(self.n_pixels)
+        self._grad_index = []
+        for lo, hi in (self._neighbours[:2], self._neighbours[2:]):
+            has_lo, has_hi = lo >= 0, hi >= 0
+            denom = has_lo.astype(np.float64) + has_hi.astype(np.float64)
+            inv = np.where(denom > 0, 1.0 / np.maximum(denom, 1.0), 0.0)
+            self._grad_index.append((np.where(has_lo, lo, own), np.where(has_hi, hi, own), inv))
+
     def _vertex_pairs(self):
         """(vertex, triangle) incidences and inverse reference triangle matrices, for composition."""
         tri = self.triangles
@@ -181,31 +192,27 @@ class PiecewiseAffineWarp:
         out[self.pixels[:, 1], self.pixels[:, 0]] = v
         return out
 
-    def gradient(self, values):
+    def gradient(self, values, dtype=np.float64):
         """Mask-aware image gradient of frame values.
 
-        Central differences where both neighbours are in the frame, one-sided at the border.
+        Central differences where both neighbours are in the frame, one-sided at the border
+        (zero for a pixel with neither neighbour).
 
         Parameters
         ----------
         values : (P, ...) array
+        dtype : numpy dtype
+            Of the computation and the result (float32 is faster, for per-iteration use).
 
         Returns
         -------
         (gx, gy) : two arrays shaped like ``values``
         """
-        v = np.asarray(values, dtype=np.float64)
-        left, right, up, down = self._neighbours
-        return self._diff(v, left, right), self._diff(v, up, down)
-
-    @staticmethod
-    def _diff(v, lo, hi):
-        has_lo, has_hi = lo >= 0, hi >= 0
-        vlo = np.where(_expand(has_lo, v), v[np.maximum(lo, 0)], v)
-        vhi = np.where(_expand(has_hi, v), v[np.maximum(hi, 0)], v)
-        denom = (has_lo.astype(np.float64) + has_hi.astype(np.float64))
-        denom[denom == 0] = 1.0
-        return (vhi - vlo) / _expand(denom, v)
+        v = np.asarray(values, dtype=dtype)
+        out = []
+        for lo, hi, inv in self._grad_index:
+            out.append((v[hi] - v[lo]) * _expand(inv.astype(dtype, copy=False), v))
+        return out[0], out[1]
 
     # ------------------------------------------------------------------ composition
     def compose(self, shape, reference_points):

@@ -140,16 +140,41 @@ class WibergInverseCompositional(_LevelFitter):
         P, C = self.P, self.C
         modes = Ut.reshape(m, P, C).transpose(1, 0, 2)  # (P, m, C)
         gx, gy = level.warp.gradient(modes)
-        # Gradients of each appearance mode, (P*C, m).
-        self.gUx = np.ascontiguousarray(gx.transpose(0, 2, 1).reshape(P * C, m), dtype=np.float32)
-        self.gUy = np.ascontiguousarray(gy.transpose(0, 2, 1).reshape(P * C, m), dtype=np.float32)
+        # Gradients of each appearance mode, (P*C, m) (only for the precomputation below: an
+        # iteration takes the gradient of the current appearance instead, see run()).
+        gUx = np.ascontiguousarray(gx.transpose(0, 2, 1).reshape(P * C, m), dtype=np.float32)
+        gUy = np.ascontiguousarray(gy.transpose(0, 2, 1).reshape(P * C, m), dtype=np.float32)
         # G(c) = U.T @ SD(c) = G0 + sum_k c_k G_k, each (m, n_p).
         n_p = self.basis.shape[1]
         self.G0 = Ut @ self.steepest_descent(self.gA0x, self.gA0y)
         T = np.empty((m, m, n_p), dtype=np.float32)
         for k in range(m):
-            T[k] = Ut @ self.steepest_descent(self.gUx[:, k], self.gUy[:, k])
+            T[k] = Ut @ self.steepest_descent(gUx[:, k], gUy[:, k])
         self.Gk = T.reshape(m, m * n_p)
+        self.Jxy = np.ascontiguousarray(np.vstack([self.Jx, self.Jy]), dtype=np.float32)  # (2P, n_p)
+
+    def _sd_products(self, c, e):
+        """``(SD.T @ SD, SD.T @ e)`` for the steepest-descent images of appearance ``A0 + U c``.
+
+        The gradient is linear, so the gradient of the current appearance equals
+        ``gA0 + sum_k c_k grad(U_k)``; taking it directly reads the ``(m, P*C)`` modes once instead
+        of two precomputed mode-gradient matrices of the same size (the iteration is memory-bound),
+        and the products are formed per pixel from the Jacobian without building the
+        ``(P*C, n_p)`` steepest-descent images.
+        """
+        P, C = self.P, self.C
+        a = (self.A0 + c @ self.Ut).reshape(P, C)
+        gx, gy = self.level.warp.gradient(a, dtype=np.float32)  # (P, C)
+        ev = e.reshape(P, C)
+        # per pixel, the 2x2 structure [[wxx, wxy], [wxy, wyy]] summed over channels
+        wxx = np.einsum("pc,pc->p", gx, gx)[:, None]
+        wxy = np.einsum("pc,pc->p", gx, gy)[:, None]
+        wyy = np.einsum("pc,pc->p", gy, gy)[:, None]
+        Jx, Jy = self.Jx32, self.Jy32
+        B = np.vstack([wxx * Jx + wxy * Jy, wxy * Jx + wyy * Jy])
+        H = (self.Jxy.T @ B).astype(np.float64)
+        g = np.concatenate([np.einsum("pc,pc->p", gx, ev), np.einsum("pc,pc->p", gy, ev)])
+        return H, (self.Jxy.T @ g).astype(np.float64)
 
     def run(self, features, shape, max_iters, tol, record):
         """Iterate from ``shape`` (canvas coordinates); return ``(shape, n_iters, converged, c)``."""
@@ -169,13 +194,13 @@ class WibergInverseCompositional(_LevelFitter):
             if cost > best[0] * (1.0 + 1e-4):  # a rising cost means the linearisation failed: keep the best
                 return self.shape(best[1]), it + 1, True, best[2]
             best = (cost, p, c)
-            sd = self.steepest_descent(self.gA0x + self.gUx @ c, self.gA0y + self.gUy @ c)
+            H_sd, b_sd = self._sd_products(c, e)
             G = self.G0 + (c @ self.Gk).reshape(m, n_p)
-            H = (sd.T @ sd).astype(np.float64) - (G.T @ G).astype(np.float64)
+            H = H_sd - (G.T @ G).astype(np.float64)
             if reg is None:
                 reg = 1e-6 * np.trace(H) / n_p * np.eye(n_p)
             # sd.T @ r = sd.T @ e - (U.T @ sd).T @ c, without forming r
-            dp = np.linalg.solve(H + reg, (sd.T @ e - G.T @ c).astype(np.float64))
+            dp = np.linalg.solve(H + reg, b_sd - (G.T @ c).astype(np.float64))
             new = self.compose(p, dp)
             done = converged(self.shape(p), self.shape(new), tol)
             p = new
