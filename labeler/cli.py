@@ -106,6 +106,8 @@ def _add_fit(sub):
                    help="fit from the face box scaled by each and keep the lowest cost")
     p.add_argument("--format", default="pts", choices=["pts", "json"])
     p.add_argument("--out", help="output folder (default: next to each image)")
+    from .cluster import add_cluster_arguments
+    add_cluster_arguments(p)
     p.set_defaults(func=cmd_fit)
 
 
@@ -135,7 +137,14 @@ def bbox_start(model, image, bbox=None):
 
 def cmd_fit(args):
     """``aam-workbench fit``: one :meth:`FacePipeline.process <animator.face_pipeline.FacePipeline.process>`
-    per image; a fit the component rejects is reported and not written."""
+    per image; a fit the component rejects is reported and not written. With ``--workers`` or
+    ``--scheduler`` the images are fitted on a Dask cluster (:func:`labeler.batch.fit_on_cluster`)."""
+    from .cluster import cluster_requested
+
+    if cluster_requested(args):
+        from .batch import fit_on_cluster
+
+        return fit_on_cluster(args)
     from aam.atomic import atomic_write_json
     from aam.imageio import load_image
     from aam.landmarks import write_pts
@@ -190,6 +199,8 @@ def _add_evaluate(sub):
     p.add_argument("--fitter", default="accurate", choices=["fast", "accurate"])
     p.add_argument("--limit", type=int, help="only the first N images")
     p.add_argument("--json", action="store_true", help="print one JSON line")
+    from .cluster import add_cluster_arguments
+    add_cluster_arguments(p)
     p.set_defaults(func=cmd_evaluate)
 
 
@@ -332,14 +343,65 @@ def cmd_evaluate(args):
 
     from .progress import TextProgress
 
-    model = load_aam(args.model)
-    out = evaluate(model, args.data, args.init, args.fitter, args.limit, None if args.json else TextProgress(label="fit "))
+    from .cluster import cluster_requested
+
+    if cluster_requested(args):
+        from .batch import evaluate_on_cluster
+
+        out = evaluate_on_cluster(args.model, args.data, args.init, args.fitter, args.limit,
+                                  None if args.json else TextProgress(label="fit "), args.workers, args.scheduler)
+    else:
+        model = load_aam(args.model)
+        out = evaluate(model, args.data, args.init, args.fitter, args.limit,
+                       None if args.json else TextProgress(label="fit "))
     if args.json:
         print(json.dumps(out))
     else:
         for k, v in out.items():
             print(f"{k:>20}: {v}")
     return 0
+
+
+def _add_annotate(sub):
+    from animator.face_pipeline import FIT_SETTINGS
+
+    from .batch import ANNOTATE_FORMATS
+
+    p = sub.add_parser("annotate", help="pre-annotate a collection of images (detect, place, fit) into a "
+                                        "labelling project or landmark files; resumable, optionally on a Dask cluster")
+    p.add_argument("model", help=".aam model file")
+    p.add_argument("images", nargs="+", help="image files and folders (walked recursively)")
+    p.add_argument("--out", required=True, help="labelling project folder (created or resumed), or output folder")
+    p.add_argument("--format", default="project", choices=ANNOTATE_FORMATS,
+                   help="project: 'auto' records the GUI opens (default); pts/json: one file per face; "
+                        "coco: per-image .json and one annotations.coco.json. Rejected fits go to review")
+    p.add_argument("--fitter", default=FIT_SETTINGS["fitter"], choices=["fast", "accurate"])
+    p.add_argument("--max-iters", type=int, default=FIT_SETTINGS["max_iters"], help="fitter iterations per scale")
+    p.add_argument("--face", default=FIT_SETTINGS["face_choice"], choices=["largest", "best"])
+    p.add_argument("--start-scales", type=float, nargs="+", default=list(FIT_SETTINGS["start_scales"]))
+    p.add_argument("--window", type=int, help="tasks in flight on a cluster (default: 4 per worker thread)")
+    p.add_argument("--json", action="store_true", help="print the summary as one JSON line")
+    from .cluster import add_cluster_arguments
+    add_cluster_arguments(p)
+    p.set_defaults(func=cmd_annotate)
+
+
+def cmd_annotate(args):
+    """``aam-workbench annotate``: :func:`labeler.batch.annotate`; exit status 1 when any image failed."""
+    from .batch import annotate
+    from .cluster import cluster_requested
+    from .progress import TextProgress
+
+    cluster_requested(args)  # both options, or a bad count: fail before any work
+    out = annotate(args.model, args.images, args.out, args.format, workers=args.workers, scheduler=args.scheduler,
+                   fitter=args.fitter, max_iters=args.max_iters, face_choice=args.face,
+                   start_scales=args.start_scales, window=args.window, progress=TextProgress(label="annotate "))
+    if args.json:
+        print(json.dumps(out))
+    else:
+        print(f"{out['ok']} annotated, {out['review']} to review, {out['failed']} failed, {out['skipped']} already "
+              f"done, {out['per_second']} images/s -> {out['out']}")
+    return 1 if out["failed"] else 0
 
 
 def _add_gui(sub):
@@ -363,6 +425,7 @@ def build_parser():
     _add_train(sub)
     _add_fit(sub)
     _add_evaluate(sub)
+    _add_annotate(sub)
     _add_gui(sub)
     for module in ("animator.cli_animate", "sample_projects.demo"):
         try:
@@ -371,8 +434,29 @@ def build_parser():
             if e.name != module:
                 raise
             continue
-        mod.add_parser(sub)
+        p = mod.add_parser(sub)
+        if module == "animator.cli_animate":
+            _add_cluster_to_animate(p)
     return parser
+
+
+def _add_cluster_to_animate(p):
+    """``animate --workers N | --scheduler ADDRESS`` (the option lives here: animator never imports labeler)."""
+    from .cluster import add_cluster_arguments
+
+    add_cluster_arguments(p)
+    run = p.get_default("func")
+
+    def run_animate(args):
+        from .cluster import cluster_requested
+
+        if cluster_requested(args):
+            from .batch import animate_on_cluster
+
+            return animate_on_cluster(args)
+        return run(args)
+
+    p.set_defaults(func=run_animate)
 
 
 def main(argv=None):
