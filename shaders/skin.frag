@@ -13,6 +13,18 @@
 //   USE_TEXTURE        1: multiply the albedo by u_albedo_tex
 //   USE_VERTEX_COLOR   1: per-vertex albedo (eyes, teeth ...) instead of u_albedo
 //   PIXEL_CURVATURE    1: curvature per pixel from derivatives instead of per vertex
+//   MATERIALS          1: per-vertex material (v_material: translucency, roughness, specular
+//                         scale, hair) on top of the per-vertex albedo (animator.render.materials)
+//   MATERIAL_KIND      0: skin (pre-integrated), 1: eye (sclera / iris / pupil / cornea, no skin
+//                         LUT), 2: other parts (teeth, tongue, lashes: wrapped diffuse)
+//   SHADOWS            1: key-light shadow map, 3x3 PCF taps of a depth-compare sampler
+//   SH_AMBIENT         1: ambient from 9 spherical-harmonic irradiance coefficients (u_sh)
+//   TONEMAP            1: filmic tone curve (ACES fit) after the exposure; 0: clip
+//   DETAIL             1: tiling pore / wrinkle normal + roughness map, triplanar in mesh space
+//   USE_NORMAL_MAP     1: tangent-space normal map through the UVs (a custom head's), tangent
+//                         frame from screen-space derivatives (Schueler 2013)
+//   USE_ROUGHNESS_MAP  1: roughness multiplier map through the UVs (r channel * 2)
+// MATERIAL_KIND 3 is the lashes: kind 2's shading, drawn as blended thin strands.
 #ifndef SKIN_MODE
 #define SKIN_MODE 1
 #endif
@@ -25,12 +37,38 @@
 #ifndef PIXEL_CURVATURE
 #define PIXEL_CURVATURE 0
 #endif
+#ifndef MATERIALS
+#define MATERIALS 0
+#endif
+#ifndef MATERIAL_KIND
+#define MATERIAL_KIND 0
+#endif
+#ifndef SHADOWS
+#define SHADOWS 0
+#endif
+#ifndef SH_AMBIENT
+#define SH_AMBIENT 0
+#endif
+#ifndef TONEMAP
+#define TONEMAP 0
+#endif
+#ifndef DETAIL
+#define DETAIL 0
+#endif
+#ifndef USE_NORMAL_MAP
+#define USE_NORMAL_MAP 0
+#endif
+#ifndef USE_ROUGHNESS_MAP
+#define USE_ROUGHNESS_MAP 0
+#endif
 
 in vec3 v_world;
 in vec3 v_normal;
 in float v_curvature;
 in vec2 v_uv;
 in vec3 v_color;
+in vec3 v_object;
+in vec4 v_material;
 
 out vec4 frag_color;
 
@@ -51,6 +89,23 @@ uniform float u_specular;          // rho_s of the skin specular
 uniform float u_phong_specular;
 uniform float u_phong_shininess;
 uniform float u_exposure;
+uniform sampler2DShadow u_shadow_map; // key light depth, compare mode
+uniform vec2 u_shadow_texel;       // 1 / shadow map size
+uniform float u_shadow_bias;       // depth bias (shadow map depth units)
+uniform float u_shadow_normal_offset; // world units along the normal
+uniform mat4 u_light_vp;           // world -> shadow map clip space
+uniform vec3 u_sh[9];              // irradiance SH coefficients (already convolved), linear
+uniform sampler2D u_detail;        // rg: normal xy * 0.5 + 0.5, b: roughness multiplier * 0.5
+uniform float u_detail_scale;      // tiles per mesh unit
+uniform float u_detail_strength;   // normal perturbation strength
+uniform vec3 u_eye_center[2];      // eyeball centres in mesh space (x > 0 first)
+uniform float u_eye_radius;
+uniform vec3 u_iris_color;         // linear
+uniform float u_iris_size;         // sin of the iris's angular radius seen from the eye centre
+uniform float u_pupil_size;        // likewise for the pupil
+uniform mat3 u_model_rot;          // mesh -> world rotation
+uniform sampler2D u_normal_map;    // tangent-space normal * 0.5 + 0.5
+uniform sampler2D u_roughness_map; // r: roughness multiplier * 0.5
 
 vec3 srgb_encode(vec3 c) {
     // 1.055 c^(1/2.4) - 0.055 from three square roots (Taylor's fit): within 0.25 of an 8-bit
@@ -79,24 +134,86 @@ float fresnel_schlick(vec3 H, vec3 V, float F0) {
     return e + F0 * (1.0 - e);
 }
 
-float ks_specular(vec3 N, vec3 L, vec3 V) {
-    float ndotl = dot(N, L);
-    if (ndotl <= 0.0) return 0.0;
-    vec3 h = L + V;                       // unnormalised half vector: |h|^2 = 4 cos^2(half angle)
-    vec3 H = normalize(h);
-    float ndoth = max(dot(N, H), 0.0);
-    float v = (u_roughness - u_m_min) / (1.0 - u_m_min);
-    float p1 = 2.0 * texture(u_beckmann_lut, lut_coord(vec2(ndoth, v), u_beckmann_lut_size)).r;
-    float p2 = p1 * p1;
-    float p4 = p2 * p2;
-    float ph = p4 * p4 * p2;              // (2 t)^10 undoes the table's encoding t = 0.5 P^0.1
-    float F = fresnel_schlick(H, V, 0.028);
-    return ndotl * u_specular * max(ph * F / dot(h, h), 0.0);
+float shadow_factor(vec3 N, vec3 L) {
+#if SHADOWS
+    // normal offset: look the depth up a little off the surface, so that a surface does not
+    // shadow itself where the map's texels and the PCF footprint slope across it
+    vec4 q = u_light_vp * vec4(v_world + N * u_shadow_normal_offset, 1.0);
+    vec3 p = q.xyz / q.w * 0.5 + 0.5;
+    if (p.x <= 0.0 || p.x >= 1.0 || p.y <= 0.0 || p.y >= 1.0) return 1.0;
+    float slope = clamp(1.0 - max(dot(N, L), 0.0), 0.0, 1.0);
+    float ref = p.z - u_shadow_bias * (1.0 + 3.0 * slope);
+    float sum = 0.0;
+    // 3x3 taps, each a bilinear 2x2 depth comparison: a 4-texel-wide soft edge
+    for (int i = -1; i <= 1; ++i)
+        for (int j = -1; j <= 1; ++j)
+            sum += texture(u_shadow_map, vec3(p.xy + vec2(i, j) * u_shadow_texel * 1.5, ref));
+    return sum / 9.0;
+#else
+    return 1.0;
+#endif
 }
+
+vec3 ambient_light(vec3 N) {
+#if SH_AMBIENT
+    // Ramamoorthi & Hanrahan 2001: irradiance from 9 coefficients, basis constants folded in
+    return max(u_sh[0]
+        + u_sh[1] * N.y + u_sh[2] * N.z + u_sh[3] * N.x
+        + u_sh[4] * (N.x * N.y) + u_sh[5] * (N.y * N.z) + u_sh[6] * (3.0 * N.z * N.z - 1.0)
+        + u_sh[7] * (N.x * N.z) + u_sh[8] * (N.x * N.x - N.y * N.y), vec3(0.0));
+#else
+    return u_ambient;
+#endif
+}
+
+vec3 tone_map(vec3 c) {
+#if TONEMAP
+    c *= u_exposure;
+    return clamp((c * (2.51 * c + 0.03)) / (c * (2.43 * c + 0.59) + 0.14), 0.0, 1.0);  // ACES (Narkowicz)
+#else
+    return c * u_exposure;
+#endif
+}
+
+#if DETAIL
+// triplanar fetch of the tiling detail map: perturbed normal (world) and roughness multiplier
+vec3 detail_normal(vec3 N, out float rough_mul) {
+    vec3 n_obj = normalize(transpose(u_model_rot) * N);
+    vec3 w = abs(n_obj);
+    w = w * w;
+    w = w * w;
+    w /= (w.x + w.y + w.z);
+    vec3 q = v_object * u_detail_scale;
+    vec4 tx = texture(u_detail, q.yz);
+    vec4 ty = texture(u_detail, q.xz);
+    vec4 tz = texture(u_detail, q.xy);
+    vec2 dx = tx.rg * 2.0 - 1.0, dy = ty.rg * 2.0 - 1.0, dz = tz.rg * 2.0 - 1.0;
+    rough_mul = 2.0 * (w.x * tx.b + w.y * ty.b + w.z * tz.b);
+    // swizzled tangent offsets of each projection, weighted (a "UDN" blend)
+    vec3 offs = w.x * vec3(0.0, dx.x, dx.y) + w.y * vec3(dy.x, 0.0, dy.y) + w.z * vec3(dz.x, dz.y, 0.0);
+    return normalize(N + u_detail_strength * (u_model_rot * offs));
+}
+#endif
+
+#if USE_NORMAL_MAP
+vec3 perturb_normal(vec3 N, vec3 p, vec2 uv) {
+    vec3 dp1 = dFdx(p), dp2 = dFdy(p);
+    vec2 duv1 = dFdx(uv), duv2 = dFdy(uv);
+    vec3 dp2perp = cross(dp2, N), dp1perp = cross(N, dp1);
+    vec3 T = dp2perp * duv1.x + dp1perp * duv2.x;
+    vec3 B = dp2perp * duv1.y + dp1perp * duv2.y;
+    float invmax = inversesqrt(max(max(dot(T, T), dot(B, B)), 1e-20));
+    vec3 t = texture(u_normal_map, v_uv).xyz * 2.0 - 1.0;
+    return normalize(mat3(T * invmax, B * invmax, N) * t);
+}
+#endif
 
 void main() {
     vec3 N = normalize(v_normal);
     if (!gl_FrontFacing) N = -N;          // open meshes (neck, mouth) show their inside
+#if USE_NORMAL_MAP
+    N = perturb_normal(N, v_world, v_uv);
+#endif
     vec3 L = normalize(u_light_dir);
     vec3 V = normalize(u_camera - v_world);
 #if USE_VERTEX_COLOR
@@ -110,21 +227,103 @@ void main() {
 
     vec3 color;
     float ndotl = dot(N, L);
-#if SKIN_MODE
+#if SKIN_MODE && MATERIALS && MATERIAL_KIND == 1
+    // ---- eye: sclera, iris, pupil from the direction out of the eyeball centre; own shading
+    vec3 c = v_object.x > 0.0 ? u_eye_center[0] : u_eye_center[1];
+    vec3 d = normalize(v_object - c);
+    float r = length(d.xy) * step(0.0, d.z) + step(d.z, 0.0);   // sin of the angle off the gaze (+z)
+    float ang = atan(d.y, d.x);
+    float fibres = 0.75 + 0.25 * sin(ang * 37.0 + 9.0 * r) * sin(ang * 23.0 - 5.0 * r);
+    float limbus = smoothstep(u_iris_size * 0.78, u_iris_size, r);
+    vec3 iris = u_iris_color * fibres * mix(1.0, 0.35, limbus) * mix(1.25, 0.8, r / u_iris_size);
+    float in_iris = 1.0 - smoothstep(u_iris_size * 0.97, u_iris_size * 1.03, r);
+    float in_pupil = 1.0 - smoothstep(u_pupil_size * 0.9, u_pupil_size * 1.1, r);
+    vec3 sclera = albedo * mix(1.0, 0.82, smoothstep(0.55, 0.95, r));   // greyer towards the corners
+    vec3 eye_albedo = mix(mix(sclera, iris, in_iris), vec3(0.008), in_pupil);
+    vec3 En = normalize(u_model_rot * d);                                // the eyeball's smooth normal
+    float s = shadow_factor(En, L);
+    float wrap = max((dot(En, L) + 0.25) / 1.25, 0.0);
+    color = eye_albedo * (wrap * s * u_light_color + ambient_light(En));
+    // cornea: a sharp, strong highlight over the iris and a weak one over the wet sclera
+    vec3 H = normalize(L + V);
+    float glint = pow(max(dot(En, H), 0.0), 600.0) * mix(0.6, 6.0, in_iris);
+    float Fv = fresnel_schlick(En, V, 0.025);
+    color += (glint * s * u_light_color) + Fv * 0.3 * ambient_light(reflect(-V, En));
+#elif SKIN_MODE && MATERIALS && MATERIAL_KIND >= 2
+    // ---- teeth, tongue, lashes: wrapped diffuse, a dull specular
+    float s = shadow_factor(N, L);
+    float wrap = max((ndotl + 0.3) / 1.3, 0.0);
+    vec3 H = normalize(L + V);
+    float spec = pow(max(dot(N, H), 0.0), mix(80.0, 8.0, v_material.y)) * 0.25 * v_material.z;
+    color = albedo * (wrap * s * u_light_color + ambient_light(N)) + spec * s * u_light_color;
+#elif SKIN_MODE
 #if PIXEL_CURVATURE
     // Penner's per-pixel estimate |dN| / |dP| from screen-space derivatives
     float curvature = length(fwidth(v_normal)) / max(length(fwidth(v_world)), 1e-8);
 #else
     float curvature = v_curvature;
 #endif
+#if MATERIALS
+    float translucency = v_material.x;
+    float roughness = clamp(u_roughness * v_material.y, u_m_min, 1.0);
+#if USE_ROUGHNESS_MAP
+    roughness = clamp(roughness * 2.0 * texture(u_roughness_map, v_uv).r, u_m_min, 1.0);
+#endif
+    float spec_scale = v_material.z;
+    curvature *= 1.0 + 1.5 * translucency;          // thin, translucent parts scatter further
+#else
+    float translucency = 0.0;
+    float roughness = u_roughness;
+    float spec_scale = 1.0;
+#endif
+    vec3 Ns = N;                                    // specular normal
+#if DETAIL
+    float rough_mul;
+    Ns = detail_normal(N, rough_mul);
+    roughness = clamp(roughness * rough_mul, u_m_min, 1.0);
+    // scattering blurs the fine relief for the diffuse: a little of it only
+    vec3 Nd = normalize(mix(N, Ns, 0.3));
+    ndotl = dot(Nd, L);
+#endif
+    float s = shadow_factor(N, L);
+    // penumbrae of skin are red: light scattered under the skin into the shadow's edge
+    vec3 shadow_rgb = vec3(pow(s, 0.7), pow(s, 1.1), pow(s, 1.3));
     vec2 t = vec2(ndotl * 0.5 + 0.5, curvature * u_curvature_scale);
     vec3 diffuse = texture(u_diffuse_lut, lut_coord(t, u_diffuse_lut_size)).rgb;
-    color = albedo * (diffuse * u_light_color + u_ambient) + ks_specular(N, L, V) * u_light_color;
+    // light through thin parts (ears, nostrils) from behind
+    vec3 transmit = translucency * vec3(1.0, 0.32, 0.18) * pow(max(-ndotl, 0.0), 1.5) * max(dot(-L, V), 0.2) * 0.6;
+    float m_v = (roughness - u_m_min) / (1.0 - u_m_min);
+    vec3 H = L + V;
+    float spec = 0.0;
+    float ndl_s = dot(Ns, L);
+    if (ndl_s > 0.0) {
+        vec3 Hn = normalize(H);
+        float p1 = 2.0 * texture(u_beckmann_lut, lut_coord(vec2(max(dot(Ns, Hn), 0.0), m_v), u_beckmann_lut_size)).r;
+        float p2 = p1 * p1;
+        float p4 = p2 * p2;
+        spec = ndl_s * u_specular * spec_scale * max(p4 * p4 * p2 * fresnel_schlick(Hn, V, 0.028) / dot(H, H), 0.0);
+    }
+    color = albedo * (diffuse * shadow_rgb * u_light_color + transmit * u_light_color + ambient_light(N))
+            + spec * s * u_light_color;
 #else
     float lambert = max(ndotl, 0.0);
     vec3 R = reflect(-L, N);
     float phong = ndotl > 0.0 ? pow(max(dot(R, V), 0.0), u_phong_shininess) : 0.0;
-    color = albedo * (lambert * u_light_color + u_ambient) + u_phong_specular * phong * u_light_color;
+    float s = shadow_factor(N, L);
+    color = albedo * (lambert * s * u_light_color + ambient_light(N)) + u_phong_specular * phong * s * u_light_color;
 #endif
-    frag_color = vec4(srgb_encode(color * u_exposure), 1.0);
+    float alpha = 1.0;
+#if SKIN_MODE && MATERIALS && MATERIAL_KIND == 3
+    // lashes: ~45 strands across the lid (u runs along it), anti-aliased by their screen width;
+    // where they get thinner than a pixel they blend to their mean coverage
+    float f = v_uv.x * 950.0;
+    float fw = max(fwidth(f), 1e-4);
+    float cov = clamp((0.2 - abs(fract(f) - 0.5)) / fw + 0.5, 0.0, 1.0);
+    // thin towards the tips: the roots lie on the lid margin, next to the eyeball's surface
+    vec3 ec = v_object.x > 0.0 ? u_eye_center[0] : u_eye_center[1];
+    float out_of_eye = length(v_object - ec) - u_eye_radius;
+    float taper = 1.0 - smoothstep(0.02 * u_eye_radius, 0.22 * u_eye_radius, out_of_eye);
+    alpha = 0.9 * taper * mix(cov * taper, 0.35, smoothstep(0.4, 1.2, fw));
+#endif
+    frag_color = vec4(srgb_encode(tone_map(color)), alpha);
 }

@@ -1,5 +1,6 @@
 #version 330 core
-// Head vertex shader shared by the pre-integrated skin and the Lambert + Phong modes.
+// Head vertex shader shared by the pre-integrated skin, the eye and part materials and the
+// Lambert + Phong mode (unused outputs are dropped by the compiler).
 // The model matrix is a rigid motion (rotation about the framing centre), so mat3(u_model)
 // transforms normals without an inverse transpose.
 
@@ -12,8 +13,11 @@ in vec3 in_normal;
 in float in_curvature;   // 1 / mesh units, per vertex (animator.curvature)
 in vec2 in_uv;
 in vec3 in_color;        // linear per-vertex albedo (used when USE_VERTEX_COLOR)
+in vec4 in_material;     // (translucency, roughness, specular scale, hair) per vertex (MATERIALS)
 
 out vec3 v_world;
+out vec3 v_object;
+out vec4 v_material;
 out vec3 v_normal;
 out float v_curvature;
 out vec2 v_uv;
@@ -26,5 +30,7 @@ void main() {
     v_curvature = in_curvature;
     v_uv = in_uv;
     v_color = in_color;
+    v_object = in_position;
+    v_material = in_material;
     gl_Position = u_proj * u_view * world;
 }

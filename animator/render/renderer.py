@@ -457,10 +457,24 @@ class HeadRenderer:
         self._use_texture = False
         self._use_vertex_color = False
         self.curvature_source = "vertex"
-        self._program(self._features("skin"))  # fail here, not at the first frame, when the shaders do not compile
         self._diffuse_tex = self._beckmann_tex = None
         self.set_luts(diffuse, beckmann, r_min_mm, m_min)
         self._albedo_tex = self.ctx.texture((1, 1), 3, bytes([255, 255, 255]))
+        self._shadow_sources = (load_shader("shadow.vert"), load_shader("shadow.frag"))
+        self._shadow_prog = None
+        self._shadow_vao = None
+        self._shadow_tex = self._shadow_fbo = None
+        self._detail_tex = None
+        self._normal_tex = self._rough_tex = None
+        self._materials = None
+        self._light_vp = None
+        self._groups = ()        # (kind, first face, count, culled) per draw, see set_mesh
+        self.look = "realistic"
+        self.ambient_sh = None   # (9, 3) SH coefficients; None: animator.render.lighting.studio_environment
+        self.shadow_bias_texels = 1.0
+        self.shadow_normal_offset_texels = 2.5
+        self.detail_scale = 1.6      # tiles per mesh unit (1 cm for the default head)
+        self.detail_strength = 0.5
 
         self.mode = "skin"
         self.light_dir = np.array([-0.6, 0.45, 0.65])
@@ -473,7 +487,8 @@ class HeadRenderer:
         self.phong_shininess = 30.0
         self.curvature_scale = 2.0
         self.mm_per_unit = None
-        self.exposure = 1.0
+        self.exposure = 1.0   # the realistic look's filmic curve uses exposure_realistic instead
+        self.exposure_realistic = 1.35
         self.background = np.array([0.12, 0.12, 0.14])
         self.fov_y = 30.0
         self.curvature_smooth = 2
@@ -490,6 +505,7 @@ class HeadRenderer:
         self._fbo_key = None
         self.last_camera = None
         self.set_quality(None)
+        self._program(self._features("skin"))  # fail here, not at the first frame, when the shaders do not compile
 
     @_gl
     def set_luts(self, diffuse=None, beckmann=None, r_min_mm: float | None = None, m_min: float | None = None):
@@ -550,7 +566,7 @@ class HeadRenderer:
 
     @_gl
     def set_mesh(self, vertices, faces, normals=None, curvature=None, uvs=None, colors=None,
-                 reframe: bool = True):
+                 reframe: bool = True, materials=None):
         """Upload a new mesh (any topology).
 
         Parameters
@@ -568,6 +584,9 @@ class HeadRenderer:
             replaces :attr:`albedo` when given.
         reframe : bool
             Re-centre the camera on this mesh's bounding box.
+        materials : animator.render.materials.HeadMaterials, optional
+            Per-vertex materials (regional skin, brows, hair, eyes, mouth parts); their albedo
+            replaces ``colors``.  Used by the ``"realistic"`` :attr:`look` in skin mode.
         """
         v = np.asarray(vertices, dtype=np.float64)
         f = np.asarray(faces)
@@ -586,6 +605,11 @@ class HeadRenderer:
         self._estimator = MeshCurvature(f, len(v))
         self._n_vertices = len(v)
         self._release_mesh()
+        if materials is not None:
+            if materials.n_vertices != len(v):
+                raise MeshError(f"materials are for {materials.n_vertices} vertices, the mesh has {len(v)}")
+            colors = materials.albedo
+        self._materials = materials
         self._use_vertex_color = colors is not None
         if colors is None:
             col = np.ones((len(v), 3), dtype="f4")
@@ -594,15 +618,30 @@ class HeadRenderer:
             if col.shape != (len(v), 3):
                 raise MeshError(f"colors must be ({len(v)}, 3), got shape {col.shape}")
             col = srgb_to_linear(np.clip(col, 0.0, 1.0)).astype("f4")
+        if materials is None:
+            mat = np.tile(np.array([0.0, 1.0, 1.0, 0.0], dtype="f4"), (len(v), 1))
+            kind = np.zeros(len(f), dtype=np.int64)
+        else:
+            mat = materials.params.astype("f4")
+            kind = materials.kind.astype(np.int64)[f[:, 0]]
         self._vbo = self.ctx.buffer(reserve=len(v) * 7 * 4, dynamic=True)
-        # uv and colour never change with the expression: one static buffer, 5 floats a vertex
-        self._uvbo = self.ctx.buffer(np.ascontiguousarray(np.c_[uv, col], dtype="f4").tobytes())
-        # closed parts first, so that they can be drawn with back faces culled and the open rest
-        # without; in each, nearest triangles first (the camera looks down -z): the depth test
-        # then rejects most hidden fragments before they are shaded (llvmpipe: ~30 % faster)
+        # uv, colour and material never change with the expression: one static buffer, 9 floats a vertex
+        self._uvbo = self.ctx.buffer(np.ascontiguousarray(np.c_[uv, col, mat], dtype="f4").tobytes())
+        # faces grouped by material kind (one program each); in each, closed parts first, so that
+        # they can be drawn with back faces culled and the open rest without; then nearest
+        # triangles first (the camera looks down -z): the depth test rejects most hidden
+        # fragments before they are shaded (llvmpipe: ~30 % faster)
         closed = closed_faces(f, len(v))
-        order = np.lexsort((-v[f].mean(axis=1)[:, 2], ~closed))
+        order = np.lexsort((-v[f].mean(axis=1)[:, 2], ~closed, kind))
         self._n_closed, self._n_faces = int(closed.sum()), len(f)
+        groups, first = [], 0
+        for k in np.unique(kind):
+            for c in (True, False):
+                count = int(((kind == k) & (closed == c)).sum())
+                if count:
+                    groups.append((int(k), first, count, c))
+                    first += count
+        self._groups = tuple(groups)
         self._ibo = self.ctx.buffer(np.ascontiguousarray(f[order], dtype="u4").tobytes())
         if reframe:
             lo, hi = v.min(axis=0), v.max(axis=0)
@@ -679,12 +718,22 @@ class HeadRenderer:
 
     # ---------------------------------------------------------------- drawing
 
-    def _features(self, mode: str) -> tuple:
+    def _features(self, mode: str, kind: int = 0) -> tuple:
         if mode not in ("skin", "lambert"):
             raise ValueError(f"mode must be 'skin' or 'lambert', got {mode!r}")
+        if self.look not in ("realistic", "classic"):
+            raise ValueError(f"look must be 'realistic' or 'classic', got {self.look!r}")
+        real = self.look == "realistic"
+        materials = int(real and mode == "skin" and self._materials is not None)
+        q = self.quality
         return (("SKIN_MODE", int(mode == "skin")), ("USE_TEXTURE", int(self._use_texture)),
                 ("USE_VERTEX_COLOR", int(self._use_vertex_color)),
-                ("PIXEL_CURVATURE", int(mode == "skin" and self.curvature_source == "pixel")))
+                ("PIXEL_CURVATURE", int(mode == "skin" and self.curvature_source == "pixel")),
+                ("MATERIALS", materials), ("MATERIAL_KIND", int(kind) if materials else 0),
+                ("SHADOWS", int(real and q.shadows)), ("SH_AMBIENT", int(real)), ("TONEMAP", int(real)),
+                ("DETAIL", int(real and q.detail and mode == "skin" and kind == 0)),
+                ("USE_NORMAL_MAP", int(real and self._normal_tex is not None)),
+                ("USE_ROUGHNESS_MAP", int(real and self._rough_tex is not None)))
 
     def _program(self, key: tuple):
         """The program for a feature set (:meth:`_features`), compiled on first use."""
@@ -701,16 +750,16 @@ class HeadRenderer:
             self._programs[key] = prog
         return prog
 
-    def _vertex_array(self, mode: str):
-        """The program for ``mode`` and the current mesh bound to it (one vertex array per program)."""
-        key = self._features(mode)
+    def _vertex_array(self, mode: str, kind: int = 0):
+        """The program for ``mode`` and material ``kind`` and the current mesh bound to it (one vertex array per program)."""
+        key = self._features(mode, kind)
         prog = self._program(key)
         vao = self._vaos.get(key)
         if vao is None:
             vao = self.ctx.vertex_array(
                 prog,
                 [(self._vbo, "3f 3f 1f", "in_position", "in_normal", "in_curvature"),
-                 (self._uvbo, "2f 3f", "in_uv", "in_color")],
+                 (self._uvbo, "2f 3f 4f", "in_uv", "in_color", "in_material")],
                 index_buffer=self._ibo, index_element_size=4, skip_errors=True)
             self._vaos[key] = vao
         return prog, vao
@@ -739,13 +788,109 @@ class HeadRenderer:
         put("u_specular", float(self.specular))
         put("u_phong_specular", float(self.phong_specular))
         put("u_phong_shininess", float(self.phong_shininess))
-        put("u_exposure", float(self.exposure))
+        real = self.look == "realistic"
+        put("u_exposure", float(self.exposure_realistic if real else self.exposure))
         put("u_diffuse_lut", 0)
         put("u_beckmann_lut", 1)
         put("u_albedo_tex", 2)
         self._diffuse_tex.use(0)
         self._beckmann_tex.use(1)
         self._albedo_tex.use(2)
+        if not real:
+            return
+        rot = cam.model[:3, :3]
+        u = prog.get("u_model_rot", None)
+        if u is not None:
+            u.write(np.ascontiguousarray(rot.T, dtype="f4").tobytes())
+        u = prog.get("u_sh", None)
+        if u is not None:
+            u.write(np.ascontiguousarray(self._sh_coefficients(), dtype="f4").tobytes())
+        if self._light_vp is not None:
+            u = prog.get("u_light_vp", None)
+            if u is not None:
+                u.write(_gl_matrix(self._light_vp))
+            size = self._shadow_tex.size[0]
+            put("u_shadow_texel", (1.0 / size, 1.0 / size))
+            # depth range of the light's box is 3 radii; bias a few texels' worth of depth
+            put("u_shadow_bias", float(self.shadow_bias_texels * (2.0 / size) / 3.0))
+            put("u_shadow_normal_offset", float(self.shadow_normal_offset_texels * 2.0 * self._radius / size))
+            put("u_shadow_map", 3)
+            self._shadow_tex.use(3)
+        m = self._materials
+        if m is not None and m.eye_centers is not None:
+            u = prog.get("u_eye_center", None)
+            if u is not None:
+                u.write(np.ascontiguousarray(m.eye_centers, dtype="f4").tobytes())
+            put("u_eye_radius", float(m.eye_radius))
+            put("u_iris_color", tuple(srgb_to_linear(m.iris_color)))
+            put("u_iris_size", float(m.iris_size))
+            put("u_pupil_size", float(m.pupil_size))
+        if prog.get("u_detail", None) is not None:
+            put("u_detail", 4)
+            put("u_detail_scale", float(self.detail_scale))
+            put("u_detail_strength", float(self.detail_strength))
+            self._detail_texture().use(4)
+        if self._normal_tex is not None:
+            put("u_normal_map", 5)
+            self._normal_tex.use(5)
+        if self._rough_tex is not None:
+            put("u_roughness_map", 6)
+            self._rough_tex.use(6)
+
+    def _sh_coefficients(self):
+        if self.ambient_sh is None:
+            if getattr(self, "_default_sh", None) is None:
+                from animator.render.lighting import sh_irradiance, studio_environment
+                self._default_sh = sh_irradiance(studio_environment())
+            return self._default_sh
+        sh = np.asarray(self.ambient_sh, dtype=np.float64)
+        if sh.shape != (9, 3):
+            raise ValueError(f"ambient_sh must be (9, 3), got {sh.shape}")
+        return sh
+
+    def _detail_texture(self):
+        import moderngl
+        if self._detail_tex is None:
+            from animator.render.detail_maps import skin_detail_map
+            arr = skin_detail_map()
+            self._detail_tex = self.ctx.texture((arr.shape[1], arr.shape[0]), 4, np.ascontiguousarray(arr).tobytes())
+            self._detail_tex.build_mipmaps()
+            self._detail_tex.filter = (moderngl.LINEAR_MIPMAP_LINEAR, moderngl.LINEAR)
+            self._detail_tex.repeat_x = self._detail_tex.repeat_y = True
+        return self._detail_tex
+
+    def _render_shadow_map(self, cam, light_dir):
+        """Depth of the head seen from the key light (the pose of ``cam``) into the shadow map."""
+        import moderngl
+        from animator.render.lighting import light_view_projection
+        size = int(self.quality.shadow_size)
+        if self._shadow_tex is None or self._shadow_tex.size != (size, size):
+            for obj in (self._shadow_fbo, self._shadow_tex):
+                if obj is not None:
+                    obj.release()
+            self._shadow_tex = self.ctx.depth_texture((size, size))
+            self._shadow_tex.compare_func = "<="
+            self._shadow_tex.filter = (moderngl.LINEAR, moderngl.LINEAR)
+            self._shadow_tex.repeat_x = self._shadow_tex.repeat_y = False
+            self._shadow_fbo = self.ctx.framebuffer(depth_attachment=self._shadow_tex)
+        if self._shadow_prog is None:
+            self._shadow_prog = self.ctx.program(vertex_shader=self._shadow_sources[0],
+                                                 fragment_shader=self._shadow_sources[1])
+        if self._shadow_vao is None:
+            self._shadow_vao = self.ctx.vertex_array(self._shadow_prog, [(self._vbo, "3f 12x 4x", "in_position")],
+                                                     index_buffer=self._ibo, index_element_size=4)
+        ld = np.asarray(self.light_dir if light_dir is None else light_dir, dtype=np.float64)
+        # the head's bounding sphere in world space: the model matrix turns it about the centre
+        self._light_vp = light_view_projection(ld, self._center, self._radius)
+        self._shadow_prog["u_light_mvp"].write(_gl_matrix(self._light_vp @ cam.model))
+        self._shadow_fbo.use()
+        self._shadow_fbo.viewport = (0, 0, size, size)
+        self._shadow_fbo.clear(depth=1.0)
+        self.ctx.enable(moderngl.DEPTH_TEST)
+        self.ctx.disable(moderngl.CULL_FACE)
+        # lashes cast no useful shadow (they are drawn as sparse strands)
+        n = sum(c for k, _, c, _ in self._groups if k != 3)
+        self._shadow_vao.render(moderngl.TRIANGLES, vertices=3 * n, first=0)
 
     @_gl
     def render_to(self, framebuffer, viewport=None, mode: str | None = None, yaw: float = 0.0,
@@ -770,30 +915,39 @@ class HeadRenderer:
         import moderngl
         if self._vbo is None:
             raise MeshError("render before set_mesh")
-        prog, vao = self._vertex_array(mode or self.mode)
+        mode = mode or self.mode
         if viewport is None:
             viewport = (0, 0) + tuple(framebuffer.size)
         w, h = int(viewport[2]), int(viewport[3])
         cam = self.camera(yaw, pitch, roll, zoom, w, h)
+        self._light_vp = None
+        if self.look == "realistic" and self.quality.shadows:
+            self._render_shadow_map(cam, light_dir)
         framebuffer.use()
         framebuffer.viewport = tuple(int(x) for x in viewport)
         if clear:
             bg = np.asarray(self.background if background is None else background, dtype=float)
             framebuffer.clear(float(bg[0]), float(bg[1]), float(bg[2]), 1.0, depth=1.0)
         self.ctx.enable(moderngl.DEPTH_TEST)
-        self._set_uniforms(prog, cam, light_dir)
         cull = self.cull_back_faces
         if cull not in ("auto", True, False):
             raise ValueError(f"cull_back_faces must be 'auto', True or False, got {cull!r}")
-        # (first face, face count, cull) of each draw: see set_mesh for the index order
-        if cull == "auto":
-            draws = ((0, self._n_closed, True), (self._n_closed, self._n_faces - self._n_closed, False))
-        else:
-            draws = ((0, self._n_faces, bool(cull)),)
-        for first, count, culled in draws:
-            if count:
-                (self.ctx.enable if culled else self.ctx.disable)(moderngl.CULL_FACE)
-                vao.render(moderngl.TRIANGLES, vertices=3 * count, first=3 * first)
+        # (material kind, first face, face count, closed) of each draw: see set_mesh for the order
+        materials = self._features(mode)[4][1] == 1
+        for kind, first, count, closed in self._groups:
+            prog, vao = self._vertex_array(mode, kind if materials else 0)
+            self._set_uniforms(prog, cam, light_dir)
+            culled = closed if cull == "auto" else bool(cull)
+            (self.ctx.enable if culled else self.ctx.disable)(moderngl.CULL_FACE)
+            lash = materials and kind == 3
+            if lash:   # sparse strands: blended over what is behind, no depth written
+                self.ctx.enable(moderngl.BLEND)
+                self.ctx.blend_func = moderngl.SRC_ALPHA, moderngl.ONE_MINUS_SRC_ALPHA
+                framebuffer.depth_mask = False
+            vao.render(moderngl.TRIANGLES, vertices=3 * count, first=3 * first)
+            if lash:
+                self.ctx.disable(moderngl.BLEND)
+                framebuffer.depth_mask = True
         self.ctx.disable(moderngl.CULL_FACE)
         self.last_camera = cam
         return cam
@@ -917,12 +1071,16 @@ class HeadRenderer:
         for obj in list(self._vaos.values()) + [self._vbo, self._uvbo, self._ibo]:
             if obj is not None:
                 obj.release()
+        if getattr(self, "_shadow_vao", None) is not None:
+            self._shadow_vao.release()
+        self._shadow_vao = None
         self._vaos = {}
         self._vbo = self._uvbo = self._ibo = None
 
     def _release_objects(self):
         self._release_mesh()
-        for obj in [self._diffuse_tex, self._beckmann_tex, self._albedo_tex] + list(self._programs.values()):
+        for obj in [self._diffuse_tex, self._beckmann_tex, self._albedo_tex, self._shadow_fbo, self._shadow_tex,
+                    self._shadow_prog, self._detail_tex, self._normal_tex, self._rough_tex] + list(self._programs.values()):
             if obj is not None:
                 obj.release()
         self._programs = {}

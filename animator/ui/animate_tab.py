@@ -173,6 +173,15 @@ class AnimatorTab(QWidget):
             hl.addWidget(b)
         self.skin_radio.toggled.connect(lambda on: self.set_mode("skin" if on else "lambert"))
         form.addRow("Shading", shade)
+        from PySide6.QtWidgets import QComboBox
+        from animator.render.quality import QUALITY_PRESETS
+        self.quality_box = QComboBox()
+        self.quality_box.addItems(list(QUALITY_PRESETS))
+        self.quality_box.setCurrentText(self.view.quality)
+        self.quality_box.setToolTip("draft: half-resolution view, 512 px shadow map; high: full resolution, "
+                                    "4x MSAA, 1024 px shadow map, skin pore detail")
+        self.quality_box.currentTextChanged.connect(self.view.set_quality)
+        form.addRow("Quality", self.quality_box)
         self.view_reset = QPushButton("Reset view")
         self.view_reset.clicked.connect(self.view.reset_view)
         form.addRow("", self.view_reset)
@@ -259,11 +268,22 @@ class AnimatorTab(QWidget):
         if isinstance(head, Exception):
             self._report("No head", f"The default head could not be prepared: {head}")
             return
+        from animator.render.materials import head_materials
         from animator.render.renderer import part_colors
         self.head = head
         self.pipeline = None
         colors = part_colors(head.parts, head.part_names) if head.parts is not None else None
-        self._view_call(self.view.set_mesh, head.vertices, head.faces, uvs=head.uvs, colors=colors)
+        # regional skin, brows, hair, eyes (the realistic look); the colours serve the classic one
+        materials = None
+        if head.parts is not None:
+            from aam.errors import WorkbenchError
+            try:
+                materials = head_materials(head)
+            except (WorkbenchError, OSError) as e:   # region masks unreadable: materials without them
+                self.status_message.emit(f"Skin region masks unavailable ({e})")
+                materials = head_materials(head, masks={})
+        self._view_call(self.view.set_mesh, head.vertices, head.faces, uvs=head.uvs, colors=colors,
+                        materials=materials)
         self._apply_actions(self.actions)
 
     def _view_call(self, fn, *args, **kwargs):

@@ -195,7 +195,8 @@ class HeadView(QWidget):
         if self._options_texture is not None:
             self.renderer.set_albedo_texture(self._options_texture)
         if self._mesh is not None:
-            self.renderer.set_mesh(*self._mesh)
+            args, materials = self._mesh
+            self.renderer.set_mesh(*args, materials=materials)
             self._mesh = None
         if self._pending_vertices is not None:
             self.renderer.update_vertices(*self._pending_vertices)
@@ -274,17 +275,18 @@ class HeadView(QWidget):
 
     # ---------------------------------------------------------------- mesh slots
 
-    def set_mesh(self, vertices, faces, normals=None, curvature=None, uvs=None, colors=None):
+    def set_mesh(self, vertices, faces, normals=None, curvature=None, uvs=None, colors=None, materials=None):
         """Show a new mesh (any topology); the camera frames its bounding box.
 
-        Arguments as for :meth:`animator.render.renderer.HeadRenderer.set_mesh`.
+        Arguments as for :meth:`animator.render.renderer.HeadRenderer.set_mesh` (``materials``:
+        :func:`animator.render.materials.head_materials` of the head, for the realistic look).
         """
         args = (np.asarray(vertices, dtype=np.float64), np.asarray(faces), normals, curvature, uvs, colors)
         if self.renderer is None:
-            self._mesh = args
+            self._mesh = (args, materials)
             self._pending_vertices = None
         else:
-            self.renderer.set_mesh(*args)
+            self.renderer.set_mesh(*args, materials=materials)
         self._vertex_generation += 1
         self.update()
 
@@ -302,7 +304,8 @@ class HeadView(QWidget):
     #: HeadRenderer attributes :meth:`set_renderer_option` may set
     RENDERER_OPTIONS = ("albedo", "light_color", "ambient", "roughness", "specular", "phong_specular",
                         "phong_shininess", "curvature_scale", "curvature_source", "curvature_smooth",
-                        "mm_per_unit", "exposure", "background", "fov_y", "cull_back_faces")
+                        "mm_per_unit", "exposure", "background", "fov_y", "cull_back_faces", "look",
+                        "exposure_realistic", "ambient_sh", "detail_strength")
 
     def set_renderer_option(self, name: str, value):
         """Set a :class:`~animator.render.renderer.HeadRenderer` look attribute (see :attr:`RENDERER_OPTIONS`)."""

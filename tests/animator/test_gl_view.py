@@ -111,6 +111,7 @@ def test_grab_shows_the_lit_mesh_and_modes_differ(view, tmp_path):
     v, f, _ = uv_sphere(1.0, 32, 64)
     view.set_mesh(v, f)
     view.set_renderer_option("mm_per_unit", 8.0)            # an 8 mm sphere scatters visibly
+    view.set_renderer_option("look", "classic")             # the bare shading terms (no tone curve, SH, shadows)
     view.set_light_direction((1.0, 0.0, 0.3))
     skin = grab(view)
     assert view.renderer is not None and view.gl_error is None

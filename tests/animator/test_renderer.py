@@ -25,6 +25,7 @@ def luts():
 @pytest.fixture
 def renderer(gl_ctx, luts):
     r = HeadRenderer(ctx=gl_ctx, width=W, height=H, diffuse=luts[0], beckmann=luts[1], manage_current=True)
+    r.look = "classic"   # the shading terms checked exactly here: no SH ambient, tone curve or shadows
     yield r
     r.release()
 

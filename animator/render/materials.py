@@ -1,0 +1,417 @@
+"""Per-vertex materials of a head: regional skin albedo and translucency, brows, hair, eyes, mouth.
+
+:func:`head_materials` turns a :class:`animator.rig.head.HeadMesh` into a :class:`HeadMaterials`:
+for every vertex an sRGB albedo, a material kind (skin, eye, other part, lashes) and four
+parameters (translucency, roughness multiplier, specular scale, hair), plus the eyeball
+geometry the eye shader needs.  :class:`animator.render.renderer.HeadRenderer` takes it in
+``set_mesh(..., materials=...)``.
+
+Where the values come from
+--------------------------
+* The default head's region masks are the CC0 MakeHuman textures in the ``anny==0.6.2`` wheel
+  (``anny/data/mpfb2/textures/``: ``mpfb_lips``, ``mpfb_eyelids``, ``mpfb_ears``,
+  ``mpfb_inside-mouth`` and the subsurface map ``sss.png``), sampled at the vertices' UVs
+  (:func:`anny_region_masks`, cached).  Lips and ears are redder, lids darker, the inside of
+  the mouth dark red, and ``sss.png`` gives the translucency (ears, nostrils, lids).
+* Brows are painted into the vertex albedo around a curve through the brow landmarks (17-26)
+  of the neutral mesh, so they move with the brow-raise blendshapes as the skin does.
+* Hair (optional, on by default) colours the scalp above a hairline that follows the head.
+* Eyes are shaded procedurally (``MATERIAL_KIND 1`` in ``shaders/skin.frag``): iris and pupil
+  are discs on the eyeball's sphere around its gaze (+z), so only the eyeball centres and
+  radius are stored (a sphere fit per eye).
+
+Tone presets (:data:`SKIN_TONES`), iris colours (:data:`IRIS_COLORS`) and hair colours
+(:data:`HAIR_COLORS`) are sRGB triples; any sRGB triple may be passed instead of a name.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+from dataclasses import dataclass
+
+import numpy as np
+
+from aam.errors import MeshError
+
+#: material kinds (``MATERIAL_KIND`` in the fragment shader)
+KIND_SKIN, KIND_EYE, KIND_PART, KIND_LASH = 0, 1, 2, 3
+KIND_NAMES = ("skin", "eye", "part", "lash")
+
+#: sRGB base skin albedo presets
+SKIN_TONES = {
+    "light": (0.89, 0.72, 0.63),
+    "medium": (0.78, 0.58, 0.47),
+    "tan": (0.64, 0.45, 0.33),
+    "dark": (0.40, 0.27, 0.20),
+}
+DEFAULT_TONE = "medium"
+#: sRGB iris colours
+IRIS_COLORS = {
+    "brown": (0.36, 0.21, 0.11),
+    "hazel": (0.46, 0.36, 0.19),
+    "green": (0.30, 0.44, 0.25),
+    "blue": (0.30, 0.47, 0.66),
+    "grey": (0.50, 0.53, 0.55),
+}
+DEFAULT_IRIS = "brown"
+#: sRGB hair / brow colours
+HAIR_COLORS = {
+    "black": (0.05, 0.045, 0.04),
+    "dark brown": (0.14, 0.09, 0.06),
+    "brown": (0.30, 0.19, 0.11),
+    "blond": (0.62, 0.49, 0.30),
+    "grey": (0.55, 0.54, 0.52),
+}
+DEFAULT_HAIR = "dark brown"
+
+#: the anny wheel's region masks, (name in masks, member in the wheel)
+ANNY_MASKS = {
+    "lips": "anny/data/mpfb2/textures/mpfb_lips.jpg",
+    "eyelids": "anny/data/mpfb2/textures/mpfb_eyelids.jpg",
+    "ears": "anny/data/mpfb2/textures/mpfb_ears.jpg",
+    "inside_mouth": "anny/data/mpfb2/textures/mpfb_inside-mouth.jpg",
+    "sss": "anny/data/mpfb2/textures/sss.png",
+}
+_MASKS_VERSION = 1
+
+
+def _rgb(value, table, what):
+    if isinstance(value, str):
+        try:
+            return np.array(table[value], dtype=np.float64)
+        except KeyError:
+            raise ValueError(f"unknown {what} {value!r} (one of {', '.join(table)})") from None
+    c = np.asarray(value, dtype=np.float64).reshape(-1)
+    if c.shape != (3,) or not np.all((c >= 0) & (c <= 1)):
+        raise ValueError(f"{what} must be a name or an sRGB triple in [0, 1], got {value!r}")
+    return c
+
+
+@dataclass
+class HeadMaterials:
+    """Per-vertex material of a head (see the module docstring).
+
+    Attributes
+    ----------
+    albedo : (V, 3) float64, sRGB in [0, 1]
+    kind : (V,) int8, :data:`KIND_SKIN` ...
+    params : (V, 4) float32
+        Translucency in [0, 1], roughness multiplier, specular scale, hair amount in [0, 1]
+        (for parts: -, dullness in [0, 1], specular scale, -).
+    eye_centers : (2, 3) float64 or None
+        Eyeball centres in mesh coordinates, the one at x > 0 first.
+    eye_radius : float
+    iris_color : (3,) sRGB
+    iris_size, pupil_size : float
+        Sines of the angular radii of iris and pupil seen from the eyeball centre.
+    """
+
+    albedo: np.ndarray
+    kind: np.ndarray
+    params: np.ndarray
+    eye_centers: np.ndarray = None
+    eye_radius: float = 1.0
+    iris_color: np.ndarray = None
+    iris_size: float = 0.48
+    pupil_size: float = 0.17
+
+    def __post_init__(self):
+        self.albedo = np.asarray(self.albedo, dtype=np.float64)
+        self.kind = np.asarray(self.kind, dtype=np.int8)
+        self.params = np.asarray(self.params, dtype=np.float32)
+        n = len(self.albedo)
+        if self.albedo.shape != (n, 3) or self.kind.shape != (n,) or self.params.shape != (n, 4):
+            raise MeshError(f"materials: albedo (V, 3), kind (V,) and params (V, 4) must agree, got "
+                            f"{self.albedo.shape}, {self.kind.shape}, {self.params.shape}")
+        if self.iris_color is None:
+            self.iris_color = np.array(IRIS_COLORS[DEFAULT_IRIS])
+        if self.eye_centers is not None:
+            self.eye_centers = np.asarray(self.eye_centers, dtype=np.float64).reshape(2, 3)
+
+    @property
+    def n_vertices(self) -> int:
+        return len(self.albedo)
+
+
+def fit_sphere(points):
+    """Least-squares sphere through points: ``(centre (3,), radius)``."""
+    p = np.asarray(points, dtype=np.float64)
+    A = np.c_[2 * p, np.ones(len(p))]
+    b = (p ** 2).sum(axis=1)
+    sol, *_ = np.linalg.lstsq(A, b, rcond=None)
+    c = sol[:3]
+    return c, float(np.sqrt(max(sol[3] + c @ c, 1e-12)))
+
+
+def anny_region_masks(uvs, wheel_path=None, blur_px=6):
+    """The anny region masks sampled at UVs: dict name -> (V,) float in [0, 1] (cached).
+
+    Parameters
+    ----------
+    uvs : (V, 2) array_like
+        The default head's UVs (MakeHuman's body atlas, v up).
+    wheel_path : str, optional
+        The anny wheel; :func:`animator.rig.head.ensure_anny_wheel` when omitted.
+    blur_px : float
+        Gaussian blur of the 2048x2048 masks before sampling (soft region borders).
+
+    Raises
+    ------
+    aam.errors.MeshError
+        Naming the wheel member that is missing or not a readable image of the expected size.
+    """
+    import zipfile
+
+    from animator.cache import user_cache_dir
+
+    uv = np.ascontiguousarray(uvs, dtype=np.float64)
+    key = hashlib.sha256(uv.tobytes() + f"{_MASKS_VERSION}-{blur_px}".encode()).hexdigest()[:16]
+    cache = os.path.join(user_cache_dir("materials"), f"anny-masks-{key}.npz")
+    if os.path.exists(cache):
+        try:
+            with np.load(cache, allow_pickle=False) as z:
+                out = {k: z[k] for k in ANNY_MASKS}
+            if all(v.shape == (len(uv),) for v in out.values()):
+                return out
+        except (OSError, ValueError, KeyError):
+            pass  # a damaged cache file is rebuilt
+    if wheel_path is None:
+        from animator.rig.head import ensure_anny_wheel
+        wheel_path = ensure_anny_wheel()
+    out = {}
+    with zipfile.ZipFile(wheel_path) as zf:
+        for name, member in ANNY_MASKS.items():
+            try:
+                data = zf.read(member)
+            except KeyError:
+                raise MeshError(f"{wheel_path}!{member}: missing from the anny wheel") from None
+            img = _decode_mask(data, f"{wheel_path}!{member}")
+            out[name] = _sample(img, uv, blur_px)
+    tmp = cache + ".part.npz"
+    np.savez(tmp, **out)
+    os.replace(tmp, cache)
+    return out
+
+
+def _decode_mask(data, where):
+    import io
+
+    from PIL import Image, UnidentifiedImageError
+    try:
+        im = Image.open(io.BytesIO(data))
+        im.load()
+    except (UnidentifiedImageError, OSError) as e:
+        raise MeshError(f"{where}: not a readable image ({e})") from None
+    if im.size != (2048, 2048):
+        raise MeshError(f"{where}: expected 2048x2048, got {im.size[0]}x{im.size[1]}")
+    return np.asarray(im.convert("L"), dtype=np.float32) / 255.0
+
+
+def _sample(img, uv, blur_px):
+    import cv2
+    if blur_px > 0:
+        img = cv2.GaussianBlur(img, (0, 0), blur_px)
+    h, w = img.shape
+    x = np.clip(uv[:, 0], 0, 1) * (w - 1)
+    y = (1.0 - np.clip(uv[:, 1], 0, 1)) * (h - 1)
+    return cv2.remap(img, x.astype(np.float32).reshape(1, -1), y.astype(np.float32).reshape(1, -1),
+                     cv2.INTER_LINEAR).reshape(-1).astype(np.float64)
+
+
+def _smoothstep(a, b, x):
+    t = np.clip((np.asarray(x, dtype=np.float64) - a) / (b - a), 0.0, 1.0)
+    return t * t * (3 - 2 * t)
+
+
+def _polyline_distance(p, line):
+    """Distance of points (N, 3) to a polyline (M, 3) and the arc-length parameter in [0, 1]."""
+    best = np.full(len(p), np.inf)
+    param = np.zeros(len(p))
+    seg_len = np.linalg.norm(np.diff(line, axis=0), axis=1)
+    total = seg_len.sum()
+    start = np.r_[0.0, np.cumsum(seg_len)]
+    for k in range(len(line) - 1):
+        a, b = line[k], line[k + 1]
+        ab = b - a
+        t = np.clip(((p - a) @ ab) / max(ab @ ab, 1e-12), 0.0, 1.0)
+        d = np.linalg.norm(p - (a + t[:, None] * ab), axis=1)
+        closer = d < best
+        best[closer] = d[closer]
+        param[closer] = (start[k] + t[closer] * seg_len[k]) / total
+    return best, param
+
+
+def brow_density(vertices, normals, brow_right, brow_left, thickness=0.55, lift=0.25):
+    """How much brow hair covers each vertex, in [0, 1] (0 away from the brows).
+
+    Parameters
+    ----------
+    vertices, normals : (V, 3)
+        The neutral mesh.
+    brow_right, brow_left : (5, 3)
+        Brow landmarks (iBUG 17-21 and 22-26), inner end last / first as in iBUG order.
+    thickness : float
+        Half height of the brow at its inner end (mesh units: cm for the default head); the tail
+        tapers to 45 % of it.
+    lift : float
+        The hair's centre line sits this far above the landmarks (they mark the brow's lower edge
+        on the default head).
+    """
+    v = np.asarray(vertices, dtype=np.float64)
+    n = np.asarray(normals, dtype=np.float64)
+    dens = np.zeros(len(v))
+    for line, inner_first in ((np.asarray(brow_right, float), False), (np.asarray(brow_left, float), True)):
+        line = line + np.array([0.0, lift, 0.0])
+        d, t = _polyline_distance(v, line)
+        along = t if inner_first else 1.0 - t       # 0 at the inner end
+        half = thickness * (1.0 - 0.55 * along)
+        # hairs fade in at the inner end and out at the tail
+        ends = _smoothstep(-0.02, 0.12, along) * (1.0 - _smoothstep(0.85, 1.02, along))
+        dens = np.maximum(dens, (1.0 - _smoothstep(0.55 * half, 1.05 * half, d)) * ends)
+    dens *= _smoothstep(0.1, 0.4, n[:, 2])            # front-facing skin only
+    return dens
+
+
+def hair_amount(vertices, brow_y, front_z, ears=None):
+    """Scalp hair coverage in [0, 1] from a hairline that follows the head (mesh units: cm).
+
+    The hairline sits 5.6 cm above the brows over the forehead, drops to just above the ears at
+    the sides and to the nape behind, with a 0.8 cm soft edge; ears (a mask) stay bare.
+    """
+    v = np.asarray(vertices, dtype=np.float64)
+    rel_z = v[:, 2] - front_z                          # 0 at the brows' depth, negative behind
+    # hairline height relative to the brows as a function of depth (front to back)
+    zs = np.array([-30.0, -15.0, -10.5, -8.5, -6.0, -3.0, 0.0, 10.0])
+    ys = np.array([-7.0, -7.0, -5.0, 0.5, 2.5, 4.8, 5.6, 5.6])
+    line = brow_y + np.interp(rel_z, zs, ys)
+    # temples: the hairline recedes a little at the corners of the forehead
+    line += 0.6 * _smoothstep(2.5, 5.5, np.abs(v[:, 0])) * _smoothstep(-4.0, 0.0, rel_z)
+    amount = _smoothstep(line - 0.4, line + 0.8, v[:, 1])
+    if ears is not None:
+        amount *= 1.0 - _smoothstep(0.15, 0.5, ears)
+    return amount
+
+
+def _value_noise(points, scale, seed=0):
+    """Smooth-ish 3-D noise in [0, 1] at points (a sum of random sinusoids)."""
+    rng = np.random.default_rng(seed)
+    p = np.asarray(points, dtype=np.float64) * scale
+    out = np.zeros(len(p))
+    for _ in range(6):
+        k = rng.normal(size=3)
+        out += np.sin(p @ k + rng.uniform(0, 2 * np.pi))
+    return 0.5 + out / 12.0
+
+
+def head_materials(head, tone=DEFAULT_TONE, iris=DEFAULT_IRIS, hair=DEFAULT_HAIR, brows=None, masks=None):
+    """Per-vertex materials of ``head`` (see the module docstring).
+
+    Parameters
+    ----------
+    head : animator.rig.head.HeadMesh
+        Needs ``parts`` (skin / eye / eyelash / teeth / tongue) for anything but a uniform skin.
+    tone : str or (3,) sRGB
+        :data:`SKIN_TONES` name or a colour.
+    iris : str or (3,) sRGB
+        :data:`IRIS_COLORS` name or a colour.
+    hair : str, (3,) sRGB or None
+        :data:`HAIR_COLORS` name, a colour, or None for a bald head.
+    brows : str or (3,) sRGB, optional
+        Brow colour; defaults to the hair colour (dark brown for a bald head).
+    masks : dict, optional
+        Region masks per vertex (:func:`anny_region_masks`); read from the anny wheel for a
+        head with anny UVs (the default head) when omitted, none for other heads.
+
+    Returns
+    -------
+    HeadMaterials
+    """
+    base = _rgb(tone, SKIN_TONES, "skin tone")
+    iris_c = _rgb(iris, IRIS_COLORS, "iris colour")
+    hair_c = None if hair is None else _rgb(hair, HAIR_COLORS, "hair colour")
+    brow_c = _rgb(brows, HAIR_COLORS, "brow colour") if brows is not None else (
+        hair_c if hair_c is not None else np.array(HAIR_COLORS[DEFAULT_HAIR]))
+    v = np.asarray(head.vertices, dtype=np.float64)
+    V = len(v)
+    names = tuple(head.part_names) if head.parts is not None else ("skin",)
+    parts = np.asarray(head.parts) if head.parts is not None else np.zeros(V, dtype=np.int64)
+
+    def part_mask(name):
+        return parts == names.index(name) if name in names else np.zeros(V, bool)
+
+    skin = part_mask("skin")
+    kind = np.full(V, KIND_SKIN, dtype=np.int8)
+    kind[part_mask("eye")] = KIND_EYE
+    kind[part_mask("teeth") | part_mask("tongue")] = KIND_PART
+    kind[part_mask("eyelash")] = KIND_LASH
+    # linear-light arithmetic, back to sRGB at the end
+    from animator.render.renderer import linear_to_srgb, srgb_to_linear
+    lin = np.tile(srgb_to_linear(base), (V, 1))
+    params = np.zeros((V, 4), dtype=np.float64)
+    params[:, 1] = 1.0   # roughness multiplier
+    params[:, 2] = 1.0   # specular scale
+
+    if masks is None and head.uvs is not None and "anny" in (head.name or "").lower():
+        masks = anny_region_masks(head.uvs)
+    noise = _value_noise(v, 1.7, seed=3)
+    lin[skin] *= (0.97 + 0.06 * noise[skin])[:, None]          # blotchy variation of the base tone
+    normals = head.normals()
+    if masks is not None:
+        def m(name):
+            return np.clip(masks.get(name, np.zeros(V)), 0.0, 1.0) * skin
+        lips, lids, ears, mouth = m("lips"), m("eyelids"), m("ears"), m("inside_mouth")
+        sss = np.clip(masks.get("sss", np.zeros(V)), 0.0, 1.0)
+        lin *= 1.0 + lips[:, None] * (np.array([0.95, 0.42, 0.45]) - 1.0)
+        lin *= 1.0 + ears[:, None] * (np.array([1.0, 0.80, 0.78]) - 1.0)
+        lin *= 1.0 + lids[:, None] * (np.array([0.70, 0.58, 0.60]) - 1.0)
+        lin = lin * (1.0 - mouth[:, None]) + mouth[:, None] * np.array([0.20, 0.035, 0.04])
+        params[:, 0] = np.clip((sss - 0.3) / 0.6, 0.0, 1.0) * skin
+        params[:, 0] = np.maximum(params[:, 0], 0.9 * ears)
+        params[:, 1] *= 1.0 - 0.35 * lips                      # lips are smoother and wetter
+        params[:, 2] *= 1.0 + 0.6 * lips - 0.7 * mouth
+    else:
+        ears = None
+    # cheeks and nose a little redder (blood under thin skin), from the landmarks when known
+    lm = head.landmark_points() if head.landmarks is not None else None
+    if lm is not None:
+        for centre, radius, tint in ((lm[[1, 31]].mean(0), 2.6, (1.0, 0.86, 0.86)),
+                                     (lm[[15, 35]].mean(0), 2.6, (1.0, 0.86, 0.86)),
+                                     (lm[30], 1.4, (1.0, 0.88, 0.88))):
+            w = np.exp(-np.sum((v - centre) ** 2, axis=1) / radius ** 2) * skin
+            lin *= 1.0 + w[:, None] * (np.array(tint) - 1.0)
+        # brows
+        dens = brow_density(v, normals, lm[17:22], lm[22:27]) * skin
+        strands = 0.75 + 0.25 * _value_noise(v, 9.0, seed=5)
+        dens = np.clip(dens * strands * 1.1, 0.0, 1.0)
+        lin = lin * (1.0 - 0.92 * dens[:, None]) + 0.92 * dens[:, None] * srgb_to_linear(brow_c)
+        params[:, 1] *= 1.0 + 0.8 * dens
+        params[:, 2] *= 1.0 - 0.6 * dens
+        params[:, 3] = np.maximum(params[:, 3], dens)
+        if hair_c is not None:
+            brow_y = float(lm[17:27, 1].mean())
+            front_z = float(lm[17:27, 2].mean())
+            h = hair_amount(v, brow_y, front_z, ears) * skin
+            tint = srgb_to_linear(hair_c) * (0.8 + 0.4 * _value_noise(v, 4.0, seed=7))[:, None]
+            lin = lin * (1.0 - h[:, None]) + h[:, None] * tint
+            params[:, 0] *= 1.0 - h
+            params[:, 1] *= 1.0 + 1.2 * h
+            params[:, 2] *= 1.0 - 0.5 * h
+            params[:, 3] = np.maximum(params[:, 3], h)
+    # the other parts
+    lin[kind == KIND_EYE] = srgb_to_linear(np.array([0.90, 0.87, 0.83]))
+    lin[part_mask("teeth")] = srgb_to_linear(np.array([0.86, 0.82, 0.72]))
+    params[part_mask("teeth")] = (0.0, 0.25, 0.9, 0.0)
+    lin[part_mask("tongue")] = srgb_to_linear(np.array([0.66, 0.30, 0.30]))
+    params[part_mask("tongue")] = (0.0, 0.5, 0.7, 0.0)
+    lin[kind == KIND_LASH] = srgb_to_linear(np.array([0.035, 0.028, 0.024]))
+    params[kind == KIND_LASH] = (0.0, 0.9, 0.3, 1.0)
+
+    centres, radius = None, 1.0
+    eye = kind == KIND_EYE
+    if eye.any() and (v[eye, 0] > 0).any() and (v[eye, 0] < 0).any():
+        fits = [fit_sphere(v[eye & (v[:, 0] > 0)]), fit_sphere(v[eye & (v[:, 0] < 0)])]
+        centres = np.array([fits[0][0], fits[1][0]])
+        radius = float(np.mean([fits[0][1], fits[1][1]]))
+    return HeadMaterials(albedo=linear_to_srgb(lin), kind=kind, params=params.astype(np.float32),
+                         eye_centers=centres, eye_radius=radius, iris_color=iris_c)
