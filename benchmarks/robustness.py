@@ -22,6 +22,15 @@ What it measures:
   ``null`` with a reason until that module exists.
 * **open** - time to open a project of 5,000 images (``labeler.project.Project.open`` plus the
   status of every image).
+* **hostile saves** (issue 17, :mod:`benchmarks._hostile`) - >= 200 save attempts on a 1 MiB tmpfs
+  kept nearly full (ENOSPC anywhere in the atomic write; every annotation must stay the last
+  acknowledged save, every failure must reach the user as a ``ProjectSaveError``, the journal must
+  hold every unsaved edit, saving after space is freed must succeed), saves into a folder turned
+  read-only or vanished, and two instances on one project (write lock, read-only second window,
+  stale lock of a SIGKILLed writer taken over, per-record conflict check): keys
+  ``full_disk_trials``, ``full_disk_lost_or_corrupt``, ``readonly_trials``, ``two_instance_trials``,
+  ``two_instance_lost_updates`` (``full_disk`` / ``readonly`` hold ``skipped`` with the reason
+  where a tmpfs cannot be mounted).
 
 The last line printed is the JSON summary ``{"fuzz_cases", "unhandled", "kill_trials",
 "lost_or_corrupt", "rss_growth_mb", "open_5000_s", ...}``.
@@ -942,8 +951,10 @@ def open_project_time(n_images=5000, n_labelled=200, progress=None):
 
 
 # =============================================================================== main
-def run(fuzz_cases=12000, kill_trials_n=200, rss_seconds=600, open_images=5000, seed=0, keep_dir=None, verbose=True):
+def run(fuzz_cases=12000, kill_trials_n=200, rss_seconds=600, open_images=5000, seed=0, keep_dir=None, verbose=True,
+        full_disk_n=240, readonly_n=40, two_instance_n=40):
     """Run every part and return the summary dict (see the module docstring)."""
+    from benchmarks import _hostile
     def say(done, total, msg):
         if verbose:
             print(f"  {msg}", file=sys.stderr, flush=True)
@@ -953,6 +964,9 @@ def run(fuzz_cases=12000, kill_trials_n=200, rss_seconds=600, open_images=5000, 
     kl = kill_trials(kill_trials_n, seed=seed, progress=say if kill_trials_n >= 50 else None) if kill_trials_n else None
     rss, rss_info = live_rss(rss_seconds) if rss_seconds else (None, {"reason": "skipped (--rss-seconds 0)"})
     op, op_info = open_project_time(open_images) if open_images else (None, {"reason": "skipped (--open-images 0)"})
+    fd = _hostile.full_disk_trials(full_disk_n, seed=seed) if full_disk_n else {"trials": 0, "lost_or_corrupt": 0, "skipped": "--full-disk-trials 0"}
+    ro = _hostile.readonly_trials(readonly_n, seed=seed) if readonly_n else {"trials": 0, "lost_or_corrupt": 0, "skipped": "--readonly-trials 0"}
+    ti = _hostile.two_instance_trials(two_instance_n, seed=seed) if two_instance_n else {"trials": 0, "lost_updates": 0, "skipped": "--two-instance-trials 0"}
     out.update({
         "fuzz_cases": fz["cases"] if fz else 0,
         "unhandled": fz["unhandled"] if fz else 0,
@@ -972,6 +986,15 @@ def run(fuzz_cases=12000, kill_trials_n=200, rss_seconds=600, open_images=5000, 
         "kill_torn_rounds": kl["torn_rounds"] if kl else 0,
         "kill_stale_temp_files": kl["stale_temp_files"] if kl else 0,
         "kill_problems": kl["problems"][:10] if kl else [],
+        "full_disk_trials": fd["trials"],
+        "full_disk_lost_or_corrupt": fd["lost_or_corrupt"],
+        "readonly_trials": ro["trials"],
+        "readonly_lost_or_corrupt": ro["lost_or_corrupt"],
+        "two_instance_trials": ti["trials"],
+        "two_instance_lost_updates": ti["lost_updates"],
+        "full_disk": fd,
+        "readonly": ro,
+        "two_instance": ti,
         "rss": rss_info,
         "open": op_info,
     })
@@ -984,6 +1007,9 @@ def main(argv=None):
     ap.add_argument("--kill-trials", type=int, default=200)
     ap.add_argument("--rss-seconds", type=float, default=600)
     ap.add_argument("--open-images", type=int, default=5000)
+    ap.add_argument("--full-disk-trials", type=int, default=240, help="save attempts on a 1 MiB tmpfs (needs mount)")
+    ap.add_argument("--readonly-trials", type=int, default=40, help="saves into a folder turned read-only / vanished")
+    ap.add_argument("--two-instance-trials", type=int, default=40, help="two project instances on one folder")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--keep-failures", metavar="DIR", help="save every unhandled fuzz input here")
     ap.add_argument("--mem-limit-gb", type=float, default=6.0,
@@ -998,9 +1024,13 @@ def main(argv=None):
             resource.setrlimit(resource.RLIMIT_AS, (lim, lim))
         except (ImportError, ValueError, OSError):
             pass
-    out = run(a.fuzz_cases, a.kill_trials, a.rss_seconds, a.open_images, a.seed, a.keep_failures, not a.quiet)
+    out = run(a.fuzz_cases, a.kill_trials, a.rss_seconds, a.open_images, a.seed, a.keep_failures, not a.quiet,
+              a.full_disk_trials, a.readonly_trials, a.two_instance_trials)
     print(json.dumps(out))
-    return 0 if out["unhandled"] == 0 and out["lost_or_corrupt"] == 0 else 1
+    bad = (out["unhandled"] or out["lost_or_corrupt"] or out["full_disk_lost_or_corrupt"]
+           or out["readonly_lost_or_corrupt"] or out["two_instance_lost_updates"]
+           or out["full_disk"].get("unreported") or out["readonly"].get("unreported"))
+    return 1 if bad else 0
 
 
 if __name__ == "__main__":

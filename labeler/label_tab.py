@@ -592,6 +592,8 @@ class LabelTab(QWidget):
     def _save(self, doc, stack):
         self.project.save_record(doc.record())
         stack.setClean()
+        if self.journal is not None:
+            self.journal.ensure_reserve()  # space is back: put the emergency reserve back too
         i = self.project.index_of(doc.image)
         self.list_panel.refresh(i)
 

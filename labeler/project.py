@@ -191,7 +191,9 @@ class ProjectLock:
         if self._fd is not None:
             return self.took_over_from
         try:
-            fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
+            # read-only descriptor: flock does not need write access, and a file held open for
+            # writing would stop the system from remounting the disk read-only
+            fd = os.open(self.path, os.O_RDONLY | os.O_CREAT, 0o644)
         except OSError as e:
             raise ProjectReadOnlyError(f"{self.folder}: the project folder is not writable "
                                        f"({_WRITE_CAUSES.get(e.errno, e.strerror)}); open it read-only") from None
@@ -224,22 +226,27 @@ class ProjectLock:
                     + ("" if same_host else ", or take the lock over if that session is gone") + ".", prev)
         self.took_over_from = prev if prev else None
         info = {"pid": os.getpid(), "host": socket.gethostname(), "since": time.time(), "token": id(self)}
-        try:
-            os.ftruncate(fd, 0)
-            os.pwrite(fd, json.dumps(info).encode(), 0)
-        except OSError:
-            pass  # the lock itself is held; only the note for other windows is missing (disk full)
+        self._note(json.dumps(info).encode())
         self._fd = fd
         return self.took_over_from
+
+    def _note(self, data):
+        try:
+            w = os.open(self.path, os.O_WRONLY | os.O_TRUNC)
+        except OSError:
+            return  # the lock itself is held; only the note for other windows is missing
+        try:
+            os.write(w, data)
+        except OSError:
+            pass  # disk full: an empty note, the lock still holds
+        finally:
+            os.close(w)
 
     def release(self):
         """Give the lock back (the file stays: unlinking it would let two writers lock two inodes)."""
         if self._fd is None:
             return
-        try:
-            os.ftruncate(self._fd, 0)
-        except OSError:
-            pass
+        self._note(b"")
         os.close(self._fd)  # closing drops the flock
         self._fd = None
 
@@ -979,7 +986,13 @@ class Project:
                     pass
         rp = self.record_path(i)
         self._check_writable(rp)
-        if rel in self._seen and self._content_sig(rp) != self._seen[rel]:
+        if not os.path.isdir(self.folder):
+            raise save_error(rp, OSError(errno.ENOENT, "no such folder"))
+        try:
+            current = self._content_sig(rp)
+        except OSError as e:
+            raise save_error(rp, e) from None
+        if rel in self._seen and current != self._seen[rel]:
             raise ProjectConflictError(
                 f"{rp}: not saved: another program changed this annotation since it was opened here "
                 "(two windows on one project?). Your version is kept; reopen the project to see both.")

@@ -49,11 +49,14 @@ def test_accepted_values_are_checked():
 
 def test_command_line_prints_the_summary_last(tmp_path):
     cmd = [sys.executable, "-m", "benchmarks.robustness", "--fuzz-cases", "60", "--kill-trials", "2",
-           "--rss-seconds", "0", "--open-images", "30", "--quiet", "--mem-limit-gb", "0"]
+           "--rss-seconds", "0", "--open-images", "30", "--quiet", "--mem-limit-gb", "0",
+           "--full-disk-trials", "12", "--readonly-trials", "2", "--two-instance-trials", "2"]
     p = subprocess.run(cmd, capture_output=True, text=True, timeout=600, cwd=robustness.REPO)
     last = p.stdout.strip().splitlines()[-1]
     out = json.loads(last)
-    for key in ("fuzz_cases", "unhandled", "kill_trials", "lost_or_corrupt", "rss_growth_mb", "open_5000_s"):
+    for key in ("fuzz_cases", "unhandled", "kill_trials", "lost_or_corrupt", "rss_growth_mb", "open_5000_s",
+                "full_disk_trials", "full_disk_lost_or_corrupt", "readonly_trials", "two_instance_trials",
+                "two_instance_lost_updates"):
         assert key in out
     assert out["fuzz_cases"] == 60 and out["kill_trials"] == 2
     assert out["lost_or_corrupt"] == 0, out["kill_problems"]
@@ -74,3 +77,24 @@ def test_open_project_time_small():
     secs, info = robustness.open_project_time(60, n_labelled=5)
     assert secs is not None, info.get("reason")
     assert secs > 0 and info["images"] == 60 and info["counts"]["verified"] == 5
+
+
+def test_hostile_saves_lose_nothing():
+    """Issue 17: full disk (tmpfs), read-only / vanished folder, two instances on one project."""
+    from benchmarks import _hostile
+
+    fd = _hostile.full_disk_trials(40, seed=1)
+    if "skipped" not in fd:
+        assert fd["trials"] == 40 and fd["failed_saves"] > 0 and fd["saved"] > 0, fd
+        assert fd["lost_or_corrupt"] == 0 and fd["unreported"] == 0, fd["problems"]
+        # an unsaved edit missing from the journal only after a journal write failed (and was reported)
+        assert fd["journal_missing"] == 0 or fd["journal_failed"] > 0
+        assert fd["resaved_after_freeing"] > 0
+    else:
+        assert "mount" in fd["skipped"]
+    ro = _hostile.readonly_trials(6, seed=1)
+    if "skipped" not in ro:
+        assert ro["trials"] == 6 and ro["lost_or_corrupt"] == 0 and ro["unreported"] == 0, ro["problems"]
+    ti = _hostile.two_instance_trials(5, seed=1)
+    assert ti["trials"] == 5 and ti["lost_updates"] == 0, ti["problems"]
+    assert ti["second_writer_refused"] == 5 and ti["conflicts_refused"] == 5 and ti["stale_locks_taken_over"] >= 1
