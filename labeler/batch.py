@@ -97,6 +97,12 @@ class Journal:
                         stamp = tuple(e["stamp"]) if isinstance(e.get("stamp"), list) else None
                         self._done[e["input"]] = (stamp, e.get("model"), e.get("settings"), e.get("status"))
         self._f = open(self.path, "a", encoding="utf-8")
+        if self._f.tell() > 0:
+            with open(self.path, "rb") as f:
+                f.seek(-1, os.SEEK_END)
+                torn_tail = f.read(1) != b"\n"
+            if torn_tail:  # end the torn line, or the next entry would be glued to it
+                self._f.write("\n")
         self._sync_every, self._last_sync = float(sync_every), time.monotonic()
 
     def finished(self, path, stamp, model, settings):
@@ -676,9 +682,9 @@ def fit_on_cluster(args, log=None):
     settings = {"fitter": args.fitter, "max_iters": int(args.max_iters), "face_choice": args.face,
                 "start_scales": [float(x) for x in args.start_scales], "init": args.init, "bbox": args.bbox}
     skey = settings_key({**settings, "format": args.format})
-    journal = Journal(os.path.join(args.out, JOURNAL_NAME)) if args.out else None
     if args.out:
         os.makedirs(args.out, exist_ok=True)
+    journal = Journal(os.path.join(args.out, JOURNAL_NAME)) if args.out else None
     failures = 0
 
     def target(path):
