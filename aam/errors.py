@@ -55,3 +55,7 @@ def file_error(cls, path, problem):
         What is wrong, in words a user understands.
     """
     return cls(f"{path}: {problem}" if path is not None else problem)
+
+
+class TextureMapError(WorkbenchError):
+    """A surface map (albedo, normal or roughness image of a head) is unreadable or has the wrong size or format."""

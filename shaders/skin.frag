@@ -17,13 +17,14 @@
 //                         scale, hair) on top of the per-vertex albedo (animator.render.materials)
 //   MATERIAL_KIND      0: skin (pre-integrated), 1: eye (sclera / iris / pupil / cornea, no skin
 //                         LUT), 2: other parts (teeth, tongue, lashes: wrapped diffuse)
-//   SHADOWS            1: key-light shadow map, 3x3 PCF taps of a depth-compare sampler
+//   SHADOWS            1: key-light shadow map of a depth-compare sampler (bilinear 2x2 per tap)
+//   SHADOW_TAPS        1, 4 or 9 PCF taps
 //   SH_AMBIENT         1: ambient from 9 spherical-harmonic irradiance coefficients (u_sh)
 //   TONEMAP            1: filmic tone curve (ACES fit) after the exposure; 0: clip
 //   DETAIL             1: tiling pore / wrinkle normal + roughness map, triplanar in mesh space
 //   USE_NORMAL_MAP     1: tangent-space normal map through the UVs (a custom head's), tangent
 //                         frame from screen-space derivatives (Schueler 2013)
-//   USE_ROUGHNESS_MAP  1: roughness multiplier map through the UVs (r channel * 2)
+//   USE_ROUGHNESS_MAP  1: roughness map through the UVs (r: Beckmann m, replaces u_roughness)
 // MATERIAL_KIND 3 is the lashes: kind 2's shading, drawn as blended thin strands.
 #ifndef SKIN_MODE
 #define SKIN_MODE 1
@@ -45,6 +46,9 @@
 #endif
 #ifndef SHADOWS
 #define SHADOWS 0
+#endif
+#ifndef SHADOW_TAPS
+#define SHADOW_TAPS 9
 #endif
 #ifndef SH_AMBIENT
 #define SH_AMBIENT 0
@@ -105,7 +109,7 @@ uniform float u_iris_size;         // sin of the iris's angular radius seen from
 uniform float u_pupil_size;        // likewise for the pupil
 uniform mat3 u_model_rot;          // mesh -> world rotation
 uniform sampler2D u_normal_map;    // tangent-space normal * 0.5 + 0.5
-uniform sampler2D u_roughness_map; // r: roughness multiplier * 0.5
+uniform sampler2D u_roughness_map; // r: Beckmann roughness (replaces u_roughness)
 
 vec3 srgb_encode(vec3 c) {
     // 1.055 c^(1/2.4) - 0.055 from three square roots (Taylor's fit): within 0.25 of an 8-bit
@@ -143,12 +147,22 @@ float shadow_factor(vec3 N, vec3 L) {
     if (p.x <= 0.0 || p.x >= 1.0 || p.y <= 0.0 || p.y >= 1.0) return 1.0;
     float slope = clamp(1.0 - max(dot(N, L), 0.0), 0.0, 1.0);
     float ref = p.z - u_shadow_bias * (1.0 + 3.0 * slope);
+#if SHADOW_TAPS >= 9
     float sum = 0.0;
     // 3x3 taps, each a bilinear 2x2 depth comparison: a 4-texel-wide soft edge
     for (int i = -1; i <= 1; ++i)
         for (int j = -1; j <= 1; ++j)
             sum += texture(u_shadow_map, vec3(p.xy + vec2(i, j) * u_shadow_texel * 1.5, ref));
     return sum / 9.0;
+#elif SHADOW_TAPS >= 4
+    vec2 o = u_shadow_texel * 0.75;
+    return 0.25 * (texture(u_shadow_map, vec3(p.xy + vec2(-o.x, -o.y), ref))
+                 + texture(u_shadow_map, vec3(p.xy + vec2(o.x, -o.y), ref))
+                 + texture(u_shadow_map, vec3(p.xy + vec2(-o.x, o.y), ref))
+                 + texture(u_shadow_map, vec3(p.xy + vec2(o.x, o.y), ref)));
+#else
+    return texture(u_shadow_map, vec3(p.xy, ref));   // one bilinear 2x2 comparison
+#endif
 #else
     return 1.0;
 #endif
@@ -267,7 +281,7 @@ void main() {
     float translucency = v_material.x;
     float roughness = clamp(u_roughness * v_material.y, u_m_min, 1.0);
 #if USE_ROUGHNESS_MAP
-    roughness = clamp(roughness * 2.0 * texture(u_roughness_map, v_uv).r, u_m_min, 1.0);
+    roughness = clamp(texture(u_roughness_map, v_uv).r * v_material.y, u_m_min, 1.0);
 #endif
     float spec_scale = v_material.z;
     curvature *= 1.0 + 1.5 * translucency;          // thin, translucent parts scatter further

@@ -29,6 +29,8 @@ class Quality:
         Shadow map for the key light (PCF filtered).
     shadow_size : int
         Shadow map resolution (square).
+    shadow_taps : int
+        PCF taps per shaded pixel (1, 4 or 9), each a bilinear 2x2 depth comparison.
     detail : bool
         Tiling pore/wrinkle normal and roughness map on the skin.
     """
@@ -38,6 +40,7 @@ class Quality:
     samples: int = 0
     shadows: bool = True
     shadow_size: int = 1024
+    shadow_taps: int = 9
     detail: bool = True
 
     def with_(self, **changes) -> "Quality":
@@ -46,8 +49,8 @@ class Quality:
 
 
 QUALITY_PRESETS = {
-    "draft": Quality("draft", view_scale=0.5, samples=0, shadows=True, shadow_size=512, detail=False),
-    "high": Quality("high", view_scale=1.0, samples=4, shadows=True, shadow_size=1024, detail=True),
+    "draft": Quality("draft", view_scale=0.5, samples=0, shadows=True, shadow_size=512, shadow_taps=1, detail=False),
+    "high": Quality("high", view_scale=1.0, samples=4, shadows=True, shadow_size=1024, shadow_taps=9, detail=True),
 }
 #: the preset interactive views and the live pipeline use unless told otherwise
 DEFAULT_QUALITY = "draft"

@@ -698,6 +698,34 @@ class HeadRenderer:
         self._albedo_tex.filter = (moderngl.LINEAR_MIPMAP_LINEAR, moderngl.LINEAR)
         self._use_texture = True
 
+    @_gl
+    def set_surface_maps(self, maps=None):
+        """Use a custom head's maps (:func:`animator.render.maps.load_surface_maps`) through its UVs; None removes them.
+
+        The albedo replaces :meth:`set_albedo_texture`'s image; the tangent-space normal map
+        and the roughness map are used by the realistic look.
+        """
+        import moderngl
+        for attr in ("_normal_tex", "_rough_tex"):
+            if getattr(self, attr) is not None:
+                getattr(self, attr).release()
+                setattr(self, attr, None)
+        if maps is None:
+            self.set_albedo_texture(None)
+            return
+        self.set_albedo_texture(maps.albedo)
+        for attr, img, comps in (("_normal_tex", maps.normal, 3), ("_rough_tex", maps.roughness, 1)):
+            if img is None:
+                continue
+            a = np.asarray(img)
+            data = np.ascontiguousarray(a[::-1]) if comps == 3 else \
+                np.ascontiguousarray(np.round(np.clip(a[::-1], 0, 1) * 65535).astype("<u2"))
+            tex = self.ctx.texture((a.shape[1], a.shape[0]), comps, data.tobytes(), alignment=1,
+                                   dtype="f1" if comps == 3 else "nu2")
+            tex.build_mipmaps()
+            tex.filter = (moderngl.LINEAR_MIPMAP_LINEAR, moderngl.LINEAR)
+            setattr(self, attr, tex)
+
     # ---------------------------------------------------------------- camera
 
     def camera(self, yaw: float = 0.0, pitch: float = 0.0, roll: float = 0.0, zoom: float = 1.0,
@@ -730,7 +758,7 @@ class HeadRenderer:
                 ("USE_VERTEX_COLOR", int(self._use_vertex_color)),
                 ("PIXEL_CURVATURE", int(mode == "skin" and self.curvature_source == "pixel")),
                 ("MATERIALS", materials), ("MATERIAL_KIND", int(kind) if materials else 0),
-                ("SHADOWS", int(real and q.shadows)), ("SH_AMBIENT", int(real)), ("TONEMAP", int(real)),
+                ("SHADOWS", int(real and q.shadows)), ("SHADOW_TAPS", int(q.shadow_taps)), ("SH_AMBIENT", int(real)), ("TONEMAP", int(real)),
                 ("DETAIL", int(real and q.detail and mode == "skin" and kind == 0)),
                 ("USE_NORMAL_MAP", int(real and self._normal_tex is not None)),
                 ("USE_ROUGHNESS_MAP", int(real and self._rough_tex is not None)))

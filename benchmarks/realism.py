@@ -1,0 +1,182 @@
+"""Does the head read as a face to a detector trained on photos? ``python -m benchmarks.realism``.
+
+The default head (:func:`animator.rig.head.default_head`) is rendered ``--n`` times at 640x480
+with random actions (each of the six on with probability 1/2, weight uniform in [0, 1]), poses
+(yaw uniform in +-25 degrees, pitch and roll in +-10), key lights (azimuth +-70, elevation -10 to
+50 degrees, intensity 0.9-1.4), face sizes (eyes-to-chin 130-220 px), positions and textured
+backgrounds (:func:`benchmarks.live.make_background`, a new seed each), in two looks with the same
+parameters:
+
+* ``before``: the classic look (``HeadRenderer.look = "classic"``: one skin colour, the part
+  colours of :func:`animator.render.renderer.part_colors`, constant ambient, no shadow, no tone
+  curve) -- what the renderer drew before the realistic materials;
+* ``after``: the realistic look (:func:`animator.render.materials.head_materials`, shadow map,
+  SH ambient, filmic tone curve, the ``--quality`` preset, default ``high``).
+
+Both use 4x MSAA; the head is composited over the background with its exact coverage (two
+renders, over black and over white). dlib's HOG frontal face detector (upsampled once) and its
+68-point predictor (``shape_predictor_68_face_landmarks.dat`` from face-recognition-models) run
+in their own venv (:mod:`benchmarks.peers`, ``_dlib_realism_worker.py``). A face counts as
+detected when a detection's centre lies inside the box of the exact landmarks (the landmark
+vertices projected with the render's camera, :meth:`HeadRenderer.project_points`); NME is
+dlib's mean point error over the detected faces, normalised by the exact outer-eye-corner
+distance (:func:`aam.metrics.nme`). The jaw landmarks are mesh vertices, not the silhouette
+dlib was trained to find, so at large yaw part of the NME is that difference, in both looks.
+
+Prints one JSON line last: ``detect_rate``, ``dlib_nme_mean`` (after), ``detect_rate_before``,
+``dlib_nme_mean_before``, medians, timings, load average. ``--save-dir`` keeps the renders.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shutil
+import sys
+import tempfile
+import time
+
+import numpy as np
+
+WIDTH, HEIGHT = 640, 480
+
+
+def random_scenes(n, seed=0, max_yaw=25.0):
+    """``n`` dicts of render parameters (see the module docstring)."""
+    rng = np.random.default_rng(seed)
+    scenes = []
+    for k in range(n):
+        w = rng.uniform(0, 1, 6) * (rng.uniform(size=6) < 0.5)
+        az, el = np.radians(rng.uniform(-70, 70)), np.radians(rng.uniform(-10, 50))
+        scenes.append({
+            "weights": w, "yaw": rng.uniform(-max_yaw, max_yaw), "pitch": rng.uniform(-10, 10),
+            "roll": rng.uniform(-10, 10),
+            "light_dir": np.array([np.sin(az) * np.cos(el), np.sin(el), np.cos(az) * np.cos(el)]),
+            "light_gain": rng.uniform(0.9, 1.4), "face_px": rng.uniform(130, 220),
+            "dx": rng.uniform(-60, 60), "dy": rng.uniform(-30, 30), "background_seed": 1000 + seed * 7919 + k,
+        })
+    return scenes
+
+
+class LookRenderer:
+    """One look (``"classic"`` or ``"realistic"``) of the default head, composited over backgrounds."""
+
+    def __init__(self, head, look, quality="high", samples=4):
+        from animator.render.materials import head_materials
+        from animator.render.renderer import HeadRenderer, part_colors
+
+        self.head = head
+        self.r = HeadRenderer(width=WIDTH, height=HEIGHT, samples=samples)
+        self.r.look = look
+        self.r.set_quality(quality)
+        colors = part_colors(head.parts, head.part_names)
+        materials = head_materials(head) if look == "realistic" else None
+        self.r.set_mesh(head.vertices, head.faces, uvs=head.uvs, colors=colors, materials=materials)
+        self.base_light = np.array(self.r.light_color, dtype=float)
+        p = self.r.project_points(head.landmark_points())
+        self.px_per_zoom = float(p[8, 1] - p[36:48, 1].mean())
+
+    def render(self, scene, background):
+        """``(image (H, W, 3) uint8, landmarks (68, 2))`` of one scene over ``background``."""
+        r, s = self.r, scene
+        r.update_vertices(self.head.blend(s["weights"]))
+        r.light_color = self.base_light * s["light_gain"]
+        zoom = s["face_px"] / self.px_per_zoom
+        kw = dict(yaw=s["yaw"], pitch=s["pitch"], roll=s["roll"], zoom=zoom, light_dir=s["light_dir"])
+        black = r.render(background=(0, 0, 0), **kw).astype(np.float32)
+        white = r.render(background=(1, 1, 1), **kw).astype(np.float32)
+        uncovered = np.clip((white - black).mean(axis=2, keepdims=True) / 255.0, 0.0, 1.0)
+        img = np.clip(black + uncovered * background.astype(np.float32), 0, 255).round().astype(np.uint8)
+        pts = r.project_points(self.head.landmark_points(s["weights"]), yaw=s["yaw"], pitch=s["pitch"],
+                               roll=s["roll"], zoom=zoom)
+        dx, dy = int(round(s["dx"])), int(round(s["dy"]))
+        img = np.roll(img, (dy, dx), axis=(0, 1))
+        return img, pts + [dx, dy]
+
+    def release(self):
+        self.r.release()
+
+
+def run_dlib(items, tmp, timeout=1800):
+    """dlib HOG + predictor on ``items`` (image path, gt) in the peer venv; the worker's results."""
+    from benchmarks.peers import ensure_venv, run_in_venv
+    from benchmarks.vs_menpofit import DLIB_REQS, VENV_NAMES
+
+    py = ensure_venv(VENV_NAMES["dlib"], DLIB_REQS)
+    task = os.path.join(tmp, "task.json")
+    out = os.path.join(tmp, "result.json")
+    with open(task, "w") as f:
+        json.dump({"images": [{"image": p, "gt": np.asarray(g).tolist()} for p, g in items]}, f)
+    worker = os.path.join(os.path.dirname(os.path.abspath(__file__)), "_dlib_realism_worker.py")
+    run_in_venv(py, worker, ["--task", task, "--out", out], timeout=timeout)
+    with open(out) as f:
+        return json.load(f)
+
+
+def score(results, truths):
+    """``(detect_rate, nme list over detected faces)``."""
+    from aam.metrics import nme
+    errs = [nme(np.asarray(r["points"]), g) for r, g in zip(results, truths) if r["detected"]]
+    return sum(r["detected"] for r in results) / max(len(results), 1), errs
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--n", type=int, default=80, help="renders per look")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--quality", default="high", help="preset of the realistic look (draft or high)")
+    ap.add_argument("--save-dir", help="keep the renders (PNG) here")
+    args = ap.parse_args(argv)
+
+    from PIL import Image
+
+    from animator.rig.head import default_head
+    from benchmarks.live import make_background
+
+    load0 = os.getloadavg()
+    head = default_head()
+    scenes = random_scenes(args.n, args.seed)
+    tmp = tempfile.mkdtemp(prefix="aam-realism-")
+    save = args.save_dir
+    if save:
+        os.makedirs(save, exist_ok=True)
+    looks = {"before": LookRenderer(head, "classic", args.quality), "after": LookRenderer(head, "realistic", args.quality)}
+    items = {k: [] for k in looks}
+    render_s = {k: 0.0 for k in looks}
+    for i, s in enumerate(scenes):
+        bg = make_background(WIDTH, HEIGHT, seed=s["background_seed"])
+        for k, lr in looks.items():
+            t0 = time.perf_counter()
+            img, pts = lr.render(s, bg)
+            render_s[k] += time.perf_counter() - t0
+            path = os.path.join(save or tmp, f"{k}_{i:03d}.png")
+            Image.fromarray(img).save(path)
+            items[k].append((path, pts))
+    for lr in looks.values():
+        lr.release()
+    t0 = time.perf_counter()
+    res = {k: run_dlib(items[k], tmp) for k in looks}
+    dlib_s = time.perf_counter() - t0
+    out = {"benchmark": "realism", "n": args.n, "seed": args.seed, "quality_after": args.quality,
+           "size": [WIDTH, HEIGHT], "max_yaw_deg": 25}
+    for k, suffix in (("after", ""), ("before", "_before")):
+        rate, errs = score(res[k]["results"], [g for _, g in items[k]])
+        out[f"detect_rate{suffix}"] = round(rate, 4)
+        out[f"dlib_nme_mean{suffix}"] = round(float(np.mean(errs)), 4) if errs else None
+        out[f"dlib_nme_median{suffix}"] = round(float(np.median(errs)), 4) if errs else None
+        out[f"render_ms{suffix}"] = round(render_s[k] * 1e3 / max(args.n, 1), 1)
+    out["dlib_version"] = res["after"].get("dlib_version")
+    out["dlib_s"] = round(dlib_s, 1)
+    out["goal"] = {"detect_rate": 0.98, "dlib_nme_mean": 0.035}
+    out["goal_met"] = bool(out["detect_rate"] >= 0.98 and out["dlib_nme_mean"] is not None
+                           and out["dlib_nme_mean"] <= 0.035)
+    out["loadavg_before"] = [round(x, 2) for x in load0]
+    out["loadavg_after"] = [round(x, 2) for x in os.getloadavg()]
+    shutil.rmtree(tmp, ignore_errors=True)
+    print(json.dumps(out))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,218 @@
+"""The realistic look: materials, eyes, brows, shadow map, SH ambient, detail map, surface-map checks.
+
+GL tests need an OpenGL 3.3 context (``gl_ctx``, skips without); tests on the default head need
+it cached or downloadable (``head``, skips without).
+"""
+
+import numpy as np
+import pytest
+
+from aam.errors import TextureMapError
+from animator.render.lighting import evaluate_sh, light_view_projection, sh_irradiance, sphere_directions
+from animator.render.maps import load_surface_map, load_surface_maps
+from animator.render.quality import QUALITY_PRESETS, internal_size, quality_preset
+
+
+# ----------------------------------------------------------------------------- numpy only
+
+def test_sh_of_a_uniform_sky_is_that_radiance_everywhere():
+    # a white Lambertian surface under a uniform environment of radiance L reflects L
+    sh = sh_irradiance(lambda d: np.tile([0.5, 0.25, 1.0], (len(d), 1)))
+    n = sphere_directions(50)
+    np.testing.assert_allclose(evaluate_sh(sh, n), np.tile([0.5, 0.25, 1.0], (50, 1)), rtol=1e-3)
+
+
+def test_sh_of_a_sky_above_lights_upward_normals_more():
+    sh = sh_irradiance(lambda d: np.repeat(np.maximum(d[:, 1:2], 0.0), 3, axis=1))
+    up, side, down = evaluate_sh(sh, [[0, 1, 0], [1, 0, 0], [0, -1, 0]])[:, 0]
+    # exact irradiance / pi of a cosine sky: 2/3 facing it, 1/4 sideways, 0 facing away (order 2
+    # is within a few hundredths of it)
+    assert up == pytest.approx(2 / 3, abs=0.03) and side == pytest.approx(0.25, abs=0.05) and down < 0.05
+
+
+def test_light_view_projection_puts_the_sphere_inside_the_map():
+    vp = light_view_projection([0.3, 0.8, 0.5], [1.0, 2.0, 3.0], 2.0)
+    pts = np.array([1.0, 2.0, 3.0]) + 2.0 * sphere_directions(200)
+    clip = np.c_[pts, np.ones(len(pts))] @ vp.T
+    ndc = clip[:, :3] / clip[:, 3:]
+    assert np.all(np.abs(ndc) <= 1.0 + 1e-9)
+    # the point nearest the light is nearest in depth
+    L = np.array([0.3, 0.8, 0.5]) / np.linalg.norm([0.3, 0.8, 0.5])
+    assert np.argmin(ndc[:, 2]) == np.argmax(pts @ L)
+
+
+def test_quality_presets():
+    assert {"draft", "high"} <= set(QUALITY_PRESETS)
+    assert quality_preset("high").samples == 4 and quality_preset().name == "draft"
+    with pytest.raises(ValueError, match="draft"):
+        quality_preset("ultra")
+    assert internal_size(453, 863, 0.5) == (226, 432)
+    with pytest.raises(ValueError):
+        internal_size(10, 10, 0.0)
+
+
+def test_detail_map_tiles_and_is_cached(tmp_path, monkeypatch):
+    monkeypatch.setenv("AAM_WORKBENCH_CACHE", str(tmp_path))
+    from animator.render.detail_maps import skin_detail_map
+    a = skin_detail_map(size=64)
+    assert a.shape == (64, 64, 4) and a.dtype == np.uint8
+    assert list(tmp_path.rglob("skin-detail-*.npy"))
+    np.testing.assert_array_equal(skin_detail_map(size=64), a)
+    h = a[..., 3].astype(float)
+    # across the wrap-around edge the height changes no more than between neighbouring columns
+    inner = np.abs(np.diff(h, axis=1)).mean()
+    assert np.abs(h[:, 0] - h[:, -1]).mean() < 2.0 * inner
+    # normals lean both ways around the flat (128) value: real relief, not a constant
+    assert a[..., 0].std() > 3 and abs(float(a[..., 0].mean()) - 127.5) < 6
+
+
+def _png(path, arr, mode=None):
+    from PIL import Image
+    Image.fromarray(arr, mode=mode).save(path)
+    return path
+
+
+def test_surface_maps_load_and_bad_files_name_themselves(tmp_path):
+    rgb = np.full((16, 16, 3), 100, np.uint8)
+    flat_normal = np.zeros((16, 16, 3), np.uint8) + [128, 128, 255]
+    grey = np.full((16, 16), 77, np.uint8)
+    maps = load_surface_maps(albedo=_png(tmp_path / "a.png", rgb), normal=_png(tmp_path / "n.png", flat_normal.astype(np.uint8)),
+                             roughness=_png(tmp_path / "r.png", grey))
+    assert maps.albedo.shape == (16, 16, 3) and maps.roughness[0, 0] == pytest.approx(77 / 255)
+    cases = [
+        ("missing.png", None, "albedo", "no such file"),
+        ("small.png", np.zeros((2, 2, 3), np.uint8), "albedo", "4-8192"),
+        ("wide.png", np.zeros((8, 16, 3), np.uint8), "albedo", "square"),
+        ("grey_albedo.png", grey, "albedo", "RGB or RGBA"),
+        ("grey_normal.png", grey, "normal", "must be RGB"),
+        ("not_tangent.png", rgb, "normal", "tangent-space"),
+        ("rgb_rough.png", rgb, "roughness", "single-channel"),
+    ]
+    for name, arr, kind, words in cases:
+        p = tmp_path / name
+        if arr is not None:
+            _png(p, arr)
+        with pytest.raises(TextureMapError, match=words) as e:
+            load_surface_map(p, kind)
+        assert name in str(e.value)
+    jpg = tmp_path / "photo.jpg"
+    from PIL import Image
+    Image.fromarray(rgb).save(jpg)
+    with pytest.raises(TextureMapError, match="must be a PNG"):
+        load_surface_map(jpg, "albedo")
+    broken = tmp_path / "broken.png"
+    broken.write_bytes(open(tmp_path / "a.png", "rb").read()[:60])
+    with pytest.raises(TextureMapError, match="broken.png"):
+        load_surface_map(broken, "albedo")
+    _png(tmp_path / "r32.png", np.full((32, 32), 5, np.uint8))
+    with pytest.raises(TextureMapError, match="share a size"):
+        load_surface_maps(albedo=tmp_path / "a.png", roughness=tmp_path / "r32.png")
+
+
+# ----------------------------------------------------------------------------- default head
+
+def test_materials_of_the_default_head(head):
+    from animator.render.materials import KIND_EYE, KIND_LASH, head_materials
+    m = head_materials(head)
+    skin = head.parts == head.part_names.index("skin")
+    assert (m.kind[head.parts == head.part_names.index("eye")] == KIND_EYE).all()
+    assert (m.kind[head.parts == head.part_names.index("eyelash")] == KIND_LASH).all()
+    lm = head.landmark_points()
+    v = head.vertices
+
+    def near(p, k=12):
+        """The k skin vertices nearest p."""
+        d = np.linalg.norm(v - p, axis=1) + 1e9 * ~skin
+        out = np.zeros(len(v), bool)
+        out[np.argsort(d)[:k]] = True
+        return out
+    lips = near(lm[[51, 57]].mean(0))
+    cheek = near(lm[[2, 31]].mean(0) + [0, 0.5, 3.0])
+    brow = near(lm[19] + [0, 0.25, 0], 6)
+    forehead = near(lm[19] + [0, 2.5, 0])
+    redness = m.albedo[:, 0] / np.maximum(m.albedo[:, 1], 1e-6)
+    assert redness[lips].mean() > redness[cheek].mean() + 0.15      # redder lips
+    assert m.albedo[brow].mean(axis=1).min() < 0.5 * m.albedo[forehead].mean()  # dark brows
+    assert m.eye_centers is not None and m.eye_centers[0, 0] > 0 > m.eye_centers[1, 0]
+    assert 0.8 < m.eye_radius < 1.8                                # cm
+    ears = near(np.array([lm[0, 0] - 0.5, lm[0, 1], lm[0, 2] - 1.5]), 40)
+    assert m.params[ears, 0].max() > 0.3 > m.params[forehead, 0].max()   # ears more translucent
+    bald = head_materials(head, hair=None)
+    top = skin & (v[:, 1] > v[:, 1].max() - 3)
+    assert m.albedo[top].mean() < 0.5 * bald.albedo[top].mean()    # hair on the scalp, or not
+    with pytest.raises(ValueError, match="medium"):
+        head_materials(head, tone="purple")
+
+
+def _renderer(gl_ctx, head, quality="high", size=(320, 320)):
+    from animator.render.materials import head_materials
+    from animator.render.renderer import HeadRenderer
+    r = HeadRenderer(ctx=gl_ctx, width=size[0], height=size[1], manage_current=True)
+    r.set_quality(quality)
+    r.set_mesh(head.vertices, head.faces, uvs=head.uvs, materials=head_materials(head))
+    return r
+
+
+def _visible_pixel(r, point, kw):
+    """(row, column) of the pixel a mesh point projects to."""
+    xy = r.project_points([point], **kw)[0]
+    return int(round(xy[1])), int(round(xy[0]))
+
+
+def test_shadow_map_darkens_under_the_brow_not_the_forehead(gl_ctx, head):
+    from animator.render.quality import quality_preset
+    r = _renderer(gl_ctx, head)
+    lm = head.landmark_points()
+    v, skin = head.vertices, head.parts == 0
+    # the light from high above the face: the brow ridge shades the upper lid
+    kw = dict(zoom=2.0, light_dir=(0.0, 0.9, 0.25))
+    r.set_quality(quality_preset("high").with_(shadows=False))
+    unshadowed = r.render(background=(0, 0, 0), **kw).astype(float)
+    r.set_quality("high")
+    shadowed = r.render(background=(0, 0, 0), **kw).astype(float)
+    r.release()
+
+    # frontal view: landmark points project onto their own pixels
+    r2 = _renderer(gl_ctx, head)
+    # just below the upper lid margin: the top of the eye opening, shaded by the brow ridge and lid
+    ly, lx = _visible_pixel(r2, 0.75 * lm[37] + 0.25 * lm[41], dict(zoom=2.0))
+    fy, fx = _visible_pixel(r2, lm[19] + [0, 2.5, 0], dict(zoom=2.0))     # the forehead above the brow
+    r2.release()
+
+    def lum(img, y, x):
+        return img[y - 1:y + 2, x - 1:x + 2].mean()
+    assert lum(shadowed, ly, lx) < 0.8 * lum(unshadowed, ly, lx)
+    assert lum(shadowed, fy, fx) == pytest.approx(lum(unshadowed, fy, fx), rel=0.03)
+    assert lum(shadowed, fy, fx) > 60
+
+
+def test_iris_differs_from_sclera_in_a_rendered_eye(gl_ctx, head):
+    from animator.render.materials import head_materials
+    m = head_materials(head, iris="blue")
+    r = _renderer(gl_ctx, head)
+    r.set_mesh(head.vertices, head.faces, uvs=head.uvs, materials=m)
+    kw = dict(zoom=3.0, light_dir=(0.0, 0.3, 1.0))
+    img = r.render(background=(0, 0, 0), **kw).astype(int)
+    c, rad = m.eye_centers[0], m.eye_radius
+    iris_pt = c + rad * np.array([0.0, -0.25, np.sqrt(1 - 0.25 ** 2)])   # below the glint, inside the iris
+    ang = np.radians(42)
+    sclera_pt = c + rad * np.array([np.sin(ang), 0.0, np.cos(ang)])      # towards the outer corner
+    (iy, ix), (sy, sx) = (_visible_pixel(r, p, dict(zoom=kw["zoom"])) for p in (iris_pt, sclera_pt))
+    r.release()
+    iris, sclera = img[iy - 1:iy + 2, ix - 1:ix + 2].reshape(-1, 3).mean(0), img[sy - 1:sy + 2, sx - 1:sx + 2].reshape(-1, 3).mean(0)
+    assert sclera.mean() > iris.mean() + 40                  # white of the eye against the iris
+    assert iris[2] > iris[0] + 15                            # a blue iris is blue
+    assert abs(sclera[0] - sclera[2]) < 40                   # the sclera is nearly neutral
+
+
+def test_classic_look_is_the_old_renderer(gl_ctx, head):
+    """The 'before' of benchmarks.realism: no materials, shadows, SH or tone curve in the program."""
+    from animator.render.renderer import HeadRenderer, part_colors
+    r = HeadRenderer(ctx=gl_ctx, width=64, height=64, manage_current=True)
+    r.look = "classic"
+    r.set_mesh(head.vertices, head.faces, colors=part_colors(head.parts, head.part_names))
+    feats = dict(r._features("skin"))
+    assert feats["MATERIALS"] == feats["SHADOWS"] == feats["SH_AMBIENT"] == feats["TONEMAP"] == 0
+    img = r.render()
+    assert img.mean() > 5
+    r.release()
