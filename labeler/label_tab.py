@@ -22,7 +22,7 @@ from aam.imageio import load_image
 
 from .editor import LandmarkEditor
 from .placement_service import PlacementService, RetrainPolicy, train_project_model
-from .project import ACTION_TAGS
+from .project import ACTION_TAGS, face_status
 from .recovery import RecoveryJournal
 from .shortcuts import make_actions
 from .thumbnails import ThumbnailPanel
@@ -30,6 +30,26 @@ from .undo_commands import AnnotationDoc, SetActionCommand, SetStatusCommand
 from .workers import Task, guarded
 
 DEFAULT_AUTOSAVE_S = 30
+
+
+def face_detection(detections, shape, other_shapes, min_iou=0.05, max_other_iou=0.3):
+    """The detection a face of a group photo is placed from.
+
+    A face that has points takes the detection overlapping it most (none: ``None``); a new face
+    takes the best detection that no other face of the image covers. Never another person's face.
+    """
+    from animator.face_pipeline import box_iou, choose_face, shape_box
+
+    dets = list(detections)
+    shape = np.asarray(shape, dtype=np.float64)
+    if np.isfinite(shape).all(axis=1).sum() >= 3:
+        own = shape_box(shape)
+        scored = [(box_iou(d.box, own), d) for d in dets]
+        scored = [(o, d) for o, d in scored if o >= min_iou]
+        return max(scored, key=lambda od: od[0])[1] if scored else None
+    boxes = [shape_box(s) for s in other_shapes if np.isfinite(np.asarray(s)).all(axis=1).sum() >= 3]
+    free = [d for d in dets if all(box_iou(d.box, b) < max_other_iou for b in boxes)]
+    return choose_face(free, "best")
 #: a placement that arrived less than this long ago is not verified by a key press: the user has
 #: not seen it yet (the key may have been queued behind the result)
 MIN_VIEW_S = 0.4
@@ -46,7 +66,8 @@ def _train_from_paths(paths, shapes, template, service=None, keys=None, max_prio
     for k, p in enumerate(paths):
         img = load_image(p)
         images.append(img)
-        if service is not None and keys is not None and not service.has_example(keys[k]) and taught < max_prior:
+        if (service is not None and keys is not None and keys[k] is not None and not service.has_example(keys[k])
+                and taught < max_prior):
             service.learn(service.detect(img), shapes[k], keys[k])
             taught += 1
         if progress:
@@ -89,8 +110,9 @@ class LabelTab(QWidget):
         self.journal = None
         self.service = None
         self.current = None
+        self.current_face = 1
         self.image = None
-        self.docs = {}
+        self.docs = {}  # face key (image path, "path#2" for a second face) -> (AnnotationDoc, QUndoStack)
         self.async_placement = True
         self.auto_train = True
         self.recovery_policy = "restore"  # "restore", "discard" or "ask" (calls ask_restore(list of images))
@@ -148,6 +170,12 @@ class LabelTab(QWidget):
         for t in ACTION_TAGS:
             self.tag_combo.addItem(t.replace("_", " "), t)
         self.tag_combo.activated.connect(self._tag_chosen)
+        self.face_combo = QComboBox()
+        self.face_combo.setToolTip("Each face of a group photo is its own record: points, status, tag, undo history")
+        self.face_combo.activated.connect(lambda k: self.select_face(self.face_combo.itemData(k)))
+        self.add_face_btn = QPushButton("Add face")
+        self.add_face_btn.setToolTip("Label one more person in this photo (placed on a detected face no other face covers)")
+        self.add_face_btn.clicked.connect(self.add_face)
         self.group_combo = QComboBox()
         self.group_combo.activated.connect(self._group_chosen)
 
@@ -168,6 +196,10 @@ class LabelTab(QWidget):
         ml.addRow("Retrain every", self.every_spin)
 
         sl.addWidget(self.name_label)
+        face_row = QHBoxLayout()
+        face_row.addWidget(self.face_combo, 1)
+        face_row.addWidget(self.add_face_btn)
+        sl.addLayout(face_row)
         sl.addWidget(self.status_label)
         sl.addLayout(nav)
         sl.addWidget(self.verify_btn)
@@ -329,10 +361,16 @@ class LabelTab(QWidget):
         return ok
 
     # ------------------------------------------------------------------ images
-    def _doc_for(self, i):
+    def face_key(self, i, face=1):
+        """The key of image ``i``'s face in :attr:`docs` and the journal (``path`` or ``path#face``)."""
         rel = self.project.images[i]
+        return rel if face == 1 else f"{rel}#{face}"
+
+    def _doc_for(self, i, face=None):
+        face = self.current_face if face is None else face
+        rel = self.face_key(i, face)
         if rel not in self.docs:
-            rec = self.project.record(i)  # may raise ProjectError (corrupt annotation)
+            rec = self.project.record(i, face)  # may raise ProjectError (corrupt annotation)
             doc = AnnotationDoc(rec, self)
             stack = QUndoStack(self)
             stack.setUndoLimit(0)  # unlimited
@@ -367,13 +405,15 @@ class LabelTab(QWidget):
         self._update_side()
 
     @guarded("Cannot open the image")
-    def open_image(self, i):
-        """Show image ``i`` (saving the previous one if it changed)."""
+    def open_image(self, i, face=1):
+        """Show image ``i`` and its face ``face`` (saving the previous one if it changed)."""
         if self.project is None or i is None:
             return
-        if self.current is not None and self.current != i:
+        face = min(max(int(face), 1), self.project.n_faces(int(i)))
+        if self.current is not None and (self.current != i or self.current_face != face):
             self.save_current()
         self.current = int(i)
+        self.current_face = face
         self.list_panel.set_current(self.current)
         rel = self.project.images[self.current]
         banner = []
@@ -427,10 +467,26 @@ class LabelTab(QWidget):
         self.open_image(j)
 
     def current_doc(self):
-        """``(doc, stack)`` of the image shown, or ``(None, None)``."""
+        """``(doc, stack)`` of the image face shown, or ``(None, None)``."""
         if self.project is None or self.current is None:
             return None, None
-        return self.docs.get(self.project.images[self.current], (None, None))
+        return self.docs.get(self.face_key(self.current, self.current_face), (None, None))
+
+    def select_face(self, face):
+        """Show another face of the current image (its own points, status, tag and undo history)."""
+        if self.project is not None and self.current is not None:
+            self.open_image(self.current, face)
+
+    @guarded("Cannot add a face")
+    def add_face(self):
+        """Add a face to the current image and place it on a detected face no other face covers."""
+        if self.project is None or self.current is None:
+            return None
+        self.save_current()
+        n = self.project.add_face(self.current)
+        self.open_image(self.current, n)
+        self.status_message.emit(f"Face {n} added to {self.project.images[self.current]}.")
+        return n
 
     @guarded("Cannot reset the annotation")
     def reset_annotation(self):
@@ -446,10 +502,15 @@ class LabelTab(QWidget):
         self.open_image(i)
 
     # ------------------------------------------------------------------ placement
-    def _place_fn(self, image, current, locked, use_model, key=None, progress=None):
+    def _place_fn(self, image, current, locked, use_model, key=None, progress=None, others=None):
+        if others is None:  # one face: the service's own choice of face, as before faces existed
+            if use_model:
+                return self.service.place(image, current, locked, key=key)
+            return self.service.initial(image)
+        det = face_detection(self.service.detect_all(image), current, others)
         if use_model:
-            return self.service.place(image, current, locked, key=key)
-        return self.service.initial(image)
+            return self.service.place(image, current, locked, detection=det, key=key)
+        return self.service.initial(image, detection=det)
 
     def auto_place(self, use_model=True, text="Auto-place"):
         """Place the initial model on the current image (in a worker thread unless
@@ -459,7 +520,11 @@ class LabelTab(QWidget):
             return
         i, image = self.current, self.image
         cur, lk = doc.points, doc.locked
-        key = doc.image
+        key = doc.record().key
+        others = None
+        if self.project.n_faces(i) > 1:
+            # the placement of a face is the detection that overlaps it, never another person's
+            others = [self._face_points(i, f) for f in range(1, self.project.n_faces(i) + 1) if f != self.current_face]
 
         def apply(res):
             d, s = self.current_doc()
@@ -471,17 +536,26 @@ class LabelTab(QWidget):
 
         if not self.async_placement:
             try:
-                apply(self._place_fn(image, cur, lk, use_model, key))
+                apply(self._place_fn(image, cur, lk, use_model, key, others=others))
             except (WorkbenchError, OSError, ValueError) as e:
                 self.report_error("Placement failed", e)
             return
         if self._place_task is not None and self._place_task.running:
             self._place_task.cancel()
         self.status_message.emit("Placing the initial model ...")
-        t = Task(self._place_fn, image, cur, lk, use_model, key, parent=self)
+        t = Task(self._place_fn, image, cur, lk, use_model, key, parent=self, others=others)
         t.finished.connect(apply)
         t.failed.connect(lambda m, tb: self.report_error("Placement failed", m))
         self._place_task = t.start()
+
+    def _face_points(self, i, face):
+        entry = self.docs.get(self.face_key(i, face))
+        if entry is not None:
+            return entry[0].points
+        try:
+            return self.project.record(i, face).points.copy()
+        except ProjectError:
+            return np.full((self.project.template.n_points, 2), np.nan)
 
     def replace_points(self, use_model=True):
         """Re-place on demand (locked points stay)."""
@@ -511,7 +585,7 @@ class LabelTab(QWidget):
         if doc.status != "verified":
             stack.push(SetStatusCommand(doc, "verified"))
         self.save_current()
-        self.service.learn_key(doc.image, doc.points)  # teaches the project's placement prior
+        self.service.learn_key(doc.record().key, doc.points)  # teaches the project's placement prior
         self.maybe_train()
         return True
 
@@ -537,21 +611,25 @@ class LabelTab(QWidget):
             self.editor.select_group(g)
             self.editor.view.setFocus()
 
+    def live_face_status(self, i, face):
+        """Status of one face of image ``i`` as the user sees it (the edited document's when open)."""
+        entry = self.docs.get(self.face_key(i, face))
+        return entry[0].status if entry is not None else self.project.status(i, face)
+
     def live_status(self, i):
-        """Status of image ``i`` as the user sees it: the edited document's when it is open."""
-        entry = self.docs.get(self.project.images[i]) if self.project is not None else None
-        return entry[0].status if entry is not None else self.project.status(i)
+        """Status of image ``i`` as the user sees it: the edited documents' when they are open."""
+        return face_status(self.live_face_status(i, f) for f in range(1, self.project.n_faces(i) + 1))
 
     def live_counts(self):
-        """``{status: n}`` over the project including unsaved edits (the footer, the Train tab)."""
+        """``{status: n}`` images over the project including unsaved edits (the footer, the Train tab)."""
         if self.project is None:
             return {"unlabelled": 0, "auto": 0, "verified": 0}
         c = self.project.counts()
-        for rel, (doc, _stack) in self.docs.items():
-            saved = self.project.status(rel)
-            if doc.status != saved:
+        for i in {self.project.index_of(doc.image) for doc, _stack in self.docs.values()}:
+            saved, live = self.project.status(i), self.live_status(i)
+            if live != saved:
                 c[saved] -= 1
-                c[doc.status] += 1
+                c[live] += 1
         return c
 
     def _update_side(self):
@@ -563,7 +641,15 @@ class LabelTab(QWidget):
             return
         doc, stack = self.current_doc()
         rel = self.project.images[self.current] if self.current is not None else ""
+        nf = self.project.n_faces(self.current) if self.current is not None else 1
         self.name_label.setText(f"<b>{rel}</b> ({(self.current or 0) + 1} / {len(self.project)})")
+        self.face_combo.blockSignals(True)
+        self.face_combo.clear()
+        for f in range(1, nf + 1):
+            st = self.live_face_status(self.current, f) if self.current is not None else "unlabelled"
+            self.face_combo.addItem(f"Face {f} of {nf} ({st})", f)
+        self.face_combo.setCurrentIndex(max(self.current_face - 1, 0))
+        self.face_combo.blockSignals(False)
         if doc is None:
             self.status_label.setText("annotation unreadable" if rel else "")
         else:
@@ -645,7 +731,9 @@ class LabelTab(QWidget):
             return False
         paths = [p for p, _ in items]
         shapes = [s for _, s in items]
+        # a photo with several faces teaches no prior here: its one detection is not every face's
         keys = [self.project.images[self.project.index_of(p)] for p in paths]
+        keys = [k if self.project.n_faces(k) == 1 else None for k in keys]
         t = Task(_train_from_paths, paths, shapes, self.project.template, self.service, keys, parent=self)
         t.progress.connect(lambda d, tot, m: self.model_label.setText(f"training on {len(items)} images ... {100 * d // max(tot, 1)}%"))
         t.finished.connect(lambda model, n=len(items): self._model_ready(model, n))

@@ -226,6 +226,11 @@ class PlacementService:
         with self._lock:
             return choose_face(self.detector.detect(image, stop_at_first=True), self.face_choice)
 
+    def detect_all(self, image):
+        """Every face of the first orientation bin with a face (a group photo), thread-safe."""
+        with self._lock:
+            return list(self.detector.detect(image, stop_at_first=True))
+
     def place_on_detection(self, detection, reference_shape=None):
         """Initial model on a detection (:func:`aam.placement.place_shape`)."""
         from aam.placement import place_shape

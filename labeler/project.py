@@ -61,6 +61,8 @@ FORMAT_VERSION = 1
 MAX_MANIFEST_BYTES = 64_000_000
 MAX_RECORD_BYTES = 4_000_000
 MAX_IMAGES = 1_000_000
+#: most faces one image may hold (a crowd photo); each face is its own record
+MAX_FACES = 256
 
 LOCK_FILE = ".aam-workbench.lock"
 
@@ -352,10 +354,25 @@ def _writable_folder(folder):
     return True
 
 
-def record_filename(rel):
-    """Annotation file name of an image: readable stem plus a hash of the relative path (no clashes)."""
+def record_filename(rel, face=1):
+    """Annotation file name of an image's face: readable stem plus a hash of the relative path (no
+    clashes); face 1 keeps the single-face name, so old projects load unchanged."""
     stem = "".join(c if (c.isalnum() or c in "-_.") else "_" for c in rel.replace("/", "__"))[-80:]
-    return f"{stem}.{hashlib.sha1(rel.encode('utf-8')).hexdigest()[:10]}.json"
+    extra = "" if face == 1 else f".face{int(face)}"
+    return f"{stem}.{hashlib.sha1(rel.encode('utf-8')).hexdigest()[:10]}{extra}.json"
+
+
+def _ck(rel, face):
+    """Cache key of a face: the path for face 1 (as before faces existed), ``(path, face)`` after."""
+    return rel if face == 1 else (rel, int(face))
+
+
+def face_status(statuses):
+    """The status of an image from its faces' statuses: verified when every face is."""
+    statuses = list(statuses)
+    if all(s == "verified" for s in statuses):
+        return "verified"
+    return "auto" if any(s != "unlabelled" for s in statuses) else "unlabelled"
 
 
 # --------------------------------------------------------------------------------------- records
@@ -381,6 +398,8 @@ class ImageRecord:
         ``(width, height)`` of the image when it was annotated.
     stamp : dict or None
         :func:`file_stamp` of the image when it was annotated.
+    face : int
+        Which face of the image (1-based; an image may show several people).
     """
 
     image: str
@@ -392,17 +411,24 @@ class ImageRecord:
     size: tuple = None
     stamp: dict = None
     extra: dict = field(default_factory=dict)
+    face: int = 1
 
     @classmethod
-    def empty(cls, image, n_points):
+    def empty(cls, image, n_points, face=1):
         """A record with every point unlabelled."""
         return cls(image, np.full((n_points, 2), np.nan), np.zeros(n_points, np.uint8), "unlabelled", None,
-                   np.zeros(n_points, bool))
+                   np.zeros(n_points, bool), face=int(face))
+
+    @property
+    def key(self):
+        """``image`` for face 1, ``image#face`` after: names the face in messages and the journal."""
+        return self.image if self.face == 1 else f"{self.image}#{self.face}"
 
     def copy(self):
         """Deep copy (arrays copied)."""
         return ImageRecord(self.image, self.points.copy(), self.visibility.copy(), self.status, self.action,
-                           self.locked.copy(), self.size, dict(self.stamp) if self.stamp else None, dict(self.extra))
+                           self.locked.copy(), self.size, dict(self.stamp) if self.stamp else None, dict(self.extra),
+                           self.face)
 
     @property
     def n_labelled(self):
@@ -413,14 +439,18 @@ class ImageRecord:
         """JSON-ready form (NaN points written as ``null``)."""
         pts = [None if not (math.isfinite(x) and math.isfinite(y)) else [round(x, 4), round(y, 4)]
                for x, y in np.asarray(self.points, dtype=np.float64).tolist()]
-        return {"format": "aam-workbench-annotation", "version": FORMAT_VERSION, "image": self.image,
-                "points": pts, "visibility": [int(v) for v in self.visibility], "status": self.status,
-                "action": self.action, "locked": [int(i) for i in np.flatnonzero(self.locked)],
-                "size": list(self.size) if self.size else None, "stamp": self.stamp}
+        d = {"format": "aam-workbench-annotation", "version": FORMAT_VERSION, "image": self.image,
+             "points": pts, "visibility": [int(v) for v in self.visibility], "status": self.status,
+             "action": self.action, "locked": [int(i) for i in np.flatnonzero(self.locked)],
+             "size": list(self.size) if self.size else None, "stamp": self.stamp}
+        if self.face != 1:
+            d["face"] = int(self.face)
+        return d
 
     def same_content(self, other):
         """True when points, visibility, status, tag and locks are equal (NaN equals NaN)."""
-        return (other is not None and self.image == other.image and self.status == other.status
+        return (other is not None and self.image == other.image and self.face == other.face
+                and self.status == other.status
                 and self.action == other.action
                 and np.array_equal(np.round(self.points, 4), np.round(other.points, 4), equal_nan=True)
                 and np.array_equal(self.visibility, other.visibility) and np.array_equal(self.locked, other.locked))
@@ -499,7 +529,10 @@ class ImageRecord:
         stamp = d.get("stamp")
         if stamp is not None and not (isinstance(stamp, dict) and is_int(stamp.get("size"))):
             raise bad("'stamp' is malformed")
-        return cls(image, pts, vis, status, action, locked, size, stamp)
+        face = d.get("face", 1)
+        if not is_int(face) or not 1 <= face <= MAX_FACES:
+            raise bad(f"face number {face!r} must be 1..{MAX_FACES}")
+        return cls(image, pts, vis, status, action, locked, size, stamp, face=face)
 
 
 @dataclass
@@ -549,6 +582,7 @@ class Project:
         self.read_only_reason = "opened read-only" if read_only else None
         self.lock = ProjectLock(self.folder)
         self._index_dirty = False
+        self.faces = {}  # rel -> number of faces, for images with more than one
 
     # -- the image root and writing ---------------------------------------------------------
     @property
@@ -768,7 +802,15 @@ class Project:
             root = next((c for c in cands if os.path.isdir(c)), cands[0])
         for rel in images:
             check_relative_path(root, rel)
+        faces = d.get("faces", {})
+        if not isinstance(faces, dict):
+            raise bad("'faces' must be an object {image: number of faces}")
+        known = set(images)
+        for rel, n in faces.items():
+            if rel not in known or not isinstance(n, int) or isinstance(n, bool) or not 1 <= n <= MAX_FACES:
+                raise bad(f"bad face count {n!r} for {rel!r} (1..{MAX_FACES} faces of a listed image)")
         proj = cls(folder, template, images, settings=settings, image_root=root, read_only=read_only)
+        proj.faces = {rel: n for rel, n in faces.items() if n > 1}
         proj._load_index()
         return proj
 
@@ -804,9 +846,9 @@ class Project:
         """Absolute path of an image (index or relative path), inside the image root."""
         return check_relative_path(self.image_root, self.images[self.index_of(image)])
 
-    def record_path(self, image):
-        """Path of an image's annotation file."""
-        return os.path.join(self.annotations_dir, record_filename(self.images[self.index_of(image)]))
+    def record_path(self, image, face=1):
+        """Path of the annotation file of an image's face."""
+        return os.path.join(self.annotations_dir, record_filename(self.images[self.index_of(image)], face))
 
     # -- manifest & index ----------------------------------------------------------------
     def save_manifest(self):
@@ -816,7 +858,41 @@ class Project:
         root = self._root_entry()
         if root is not None:
             d["image_root"] = root
+        if self.faces:
+            d["faces"] = {rel: n for rel, n in self.faces.items() if n > 1}
         self._write_json(self.manifest_path, d)
+
+    # -- faces ----------------------------------------------------------------------------
+    def n_faces(self, image):
+        """How many faces image ``image`` holds (1 unless faces were added)."""
+        return self.faces.get(self.images[self.index_of(image)], 1)
+
+    def add_face(self, image, save=True):
+        """Give an image one more face (its own record, status, tag); returns its number (2, 3, ...)."""
+        rel = self.images[self.index_of(image)]
+        n = self.faces.get(rel, 1) + 1
+        if n > MAX_FACES:
+            raise ProjectError(f"{rel}: at most {MAX_FACES} faces per image")
+        self._check_writable(self.manifest_path)
+        self.faces[rel] = n
+        if save:
+            try:
+                self.save_manifest()
+            except ProjectError:
+                self.faces[rel] = n - 1
+                raise
+        return n
+
+    def face_list(self):
+        """``[(image index, face)]`` of every face in the project, in order."""
+        return [(i, f) for i, rel in enumerate(self.images) for f in range(1, self.faces.get(rel, 1) + 1)]
+
+    def _face_of(self, image, face):
+        i = self.index_of(image)
+        face = int(face)
+        if not 1 <= face <= self.n_faces(i):
+            raise ProjectError(f"{self.images[i]}: has {self.n_faces(i)} face(s), not face {face}")
+        return i, face
 
     @staticmethod
     def _content_sig(path):
@@ -846,23 +922,41 @@ class Project:
         except ProjectError:
             # The index is a cache; a damaged one is ignored and rebuilt from the records on demand.
             return
+        def take(rel, face, e):
+            if not (rel in self._pos and isinstance(e, dict) and e.get("status") in STATUSES):
+                return
+            if face > self.faces.get(rel, 1):
+                return
+            sig = e.get("file")
+            if sig is not None and sig != self._file_sig(self.record_path(self._pos[rel], face)):
+                return  # the record was written after this entry (another writer, failed index save)
+            entry = {"status": e["status"], "action": e.get("action") if e.get("action") in ACTION_TAGS else None}
+            if sig is not None:
+                entry["file"] = sig
+            self._index[_ck(rel, face)] = entry
+
         if isinstance(d, dict) and isinstance(d.get("images"), dict):
             for rel, e in d["images"].items():
-                if rel in self._pos and isinstance(e, dict) and e.get("status") in STATUSES:
-                    sig = e.get("file")
-                    if sig is not None and sig != self._file_sig(self.record_path(self._pos[rel])):
-                        continue  # the record was written after this entry (another writer, failed index save)
-                    entry = {"status": e["status"], "action": e.get("action") if e.get("action") in ACTION_TAGS else None}
-                    if sig is not None:
-                        entry["file"] = sig
-                    self._index[rel] = entry
+                take(rel, 1, e)
+        if isinstance(d, dict) and isinstance(d.get("faces"), dict):
+            for rel, per in d["faces"].items():
+                if isinstance(per, dict):
+                    for f, e in per.items():
+                        if isinstance(f, str) and f.isdigit() and 2 <= int(f) <= MAX_FACES:
+                            take(rel, int(f), e)
         if isinstance(d, dict) and isinstance(d.get("broken"), dict):
             self._broken = {rel: m for rel, m in d["broken"].items() if rel in self._pos and isinstance(m, str)}
 
     def _save_index(self):
-        self._write_json(os.path.join(self.annotations_dir, INDEX_FILE),
-                         {"format": "aam-workbench-index", "version": FORMAT_VERSION, "images": self._index,
-                          "broken": self._broken}, indent=None)
+        images = {k: e for k, e in self._index.items() if isinstance(k, str)}
+        faces = {}
+        for k, e in self._index.items():
+            if not isinstance(k, str):
+                faces.setdefault(k[0], {})[str(k[1])] = e
+        d = {"format": "aam-workbench-index", "version": FORMAT_VERSION, "images": images, "broken": self._broken}
+        if faces:
+            d["faces"] = faces
+        self._write_json(os.path.join(self.annotations_dir, INDEX_FILE), d, indent=None)
         self._index_dirty = False
 
     # -- images that cannot be shown ------------------------------------------------------
@@ -894,21 +988,35 @@ class Project:
             self._index_dirty = True
         return True
 
-    def status(self, image):
-        """Status of an image from the index (no annotation file read when the index knows it)."""
+    def status(self, image, face=None):
+        """Status of an image (``face=None``: of all its faces, see :func:`face_status`) or of one
+        face, from the index (no annotation file read when the index knows it)."""
         i = self.index_of(image)
         rel = self.images[i]
-        if rel in self._records:
-            return self._records[rel].status
-        e = self._index.get(rel)
+        if face is None:
+            n = self.faces.get(rel, 1)
+            if n > 1:
+                return face_status(self.status(i, f) for f in range(1, n + 1))
+            face = 1
+        key = _ck(rel, face)
+        if key in self._records:
+            return self._records[key].status
+        e = self._index.get(key)
         if e is not None:
             return e["status"]
-        if not os.path.exists(self.record_path(i)):
+        if not os.path.exists(self.record_path(i, face)):
             return "unlabelled"
         try:
-            return self.record(i).status
+            return self.record(i, face).status
         except ProjectError:
             return "unlabelled"
+
+    def face_counts(self):
+        """``{status: count}`` over every face of the project."""
+        out = {s: 0 for s in STATUSES}
+        for i, f in self.face_list():
+            out[self.status(i, f)] += 1
+        return out
 
     def statuses(self):
         """List of every image's status, in project order."""
@@ -922,30 +1030,31 @@ class Project:
         return out
 
     # -- records -------------------------------------------------------------------------
-    def record(self, image):
-        """The annotation of an image (read from disk on first use, then cached).
+    def record(self, image, face=1):
+        """The annotation of an image's face (read from disk on first use, then cached).
 
         Raises
         ------
         ProjectError
             The annotation file is malformed; the file is left untouched so nothing is lost.
         """
-        i = self.index_of(image)
+        i, face = self._face_of(image, face)
         rel = self.images[i]
-        if rel in self._records:
-            return self._records[rel]
-        p = self.record_path(i)
+        key = _ck(rel, face)
+        if key in self._records:
+            return self._records[key]
+        p = self.record_path(i, face)
         if os.path.exists(p):
             sig = self._content_sig(p)
             d = _read_json(p, MAX_RECORD_BYTES)
             rec = ImageRecord.from_dict(d, self.template.n_points, source=p)
-            if rec.image != rel:
-                raise file_error(ProjectError, p, f"belongs to image {rec.image!r}, not {rel!r}")
-            self._seen[rel] = sig
+            if rec.image != rel or rec.face != face:
+                raise file_error(ProjectError, p, f"belongs to image {rec.key!r}, not {_ck(rel, face)!r}")
+            self._seen[key] = sig
         else:
-            rec = ImageRecord.empty(rel, self.template.n_points)
-            self._seen[rel] = None
-        self._records[rel] = rec
+            rec = ImageRecord.empty(rel, self.template.n_points, face)
+            self._seen[key] = None
+        self._records[key] = rec
         return rec
 
     def save_record(self, record, stamp=True):
@@ -958,8 +1067,9 @@ class Project:
         stamp : bool
             Refresh the image size and file stamp (so later changes on disk are noticed).
         """
-        i = self.index_of(record.image)
+        i, face = self._face_of(record.image, getattr(record, "face", 1))
         rel = self.images[i]
+        key = _ck(rel, face)
         n = self.template.n_points
         pts = np.asarray(record.points, dtype=np.float64)
         if pts.shape != (n, 2):
@@ -984,7 +1094,7 @@ class Project:
                     rec.size = image_size(path)
                 except (OSError, ImageLoadError):
                     pass
-        rp = self.record_path(i)
+        rp = self.record_path(i, face)
         self._check_writable(rp)
         if not os.path.isdir(self.folder):
             raise save_error(rp, OSError(errno.ENOENT, "no such folder"))
@@ -992,7 +1102,7 @@ class Project:
             current = self._content_sig(rp)
         except OSError as e:
             raise save_error(rp, e) from None
-        if rel in self._seen and current != self._seen[rel]:
+        if key in self._seen and current != self._seen[key]:
             raise ProjectConflictError(
                 f"{rp}: not saved: another program changed this annotation since it was opened here "
                 "(two windows on one project?). Your version is kept; reopen the project to see both.")
@@ -1003,9 +1113,9 @@ class Project:
             atomic_write_text(rp, body)
         except OSError as e:
             raise save_error(rp, e) from None
-        self._seen[rel] = hashlib.sha1(body.encode("utf-8")).hexdigest()
-        self._records[rel] = rec
-        self._index[rel] = {"status": rec.status, "action": rec.action, "file": self._file_sig(rp)}
+        self._seen[key] = hashlib.sha1(body.encode("utf-8")).hexdigest()
+        self._records[key] = rec
+        self._index[key] = {"status": rec.status, "action": rec.action, "file": self._file_sig(rp)}
         try:
             self._save_index()
         except ProjectSaveError:
@@ -1016,10 +1126,10 @@ class Project:
 
     save_image_record = save_record
 
-    def set_points(self, image, points, visibility=None, status="verified", action=None, save=True):
-        """Convenience: set an image's points (NaN rows unlabelled) and status, then save."""
+    def set_points(self, image, points, visibility=None, status="verified", action=None, save=True, face=1):
+        """Convenience: set an image face's points (NaN rows unlabelled) and status, then save."""
         i = self.index_of(image)
-        rec = self.record(i).copy()
+        rec = self.record(i, face).copy()
         pts = np.asarray(points, dtype=np.float64)
         if pts.shape != (self.template.n_points, 2):
             raise ProjectError(f"{self.images[i]}: expected {self.template.n_points} points, got {pts.shape}")
@@ -1032,27 +1142,32 @@ class Project:
             rec.action = action
         return self.save_record(rec) if save else rec
 
-    def reload_record(self, image):
+    def reload_record(self, image, face=1):
         """Forget the cached record and read it again from disk."""
         rel = self.images[self.index_of(image)]
-        self._records.pop(rel, None)
-        self._seen.pop(rel, None)
-        return self.record(rel)
+        self._records.pop(_ck(rel, face), None)
+        self._seen.pop(_ck(rel, face), None)
+        return self.record(rel, face)
 
     # -- queries -------------------------------------------------------------------------
     def verified_indices(self):
         """Indices of verified images."""
         return [i for i, s in enumerate(self.statuses()) if s == "verified"]
 
+    def verified_faces(self):
+        """``[(image index, face)]`` of every verified face."""
+        return [(i, f) for i, f in self.face_list() if self.status(i, f) == "verified"]
+
     def verified_items(self, include_incomplete=False):
-        """``[(image_path, shape)]`` of verified images with every point labelled, for training.
+        """``[(image_path, shape)]`` of every verified face with every point labelled, for training
+        (an image with several verified faces appears once per face).
 
         Occluded points (visibility 1) keep their position: AAM training needs every point.
         """
         out = []
-        for i in self.verified_indices():
+        for i, f in self.verified_faces():
             try:
-                rec = self.record(i)
+                rec = self.record(i, f)
             except ProjectError:
                 continue
             if not include_incomplete and rec.n_labelled != self.template.n_points:
@@ -1061,10 +1176,10 @@ class Project:
         return out
 
     def tagged_items(self):
-        """``[(image_path, shape, action)]`` of verified images carrying a basic-action tag."""
+        """``[(image_path, shape, action)]`` of verified faces carrying a basic-action tag."""
         out = []
-        for i in self.verified_indices():
-            rec = self.record(i)
+        for i, f in self.verified_faces():
+            rec = self.record(i, f)
             if rec.action is not None and rec.n_labelled == self.template.n_points:
                 out.append((self.image_path(i), rec.points.copy(), rec.action))
         return out
@@ -1146,8 +1261,10 @@ class Project:
         return image_size(self.image_path(i))
 
     # -- import ----------------------------------------------------------------------------
-    def _import_shape(self, i, shape, visibility, status, overwrite):
-        rec = self.record(i)
+    def _import_shape(self, i, shape, visibility, status, overwrite, face=1):
+        while self.n_faces(i) < face:
+            self.add_face(i)
+        rec = self.record(i, face)
         if rec.status == "verified" and not overwrite:
             return False
         new = rec.copy()
@@ -1165,6 +1282,9 @@ class Project:
     def import_landmark_files(self, folder=None, status="verified", overwrite=False, suffixes=(".pts", ".asf")):
         """Import same-stem ``.pts``/``.asf`` files (in ``folder`` or beside each image).
 
+        An image with several faces has one file per face, ``name_1.pts``, ``name_2.pts``, ...
+        (the 300-W convention); ``name.pts`` is its only face.
+
         Returns
         -------
         dict
@@ -1178,21 +1298,27 @@ class Project:
             img = self.image_path(i)
             stem = os.path.splitext(os.path.basename(rel))[0]
             base = os.fspath(folder) if folder is not None else os.path.dirname(img)
-            cands = [os.path.join(base, stem + s) for s in suffixes]
-            ann = next((c for c in cands if os.path.isfile(c)), None)
-            if ann is None:
-                continue
-            try:
-                if ann.lower().endswith(".asf"):
-                    shape = read_asf(ann, self.template.n_points).to_pixels(*self._size_of(i))
-                else:
-                    shape = read_pts(ann, self.template.n_points)
-                if self._import_shape(i, shape, None, status, overwrite):
-                    out["imported"] += 1
-                else:
-                    out["skipped"] += 1
-            except (LandmarkFileError, ImageLoadError, ProjectError) as e:
-                out["errors"].append((ann, str(e)))
+            found = []
+            for face in range(1, MAX_FACES + 1):
+                ann = next((c for c in (os.path.join(base, f"{stem}_{face}{s}") for s in suffixes) if os.path.isfile(c)), None)
+                if ann is None:
+                    break
+                found.append((face, ann))
+            if not found:
+                ann = next((c for c in (os.path.join(base, stem + s) for s in suffixes) if os.path.isfile(c)), None)
+                found = [(1, ann)] if ann is not None else []
+            for face, ann in found:
+                try:
+                    if ann.lower().endswith(".asf"):
+                        shape = read_asf(ann, self.template.n_points).to_pixels(*self._size_of(i))
+                    else:
+                        shape = read_pts(ann, self.template.n_points)
+                    if self._import_shape(i, shape, None, status, overwrite, face):
+                        out["imported"] += 1
+                    else:
+                        out["skipped"] += 1
+                except (LandmarkFileError, ImageLoadError, ProjectError) as e:
+                    out["errors"].append((ann, str(e)))
         return out
 
     def import_pts(self, folder=None, status="verified", overwrite=False):
@@ -1206,7 +1332,8 @@ class Project:
     def import_coco(self, path, status="verified", overwrite=False):
         """Import a COCO keypoints file; annotations are matched to images by file name.
 
-        Matching tries the relative path first, then the base name.
+        Matching tries the relative path first, then the base name. Several annotations of one
+        image are its faces 1, 2, ... in file order.
         """
         from aam.landmarks import read_coco
 
@@ -1215,14 +1342,16 @@ class Project:
         for rel in self.images:
             by_base.setdefault(os.path.basename(rel), rel)
         out = {"imported": 0, "skipped": 0, "errors": []}
+        seen = {}
         for a in coco.annotations:
             fn = a.file_name.replace("\\", "/")
             rel = fn if fn in self._pos else by_base.get(os.path.basename(fn))
             if rel is None:
                 out["errors"].append((a.file_name, "no such image in the project"))
                 continue
+            seen[rel] = face = seen.get(rel, 0) + 1
             try:
-                if self._import_shape(self._pos[rel], a.shape, a.visibility, status, overwrite):
+                if self._import_shape(self._pos[rel], a.shape, a.visibility, status, overwrite, face):
                     out["imported"] += 1
                 else:
                     out["skipped"] += 1
@@ -1231,18 +1360,27 @@ class Project:
         return out
 
     # -- export ----------------------------------------------------------------------------
+    def _export_faces(self, statuses):
+        return [(i, f) for i, f in self.face_list() if self.status(i, f) in statuses]
+
     def _export_indices(self, statuses):
-        return [i for i, s in enumerate(self.statuses()) if s in statuses]
+        return sorted({i for i, _ in self._export_faces(statuses)})
 
     def _export_each(self, folder, statuses, suffix, write):
-        """Call ``write(path, index, record)`` for every fully labelled image; returns the paths."""
+        """Call ``write(path, index, record)`` for every fully labelled face; returns the paths.
+
+        An image with several faces gives ``name_1.pts``, ``name_2.pts`` ... (300-W), one face ``name.pts``.
+        """
         os.makedirs(folder, exist_ok=True)
         out = []
-        for i in self._export_indices(statuses):
-            rec = self.record(i)
+        for i, f in self._export_faces(statuses):
+            rec = self.record(i, f)
             if rec.n_labelled != self.template.n_points:
                 continue
-            p = os.path.join(folder, os.path.splitext(os.path.basename(self.images[i]))[0] + suffix)
+            stem = os.path.splitext(os.path.basename(self.images[i]))[0]
+            if self.n_faces(i) > 1:
+                stem += f"_{f}"
+            p = os.path.join(folder, stem + suffix)
             write(p, i, rec)
             out.append(p)
         return out
@@ -1264,12 +1402,13 @@ class Project:
         return self._export_each(folder, statuses, ".asf", write)
 
     def coco(self, statuses=("verified", "auto")):
-        """The project as :class:`aam.landmarks.CocoKeypoints` (names and skeleton from the template)."""
+        """The project as :class:`aam.landmarks.CocoKeypoints` (names and skeleton from the template);
+        one annotation per face, the faces of an image share its ``image_id``."""
         from aam.landmarks import CocoAnnotation, CocoKeypoints, coco_skeleton
 
         anns = []
-        for i in self._export_indices(statuses):
-            rec = self.record(i)
+        for i, f in self._export_faces(statuses):
+            rec = self.record(i, f)
             w, h = self._size_of(i)
             vis = rec.visibility.copy()
             vis[~np.isfinite(rec.points[:, 0])] = 0

@@ -210,22 +210,23 @@ class RecoveryJournal:
         return seq, float(stamp), rec
 
     def pending(self, project):
-        """``{relative image path: ImageRecord}``: the latest journalled edit of each image that
-        differs from its saved annotation (images no longer in the project are dropped)."""
+        """``{face key: ImageRecord}``: the latest journalled edit of each image face that differs
+        from its saved annotation (the key is the relative image path, ``path#2`` for a second
+        face; images or faces no longer in the project are dropped)."""
         entries, _ = self.entries(project.template.n_points)
         last = {}
         for _, _, rec in entries:
-            last[rec.image] = rec
+            last[rec.key] = rec
         out = {}
-        for rel, rec in last.items():
-            if rel not in project._pos:
+        for key, rec in last.items():
+            if rec.image not in project._pos or rec.face > project.n_faces(rec.image):
                 continue
             try:
-                saved = project.record(rel)
+                saved = project.record(rec.image, rec.face)
             except ProjectError:
                 saved = None  # the saved file is damaged: the journal is the best copy we have
             if not rec.same_content(saved):
-                out[rel] = rec
+                out[key] = rec
         return out
 
     def restore(self, project, save=True):
@@ -234,17 +235,21 @@ class RecoveryJournal:
         A record whose annotation file on disk is damaged replaces it only in memory unless
         ``save``; the damaged file is kept beside it as ``.corrupt`` before being overwritten.
         """
+        from .project import _ck
+
         pend = self.pending(project)
-        for rel, rec in pend.items():
+        for rec in pend.values():
+            ck = _ck(rec.image, rec.face)
             if save:
-                p = project.record_path(rel)
+                p = project.record_path(rec.image, rec.face)
                 try:
-                    project.record(rel)
+                    project.record(rec.image, rec.face)
                 except ProjectError:
                     if os.path.exists(p):
                         os.replace(p, p + ".corrupt")
-                    project._records.pop(rel, None)
+                    project._records.pop(ck, None)
+                    project._seen.pop(ck, None)
                 project.save_record(rec, stamp=True)
             else:
-                project._records[rel] = rec
+                project._records[ck] = rec
         return sorted(pend)

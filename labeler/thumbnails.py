@@ -70,7 +70,8 @@ class ImageListModel(QAbstractListModel):
         i = index.row()
         rel = self.project.images[i]
         if role == Qt.DisplayRole:
-            return rel
+            n = self.project.faces.get(rel, 1)
+            return rel if n == 1 else f"{rel}  ({n} faces)"
         if role == self.StatusRole:
             return self.status(i)
         if role == Qt.DecorationRole:
