@@ -10,7 +10,8 @@ from .appearance_model import build_appearance_model
 from .canvas import extract_canvas, level_matrix
 from .errors import ModelError
 from .features import feature_function
-from .fitting.cascade import DEFAULT_NOISE, DEFAULT_PERTURBATIONS, DEFAULT_RIDGE, default_stages, face_canvas, train_cascade
+from .fitting.cascade import (DEFAULT_NOISE, DEFAULT_PERTURBATIONS, DEFAULT_RIDGE, default_stages, face_canvas,
+                              resolve_exact_stages, train_cascade)
 from .imageio import load_image, to_gray
 from .model import AAM, AAMLevel
 from .procrustes import apply_affine, compose_affine, generalised_procrustes, similarity_matrix
@@ -50,7 +51,8 @@ def _per_level(value, n_levels, name):
 def train_aam(images, shapes, template, *, diagonal=150.0, scales=(0.5, 1.0), n_shape=(5, 15),
               n_appearance=(50, 150), features="igo", augment_mirror=False, cascade_stages=0,
               cascade_perturbations=DEFAULT_PERTURBATIONS, cascade_ridge=DEFAULT_RIDGE,
-              cascade_noise=DEFAULT_NOISE, cascade_mirror=None, cascade_exact_stages=0, progress=None):
+              cascade_noise=DEFAULT_NOISE, cascade_mirror=None, cascade_exact_stages=None, progress=None,
+              appearance_pca="auto"):
     """Train a multi-scale AAM.
 
     Parameters
@@ -83,11 +85,16 @@ def train_aam(images, shapes, template, *, diagonal=150.0, scales=(0.5, 1.0), n_
     cascade_mirror : bool, optional
         Mirror augmentation for the cascade alone (default: ``augment_mirror``). On LFPW the
         cascade gains from mirrored faces while the AAM's appearance model does not.
-    cascade_exact_stages : int
+    cascade_exact_stages : int, optional
         The first stages learn from canvases aligned to each perturbed start, as fitting sees
-        them (see :func:`~aam.fitting.cascade.train_cascade`; slower).
+        them (default: the coarse ones; see :func:`~aam.fitting.cascade.train_cascade`).
     progress : callable, optional
         ``progress(done, total, message)``; may raise :class:`TrainingCancelled`.
+    appearance_pca : {"auto", "exact", "dask"}
+        ``"exact"``: appearance vectors in memory, exact PCA; ``"dask"``: vectors streamed to a
+        temporary file and a compressed SVD over a Dask array with bounded memory
+        (:mod:`aam.appearance_pca_dask`); ``"auto"``: ``"dask"`` only when the vectors would pass
+        :data:`aam.appearance_pca_dask.MEMORY_BUDGET_BYTES` and Dask is installed.
 
     Returns
     -------
@@ -141,7 +148,8 @@ def train_aam(images, shapes, template, *, diagonal=150.0, scales=(0.5, 1.0), n_
         refs.append(ref)
         sizes.append(size)
         warps.append(PiecewiseAffineWarp(ref, size, triangles))
-    X = [np.empty((n_img, w.n_pixels * n_ch), dtype=np.float32) for w in warps]
+    from .appearance_pca_dask import pca_rows  # the appearance_pca hook: in-memory or on-disk rows
+    X = pca_rows(appearance_pca, n_img, [w.n_pixels * n_ch for w in warps])
     aligned = []
     faces = []  # padded ground-truth canvases for the cascade
     row = 0
@@ -173,7 +181,12 @@ def train_aam(images, shapes, template, *, diagonal=150.0, scales=(0.5, 1.0), n_
         sm = build_shape_model(sh_lv, refs[k], **_count_or_fraction(ns, "max_components"))
         done += 1
         report(done, total, f"shape model, scale {s:g}: {sm.n_components} modes")
-        am = build_appearance_model(X[k], **_count_or_fraction(na, "n_components"))
+        if isinstance(X[k], np.ndarray):
+            am = build_appearance_model(X[k], **_count_or_fraction(na, "n_components"))
+        else:
+            from .appearance_pca_dask import build_appearance_model_dask
+            am = build_appearance_model_dask(X[k], **_count_or_fraction(na, "n_components"))
+            X[k].close()
         X[k] = None  # free the data matrix before the next level
         done += 1
         report(done, total, f"appearance model, scale {s:g}: {am.n_components} modes")
@@ -188,7 +201,7 @@ def train_aam(images, shapes, template, *, diagonal=150.0, scales=(0.5, 1.0), n_
         t_c = time.perf_counter()
         c_mirror = augment_mirror if cascade_mirror is None else bool(cascade_mirror)
         cascade = train_cascade(faces, ref1, size1, diagonal, template, stage_specs, cascade_perturbations,
-                                cascade_noise, cascade_ridge, c_mirror, seed=0, exact_stages=int(cascade_exact_stages),
+                                cascade_noise, cascade_ridge, c_mirror, seed=0, exact_stages=cascade_exact_stages,
                                 progress=cascade_progress)
         cascade_seconds = time.perf_counter() - t_c
         faces = None
@@ -197,7 +210,8 @@ def train_aam(images, shapes, template, *, diagonal=150.0, scales=(0.5, 1.0), n_
                   "train_seconds": round(time.perf_counter() - t_start, 3)}
     if cascade is not None:
         provenance["cascade"] = {"stages": len(stage_specs), "perturbations": int(cascade_perturbations),
-                                 "mirror": c_mirror, "exact_stages": int(cascade_exact_stages),
+                                 "mirror": c_mirror,
+                                 "exact_stages": resolve_exact_stages(stage_specs, cascade_exact_stages),
                                  "ridge": float(cascade_ridge), "noise": float(cascade_noise),
                                  "train_seconds": round(cascade_seconds, 3)}
     report(total, total, "done")

@@ -107,10 +107,17 @@ def cluster_requested(args):
 
 def pin_threads():
     """Pin this process to one BLAS/OpenMP and one OpenCV thread (what every worker does first)."""
-    os.environ.update(PIN_ENV)
+    os.environ.update(PIN_ENV)  # for processes the worker starts; a nanny already spawns it with these
     import cv2
 
     cv2.setNumThreads(1)
+    try:  # a worker started without a nanny has its BLAS pools sized already: shrink them now
+        from threadpoolctl import threadpool_limits
+    except ModuleNotFoundError as e:
+        if e.name != "threadpoolctl":
+            raise
+        return
+    threadpool_limits(limits=1)
 
 
 @contextlib.contextmanager

@@ -21,6 +21,16 @@ import distributed  # noqa: E402,F401  (a test extra: CI installs it; a missing 
 REPO = os.path.abspath(os.path.join(os.path.dirname(__file__), ".."))
 
 
+@pytest.fixture(scope="module", autouse=True)
+def one_blas_thread():
+    """This process fits with one BLAS thread, as the command line and every worker do (else the
+    in-process sums run in another order and shapes differ in the last bits)."""
+    from threadpoolctl import threadpool_limits
+
+    with threadpool_limits(limits=1):
+        yield
+
+
 @pytest.fixture(scope="module")
 def data(tmp_path_factory):
     """A small model, and a folder of 10 LFPW test photos, a corrupt file and a face-less image."""

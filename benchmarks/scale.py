@@ -1,0 +1,272 @@
+"""Runs past one machine: speed-up, identical outputs, bounded client memory, nothing lost on kills.
+
+    python -m benchmarks.scale                        # the full sizes (hours on 2 cores)
+    python -m benchmarks.scale --n 200 --n-big 2000   # a quick check
+
+Every figure comes from the ``annotate`` command (:func:`labeler.batch.annotate`, ``--format pts``,
+the fast fitter) over collections of symbolic links to the shared LFPW and HELEN photos (cycled
+to the size asked), each run in its own client process:
+
+* ``speedup_2_workers``: wall time of the in-process run over ``--n`` images divided by the same
+  with ``--workers 2`` (cluster start included); ``identical_outputs``: every output file of the
+  two runs byte-identical;
+* ``client_rss_mb_10k`` / ``client_rss_mb_100k``: the client process's peak RSS (its own, not its
+  workers') annotating ``--n-mid`` and ``--n-big`` images on 2 workers, with the throughput;
+* ``worker_kill_lost`` / ``worker_kill_duplicated``: a worker SIGKILLed a third of the way through
+  a run of ``--n-kill`` images; outputs missing or different from the undisturbed run, and inputs
+  handled more than once (journal lines, stray files);
+* ``client_restart_lost`` / ``client_restart_duplicated``: the client process SIGKILLed a third
+  of the way, then run again to the end (it resumes from its journal); same counts.
+
+Prints one JSON line last (and the load average, since the machine may be shared).
+"""
+
+import argparse
+import json
+import os
+import resource
+import shutil
+import signal
+import subprocess
+import sys
+import time
+
+REPO = os.path.abspath(os.path.join(os.path.dirname(__file__), ".."))
+DATASETS = os.environ.get("AAM_DATASETS") or os.path.join(REPO, "..", "shared", "datasets")
+SOURCES = ("lfpw/trainset", "lfpw/testset", "helen/testset")
+
+
+def source_images():
+    """The shared LFPW and HELEN photos, in a fixed order."""
+    from aam.imageio import is_image_file
+
+    out = []
+    for s in SOURCES:
+        d = os.path.join(DATASETS, s)
+        if os.path.isdir(d):
+            out += [os.path.join(d, f) for f in sorted(os.listdir(d)) if is_image_file(f)]
+    if not out:
+        raise SystemExit(f"no images under {DATASETS} ({', '.join(SOURCES)})")
+    return out
+
+
+def make_collection(folder, n, sources):
+    """``folder`` with ``n`` symbolic links ``img_0000000.<ext>`` cycling through ``sources`` (kept when present)."""
+    marker = os.path.join(folder, ".complete")
+    if os.path.isfile(marker) and open(marker).read() == str(n):
+        return folder
+    shutil.rmtree(folder, ignore_errors=True)
+    os.makedirs(folder)
+    for k in range(n):
+        src = sources[k % len(sources)]
+        os.symlink(os.path.abspath(src), os.path.join(folder, f"img_{k:07d}{os.path.splitext(src)[1]}"))
+    with open(marker, "w") as f:
+        f.write(str(n))
+    return folder
+
+
+def ensure_model(path, n_train):
+    """Train the benchmark's model (default CLI settings, ``n_train`` LFPW training images) unless it exists."""
+    if os.path.isfile(path):
+        return path
+    from aam.dataset import find_labelled_images
+    from aam.model_io import save_aam
+    from aam.templates import IBUG68
+    from aam.training import train_aam
+
+    items = find_labelled_images(os.path.join(DATASETS, "lfpw", "trainset"))[:n_train]
+    model = train_aam([it.image_path for it in items], [it.load_shape(68) for it in items], IBUG68)
+    save_aam(model, path)
+    return path
+
+
+def child(images, out, workers, scheduler=None):
+    """One client process: annotate, then print the summary with this process's RSS."""
+    from labeler.batch import annotate
+
+    summary = annotate(os.environ["SCALE_MODEL"], [images], out, "pts", fitter="fast", workers=workers,
+                       scheduler=scheduler)
+    with open("/proc/self/status") as f:
+        rss_now = next(int(line.split()[1]) for line in f if line.startswith("VmRSS:")) / 1024
+    summary.update(peak_rss_mb=round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1),
+                   rss_end_mb=round(rss_now, 1))
+    print(json.dumps(summary))
+
+
+def run_child(model, images, out, workers, kill_after=None, timeout=None):
+    """Run :func:`child` in a new process group; with ``kill_after`` (journal lines) SIGKILL it then.
+
+    Returns the child's summary (None when killed) and whether any of its processes outlived it.
+    """
+    from labeler.batch import JOURNAL_NAME
+
+    cmd = [sys.executable, "-m", "benchmarks.scale", "--child", images, out, str(workers or 0)]
+    from labeler.cluster import PIN_ENV
+
+    # one BLAS thread in the client too, as the command line sets it and as every worker has it:
+    # with more, sums run in another order and the in-process shapes differ in the last bits
+    env = dict(os.environ, SCALE_MODEL=model, **PIN_ENV)
+    proc = subprocess.Popen(cmd, cwd=REPO, env=env, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True,
+                            start_new_session=True)
+    if kill_after is None:
+        stdout, _ = proc.communicate(timeout=timeout)
+        if proc.returncode != 0:
+            raise RuntimeError(f"{' '.join(cmd)} exited {proc.returncode}")
+        return json.loads(stdout.strip().splitlines()[-1]), False
+    journal = os.path.join(out, JOURNAL_NAME)
+    while proc.poll() is None:
+        if os.path.isfile(journal) and _count_lines(journal) >= kill_after:
+            break
+        time.sleep(0.05)
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait()
+    time.sleep(1.0)
+    try:
+        os.killpg(proc.pid, signal.SIGKILL)  # the group this run started: any worker left behind
+        orphans = True
+    except ProcessLookupError:
+        orphans = False
+    return None, orphans
+
+
+def _count_lines(path):
+    with open(path, "rb") as f:
+        return f.read().count(b"\n")
+
+
+def tree(folder):
+    """``{relative path: bytes}`` of the outputs under ``folder`` (journal excluded)."""
+    out = {}
+    for root, _, files in os.walk(folder):
+        for fn in files:
+            if fn.startswith(".aam-workbench-journal"):
+                continue
+            p = os.path.join(root, fn)
+            with open(p, "rb") as f:
+                out[os.path.relpath(p, folder)] = f.read()
+    return out
+
+
+def lost_and_duplicated(out, reference, n_inputs):
+    """Outputs of ``reference`` missing or different in ``out``; inputs handled more than once, plus stray files."""
+    from labeler.batch import JOURNAL_NAME
+
+    got = tree(out)
+    lost = sum(1 for k, v in reference.items() if got.get(k) != v)
+    stray = sum(1 for k in got if k not in reference)
+    finished = {}
+    with open(os.path.join(out, JOURNAL_NAME), encoding="utf-8", errors="replace") as f:
+        for line in f:
+            try:
+                e = json.loads(line)
+            except ValueError:
+                continue
+            if e.get("status") in ("ok", "review"):
+                finished[e["input"]] = finished.get(e["input"], 0) + 1
+    # an input redone after a kill (its output written, its journal line not yet) is rewritten in place:
+    # that is not a duplicate output; two finished lines for one input in one undisturbed stretch would be
+    dup = sum(n - 1 for n in finished.values() if n > 1)
+    return lost, dup + stray, len(finished)
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--n", type=int, default=2000, help="images of the speed-up run")
+    ap.add_argument("--n-mid", type=int, default=10_000, help="images of the first RSS run")
+    ap.add_argument("--n-big", type=int, default=100_000, help="images of the second RSS run")
+    ap.add_argument("--n-kill", type=int, default=None, help="images of the kill runs (default: --n)")
+    ap.add_argument("--model", help=".aam model (default: trained on --train-images LFPW images, cached in --work)")
+    ap.add_argument("--train-images", type=int, default=400)
+    ap.add_argument("--work", default="/tmp/aam-scale-bench", help="collections and outputs go here")
+    ap.add_argument("--skip-rss", action="store_true", help="leave out the two RSS runs")
+    ap.add_argument("--child", nargs=3, metavar=("IMAGES", "OUT", "WORKERS"), help=argparse.SUPPRESS)
+    a = ap.parse_args(argv)
+    if a.child:
+        child(a.child[0], a.child[1], int(a.child[2]) or None)
+        return 0
+    load_start = os.getloadavg()
+    os.makedirs(a.work, exist_ok=True)
+    model = os.path.abspath(a.model or ensure_model(os.path.join(a.work, f"model_{a.train_images}.aam"),
+                                                    a.train_images))
+    sources = source_images()
+    n_kill = a.n_kill or a.n
+    result = {"benchmark": "scale", "n": a.n, "n_mid": a.n_mid, "n_big": a.n_big, "n_kill": n_kill,
+              "model": model, "cpus": os.cpu_count()}
+
+    def fresh(name):
+        p = os.path.join(a.work, name)
+        shutil.rmtree(p, ignore_errors=True)
+        return p
+
+    coll = make_collection(os.path.join(a.work, f"links_{a.n}"), a.n, sources)
+    serial, _ = run_child(model, coll, fresh("out_serial"), 0)
+    two, _ = run_child(model, coll, fresh("out_2w"), 2)
+    reference = tree(os.path.join(a.work, "out_serial"))
+    result.update(serial_s=serial["seconds"], two_workers_s=two["seconds"],
+                  speedup_2_workers=round(serial["seconds"] / two["seconds"], 3),
+                  speedup_2_workers_fitting=round(two["fitting_per_second"] / serial["fitting_per_second"], 3),
+                  identical_outputs=tree(os.path.join(a.work, "out_2w")) == reference,
+                  outputs=len(reference), serial_per_s=serial["per_second"], two_workers_per_s=two["per_second"])
+    print(f"speed-up {result['speedup_2_workers']} ({serial['seconds']} s -> {two['seconds']} s), identical "
+          f"{result['identical_outputs']}", file=sys.stderr)
+
+    # the reference of the kill runs: the first n_kill images of the serial run (same names)
+    kcoll = make_collection(os.path.join(a.work, f"links_{n_kill}"), n_kill, sources)
+    kref = {k: v for k, v in reference.items() if int(os.path.basename(k)[4:11]) < n_kill} if n_kill <= a.n \
+        else None
+    if kref is None:
+        run_child(model, kcoll, fresh("out_kill_ref"), 0)
+        kref = tree(os.path.join(a.work, "out_kill_ref"))
+
+    # a worker SIGKILLed a third of the way (this process is the client: it knows the worker pids)
+    from distributed import Client, LocalCluster
+
+    from labeler.batch import annotate
+
+    from labeler.cluster import PIN_ENV
+
+    cluster = LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None, env=PIN_ENV)
+    client = Client(cluster)
+    pids = list(client.run(os.getpid).values())
+    seen = []
+
+    def on_result(rel, status):
+        seen.append(rel)
+        if len(seen) == n_kill // 3:
+            os.kill(pids[0], signal.SIGKILL)
+
+    out = fresh("out_worker_kill")
+    annotate(model, [kcoll], out, "pts", fitter="fast", scheduler=cluster.scheduler_address, on_result=on_result)
+    client.close()
+    cluster.close()
+    lost, dup, _ = lost_and_duplicated(out, kref, n_kill)
+    result.update(worker_kill_lost=lost, worker_kill_duplicated=dup + (len(seen) - len(set(seen))))
+    print(f"worker kill: lost {lost}, duplicated {result['worker_kill_duplicated']}", file=sys.stderr)
+
+    # the client SIGKILLed a third of the way, then run again
+    out = fresh("out_client_kill")
+    _, orphans = run_child(model, kcoll, out, 2, kill_after=n_kill // 3)
+    resumed, _ = run_child(model, kcoll, out, 2)
+    lost, dup, _ = lost_and_duplicated(out, kref, n_kill)
+    result.update(client_restart_lost=lost, client_restart_duplicated=dup, client_restart_resumed=resumed["skipped"],
+                  client_kill_left_processes=orphans)
+    print(f"client restart: lost {lost}, duplicated {dup}, {resumed['skipped']} resumed", file=sys.stderr)
+
+    if not a.skip_rss:
+        for key, n in (("10k", a.n_mid), ("100k", a.n_big)):
+            c = make_collection(os.path.join(a.work, f"links_{n}"), n, sources)
+            s, _ = run_child(model, c, fresh(f"out_rss_{n}"), 2)
+            result[f"client_rss_mb_{key}"] = s["peak_rss_mb"]
+            result[f"client_rss_end_mb_{key}"] = s["rss_end_mb"]
+            result[f"per_second_{key}"] = s["per_second"]
+            result[f"annotated_{key}"] = s["ok"] + s["review"]
+            print(f"{n} images: client peak RSS {s['peak_rss_mb']} MB, {s['per_second']} images/s", file=sys.stderr)
+        result["client_rss_growth_mb"] = round(result["client_rss_mb_100k"] - result["client_rss_mb_10k"], 1)
+    result["load_average_start"] = [round(x, 2) for x in load_start]
+    result["load_average_end"] = [round(x, 2) for x in os.getloadavg()]
+    print(json.dumps(result))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
