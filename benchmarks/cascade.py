@@ -11,8 +11,8 @@ same scoring (``benchmarks.common``). One model is trained with a cascade (``--s
 
 * ``fast`` / ``accurate`` - the AAM's project-out and Wiberg fitters alone, ``[10, 10]`` iterations
   (the rows of ``benchmarks.vs_menpofit``);
-* ``cascade`` - the learned cascade alone (``fitter="cascade"``), and ``cascade_stages`` the mean
-  NME after each of its stages;
+* ``cascade`` - the learned cascade alone (``fitter="cascade"``), ``cascade[:3]`` its first three
+  stages only (``cascade_stages=3``), and ``cascade_stage_nme_mean`` the mean NME after each stage;
 * ``cascade+accurate`` / ``cascade+fast`` - the cascade, then that AAM fitter at the finest level
   (``--refine-iters`` iterations at most).
 
@@ -44,32 +44,87 @@ def log(msg):
 
 
 def fit_rows(model, tests, test, fitters, max_iters):
-    """Score each fitter over the test images: ``{name: row}`` and per-stage cascade errors."""
+    """Score each fitter over the test images: ``{name: row}`` and per-stage cascade errors.
+
+    A name ``cascade[:k]`` runs only the first ``k`` stages of the cascade. Timed fits record no
+    costs (the cascade alone would otherwise add the AAM residual of its result); the per-stage
+    errors come from a separate, untimed pass.
+    """
     gts = [t["gt"] for t in test]
     rows = {}
-    stage_errors = None
     for name in fitters:
-        kw = {"max_iters": max_iters[name]} if max_iters.get(name) is not None else {}
+        fitter, kw = _fitter_kwargs(name, max_iters)
         g0, off0 = tests[0]
-        model.fit(g0, test[0]["init"] - off0, fitter=name, **kw)  # untimed warm-up
-        out, ms, cpu, stage_shapes = [], [], [], []
+        model.fit(g0, test[0]["init"] - off0, fitter=fitter, **kw)  # untimed warm-up
+        out, ms, cpu = [], [], []
         for (g, off), t in zip(tests, test):
             c1 = time.process_time()
             t1 = time.perf_counter()
-            r = model.fit(g, t["init"] - off, fitter=name, record_costs=(name == "cascade"), **kw)
+            r = model.fit(g, t["init"] - off, fitter=fitter, record_costs=False, **kw)
             ms.append((time.perf_counter() - t1) * 1e3)
             cpu.append((time.process_time() - c1) * 1e3)
             out.append(np.asarray(r.shape) + off)
-            if name == "cascade":
-                stage_shapes.append([np.asarray(s) + off for s in r.shapes])
         row = common.summarise(common.errors_of(out, gts), fit_ms=ms, fit_cpu_ms=cpu)
         rows[name] = {k: row[k] for k in SUMMARY_KEYS}
-        if stage_shapes:
-            stage_errors = [float(np.mean([common.nme(s[k], g) for s, g in zip(stage_shapes, gts)]))
-                            for k in range(len(stage_shapes[0]))]
         log(f"{name}: nme_mean {row['nme_mean']:.4f} median {row['nme_median']:.4f} "
             f"fail {row['failure_rate_0.08']:.3f} fit_ms_median {row['fit_ms_median']:.2f}")
+    stage_errors = None
+    if model.cascade is not None:
+        per = []
+        for (g, off), t in zip(tests, test):
+            r = model.fit(g, t["init"] - off, fitter="cascade", record_costs=True)
+            per.append([common.nme(np.asarray(s) + off, t["gt"]) for s in r.shapes])
+        stage_errors = [float(v) for v in np.mean(per, axis=0)]
     return rows, stage_errors
+
+
+def _fitter_kwargs(name, max_iters):
+    """``(fitter, fit keyword arguments)`` for a benchmark row name."""
+    kw = {"max_iters": max_iters[name]} if max_iters.get(name) is not None else {}
+    if name.startswith("cascade[:"):
+        kw["cascade_stages"] = int(name[len("cascade[:"):-1])
+        return "cascade", kw
+    return name, kw
+
+
+def descriptor_costs(model, gray, shape, repeats=50):
+    """Milliseconds of the descriptors a fit computes, on one test face (median of ``repeats``).
+
+    ``features_ms``: each dense feature of :mod:`aam.features` on the model's finest canvas (what
+    an AAM of those features pays per fit and level); ``cascade_stage_ms``: each cascade stage's
+    pooled maps and landmark descriptors on its canvas (the whole padded canvas; fitting reads
+    only the landmarks' region).
+    """
+    from aam.canvas import extract_canvas, level_matrix
+    from aam.features import FEATURES
+    from aam.fitting.cascade import padded_frame, stage_descriptors
+    from aam.procrustes import apply_affine, compose_affine
+
+    def med(fn):
+        fn()
+        ts = []
+        for _ in range(repeats):
+            t = time.perf_counter()
+            fn()
+            ts.append((time.perf_counter() - t) * 1e3)
+        return float(np.median(ts))
+
+    fine = max(model.levels, key=lambda lv: lv.scale)
+    M = compose_affine(level_matrix(fine.scale), model.canvas_matrix(shape))
+    raw = extract_canvas(gray, M, fine.frame_size)
+    out = {"canvas_size": list(fine.frame_size),
+           "features_ms": {name: med(lambda f=fn: f(raw)) for name, (fn, _) in FEATURES.items()}}
+    if model.cascade is not None:
+        casc = model.cascade
+        stage_ms = []
+        for st in casc.stages:
+            _, size = padded_frame(casc.frame_size, casc.diagonal, st.scale)
+            Ms = casc.stage_matrix(shape, st.scale)
+            c = extract_canvas(gray, Ms, size)
+            pts = apply_affine(Ms, shape)
+            stage_ms.append(med(lambda c=c, pts=pts, st=st: stage_descriptors(c, pts, st)))
+        out["cascade_stage_ms"] = stage_ms
+    return out
 
 
 def parse_stages(text):
@@ -92,12 +147,14 @@ def main(argv=None):
     ap.add_argument("--mirror", action="store_true", help="train on the mirrored images too")
     ap.add_argument("--cascade-mirror", action="store_true",
                     help="mirrored images for the cascade only (the AAM without them)")
-    ap.add_argument("--exact-stages", type=int, default=0,
-                    help="first cascade stages trained on canvases aligned to each perturbed start")
+    ap.add_argument("--exact-stages", type=int, default=None,
+                    help="first cascade stages trained on canvases aligned to each perturbed start "
+                         "(default: the model's, the coarse stages)")
     ap.add_argument("--refine-iters", default=None,
                     help="AAM iterations after the cascade: N (finest level) or one per level, "
                          "coarse to fine, e.g. 3,2 (default: the model's)")
-    ap.add_argument("--fitters", default="fast,accurate,cascade,cascade+fast,cascade+accurate")
+    ap.add_argument("--fitters", default="fast,accurate,cascade[:3],cascade,cascade+fast,cascade+accurate",
+                    help="rows to measure; cascade[:k] runs the first k cascade stages only")
     ap.add_argument("--limit-train", type=int, default=None)
     ap.add_argument("--limit-test", type=int, default=None)
     ap.add_argument("--save-model", help="also write the trained model here (.aam)")
@@ -144,7 +201,10 @@ def main(argv=None):
         it = [int(v) for v in args.refine_iters.split(",")] if "," in args.refine_iters else int(args.refine_iters)
         max_iters.update({"cascade+fast": it, "cascade+accurate": it})
     result["loadavg_before"] = common.machine_info()["loadavg"]
+    if model.cascade is None:
+        fitters = [f for f in fitters if not f.startswith("cascade")]
     rows, stage_errors = fit_rows(model, tests, test, fitters, max_iters)
+    result["descriptor_costs"] = descriptor_costs(model, tests[0][0], test[0]["init"] - tests[0][1])
     result["loadavg_after"] = common.machine_info()["loadavg"]
     result["rows"] = rows
     result["cascade_stage_nme_mean"] = stage_errors
@@ -168,20 +228,21 @@ def _train(args, greys, shapes, result):
     train_s = time.perf_counter() - t0
     train_cpu_s = time.process_time() - c0
     peak_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
-    log(f"trained in {train_s:.1f} s (cascade {model.provenance['cascade']['train_seconds']:.1f} s), "
-        f"peak RSS {peak_mb:.0f} MB")
+    casc = model.provenance.get("cascade") or {}
+    log(f"trained in {train_s:.1f} s (cascade {casc.get('train_seconds', 0):.1f} s), peak RSS {peak_mb:.0f} MB")
     if args.save_model:
         from aam.model_io import save_aam
 
         save_aam(model, args.save_model)
     result["training"] = {"train_s": train_s, "train_cpu_s": train_cpu_s,
-                          "cascade_train_s": model.provenance["cascade"]["train_seconds"],
+                          "cascade_train_s": casc.get("train_seconds"),
                           "peak_rss_mb": peak_mb, "features": args.features, "mirror": args.mirror,
-                          "cascade_mirror": model.provenance["cascade"]["mirror"],
-                          "exact_stages": args.exact_stages,
+                          "cascade_mirror": casc.get("mirror"),
+                          "exact_stages": casc.get("exact_stages"),
                           "perturbations": args.perturbations,
-                          "stages": [[st.scale, st.cell, st.grid] for st in model.cascade.stages],
-                          "ridge": model.provenance["cascade"]["ridge"]}
+                          "stages": [[st.scale, st.cell, st.grid] for st in model.cascade.stages]
+                          if model.cascade is not None else [],
+                          "ridge": casc.get("ridge")}
     return model
 
 

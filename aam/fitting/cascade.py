@@ -20,9 +20,15 @@ are drawn per face the way the shared LFPW start shapes were made (the reference
 the ground truth, then scaled, rotated and shifted by about 4 %); stage ``k`` is learned from the
 descriptors at the shapes stage ``k - 1`` left. The regression's normal equations ``X^T X`` and
 ``X^T Y`` are accumulated in blocks, so memory is bounded by the descriptor dimension, not by the
-number of samples. During training the descriptors come from the canvas aligned to the ground truth
-(one set of maps per face and stage); when fitting, from the canvas aligned to the current estimate:
-the two frames differ by the remaining error, which the later, finer stages see least of.
+number of samples (a stage's descriptors are kept for the next stage only while they fit
+:data:`KEEP_DESCRIPTOR_BYTES`; beyond that they are computed again).
+
+Where the training descriptors come from matters. Fitting computes them in the canvas aligned to
+the current estimate; training can do exactly that ("exact" stages: one canvas per sample) or take
+them from one canvas per face aligned to its ground truth (cheap, but the face then always looks
+upright and of the reference size to the regressor, where in fitting it is rotated and scaled by
+the remaining error). On LFPW the exact first stage alone takes the cascade from 0.0382 to 0.0360
+mean NME; the later stages, whose remaining error is small, lose less by the approximation.
 """
 
 from dataclasses import dataclass
@@ -46,7 +52,7 @@ POOLING = "triangle"
 STAGE_SCHEDULE = ((0.5, 7, 2), (0.5, 5, 2), (1.0, 8, 2), (1.0, 6, 2), (1.0, 5, 2), (1.0, 4, 2))
 DEFAULT_STAGES = STAGE_SCHEDULE[:4]
 DEFAULT_PERTURBATIONS = 8
-DEFAULT_RIDGE = 0.05
+DEFAULT_RIDGE = 3.0
 DEFAULT_NOISE = 0.04
 
 
@@ -68,6 +74,10 @@ def default_stages(n):
     n_fine = n - n_coarse
     picked_fine = fine[:n_fine] + [fine[-1]] * max(0, n_fine - len(fine))
     return list(coarse[:n_coarse]) + picked_fine
+
+#: Training keeps a stage's descriptors for the next stage (instead of computing them again) when
+#: they take at most this many bytes (805 LFPW faces, mirrored, 8 starts, 2x2 grids: 112 MB).
+KEEP_DESCRIPTOR_BYTES = 512 << 20
 
 #: Canvas padding around the model's scale-1 frame, as a fraction of the reference diagonal, so
 #: descriptors of the jaw and brows do not run off the canvas.
@@ -118,6 +128,36 @@ def padded_frame(frame_size, diagonal, scale):
 
 def _translate(dx, dy):
     return np.array([[1.0, 0.0, dx], [0.0, 1.0, dy]])
+
+
+def roi_descriptors(src, matrix, points, cell, grid, size):
+    """Descriptors ``(D,)`` of ``points`` in the canvas ``extract_canvas(src, matrix, size)``.
+
+    Only the part of the canvas the descriptors read is resampled and filtered: with the margin
+    used here every pooling window of every cell lies inside it, so the values are those of the
+    whole canvas (up to the area-averaging step of :func:`~aam.canvas.extract_canvas`, which
+    depends on where the cut starts; fitting avoids it by reducing the image once per scale).
+
+    Parameters
+    ----------
+    src : (H, W) float32
+    matrix : (2, 3)
+        ``src`` pixels to canvas pixels.
+    points : (N, 2)
+        In canvas pixels.
+    cell, grid : int
+    size : (width, height)
+        The whole canvas.
+    """
+    w, h = size
+    r = (grid - 1) / 2.0 * cell + pooling_anchor_shift(cell, POOLING) + cell + 3
+    x0, y0 = np.maximum(np.floor(points.min(axis=0) - r).astype(int), 0)
+    x1, y1 = np.minimum(np.ceil(points.max(axis=0) + r).astype(int) + 1, [w, h])
+    if x1 - x0 < 2 or y1 - y0 < 2:  # the shape left the canvas: take all of it
+        x0, y0, x1, y1 = 0, 0, w, h
+    M = compose_affine(_translate(-x0, -y0), matrix)
+    canvas = extract_canvas(src, M, (int(x1 - x0), int(y1 - y0)))
+    return stage_descriptors(canvas, points - [x0, y0], (cell, grid)).reshape(-1)
 
 
 def stage_descriptors(canvas, points, stage_or_params):
@@ -197,19 +237,8 @@ class CascadedRegression:
                 reduced[st.scale] = (src, invert_affine(R))
             src, Rinv = reduced[st.scale]
             M = compose_affine(level_matrix(st.scale), M1)
-            pts = apply_affine(M, s)
-            # Only the part of the stage canvas the descriptors read is resampled and filtered:
-            # with this margin every pooling window of every cell lies inside it, so the values
-            # are those of the whole canvas (what training computed).
-            _, (w, h) = padded_frame(self.frame_size, self.diagonal, st.scale)
-            r = (st.grid - 1) / 2.0 * st.cell + pooling_anchor_shift(st.cell, POOLING) + st.cell + 3
-            x0, y0 = np.maximum(np.floor(pts.min(axis=0) - r).astype(int), 0)
-            x1, y1 = np.minimum(np.ceil(pts.max(axis=0) + r).astype(int) + 1, [w, h])
-            if x1 - x0 < 2 or y1 - y0 < 2:  # the shape left the canvas: nothing to look at
-                x0, y0, x1, y1 = 0, 0, w, h
-            Mroi = compose_affine(_translate(-x0, -y0), M)
-            canvas = extract_canvas(src, compose_affine(Mroi, Rinv), (int(x1 - x0), int(y1 - y0)))
-            x = stage_descriptors(canvas, pts - [x0, y0], st).reshape(-1)
+            _, size = padded_frame(self.frame_size, self.diagonal, st.scale)
+            x = roi_descriptors(src, compose_affine(M, Rinv), apply_affine(M, s), st.cell, st.grid, size)
             delta = (x @ st.weights).astype(np.float64) + st.bias  # scale-1 reference pixels
             s = apply_affine(invert_affine(M1), apply_affine(M1, s) + delta.reshape(-1, 2))
             if record is not None:
@@ -334,7 +363,7 @@ class NormalEquations:
 
 def train_cascade(faces, reference_shape, frame_size, diagonal, template=None, stages=DEFAULT_STAGES,
                   n_perturbations=DEFAULT_PERTURBATIONS, noise=DEFAULT_NOISE, ridge=DEFAULT_RIDGE,
-                  augment_mirror=False, seed=0, exact_stages=0, progress=None):
+                  augment_mirror=False, seed=0, exact_stages=None, progress=None):
     """Learn the stages of a :class:`CascadedRegression`.
 
     Parameters
@@ -358,10 +387,13 @@ def train_cascade(faces, reference_shape, frame_size, diagonal, template=None, s
     augment_mirror : bool
         Also learn from every face mirrored.
     seed : int
-    exact_stages : int
+    exact_stages : int, optional
         The first ``exact_stages`` stages learn from descriptors of canvases aligned to each
         perturbed estimate, exactly what fitting computes (one set of maps per sample instead of
         one per face: slower); later stages use the ground-truth-aligned canvas of each face.
+        Default: the leading coarse stages (scale below 1), where the error is largest and the
+        canvases small (on LFPW: 0.0356 mean NME, against 0.0379 with none exact and 0.0359 with
+        all four, which trains three times longer).
     progress : callable, optional
         ``progress(done, total, message)`` once per face and stage; may raise to cancel.
 
@@ -380,6 +412,7 @@ def train_cascade(faces, reference_shape, frame_size, diagonal, template=None, s
         raise ModelError(f"n_perturbations must be at least 1, got {n_perturbations}")
     if augment_mirror and template is None:
         raise ModelError("augment_mirror needs the template's mirror pairs")
+    exact_stages = resolve_exact_stages(specs, exact_stages)
     pad = padded_frame(frame_size, diagonal, 1.0)[0]
     ref_pad = ref + pad
     report = progress or (lambda *a: None)
@@ -394,10 +427,13 @@ def train_cascade(faces, reference_shape, frame_size, diagonal, template=None, s
                                      for _ in range(n_perturbations)]))
     done_stages = []
     total = len(specs) * len(faces)
+    n_samples = len(current) * n_perturbations
+    kept = [None] * len(current)  # the previous stage's descriptors, while they fit the budget
     for k, (scale, cell, grid) in enumerate(specs):
         D = stage_dimension(n, grid)
         ne = NormalEquations(D, 2 * n)
         prev = done_stages[-1] if done_stages else None
+        keep = k + 1 < len(specs) and n_samples * D * 4 <= KEEP_DESCRIPTOR_BYTES
         j = 0
         for i, (canvas, gt) in enumerate(faces):
             for v in range(variants):
@@ -405,16 +441,27 @@ def train_cascade(faces, reference_shape, frame_size, diagonal, template=None, s
                 g = _variant_shape(gt, canvas, v, template)
                 cur = current[j]
                 if prev is not None:
-                    cur = cur + _predict(img, cur, prev, ref_pad, k - 1 < exact_stages)
+                    Xp = kept[j]
+                    if Xp is None:  # not kept: compute them again
+                        Xp = _descriptors_at(img, cur, prev.scale, prev.cell, prev.grid, k - 1 < exact_stages, ref_pad)
+                    cur = cur + _apply_stage(Xp, cur, prev, ref_pad)
                     current[j] = cur
                 X = _descriptors_at(img, cur, scale, cell, grid, k < exact_stages, ref_pad)
                 M = _gt_frames(cur, g, ref_pad)  # targets in the frame of each current estimate
                 ne.add(X, M)
+                kept[j] = X if keep else None
                 j += 1
             report(k * len(faces) + i + 1, total, f"cascade stage {k + 1}/{len(specs)}: face {i + 1}/{len(faces)}")
         W, b = ne.solve(ridge)
         done_stages.append(CascadeStage(scale, cell, grid, W, b))
     return CascadedRegression(done_stages, ref, frame_size, diagonal)
+
+
+def resolve_exact_stages(stages, exact_stages=None):
+    """How many leading stages train exactly: ``exact_stages``, or by default the coarse ones (scale < 1)."""
+    if exact_stages is not None:
+        return int(exact_stages)
+    return next((k for k, (sc, _, _) in enumerate(stages) if float(sc) >= 1.0), len(stages))
 
 
 def _variant_shape(gt, canvas, v, template):
@@ -445,7 +492,7 @@ def _descriptors_at(img, shapes, scale, cell, grid, exact=False, ref_pad=None):
     out = []
     for s, N in zip(shapes, _normalising(shapes, ref_pad)):
         M = compose_affine(level_matrix(scale), N)
-        out.append(stage_descriptors(extract_canvas(img, M, size), apply_affine(M, s), (cell, grid)))
+        out.append(roi_descriptors(img, M, apply_affine(M, s), cell, grid, size))
     return np.stack(out)
 
 
@@ -463,9 +510,8 @@ def _gt_frames(cur, gt, ref_pad):
     return np.einsum("pij,pnj->pni", lin, gt[None] - cur).reshape(len(cur), -1)
 
 
-def _predict(img, cur, stage, ref_pad, exact=False):
-    """Displacements (canvas pixels) a trained stage gives the estimates ``cur`` on a training canvas."""
-    X = _descriptors_at(img, cur, stage.scale, stage.cell, stage.grid, exact, ref_pad)
+def _apply_stage(X, cur, stage, ref_pad):
+    """Displacements (canvas pixels) a trained stage gives the estimates ``cur`` from their descriptors ``X``."""
     delta = (X @ stage.weights).astype(np.float64) + stage.bias  # in each estimate's normalised frame
     inv = np.linalg.inv(_normalising(cur, ref_pad)[:, :, :2])  # back by the inverse linear part
     return np.einsum("pij,pnj->pni", inv, delta.reshape(len(cur), -1, 2))

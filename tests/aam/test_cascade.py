@@ -58,6 +58,12 @@ def test_cascade_then_aam_and_fit_options(cascade_model):
     assert quiet.costs == [] and np.allclose(quiet.shape, model.fit(images[0], start, fitter="cascade").shape)
     with pytest.raises(ModelError, match="one value per level"):
         model.fit(images[0], start, fitter="cascade+accurate", max_iters=[3])
+    # the first stages alone: what cascade.run gives for them, and a worse fit than all stages
+    one = model.fit(images[0], start, fitter="cascade", cascade_stages=1)
+    assert np.allclose(one.shape, model.cascade.run(images[0], start, n_stages=1))
+    assert nme(one.shape, gt, IBUG68) > nme(quiet.shape, gt, IBUG68)
+    with pytest.raises(ModelError, match="cascade_stages must be 1 to 3"):
+        model.fit(images[0], start, fitter="cascade", cascade_stages=4)
 
 
 def test_stage_reads_only_the_region_it_needs(cascade_model):
