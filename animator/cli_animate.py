@@ -35,6 +35,7 @@ def add_parser(subparsers):
     p.add_argument("source", help="image, folder of images, video file, or webcam index (0, 1, ...)")
     p.add_argument("--out", required=True, help="CSV file of per-frame weights (written atomically)")
     p.add_argument("--render", help="also render the driven head into this video (.mp4/.avi)")
+    p.add_argument("--quality", default=None, help="--render quality preset: draft or high (animator.render.quality)")
     p.add_argument("--db", help="expression database (.json/.npz); default: derived from the default head")
     p.add_argument("--fitter", choices=("fast", "accurate"), default=ANIMATE_SETTINGS["fitter"])
     p.add_argument("--max-iters", type=int, default=ANIMATE_SETTINGS["max_iters"], help="fitter iterations per scale")
@@ -76,12 +77,17 @@ def _make_solver(args, width, height):
 class _VideoOut:
     """The driven head rendered into a video, created on the first frame."""
 
-    def __init__(self, path, head, fps):
+    def __init__(self, path, head, fps, quality=None):
         from animator.render import renderer as R  # GL needed only here
+        from animator.render.materials import head_materials
+        from animator.render.quality import quality_preset
 
         self.path, self.head, self.fps = path, head, fps
-        self.r = R.HeadRenderer(width=640, height=480)
-        self.r.set_mesh(head.vertices, head.faces, uvs=head.uvs)
+        q = quality_preset(quality)
+        self.r = R.HeadRenderer(width=640, height=480, samples=q.samples)
+        self.r.set_quality(q)
+        materials = head_materials(head) if head.parts is not None else None
+        self.r.set_mesh(head.vertices, head.faces, uvs=head.uvs, materials=materials)
         self.writer = None
 
     def add(self, actions):
@@ -144,7 +150,7 @@ def run(args):
                                     fitter=args.fitter, max_iters=args.max_iters, start_scales=args.start_scales,
                                     face_choice=args.face, calibrate_first=args.calibrate_first)
                 if args.render:
-                    video = _VideoOut(args.render, head, args.fps)
+                    video = _VideoOut(args.render, head, args.fps, args.quality)
             res = face.process(frame, continuous=src.continuous, dt=dt)
             export.add(frame, res, solver, head)
             if res.weights is None:
