@@ -19,6 +19,12 @@ blend + normals + curvature -> GL render of the driven head) four ways:
   render in this process (no GIL shared between fitting and drawing);
 * ``no_render``: threaded without the render (what detect/fit/solve/mesh sustain).
 
+The render stage draws the driven head the way the live head view does with the ``--quality``
+preset (:mod:`animator.render.quality`; default ``draft``: the realistic look with materials and a
+shadow map, at the preset's internal size, half of the 640x480 view, i.e. 320x240 -- the view's
+painter scales it up, untimed here); ``--look classic`` draws the renderer's old look instead, for
+a before/after in the same conditions. The test video itself always uses the classic look.
+
 No frame is dropped (a file source is processed completely); ``fps`` counts frames from the
 first frame decoded to the last frame rendered. The reported ``fps`` is the better of
 ``threaded`` and ``process`` (``fps_from`` names it).
@@ -98,6 +104,7 @@ class HeadFrames:
         self.head = head if head is not None else default_head()
         self.width, self.height = width, height
         self.renderer = HeadRenderer(width=width, height=height)
+        self.renderer.look = "classic"   # the test video keeps the look the AAM benchmarks were built on
         colors = None
         if self.head.parts is not None:
             colors = part_colors(self.head.parts, self.head.part_names)
@@ -191,7 +198,7 @@ def placement_calibration(frames, detector, n=30, seed=7):
         return None
 
 
-def _render_consumer(head, width, height, zoom):
+def _render_consumer(head, width, height, zoom, quality=None, look="realistic"):
     """A render stage for :meth:`LivePipeline.run`: draws each result's mesh with its own EGL context.
 
     The context is created in the thread that calls it first (all calls on one renderer must come
@@ -203,9 +210,18 @@ def _render_consumer(head, width, height, zoom):
 
     def consume(res):
         if state["r"] is None:
-            r = HeadRenderer(width=width, height=height)
+            from animator.render.materials import head_materials
+            from animator.render.quality import internal_size, quality_preset
+            q = quality_preset(quality)
+            # what a head view of width x height draws with this preset (draft: half size, scaled up)
+            rw, rh = internal_size(width, height, q.view_scale)
+            r = HeadRenderer(width=rw, height=rh, samples=q.samples)
+            r.look = look
+            r.set_quality(q)
+            state["internal_size"] = [rw, rh]
             colors = part_colors(head.parts, head.part_names) if head.parts is not None else None
-            r.set_mesh(head.vertices, head.faces, uvs=head.uvs, colors=colors)
+            materials = head_materials(head) if head.parts is not None and look == "realistic" else None
+            r.set_mesh(head.vertices, head.faces, uvs=head.uvs, colors=colors, materials=materials)
             state["r"] = r
             state["info"] = r.gl_info()
         if res.vertices is None:
@@ -233,7 +249,11 @@ def main(argv=None):
     # a file is processed completely (no frame dropped): four frames of slack between stages let
     # one stage's hiccup (a re-detection, the scheduler) pass without stalling the others
     ap.add_argument("--queue-size", type=int, default=4, help="capacity of each queue between the pipeline's stages")
-    ap.add_argument("--render-size", default="640x480", help="size of the GL render of the driven head")
+    ap.add_argument("--render-size", default="640x480", help="size of the head view the driven head is drawn for (the quality preset sets the internal size)")
+    ap.add_argument("--quality", default=None,
+                    help="render quality preset of the driven head (animator.render.quality; default: draft)")
+    ap.add_argument("--look", choices=("realistic", "classic"), default="realistic",
+                    help="look of the driven head (classic: the renderer before materials, shadows and SH)")
     ap.add_argument("--calibrate", action="store_true",
                     help="fit the placement constants on renders first (slow: exhaustive detection)")
     args = ap.parse_args(argv)
@@ -285,14 +305,14 @@ def main(argv=None):
     cpu = {}
     # --- sequential: one thread does everything, frame after frame
     pipe = make_pipeline()
-    consume, close, rstate = _render_consumer(head, rw, rh, zoom)
+    consume, close, rstate = _render_consumer(head, rw, rh, zoom, args.quality, args.look)
     c0 = time.process_time()
     stats_seq = pipe.run(VideoSource(video), on_result=consume, threaded=False)
     cpu["sequential"] = (time.process_time() - c0) * 1e3 / max(stats_seq.frames_out, 1)
     close()
     # --- threaded: decode | fit+solve | mesh | render
     pipe = make_pipeline()
-    consume, close, rstate2 = _render_consumer(head, rw, rh, zoom)
+    consume, close, rstate2 = _render_consumer(head, rw, rh, zoom, args.quality, args.look)
     results = []
 
     def keep(res):
@@ -307,7 +327,7 @@ def main(argv=None):
     # --- worker process (decode | fit+solve | mesh threads there), GL render here
     pipe = ProcessPipeline(model, head=None, detector={"max_roll_deg": 45}, max_iters=args.max_iters,
                            placement_calibration=calibration)
-    consume, close, rstate3 = _render_consumer(head, rw, rh, zoom)
+    consume, close, rstate3 = _render_consumer(head, rw, rh, zoom, args.quality, args.look)
     c0 = time.process_time()
     stats_proc = pipe.run(video, on_result=consume, drop_frames=False, queue_size=args.queue_size)
     close()
@@ -351,6 +371,8 @@ def main(argv=None):
         # threaded pipeline could not exceed 2000 / that many frames per second
         "fps_bound_2_cores": round(2000.0 / max(min(cpu["threaded"], cpu["process"]), 1e-9), 1),
         "render_size": [rw, rh],
+        "render_quality": __import__("animator.render.quality", fromlist=["quality_preset"]).quality_preset(args.quality).name,
+        "render_look": args.look, "render_internal_size": rstate3.get("internal_size"),
         "fit_error_px_mean": round(float(np.mean(errs_px)), 3) if errs_px else None,
         "weight_mae_vs_video": round(float(np.mean(errs_w)), 4) if errs_w else None,
         "weight_mae_true_landmarks": round(float(np.mean(errs_w_true)), 4) if errs_w_true else None,
