@@ -231,3 +231,25 @@ def test_missing_dask_is_a_clear_error(monkeypatch):
     monkeypatch.setitem(sys.modules, "distributed", None)
     with pytest.raises(ClusterError, match=r"aam-workbench\[cluster\]"):
         require_distributed()
+
+
+def test_animate_on_a_cluster_writes_the_in_process_csv(data, cluster, tmp_path):
+    from labeler.cli import main
+
+    c, _ = cluster
+    folder = tmp_path / "frames"
+    folder.mkdir()
+    for fn in sorted(os.listdir(data["images"]))[:5]:  # four photos and broken.jpg (skipped by both)
+        p = os.path.join(data["images"], fn)
+        if os.path.isfile(p):
+            (folder / fn).write_bytes(open(p, "rb").read())
+    base = ["animate", data["model"], str(folder)]
+    assert main(base + ["--out", str(tmp_path / "a.csv")]) == 0
+    assert main(base + ["--out", str(tmp_path / "b.csv"), "--scheduler", c.scheduler_address]) == 0
+    a = (tmp_path / "a.csv").read_text()
+    assert a == (tmp_path / "b.csv").read_text() and a.count("\n") >= 4
+    video = tmp_path / "clip.avi"
+    video.write_bytes(b"not a video, but not an image either")
+    assert main(["animate", data["model"], str(video), "--out", str(tmp_path / "c.csv"),
+                 "--scheduler", c.scheduler_address]) == 2  # a video's frames depend on each other
+    assert not (tmp_path / "c.csv").exists()
