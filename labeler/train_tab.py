@@ -234,6 +234,10 @@ class TrainTab(QWidget):
                                            name="initial placement")
         self.ced_label = QLabel("")
         self.ced_label.setWordWrap(True)
+        # below these the axes and legend overlap: the page scrolls instead (the window's scroll area)
+        self.ced_plot.setMinimumHeight(200)
+        self.shape_plot.setMinimumHeight(200)
+        self.app_view.setMinimumHeight(160)
         cl.addWidget(self.ced_plot, 1)
         cl.addWidget(self.ced_label)
 
