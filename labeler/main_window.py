@@ -8,7 +8,7 @@ and the dock.
 
 import os
 
-from PySide6.QtCore import QSettings, Qt, QTimer, Signal
+from PySide6.QtCore import QEvent, QSettings, QSize, Qt, QTimer, Signal
 from PySide6.QtGui import QAction, QGuiApplication, QKeySequence
 from PySide6.QtWidgets import QFileDialog, QFrame, QInputDialog, QMainWindow, QMessageBox, QScrollArea, QTabWidget
 
@@ -22,6 +22,44 @@ from .train_tab import TrainTab
 from .workers import guarded
 
 MAX_RECENT = 8
+
+
+class FitScrollArea(QScrollArea):
+    """A scroll area that gives its widget the whole viewport and scrolls only below the widget's
+    minimum size (a plain resizable QScrollArea scrolls a page with word-wrapped labels at its
+    preferred height, even on a screen where the page fits)."""
+
+    def __init__(self, widget, parent=None):
+        super().__init__(parent)
+        self.setWidgetResizable(False)
+        self.setWidget(widget)
+        self.setFrameShape(QFrame.NoFrame)
+        self.setMinimumSize(320, 240)
+        widget.installEventFilter(self)
+
+    def _fit(self):
+        w = self.widget()
+        if w is None:
+            return
+        need = w.minimumSizeHint().expandedTo(w.minimumSize())
+        vp = self.maximumViewportSize()  # the viewport without scroll bars
+        size = QSize(max(vp.width(), need.width()), max(vp.height(), need.height()))
+        # a scroll bar in one direction takes room from the other
+        if size.width() > vp.width():
+            size.setHeight(max(vp.height() - self.horizontalScrollBar().sizeHint().height(), need.height()))
+        if size.height() > vp.height():
+            size.setWidth(max(vp.width() - self.verticalScrollBar().sizeHint().width(), need.width()))
+        if w.size() != size:
+            w.resize(size)
+
+    def resizeEvent(self, ev):  # noqa: N802 - Qt API
+        super().resizeEvent(ev)
+        self._fit()
+
+    def eventFilter(self, obj, ev):  # noqa: N802 - Qt API
+        if obj is self.widget() and ev.type() == QEvent.LayoutRequest:
+            QTimer.singleShot(0, self._fit)
+        return super().eventFilter(obj, ev)
 
 
 def offer_model(widget, model):
@@ -96,12 +134,7 @@ class MainWindow(QMainWindow):
 
     @staticmethod
     def _scrolled(widget):
-        area = QScrollArea()
-        area.setWidget(widget)
-        area.setWidgetResizable(True)
-        area.setFrameShape(QFrame.NoFrame)
-        area.setMinimumSize(320, 240)
-        return area
+        return FitScrollArea(widget)
 
     def tab_widget(self, index):
         """The tab widget itself (Label, Train or Animate), not the scroll area around it."""
@@ -157,6 +190,8 @@ class MainWindow(QMainWindow):
         f.addSeparator()
         self._act(f, "Import .pts / .asf files ...", lambda: self._import_dialog("landmarks"))
         self._act(f, "Import COCO keypoints ...", lambda: self._import_dialog("coco"))
+        from .ui_video import add_video_actions  # Import video ..., Interpolate between verified frames
+        add_video_actions(self, f)
         self._act(f, "Export .pts ...", lambda: self._export_dialog("pts"))
         self._act(f, "Export .asf ...", lambda: self._export_dialog("asf"))
         self._act(f, "Export COCO keypoints ...", lambda: self._export_dialog("coco"))
