@@ -36,7 +36,8 @@ def add_parser(subparsers):
     p.add_argument("--out", required=True, help="CSV file of per-frame weights (written atomically)")
     p.add_argument("--render", help="also render the driven head into this video (.mp4/.avi)")
     p.add_argument("--quality", default=None, help="--render quality preset: draft or high (animator.render.quality)")
-    p.add_argument("--db", help="expression database (.json/.npz); default: derived from the default head")
+    p.add_argument("--db", help="expression database (.json/.npz), or 'project' for the performer's database "
+                   "beside the model (model.aam -> model.expressions.json); default: derived from the default head")
     p.add_argument("--fitter", choices=("fast", "accurate"), default=ANIMATE_SETTINGS["fitter"])
     p.add_argument("--max-iters", type=int, default=ANIMATE_SETTINGS["max_iters"], help="fitter iterations per scale")
     p.add_argument("--start-scales", type=float, nargs="+", default=list(ANIMATE_SETTINGS["start_scales"]),
@@ -70,7 +71,12 @@ def _make_solver(args, width, height):
         from animator.solve.projection import Camera
         cam = Camera(width=width, height=height, focal=args.focal or float(width))
         return PoseAwareSolver(head, camera=cam, smoothing=smoothing, alpha=args.alpha), head
-    db = ExpressionDatabase.load(args.db) if args.db else ExpressionDatabase.from_head(head)
+    if args.db:  # a database file, or the performer's beside the model (FacePipeline checks its point count)
+        from animator.solve.project_db import choose_database, database_path_for_model
+        path = database_path_for_model(args.model) if args.db == "project" else args.db
+        db = choose_database("project", db_path=path)[0]
+    else:
+        db = ExpressionDatabase.from_head(head)
     return WeightSolver(db, smoothing=smoothing, alpha=args.alpha), head
 
 

@@ -505,6 +505,9 @@ class LabelTab(QWidget):
     def _place_fn(self, image, current, locked, use_model, key=None, progress=None, others=None):
         if others is None:  # one face: the service's own choice of face, as before faces existed
             if use_model:
+                from .video_import import is_video_project, track_placement
+                if key is not None and is_video_project(self.project):  # from the previous frame's shape
+                    return track_placement(self.service, self.project, key, image, current, locked)
                 return self.service.place(image, current, locked, key=key)
             return self.service.initial(image)
         det = face_detection(self.service.detect_all(image), current, others)

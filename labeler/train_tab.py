@@ -246,6 +246,9 @@ class TrainTab(QWidget):
         grid.addWidget(sbox, 0, 1)
         grid.addWidget(abox, 1, 1)
         grid.addWidget(cbox, 1, 0)
+        from .ui_expressions import ExpressionDbPanel  # the performer's basic-action database (issue 14)
+        self.expressions = ExpressionDbPanel(report_error=self.report_error)
+        grid.addWidget(self.expressions, 2, 0, 1, 2)
         grid.setColumnStretch(0, 1)
         grid.setColumnStretch(1, 1)
 
@@ -277,6 +280,7 @@ class TrainTab(QWidget):
         self.app_image.clear()
         self.shape_label.setText("")
         self.app_label.setText("")
+        self.expressions.set_project(project)
         self.update_info()
 
     def shutdown(self, wait_ms=60000):
@@ -483,6 +487,7 @@ class TrainTab(QWidget):
         if not path.lower().endswith(".aam"):
             path += ".aam"
         save_aam(self.model, path)
+        self.expressions.save_beside(path)  # the expression database travels with the model
         self.status_message.emit(f"Model written to {path}")
         self.info.setText(f"Model written to {path}")
         return path

@@ -225,7 +225,14 @@ def _child_main(config_json, inbox, outbox):
 
         # the same per-frame component as in this process: the configured FacePipeline, run by
         # the stage runner that adds the mesh
-        solver = WeightSolver(ExpressionDatabase.from_head(head if head else default_head()), **(cfg.get("solver") or {}))
+        if cfg.get("db_path"):  # the performer's own database (a file beside the model), validated on load
+            from animator.solve.project_db import performer_solver
+            solver = performer_solver(ExpressionDatabase.load(cfg["db_path"]), model=model, path=cfg["db_path"],
+                                      **(cfg.get("solver") or {}))
+        else:
+            solver = WeightSolver(ExpressionDatabase.from_head(head if head else default_head()), **(cfg.get("solver") or {}))
+        if cfg.get("neutral") is not None:  # "Set neutral": the user's own neutral face
+            solver.calibrate_neutral(np.asarray(cfg["neutral"], dtype=np.float64))
         face_cfg = dict(cfg["pipeline"])
         curvature_smooth = face_cfg.pop("curvature_smooth", 2)
         face = FacePipeline(model, solver=solver, detector=RotationInvariantDetector(**cfg["detector"]), **face_cfg)
@@ -322,14 +329,22 @@ class ProcessPipeline:
     solver : dict, optional
         Keyword arguments of :class:`animator.solve.solver.WeightSolver` (smoothing, gains, clamp ...);
         default: LivePipeline's default solver.
+    db_path : str, optional
+        An expression database file (the performer's, :mod:`animator.solve.project_db`) the
+        worker loads and solves against; default: the head rig's database.
+    neutral : (N, 2) array, optional
+        The user's neutral face (:meth:`~animator.solve.solver.WeightSolver.calibrate_neutral`).
     **pipeline_kwargs
         JSON-able settings of the worker's :class:`animator.face_pipeline.FacePipeline`
         (``fitter``, ``max_iters``, ``start_scales``, ``face_choice``, ``placement_calibration``,
         the judging thresholds ...) and ``curvature_smooth`` of its :class:`LivePipeline`.
     """
 
-    def __init__(self, model, head=None, model_path=None, detector=None, solver=None, **pipeline_kwargs):
+    def __init__(self, model, head=None, model_path=None, detector=None, solver=None, db_path=None, neutral=None,
+                 **pipeline_kwargs):
         self.model, self.head, self.model_path = model, head, model_path
+        self.db_path = os.fspath(db_path) if db_path is not None else None
+        self.neutral = None if neutral is None else np.asarray(neutral, dtype=np.float64).tolist()
         self.detector_kwargs = dict(detector or {"max_roll_deg": 90})
         self.solver_kwargs = solver
         self.pipeline_kwargs = pipeline_kwargs
@@ -394,6 +409,7 @@ class ProcessPipeline:
             model_path, head = self._files(tmp)
             cfg = {"model_path": model_path, "head": head, "detector": self.detector_kwargs,
                    "solver": self.solver_kwargs, "pipeline": self.pipeline_kwargs, "source": spec,
+                   "db_path": self.db_path, "neutral": self.neutral,
                    "run": {"max_frames": max_frames, "drop_frames": drop_frames, "queue_size": queue_size,
                            "realtime": realtime}}
             # a fresh interpreter (not multiprocessing: nothing is pickled, no __main__ re-import);

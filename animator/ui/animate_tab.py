@@ -200,6 +200,9 @@ class AnimatorTab(QWidget):
         for b in (self.load_button, self.image_button, self.folder_button):
             row.addWidget(b)
         fl.addLayout(row)
+        from animator.ui.expression_choice import DatabaseChoice  # head rig or the performer's database
+        self.db_choice = DatabaseChoice()
+        fl.addWidget(self.db_choice)
         self._build_export(fl)
         self.model_label = QLabel("no model loaded")
         self.model_label.setWordWrap(True)
@@ -401,6 +404,7 @@ class AnimatorTab(QWidget):
             return False
         self.set_model(model)
         self.model_label.setText(f"{os.path.basename(os.fspath(path))}: " + self.model_label.text()[len("model: "):])
+        self.db_choice.set_model_path(path)  # its project database lives beside it
         return True
 
     def _update_buttons(self):
@@ -429,10 +433,15 @@ class AnimatorTab(QWidget):
     def _make_pipeline(self):
         from animator.face_pipeline import ANIMATE_SETTINGS
         from animator.live.pipeline import LivePipeline
+        if self.pipeline is not None and getattr(self, "_pipeline_db", None) != self.db_choice.key():
+            self.pipeline = None  # the expression database choice or its file changed
         if self.pipeline is None:
             # the settings the ``animate`` command defaults to, so both give the same weights:
-            # images and folders are fitted one by one from detections, from several box scales
-            self.pipeline = LivePipeline(self.model, head=self.head, **ANIMATE_SETTINGS)
+            # images and folders are fitted one by one from detections, from several box scales;
+            # the solver is the head rig's (None) or the performer's database (ModelError if missing)
+            solver = self.db_choice.solver(self.model, self.head)
+            self.pipeline = LivePipeline(self.model, head=self.head, solver=solver, **ANIMATE_SETTINGS)
+            self._pipeline_db = self.db_choice.key()
         return self.pipeline
 
     def run_on(self, path):
@@ -590,7 +599,11 @@ class AnimatorTab(QWidget):
     # ---------------------------------------------------------------- misc
 
     def set_project(self, project):
-        """Nothing to take from a labelling project yet (the model comes from the Train tab)."""
+        """The project's expression database (``<project>/model.expressions.json``) becomes the
+        "Project database" choice (the model comes from the Train tab)."""
+        from animator.solve.project_db import database_path_for_model
+        if project is not None:
+            self.db_choice.set_database_path(database_path_for_model(os.path.join(project.folder, "model.aam")))
 
     def shutdown(self):
         """Stop a running fit (the main window calls this when it closes)."""

@@ -358,6 +358,9 @@ class LivePanel(QWidget):
             row2.addWidget(w)
         lay.addLayout(row2)
         self._build_recording(lay)
+        from animator.ui.capture_panel import CaptureControls  # expression database, capture, neutral
+        self.expressions = CaptureControls(self)
+        lay.addWidget(self.expressions)
 
         self.readout = QLabel("stopped")
         self.readout.setWordWrap(True)  # the explained counts wrap instead of widening the dock
@@ -416,6 +419,7 @@ class LivePanel(QWidget):
             self._report("Cannot load the model", str(e))
             return False
         self.model_path = os.fspath(path)  # the worker process reads the model from here
+        self.expressions.choice.set_model_path(path)  # and its project database beside it
         return True
 
     def set_animator_tab(self, tab):
@@ -507,13 +511,14 @@ class LivePanel(QWidget):
         drawing the head here does not hold it up), or an in-thread
         :class:`~animator.live.pipeline.LivePipeline` for sources a worker cannot open."""
         head = tab.head if tab is not None else None
+        opts = self.expressions.pipeline_options()  # database file and neutral (ModelError if missing)
         if self.use_worker_process:
             try:
                 source_spec(src)
-                return ProcessPipeline(self.model, head=head, model_path=self.model_path)
+                return ProcessPipeline(self.model, head=head, model_path=self.model_path, **opts)
             except SourceError:
                 pass
-        return LivePipeline(self.model, head=head)
+        return LivePipeline(self.model, head=head, solver=self.expressions.solver(self.model, head))
 
     def stop(self):
         """Stop the preview (waits for the worker, at most a few seconds)."""

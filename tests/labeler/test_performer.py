@@ -265,3 +265,24 @@ def test_capture_with_a_missing_action_says_which():
     assert "Normal (0)" in str(e.value) and "no face detected" in str(e.value)
     with pytest.raises(ModelError):
         ExpressionCapture(actions=("grin",))
+
+
+def test_the_live_worker_process_solves_with_the_project_database(performer, tagged_project, tmp_path):
+    """The worker process takes the database by path (and the neutral) and reports a bad file by name."""
+    from animator.live.worker import ProcessPipeline
+
+    db = train_project_database(tagged_project)
+    path = save_project_database(tagged_project, db)
+    k = performer["tags"].index("smile")
+    # (the Haar cascade finds no synthetic face: this checks the configuration path, not the weights,
+    # which tests/labeler/test_performer_gui.py checks through the same solver in-process)
+    video = write_video(tmp_path / "smile.avi", [performer["images"][k]] * 4)
+    pipe = ProcessPipeline(performer["model"], head=False, db_path=path, neutral=performer["shapes"][0],
+                           tracking=True, max_shape_distance=1.0)
+    got = []
+    pipe.run(str(video), on_result=got.append)
+    assert len(got) == 4
+    bad = tmp_path / "bad.expressions.json"
+    bad.write_text('{"format": "aam-workbench-expression-db", "version": 7}')
+    with pytest.raises(ModelError, match="bad.expressions.json"):
+        ProcessPipeline(performer["model"], head=False, db_path=str(bad)).run(str(video))
