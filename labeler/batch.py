@@ -37,7 +37,8 @@ import numpy as np
 
 from aam.errors import ClusterError, ProjectError, WorkbenchError
 
-from .cluster import open_client, run_tasks, ship_model, shipped_model
+from .cluster import open_client, run_tasks, ship_model
+from .worker_state import shipped_model
 
 JOURNAL_NAME = ".aam-workbench-journal.jsonl"
 REVIEW_DIR = "review"
@@ -209,7 +210,9 @@ def fit_image_task(job):
     ----------
     job : dict
         ``{"path", "model": digest, "settings": {"fitter", "max_iters", "face_choice",
-        "start_scales", "init": "detect"|"bbox", "bbox": "x,y,w,h" or None}}``.
+        "start_scales", "init": "detect"|"bbox", "bbox": "x,y,w,h" or None}}``; with init
+        ``"bbox"`` also ``"start_fn"``: ``start_fn(model, image, bbox) -> (shape, info)``, the
+        ``fit`` command's :func:`labeler.cli.bbox_start` (a module-level function, sent by reference).
 
     Returns
     -------
@@ -220,8 +223,6 @@ def fit_image_task(job):
     """
     from aam.imageio import load_image
 
-    from .cli import bbox_start
-
     s = job["settings"]
     model = shipped_model(job["model"])
     face = _fit_pipeline_for(job["model"], {k: s[k] for k in ("fitter", "max_iters", "face_choice", "start_scales")})
@@ -231,7 +232,7 @@ def fit_image_task(job):
             res = face.process(image)
             info = None if res.detection is None else res.detection.to_dict()
         else:
-            init, info = bbox_start(model, image, s.get("bbox"))
+            init, info = job["start_fn"](model, image, s.get("bbox"))
             res = face.process(image, start_shape=init)
     except WorkbenchError as e:
         return {"path": job["path"], "error": str(e)}
@@ -249,7 +250,9 @@ def evaluate_item_task(job):
     ----------
     job : dict
         ``{"index", "image", "annotation", "model": digest, "init": "perturbed"|"detect"|"file",
-        "fitter", "start": [init points, file gt points or None] (init "file")}``.
+        "fitter", "start": [init points, file gt points or None], "map_fn" (init "file")}``;
+        ``map_fn(init, file_gt, gt)`` maps a start shape onto this image
+        (:func:`labeler.cli.map_to_image`, sent by reference).
 
     Returns
     -------
@@ -286,10 +289,8 @@ def evaluate_item_task(job):
     if job["init"] == "perturbed":
         s0 = perturbed_start(model.reference_shape, gt, seed=i)
     else:
-        from .cli import map_to_image
-
         init, file_gt = job["start"]
-        s0 = map_to_image(np.asarray(init, dtype=np.float64),
+        s0 = job["map_fn"](np.asarray(init, dtype=np.float64),
                           None if file_gt is None else np.asarray(file_gt, dtype=np.float64), gt)
     t = _time.perf_counter()
     r = model.fit(gray, s0, fitter=job["fitter"], record_costs=False)
@@ -573,8 +574,9 @@ def annotate(model_path, images, out, fmt="project", *, workers=None, scheduler=
     Returns
     -------
     dict
-        ``inputs``, ``ok``, ``review``, ``failed``, ``skipped``, ``seconds``, ``per_second``,
-        ``out``, ``journal``, ``workers``.
+        ``inputs``, ``ok``, ``review``, ``failed``, ``skipped``, ``seconds`` (all of it, a cluster's
+        start included), ``per_second`` (inputs run over ``seconds``), ``fitting_per_second`` (from
+        the first task on), ``out``, ``journal``, ``summary_file``, ``workers``.
 
     Raises
     ------
@@ -656,17 +658,21 @@ def annotate(model_path, images, out, fmt="project", *, workers=None, scheduler=
     return {"inputs": total, "ok": bar.done - bar.review, "review": bar.review, "failed": bar.failed,
             "skipped": bar.skipped, "seconds": round(seconds, 3),
             "per_second": round(bar.processed / seconds, 3) if seconds > 0 else None,
+            "fitting_per_second": round(bar.rate(), 3),
             "out": os.path.abspath(out), "journal": journal_path, "summary_file": extra, "workers": n_workers}
 
 
 # ============================================================================ fit on a cluster
 
 
-def fit_on_cluster(args, log=None):
+def fit_on_cluster(args, start_fn=None, log=None):
     """``aam-workbench fit ... --workers N | --scheduler ADDRESS``: the same files as the in-process command.
 
     Each accepted fit is written where the in-process ``fit`` writes it, with the same content,
     as results arrive; with ``--out`` a journal there lets a re-run skip finished images.
+
+    ``start_fn`` is the start of ``--init bbox`` (:func:`labeler.cli.bbox_start`, which the
+    command passes).
 
     Returns
     -------
@@ -698,7 +704,12 @@ def fit_on_cluster(args, log=None):
             if journal is not None and journal.finished(os.path.abspath(path), stamp, digest, skey) == "ok" \
                     and os.path.isfile(target(path)[1]):
                 continue
-            yield (path, stamp), {"path": path, "model": digest, "settings": settings}
+            job = {"path": path, "model": digest, "settings": settings}
+            if args.init == "bbox":
+                if start_fn is None:
+                    raise WorkbenchError("fit --init bbox on a cluster needs the command's start function")
+                job["start_fn"] = start_fn
+            yield (path, stamp), job
 
     def handle(tag, job, result, error):
         nonlocal failures
@@ -738,20 +749,21 @@ def fit_on_cluster(args, log=None):
 
 
 def evaluate_on_cluster(model_path, data, init="perturbed", fitter="accurate", limit=None, progress=None,
-                        workers=None, scheduler=None):
+                        workers=None, scheduler=None, starts=None, map_fn=None):
     """:func:`labeler.cli.evaluate` with each image fitted on a cluster; returns the same summary dict.
 
     Images whose file or annotation cannot be read are reported and counted in ``unreadable``
-    (the in-process command stops at the first).
+    (the in-process command stops at the first). For ``init`` a start-shape file, ``starts`` is
+    that file read by :func:`labeler.cli.load_start_shapes` and ``map_fn``
+    :func:`labeler.cli.map_to_image` (the ``evaluate`` command passes both).
     """
     from aam.dataset import find_labelled_images
     from aam.metrics import summary
 
-    from .cli import load_start_shapes
-
     blob, model = read_model_bytes(model_path)
     items = find_labelled_images(data)[:limit]
-    starts = load_start_shapes(init) if init not in ("perturbed", "detect") else None
+    if init not in ("perturbed", "detect") and (starts is None or map_fn is None):
+        raise WorkbenchError(f"--init {init}: give the start shapes read from it and the function mapping them")
     errors, times = {}, {}
     counts = {"misses": 0, "skipped": 0, "rejected": 0, "unreadable": 0}
 
@@ -766,6 +778,7 @@ def evaluate_on_cluster(model_path, data, init="perturbed", fitter="accurate", l
                     continue
                 s0, gt = starts[key]
                 job["start"] = [s0.tolist(), None if gt is None else gt.tolist()]
+                job["map_fn"] = map_fn
             yield i, job
 
     done = 0

@@ -144,7 +144,7 @@ def cmd_fit(args):
     if cluster_requested(args):
         from .batch import fit_on_cluster
 
-        return fit_on_cluster(args)
+        return fit_on_cluster(args, start_fn=bbox_start)
     from aam.atomic import atomic_write_json
     from aam.imageio import load_image
     from aam.landmarks import write_pts
@@ -348,8 +348,10 @@ def cmd_evaluate(args):
     if cluster_requested(args):
         from .batch import evaluate_on_cluster
 
+        starts = load_start_shapes(args.init) if args.init not in ("perturbed", "detect") else None
         out = evaluate_on_cluster(args.model, args.data, args.init, args.fitter, args.limit,
-                                  None if args.json else TextProgress(label="fit "), args.workers, args.scheduler)
+                                  None if args.json else TextProgress(label="fit "), args.workers, args.scheduler,
+                                  starts=starts, map_fn=map_to_image)
     else:
         model = load_aam(args.model)
         out = evaluate(model, args.data, args.init, args.fitter, args.limit,

@@ -6,11 +6,11 @@ carries a ``.aam`` model's bytes (never a model object) to every worker that joi
 
 from distributed import WorkerPlugin
 
-from .cluster import pin_threads, register_model_bytes
+from .worker_state import pin_threads, register_model_bytes
 
 
 class PinThreads(WorkerPlugin):
-    """One BLAS/OpenMP thread and one OpenCV thread in every worker (:func:`labeler.cluster.pin_threads`)."""
+    """One BLAS/OpenMP thread and one OpenCV thread in every worker (:func:`labeler.worker_state.pin_threads`)."""
 
     def setup(self, worker):
         """Pin the worker process's threads."""
@@ -26,7 +26,7 @@ class ModelShipment(WorkerPlugin):
         :func:`labeler.cluster.model_digest` of ``data``.
     data : bytes
         The ``.aam`` file's content; the worker parses it on its first task
-        (:func:`labeler.cluster.shipped_model`).
+        (:func:`labeler.worker_state.shipped_model`).
     """
 
     def __init__(self, digest, data):

@@ -194,11 +194,32 @@ def test_fit_and_evaluate_commands_on_a_cluster_match_in_process(data, cluster, 
     a, b = outputs(tmp_path / "a"), outputs(tmp_path / "b")
     assert a == b and len(a) >= 6
 
+    photos = [p for p in imgs if "broken" not in p][:4]
+    box = ["fit", data["model"], *photos, "--init", "bbox", "--fitter", "fast"]  # the middle of each image
+    assert main(box + ["--out", str(tmp_path / "c")]) == main(box + ["--out", str(tmp_path / "d"),
+                                                                     "--scheduler", c.scheduler_address])
+    assert outputs(tmp_path / "c") == outputs(tmp_path / "d") and len(outputs(tmp_path / "c")) >= 1
+
     serial = evaluate(load_aam(data["model"]), data["labelled"], "perturbed", "fast", limit=6)
     dist = evaluate_on_cluster(data["model"], data["labelled"], "perturbed", "fast", limit=6,
                                scheduler=c.scheduler_address)
     serial.pop("fit_ms_median"), dist.pop("fit_ms_median")
     assert dist == serial
+
+    # a start-shape file, through the command (which reads it and passes its mapping)
+    starts = tmp_path / "starts.json"
+    from aam.dataset import find_labelled_images
+    items = find_labelled_images(data["labelled"])[:5]
+    rng = np.random.default_rng(0)
+    starts.write_text(json.dumps({"images": [
+        {"image": os.path.basename(it.image_path), "init": (it.load_shape(68) + rng.normal(0, 2, (68, 2))).tolist()}
+        for it in items]}))
+    for extra in ([], ["--scheduler", c.scheduler_address]):
+        assert main(["evaluate", data["model"], data["labelled"], "--init", str(starts), "--fitter", "fast",
+                     "--limit", "6", "--json"] + extra) == 0
+    one, two = [json.loads(line) for line in capsys.readouterr().out.strip().splitlines()[-2:]]
+    one.pop("fit_ms_median"), two.pop("fit_ms_median")
+    assert one == two and one["skipped"] == 1 and one["n"] == 5
 
     with pytest.raises(ClusterError, match="not both"):
         args = build_parser().parse_args(base + ["--workers", "2", "--scheduler", c.scheduler_address])
