@@ -15,13 +15,13 @@
 //   PIXEL_CURVATURE    1: curvature per pixel from derivatives instead of per vertex
 //   MATERIALS          1: per-vertex material (v_material: translucency, roughness, specular
 //                         scale, hair) on top of the per-vertex albedo (animator.render.materials)
-//   MATERIAL_KIND      0: skin (pre-integrated), 1: eye (sclera / iris / pupil / cornea, no skin
+//   MATERIAL_KIND      0: skin (pre-integrated, or Lambert + Phong with SKIN_MODE 0), 1: eye (sclera / iris / pupil / cornea, no skin
 //                         LUT), 2: other parts (teeth, tongue, lashes: wrapped diffuse)
 //   SHADOWS            1: key-light shadow map of a depth-compare sampler (bilinear 2x2 per tap)
 //   SHADOW_TAPS        1, 4 or 9 PCF taps
 //   SH_AMBIENT         1: ambient from 9 spherical-harmonic irradiance coefficients (u_sh)
 //   TONEMAP            1: filmic tone curve (ACES fit) after the exposure; 0: clip
-//   DETAIL             1: tiling pore / wrinkle normal + roughness map, triplanar in mesh space
+//   DETAIL             1: tiling pore / wrinkle normal + roughness map, projected along the dominant mesh axis
 //   USE_NORMAL_MAP     1: tangent-space normal map through the UVs (a custom head's), tangent
 //                         frame from screen-space derivatives (Schueler 2013)
 //   USE_ROUGHNESS_MAP  1: roughness map through the UVs (r: Beckmann m, replaces u_roughness)
@@ -190,22 +190,22 @@ vec3 tone_map(vec3 c) {
 }
 
 #if DETAIL
-// triplanar fetch of the tiling detail map: perturbed normal (world) and roughness multiplier
+// the tiling detail map projected along the normal's dominant mesh axis (one fetch: a software
+// rasteriser pays per texture fetch; the axis switches fall where the surface is at 45 degrees
+// to two axes, and fine pores hide the seam): perturbed normal (world), roughness multiplier
 vec3 detail_normal(vec3 N, out float rough_mul) {
-    vec3 n_obj = normalize(transpose(u_model_rot) * N);
+    vec3 n_obj = transpose(u_model_rot) * N;
     vec3 w = abs(n_obj);
-    w = w * w;
-    w = w * w;
-    w /= (w.x + w.y + w.z);
     vec3 q = v_object * u_detail_scale;
-    vec4 tx = texture(u_detail, q.yz);
-    vec4 ty = texture(u_detail, q.xz);
-    vec4 tz = texture(u_detail, q.xy);
-    vec2 dx = tx.rg * 2.0 - 1.0, dy = ty.rg * 2.0 - 1.0, dz = tz.rg * 2.0 - 1.0;
-    rough_mul = 2.0 * (w.x * tx.b + w.y * ty.b + w.z * tz.b);
-    // swizzled tangent offsets of each projection, weighted (a "UDN" blend)
-    vec3 offs = w.x * vec3(0.0, dx.x, dx.y) + w.y * vec3(dy.x, 0.0, dy.y) + w.z * vec3(dz.x, dz.y, 0.0);
-    return normalize(N + u_detail_strength * (u_model_rot * offs));
+    vec2 uv;
+    vec3 tu, tv;                          // mesh axes the map's x and y run along
+    if (w.z >= w.x && w.z >= w.y) { uv = q.xy; tu = vec3(1.0, 0.0, 0.0); tv = vec3(0.0, 1.0, 0.0); }
+    else if (w.x >= w.y)          { uv = q.zy; tu = vec3(0.0, 0.0, 1.0); tv = vec3(0.0, 1.0, 0.0); }
+    else                          { uv = q.xz; tu = vec3(1.0, 0.0, 0.0); tv = vec3(0.0, 0.0, 1.0); }
+    vec4 t = texture(u_detail, uv);
+    vec2 d = t.rg * 2.0 - 1.0;
+    rough_mul = 2.0 * t.b;
+    return normalize(N + u_detail_strength * (u_model_rot * (d.x * tu + d.y * tv)));
 }
 #endif
 
@@ -241,7 +241,7 @@ void main() {
 
     vec3 color;
     float ndotl = dot(N, L);
-#if SKIN_MODE && MATERIALS && MATERIAL_KIND == 1
+#if MATERIALS && MATERIAL_KIND == 1
     // ---- eye: sclera, iris, pupil from the direction out of the eyeball centre; own shading
     vec3 c = v_object.x > 0.0 ? u_eye_center[0] : u_eye_center[1];
     vec3 d = normalize(v_object - c);
@@ -263,7 +263,7 @@ void main() {
     float glint = pow(max(dot(En, H), 0.0), 600.0) * mix(0.6, 6.0, in_iris);
     float Fv = fresnel_schlick(En, V, 0.025);
     color += (glint * s * u_light_color) + Fv * 0.3 * ambient_light(reflect(-V, En));
-#elif SKIN_MODE && MATERIALS && MATERIAL_KIND >= 2
+#elif MATERIALS && MATERIAL_KIND >= 2
     // ---- teeth, tongue, lashes: wrapped diffuse, a dull specular
     float s = shadow_factor(N, L);
     float wrap = max((ndotl + 0.3) / 1.3, 0.0);
@@ -284,7 +284,7 @@ void main() {
     roughness = clamp(texture(u_roughness_map, v_uv).r * v_material.y, u_m_min, 1.0);
 #endif
     float spec_scale = v_material.z;
-    curvature *= 1.0 + 1.5 * translucency;          // thin, translucent parts scatter further
+    curvature *= 1.0 + 0.5 * translucency;          // thin, translucent parts scatter further
 #else
     float translucency = 0.0;
     float roughness = u_roughness;
@@ -305,7 +305,7 @@ void main() {
     vec2 t = vec2(ndotl * 0.5 + 0.5, curvature * u_curvature_scale);
     vec3 diffuse = texture(u_diffuse_lut, lut_coord(t, u_diffuse_lut_size)).rgb;
     // light through thin parts (ears, nostrils) from behind
-    vec3 transmit = translucency * vec3(1.0, 0.32, 0.18) * pow(max(-ndotl, 0.0), 1.5) * max(dot(-L, V), 0.2) * 0.6;
+    vec3 transmit = translucency * vec3(1.0, 0.22, 0.10) * pow(max(-ndotl, 0.0), 1.5) * max(dot(-L, V), 0.2) * 0.3;
     float m_v = (roughness - u_m_min) / (1.0 - u_m_min);
     vec3 H = L + V;
     float spec = 0.0;
@@ -327,7 +327,7 @@ void main() {
     color = albedo * (lambert * s * u_light_color + ambient_light(N)) + u_phong_specular * phong * s * u_light_color;
 #endif
     float alpha = 1.0;
-#if SKIN_MODE && MATERIALS && MATERIAL_KIND == 3
+#if MATERIALS && MATERIAL_KIND == 3
     // lashes: ~45 strands across the lid (u runs along it), anti-aliased by their screen width;
     // where they get thinner than a pixel they blend to their mean coverage
     float f = v_uv.x * 950.0;

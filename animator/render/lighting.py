@@ -64,7 +64,7 @@ def evaluate_sh(coeffs, normals):
     return np.maximum(_sh_basis_polys(np.asarray(normals, dtype=np.float64).reshape(-1, 3)) @ coeffs, 0.0)
 
 
-def studio_environment(sky=(0.30, 0.33, 0.40), floor=(0.10, 0.085, 0.07), fill=(0.16, 0.14, 0.12)):
+def studio_environment(sky=(0.22, 0.24, 0.29), floor=(0.07, 0.06, 0.05), fill=(0.11, 0.10, 0.085)):
     """A default environment: sky above, floor below, a soft fill from the viewer's side (+z)."""
     sky, floor, fill = (np.asarray(c, dtype=np.float64) for c in (sky, floor, fill))
 

@@ -367,7 +367,7 @@ def head_materials(head, tone=DEFAULT_TONE, iris=DEFAULT_IRIS, hair=DEFAULT_HAIR
         lin *= 1.0 + lids[:, None] * (np.array([0.70, 0.58, 0.60]) - 1.0)
         lin = lin * (1.0 - mouth[:, None]) + mouth[:, None] * np.array([0.20, 0.035, 0.04])
         params[:, 0] = np.clip((sss - 0.3) / 0.6, 0.0, 1.0) * skin
-        params[:, 0] = np.maximum(params[:, 0], 0.9 * ears)
+        params[:, 0] = np.clip(params[:, 0] + 0.25 * ears, 0.0, 1.0)   # sss.png marks the thin rims most
         params[:, 1] *= 1.0 - 0.35 * lips                      # lips are smoother and wetter
         params[:, 2] *= 1.0 + 0.6 * lips - 0.7 * mouth
     else:

@@ -488,7 +488,7 @@ class HeadRenderer:
         self.curvature_scale = 2.0
         self.mm_per_unit = None
         self.exposure = 1.0   # the realistic look's filmic curve uses exposure_realistic instead
-        self.exposure_realistic = 1.35
+        self.exposure_realistic = 1.2
         self.background = np.array([0.12, 0.12, 0.14])
         self.fov_y = 30.0
         self.curvature_smooth = 2
@@ -586,7 +586,8 @@ class HeadRenderer:
             Re-centre the camera on this mesh's bounding box.
         materials : animator.render.materials.HeadMaterials, optional
             Per-vertex materials (regional skin, brows, hair, eyes, mouth parts); their albedo
-            replaces ``colors``.  Used by the ``"realistic"`` :attr:`look` in skin mode.
+            replaces ``colors``.  Used by the ``"realistic"`` :attr:`look`; the Lambert + Phong
+            mode shades the skin with Lambert + Phong and the eyes and parts as the skin mode does.
         """
         v = np.asarray(vertices, dtype=np.float64)
         f = np.asarray(faces)
@@ -752,7 +753,7 @@ class HeadRenderer:
         if self.look not in ("realistic", "classic"):
             raise ValueError(f"look must be 'realistic' or 'classic', got {self.look!r}")
         real = self.look == "realistic"
-        materials = int(real and mode == "skin" and self._materials is not None)
+        materials = int(real and self._materials is not None)
         q = self.quality
         return (("SKIN_MODE", int(mode == "skin")), ("USE_TEXTURE", int(self._use_texture)),
                 ("USE_VERTEX_COLOR", int(self._use_vertex_color)),
@@ -883,7 +884,7 @@ class HeadRenderer:
             arr = skin_detail_map()
             self._detail_tex = self.ctx.texture((arr.shape[1], arr.shape[0]), 4, np.ascontiguousarray(arr).tobytes())
             self._detail_tex.build_mipmaps()
-            self._detail_tex.filter = (moderngl.LINEAR_MIPMAP_LINEAR, moderngl.LINEAR)
+            self._detail_tex.filter = (moderngl.LINEAR_MIPMAP_NEAREST, moderngl.LINEAR)
             self._detail_tex.repeat_x = self._detail_tex.repeat_y = True
         return self._detail_tex
 

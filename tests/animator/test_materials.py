@@ -135,8 +135,9 @@ def test_materials_of_the_default_head(head):
     assert m.albedo[brow].mean(axis=1).min() < 0.5 * m.albedo[forehead].mean()  # dark brows
     assert m.eye_centers is not None and m.eye_centers[0, 0] > 0 > m.eye_centers[1, 0]
     assert 0.8 < m.eye_radius < 1.8                                # cm
-    ears = near(np.array([lm[0, 0] - 0.5, lm[0, 1], lm[0, 2] - 1.5]), 40)
-    assert m.params[ears, 0].max() > 0.3 > m.params[forehead, 0].max()   # ears more translucent
+    ears = skin & (np.abs(v[:, 0]) > 6.5) & (np.abs(v[:, 1] - lm[0, 1]) < 3.5)   # beside the head, eye height
+    face = skin & (v[:, 2] > 5.0)
+    assert np.percentile(m.params[ears, 0], 90) > 3 * np.percentile(m.params[face, 0], 90)  # ears more translucent
     bald = head_materials(head, hair=None)
     top = skin & (v[:, 1] > v[:, 1].max() - 3)
     assert m.albedo[top].mean() < 0.5 * bald.albedo[top].mean()    # hair on the scalp, or not
