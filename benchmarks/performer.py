@@ -17,7 +17,9 @@ action held for a moment (tagged frames), a few mixed expressions, then free act
 the project's verified images by the Train tab's function
 (:func:`labeler.train_tab.train_from_items`) and the project database by
 :func:`labeler.expressions.train_project_database`. The rest of the video goes through one
-tracking :class:`animator.face_pipeline.FacePipeline`; the accepted fits are solved with the
+tracking :class:`animator.face_pipeline.FacePipeline` (the ``animate`` command's settings with
+``--fitter accurate --max-iters 20``, this benchmark's default ``--fitter``: the fast fitter
+loses closing eyelids over 600 tracked frames, 0.097 instead of 0.051); the accepted fits are solved with the
 project database (:func:`animator.solve.project_db.performer_solver`) and with the default head's
 rig database (neutral-calibrated on the performer's tagged neutral frames, so only the
 expressions differ). ``mae_project_db`` / ``mae_rig_db``: mean absolute error of the six action

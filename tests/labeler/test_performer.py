@@ -286,3 +286,18 @@ def test_the_live_worker_process_solves_with_the_project_database(performer, tag
     bad.write_text('{"format": "aam-workbench-expression-db", "version": 7}')
     with pytest.raises(ModelError, match="bad.expressions.json"):
         ProcessPipeline(performer["model"], head=False, db_path=str(bad)).run(str(video))
+
+
+def test_animate_command_takes_the_project_database(performer, tagged_project, tmp_path, capsys):
+    from aam.model_io import save_aam
+    from labeler.cli import main
+
+    model_path = str(tmp_path / "face.aam")
+    save_aam(performer["model"], model_path)
+    out = str(tmp_path / "w.csv")
+    # none beside the model yet: a clear error naming the file, exit status 2
+    assert main(["animate", model_path, performer["video"], "--out", out, "--db", "project", "--max-frames", "2"]) == 2
+    assert "face.expressions.json: no expression database here" in capsys.readouterr().err
+    train_project_database(tagged_project).save(database_path_for_model(model_path))
+    assert main(["animate", model_path, performer["video"], "--out", out, "--db", "project", "--max-frames", "2"]) == 0
+    assert os.path.isfile(out)
