@@ -83,8 +83,10 @@ def train_aam(images, shapes, template, *, diagonal=150.0, scales=(0.5, 1.0), n_
     cascade_noise : float
         Size of the cascade's training perturbations (0.04: like the shared LFPW start shapes).
     cascade_mirror : bool, optional
-        Mirror augmentation for the cascade alone (default: ``augment_mirror``). On LFPW the
-        cascade gains from mirrored faces while the AAM's appearance model does not.
+        Mirror augmentation for the cascade. Default: on when the template has mirror pairs,
+        whatever ``augment_mirror`` says: on LFPW the cascade gains from mirrored faces (0.0356
+        mean NME with 8 starts per face and its mirror, 0.0363 with 16 starts per face and no
+        mirror) while the AAM's appearance model loses (Wiberg 0.0529 with, 0.0493 without).
     cascade_exact_stages : int, optional
         The first stages learn from canvases aligned to each perturbed start, as fitting sees
         them (default: the coarse ones; see :func:`~aam.fitting.cascade.train_cascade`).
@@ -199,7 +201,7 @@ def train_aam(images, shapes, template, *, diagonal=150.0, scales=(0.5, 1.0), n_
             report(done + d, total, msg)
 
         t_c = time.perf_counter()
-        c_mirror = augment_mirror if cascade_mirror is None else bool(cascade_mirror)
+        c_mirror = bool(template.mirror) if cascade_mirror is None else bool(cascade_mirror)
         cascade = train_cascade(faces, ref1, size1, diagonal, template, stage_specs, cascade_perturbations,
                                 cascade_noise, cascade_ridge, c_mirror, seed=0, exact_stages=cascade_exact_stages,
                                 progress=cascade_progress)

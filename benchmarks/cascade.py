@@ -7,7 +7,8 @@ Same inputs and preprocessing as ``benchmarks.vs_menpofit`` (its ``load_inputs``
 with menpo's 50 % margin, the ``init_procrustes`` start shapes moved into the crop), the same model
 size (reference diagonal 150, scales 0.5/1.0, 5/15 shape and 50/150 appearance modes, IGO), and the
 same scoring (``benchmarks.common``). One model is trained with a cascade (``--stages`` stages,
-``--perturbations`` perturbed starts per image, ``--mirror`` to add the mirrored images); its rows:
+``--perturbations`` perturbed starts per image and per mirrored image, ``--mirror`` to give the AAM
+the mirrored images too); its rows:
 
 * ``fast`` / ``accurate`` - the AAM's project-out and Wiberg fitters alone, ``[10, 10]`` iterations
   (the rows of ``benchmarks.vs_menpofit``);
@@ -145,8 +146,9 @@ def main(argv=None):
     ap.add_argument("--perturbations", type=int, default=8)
     ap.add_argument("--ridge", type=float, default=None)
     ap.add_argument("--mirror", action="store_true", help="train on the mirrored images too")
-    ap.add_argument("--cascade-mirror", action="store_true",
-                    help="mirrored images for the cascade only (the AAM without them)")
+    ap.add_argument("--no-cascade-mirror", action="store_true",
+                    help="train the cascade without the mirrored faces (by default it uses them, "
+                         "the AAM only with --mirror)")
     ap.add_argument("--exact-stages", type=int, default=None,
                     help="first cascade stages trained on canvases aligned to each perturbed start "
                          "(default: the model's, the coarse stages)")
@@ -223,7 +225,7 @@ def _train(args, greys, shapes, result):
     model = train_aam(greys, shapes, IBUG68, diagonal=150, scales=(0.5, 1.0), n_shape=(5, 15),
                       n_appearance=(50, 150), features=args.features, augment_mirror=args.mirror,
                       cascade_stages=stages, cascade_perturbations=args.perturbations,
-                      cascade_mirror=True if args.cascade_mirror else None,
+                      cascade_mirror=False if args.no_cascade_mirror else None,
                       cascade_exact_stages=args.exact_stages, **kw)
     train_s = time.perf_counter() - t0
     train_cpu_s = time.process_time() - c0

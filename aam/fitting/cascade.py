@@ -27,8 +27,10 @@ Where the training descriptors come from matters. Fitting computes them in the c
 the current estimate; training can do exactly that ("exact" stages: one canvas per sample) or take
 them from one canvas per face aligned to its ground truth (cheap, but the face then always looks
 upright and of the reference size to the regressor, where in fitting it is rotated and scaled by
-the remaining error). On LFPW the exact first stage alone takes the cascade from 0.0382 to 0.0360
-mean NME; the later stages, whose remaining error is small, lose less by the approximation.
+the remaining error). On LFPW (4 stages, ridge 3) training the two coarse stages exactly takes the
+cascade from 0.0379 to 0.0356 mean NME; training all four exactly gives no more (0.0359) for three
+times the training time: the later stages, whose remaining error is small, lose little by the
+approximation.
 """
 
 from dataclasses import dataclass
@@ -52,6 +54,9 @@ POOLING = "triangle"
 STAGE_SCHEDULE = ((0.5, 7, 2), (0.5, 5, 2), (1.0, 8, 2), (1.0, 6, 2), (1.0, 5, 2), (1.0, 4, 2))
 DEFAULT_STAGES = STAGE_SCHEDULE[:4]
 DEFAULT_PERTURBATIONS = 8
+#: Ridge strength relative to the descriptors' variance. Strong regularisation pays: on LFPW
+#: (4 stages, no exact stage) 0.01 / 0.05 / 0.2 / 0.5 / 1.5 / 4 gave mean NME 0.0465 / 0.0437 /
+#: 0.0412 / 0.0396 / 0.0382 / 0.0379.
 DEFAULT_RIDGE = 3.0
 DEFAULT_NOISE = 0.04
 
