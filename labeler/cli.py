@@ -166,7 +166,8 @@ def cmd_fit(args):
                 init, info = bbox_start(model, image, args.bbox)
                 res = face.process(image, start_shape=init)
         except WorkbenchError as e:
-            print(f"error: {e}", file=sys.stderr)
+            msg = str(e)  # batch runs: every line names its file
+            print(f"error: {msg if path in msg else f'{path}: {msg}'}", file=sys.stderr)
             failures += 1
             continue
         if not res.accepted:

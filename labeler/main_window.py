@@ -195,6 +195,7 @@ class MainWindow(QMainWindow):
         self._act(f, "Export .pts ...", lambda: self._export_dialog("pts"))
         self._act(f, "Export .asf ...", lambda: self._export_dialog("asf"))
         self._act(f, "Export COCO keypoints ...", lambda: self._export_dialog("coco"))
+        f.addAction(self.animator_tab.export_action)  # the Animate tab's last run, as glTF / Live Link Face / CSV
         f.addSeparator()
         self._act(f, "Check images on disk", self.check_images)
         self._act(f, "Reset damaged annotation", self.label_tab.reset_annotation)

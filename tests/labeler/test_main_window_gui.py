@@ -369,3 +369,11 @@ def test_undone_edit_is_not_recovered(synth_project, make_window):
     p = Project.open(synth_project.folder)
     assert RecoveryJournal(p.folder).pending(p) == {}
     np.testing.assert_allclose(p.record(0).points, saved, atol=1e-4)
+
+
+def test_file_menu_exports_the_animation(synth_project, make_window):
+    """*File ▸ Export animation* is the Animate tab's own action (its last run, or the current pose)."""
+    win = make_window(synth_project)
+    file_menu = next(a.menu() for a in win.menuBar().actions() if a.text().replace("&", "") == "File")
+    actions = {a.text(): a for a in file_menu.actions()}
+    assert actions["Export animation…"] is win.animator_tab.export_action
