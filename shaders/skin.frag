@@ -14,7 +14,8 @@
 //   USE_VERTEX_COLOR   1: per-vertex albedo (eyes, teeth ...) instead of u_albedo
 //   PIXEL_CURVATURE    1: curvature per pixel from derivatives instead of per vertex
 //   MATERIALS          1: per-vertex material (v_material: translucency, roughness, specular
-//                         scale, hair) on top of the per-vertex albedo (animator.render.materials)
+//                         scale, ambient visibility) on top of the per-vertex albedo
+//                         (animator.render.materials)
 //   MATERIAL_KIND      0: skin (pre-integrated, or Lambert + Phong with SKIN_MODE 0), 1: eye (sclera / iris / pupil / cornea, no skin
 //                         LUT), 2: other parts (teeth, tongue, lashes: wrapped diffuse)
 //   SHADOWS            1: key-light shadow map of a depth-compare sampler (bilinear 2x2 per tap)
@@ -257,19 +258,20 @@ void main() {
     vec3 En = normalize(u_model_rot * d);                                // the eyeball's smooth normal
     float s = shadow_factor(En, L);
     float wrap = max((dot(En, L) + 0.25) / 1.25, 0.0);
-    color = eye_albedo * (wrap * s * u_light_color + ambient_light(En));
+    float ao = v_material.w;
+    color = eye_albedo * (wrap * s * u_light_color + ao * ambient_light(En));
     // cornea: a sharp, strong highlight over the iris and a weak one over the wet sclera
     vec3 H = normalize(L + V);
     float glint = pow(max(dot(En, H), 0.0), 600.0) * mix(0.6, 6.0, in_iris);
     float Fv = fresnel_schlick(En, V, 0.025);
-    color += (glint * s * u_light_color) + Fv * 0.3 * ambient_light(reflect(-V, En));
+    color += (glint * s * u_light_color) + Fv * 0.3 * ao * ambient_light(reflect(-V, En));
 #elif MATERIALS && MATERIAL_KIND >= 2
     // ---- teeth, tongue, lashes: wrapped diffuse, a dull specular
     float s = shadow_factor(N, L);
     float wrap = max((ndotl + 0.3) / 1.3, 0.0);
     vec3 H = normalize(L + V);
     float spec = pow(max(dot(N, H), 0.0), mix(80.0, 8.0, v_material.y)) * 0.25 * v_material.z;
-    color = albedo * (wrap * s * u_light_color + ambient_light(N)) + spec * s * u_light_color;
+    color = albedo * (wrap * s * u_light_color + v_material.w * ambient_light(N)) + spec * s * u_light_color;
 #elif SKIN_MODE
 #if PIXEL_CURVATURE
     // Penner's per-pixel estimate |dN| / |dP| from screen-space derivatives
@@ -317,14 +319,24 @@ void main() {
         float p4 = p2 * p2;
         spec = ndl_s * u_specular * spec_scale * max(p4 * p4 * p2 * fresnel_schlick(Hn, V, 0.028) / dot(H, H), 0.0);
     }
-    color = albedo * (diffuse * shadow_rgb * u_light_color + transmit * u_light_color + ambient_light(N))
+#if MATERIALS
+    float ao = v_material.w;
+#else
+    float ao = 1.0;
+#endif
+    color = albedo * (diffuse * shadow_rgb * u_light_color + transmit * u_light_color + ao * ambient_light(N))
             + spec * s * u_light_color;
 #else
     float lambert = max(ndotl, 0.0);
     vec3 R = reflect(-L, N);
     float phong = ndotl > 0.0 ? pow(max(dot(R, V), 0.0), u_phong_shininess) : 0.0;
     float s = shadow_factor(N, L);
-    color = albedo * (lambert * s * u_light_color + ambient_light(N)) + u_phong_specular * phong * s * u_light_color;
+#if MATERIALS
+    float ao = v_material.w;
+#else
+    float ao = 1.0;
+#endif
+    color = albedo * (lambert * s * u_light_color + ao * ambient_light(N)) + u_phong_specular * phong * s * u_light_color;
 #endif
     float alpha = 1.0;
 #if MATERIALS && MATERIAL_KIND == 3

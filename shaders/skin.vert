@@ -13,7 +13,7 @@ in vec3 in_normal;
 in float in_curvature;   // 1 / mesh units, per vertex (animator.curvature)
 in vec2 in_uv;
 in vec3 in_color;        // linear per-vertex albedo (used when USE_VERTEX_COLOR)
-in vec4 in_material;     // (translucency, roughness, specular scale, hair) per vertex (MATERIALS)
+in vec4 in_material;     // (translucency, roughness, specular scale, ambient visibility) per vertex (MATERIALS)
 
 out vec3 v_world;
 out vec3 v_object;

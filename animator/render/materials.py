@@ -16,6 +16,9 @@ Where the values come from
 * Brows are painted into the vertex albedo around a curve through the brow landmarks (17-26)
   of the neutral mesh, so they move with the brow-raise blendshapes as the skin does.
 * Hair (optional, on by default) colours the scalp above a hairline that follows the head.
+* Ambient occlusion per vertex (:func:`animator.render.occlusion.vertex_occlusion`, the mean of
+  the neutral and an open-mouth pose, cached) darkens the ambient light in eye sockets,
+  nostrils, the mouth and on the teeth behind the lips.
 * Eyes are shaded procedurally (``MATERIAL_KIND 1`` in ``shaders/skin.frag``): iris and pupil
   are discs on the eyeball's sphere around its gaze (+z), so only the eyeball centres and
   radius are stored (a sphere fit per eye).
@@ -97,8 +100,9 @@ class HeadMaterials:
     albedo : (V, 3) float64, sRGB in [0, 1]
     kind : (V,) int8, :data:`KIND_SKIN` ...
     params : (V, 4) float32
-        Translucency in [0, 1], roughness multiplier, specular scale, hair amount in [0, 1]
-        (for parts: -, dullness in [0, 1], specular scale, -).
+        Translucency in [0, 1], roughness multiplier, specular scale, ambient visibility in
+        [0, 1] (:mod:`animator.render.occlusion`; for parts: -, dullness in [0, 1], specular
+        scale, visibility).
     eye_centers : (2, 3) float64 or None
         Eyeball centres in mesh coordinates, the one at x > 0 first.
     eye_radius : float
@@ -242,7 +246,7 @@ def _polyline_distance(p, line):
     return best, param
 
 
-def brow_density(vertices, normals, brow_right, brow_left, thickness=0.55, lift=0.25):
+def brow_density(vertices, normals, brow_right, brow_left, thickness=0.55, lift=0.07):
     """How much brow hair covers each vertex, in [0, 1] (0 away from the brows).
 
     Parameters
@@ -255,8 +259,9 @@ def brow_density(vertices, normals, brow_right, brow_left, thickness=0.55, lift=
         Half height of the brow at its inner end (mesh units: cm for the default head); the tail
         tapers to 45 % of it.
     lift : float
-        The hair's centre line sits this far above the landmarks (they mark the brow's lower edge
-        on the default head).
+        The hair's centre line sits this far above the landmarks.  0.07 cm: measured with
+        dlib's predictor (benchmarks.realism), whose brow points then land on the landmarks on
+        average (0.25 put them 0.18 cm above).
     """
     v = np.asarray(vertices, dtype=np.float64)
     n = np.asarray(normals, dtype=np.float64)
@@ -304,7 +309,8 @@ def _value_noise(points, scale, seed=0):
     return 0.5 + out / 12.0
 
 
-def head_materials(head, tone=DEFAULT_TONE, iris=DEFAULT_IRIS, hair=DEFAULT_HAIR, brows=None, masks=None):
+def head_materials(head, tone=DEFAULT_TONE, iris=DEFAULT_IRIS, hair=DEFAULT_HAIR, brows=None, masks=None,
+                   occlusion=True):
     """Per-vertex materials of ``head`` (see the module docstring).
 
     Parameters
@@ -322,6 +328,9 @@ def head_materials(head, tone=DEFAULT_TONE, iris=DEFAULT_IRIS, hair=DEFAULT_HAIR
     masks : dict, optional
         Region masks per vertex (:func:`anny_region_masks`); read from the anny wheel for a
         head with anny UVs (the default head) when omitted, none for other heads.
+    occlusion : bool or (V,) array
+        Per-vertex ambient visibility: computed with OpenGL (:mod:`animator.render.occlusion`)
+        when True, none (1 everywhere) when False, or given.
 
     Returns
     -------
@@ -387,7 +396,6 @@ def head_materials(head, tone=DEFAULT_TONE, iris=DEFAULT_IRIS, hair=DEFAULT_HAIR
         lin = lin * (1.0 - 0.92 * dens[:, None]) + 0.92 * dens[:, None] * srgb_to_linear(brow_c)
         params[:, 1] *= 1.0 + 0.8 * dens
         params[:, 2] *= 1.0 - 0.6 * dens
-        params[:, 3] = np.maximum(params[:, 3], dens)
         if hair_c is not None:
             brow_y = float(lm[17:27, 1].mean())
             front_z = float(lm[17:27, 2].mean())
@@ -397,7 +405,6 @@ def head_materials(head, tone=DEFAULT_TONE, iris=DEFAULT_IRIS, hair=DEFAULT_HAIR
             params[:, 0] *= 1.0 - h
             params[:, 1] *= 1.0 + 1.2 * h
             params[:, 2] *= 1.0 - 0.5 * h
-            params[:, 3] = np.maximum(params[:, 3], h)
     # the other parts
     lin[kind == KIND_EYE] = srgb_to_linear(np.array([0.90, 0.87, 0.83]))
     lin[part_mask("teeth")] = srgb_to_linear(np.array([0.86, 0.82, 0.72]))
@@ -406,6 +413,21 @@ def head_materials(head, tone=DEFAULT_TONE, iris=DEFAULT_IRIS, hair=DEFAULT_HAIR
     params[part_mask("tongue")] = (0.0, 0.5, 0.7, 0.0)
     lin[kind == KIND_LASH] = srgb_to_linear(np.array([0.035, 0.028, 0.024]))
     params[kind == KIND_LASH] = (0.0, 0.9, 0.3, 1.0)
+    if occlusion is True:
+        from animator.render.occlusion import vertex_occlusion
+        poses = [head.vertices]
+        if "mouth_opened" in tuple(head.actions):
+            w = np.zeros(len(head.actions))
+            w[tuple(head.actions).index("mouth_opened")] = 0.7
+            poses.append(head.blend(w))
+        ao = np.mean([vertex_occlusion(p, head.faces, head.normals(p)) for p in poses], axis=0)
+    elif occlusion is False:
+        ao = np.ones(V)
+    else:
+        ao = np.clip(np.asarray(occlusion, dtype=np.float64).reshape(-1), 0.0, 1.0)
+        if ao.shape != (V,):
+            raise MeshError(f"occlusion must be ({V},), got shape {ao.shape}")
+    params[:, 3] = np.where(kind == KIND_LASH, 1.0, ao)
 
     centres, radius = None, 1.0
     eye = kind == KIND_EYE

@@ -217,3 +217,21 @@ def test_classic_look_is_the_old_renderer(gl_ctx, head):
     img = r.render()
     assert img.mean() > 5
     r.release()
+
+
+def test_ambient_occlusion_open_on_a_sphere_low_in_cavities(gl_ctx, head):
+    from animator.render.occlusion import vertex_occlusion
+    from tests.animator.conftest import uv_sphere
+    v, f, n = uv_sphere(1.0, 24, 48)
+    with gl_ctx:
+        ao_sphere = vertex_occlusion(v, f, n, n_directions=32, size=128, ctx=gl_ctx, cache=False)
+        ao = vertex_occlusion(head.vertices, head.faces, head.normals(), n_directions=32, size=128, ctx=gl_ctx,
+                              cache=False)
+    assert ao_sphere.min() > 0.95                         # nothing hides a convex surface
+    lm, v = head.landmark_points(), head.vertices
+
+    def at(p, k=5):
+        return ao[np.argsort(np.linalg.norm(v - p, axis=1))[:k]].mean()
+    assert at(lm[19] + [0, 2.5, 0.5]) > 0.9               # the forehead sees the whole sky
+    assert at(lm[39]) < 0.7                               # the inner eye corner does not
+    assert ao[head.parts == head.part_names.index("teeth")].mean() < 0.3   # teeth behind closed lips
