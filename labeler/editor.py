@@ -9,14 +9,21 @@ one command when the mouse is released.
 Mouse: left drag on a point moves it (or the selection it belongs to); left drag elsewhere draws a
 rubber band; click selects (Shift adds, Ctrl toggles), double-click selects the point's group;
 wheel zooms; right or middle drag pans.
+
+Faces of a group photo: the other labelled faces of the image are drawn as solid boxes and the
+detected faces nobody labelled yet as dashed boxes (:meth:`LandmarkEditor.set_faces`). A click on
+empty image area inside one of them emits :attr:`LandmarkEditor.face_clicked` or
+:attr:`LandmarkEditor.offer_clicked`; a left drag with Alt held, or after
+:meth:`LandmarkEditor.start_face_box` (key B), draws a box around a face no detector found and
+emits :attr:`LandmarkEditor.face_box_drawn`. Point dragging and the rubber band are unchanged.
 """
 
 import numpy as np
 import pyqtgraph as pg
 from PySide6.QtCore import QPointF, QRectF, Qt, Signal
 from PySide6.QtGui import QColor
-from PySide6.QtWidgets import (QHBoxLayout, QLabel, QPushButton, QSizePolicy, QSlider, QTextBrowser, QVBoxLayout,
-                               QWidget)
+from PySide6.QtWidgets import (QGraphicsRectItem, QHBoxLayout, QLabel, QPushButton, QSizePolicy, QSlider,
+                               QTextBrowser, QVBoxLayout, QWidget)
 
 from .shortcuts import help_html
 from .undo_commands import (MovePointsCommand, ReplaceShapeCommand, SetLockedCommand, SetVisibilityCommand)
@@ -25,6 +32,11 @@ pg.setConfigOptions(imageAxisOrder="row-major", antialias=True)
 
 DEFAULT_COLOR = "#40c4ff"
 HIT_RADIUS_PX = 9
+#: a drawn face box smaller than this (screen pixels, either side) is taken for a slip, not a face
+MIN_FACE_BOX_PX = 12
+FACE_COLOR = "#e0e0e0"      # another labelled face of the image
+OFFER_COLOR = "#ffd60a"     # a detected face nobody labelled yet
+CURRENT_FACE_COLOR = "#40c4ff"
 
 
 class EditorViewBox(pg.ViewBox):
@@ -65,11 +77,21 @@ class LandmarkEditor(QWidget):
         Indices whose position/visibility/lock changed (live while dragging too).
     status_message(str)
         Text for the status bar.
+    face_clicked(int)
+        The user clicked inside the box of another face of the image (its face number).
+    offer_clicked(int)
+        The user clicked inside a detected face nobody labelled yet (index into the ``offers``
+        given to :meth:`set_faces`).
+    face_box_drawn(object)
+        The user drew a box ``(x, y, width, height)`` in image pixels around a new face.
     """
 
     selection_changed = Signal(object)
     points_edited = Signal(object)
     status_message = Signal(str)
+    face_clicked = Signal(int)
+    offer_clicked = Signal(int)
+    face_box_drawn = Signal(object)
 
     def __init__(self, template, parent=None):
         super().__init__(parent)
@@ -83,6 +105,12 @@ class LandmarkEditor(QWidget):
         self._brightness = 0.0
         self.nudge_step = 1.0
         self.fast_nudge_step = 10.0
+        self.face_number = 1
+        self._other_faces = []  # [(face number, (x, y, w, h))]
+        self._offers = []       # [(x, y, w, h)]
+        self._face_items = []
+        #: True while the next left drag draws a face box (:meth:`start_face_box`)
+        self.box_mode = False
 
         self.view = pg.GraphicsView(self)
         self.view.setFocusPolicy(Qt.StrongFocus)
@@ -95,6 +123,15 @@ class LandmarkEditor(QWidget):
         self.scatter = pg.ScatterPlotItem(pxMode=True)
         self.scatter.setZValue(10)
         self.vb.addItem(self.scatter)
+        self.current_box = QGraphicsRectItem()
+        self.current_box.setPen(pg.mkPen(CURRENT_FACE_COLOR, width=1, style=Qt.DotLine))
+        self.current_box.setZValue(3)
+        self.current_box.setVisible(False)
+        self.vb.addItem(self.current_box)
+        self.current_label = pg.TextItem("", color=CURRENT_FACE_COLOR, anchor=(0, 1))
+        self.current_label.setZValue(3)
+        self.current_label.setVisible(False)
+        self.vb.addItem(self.current_label)
         self._build_curves()
 
         self.help = QTextBrowser(self.view)
@@ -177,6 +214,7 @@ class LandmarkEditor(QWidget):
         self._image = image
         if image is None:
             self.image_item.clear()
+            self.set_faces(1, [], [])
         else:
             self.image_item.setImage(image, autoLevels=False)
             self._apply_levels()
@@ -208,6 +246,7 @@ class LandmarkEditor(QWidget):
         self.stack = stack
         self._drag = None
         self._sel = set()
+        self._end_box_mode()
         if doc is not None:
             doc.changed.connect(self._doc_changed)
         self.redraw()
@@ -222,6 +261,7 @@ class LandmarkEditor(QWidget):
 
     def redraw(self):
         """Redraw curves and points from the document."""
+        self._draw_current_box()
         if self.doc is None:
             self.scatter.setData([])
             for c in self._curves.values():
@@ -270,6 +310,116 @@ class LandmarkEditor(QWidget):
         k = int(np.argmin(d))
         return int(ok[k]) if d[k] <= radius_px else None
 
+    # ------------------------------------------------------------------ faces of a group photo
+    def set_faces(self, current, others, offers):
+        """Show the faces of the image around the one being edited.
+
+        Parameters
+        ----------
+        current : int
+            Face number of the document shown (its box follows its points).
+        others : sequence of (int, (x, y, w, h))
+            The image's other labelled faces: number and box in image pixels (solid boxes).
+        offers : sequence of (x, y, w, h)
+            Detected faces that no face of the image covers yet (dashed boxes).
+        """
+        for it in self._face_items:
+            self.vb.removeItem(it)
+        self._face_items = []
+        self.face_number = int(current)
+        self._other_faces = [(int(n), tuple(float(v) for v in b)) for n, b in others]
+        self._offers = [tuple(float(v) for v in b) for b in offers]
+        for n, (x, y, w, h) in self._other_faces:
+            self._add_box(x, y, w, h, FACE_COLOR, Qt.SolidLine, f"Face {n}: click to edit")
+        for x, y, w, h in self._offers:
+            self._add_box(x, y, w, h, OFFER_COLOR, Qt.DashLine, "+ click to label this face")
+        self._draw_current_box()
+
+    def _add_box(self, x, y, w, h, color, style, text):
+        r = QGraphicsRectItem(x, y, w, h)
+        r.setPen(pg.mkPen(color, width=2, style=style))
+        r.setZValue(2)
+        label = pg.TextItem(text, color=color, anchor=(0, 1))
+        label.setPos(x, y)
+        label.setZValue(2)
+        for it in (r, label):
+            self.vb.addItem(it)
+            self._face_items.append(it)
+
+    def _draw_current_box(self):
+        """The dotted box of the face being edited, shown only when the image offers other faces."""
+        show = bool(self._other_faces or self._offers) and self.doc is not None
+        pts = self.doc.points if self.doc is not None else None
+        ok = pts is not None and np.isfinite(pts[:, 0]).sum() >= 2
+        if not (show and ok):
+            self.current_box.setVisible(False)
+            self.current_label.setVisible(False)
+            return
+        x, y, w, h = self.current_face_box()
+        self.current_box.setRect(QRectF(x, y, w, h))
+        self.current_label.setText(f"Face {self.face_number} (editing)")
+        self.current_label.setPos(x, y)
+        self.current_box.setVisible(True)
+        self.current_label.setVisible(True)
+
+    def current_face_box(self):
+        """Box ``(x, y, w, h)`` around the labelled points of the face shown (10 % margin), or ``None``."""
+        if self.doc is None:
+            return None
+        pts = self.doc.points[np.isfinite(self.doc.points[:, 0])]
+        if len(pts) < 2:
+            return None
+        lo, hi = pts.min(0), pts.max(0)
+        pad = 0.1 * float(max(hi - lo))  # as the other faces' boxes: grown a little around the points
+        return float(lo[0] - pad), float(lo[1] - pad), float(hi[0] - lo[0] + 2 * pad), float(hi[1] - lo[1] + 2 * pad)
+
+    @property
+    def other_faces(self):
+        """``[(face number, box)]`` drawn as the image's other faces."""
+        return list(self._other_faces)
+
+    @property
+    def offers(self):
+        """Boxes of the detected faces offered (nobody labelled them yet)."""
+        return list(self._offers)
+
+    def face_at(self, view_pos):
+        """What face box is under ``view_pos`` (image coordinates).
+
+        Returns ``('face', number)`` for another labelled face, ``('offer', index)`` for a detected
+        face, or ``None`` (nothing, or inside the box of the face being edited, which wins where
+        boxes overlap). Of nested boxes the smallest wins.
+        """
+        x, y = view_pos.x(), view_pos.y()
+
+        def inside(b):
+            return b[0] <= x <= b[0] + b[2] and b[1] <= y <= b[1] + b[3]
+
+        own = self.current_face_box()
+        if own is not None and inside(own):
+            return None
+        hits = [(b[2] * b[3], "face", n) for n, b in self._other_faces if inside(b)]
+        hits += [(b[2] * b[3], "offer", k) for k, b in enumerate(self._offers) if inside(b)]
+        if not hits:
+            return None
+        _area, kind, ref = min(hits)
+        return kind, ref
+
+    def start_face_box(self):
+        """The next left drag draws a box around a face to add (Esc cancels); toggles."""
+        if self.read_only:
+            self.status_message.emit("Nothing to edit: a face cannot be added here.")
+            return
+        self.box_mode = not self.box_mode
+        self.view.viewport().setCursor(Qt.CrossCursor if self.box_mode else Qt.ArrowCursor)
+        self.view.setFocus()
+        self.status_message.emit("Drag a box around the face to add (Esc cancels)." if self.box_mode
+                                 else "Face box cancelled.")
+
+    def _end_box_mode(self):
+        self.box_mode = False
+        self.view.viewport().setCursor(Qt.ArrowCursor)
+
     # ------------------------------------------------------------------ mouse
     def _left_click(self, ev):
         self.view.setFocus()
@@ -285,6 +435,14 @@ class LandmarkEditor(QWidget):
                 self.stack.push(MovePointsCommand(self.doc, sel, self.doc.points[sel], [[p.x(), p.y()]],
                                                   f"Place point {sel[0] + 1}"))
                 self.set_selection([sel[0] + 1] if sel[0] + 1 < self.template.n_points else [])
+                return
+            target = None if self.box_mode else self.face_at(p)
+            if target is not None:
+                kind, ref = target
+                if kind == "face":
+                    self.face_clicked.emit(ref)
+                elif not self.read_only:
+                    self.offer_clicked.emit(ref)
                 return
             if not (mods & (Qt.ShiftModifier | Qt.ControlModifier)):
                 self.set_selection([])
@@ -311,7 +469,9 @@ class LandmarkEditor(QWidget):
             self.view.setFocus()
             p0 = self.vb.mapToView(ev.buttonDownPos())
             hit = self.point_at(p0)
-            if hit is not None:
+            if self.box_mode or ev.modifiers() & Qt.AltModifier:
+                self._drag = {"mode": "face"}
+            elif hit is not None:
                 if hit not in self._sel:
                     self.set_selection((self._sel | {hit}) if ev.modifiers() & Qt.ShiftModifier else [hit])
                 pts = self.doc.points
@@ -333,6 +493,13 @@ class LandmarkEditor(QWidget):
                     self.stack.push(MovePointsCommand(self.doc, d["idx"], d["start"], new,
                                                       "Move point" if n == 1 else f"Move {n} points"))
                     self._report_selection()
+        elif self._drag["mode"] == "face":
+            self.vb.updateScaleBox(ev.buttonDownPos(), ev.pos())
+            if ev.isFinish():
+                self.vb.rbScaleBox.hide()
+                self._drag = None
+                self._end_box_mode()
+                self._finish_face_box(ev.buttonDownPos(), ev.pos())
         else:
             self.vb.updateScaleBox(ev.buttonDownPos(), ev.pos())
             if ev.isFinish():
@@ -350,6 +517,20 @@ class LandmarkEditor(QWidget):
                     self.set_selection(self._sel | inside)
                 else:
                     self.set_selection(inside)
+
+    def _finish_face_box(self, a_scene, b_scene):
+        """Emit :attr:`face_box_drawn` for a drag from ``a_scene`` to ``b_scene`` (clipped to the image)."""
+        if abs(b_scene.x() - a_scene.x()) < MIN_FACE_BOX_PX or abs(b_scene.y() - a_scene.y()) < MIN_FACE_BOX_PX:
+            self.status_message.emit("The box is too small for a face: drag a box around the whole face.")
+            return
+        r = QRectF(self.vb.mapToView(a_scene), self.vb.mapToView(b_scene)).normalized()
+        if self._image is not None:
+            h, w = self._image.shape[:2]
+            r = r.intersected(QRectF(0, 0, w, h))
+        if r.width() < 2 or r.height() < 2:
+            self.status_message.emit("The box lies outside the image.")
+            return
+        self.face_box_drawn.emit((r.x(), r.y(), r.width(), r.height()))
 
     # ------------------------------------------------------------------ selection
     def selection(self):
@@ -391,9 +572,13 @@ class LandmarkEditor(QWidget):
             self.set_selection(np.flatnonzero(np.isfinite(self.doc.points[:, 0])))
 
     def select_none(self):
-        """Clear the selection (and close the help overlay)."""
+        """Clear the selection (and close the help overlay, or cancel drawing a face box)."""
         if self.help.isVisible():
             self.help.setVisible(False)
+            return
+        if self.box_mode:
+            self._end_box_mode()
+            self.status_message.emit("Face box cancelled.")
             return
         self.set_selection([])
 

@@ -32,6 +32,38 @@ from .workers import Task, guarded
 DEFAULT_AUTOSAVE_S = 30
 
 
+def _labelled(shape):
+    """True when ``shape`` has at least three placed points (enough to say where the face is)."""
+    return np.isfinite(np.asarray(shape, dtype=np.float64)).all(axis=1).sum() >= 3
+
+
+def _covers(face_box, det_box, max_iou):
+    """True when a labelled face (its points' box) covers a detection: they overlap by at least
+    ``max_iou``, or the face's centre lies inside the detection's box."""
+    from animator.face_pipeline import box_iou
+
+    cx, cy = face_box[0] + face_box[2] / 2, face_box[1] + face_box[3] / 2
+    x, y, w, h = det_box
+    return box_iou(det_box, face_box) >= max_iou or (x <= cx <= x + w and y <= cy <= y + h)
+
+
+def free_detections(detections, shapes, max_other_iou=0.3):
+    """The detections no labelled face covers (see :func:`_covers`): the faces still to offer.
+
+    Parameters
+    ----------
+    detections : sequence of aam.detection.Detection
+    shapes : sequence of (N, 2) arrays
+        The image's faces (unlabelled ones, all NaN or fewer than three points, cover nothing).
+    max_other_iou : float
+        Overlap from which a face covers a detection.
+    """
+    from animator.face_pipeline import shape_box
+
+    boxes = [shape_box(s) for s in shapes if _labelled(s)]
+    return [d for d in detections if not any(_covers(b, d.box, max_other_iou) for b in boxes)]
+
+
 def face_detection(detections, shape, other_shapes, min_iou=0.05, max_other_iou=0.3):
     """The detection a face of a group photo is placed from.
 
@@ -42,14 +74,49 @@ def face_detection(detections, shape, other_shapes, min_iou=0.05, max_other_iou=
 
     dets = list(detections)
     shape = np.asarray(shape, dtype=np.float64)
-    if np.isfinite(shape).all(axis=1).sum() >= 3:
+    if _labelled(shape):
         own = shape_box(shape)
         scored = [(box_iou(d.box, own), d) for d in dets]
         scored = [(o, d) for o, d in scored if o >= min_iou]
         return max(scored, key=lambda od: od[0])[1] if scored else None
-    boxes = [shape_box(s) for s in other_shapes if np.isfinite(np.asarray(s)).all(axis=1).sum() >= 3]
-    free = [d for d in dets if all(box_iou(d.box, b) < max_other_iou for b in boxes)]
-    return choose_face(free, "best")
+    return choose_face(free_detections(dets, other_shapes, max_other_iou), "best")
+
+
+def box_detection(box):
+    """A :class:`aam.detection.Detection` for a box ``(x, y, w, h)`` the user drew around a face.
+
+    The box is taken for a detector's square face box: centre kept, side the geometric mean of
+    width and height, no roll.
+
+    Raises
+    ------
+    ModelError
+        The box has no area.
+    """
+    from aam.detection import Detection
+    from aam.errors import ModelError
+
+    x, y, w, h = (float(v) for v in box)
+    if not (w > 0 and h > 0):
+        raise ModelError(f"a face box needs a width and a height, got {w:g} x {h:g} px")
+    return Detection(center=(x + w / 2, y + h / 2), size=float(np.sqrt(w * h)), roll_deg=0.0, source="box")
+
+
+def own_detection(shape, template):
+    """The detection a labelled face's own points correspond to (for a face no detector finds).
+
+    From the outer eye corners when both are placed (:func:`aam.placement.shape_to_detection`),
+    else from the box of its points; ``None`` when fewer than three points are placed.
+    """
+    from aam.placement import shape_to_detection
+    from animator.face_pipeline import shape_box
+
+    s = np.asarray(shape, dtype=np.float64)
+    if not _labelled(s):
+        return None
+    if np.isfinite(s).all():
+        return shape_to_detection(s, template)
+    return box_detection(shape_box(s))
 #: a placement that arrived less than this long ago is not verified by a key press: the user has
 #: not seen it yet (the key may have been queued behind the result)
 MIN_VIEW_S = 0.4
@@ -121,7 +188,11 @@ class LabelTab(QWidget):
         self.restored = []
         self.detector = None  # None: the default rotation-invariant detector
         self._place_task = None
+        self._det_task = None
         self._train_task = None
+        self._dets = {}        # image path -> every face detected in it (this session)
+        self._offer_dets = []  # detections offered on the image shown (no face covers them)
+        self._face_seed = {}   # face key -> the detection a face just added is placed from
         self._train_disabled = None
         self._placed_at = None  # (image index, time.monotonic()) of the last placement applied
         self._journal_failing = False
@@ -132,11 +203,15 @@ class LabelTab(QWidget):
 
         self.list_panel = ThumbnailPanel()
         self.list_panel.model.status_fn = self.live_status
+        self.list_panel.model.face_status_fn = self.live_face_status
         self.list_panel.counts_fn = self.live_counts
         self.editor = LandmarkEditor(IBUG68)
         self.list_panel.image_activated.connect(self.open_image)
         self.editor.status_message.connect(self.status_message)
         self.editor.points_edited.connect(lambda idx: None)
+        self.editor.face_clicked.connect(self.select_face)
+        self.editor.offer_clicked.connect(self.label_offered_face)
+        self.editor.face_box_drawn.connect(self.add_face_in_box)
 
         side = QWidget()
         sl = QVBoxLayout(side)
@@ -247,7 +322,7 @@ class LabelTab(QWidget):
             "delete_points": e.delete_selection, "select_all": e.select_all, "select_group": e.select_group,
             "select_none": e.select_none, "next_point": e.select_next_point, "fit": e.fit_to_window,
             "zoom_in": lambda: e.zoom(1.25), "zoom_out": lambda: e.zoom(0.8), "reset_levels": e.reset_levels,
-            "help": e.toggle_help,
+            "help": e.toggle_help, "draw_face": e.start_face_box,
             "nudge_left": lambda: e.nudge(-s, 0), "nudge_right": lambda: e.nudge(s, 0),
             "nudge_up": lambda: e.nudge(0, -s), "nudge_down": lambda: e.nudge(0, s),
             "nudge_left_fast": lambda: e.nudge(-f, 0), "nudge_right_fast": lambda: e.nudge(f, 0),
@@ -282,6 +357,7 @@ class LabelTab(QWidget):
             self.close_project()
         self.project = project
         self.model_label.setText("none yet")  # a model of the previous project is not this one's
+        self._dets, self._offer_dets, self._face_seed = {}, [], {}
         self._placed_at = None
         self._journal_failing = False
         self.journal = RecoveryJournal(project.folder)
@@ -340,7 +416,7 @@ class LabelTab(QWidget):
         if self.project is None:
             return True
         ok = self.save_all()
-        for t in (self._place_task, self._train_task):
+        for t in (self._place_task, self._det_task, self._train_task):
             if t is not None and t.running:
                 t.cancel()
                 t.wait(5000)
@@ -402,6 +478,8 @@ class LabelTab(QWidget):
                     self.journal.used_reserve = False
                     self.status_message.emit("The disk is full: the recovery journal used its reserve. "
                                              "Free some space and save (Ctrl+S).")
+        if self.current is not None and rel == self.face_key(self.current, self.current_face):
+            self._refresh_faces()  # the face edited may now cover (or leave) a detected face
         self._update_side()
 
     @guarded("Cannot open the image")
@@ -451,10 +529,13 @@ class LabelTab(QWidget):
         self.undo_group.setActiveStack(stack)
         editable = self.image is not None and not self.project.read_only
         self.editor.set_document(doc, stack if editable else None)
+        self._refresh_faces()
         self._update_side()
         self.image_changed.emit(self.current)
         if editable and doc.status == "unlabelled" and not np.isfinite(doc.points).any():
-            self.auto_place()
+            self.auto_place()  # detects every face on the way (the boxes follow the placement)
+        else:
+            self.ensure_detections()
 
     def go(self, step, unverified=False):
         """Move to the next/previous (unverified) image."""
@@ -478,15 +559,115 @@ class LabelTab(QWidget):
             self.open_image(self.current, face)
 
     @guarded("Cannot add a face")
-    def add_face(self):
-        """Add a face to the current image and place it on a detected face no other face covers."""
+    def add_face(self, detection=None):
+        """Add a face to the current image and place it.
+
+        Parameters
+        ----------
+        detection : aam.detection.Detection, optional
+            The face to place it on (a detected face the user clicked, or a box they drew);
+            default: the best detected face no other face of the image covers.
+
+        Returns
+        -------
+        int or None
+            The new face's number.
+        """
         if self.project is None or self.current is None:
             return None
         self.save_current()
         n = self.project.add_face(self.current)
+        if detection is not None:
+            self._face_seed[self.face_key(self.current, n)] = detection
         self.open_image(self.current, n)
         self.status_message.emit(f"Face {n} added to {self.project.images[self.current]}.")
         return n
+
+    def place_face_on(self, detection):
+        """Label the person at ``detection``: the face shown when it has no points yet, else a new face.
+
+        Returns the face number placed, or ``None`` (nothing editable).
+        """
+        doc, stack = self.current_doc()
+        if doc is None or stack is None or self.project.read_only:
+            self.status_message.emit("Nothing to edit here: no face can be added.")
+            return None
+        if not _labelled(doc.points):
+            self._face_seed[self.face_key(self.current, self.current_face)] = detection
+            self.auto_place()
+            return self.current_face
+        return self.add_face(detection)
+
+    def label_offered_face(self, k):
+        """Editor slot: the user clicked the ``k``-th detected face offered on the image."""
+        if 0 <= k < len(self._offer_dets):
+            return self.place_face_on(self._offer_dets[k])
+        return None
+
+    @guarded("Cannot add the face")
+    def add_face_in_box(self, box):
+        """Editor slot: the user drew ``box`` ``(x, y, w, h)`` around a face (no detector found it)."""
+        return self.place_face_on(box_detection(box))
+
+    # ------------------------------------------------------------------ faces on the canvas
+    def _detect_fn(self, image, progress=None):
+        return self.service.detect_all(image)
+
+    def detections(self, i):
+        """The faces detected in image ``i`` so far this session (``[]`` until detection ran)."""
+        return list(self._dets.get(self.project.images[i], []))
+
+    def ensure_detections(self):
+        """Detect every face of the image shown once (in a worker thread unless
+        :attr:`async_placement` is off); the dashed boxes appear when it is done."""
+        if self.project is None or self.current is None or self.image is None or self.service is None:
+            return
+        rel = self.project.images[self.current]
+        if rel in self._dets:
+            return
+        if not self.async_placement:
+            try:
+                self._dets[rel] = self._detect_fn(self.image)
+            except (WorkbenchError, OSError, ValueError) as e:
+                self.report_error("Face detection failed", e)
+                return
+            self._refresh_faces()
+            return
+        if self._det_task is not None and self._det_task.running:
+            self._det_task.cancel()
+        t = Task(self._detect_fn, self.image, parent=self)
+
+        def done(dets, rel=rel):
+            self._dets[rel] = dets
+            if self.current is not None and self.project.images[self.current] == rel:
+                self._refresh_faces()
+
+        t.finished.connect(done)
+        t.failed.connect(lambda m, tb: self.status_message.emit(f"Face detection failed: {m}"))
+        self._det_task = t.start()
+
+    def _refresh_faces(self):
+        """Draw the image's other faces and the detected faces nobody labelled yet on the canvas."""
+        from animator.face_pipeline import shape_box
+
+        doc, stack = self.current_doc()
+        if self.project is None or self.current is None or doc is None:
+            self._offer_dets = []
+            self.editor.set_faces(1, [], [])
+            return
+        i = self.current
+        shapes, others = [], []
+        for f in range(1, self.project.n_faces(i) + 1):
+            pts = doc.points if f == self.current_face else self._face_points(i, f)
+            shapes.append(pts)
+            if f != self.current_face and _labelled(pts):
+                x, y, bw, bh = shape_box(pts)
+                pad = 0.1 * max(bw, bh)  # the points' box grown a little: the person, not only the landmarks
+                others.append((f, (x - pad, y - pad, bw + 2 * pad, bh + 2 * pad)))
+        editable = stack is not None and self.editor.stack is not None and not self.project.read_only
+        dets = self._dets.get(self.project.images[i], [])
+        self._offer_dets = free_detections(dets, shapes) if editable else []
+        self.editor.set_faces(self.current_face, others, [d.box for d in self._offer_dets])
 
     @guarded("Cannot reset the annotation")
     def reset_annotation(self):
@@ -502,15 +683,36 @@ class LabelTab(QWidget):
         self.open_image(i)
 
     # ------------------------------------------------------------------ placement
-    def _place_fn(self, image, current, locked, use_model, key=None, progress=None, others=None):
-        if others is None:  # one face: the service's own choice of face, as before faces existed
-            if use_model:
-                from .video_import import is_video_project, track_placement
-                if key is not None and is_video_project(self.project):  # from the previous frame's shape
-                    return track_placement(self.service, self.project, key, image, current, locked)
-                return self.service.place(image, current, locked, key=key)
-            return self.service.initial(image)
-        det = face_detection(self.service.detect_all(image), current, others)
+    def _place_fn(self, image, current, locked, use_model, key=None, progress=None, others=None, rel=None,
+                  seed=None):
+        """Placement of one face (runs in a worker thread).
+
+        ``seed`` is the detection the user chose for it (a clicked face or a drawn box). Without
+        one, a single-face image takes the service's own choice of face, as before faces existed;
+        a face of a group photo takes the detection that overlaps it (a new face: one no other face
+        covers), and a labelled face no detector finds is placed from its own points: never on
+        another person's face. Every face detected is kept for the canvas (``rel``).
+        """
+        from animator.face_pipeline import choose_face
+
+        if seed is None and others is None and use_model:
+            from .video_import import is_video_project, track_placement
+            if key is not None and is_video_project(self.project):  # from the previous frame's shape
+                return track_placement(self.service, self.project, key, image, current, locked)
+        if seed is not None:
+            det = seed
+        else:
+            dets = self._dets.get(rel) if rel is not None else None
+            if dets is None:
+                dets = self.service.detect_all(image)
+                if rel is not None:
+                    self._dets[rel] = dets
+            if others is None:
+                det = choose_face(dets, self.service.face_choice)  # what service.detect picks
+            else:
+                det = face_detection(dets, current, others)
+                if det is None:
+                    det = own_detection(current, self.project.template)
         if use_model:
             return self.service.place(image, current, locked, detection=det, key=key)
         return self.service.initial(image, detection=det)
@@ -524,6 +726,8 @@ class LabelTab(QWidget):
         i, image = self.current, self.image
         cur, lk = doc.points, doc.locked
         key = doc.record().key
+        rel = self.project.images[i]
+        seed = self._face_seed.pop(self.face_key(i, self.current_face), None)
         others = None
         if self.project.n_faces(i) > 1:
             # the placement of a face is the detection that overlaps it, never another person's
@@ -535,18 +739,19 @@ class LabelTab(QWidget):
                 return  # the user moved on; the placement is stale
             self.editor.place_all(res.shape, status="auto", text=text)
             self._placed_at = (i, time.monotonic())
+            self._refresh_faces()
             self.status_message.emit(res.message)
 
         if not self.async_placement:
             try:
-                apply(self._place_fn(image, cur, lk, use_model, key, others=others))
+                apply(self._place_fn(image, cur, lk, use_model, key, others=others, rel=rel, seed=seed))
             except (WorkbenchError, OSError, ValueError) as e:
                 self.report_error("Placement failed", e)
             return
         if self._place_task is not None and self._place_task.running:
             self._place_task.cancel()
         self.status_message.emit("Placing the initial model ...")
-        t = Task(self._place_fn, image, cur, lk, use_model, key, parent=self, others=others)
+        t = Task(self._place_fn, image, cur, lk, use_model, key, parent=self, others=others, rel=rel, seed=seed)
         t.finished.connect(apply)
         t.failed.connect(lambda m, tb: self.report_error("Placement failed", m))
         self._place_task = t.start()

@@ -56,6 +56,7 @@ SHORTCUTS = (
     Shortcut("toggle_lock", ("L",), "Lock / unlock the selected points", "Label"),
     Shortcut("mirror", ("M",), "Mirror the selected points onto the other side of the face", "Label"),
     Shortcut("delete_points", ("Delete", "Backspace"), "Mark the selected points unlabelled", "Label"),
+    Shortcut("draw_face", ("B",), "Add a face: drag a box around it (or Alt+drag); Esc cancels", "Label"),
     # selection
     Shortcut("select_all", ("Ctrl+A",), "Select all points", "Select", "editor"),
     Shortcut("select_group", ("G",), "Extend the selection to whole groups (eye, brow, mouth ...)", "Select"),
@@ -82,6 +83,8 @@ MOUSE_HELP = (
     ("Left drag on a point", "Move it (or the whole selection when it is selected)"),
     ("Left drag on empty space", "Rubber-band select (Shift adds, Ctrl toggles)"),
     ("Click a point", "Select it (Shift adds, Ctrl toggles); double-click selects its group"),
+    ("Click a face box", "Edit that face (solid box); label a detected face (dashed box)"),
+    ("Alt + left drag (or B, then drag)", "Draw a box around a face no detector found: adds it"),
     ("Wheel", "Zoom around the cursor"),
     ("Right / middle drag", "Pan"),
 )

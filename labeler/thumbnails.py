@@ -48,6 +48,8 @@ class ImageListModel(QAbstractListModel):
         #: ``status_fn(i)`` gives the status shown (the Label tab's, unsaved edits included);
         #: ``None`` shows the saved status
         self.status_fn = None
+        #: ``face_status_fn(i, face)``: the same for one face of a group photo
+        self.face_status_fn = None
 
     def set_project(self, project):
         """Show another project (``None``: nothing); images marked unreadable stay marked."""
@@ -61,6 +63,12 @@ class ImageListModel(QAbstractListModel):
         """The status shown for row ``i``."""
         return self.status_fn(i) if self.status_fn is not None else self.project.status(i)
 
+    def face_statuses(self, i):
+        """Status of each face of row ``i`` (face 1 first)."""
+        n = self.project.faces.get(self.project.images[i], 1)
+        fn = self.face_status_fn if self.face_status_fn is not None else self.project.status
+        return [fn(i, f) for f in range(1, n + 1)]
+
     def rowCount(self, parent=QModelIndex()):  # noqa: N802
         return 0 if (self.project is None or parent.isValid()) else len(self.project.images)
 
@@ -71,7 +79,10 @@ class ImageListModel(QAbstractListModel):
         rel = self.project.images[i]
         if role == Qt.DisplayRole:
             n = self.project.faces.get(rel, 1)
-            return rel if n == 1 else f"{rel}  ({n} faces)"
+            if n == 1:
+                return rel
+            v = sum(st == "verified" for st in self.face_statuses(i))
+            return f"{rel}  ({n} faces, {v} ✔)"
         if role == self.StatusRole:
             return self.status(i)
         if role == Qt.DecorationRole:
@@ -86,6 +97,9 @@ class ImageListModel(QAbstractListModel):
             rec = self.project._records.get(rel)
             if rec is not None and rec.action:
                 tip += f"\nexpression: {rec.action.replace('_', ' ')}"
+            if self.project.faces.get(rel, 1) > 1:
+                tip += "".join(f"\nface {f}: {STATUS_LABELS.get(st, st)}"
+                               for f, st in enumerate(self.face_statuses(i), start=1))
             if rel in self.errors:
                 tip += f"\nproblem: {self.errors[rel]}"
             return tip

@@ -149,7 +149,7 @@ def test_faces_in_the_label_tab(group_project, make_window):
     i = p.index_of("party.png")
     lt.open_image(i)
     assert lt.current_face == 1 and lt.face_combo.count() == 3
-    assert "(3 faces)" in lt.list_panel.model.data(lt.list_panel.model.index(i))
+    assert "(3 faces, 3 ✔)" in lt.list_panel.model.data(lt.list_panel.model.index(i))
     lt.select_face(2)
     doc2, stack2 = lt.current_doc()
     np.testing.assert_allclose(doc2.points, face_shape(1), atol=1e-4)
