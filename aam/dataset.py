@@ -1,7 +1,9 @@
 """Labelled image folders: pair every image with its ``.pts``/``.asf`` annotation.
 
 :func:`find_labelled_images` only lists pairs (cheap); :func:`load_labelled` reads them. Training
-and evaluation stream images one at a time so memory stays bounded.
+and evaluation stream images one at a time so memory stays bounded. An image with several
+annotated faces (a group photo, 300-W convention ``name_1.pts``, ``name_2.pts``) gives one item
+per face.
 """
 
 import os
@@ -17,10 +19,21 @@ from .templates import template_for_point_count
 
 @dataclass
 class LabelledImage:
-    """An image file and its annotation file (not yet read)."""
+    """An image file and one annotation file of it (not yet read).
+
+    Attributes
+    ----------
+    image_path, annotation_path : str
+    face : int
+        Which face of the image the annotation is (1-based; 1 for a single-face image).
+    n_faces : int
+        How many annotated faces the image has.
+    """
 
     image_path: str
     annotation_path: str
+    face: int = 1
+    n_faces: int = 1
 
     def load(self, n_points=None):
         """Read ``(image RGB uint8, shape (N, 2) 0-based)``."""
@@ -52,8 +65,17 @@ def _image_size(path):
         raise file_error(ImageLoadError, path, f"cannot read the image header ({e})") from None
 
 
+#: the most faces looked for per image (``name_1`` ... ``name_64``), as a labelling project allows
+MAX_FACES = 64
+
+
 def find_labelled_images(folder):
-    """List the images in ``folder`` that have a same-stem ``.pts`` or ``.asf`` file, sorted by name.
+    """List the annotated faces of the images in ``folder``, sorted by image name, faces in order.
+
+    An image ``name.jpg`` with ``name.pts`` (or ``.asf``) is one face; without it, ``name_1.pts``,
+    ``name_2.pts`` ... (the 300-W convention for group photos, numbered from 1 without gaps) are
+    its faces, one item each. An annotation that belongs to an image of its own stem
+    (``name_1.pts`` beside ``name_1.jpg``, as in HELEN) is that image's, never a face of ``name``.
 
     Raises
     ------
@@ -69,8 +91,22 @@ def find_labelled_images(folder):
         stem, ext = os.path.splitext(n)
         if ext.lower() in (".pts", ".asf"):
             stems.setdefault(stem, os.path.join(folder, n))
-    out = [LabelledImage(os.path.join(folder, n), stems[os.path.splitext(n)[0]])
-           for n in names if is_image_file(n) and os.path.splitext(n)[0] in stems]
+    images = [n for n in names if is_image_file(n)]
+    image_stems = {os.path.splitext(n)[0] for n in images}
+    out = []
+    for n in images:
+        stem = os.path.splitext(n)[0]
+        path = os.path.join(folder, n)
+        if stem in stems:
+            out.append(LabelledImage(path, stems[stem]))
+            continue
+        faces = []
+        for k in range(1, MAX_FACES + 1):
+            s = f"{stem}_{k}"
+            if s not in stems or s in image_stems:
+                break
+            faces.append(stems[s])
+        out.extend(LabelledImage(path, a, face=k, n_faces=len(faces)) for k, a in enumerate(faces, start=1))
     if not out:
         raise ModelError(f"{folder}: no image with a same-named .pts or .asf annotation")
     return out

@@ -9,6 +9,13 @@ ground truth counts as dragged and is set to the ground truth; the others stay w
 placed; the image is then verified and the model retrained every ``every`` images, as the app
 does. The baseline is "detector + mean shape only" on the same detections.
 
+Group photos (300-W style ``name_1.pts``, ``name_2.pts`` beside ``name.jpg``; see
+:func:`aam.dataset.find_labelled_images`) are labelled face by face: each annotated face is placed
+from the detection that overlaps it (its box holds the face's centre; the largest overlap wins)
+and from no other person's, a face no detection overlaps from the centre placement, as the Label
+tab does. Each face counts as one labelled item in the ranges below (``faces_labelled``; for
+single-face data it equals ``n_images`` and every figure is what it was before faces existed).
+
     python -m benchmarks.labelling_effort --data ../shared/datasets/imm_frontal
     python -m benchmarks.labelling_effort --data ../shared/datasets/lfpw/trainset --limit 200
 
@@ -35,20 +42,56 @@ def _range_means(values):
     return out
 
 
+def overlapping_detection(detections, shape):
+    """The detection of an annotated face of a group photo: of the detections whose box holds the
+    centre of the face's box, the one overlapping it most; ``None`` when none does (the face was
+    not detected: never another person's detection).
+
+    Parameters
+    ----------
+    detections : sequence of aam.detection.Detection
+    shape : (N, 2) array
+        The face's annotation.
+    """
+    from animator.face_pipeline import box_iou, shape_box
+
+    fb = shape_box(shape)
+    cx, cy = fb[0] + fb[2] / 2, fb[1] + fb[3] / 2
+    own = [d for d in detections if d.box[0] <= cx <= d.box[0] + d.box[2] and d.box[1] <= cy <= d.box[1] + d.box[3]]
+    return max(own, key=lambda d: box_iou(d.box, fb)) if own else None
+
+
 def simulate(items, template, every=10, min_verified=8, threshold=0.05, seconds_per_point=1.5, fitter="accurate",
              max_iters=20, log=None):
-    """Run the simulation over ``items`` (``aam.dataset.LabelledImage``) and return the summary dict."""
+    """Run the simulation over ``items`` (``aam.dataset.LabelledImage``, one per annotated face) and
+    return the summary dict.
+
+    A single-face image is placed on the face the service picks (:meth:`PlacementService.detect`);
+    each face of a group photo (``item.n_faces > 1``) on :func:`overlapping_detection` among every
+    face detected in the image (:meth:`PlacementService.detect_all`, run once per image).
+    """
     from labeler.placement_service import PlacementService, RetrainPolicy, train_project_model
 
     svc = PlacementService(template, RetrainPolicy(min_verified, every), fitter=fitter, max_iters=max_iters)
     images, shapes = [], []
     frac, base_frac, methods, found = [], [], [], []
     retrains, train_s, place_s = 0, 0.0, 0.0
+    group = {"path": None, "image": None, "detections": None}  # the group photo being labelled
     t0 = time.perf_counter()
     for k, it in enumerate(items):
-        img, gt = it.load(template.n_points)
+        n_faces = getattr(it, "n_faces", 1)
+        if n_faces > 1 and group["path"] == it.image_path:
+            img, gt = group["image"], it.load_shape(template.n_points, group["image"].shape[1],
+                                                   group["image"].shape[0])
+        else:
+            img, gt = it.load(template.n_points)
         tp = time.perf_counter()
-        det = svc.detect(img)
+        if n_faces > 1:
+            if group["path"] != it.image_path:
+                group.update(path=it.image_path, image=img, detections=svc.detect_all(img))
+            det = overlapping_detection(group["detections"], gt)
+        else:
+            det = svc.detect(img)
         base = svc.initial(img, detection=det).shape
         res = svc.place(img, detection=det) if (svc.model is not None or svc.n_examples) else None
         place_s += time.perf_counter() - tp
@@ -66,7 +109,8 @@ def simulate(items, template, every=10, min_verified=8, threshold=0.05, seconds_
         methods.append(res.method if res is not None else ("detector" if det is not None else "centre"))
         found.append(det is not None)
         if log:
-            log(f"[{k + 1}/{len(items)}] {os.path.basename(it.image_path)} {methods[-1]:8s} dragged "
+            face = f" face {it.face}/{n_faces}" if n_faces > 1 else ""
+            log(f"[{k + 1}/{len(items)}] {os.path.basename(it.image_path)}{face} {methods[-1]:8s} dragged "
                 f"{dragged.mean():.3f} (baseline {b_dragged.mean():.3f})")
         if svc.wants_training(len(shapes)):
             tt = time.perf_counter()
@@ -75,11 +119,13 @@ def simulate(items, template, every=10, min_verified=8, threshold=0.05, seconds_
             train_s += time.perf_counter() - tt
             retrains += 1
             if log:
-                log(f"    retrained on {len(shapes)} images in {time.perf_counter() - tt:.1f} s")
+                log(f"    retrained on {len(shapes)} faces in {time.perf_counter() - tt:.1f} s")
     frac, base_frac = np.array(frac), np.array(base_frac)
     n = template.n_points
     return {
-        "n_images": len(items),
+        "n_images": len({it.image_path for it in items}),
+        "faces_labelled": len(items),
+        "group_photos": len({it.image_path for it in items if getattr(it, "n_faces", 1) > 1}),
         "template": template.name,
         "threshold_x_normalising_distance": threshold,
         "retrain_every": every,
@@ -103,9 +149,10 @@ def simulate(items, template, every=10, min_verified=8, threshold=0.05, seconds_
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--data", required=True, help="folder of images with same-stem .pts/.asf annotations")
+    ap.add_argument("--data", required=True, help="folder of images with same-stem .pts/.asf annotations "
+                    "(a group photo: name_1.pts, name_2.pts ...)")
     ap.add_argument("--template", default=None, help="template name or file (default: guessed from the point count)")
-    ap.add_argument("--limit", type=int, default=None, help="use only the first N images (file order)")
+    ap.add_argument("--limit", type=int, default=None, help="use only the first N annotated faces (file order)")
     ap.add_argument("--every", type=int, default=10, help="retrain after this many newly verified images")
     ap.add_argument("--min-verified", type=int, default=8, help="first model after this many verified images")
     ap.add_argument("--threshold", type=float, default=0.05, help="drag threshold x normalising distance")
