@@ -24,7 +24,8 @@ distance (:func:`aam.metrics.nme`). The jaw landmarks are mesh vertices, not the
 dlib was trained to find, so at large yaw part of the NME is that difference, in both looks.
 
 Prints one JSON line last: ``detect_rate``, ``dlib_nme_mean`` (after), ``detect_rate_before``,
-``dlib_nme_mean_before``, medians, timings, load average. ``--save-dir`` keeps the renders.
+``dlib_nme_mean_before``, medians, per-group mean errors (``nme_by_group``: jaw, brows, nose,
+eyes, mouth), timings, load average. ``--save-dir`` keeps the renders and dlib's points.
 """
 
 from __future__ import annotations
@@ -87,11 +88,13 @@ class LookRenderer:
         black = r.render(background=(0, 0, 0), **kw).astype(np.float32)
         white = r.render(background=(1, 1, 1), **kw).astype(np.float32)
         uncovered = np.clip((white - black).mean(axis=2, keepdims=True) / 255.0, 0.0, 1.0)
+        # move the head (not the background) by (dx, dy); the render's border is background
+        dx, dy = int(round(s["dx"])), int(round(s["dy"]))
+        black = np.roll(black, (dy, dx), axis=(0, 1))
+        uncovered = np.roll(uncovered, (dy, dx), axis=(0, 1))
         img = np.clip(black + uncovered * background.astype(np.float32), 0, 255).round().astype(np.uint8)
         pts = r.project_points(self.head.landmark_points(s["weights"]), yaw=s["yaw"], pitch=s["pitch"],
                                roll=s["roll"], zoom=zoom)
-        dx, dy = int(round(s["dx"])), int(round(s["dy"]))
-        img = np.roll(img, (dy, dx), axis=(0, 1))
         return img, pts + [dx, dy]
 
     def release(self):
@@ -114,11 +117,26 @@ def run_dlib(items, tmp, timeout=1800):
         return json.load(f)
 
 
+#: iBUG-68 point groups (0-based) for the per-group errors
+GROUPS = {"jaw": range(0, 17), "brows": range(17, 27), "nose": range(27, 36), "eyes": range(36, 48),
+          "mouth": range(48, 68)}
+
+
 def score(results, truths):
-    """``(detect_rate, nme list over detected faces)``."""
+    """``(detect_rate, nme list over detected faces, per-group mean normalised errors)``."""
     from aam.metrics import nme
-    errs = [nme(np.asarray(r["points"]), g) for r, g in zip(results, truths) if r["detected"]]
-    return sum(r["detected"] for r in results) / max(len(results), 1), errs
+    errs, groups = [], {g: [] for g in GROUPS}
+    for r, g in zip(results, truths):
+        if not r["detected"]:
+            continue
+        p, g = np.asarray(r["points"], dtype=np.float64), np.asarray(g, dtype=np.float64)
+        errs.append(nme(p, g))
+        d = np.linalg.norm(g[36] - g[45])
+        e = np.linalg.norm(p - g, axis=1) / d
+        for name, idx in GROUPS.items():
+            groups[name].append(float(e[list(idx)].mean()))
+    by_group = {k: round(float(np.mean(v)), 4) for k, v in groups.items() if v}
+    return sum(r["detected"] for r in results) / max(len(results), 1), errs, by_group
 
 
 def main(argv=None):
@@ -161,11 +179,16 @@ def main(argv=None):
     out = {"benchmark": "realism", "n": args.n, "seed": args.seed, "quality_after": args.quality,
            "size": [WIDTH, HEIGHT], "max_yaw_deg": 25}
     for k, suffix in (("after", ""), ("before", "_before")):
-        rate, errs = score(res[k]["results"], [g for _, g in items[k]])
+        rate, errs, by_group = score(res[k]["results"], [g for _, g in items[k]])
+        out[f"nme_by_group{suffix}"] = by_group
         out[f"detect_rate{suffix}"] = round(rate, 4)
         out[f"dlib_nme_mean{suffix}"] = round(float(np.mean(errs)), 4) if errs else None
         out[f"dlib_nme_median{suffix}"] = round(float(np.median(errs)), 4) if errs else None
         out[f"render_ms{suffix}"] = round(render_s[k] * 1e3 / max(args.n, 1), 1)
+    if save:
+        with open(os.path.join(save, "dlib_results.json"), "w") as f:
+            json.dump({k: {"results": res[k]["results"], "truth": [np.asarray(g).tolist() for _, g in items[k]]}
+                       for k in looks}, f)
     out["dlib_version"] = res["after"].get("dlib_version")
     out["dlib_s"] = round(dlib_s, 1)
     out["goal"] = {"detect_rate": 0.98, "dlib_nme_mean": 0.035}

@@ -488,7 +488,7 @@ class HeadRenderer:
         self.curvature_scale = 2.0
         self.mm_per_unit = None
         self.exposure = 1.0   # the realistic look's filmic curve uses exposure_realistic instead
-        self.exposure_realistic = 1.2
+        self.exposure_realistic = 1.0
         self.background = np.array([0.12, 0.12, 0.14])
         self.fov_y = 30.0
         self.curvature_smooth = 2
