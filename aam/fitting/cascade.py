@@ -256,7 +256,8 @@ class CascadedRegression:
         A large face would otherwise be anti-aliased again by every stage's canvas; and the canvas
         of each stage then is a plain bilinear resampling, the same whatever part of it is cut
         out (an area-averaging step would depend on where the cut starts). The part kept
-        covers the start's canvas with room for the shape to move (half the canvas on each side).
+        covers the start's canvas with room for the shape to move (a quarter of the canvas on each
+        side; the padded canvas already has a margin around the face, and stages move it little).
         ``M1`` maps the image to the padded scale-1 canvas of the start. Returns ``(image, R)``
         with ``R`` mapping original to reduced pixels (identity when the face is already small).
         """
@@ -266,8 +267,8 @@ class CascadedRegression:
         if zoom >= 0.75:
             return gray, ident
         _, (w, h) = padded_frame(self.frame_size, self.diagonal, scale)
-        corners = apply_affine(invert_affine(M), np.array([[-w / 2, -h / 2], [1.5 * w, -h / 2],
-                                                            [-w / 2, 1.5 * h], [1.5 * w, 1.5 * h]]))
+        corners = apply_affine(invert_affine(M), np.array([[-w / 4, -h / 4], [1.25 * w, -h / 4],
+                                                            [-w / 4, 1.25 * h], [1.25 * w, 1.25 * h]]))
         H, W = gray.shape[:2]
         x0, y0 = np.maximum(np.floor(corners.min(axis=0)).astype(int), 0)
         x1, y1 = np.minimum(np.ceil(corners.max(axis=0)).astype(int), [W, H])
