@@ -26,7 +26,7 @@ from typing import Protocol
 import numpy as np
 from PySide6.QtCore import QRect, QThread, QTimer, Qt, Signal, Slot
 from PySide6.QtGui import QColor, QImage, QPainter, QPen, QPixmap
-from PySide6.QtWidgets import (QCheckBox, QComboBox, QDockWidget, QFileDialog, QHBoxLayout, QLabel, QLineEdit,
+from PySide6.QtWidgets import (QCheckBox, QComboBox, QDockWidget, QFileDialog, QGridLayout, QHBoxLayout, QLabel, QLineEdit,
                                QMessageBox, QPushButton, QSizePolicy, QSpinBox, QStackedWidget, QVBoxLayout,
                                QWidget)
 
@@ -250,6 +250,126 @@ class FrameView(QWidget):
         p.end()
 
 
+class WeightsGrid(QWidget):
+    """The live weights as name / value pairs in a grid that reflows with the panel's width.
+
+    As many pairs side by side as fit (at least one); each pair its own cells, so names never run
+    into each other or into the next value, and the grid's height follows its rows (no line is
+    cut off). A name too long for one column at a very narrow width is elided, its full text in
+    the tooltip. The grid never widens the dock (its width is ignored in the dock's layout).
+
+    Parameters
+    ----------
+    names : sequence of str
+        The weights' display names, in the order :meth:`set_weights` receives values.
+    """
+
+    #: horizontal gap between a value and the next pair, and between a name and its value (pixels)
+    PAIR_GAP = 14
+    NAME_GAP = 6
+
+    def __init__(self, names, parent=None):
+        super().__init__(parent)
+        self.full_names = [str(n) for n in names]
+        self._grid = QGridLayout(self)
+        self._grid.setContentsMargins(0, 0, 0, 0)
+        self._grid.setHorizontalSpacing(0)
+        self._grid.setVerticalSpacing(2)
+        fm = self.fontMetrics()
+        self._value_w = fm.horizontalAdvance("0.00") + 4
+        self._name_w = max(fm.horizontalAdvance(n) for n in self.full_names) + self.NAME_GAP
+        self._top = -1
+        self.name_labels, self.value_labels = [], []
+        for n in self.full_names:
+            a = QLabel(n)
+            a.setToolTip(n)
+            a.setSizePolicy(QSizePolicy.Policy.Ignored, QSizePolicy.Policy.Fixed)
+            b = QLabel("–")
+            b.setFixedWidth(self._value_w)
+            b.setAlignment(Qt.AlignmentFlag.AlignRight | Qt.AlignmentFlag.AlignVCenter)
+            b.setSizePolicy(QSizePolicy.Policy.Fixed, QSizePolicy.Policy.Fixed)
+            self.name_labels.append(a)
+            self.value_labels.append(b)
+        self.columns = 0
+        self.setSizePolicy(QSizePolicy.Policy.Ignored, QSizePolicy.Policy.Fixed)
+        self._reflow(1)
+
+    def pair_width(self):
+        """Width of one name / value pair with the full name, gap to the next pair included."""
+        return self._name_w + self._value_w + self.PAIR_GAP
+
+    def columns_for(self, width):
+        """How many pairs side by side fit in ``width`` pixels (at least one)."""
+        return int(max(1, min(len(self.full_names), (int(width) + self.PAIR_GAP) // self.pair_width())))
+
+    def _reflow(self, cols):
+        if cols != self.columns:
+            for w in self.name_labels + self.value_labels:
+                self._grid.removeWidget(w)
+            for c in range(self._grid.columnCount()):
+                self._grid.setColumnStretch(c, 0)
+                self._grid.setColumnMinimumWidth(c, 0)
+            for k, (a, b) in enumerate(zip(self.name_labels, self.value_labels)):
+                r, c = divmod(k, cols)
+                self._grid.addWidget(a, r, 3 * c)
+                self._grid.addWidget(b, r, 3 * c + 1)
+            for c in range(cols):
+                self._grid.setColumnStretch(3 * c, 1)
+                self._grid.setColumnMinimumWidth(3 * c + 2, self.PAIR_GAP if c < cols - 1 else 0)
+            self.columns = cols
+            rows = -(-len(self.full_names) // cols)
+            h = self.fontMetrics().height() + 2
+            self.setFixedHeight(rows * h + (rows - 1) * self._grid.verticalSpacing())
+        self._elide()
+
+    def _elide(self):
+        cols = max(self.columns, 1)
+        room = max((self.width() - (cols - 1) * self.PAIR_GAP) // cols - self._value_w, 8)  # one name's cell
+        fm = self.fontMetrics()
+        for a, n in zip(self.name_labels, self.full_names):
+            a.setText(n if fm.horizontalAdvance(n) + self.NAME_GAP <= room
+                      else fm.elidedText(n, Qt.TextElideMode.ElideRight, room - self.NAME_GAP))
+
+    def resizeEvent(self, ev):  # noqa: N802 - Qt API
+        super().resizeEvent(ev)
+        self._reflow(self.columns_for(ev.size().width()))
+
+    #: colour of the largest weight's name and value (a colour, not bold: the same width)
+    TOP_STYLE = "color: #0a84ff;"
+
+    def set_weights(self, values):
+        """Show one value per name (two decimals); the largest is highlighted."""
+        v = [float(x) for x in values]
+        for b, x in zip(self.value_labels, v):
+            b.setText(f"{x:.2f}")
+        self._highlight(int(np.argmax(v)) if v else -1)
+
+    @property
+    def top(self):
+        """Index of the highlighted (largest) weight, -1 for none."""
+        return self._top
+
+    def _highlight(self, top):
+        if top == self._top:
+            return
+        for k in (self._top, top):
+            if 0 <= k < len(self.value_labels):
+                style = self.TOP_STYLE if k == top else ""
+                self.value_labels[k].setStyleSheet(style)
+                self.name_labels[k].setStyleSheet(style)
+        self._top = top
+
+    def clear(self):
+        """Show no values (``–``)."""
+        for b in self.value_labels:
+            b.setText("–")
+        self._highlight(-1)
+
+    def text(self):
+        """``"Name value  Name value ..."`` as shown (full names), e.g. for a status line or a test."""
+        return "  ".join(f"{n} {b.text()}" for n, b in zip(self.full_names, self.value_labels))
+
+
 class LivePanel(QWidget):
     """The live preview controls and frame view (the content of :class:`LiveDock`).
 
@@ -374,9 +494,13 @@ class LivePanel(QWidget):
         # Ignored: the image is scaled to the view, it must not push the dock wider
         self.frame_view.setSizePolicy(QSizePolicy.Policy.Ignored, QSizePolicy.Policy.Ignored)
         lay.addWidget(self.frame_view, 1)
-        self.weights_label = QLabel("")
+        from animator.rig.actions import ACTION_LABELS, ACTIONS
+        self.weights_grid = WeightsGrid([ACTION_LABELS[a] for a in ACTIONS])
+        lay.addWidget(self.weights_grid)
+        self.weights_label = QLabel("")  # why there are no weights (no face), else hidden
         self.weights_label.setWordWrap(True)
         self.weights_label.setSizePolicy(QSizePolicy.Policy.Ignored, QSizePolicy.Policy.Preferred)
+        self.weights_label.setVisible(False)
         lay.addWidget(self.weights_label)
         if self.settings is not None:
             try:
@@ -587,12 +711,15 @@ class LivePanel(QWidget):
         self._controls_pending = None
         tab = getattr(self, "_tab", None)
         if res.weights is not None:
-            from animator.rig.actions import ACTION_LABELS, ACTIONS
-            self.weights_label.setText("  ".join(f"{ACTION_LABELS[a]} {w:.2f}" for a, w in zip(ACTIONS, res.weights.weights)))
+            self.weights_grid.set_weights(res.weights.weights)
+            if self.weights_label.isVisible():
+                self.weights_label.setVisible(False)
             if tab is not None and hasattr(tab, "show_live_result"):
                 tab.show_live_result(res)
         elif res.lost_reason:
+            self.weights_grid.clear()
             self.weights_label.setText(f"no face: {res.lost_reason}")
+            self.weights_label.setVisible(True)
 
     def _flush_controls(self):
         res = self._controls_pending
