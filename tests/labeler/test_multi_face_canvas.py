@@ -192,3 +192,32 @@ def test_click_on_empty_face_places_it_and_help_lists_the_box_shortcut(party, ma
     assert "Alt + left drag" in ed.help.toPlainText()
     shot(w, "multi_face_help.png")
     ed.toggle_help()
+
+
+def test_boxes_arrive_from_the_background_placement(party, make_window, qtbot):
+    """As the app runs it: placement and detection in worker threads; boxes appear when they end."""
+    w = make_window()
+    lt = w.label_tab
+    lt.async_placement = True
+    lt.detector = StubDetector([0, 1, 2])
+    w.open_project(party.folder)
+    i = party.index_of("party.png")
+    lt.open_image(i)
+    ed = lt.editor
+    qtbot.waitUntil(lambda: len(ed.offers) == 2 and not lt.placement_running(), timeout=20000)
+    assert person_of(lt.current_doc()[0].points) == 2
+    detector_calls = lt.service.detector.calls
+    ed.fit_to_window()
+    QApplication.processEvents()
+    click(ed, 100, 60)
+    qtbot.waitUntil(lambda: lt.current_face == 2 and np.isfinite(lt.current_doc()[0].points).all(), timeout=20000)
+    assert person_of(lt.current_doc()[0].points) == 0
+    qtbot.waitUntil(lambda: len(ed.offers) == 1, timeout=5000)
+    # the image was searched once: its detections are kept for every face of it
+    assert lt.service.detector.calls == detector_calls
+    # another image and back: no new search either
+    lt.open_image(party.index_of("zz_solo.png"))
+    qtbot.waitUntil(lambda: not lt.placement_running(), timeout=20000)
+    lt.open_image(i, 2)
+    QApplication.processEvents()
+    assert lt.service.detector.calls == detector_calls + 1 and len(ed.offers) == 1
