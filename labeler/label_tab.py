@@ -6,6 +6,12 @@ unverified. Every edit is an undo command on the image's own stack; unsaved edit
 (:mod:`labeler.recovery`) and saved on image switch, on a timer and on close. When enough images
 are verified the project model is (re)trained in the background
 (:class:`labeler.placement_service.RetrainPolicy`).
+
+Group photos: every face of an image is its own record (face selector, Add face). The image is
+searched for faces once per session (by its first placement, or in the background when it opens
+already labelled); the canvas draws the other faces and the detected faces nobody labelled yet,
+and a click on one, or a box drawn with Alt+drag (or B, then drag), labels that person. A face is
+always placed from the detection that overlaps it, never another person's (:func:`face_detection`).
 """
 
 import os
