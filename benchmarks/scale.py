@@ -16,7 +16,9 @@ to the size asked), each run in its own client process:
   a run of ``--n-kill`` images; outputs missing or different from the undisturbed run, and inputs
   handled more than once (journal lines, stray files);
 * ``client_restart_lost`` / ``client_restart_duplicated``: the client process SIGKILLed a third
-  of the way, then run again to the end (it resumes from its journal); same counts.
+  of the way, then run again to the end (it resumes from its journal); same counts, and
+  ``client_kill_workers_gone_s``: seconds until the killed client's workers had closed (null: still
+  running after 30 s, then killed).
 
 Prints one JSON line last (and the load average, since the machine may be shared).
 """
@@ -34,6 +36,7 @@ import time
 REPO = os.path.abspath(os.path.join(os.path.dirname(__file__), ".."))
 DATASETS = os.environ.get("AAM_DATASETS") or os.path.join(REPO, "..", "shared", "datasets")
 SOURCES = ("lfpw/trainset", "lfpw/testset", "helen/testset")
+ORPHAN_WAIT_S = 30.0
 
 
 def source_images():
@@ -96,7 +99,8 @@ def child(images, out, workers, scheduler=None):
 def run_child(model, images, out, workers, kill_after=None, timeout=None):
     """Run :func:`child` in a new process group; with ``kill_after`` (journal lines) SIGKILL it then.
 
-    Returns the child's summary (None when killed) and whether any of its processes outlived it.
+    Returns the child's summary (None when killed) and, when killed, the seconds until every process
+    it started had ended (None: some were still running after :data:`ORPHAN_WAIT_S` and were killed).
     """
     from labeler.batch import JOURNAL_NAME
 
@@ -120,13 +124,16 @@ def run_child(model, images, out, workers, kill_after=None, timeout=None):
         time.sleep(0.05)
     os.kill(proc.pid, signal.SIGKILL)
     proc.wait()
-    time.sleep(1.0)
-    try:
-        os.killpg(proc.pid, signal.SIGKILL)  # the group this run started: any worker left behind
-        orphans = True
-    except ProcessLookupError:
-        orphans = False
-    return None, orphans
+    # its workers lose the scheduler (it lived in the killed client) and should close by themselves
+    t_kill = time.monotonic()
+    while time.monotonic() - t_kill < ORPHAN_WAIT_S:
+        try:
+            os.killpg(proc.pid, 0)
+        except ProcessLookupError:
+            return None, round(time.monotonic() - t_kill, 1)
+        time.sleep(0.2)
+    os.killpg(proc.pid, signal.SIGKILL)  # the group this run started: workers that did not close
+    return None, None
 
 
 def _count_lines(path):
@@ -245,11 +252,11 @@ def main(argv=None):
 
     # the client SIGKILLed a third of the way, then run again
     out = fresh("out_client_kill")
-    _, orphans = run_child(model, kcoll, out, 2, kill_after=n_kill // 3)
+    _, workers_gone_s = run_child(model, kcoll, out, 2, kill_after=n_kill // 3)
     resumed, _ = run_child(model, kcoll, out, 2)
     lost, dup, _ = lost_and_duplicated(out, kref, n_kill)
     result.update(client_restart_lost=lost, client_restart_duplicated=dup, client_restart_resumed=resumed["skipped"],
-                  client_kill_left_processes=orphans)
+                  client_kill_workers_gone_s=workers_gone_s)
     print(f"client restart: lost {lost}, duplicated {dup}, {resumed['skipped']} resumed", file=sys.stderr)
 
     if not a.skip_rss:

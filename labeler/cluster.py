@@ -34,12 +34,19 @@ from __future__ import annotations
 
 import contextlib
 import hashlib
+import itertools
 import logging
 import os
 
 from aam.errors import ClusterError
 
 from .worker_state import PIN_ENV, pin_threads, register_model_bytes, shipped_model  # noqa: F401 (re-exported)
+
+#: Message batches Dask's connections and scheduler keep for debugging (its default: 1000)
+LOW_LEVEL_LOG_LENGTH = 50
+
+#: Tasks between two clearings of Dask's key cache (see :func:`run_tasks`)
+KEY_CACHE_EVERY = 5000
 
 #: Tasks in flight per worker thread in the sliding window
 WINDOW_PER_THREAD = 4
@@ -129,8 +136,14 @@ def open_client(workers=None, scheduler=None, timeout=30):
 
     if (workers is None) == (not scheduler):
         raise ClusterError("open_client needs either a worker count or a scheduler address")
+    import dask
+
     cluster = None
     with contextlib.ExitStack() as stack:
+        # Dask keeps the last `low-level-log-length` message batches of each connection for its
+        # developers (1000 by default); the scheduler of a local cluster lives in this process, so at
+        # 10^5 tasks those logs would be most of the client's memory
+        stack.enter_context(dask.config.set({"distributed.admin.low-level-log-length": LOW_LEVEL_LOG_LENGTH}))
         if scheduler:
             try:
                 client = distributed.Client(scheduler, timeout=timeout)
@@ -216,23 +229,29 @@ def run_tasks(func, jobs, handle, client=None, window=None, label="task"):
             n += 1
         return n
     distributed = require_distributed()
+    from dask.utils import key_split
+
     window = int(window or default_window(client))
     it = iter(jobs)
+    group = f"{label}-{os.urandom(6).hex()}"  # one task group per run: the scheduler keeps per-group state
     pending = distributed.as_completed()
     meta = {}  # future key -> (tag, job), at most `window` entries
 
-    def submit_next():
+    def submit(count):
+        """Submit up to ``count`` more jobs in one message to the scheduler; False when none are left."""
         nonlocal n
-        for tag, job in it:
-            fut = client.submit(func, job, key=f"{label}-{n}-{os.urandom(6).hex()}", pure=False)
+        batch = list(itertools.islice(it, count))
+        if not batch:
+            return False
+        futs = client.map(func, [job for _, job in batch], key=[(group, n + j) for j in range(len(batch))],
+                          pure=False)
+        for fut, (tag, job) in zip(futs, batch):
             meta[fut.key] = (tag, job)
             pending.add(fut)
-            n += 1
-            return True
-        return False
+        n += len(batch)
+        return True
 
-    while len(meta) < window and submit_next():
-        pass
+    more = submit(window)
     for fut in pending:
         tag, job = meta.pop(fut.key)
         if fut.status == "cancelled":
@@ -247,5 +266,11 @@ def run_tasks(func, jobs, handle, client=None, window=None, label="task"):
             handle(tag, job, fut.result(), None)
         fut.release()
         del fut
-        submit_next()
+        if more and len(meta) <= window // 2:  # refill half a window at a time: fewer, larger messages
+            more = submit(window - len(meta))
+            done = n - len(meta)
+            if done // KEY_CACHE_EVERY != (done - window) // KEY_CACHE_EVERY:
+                # dask.utils.key_split memoises up to 100,000 task keys (a pure speed-up); with a local
+                # cluster its scheduler runs in this process, so 10^5 tasks would grow it all run long
+                key_split.cache_clear()
     return n
