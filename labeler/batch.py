@@ -651,6 +651,10 @@ def annotate(model_path, images, out, fmt="project", *, workers=None, scheduler=
             ship_model(client, data)
             bar.t0 = time.perf_counter()  # throughput of the fitting, not of the cluster's start
             run_tasks(fit_image_task, jobs(), handle, client=client, window=window, label="annotate")
+    except BaseException:
+        if fmt == "project":
+            target.project.close()  # give the write lock back; what was saved stays saved
+        raise
     finally:
         journal.close()
     extra = target.finish(journal_path) if fmt == "project" else target.finish(inputs())
