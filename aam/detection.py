@@ -1,4 +1,4 @@
-"""Rotation-invariant face detection over orientation bins, with priorities and tracking (paper §3.3).
+"""Rotation-invariant face detection over orientation bins, searched by priority (paper §3.3).
 
 OpenCV's frontal Haar cascades only find faces within about ±15° of upright. To find a face at any
 roll, the image (or a region of interest) is rotated into a set of *orientation bins* and the
