@@ -13,8 +13,9 @@ from .fitting.base import FitResult
 from .fitting.lucas_kanade import FITTERS
 
 #: Iteration cap of the AAM refinement after the cascade (``'cascade+accurate'``), finest level only.
-#: On LFPW two Wiberg iterations give nearly all the gain (0.0389 vs 0.0392 after five) at 9 ms.
-REFINE_MAX_ITERS = 2
+#: On LFPW one Wiberg iteration after the cascade gives all the gain (0.0356 -> 0.0348 mean NME;
+#: two give 0.0348 too, three 0.0351).
+REFINE_MAX_ITERS = 1
 
 #: Iteration cap per level of the plain AAM fitters when ``max_iters`` is not given.
 DEFAULT_MAX_ITERS = 20
@@ -177,7 +178,7 @@ class AAM:
             (the cascade, then that AAM fitter at the finest level). :attr:`best_fitter` names
             the most accurate one the model has.
         max_iters : int or sequence of int, optional
-            Iteration cap per level of the AAM fitter (default 20; after a cascade, 2 at the
+            Iteration cap per level of the AAM fitter (default 20; after a cascade, 1 at the
             finest level only). A sequence gives one cap per level; the cascade always runs all
             its stages.
         tol : float
