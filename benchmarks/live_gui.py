@@ -54,6 +54,8 @@ def main(argv=None):
     ap.add_argument("--train", type=int, default=60, help="renders the AAM is trained on")
     ap.add_argument("--size", default="1500x950", help="main window size")
     ap.add_argument("--quality", default=None, help="head view quality preset (default: the view's default)")
+    ap.add_argument("--look", choices=("realistic", "classic"), default=None,
+                    help="head view look (default: the view's, realistic); classic for a same-conditions baseline")
     ap.add_argument("--front", choices=("animate", "label"), default="animate", help="tab in front")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--default-samples", type=int, default=None,
@@ -109,11 +111,19 @@ def main(argv=None):
     panel.show_error_dialogs = False
     tab.show_error_dialogs = False
     dock.setVisible(True)
-    win.tabs.setCurrentWidget(tab if args.front == "animate" else win.label_tab)
+    # the tabs may be wrapped (scroll areas): pick them by their titles
+    want = "Animate" if args.front == "animate" else "Label"
+    titles = [win.tabs.tabText(i) for i in range(win.tabs.count())]
+    if want not in titles:
+        print(f"no {want} tab in the main window (tabs: {titles})", file=sys.stderr)
+        return 1
+    win.tabs.setCurrentIndex(titles.index(want))
     win.show()
     view = tab.view
     if args.quality is not None:
         view.set_quality(args.quality)
+    if args.look is not None:
+        view.set_renderer_option("look", args.look)
 
     def pump(seconds, until=None):
         end = time.perf_counter() + seconds
@@ -188,6 +198,7 @@ def main(argv=None):
     out = {
         "benchmark": "live_gui", "window": [w, h], "front_tab": args.front, "seconds": round(elapsed, 2),
         "video_fps": 60, "video_size": [640, 480], "quality": view.quality,
+        "look": view.renderer.look if view.renderer is not None else None,
         "head_view_px": [view.width(), view.height()], "head_render_px": list(view.render_size()),
         "frame_label_px": [panel.frame_view.width(), panel.frame_view.height()],
         "frames_shown_per_s": round(min(head_new, label_new) / elapsed, 2),

@@ -94,7 +94,11 @@ uniform float u_specular;          // rho_s of the skin specular
 uniform float u_phong_specular;
 uniform float u_phong_shininess;
 uniform float u_exposure;
+#if SHADOW_TAPS >= 4
 uniform sampler2DShadow u_shadow_map; // key light depth, compare mode
+#else
+uniform sampler2D u_shadow_map;    // key light depth, plain texels (compared here)
+#endif
 uniform vec2 u_shadow_texel;       // 1 / shadow map size
 uniform float u_shadow_bias;       // depth bias (shadow map depth units)
 uniform float u_shadow_normal_offset; // world units along the normal
@@ -162,7 +166,18 @@ float shadow_factor(vec3 N, vec3 L) {
                  + texture(u_shadow_map, vec3(p.xy + vec2(-o.x, o.y), ref))
                  + texture(u_shadow_map, vec3(p.xy + vec2(o.x, o.y), ref)));
 #else
-    return texture(u_shadow_map, vec3(p.xy, ref));   // one bilinear 2x2 comparison
+    // one 2x2 comparison, bilinearly weighted, from plain texel fetches: llvmpipe's
+    // depth-compare sampler costs more than these four fetches
+    vec2 size = 1.0 / u_shadow_texel;
+    vec2 t = p.xy * size - 0.5;
+    ivec2 i0 = ivec2(floor(t));
+    vec2 f = t - vec2(i0);
+    ivec2 hi = ivec2(size) - 1;
+    float a = step(ref, texelFetch(u_shadow_map, clamp(i0, ivec2(0), hi), 0).r);
+    float b = step(ref, texelFetch(u_shadow_map, clamp(i0 + ivec2(1, 0), ivec2(0), hi), 0).r);
+    float c = step(ref, texelFetch(u_shadow_map, clamp(i0 + ivec2(0, 1), ivec2(0), hi), 0).r);
+    float d = step(ref, texelFetch(u_shadow_map, clamp(i0 + ivec2(1, 1), ivec2(0), hi), 0).r);
+    return mix(mix(a, b, f.x), mix(c, d, f.x), f.y);
 #endif
 #else
     return 1.0;

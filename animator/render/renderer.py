@@ -468,6 +468,8 @@ class HeadRenderer:
         self._normal_tex = self._rough_tex = None
         self._materials = None
         self._light_vp = None
+        self._shadow_key, self._shadow_age = None, 0
+        self._mesh_serial = 0
         self._groups = ()        # (kind, first face, count, culled) per draw, see set_mesh
         self.look = "realistic"
         self.ambient_sh = None   # (9, 3) SH coefficients; None: animator.render.lighting.studio_environment
@@ -643,6 +645,7 @@ class HeadRenderer:
                     groups.append((int(k), first, count, c))
                     first += count
         self._groups = tuple(groups)
+        self._mesh_serial += 1
         self._ibo = self.ctx.buffer(np.ascontiguousarray(f[order], dtype="u4").tobytes())
         if reframe:
             lo, hi = v.min(axis=0), v.max(axis=0)
@@ -844,6 +847,10 @@ class HeadRenderer:
             put("u_shadow_bias", float(self.shadow_bias_texels * (2.0 / size) / 3.0))
             put("u_shadow_normal_offset", float(self.shadow_normal_offset_texels * 2.0 * self._radius / size))
             put("u_shadow_map", 3)
+            # a depth-compare sampler for the PCF taps, plain texels for the one-tap path
+            cmp = "<=" if self.quality.shadow_taps >= 4 else ""
+            if self._shadow_tex.compare_func != cmp:
+                self._shadow_tex.compare_func = cmp
             self._shadow_tex.use(3)
         m = self._materials
         if m is not None and m.eye_centers is not None:
@@ -911,15 +918,24 @@ class HeadRenderer:
         ld = np.asarray(self.light_dir if light_dir is None else light_dir, dtype=np.float64)
         # the head's bounding sphere in world space: the model matrix turns it about the centre
         self._light_vp = light_view_projection(ld, self._center, self._radius)
+        key = (ld.tobytes(), cam.model.tobytes(), size, self._mesh_serial)
+        if key == self._shadow_key and self._shadow_age < max(int(self.quality.shadow_refresh), 1) - 1:
+            self._shadow_age += 1          # only the vertices moved: the map is recent enough
+            return
+        self._shadow_key, self._shadow_age = key, 0
         self._shadow_prog["u_light_mvp"].write(_gl_matrix(self._light_vp @ cam.model))
         self._shadow_fbo.use()
         self._shadow_fbo.viewport = (0, 0, size, size)
         self._shadow_fbo.clear(depth=1.0)
         self.ctx.enable(moderngl.DEPTH_TEST)
-        self.ctx.disable(moderngl.CULL_FACE)
+        # closed parts with their back faces (seen from the light) culled, as in the main pass;
         # lashes cast no useful shadow (they are drawn as sparse strands)
-        n = sum(c for k, _, c, _ in self._groups if k != 3)
-        self._shadow_vao.render(moderngl.TRIANGLES, vertices=3 * n, first=0)
+        for kind, first, count, closed in self._groups:
+            if kind == 3:
+                continue
+            (self.ctx.enable if closed else self.ctx.disable)(moderngl.CULL_FACE)
+            self._shadow_vao.render(moderngl.TRIANGLES, vertices=3 * count, first=3 * first)
+        self.ctx.disable(moderngl.CULL_FACE)
 
     @_gl
     def render_to(self, framebuffer, viewport=None, mode: str | None = None, yaw: float = 0.0,
