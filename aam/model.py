@@ -175,8 +175,9 @@ class AAM:
         fitter : str
             One of :attr:`fitters`: ``'fast'`` (project-out IC), ``'accurate'`` (Wiberg IC),
             ``'cascade'`` (learned cascade alone), ``'cascade+fast'`` or ``'cascade+accurate'``
-            (the cascade, then that AAM fitter at the finest level). :attr:`best_fitter` names
-            the most accurate one the model has.
+            (the cascade, then that AAM fitter at the finest level); ``'best'`` runs
+            :attr:`best_fitter` (the most accurate one the model has), ``'quickest'``
+            :attr:`fast_fitter`.
         max_iters : int or sequence of int, optional
             Iteration cap per level of the AAM fitter (default 20; after a cascade, 1 at the
             finest level only). A sequence gives one cap per level; the cascade always runs all
@@ -260,8 +261,14 @@ class AAM:
         result.appearance_params = None if c is None else np.asarray(c)
         return result
 
+    def resolve_fitter(self, fitter):
+        """The fitter a name stands for: ``'best'`` is :attr:`best_fitter`, ``'quickest'``
+        :attr:`fast_fitter`, any other name itself (checked by :meth:`fit`)."""
+        return {"best": self.best_fitter, "quickest": self.fast_fitter}.get(fitter, fitter)
+
     def _parse_fitter(self, fitter):
         """``(use_cascade, aam_fitter_or_None)`` for a fitter name, or a ModelError naming the choices."""
+        fitter = self.resolve_fitter(fitter)
         if fitter not in self.fitters:
             extra = "" if self.cascade is not None else " (cascade fitters need a model trained with cascade_stages)"
             raise ModelError(f"unknown fitter {fitter!r}; this model has {', '.join(self.fitters)}{extra}")

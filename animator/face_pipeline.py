@@ -68,9 +68,10 @@ ANIMATE_SETTINGS = {"fitter": "fast", "max_iters": 10, "start_scales": MULTI_STA
 
 #: Settings of landmark fitting on photos: the ``fit`` command's defaults, ``evaluate --init
 #: detect``, the Label tab's placement refinement and the Train tab's held-out evaluation (these
-#: two choose the face overlapping the annotation instead, where there is one): the accurate
-#: fitter, the largest face (the subject of a photo), one start, no tracking
-FIT_SETTINGS = {"fitter": "accurate", "max_iters": 20, "start_scales": (1.0,), "face_choice": "largest",
+#: two choose the face overlapping the annotation instead, where there is one): the model's best
+#: fitter (its learned cascade then Wiberg when it has a cascade, else Wiberg) with its default
+#: iterations, the largest face (the subject of a photo), one start, no tracking
+FIT_SETTINGS = {"fitter": "best", "max_iters": None, "start_scales": (1.0,), "face_choice": "largest",
                 "tracking": False}
 
 
@@ -236,9 +237,11 @@ class FacePipeline:
         Solves the weights of accepted shapes; None: no weights (fitting and labelling).
     detector : aam.detection.RotationInvariantDetector, optional
         Default: rolls up to +-90 degrees.
-    fitter : {"fast", "accurate"}
-    max_iters : int
-        Fitter iterations per scale.
+    fitter : str
+        One of the model's :attr:`~aam.model.AAM.fitters`, or ``"best"`` (the most accurate the
+        model has: the cascade then Wiberg when it carries a cascade) or ``"quickest"``.
+    max_iters : int or None
+        AAM fitter iterations per scale (None: the model's default, 20, or 1 after a cascade).
     start_scales : sequence of float
         A fit from a detection starts from the box scaled by each of these and keeps the lowest
         cost (:func:`aam.placement.fit_from_detection`); tracked frames start from the last
@@ -291,8 +294,9 @@ class FacePipeline:
         from aam.detection import RotationInvariantDetector
         from aam.tracking import FaceTracker
 
-        if fitter not in ("fast", "accurate"):
-            raise ModelError(f"unknown fitter {fitter!r}; use 'fast' or 'accurate'")
+        known = tuple(model.fitters) + ("best", "quickest")
+        if fitter not in known:
+            raise ModelError(f"unknown fitter {fitter!r}; this model has {', '.join(known)}")
         if face_choice not in FACE_CHOICES:
             raise ModelError(f"unknown face choice {face_choice!r}; use one of {', '.join(FACE_CHOICES)}")
         if transform not in ("similarity", "affine"):
@@ -311,7 +315,8 @@ class FacePipeline:
         self.solver = solver
         self.detector = detector if detector is not None else RotationInvariantDetector(max_roll_deg=90)
         self.tracker = FaceTracker(self.detector, template=self.template, calibration=placement_calibration)
-        self.fitter, self.max_iters, self.tracking = fitter, int(max_iters), bool(tracking)
+        self.fitter, self.tracking = model.resolve_fitter(fitter), bool(tracking)
+        self.max_iters = None if max_iters is None else int(max_iters)
         self.face_choice, self.stop_at_first, self.transform = face_choice, bool(stop_at_first), transform
         self.placement_calibration = placement_calibration
         self.max_cost_ratio = float(max_cost_ratio)

@@ -17,6 +17,11 @@ import numpy as np  # noqa: E402
 from aam.errors import WorkbenchError  # noqa: E402
 
 
+#: what ``--fitter`` accepts (:meth:`aam.model.AAM.fit`; cascade fitters need a model trained with
+#: ``--fitter-stages``)
+FITTER_CHOICES = ["best", "quickest", "fast", "accurate", "cascade", "cascade+fast", "cascade+accurate"]
+
+
 def _add_train(sub):
     p = sub.add_parser("train", help="train an AAM from a labelled folder or a labelling project")
     p.add_argument("data", help="folder of images with same-named .pts/.asf files, or a labelling project folder")
@@ -98,7 +103,8 @@ def _add_fit(sub):
     p.add_argument("--init", default="detect", choices=["bbox", "detect"],
                    help="start from the face detector (default) or from --bbox (whole image when omitted)")
     p.add_argument("--bbox", help="x,y,width,height of the face, for --init bbox")
-    p.add_argument("--fitter", default=FIT_SETTINGS["fitter"], choices=["fast", "accurate"])
+    p.add_argument("--fitter", default=FIT_SETTINGS["fitter"], choices=FITTER_CHOICES,
+                   help="best (default): the most accurate fitter the model has; quickest: its fastest")
     p.add_argument("--max-iters", type=int, default=FIT_SETTINGS["max_iters"], help="fitter iterations per scale")
     p.add_argument("--face", default=FIT_SETTINGS["face_choice"], choices=["largest", "best"],
                    help="which of several detected faces to fit (largest, or highest detector score)")
@@ -190,6 +196,8 @@ def cmd_fit(args):
 
 
 def _add_evaluate(sub):
+    from animator.face_pipeline import FIT_SETTINGS
+
     p = sub.add_parser("evaluate", help="fit a model to a labelled folder and report NME, AUC, failures, speed")
     p.add_argument("model")
     p.add_argument("data", help="folder of images with .pts/.asf ground truth")
@@ -197,7 +205,8 @@ def _add_evaluate(sub):
                    help="perturbed (default: 4%% similarity noise, seeded by image index), detect (the fit "
                         "command's detector and fit, on the face overlapping the annotation), or a JSON file of "
                         "start shapes")
-    p.add_argument("--fitter", default="accurate", choices=["fast", "accurate"])
+    p.add_argument("--fitter", default=FIT_SETTINGS["fitter"], choices=FITTER_CHOICES,
+                   help="best (default): the most accurate fitter the model has; quickest: its fastest")
     p.add_argument("--limit", type=int, help="only the first N images")
     p.add_argument("--json", action="store_true", help="print one JSON line")
     from .cluster import add_cluster_arguments
@@ -278,7 +287,7 @@ def map_to_image(shape, file_gt, gt):
     return (shape + 0.5) * s - 0.5
 
 
-def evaluate(model, data, init="perturbed", fitter="accurate", limit=None, progress=None):
+def evaluate(model, data, init="perturbed", fitter="best", limit=None, progress=None):
     """Fit ``model`` to every labelled image of ``data``; return a JSON-ready summary dict.
 
     ``init="detect"`` runs the ``fit`` command's :class:`~animator.face_pipeline.FacePipeline`
@@ -331,7 +340,8 @@ def evaluate(model, data, init="perturbed", fitter="accurate", limit=None, progr
         if progress:
             progress(i + 1, len(items), f"{os.path.basename(it.image_path)} nme {errors[-1]:.3f}")
     out = summary(errors)
-    out.update({"fit_ms_median": float(np.median(times)) if times else None, "fitter": fitter, "init": init,
+    out.update({"fit_ms_median": float(np.median(times)) if times else None, "fitter": model.resolve_fitter(fitter),
+                "init": init,
                 "images": len(items), "misses": misses, "skipped": skipped})
     if init == "detect":
         out["rejected"] = rejected  # fits the component's judge rejected (scored as fitted)
@@ -378,7 +388,8 @@ def _add_annotate(sub):
     p.add_argument("--format", default="project", choices=ANNOTATE_FORMATS,
                    help="project: 'auto' records the GUI opens (default); pts/json: one file per face; "
                         "coco: per-image .json and one annotations.coco.json. Rejected fits go to review")
-    p.add_argument("--fitter", default=FIT_SETTINGS["fitter"], choices=["fast", "accurate"])
+    p.add_argument("--fitter", default=FIT_SETTINGS["fitter"], choices=FITTER_CHOICES,
+                   help="best (default): the most accurate fitter the model has; quickest: its fastest")
     p.add_argument("--max-iters", type=int, default=FIT_SETTINGS["max_iters"], help="fitter iterations per scale")
     p.add_argument("--face", default=FIT_SETTINGS["face_choice"], choices=["largest", "best"])
     p.add_argument("--start-scales", type=float, nargs="+", default=list(FIT_SETTINGS["start_scales"]))

@@ -65,7 +65,7 @@ def nme_errors(preds, gts, template):
     return np.array(errors_of(preds, gts, template))
 
 
-def evaluate_model(model, items, template, fitter="accurate", progress=None):
+def evaluate_model(model, items, template, fitter="best", progress=None):
     """Fit ``model`` to held-out ``[(image_path, shape)]`` as ``aam-workbench evaluate --init detect`` does.
 
     Each image goes through the ``fit`` command's :class:`animator.face_pipeline.FacePipeline`

@@ -171,3 +171,26 @@ def test_cascade_improves_real_photos():
         start_err.append(nme(start, gt, IBUG68))
         casc_err.append(nme(model.fit(img, start, fitter="cascade").shape, gt, IBUG68))
     assert np.mean(casc_err) < 0.7 * np.mean(start_err), (start_err, casc_err)
+
+
+def test_photo_fitting_and_placement_use_the_best_fitter(cascade_model):
+    """``fit``, the Label tab's placement refinement and the Train tab's evaluation build their
+    chain from FIT_SETTINGS, whose 'best' is the cascade then Wiberg on a model that has one."""
+    from animator.face_pipeline import FIT_SETTINGS, fit_pipeline
+    from labeler.placement_service import PlacementService
+
+    model, images, shapes = cascade_model
+    assert FIT_SETTINGS["fitter"] == "best"
+    assert model.resolve_fitter("best") == "cascade+accurate" and model.resolve_fitter("quickest") == "cascade"
+    face = fit_pipeline(model)
+    assert face.fitter == "cascade+accurate"
+    svc = PlacementService(IBUG68)
+    svc.set_model(model, 28)
+    assert svc.face.fitter == "cascade+accurate"
+    gt = shapes[1]
+    start = perturbed_start(model.reference_shape, gt, seed=11, noise=0.04)
+    best = model.fit(images[1], start, fitter="best")
+    assert np.array_equal(best.shape, model.fit(images[1], start, fitter="cascade+accurate").shape)
+    assert nme(best.shape, gt, IBUG68) < 0.5 * nme(start, gt, IBUG68)
+    with pytest.raises(ModelError, match="unknown fitter"):
+        fit_pipeline(model, fitter="wiberg")
