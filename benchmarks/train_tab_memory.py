@@ -263,7 +263,7 @@ def main(argv=None):
         cli_cmd = [sys.executable, "-m", "labeler.cli", "train", cli_data, "--out", cli_model, "--template", "ibug68",
                    "--features", params["features"], "--scales", *map(str, params["scales"]),
                    "--n-shape", *map(str, params["n_shape"]), "--n-appearance", *map(str, params["n_appearance"]),
-                   "--diagonal", str(params["diagonal"])]
+                   "--diagonal", str(params["diagonal"]), "--fitter-stages", str(params["cascade_stages"])]
         print(f"cli: training {len(pairs)} images ...", file=sys.stderr)
         rss, wall, _, _ = measure(cli_cmd, env)
         from aam.model_io import load_aam

@@ -123,7 +123,7 @@ class TrainTab(QWidget):
         params = QGroupBox("Training")
         pf = QFormLayout(params)
         self.features = QComboBox()
-        self.features.addItems(["igo", "intensity"])
+        self.features.addItems(["igo", "intensity", "hog", "dsift"])
         self.scales = QComboBox()
         self.scales.addItems(list(SCALE_CHOICES))
         self.n_shape = QSpinBox()
@@ -135,6 +135,11 @@ class TrainTab(QWidget):
         self.diagonal = QSpinBox()
         self.diagonal.setRange(50, 400)
         self.diagonal.setValue(150)
+        self.cascade_stages = QSpinBox()
+        self.cascade_stages.setRange(0, 10)
+        self.cascade_stages.setValue(4)
+        self.cascade_stages.setToolTip("Stages of the learned cascaded fitter trained with the AAM (0: none). "
+                                       "Fitting and placement use the cascade then Wiberg when there is one.")
         self.holdout = QDoubleSpinBox()
         self.holdout.setRange(0.0, 0.5)
         self.holdout.setSingleStep(0.05)
@@ -144,6 +149,7 @@ class TrainTab(QWidget):
         pf.addRow("Shape modes (finest)", self.n_shape)
         pf.addRow("Appearance modes (finest)", self.n_app)
         pf.addRow("Reference diagonal (px)", self.diagonal)
+        pf.addRow("Cascaded fitter stages", self.cascade_stages)
         pf.addRow("Held out for evaluation", self.holdout)
         self.train_btn = QPushButton("Train from verified images")
         self.train_btn.clicked.connect(self.start_training)
@@ -318,7 +324,8 @@ class TrainTab(QWidget):
         n_shape = tuple(max(1, min(int(round(ns * s ** 0.5)), n_train - 1)) for s in scales)
         n_app = tuple(max(1, min(int(round(na * s ** 0.5)), n_train - 1)) for s in scales)
         return {"features": self.features.currentText(), "scales": scales, "n_shape": n_shape,
-                "n_appearance": n_app, "diagonal": float(self.diagonal.value())}
+                "n_appearance": n_app, "diagonal": float(self.diagonal.value()),
+                "cascade_stages": int(self.cascade_stages.value())}
 
     # ------------------------------------------------------------------ training
     @guarded("Cannot start training")
