@@ -392,11 +392,16 @@ def iter_image_inputs(images):
 # ============================================================================ annotate
 
 
+def _iters(v):
+    """An iteration count, or None (the fitter's own default)."""
+    return None if v is None else int(v)
+
+
 def _fit_settings(fitter, max_iters, face_choice, start_scales):
     from animator.face_pipeline import FIT_SETTINGS
 
     return {"fitter": fitter or FIT_SETTINGS["fitter"],
-            "max_iters": int(max_iters if max_iters is not None else FIT_SETTINGS["max_iters"]),
+            "max_iters": _iters(max_iters if max_iters is not None else FIT_SETTINGS["max_iters"]),
             "face_choice": face_choice or FIT_SETTINGS["face_choice"],
             "start_scales": [float(x) for x in (start_scales or FIT_SETTINGS["start_scales"])], "init": "detect",
             "bbox": None}
@@ -689,7 +694,7 @@ def fit_on_cluster(args, start_fn=None, log=None):
     log = log or sys.stderr
     data, model = read_model_bytes(args.model)
     digest = hashlib.sha256(data).hexdigest()
-    settings = {"fitter": args.fitter, "max_iters": int(args.max_iters), "face_choice": args.face,
+    settings = {"fitter": args.fitter, "max_iters": _iters(args.max_iters), "face_choice": args.face,
                 "start_scales": [float(x) for x in args.start_scales], "init": args.init, "bbox": args.bbox}
     skey = settings_key({**settings, "format": args.format})
     if args.out:
@@ -720,9 +725,9 @@ def fit_on_cluster(args, start_fn=None, log=None):
         path, stamp = tag
         error = error if error is not None else result.get("error")
         if error is None and not result["accepted"]:
-            error = f"{path}: {result['reason']}"
+            error = result["reason"]
         if error is not None:
-            print(f"error: {error}", file=log)
+            print(f"error: {error if path in error else f'{path}: {error}'}", file=log)
             failures += 1
             return
         folder, out = target(path)
@@ -752,7 +757,7 @@ def fit_on_cluster(args, start_fn=None, log=None):
 # ============================================================================ evaluate on a cluster
 
 
-def evaluate_on_cluster(model_path, data, init="perturbed", fitter="accurate", limit=None, progress=None,
+def evaluate_on_cluster(model_path, data, init="perturbed", fitter="best", limit=None, progress=None,
                         workers=None, scheduler=None, starts=None, map_fn=None):
     """:func:`labeler.cli.evaluate` with each image fitted on a cluster; returns the same summary dict.
 
@@ -853,7 +858,7 @@ def animate_on_cluster(args, log=None):
                            "frames depend on the previous one (run it without them)")
     paths = src.paths[: args.max_frames]
     data, _ = read_model_bytes(args.model)
-    settings = {"fitter": args.fitter, "max_iters": int(args.max_iters), "face_choice": args.face,
+    settings = {"fitter": args.fitter, "max_iters": _iters(args.max_iters), "face_choice": args.face,
                 "start_scales": [float(x) for x in args.start_scales]}
     solver = {"db": args.db, "smoothing": args.smoothing, "alpha": args.alpha, "pose_aware": args.pose_aware,
               "focal": args.focal}
