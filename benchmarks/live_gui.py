@@ -18,6 +18,9 @@ Counted, all in the GUI thread:
 as shown when both the head and the frame reached the screen). ``pipeline_fps`` is the worker's
 rate (frames fitted per second, dropped ones excluded) from the same run, beside it.
 ``gui_ms`` breaks down the GUI thread's time per result (head draw, result display, ...).
+On a machine shared with other work the GUI process may not get a core: ``gui_process_cpu_per_s``
+is the CPU it got, and ``frames_shown_per_gui_cpu_s`` the frames it shows per CPU-second (what one
+free core would allow at most), which depends far less on the load than the rates do.
 
 Needs an X display with OpenGL 3.3 (Mesa llvmpipe under Xvfb here); without ``DISPLAY`` it
 re-runs itself under ``xvfb-run`` when that exists. The last line printed is one JSON object.
@@ -211,6 +214,8 @@ def main(argv=None):
         "gui_ms": {k: round(float(np.median(v)), 3) for k, v in sorted(show_ms.items()) if v},
         "head_paint_ms_median": round(float(np.median(paint_ms)), 3) if paint_ms else None,
         "gui_process_cpu_per_s": round(cpu_gui_process / elapsed, 3),
+        # load-independent: frames shown per CPU-second of this process (its threads and llvmpipe's)
+        "frames_shown_per_gui_cpu_s": round(min(head_new, label_new) / max(cpu_gui_process, 1e-9), 2),
         "gl_renderer": gl.get("GL_RENDERER"), "cpu_count": os.cpu_count(),
         "loadavg_before": [round(x, 2) for x in load0],
         "loadavg_after": [round(x, 2) for x in os.getloadavg()],

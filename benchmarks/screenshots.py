@@ -82,6 +82,17 @@ def pump(app, seconds=0.0, until=None, timeout=120.0):
         time.sleep(0.02)
 
 
+def show_tab(win, widget):
+    """Bring the tab holding ``widget`` to the front (tabs may be wrapped, e.g. in scroll areas)."""
+    tabs = win.tabs
+    for i in range(tabs.count()):
+        page = tabs.widget(i)
+        if page is widget or page.isAncestorOf(widget):
+            tabs.setCurrentIndex(i)
+            return
+    raise LookupError(f"no tab holds {type(widget).__name__}")
+
+
 def main(argv=None):
     argv = sys.argv[1:] if argv is None else argv
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -127,13 +138,13 @@ def main(argv=None):
     proj = win.project
     pick = next((i for i in range(len(proj)) if proj.record(i).action == "smile"), 0)
     win.label_tab.open_image(pick)
-    win.tabs.setCurrentWidget(win.label_tab)
+    show_tab(win, win.label_tab)
     pump(app, 2.0)
     shots["label"] = save_png(win.grab().toImage(), os.path.join(args.out, "label.png"), args.max_kb)
 
     # ---- Train tab: the real button, worker thread, held-out CED
     t0 = time.perf_counter()
-    win.tabs.setCurrentWidget(win.train_tab)
+    show_tab(win, win.train_tab)
     win.train_tab.start_training()
     ok = pump(app, until=lambda: win.train_tab.evaluation is not None or win.train_tab.last_error is not None,
               timeout=400)
@@ -146,7 +157,7 @@ def main(argv=None):
 
     # ---- Animate tab: run the trained model on a held-out render with a clear expression
     tab = win.animator_tab
-    win.tabs.setCurrentWidget(tab)
+    show_tab(win, tab)
     animate = {"available": hasattr(tab, "run_on")}
     if hasattr(tab, "run_on"):
         held = [p for p, _ in win.train_tab.heldout_items]
