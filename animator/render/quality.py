@@ -31,10 +31,6 @@ class Quality:
         Shadow map resolution (square).
     shadow_taps : int
         PCF taps per shaded pixel (1, 4 or 9), each a bilinear 2x2 depth comparison.
-    shadow_refresh : int
-        Re-render the shadow map every this many frames while only the vertices change (an
-        expression moves them millimetres); a new pose, light or mesh re-renders it at once.
-        The depth pass costs llvmpipe about as much CPU as shading the draft image.
     detail : bool
         Tiling pore/wrinkle normal and roughness map on the skin.
     """
@@ -45,7 +41,6 @@ class Quality:
     shadows: bool = True
     shadow_size: int = 1024
     shadow_taps: int = 9
-    shadow_refresh: int = 1
     detail: bool = True
 
     def with_(self, **changes) -> "Quality":
@@ -54,8 +49,7 @@ class Quality:
 
 
 QUALITY_PRESETS = {
-    "draft": Quality("draft", view_scale=0.4, samples=0, shadows=True, shadow_size=256, shadow_taps=1,
-                     shadow_refresh=3, detail=False),
+    "draft": Quality("draft", view_scale=0.5, samples=0, shadows=True, shadow_size=256, shadow_taps=1, detail=False),
     "high": Quality("high", view_scale=1.0, samples=4, shadows=True, shadow_size=1024, shadow_taps=9, detail=True),
 }
 #: the preset interactive views and the live pipeline use unless told otherwise

@@ -468,8 +468,6 @@ class HeadRenderer:
         self._normal_tex = self._rough_tex = None
         self._materials = None
         self._light_vp = None
-        self._shadow_key, self._shadow_age = None, 0
-        self._mesh_serial = 0
         self._groups = ()        # (kind, first face, count, culled) per draw, see set_mesh
         self.look = "realistic"
         self.ambient_sh = None   # (9, 3) SH coefficients; None: animator.render.lighting.studio_environment
@@ -645,7 +643,6 @@ class HeadRenderer:
                     groups.append((int(k), first, count, c))
                     first += count
         self._groups = tuple(groups)
-        self._mesh_serial += 1
         self._ibo = self.ctx.buffer(np.ascontiguousarray(f[order], dtype="u4").tobytes())
         if reframe:
             lo, hi = v.min(axis=0), v.max(axis=0)
@@ -918,11 +915,6 @@ class HeadRenderer:
         ld = np.asarray(self.light_dir if light_dir is None else light_dir, dtype=np.float64)
         # the head's bounding sphere in world space: the model matrix turns it about the centre
         self._light_vp = light_view_projection(ld, self._center, self._radius)
-        key = (ld.tobytes(), cam.model.tobytes(), size, self._mesh_serial)
-        if key == self._shadow_key and self._shadow_age < max(int(self.quality.shadow_refresh), 1) - 1:
-            self._shadow_age += 1          # only the vertices moved: the map is recent enough
-            return
-        self._shadow_key, self._shadow_age = key, 0
         self._shadow_prog["u_light_mvp"].write(_gl_matrix(self._light_vp @ cam.model))
         self._shadow_fbo.use()
         self._shadow_fbo.viewport = (0, 0, size, size)
