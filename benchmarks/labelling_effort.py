@@ -30,6 +30,9 @@ import time
 
 import numpy as np
 
+from animator.face_pipeline import FIT_SETTINGS
+from labeler.placement_service import PROJECT_CASCADE_STAGES
+
 RANGES = (("1-10", 1, 10), ("11-30", 11, 30), ("31-100", 31, 100), ("101+", 101, None))
 
 
@@ -61,8 +64,8 @@ def overlapping_detection(detections, shape):
     return max(own, key=lambda d: box_iou(d.box, fb)) if own else None
 
 
-def simulate(items, template, every=10, min_verified=8, threshold=0.05, seconds_per_point=1.5, fitter="accurate",
-             max_iters=20, log=None):
+def simulate(items, template, every=10, min_verified=8, threshold=0.05, seconds_per_point=1.5, fitter="best",
+             max_iters=None, log=None, cascade_stages=PROJECT_CASCADE_STAGES):
     """Run the simulation over ``items`` (``aam.dataset.LabelledImage``, one per annotated face) and
     return the summary dict.
 
@@ -114,7 +117,7 @@ def simulate(items, template, every=10, min_verified=8, threshold=0.05, seconds_
                 f"{dragged.mean():.3f} (baseline {b_dragged.mean():.3f})")
         if svc.wants_training(len(shapes)):
             tt = time.perf_counter()
-            model = train_project_model(images, shapes, template)
+            model = train_project_model(images, shapes, template, cascade_stages=cascade_stages)
             svc.set_model(model, len(shapes))
             train_s += time.perf_counter() - tt
             retrains += 1
@@ -157,7 +160,10 @@ def main(argv=None):
     ap.add_argument("--min-verified", type=int, default=8, help="first model after this many verified images")
     ap.add_argument("--threshold", type=float, default=0.05, help="drag threshold x normalising distance")
     ap.add_argument("--seconds-per-point", type=float, default=1.5)
-    ap.add_argument("--fitter", default="accurate", choices=("accurate", "fast"))
+    ap.add_argument("--fitter", default=FIT_SETTINGS["fitter"],
+                    help="fitter of the placement refinement (default: the app's, the model's best)")
+    ap.add_argument("--cascade-stages", type=int, default=PROJECT_CASCADE_STAGES,
+                    help="cascade stages of each project model (default: the app's; 0: AAM only)")
     ap.add_argument("--quiet", action="store_true")
     a = ap.parse_args(argv)
 
@@ -169,8 +175,10 @@ def main(argv=None):
         items = items[: a.limit]
     template = get_template(a.template) if a.template else guess_template(items)
     log = None if a.quiet else (lambda m: print(m, file=sys.stderr, flush=True))
-    out = simulate(items, template, a.every, a.min_verified, a.threshold, a.seconds_per_point, a.fitter, log=log)
+    out = simulate(items, template, a.every, a.min_verified, a.threshold, a.seconds_per_point, a.fitter, log=log,
+                   cascade_stages=a.cascade_stages)
     out["data"] = os.path.abspath(a.data)
+    out["fitter"], out["cascade_stages"] = a.fitter, a.cascade_stages
     print(json.dumps(out))
     return 0
 

@@ -371,13 +371,31 @@ def from_box_frame(q, detection):
     return (np.asarray(q, dtype=np.float64) * float(detection.size)) @ R.T + np.asarray(detection.center, dtype=np.float64)
 
 
-def train_project_model(images, shapes, template, progress=None, small=True, features="igo"):
+#: stages of the learned cascade in the project model that refines placements (0: AAM only)
+PROJECT_CASCADE_STAGES = 4
+
+
+def train_project_model(images, shapes, template, progress=None, small=True, features="igo",
+                        cascade_stages=PROJECT_CASCADE_STAGES):
     """Train the AAM used to refine placements (small mode counts: few images, fast to fit).
 
-    Raises
-    ------
-    ImportError
-        ``aam.training`` is not available.
+    Parameters
+    ----------
+    images : sequence of arrays or paths
+    shapes : sequence of (N, 2) arrays
+    template : aam.templates.Template
+    progress : callable(done, total, message), optional
+    small : bool
+        Few shape/appearance modes (a project's first models are trained on few images).
+    features : str
+    cascade_stages : int
+        Stages of the learned cascaded fitter trained with it (0: none). Placement refines with
+        the model's best fitter (:data:`animator.face_pipeline.FIT_SETTINGS`), so a model with a
+        cascade refines with the cascade, then Wiberg.
+
+    Returns
+    -------
+    aam.model.AAM
     """
     from aam.training import train_aam
 
@@ -386,5 +404,5 @@ def train_project_model(images, shapes, template, progress=None, small=True, fea
         n_shape = (min(4, max(n - 2, 1)), min(10, max(n - 2, 1)))
         n_app = (min(20, max(n - 1, 1)), min(50, max(n - 1, 1)))
         return train_aam(images, shapes, template, n_shape=n_shape, n_appearance=n_app, features=features,
-                         progress=progress)
-    return train_aam(images, shapes, template, features=features, progress=progress)
+                         progress=progress, cascade_stages=cascade_stages)
+    return train_aam(images, shapes, template, features=features, progress=progress, cascade_stages=cascade_stages)
