@@ -1,7 +1,8 @@
 """The newcomer's path through the real window, run in its own process on a screen of a given size.
 
 ``python tests/labeler/_newcomer_session.py WORKDIR WIDTH HEIGHT [--shots-only]`` writes
-``WORKDIR/session_WxH.json`` (the counters at each step, Qt warnings, window and screen sizes) and
+``WORKDIR/session_WxH.json`` (the counters at each step, the live dock's run on a video made from the
+dataset's images, Qt warnings, window and screen sizes) and
 screenshots ``label_WxH.png``, ``train_WxH.png``, ``animate_WxH.png``, ``dock_WxH.png``.
 The screen size comes from the offscreen platform's config file (set up by the test).
 """
@@ -40,6 +41,48 @@ def wait(app, cond, timeout_s):
         time.sleep(0.02)
 
 
+VIDEO_FRAMES = 36
+
+
+def _write_video(path, data, n=VIDEO_FRAMES, size=(320, 240)):
+    """An MJPG .avi of ``n`` frames made from the dataset's images (each shown a few frames)."""
+    import cv2
+
+    names = sorted(f for f in os.listdir(data) if f.endswith(".png"))
+    vw = cv2.VideoWriter(path, cv2.VideoWriter_fourcc(*"MJPG"), 30.0, size)
+    assert vw.isOpened(), "cv2 cannot write MJPG"
+    for i in range(n):
+        img = cv2.imread(os.path.join(data, names[(i // 3) % len(names)]))
+        vw.write(cv2.resize(img, size))
+    vw.release()
+    cap = cv2.VideoCapture(path)
+    count = int(cap.get(cv2.CAP_PROP_FRAME_COUNT))
+    cap.release()
+    return count
+
+
+def _live_run(app, w, work, data):
+    """The live dock on a video, played once to its end (the newcomer's step after Animate)."""
+    path = os.path.join(work, "clip.avi")
+    written = _write_video(path, data)
+    panel = w.live_dock.panel
+    panel.show_error_dialogs = False
+    status = []
+    panel.status_message.connect(status.append)
+    w.live_dock.setVisible(True)
+    app.processEvents()
+    panel.set_source("video", path, loop=False)
+    started = bool(panel.start())
+    if started:
+        wait(app, lambda: not panel.running, 300)
+    for _ in range(10):  # the done/finished signals queued behind the thread's end
+        app.processEvents()
+    t = panel.thread
+    return {"video_frames": written, "started": started, "readout": panel.readout.text(),
+            "status": status, "errors": [list(e) for e in panel.errors], "frames_shown": panel.frames_shown,
+            "thread_cleared": t is None, "start_enabled": panel.start_button.isEnabled()}
+
+
 def main(work, width, height, shots_only=False):
     qInstallMessageHandler(_handler)
     app = get_app()
@@ -69,7 +112,9 @@ def main(work, width, height, shots_only=False):
             save_image(os.path.join(data, f"person_{i:02d}.png"), synthetic_face(320, 240, seed=i))
         os.chmod(data, stat.S_IRUSR | stat.S_IXUSR)  # a read-only dataset
         w = window()
-        w.new_project(proj_dir, data, "imm73")
+        # iBUG-68, as the issue's HELEN photos: the live dock's default solver (the default head's rig
+        # database) expects 68 points and refuses any other model
+        w.new_project(proj_dir, data, "ibug68")
         lt, tt = w.label_tab, w.train_tab
         steps["new"] = {"images": len(w.project), "footer": lt.list_panel.counts.text(), "errors": list(w.errors),
                         "external": w.project.external_images}
@@ -108,6 +153,7 @@ def main(work, width, height, shots_only=False):
         steps["exported"] = {"pts": len(pts), "coco": n_coco, "aam": bool(aam and os.path.isfile(aam))}
         w.tabs.setCurrentIndex(2)
         app.processEvents()
+        steps["live"] = _live_run(app, w, work, data)
         w.close()
         app.processEvents()
         steps["quit"] = {"lock_released": not w.project.lock.held, "journal_left": os.path.exists(os.path.join(proj_dir, "recovery.jsonl"))}

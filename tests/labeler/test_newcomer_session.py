@@ -1,7 +1,7 @@
 """Issue 17: the newcomer's path, scripted through the real window in its own process on a
 1366x768 and a 1920x1080 screen (offscreen platform with a screen config): new project on a
-read-only folder of 15 images, place, drag, undo/redo, verify 14, train, export, animate, quit,
-reopen; counters asserted at each step; screenshots of the Label, Train and Animate tabs and the
+read-only folder of 15 images (iBUG-68), place, drag, undo/redo, verify 14, train, export, animate,
+the live dock on a video to its end, quit, reopen; counters asserted at each step; screenshots of the Label, Train and Animate tabs and the
 live dock (kept in $AAM_SHOTS, default /tmp/shots)."""
 
 import json
@@ -44,9 +44,16 @@ def test_newcomer_session_and_screenshots(tmp_path):
     assert s["verified"]["footer"].startswith("14 verified")
     assert s["verified"]["train_info"].startswith("14 verified images")
     assert "(14/15 verified)" in s["verified"]["title"]
-    assert s["trained"]["model_points"] == 73 and s["trained"]["trained_on"] + s["trained"]["held_out"] == 14
+    assert s["trained"]["model_points"] == 68 and s["trained"]["trained_on"] + s["trained"]["held_out"] == 14
     assert s["trained"]["animate_has_model"]
     assert s["exported"] == {"pts": 14, "coco": 14, "aam": True}
+    live = s["live"]
+    n = live["video_frames"]
+    assert n >= 30 and live["started"], live
+    assert live["errors"] == [], live["errors"]
+    assert f"{n} frames read" in live["readout"], live["readout"]
+    assert any(m.startswith("Live preview finished: ") for m in live["status"]), live["status"]
+    assert live["frames_shown"] > 0 and live["thread_cleared"] and live["start_enabled"], live
     assert s["quit"] == {"lock_released": True, "journal_left": False}
     assert s["reopened"]["saved_counts"]["verified"] == 14 and s["reopened"]["errors"] == []
     assert s["reopened"]["current"] == 14  # the one image left to verify
