@@ -1,8 +1,8 @@
 """Issue 17: the newcomer's path, scripted through the real window in its own process on a
 1366x768 and a 1920x1080 screen (offscreen platform with a screen config): new project on a
 read-only folder of 15 images (iBUG-68), place, drag, undo/redo, verify 14, train, export, animate,
-the live dock on a video to its end, quit, reopen; counters asserted at each step; screenshots of the Label, Train and Animate tabs and the
-live dock (kept in $AAM_SHOTS, default /tmp/shots)."""
+the live dock on a video to its end, quit, reopen; counters asserted at each step; screenshots of
+the Label, Train and Animate tabs and the live dock (kept in $AAM_SHOTS, default /tmp/shots)."""
 
 import json
 import os
