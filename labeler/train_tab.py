@@ -465,8 +465,19 @@ class TrainTab(QWidget):
         x, y = ced_curve(ie, 0.1, 101)
         self.ced_init.setData(x, y)
         a, f = auc(fe, 0.08), failure_rate(fe, 0.08)  # a missed face counts as a failure
-        txt = (f"{len(fe)} held-out images: median NME {np.median(fe):.4f} fitted vs {np.median(ie):.4f} "
-               f"initial; AUC@0.08 {a:.3f}, failures (>0.08) {100 * f:.0f}%")
+        found = np.isfinite(fe)
+        misses = int(res.get("misses", int((~found).sum())))
+        if found.any():
+            txt = (f"{len(fe)} held-out images: median NME {np.median(fe[found]):.4f} fitted vs "
+                   f"{np.nanmedian(ie):.4f} initial")
+            if misses:
+                txt += f" (over the {int(found.sum())} faces found)"
+        else:
+            txt = f"{len(fe)} held-out images: no NME"
+        txt += f"; AUC@0.08 {a:.3f}, failures (>0.08) {100 * f:.0f}%"
+        if misses:
+            txt += (f"; the detector found no face overlapping the annotation in {misses} of {len(fe)} "
+                    "images (counted as failures)")
         if np.isfinite(ie).any() and np.nanmedian(ie) < 1e-3:
             txt += (". Note: the held-out labels are the initial placements themselves (unedited auto-placements "
                     "were verified), so 'initial' is 0 and the fitted error only measures how far fitting moves "
@@ -487,10 +498,8 @@ class TrainTab(QWidget):
         """Write the trained model as a ``.aam`` file (``aam.model_io.save_aam``)."""
         if self.model is None:
             raise WorkbenchError("train a model first")
-        try:
-            from aam.model_io import save_aam
-        except ImportError as e:
-            raise WorkbenchError(f"model export is not available yet ({e})") from None
+        from aam.model_io import save_aam
+
         if not path.lower().endswith(".aam"):
             path += ".aam"
         save_aam(self.model, path)

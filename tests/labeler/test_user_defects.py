@@ -230,3 +230,18 @@ def test_live_readout_explains_skipped_frames(make_window):
     assert "32 skipped to keep up (by design" in text
     assert "face found in 148 of the 148 fitted" in text
     assert "skipped" in panel.readout.toolTip()
+
+
+def test_evaluation_says_when_the_detector_missed_the_faces(synth_project, make_window):
+    """'median NME nan fitted vs nan initial' when no held-out face was found: the text says why."""
+    w = make_window(synth_project.folder)
+    tt = w.train_tab
+    nan = float("nan")
+    tt._evaluated({"fitted": np.array([nan, nan, nan]), "initial": np.array([nan, nan, nan]), "misses": 3})
+    text = tt.ced_label.text()
+    assert "nan" not in text
+    assert "no face overlapping the annotation in 3 of 3 images" in text and "failures (>0.08) 100%" in text
+    tt._evaluated({"fitted": np.array([0.02, nan, 0.04]), "initial": np.array([0.06, nan, 0.08]), "misses": 1})
+    text = tt.ced_label.text()
+    assert "median NME 0.0300 fitted vs 0.0700 initial (over the 2 faces found)" in text
+    assert "in 1 of 3 images" in text
