@@ -57,7 +57,9 @@ def test_newcomer_session_and_screenshots(tmp_path):
     assert s["quit"] == {"lock_released": True, "journal_left": False}
     assert s["reopened"]["saved_counts"]["verified"] == 14 and s["reopened"]["errors"] == []
     assert s["reopened"]["current"] == 14  # the one image left to verify
-    bad = [m for k, m in out["messages"] if k >= 2]  # QtCriticalMsg / QtFatalMsg
+    # no Qt warning, critical or fatal message (QtWarningMsg 1, QtCriticalMsg 2, QtFatalMsg 3), except the
+    # offscreen platform plugin's own note that it cannot propagate size hints to a window system
+    bad = [m for k, m in out["messages"] if k in (1, 2, 3) and "does not support propagateSizeHints" not in m]
     assert bad == []
     out2 = _run(work, 1920, 1080, "--shots-only")
     for o, (w, h) in ((out, (1366, 768)), (out2, (1920, 1080))):
