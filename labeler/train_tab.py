@@ -235,7 +235,7 @@ class TrainTab(QWidget):
         self.ced_plot.setYRange(0, 1)
         self.ced_plot.setXRange(0, 0.1)
         self.ced_plot.addLegend(offset=(10, 10))
-        self.ced_fit = self.ced_plot.plot([], [], pen=pg.mkPen("#30d158", width=2), name="fitted (accurate)")
+        self.ced_fit = self.ced_plot.plot([], [], pen=pg.mkPen("#30d158", width=2), name="fitted (best fitter)")
         self.ced_init = self.ced_plot.plot([], [], pen=pg.mkPen("#ff9f0a", width=2, style=Qt.DashLine),
                                            name="initial placement")
         self.ced_label = QLabel("")
