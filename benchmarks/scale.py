@@ -9,7 +9,11 @@ to the size asked), each run in its own client process:
 
 * ``speedup_2_workers``: wall time of the in-process run over ``--n`` images divided by the same
   with ``--workers 2`` (cluster start included); ``identical_outputs``: every output file of the
-  two runs byte-identical;
+  two runs byte-identical. Both runs use one BLAS and one OpenCV thread per process (the
+  in-process run through :func:`labeler.cluster.run_tasks`, as every worker): with OpenCV's own
+  thread pool the in-process run used about 1.0-1.3 cores on this 2-core machine and its
+  float32 ``warpAffine`` results differed from a worker's in the last bit. ``*_client_cpu_s``:
+  CPU seconds of the client process (with a local cluster, its scheduler lives there too);
 * ``client_rss_mb_10k`` / ``client_rss_mb_100k``: the client process's peak RSS (its own, not its
   workers') annotating ``--n-mid`` and ``--n-big`` images on 2 workers, with the throughput;
 * ``worker_kill_lost`` / ``worker_kill_duplicated``: a worker SIGKILLed a third of the way through
@@ -98,8 +102,9 @@ def child(images, out, workers, scheduler=None):
                        scheduler=scheduler)
     with open("/proc/self/status") as f:
         rss_now = next(int(line.split()[1]) for line in f if line.startswith("VmRSS:")) / 1024
-    summary.update(peak_rss_mb=round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1),
-                   rss_end_mb=round(rss_now, 1))
+    ru = resource.getrusage(resource.RUSAGE_SELF)
+    summary.update(peak_rss_mb=round(ru.ru_maxrss / 1024, 1), rss_end_mb=round(rss_now, 1),
+                   client_cpu_s=round(ru.ru_utime + ru.ru_stime, 1))  # with a local cluster: client + scheduler
     print(json.dumps(summary))
 
 
@@ -316,7 +321,8 @@ def main(argv=None):
                   speedup_2_workers=round(serial["seconds"] / two["seconds"], 3),
                   speedup_2_workers_fitting=round(two["fitting_per_second"] / serial["fitting_per_second"], 3),
                   identical_outputs=tree(os.path.join(a.work, "out_2w")) == reference,
-                  outputs=len(reference), serial_per_s=serial["per_second"], two_workers_per_s=two["per_second"])
+                  outputs=len(reference), serial_per_s=serial["per_second"], two_workers_per_s=two["per_second"],
+                  serial_client_cpu_s=serial["client_cpu_s"], two_workers_client_cpu_s=two["client_cpu_s"])
     print(f"speed-up {result['speedup_2_workers']} ({serial['seconds']} s -> {two['seconds']} s), identical "
           f"{result['identical_outputs']}", file=sys.stderr)
 

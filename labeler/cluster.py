@@ -40,7 +40,8 @@ import os
 
 from aam.errors import ClusterError
 
-from .worker_state import PIN_ENV, pin_threads, register_model_bytes, shipped_model  # noqa: F401 (re-exported)
+from .worker_state import (PIN_ENV, opencv_threads, pin_threads, register_model_bytes,  # noqa: F401 (re-exported)
+                           shipped_model)
 
 #: Message batches Dask's connections and scheduler keep for debugging (its default: 1000)
 LOW_LEVEL_LOG_LENGTH = 50
@@ -211,7 +212,9 @@ def run_tasks(func, jobs, handle, client=None, window=None, label="task"):
         ``handle(tag, job, result, error)`` on the client, once per job, in completion order:
         ``error`` is None, or a message when the task could not run (its workers died every time).
     client : distributed.Client, optional
-        None runs every job here, in order.
+        None runs every job here, in order, with OpenCV at one thread as on a worker
+        (:func:`~labeler.worker_state.opencv_threads`; restored afterwards), so that the results
+        are bit-identical to a cluster run's.
     window : int, optional
         Most tasks in flight (default :func:`default_window`).
     label : str
@@ -224,9 +227,10 @@ def run_tasks(func, jobs, handle, client=None, window=None, label="task"):
     """
     n = 0
     if client is None:
-        for tag, job in jobs:
-            handle(tag, job, func(job), None)
-            n += 1
+        with opencv_threads(1):
+            for tag, job in jobs:
+                handle(tag, job, func(job), None)
+                n += 1
         return n
     distributed = require_distributed()
     from dask.utils import key_split

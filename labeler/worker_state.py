@@ -5,6 +5,7 @@ the client's own process (:func:`labeler.cluster.ship_model`), and the tasks of
 :mod:`labeler.batch` read it through :func:`shipped_model`.
 """
 
+import contextlib
 import os
 import threading
 
@@ -33,6 +34,37 @@ def pin_threads():
             raise
         return
     threadpool_limits(limits=1)
+
+
+@contextlib.contextmanager
+def opencv_threads(n):
+    """Run the ``with`` block with OpenCV's thread pool at ``n`` threads, then restore its size.
+
+    A serial run (:func:`labeler.cluster.run_tasks` without a cluster) runs its tasks inside
+    ``opencv_threads(1)``: the same OpenCV threading as every worker. This is what makes a serial
+    run's output bit-identical to a cluster run's: with OpenCV 5.1, ``cv2.warpAffine`` on a float32
+    image (``INTER_LINEAR``, as :func:`aam.canvas.extract_canvas` samples the fitting canvas)
+    gives, for the same input, a pixel 1 ulp apart with one thread and with two or more, which
+    the iterative fit then carries into the 8th significant digit of the landmarks.
+
+    Parameters
+    ----------
+    n : int
+        Threads for the block.
+
+    Yields
+    ------
+    int
+        The thread count the block ran with (``cv2.getNumThreads()``).
+    """
+    import cv2
+
+    before = cv2.getNumThreads()
+    cv2.setNumThreads(int(n))
+    try:
+        yield cv2.getNumThreads()
+    finally:
+        cv2.setNumThreads(before)
 
 
 def register_model_bytes(digest, data):

@@ -274,3 +274,26 @@ def test_animate_on_a_cluster_writes_the_in_process_csv(data, cluster, tmp_path)
     assert main(["animate", data["model"], str(video), "--out", str(tmp_path / "c.csv"),
                  "--scheduler", c.scheduler_address]) == 2  # a video's frames depend on each other
     assert not (tmp_path / "c.csv").exists()
+
+
+def _opencv_thread_count(job):
+    import cv2
+
+    return cv2.getNumThreads()
+
+
+def test_serial_tasks_run_with_one_opencv_thread_like_a_worker():
+    """OpenCV 5.1's float32 warpAffine is 1 ulp apart between 1 and 2 threads: serial tasks run at 1, as workers do."""
+    import cv2
+
+    from labeler.cluster import run_tasks
+
+    before = cv2.getNumThreads()
+    cv2.setNumThreads(2)
+    try:
+        got = []
+        run_tasks(_opencv_thread_count, [(0, None), (1, None)], lambda tag, job, result, error: got.append(result))
+        assert got == [1, 1]
+        assert cv2.getNumThreads() == 2  # restored for the rest of the process
+    finally:
+        cv2.setNumThreads(before)
