@@ -27,12 +27,20 @@ def perturbed_start(reference_shape, gt_shape, seed, noise=0.04):
     noise : float
         Perturbation size as a fraction (0.04 = the shared benchmark's start shapes).
     """
-    aligned = apply_affine(similarity_matrix(reference_shape, gt_shape), reference_shape)
     rng = np.random.default_rng(int(seed))
     scale = 1.0 + noise * 0.5 * rng.uniform(-1.0, 1.0)
     theta = np.deg2rad(180.0 * noise * rng.uniform(-1.0, 1.0))
+    return perturb_aligned(reference_shape, gt_shape, scale, theta, noise * rng.uniform(-1.0, 1.0, size=2))
+
+
+def perturb_aligned(reference_shape, gt_shape, scale, theta, shift_fraction):
+    """The reference shape aligned to ``gt_shape`` by a similarity, then scaled by ``scale``,
+    rotated by ``theta`` radians and shifted by ``shift_fraction`` (per axis) of its extent, all
+    about the centre of its bounding box: the geometry of every perturbed start (the drawing of
+    the three numbers is the caller's recipe)."""
+    aligned = apply_affine(similarity_matrix(reference_shape, gt_shape), reference_shape)
     lo, hi = aligned.min(axis=0), aligned.max(axis=0)
-    shift = noise * rng.uniform(-1.0, 1.0, size=2) * (hi - lo)
+    shift = shift_fraction * (hi - lo)
     centre = (lo + hi) / 2.0
     c, s = np.cos(theta), np.sin(theta)
     R = scale * np.array([[c, -s], [s, c]])

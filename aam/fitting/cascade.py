@@ -43,6 +43,7 @@ from ..canvas import extract_canvas, level_matrix
 from ..errors import ModelError
 from ..features import landmark_descriptors, pooled_groups, pooling_anchor_shift
 from ..procrustes import apply_affine, compose_affine, invert_affine, similarity_matrix
+from ..start_shapes import perturb_aligned
 
 #: Descriptor settings every stage shares (the SIFT recipe): signed orientations, bilinear cells.
 N_BINS = 8
@@ -294,16 +295,10 @@ def perturb_like_benchmark(reference_shape, gt_shape, rng, noise=0.04):
     degrees and shifted by ``U(-noise, noise)`` of the shape's extent per axis, about the centre of
     its bounding box.
     """
-    ref = np.asarray(reference_shape, dtype=np.float64)
-    aligned = apply_affine(similarity_matrix(ref, gt_shape), ref)
     scale = 1.0 + noise * 0.5 * (2.0 * rng.standard_normal() - 1.0)
     theta = np.deg2rad(180.0 * noise * rng.uniform(-1.0, 1.0))
-    lo, hi = aligned.min(axis=0), aligned.max(axis=0)
-    shift = noise * rng.uniform(-1.0, 1.0, size=2) * (hi - lo)
-    centre = (lo + hi) / 2.0
-    c, s = np.cos(theta), np.sin(theta)
-    R = scale * np.array([[c, -s], [s, c]])
-    return (aligned - centre) @ R.T + centre + shift
+    return perturb_aligned(np.asarray(reference_shape, dtype=np.float64), gt_shape, scale, theta,
+                           noise * rng.uniform(-1.0, 1.0, size=2))
 
 
 class NormalEquations:
