@@ -6,7 +6,6 @@ import numpy as np
 import pygltflib
 import pytest
 
-from aam.errors import MeshError
 from animator.export import ExportError, export_format_for
 from animator.export.livelink_csv import read_livelink_csv
 
@@ -63,7 +62,8 @@ def model_and_images(tmp_path_factory):
     return tmp / "m.aam", tmp / "imgs"
 
 
-def test_animate_exports_glb_livelink_and_streams(model_and_images, tmp_path):
+def test_animate_exports_glb_livelink_and_streams(model_and_images, head, tmp_path):
+    """``head``: the default head the command drives (skips only where it cannot be fetched)."""
     from tests.animator.test_export_vmc import Receiver
     from animator.export.take import read_weights_csv
     from animator.export.channels import default_channel_map
@@ -75,10 +75,7 @@ def test_animate_exports_glb_livelink_and_streams(model_and_images, tmp_path):
         args = ap.parse_args(["animate", str(model), str(imgs), "--out", str(tmp_path / "w.csv"), "--fps", "24",
                               "--export", str(tmp_path / "take.csv"), "--stream", f"osc://127.0.0.1:{rx.port}",
                               "--pose-aware"])
-        try:
-            rc = args.func(args)
-        except MeshError as e:
-            pytest.skip(f"default head unavailable: {e}")
+        rc = args.func(args)
         assert rc == 0
         assert rx.wait_for(3) == 3
     finally:
