@@ -209,11 +209,16 @@ def video_order(project):
     return [] if info is None else [project.index_of(r) for r in info["images"]]
 
 
+def _video_position(project, index):
+    """``(order, k)``: the project indices in video order and ``index``'s place in it (None: not a frame)."""
+    order = video_order(project)
+    i = project.index_of(index)
+    return order, next((k for k, j in enumerate(order) if j == i), None)
+
+
 def neighbour_frames(project, index):
     """``(previous, next)`` project indices of ``index``'s neighbours in video order (None at the ends)."""
-    order = video_order(project)
-    pos = {i: k for k, i in enumerate(order)}
-    k = pos.get(project.index_of(index))
+    order, k = _video_position(project, index)
     if k is None:
         return None, None
     return (order[k - 1] if k > 0 else None), (order[k + 1] if k + 1 < len(order) else None)
@@ -334,9 +339,7 @@ def _model_detail(service, project, j, shape, max_rms=0.15):
 
 def verified_neighbours(project, index):
     """``(a, b)``: the nearest verified frames at or before and at or after ``index`` in video order (None if none)."""
-    order = video_order(project)
-    pos = {i: k for k, i in enumerate(order)}
-    k = pos.get(project.index_of(index))
+    order, k = _video_position(project, index)
     if k is None:
         return None, None
     st = project.statuses()
