@@ -241,9 +241,7 @@ def previous_shape(project, index, max_gap=3):
     Looks back at most ``max_gap`` frames in video order (an unlabelled gap longer than that
     starts afresh from the detector).
     """
-    order = video_order(project)
-    pos = {i: k for k, i in enumerate(order)}
-    k = pos.get(project.index_of(index))
+    order, k = _video_position(project, index)
     if k is None:
         return None
     for j in range(k - 1, max(k - 1 - int(max_gap), -1), -1):
