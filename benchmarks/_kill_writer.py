@@ -284,6 +284,18 @@ class Expected:
 
             shutil.copy(os.path.join(seed_folder, "seed.aam"), self._scratch)
 
+    def close(self):
+        """Remove the scratch folder (each run made one; left behind they piled up in /tmp)."""
+        import shutil
+
+        shutil.rmtree(self._scratch, ignore_errors=True)
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
     def bytes(self, family, v):
         key = (family, v)
         if key not in self._cache:
@@ -427,6 +439,7 @@ def run_kill_trials(n_trials, folder=None, seed=0, families=None, max_delay_s=No
             if progress is not None:
                 progress(t + 1, n_trials, f"kill {t + 1}/{n_trials}: {out['lost_or_corrupt']} lost or corrupt")
     finally:
+        expected.close()
         if server is not None:
             server.close()
     return out

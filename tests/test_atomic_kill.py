@@ -46,10 +46,11 @@ def test_kill_during_project_saves_and_journal_appends_loses_nothing(tmp_path):
     assert damaged <= r["trials"]  # at most the one line each kill tore
 
 
-def test_verifier_detects_a_torn_file(tmp_path):
+def test_verifier_detects_a_torn_file(tmp_path, request):
     """Negative control: a truncated or foreign file must be reported, or the kill test is blind."""
     families = ("pts", "coco", "blob")
     expected = kw.Expected()
+    request.addfinalizer(expected.close)
     for fam in families:
         kw.write_version(fam, str(tmp_path), 5)
     held = {fam: 5 for fam in families}
