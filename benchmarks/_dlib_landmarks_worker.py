@@ -6,9 +6,10 @@ That venv (``dlib-bin``, ``face-recognition-models``, numpy) is built by
 ``__init__`` imports ``pkg_resources``, which new setuptools no longer has, so the file is located
 through ``importlib.util.find_spec(...).submodule_search_locations`` without importing it.
 
-    python _dlib_landmarks_worker.py --task TASK.json --out RESULT.json [--calib 200]
+    python _dlib_landmarks_worker.py --task TASK.json --out RESULT.json [--calib 200] [--rows hog,start_box]
 
-Two rows, both on the full (uncropped) RGB test image:
+Two rows (``--rows`` picks; ``hog`` alone needs no training images and no ``init`` start shapes),
+both on the full (uncropped) RGB test image:
 
 ``hog``
     dlib's HOG face detector (one upsampling), then the predictor in the detection that matches
@@ -114,7 +115,11 @@ def main(argv=None):
     ap.add_argument("--calib", type=int, default=200,
                     help="training images used to relate detector boxes to landmark boxes")
     ap.add_argument("--upsample", type=int, default=1)
+    ap.add_argument("--rows", default="hog,start_box", help="which rows to measure (hog, start_box)")
     args = ap.parse_args(argv)
+    want = {r for r in args.rows.split(",") if r}
+    if not want or want - {"hog", "start_box"}:
+        ap.error(f"--rows must name hog and/or start_box, got {args.rows!r}")
     with open(args.task) as f:
         task = json.load(f)
     machine = common.machine_info()
@@ -123,7 +128,7 @@ def main(argv=None):
 
     # detector box vs. annotated box on training images, for the start-shape row
     rels = []
-    for item in task["train"][:args.calib]:
+    for item in task["train"][:args.calib] if "start_box" in want else []:
         img = dlib.load_rgb_image(item["image"])
         gt_box = box_of(np.asarray(item["gt"]))
         r = matching_detection(detector(img, args.upsample), gt_box)
@@ -157,12 +162,13 @@ def main(argv=None):
             hog_ms.append((time.perf_counter() - t) * 1e3)
             hog_cpu.append((time.process_time() - c) * 1e3)
             hog_shapes.append(points(s))
-        r = apply_relation(rel, box_of(np.asarray(item["init"], dtype=np.float64)))
-        c, t = time.process_time(), time.perf_counter()
-        s = predictor(img, r)
-        box_ms.append((time.perf_counter() - t) * 1e3)
-        box_cpu.append((time.process_time() - c) * 1e3)
-        box_shapes.append(points(s))
+        if "start_box" in want:
+            r = apply_relation(rel, box_of(np.asarray(item["init"], dtype=np.float64)))
+            c, t = time.process_time(), time.perf_counter()
+            s = predictor(img, r)
+            box_ms.append((time.perf_counter() - t) * 1e3)
+            box_cpu.append((time.process_time() - c) * 1e3)
+            box_shapes.append(points(s))
 
     rows = {}
     errs = common.errors_of(hog_shapes, gts)
@@ -172,10 +178,11 @@ def main(argv=None):
                        errors=errs, fit_ms=hog_ms, fit_cpu_ms=hog_cpu, detect_ms=det_ms,
                        shapes=[None if s is None else s.tolist() for s in hog_shapes])
     errs = common.errors_of(box_shapes, gts)
-    rows["start_box"] = dict(common.summarise(errs, fit_ms=box_ms, fit_cpu_ms=box_cpu), errors=errs,
-                             fit_ms=box_ms, fit_cpu_ms=box_cpu,
-                             box_relation=rel.tolist(), n_calibration=len(rels),
-                             shapes=[s.tolist() for s in box_shapes])
+    if "start_box" in want:
+        rows["start_box"] = dict(common.summarise(errs, fit_ms=box_ms, fit_cpu_ms=box_cpu), errors=errs,
+                                 fit_ms=box_ms, fit_cpu_ms=box_cpu,
+                                 box_relation=rel.tolist(), n_calibration=len(rels),
+                                 shapes=[s.tolist() for s in box_shapes])
     result = {"side": "dlib", "dlib": dlib.__version__, "machine": machine,
               "machine_end": common.machine_info(),
               "predictor": os.path.basename(predictor_path()), "upsample": args.upsample,

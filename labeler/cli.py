@@ -287,12 +287,36 @@ def map_to_image(shape, file_gt, gt):
     return (shape + 0.5) * s - 0.5
 
 
-def evaluate(model, data, init="perturbed", fitter="best", limit=None, progress=None):
+def evaluate(model, data, init="perturbed", fitter="best", limit=None, progress=None, details=None,
+             pipeline=None):
     """Fit ``model`` to every labelled image of ``data``; return a JSON-ready summary dict.
 
     ``init="detect"`` runs the ``fit`` command's :class:`~animator.face_pipeline.FacePipeline`
     (:func:`animator.face_pipeline.fit_pipeline`) with the detected face that overlaps the annotation most (none: a
     miss, counted in ``misses`` and scored as a failure); ``"perturbed"`` and start-shape files fit from those shapes.
+
+    Parameters
+    ----------
+    model : aam.model.AAM
+    data : str
+        Folder of labelled images.
+    init : str
+        ``"perturbed"``, ``"detect"`` or the path of a start-shape JSON file.
+    fitter : str
+        A fitter name of the model, ``"best"`` or ``"quickest"``.
+    limit : int, optional
+        Only the first ``limit`` images.
+    progress : callable, optional
+        ``progress(done, total, message)``.
+    details : list, optional
+        When given, one dict per image is appended: ``image`` (path), ``nme`` (NaN for a miss),
+        ``fit_ms``, ``initial_shape`` and ``fitted_shape`` (lists of [x, y], None for a miss) and,
+        with ``init="detect"``, ``reason`` (why there is no accepted fit, "" when accepted),
+        ``n_faces``, ``detect_ms`` and ``detection`` (the chosen face's ``to_dict()``, None for a miss): what a
+        benchmark needs to find out why an image fails.
+    pipeline : animator.face_pipeline.FacePipeline, optional
+        With ``init="detect"``: this chain instead of :func:`~animator.face_pipeline.fit_pipeline`'s
+        (a benchmark comparing settings; the command always uses the default).
     """
     import time
 
@@ -306,7 +330,9 @@ def evaluate(model, data, init="perturbed", fitter="best", limit=None, progress=
     errors, times, misses, skipped, rejected = [], [], 0, 0, 0
     from animator.face_pipeline import fit_pipeline
 
-    face = fit_pipeline(model, fitter=fitter) if init == "detect" else None
+    face = None
+    if init == "detect":
+        face = pipeline if pipeline is not None else fit_pipeline(model, fitter=fitter)
     for i, it in enumerate(items):
         image, gt = it.load(model.n_points)
         if init == "detect":
@@ -314,15 +340,25 @@ def evaluate(model, data, init="perturbed", fitter="best", limit=None, progress=
             from animator.face_pipeline import shape_box
 
             res = face.process(image, face_box=shape_box(gt))
+            if details is not None:
+                details.append({"image": it.image_path, "reason": res.reason, "n_faces": res.n_faces,
+                                "detection": None if res.detection is None else res.detection.to_dict(),
+                                "initial_shape": _listed(res.initial_shape), "fitted_shape": _listed(res.fitted_shape),
+                                "fit_ms": res.timings["fit"] if res.fitted_shape is not None else float("nan"),
+                                "detect_ms": res.timings["detect_track"]})
             if res.fitted_shape is None:
                 misses += 1
                 errors.append(float("nan"))  # a missed face is a failure (aam.metrics)
+                if details is not None:
+                    details[-1]["nme"] = float("nan")
                 if progress:
                     progress(i + 1, len(items), f"{os.path.basename(it.image_path)} no face: {res.reason}")
                 continue
             rejected += not res.accepted
             times.append(res.timings["fit"])
             errors.append(nme(res.fitted_shape, gt, model.template))
+            if details is not None:
+                details[-1]["nme"] = errors[-1]
         else:
             gray = to_gray(image, np.float32)
             if init == "perturbed":
@@ -337,6 +373,9 @@ def evaluate(model, data, init="perturbed", fitter="best", limit=None, progress=
             r = model.fit(gray, s0, fitter=fitter, record_costs=False)
             times.append((time.perf_counter() - t) * 1000.0)
             errors.append(nme(r.shape, gt, model.template))
+            if details is not None:
+                details.append({"image": it.image_path, "nme": errors[-1], "fit_ms": times[-1],
+                                "initial_shape": _listed(s0), "fitted_shape": _listed(r.shape)})
         if progress:
             progress(i + 1, len(items), f"{os.path.basename(it.image_path)} nme {errors[-1]:.3f}")
     out = summary(errors)
@@ -346,6 +385,11 @@ def evaluate(model, data, init="perturbed", fitter="best", limit=None, progress=
     if init == "detect":
         out["rejected"] = rejected  # fits the component's judge rejected (scored as fitted)
     return out
+
+
+def _listed(shape):
+    """An ``(N, 2)`` shape as a list of [x, y] (None stays None), for JSON."""
+    return None if shape is None else np.asarray(shape, dtype=np.float64).tolist()
 
 
 def cmd_evaluate(args):

@@ -1,0 +1,205 @@
+"""Fitting from our own face detector, beside dlib's HOG detector + 68-point ERT (issue 12).
+
+    python -m benchmarks.from_detector --model MODEL.aam --test ../shared/datasets/lfpw/testset
+
+The protocol of ``aam-workbench evaluate MODEL DATA --init detect``, run through that very function
+(:func:`labeler.cli.evaluate`): every labelled image of ``--test`` (sorted by name) goes through the
+photo chain (:func:`animator.face_pipeline.fit_pipeline`: our rotation-invariant detector, the
+detected face that overlaps the annotated face's box most, placement of the model's reference shape
+on it, the model's fitter), in colour as the command reads it, uncropped. A test image where no
+detected face overlaps the annotation is a miss and counts as a failure (:mod:`aam.metrics`).
+
+dlib (its cached venv, :mod:`benchmarks.peers`; ``_dlib_landmarks_worker.py --rows hog``) runs on
+the same images in the same run: its HOG frontal detector (one upsampling), the detection whose
+centre lies in the annotated box (largest IoU among several; none: a miss), then the 68-point
+predictor (trained on iBUG 300-W, LFPW train included). Both sides are scored by the same code
+(``benchmarks.common``, i.e. :mod:`aam.metrics`: NME by the outer-eye-corner distance; ``nme_mean``
+and ``nme_median`` over the found faces, AUC and failure rate with misses as failures).
+
+Each side also gets a breakdown of where its error comes from (``breakdown``): misses, fits worse
+than 0.08 and their share of the mean, and the mean without them; ``worst`` lists our worst images
+with the detector's box size in eye distances and the judge's reason, for looking at overlays.
+
+Timing: per image, the pipeline's own stage timings (``fit_ms_median``: placement and fit;
+``detect_ms_median``: detection and face choice) for ours; dlib's predictor and detector calls for
+dlib. BLAS/OpenMP threads are set to ``--blas-threads`` (1) for every side. The last stdout line is
+one JSON object.
+"""
+
+import argparse
+import json
+import os
+import sys
+import tempfile
+import time
+
+import numpy as np
+
+from benchmarks import common
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+DLIB_WORKER = os.path.join(HERE, "_dlib_landmarks_worker.py")
+THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
+ROW_KEYS = ("n", "n_missed", "nme_mean", "nme_median", "auc_0.08", "failure_rate_0.08", "auc_0.08_found",
+            "failure_rate_0.08_found", "fit_ms_median", "detect_ms_median")
+
+
+def log(msg):
+    print(f"[from_detector {time.strftime('%H:%M:%S')}] {msg}", file=sys.stderr, flush=True)
+
+
+def breakdown(errors, threshold=0.08):
+    """Where a side's error comes from.
+
+    Parameters
+    ----------
+    errors : sequence of float
+        Per-image NME, NaN for a miss.
+    threshold : float
+
+    Returns
+    -------
+    dict
+        ``n_missed``, ``n_failed_found`` (found faces above ``threshold``), ``failed_share_of_mean``
+        (the part of the found faces' mean NME those contribute) and ``nme_mean_without_failed``.
+    """
+    e = np.asarray(errors, dtype=np.float64)
+    found = e[np.isfinite(e)]
+    bad = found > threshold
+    return {"n_missed": int(np.sum(~np.isfinite(e))), "n_failed_found": int(bad.sum()),
+            "failed_share_of_mean": float(found[bad].sum() / len(found)) if len(found) else float("nan"),
+            "nme_mean_without_failed": float(found[~bad].mean()) if (~bad).any() else float("nan")}
+
+
+def run_ours(model, test_dir, fitter, limit, start_scales=None):
+    """``evaluate --init detect`` with ``fitter``; returns ``(row, details)`` (per-image dicts).
+
+    ``start_scales`` (a tuple) replaces the photo chain's :data:`~animator.face_pipeline.FIT_SETTINGS`
+    start scales (to compare multi-start settings); None keeps the command's chain exactly.
+    """
+    from animator.face_pipeline import fit_pipeline
+    from labeler.cli import evaluate
+
+    details = []
+    pipe = None if start_scales is None else fit_pipeline(model, fitter=fitter, start_scales=start_scales)
+    t0 = time.perf_counter()
+    out = evaluate(model, test_dir, "detect", fitter, limit, details=details, pipeline=pipe)
+    wall = time.perf_counter() - t0
+    errs = [d["nme"] for d in details]
+    row = common.summarise(errs, fit_ms=[d["fit_ms"] for d in details if np.isfinite(d["fit_ms"])])
+    row["detect_ms_median"] = float(np.median([d["detect_ms"] for d in details]))
+    row["fitter"] = out["fitter"]
+    row["rejected"] = out["rejected"]
+    row["wall_s"] = wall
+    # the command's own summary must agree with the benchmark's scoring of the same fits
+    for k in ("nme_mean", "failure_rate_0.08", "n_missed"):
+        a, b = out[k], row[k]
+        if not (a == b or (np.isfinite(a) and abs(a - b) < 1e-9)):
+            raise RuntimeError(f"evaluate's {k} {a} differs from the benchmark's {b}")
+    return row, details
+
+
+def run_dlib(items, timeout):
+    """dlib's HOG detector + ERT on ``items`` (dicts with ``image`` and ``gt``), in its venv."""
+    from benchmarks.peers import ensure_venv, run_in_venv
+    from benchmarks.vs_menpofit import DLIB_REQS, VENV_NAMES
+
+    py = ensure_venv(VENV_NAMES["dlib"], DLIB_REQS)
+    with tempfile.TemporaryDirectory() as tmp:
+        task = {"train": [], "test": [{"image": it["image"], "gt": it["gt"].tolist()} for it in items]}
+        tp, op = os.path.join(tmp, "task.json"), os.path.join(tmp, "out.json")
+        with open(tp, "w") as f:
+            json.dump(task, f)
+        run_in_venv(py, DLIB_WORKER, ["--task", tp, "--out", op, "--rows", "hog"], timeout=timeout)
+        with open(op) as f:
+            return json.load(f)
+
+
+def worst_images(details, gts, template, n=12):
+    """Our ``n`` worst images: name, NME, box size in eye distances, roll, reason."""
+    order = np.argsort([-(d["nme"] if np.isfinite(d["nme"]) else 1e9) for d in details])
+    out = []
+    for i in order[:n]:
+        d = details[i]
+        eye = template.normalising_distance(gts[i])
+        det = d["detection"]
+        out.append({"image": os.path.basename(d["image"]), "nme": d["nme"],
+                    "box_per_eye": None if det is None else det["size"] / eye,
+                    "roll_deg": None if det is None else det["roll_deg"],
+                    "n_faces": d["n_faces"], "reason": d["reason"]})
+    return out
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--model", required=True, help=".aam model (e.g. from benchmarks.cascade --save-model)")
+    ap.add_argument("--test", required=True, help="folder of labelled test images (.pts)")
+    ap.add_argument("--fitters", default="best,cascade", help="our fitters to run (comma-separated)")
+    ap.add_argument("--limit", type=int, default=None, help="first N test images")
+    ap.add_argument("--start-scales", help="box scales to start from, e.g. 0.85,1 (default: the fit command's)")
+    ap.add_argument("--no-dlib", action="store_true")
+    ap.add_argument("--details-out", help="write every side's per-image results here (JSON)")
+    ap.add_argument("--peer-timeout", type=float, default=3600)
+    ap.add_argument("--blas-threads", type=int, default=1)
+    args = ap.parse_args(argv)
+    if args.blas_threads > 0:
+        want = str(args.blas_threads)
+        if any(os.environ.get(k) != want for k in THREAD_VARS):
+            env = dict(os.environ, **{k: want for k in THREAD_VARS})
+            argv = sys.argv[1:] if argv is None else list(argv)
+            os.execve(sys.executable, [sys.executable, "-m", "benchmarks.from_detector", *argv], env)
+
+    from aam.dataset import find_labelled_images
+    from aam.model_io import load_aam
+
+    model = load_aam(args.model)
+    items = [{"image": os.path.abspath(it.image_path), "gt": np.asarray(it.load_shape(model.n_points), dtype=np.float64)}
+             for it in find_labelled_images(args.test)[:args.limit]]
+    gts = [it["gt"] for it in items]
+    result = {"benchmark": "from_detector", "test": os.path.abspath(args.test), "n_test": len(items),
+              "model": os.path.abspath(args.model), "model_fitters": list(model.fitters),
+              "model_provenance": {k: model.provenance.get(k) for k in ("cascade", "features", "n_images")
+                                   if k in model.provenance},
+              "machine": common.machine_info(), "ours": {}, "breakdown": {}}
+    per_image = {}
+    start_scales = None if not args.start_scales else tuple(float(v) for v in args.start_scales.split(","))
+    if start_scales is not None:
+        result["start_scales"] = list(start_scales)
+    for fitter in [f for f in args.fitters.split(",") if f]:
+        row, details = run_ours(model, args.test, fitter, args.limit, start_scales)
+        name = f"ours/{fitter}"
+        result["ours"][name] = {k: row[k] for k in ROW_KEYS + ("fitter", "rejected", "wall_s") if k in row}
+        result["breakdown"][name] = breakdown([d["nme"] for d in details])
+        per_image[name] = details
+        log(f"{name} ({row['fitter']}): nme_mean {row['nme_mean']:.4f} median {row['nme_median']:.4f} "
+            f"fail {row['failure_rate_0.08']:.3f} missed {row['n_missed']}")
+        if fitter == "best":
+            result["worst"] = worst_images(details, gts, model.template)
+    result["loadavg_after_ours"] = common.machine_info()["loadavg"]
+    if not args.no_dlib:
+        dl = run_dlib(items, args.peer_timeout)
+        hog = dl["configs"]["hog"]
+        shapes = [None if s is None else np.asarray(s) for s in hog["shapes"]]
+        errs = common.errors_of(shapes, gts)
+        row = common.summarise(errs, fit_ms=[v for v in hog["fit_ms"] if v == v], fit_cpu_ms=None)
+        row["detect_ms_median"] = hog["detect_ms_median"]
+        result["dlib"] = {k: row[k] for k in ROW_KEYS if k in row}
+        result["breakdown"]["dlib"] = breakdown(errs)
+        result["dlib_meta"] = {"dlib": dl.get("dlib"), "predictor": dl.get("predictor"),
+                               "loadavg": dl.get("machine", {}).get("loadavg")}
+        per_image["dlib"] = [{"image": it["image"], "nme": e, "fitted_shape": None if s is None else s.tolist()}
+                             for it, e, s in zip(items, errs, shapes)]
+        log(f"dlib: nme_mean {row['nme_mean']:.4f} fail {row['failure_rate_0.08']:.3f} missed {row['n_missed']}")
+    best = result["ours"].get("ours/best")
+    if best:
+        result["targets"] = {"nme_mean_le_0.040": bool(best["nme_mean"] <= 0.040),
+                             "failure_rate_le_0.05": bool(best["failure_rate_0.08"] <= 0.05)}
+    result["loadavg_after"] = common.machine_info()["loadavg"]
+    if args.details_out:
+        with open(args.details_out, "w") as f:
+            json.dump({"gt": [g.tolist() for g in gts], "sides": per_image}, f)
+    print(json.dumps(common.rounded(result)))
+
+
+if __name__ == "__main__":
+    main()
