@@ -223,7 +223,7 @@ def load_aam(path):
         raise
     except (zipfile.BadZipFile, zipfile.LargeZipFile, zlib.error, EOFError, OSError) as e:
         raise _fail(path, f"model file is corrupt or truncated ({e})") from None
-    except (KeyError, TypeError, ValueError, IndexError, AttributeError, OverflowError, np.linalg.LinAlgError) as e:
+    except (KeyError, ValueError, IndexError, OverflowError, np.linalg.LinAlgError) as e:
         raise _fail(path, f"model file is inconsistent ({type(e).__name__}: {e})") from None
 
 
@@ -269,7 +269,7 @@ def _load(path):
         except TemplateError as e:
             raise _fail(path, f"bad template: {e}") from None
         version = m["format_version"]
-        if m.get("features") not in FEATURES_BY_VERSION[version]:
+        if not isinstance(m.get("features"), str) or m["features"] not in FEATURES_BY_VERSION[version]:
             raise _fail(path, f"unknown features {m.get('features')!r} for format version {version}")
         feature_channels = FEATURES[m["features"]][1]
         levels_meta = m["levels"]
@@ -285,6 +285,8 @@ def _load(path):
             raise _fail(path, f"members do not match the manifest (unexpected {extra[:3]}, missing {missing[:3]})")
         arrays = {}
         for name, spec in specs.items():
+            if not isinstance(spec, dict):
+                raise _fail(path, f"manifest entry for array {name!r} must be an object")
             info = z.getinfo(f"{name}.npy")
             data = _read_member(z, info, path, MAX_MEMBER_BYTES)
             if hashlib.sha256(data).hexdigest() != spec.get("sha256"):
@@ -305,6 +307,10 @@ def _load(path):
     frame_size = _size(m["frame_size"], path)
     levels = []
     for k, lm in enumerate(levels_meta):
+        if not isinstance(lm, dict):
+            raise _fail(path, f"level {k}: manifest entry must be an object")
+        if not isinstance(lm.get("scale"), (int, float)) or isinstance(lm["scale"], bool) or not 0 < lm["scale"] <= 4:
+            raise _fail(path, f"level {k}: bad scale {lm.get('scale')!r}")
         size = _size(lm["frame_size"], path)
         n_ch = lm["n_channels"]
         if not isinstance(n_ch, int) or n_ch != feature_channels:
@@ -328,8 +334,10 @@ def _load(path):
     used = _expected_array_names(len(levels), 0 if casc is None else len(casc))
     if set(arrays) != used:
         raise _fail(path, f"unexpected arrays {sorted(set(arrays) - used)[:3]}")
-    return AAM(template, m["features"], ref, frame_size, levels, float(diagonal),
-               dict(m.get("provenance") or {}), casc)
+    provenance = m.get("provenance") or {}
+    if not isinstance(provenance, dict):
+        raise _fail(path, "manifest 'provenance' must be an object")
+    return AAM(template, m["features"], ref, frame_size, levels, float(diagonal), dict(provenance), casc)
 
 
 def _expected_array_names(n_levels, n_stages):

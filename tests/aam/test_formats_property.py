@@ -16,6 +16,7 @@ The long mutation fuzz (tens of thousands of cases) is ``benchmarks/robustness.p
 import io
 import json
 import os
+import shutil
 import tempfile
 
 import numpy as np
@@ -34,6 +35,13 @@ FAST = settings(max_examples=120, deadline=None, suppress_health_check=[HealthCh
 QUICK = settings(max_examples=50, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 
 _TMP = tempfile.mkdtemp(prefix="aam-prop-")
+
+
+@pytest.fixture(scope="module", autouse=True)
+def _remove_scratch():
+    """Every scratch file of this module lives under ``_TMP``; remove it when the module is done."""
+    yield
+    shutil.rmtree(_TMP)  # symlinks inside (the project's "link") are unlinked, never followed
 
 
 def _file(name, data):
@@ -497,7 +505,7 @@ import zipfile
 def _seed_aam():
     from benchmarks._kill_writer import make_seed_aam
 
-    folder = tempfile.mkdtemp(prefix="aam-prop-model-")
+    folder = tempfile.mkdtemp(prefix="model-", dir=_TMP)
     make_seed_aam(folder)
     with open(os.path.join(folder, "seed.aam"), "rb") as f:
         return f.read()
@@ -554,7 +562,7 @@ def test_aam_mutated_manifest_raises_only_aam_errors(data):
 # ------------------------------------------------------------------------------- projects
 from labeler import project as project_mod
 
-_PROJECT_ROOT = os.path.realpath(tempfile.mkdtemp(prefix="aam-prop-project-"))
+_PROJECT_ROOT = os.path.realpath(tempfile.mkdtemp(prefix="project-", dir=_TMP))
 path_parts = st.sampled_from(["..", ".", "", "a", "images", "x.png", "/", "\\", "C:", "\x00", "~", "link", "é"])
 
 
