@@ -581,12 +581,10 @@ class FacePipeline:
 
     def _pose(self):
         """The head pose of the last solve (pose-aware solver with a camera), else None."""
-        if getattr(self.solver, "camera", None) is None:
-            return None
-        last = getattr(self.solver, "_last_pose", None)  # (R, t, b) batches of the last perspective solve
+        last = self.solver.last_pose  # only PoseAwareSolver with a camera solves a pose
         if last is None:
             return None
-        return {"rotation": np.array(last[0][0]), "translation": np.array(last[1][0])}
+        return {"rotation": last[0], "translation": last[1]}
 
 
 def fit_pipeline(model, detector=None, **overrides):

@@ -53,11 +53,10 @@ def solver_head_pose(solver):
     :class:`animator.solve.solver.PoseAwareSolver` with a pinhole camera keeps the last solved
     ``(R, t, b)``; other solvers have no pose.
     """
-    last = getattr(solver, "_last_pose", None)
+    last = solver.last_pose  # only PoseAwareSolver with a camera solves a pose
     if last is None:
         return None
-    R = np.asarray(last[0])
-    return pose_angles(R[0] if R.ndim == 3 else R)
+    return pose_angles(last[0])
 
 
 @dataclass

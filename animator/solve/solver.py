@@ -165,6 +165,8 @@ class WeightResult:
 class _PostProcessing:
     """Smoothing, gain, clamp and normalisation shared by the solvers."""
 
+    last_pose = None  # solvers without a camera solve no head pose (PoseAwareSolver overrides)
+
     def _init_post(self, smoothing, gains, clamp, **filter_args):
         self.gains = np.ones(N_ACTIONS) if gains is None else np.broadcast_to(
             np.asarray(gains, dtype=np.float64), (N_ACTIONS,)).copy()
@@ -376,6 +378,7 @@ class PoseAwareSolver(_PostProcessing):
         self.warm_tolerance = 0.05
         self.warm_step_tolerance = 1e-2
         self._prev = None
+        self._last_pose = None  # (R, t, b) batches of the last perspective solve
         self.lower, self.upper = float(lower), float(upper)
         self._init_post(smoothing, gains, clamp, **filter_args)
 
@@ -500,8 +503,20 @@ class PoseAwareSolver(_PostProcessing):
                 raw, res, _ = self._perspective(Y, self.iterations)
             b = self._post(raw[0], dt)
             r = WeightResult(actions=b, weights=normalise_weights(b), raw=raw[0], residual=float(res[0]))
-        self._prev = getattr(self, "_last_pose", None) if self.camera is not None else None
+        self._prev = self._last_pose if self.camera is not None else None
         return r
+
+    @property
+    def last_pose(self):
+        """``(R, t)`` of the last solved shape (the first of a batch), or None.
+
+        ``R`` is the (3, 3) head rotation and ``t`` the (3,) translation in camera space (head
+        units); only a solver with a pinhole ``camera`` solves a pose.
+        """
+        if self.camera is None or self._last_pose is None:
+            return None
+        R, t, _ = self._last_pose
+        return np.array(R[0]), np.array(t[0])
 
     def reset(self):
         """Forget the smoothing history and the previous frame's pose."""
