@@ -2,6 +2,7 @@
 
     python -m benchmarks.scale                        # the full sizes (hours on 2 cores)
     python -m benchmarks.scale --n 200 --n-big 2000   # a quick check
+    python -m benchmarks.scale --parts rss            # only the 100,000-image run
 
 Every figure comes from the ``annotate`` command (:func:`labeler.batch.annotate`, ``--format pts``,
 the fast fitter) over collections of symbolic links to the shared LFPW and HELEN photos (cycled
@@ -14,8 +15,10 @@ to the size asked), each run in its own client process:
   thread pool the in-process run used about 1.0-1.3 cores on this 2-core machine and its
   float32 ``warpAffine`` results differed from a worker's in the last bit. ``*_client_cpu_s``:
   CPU seconds of the client process (with a local cluster, its scheduler lives there too);
-* ``client_rss_mb_10k`` / ``client_rss_mb_100k``: the client process's peak RSS (its own, not its
-  workers') annotating ``--n-mid`` and ``--n-big`` images on 2 workers, with the throughput;
+* ``client_rss_mb_10k`` / ``client_rss_mb_100k``: the client process's RSS (its own, not its
+  workers') when ``--n-mid`` and when ``--n-big`` inputs were handled, in one run annotating
+  ``--n-big`` images on 2 workers, with its peak and the throughput (a reading every
+  ``--milestone-every`` images also goes to ``rss_<n>.jsonl`` in ``--work`` as it is taken);
 * ``worker_kill_lost`` / ``worker_kill_duplicated``: a worker SIGKILLed a third of the way through
   a run of ``--n-kill`` images; outputs missing or different from the undisturbed run, and inputs
   handled more than once (journal lines, stray files);
@@ -48,6 +51,7 @@ REPO = os.path.abspath(os.path.join(os.path.dirname(__file__), ".."))
 DATASETS = os.environ.get("AAM_DATASETS") or os.path.join(REPO, "..", "shared", "datasets")
 SOURCES = ("lfpw/trainset", "lfpw/testset", "helen/testset")
 ORPHAN_WAIT_S = 30.0
+PARTS = ("speedup", "kill", "rss", "train")
 
 
 def source_images():
@@ -94,17 +98,42 @@ def ensure_model(path, n_train):
     return path
 
 
-def child(images, out, workers, scheduler=None):
-    """One client process: annotate, then print the summary with this process's RSS."""
+def rss_mb():
+    """This process's resident memory now (``VmRSS``), in MB."""
+    with open("/proc/self/status") as f:
+        return next(int(line.split()[1]) for line in f if line.startswith("VmRSS:")) / 1024
+
+
+def child(images, out, workers, scheduler=None, milestones=(), log=None):
+    """One client process: annotate, then print the summary with this process's RSS.
+
+    With ``milestones`` (input counts), the client's RSS, CPU seconds and the images per second so
+    far are taken when that many inputs were handled (``rss_at``), and each is also appended to
+    ``log`` as one JSON line at once (a run stopped before its end still tells how far it got).
+    """
     from labeler.batch import annotate
 
+    marks, handled = sorted(int(m) for m in milestones), [0]
+    rss_at, t0 = {}, time.perf_counter()
+
+    def on_result(rel, status):
+        handled[0] += 1
+        if marks and handled[0] == marks[0]:
+            ru = resource.getrusage(resource.RUSAGE_SELF)
+            rss_at[str(marks.pop(0))] = m = {
+                "rss_mb": round(rss_mb(), 1), "peak_rss_mb": round(ru.ru_maxrss / 1024, 1),
+                "client_cpu_s": round(ru.ru_utime + ru.ru_stime, 1),
+                "per_second": round(handled[0] / (time.perf_counter() - t0), 3), "load": os.getloadavg()[0]}
+            if log:
+                with open(log, "a") as f:
+                    f.write(json.dumps({"handled": handled[0], **m}) + "\n")
+
     summary = annotate(os.environ["SCALE_MODEL"], [images], out, "pts", fitter="fast", workers=workers,
-                       scheduler=scheduler)
-    with open("/proc/self/status") as f:
-        rss_now = next(int(line.split()[1]) for line in f if line.startswith("VmRSS:")) / 1024
+                       scheduler=scheduler, on_result=on_result if milestones else None)
     ru = resource.getrusage(resource.RUSAGE_SELF)
-    summary.update(peak_rss_mb=round(ru.ru_maxrss / 1024, 1), rss_end_mb=round(rss_now, 1),
-                   client_cpu_s=round(ru.ru_utime + ru.ru_stime, 1))  # with a local cluster: client + scheduler
+    summary.update(peak_rss_mb=round(ru.ru_maxrss / 1024, 1), rss_end_mb=round(rss_mb(), 1),
+                   client_cpu_s=round(ru.ru_utime + ru.ru_stime, 1),  # with a local cluster: client + scheduler
+                   rss_at=rss_at)
     print(json.dumps(summary))
 
 
@@ -197,7 +226,7 @@ def train_child(n, pca):
                       "nme_mean": round(ev["nme_mean"], 5), "nme_median": round(ev["nme_median"], 5)}))
 
 
-def run_child(model, images, out, workers, kill_after=None, timeout=None):
+def run_child(model, images, out, workers, kill_after=None, timeout=None, milestones=(), log=None):
     """Run :func:`child` in a new process group; with ``kill_after`` (journal lines) SIGKILL it then.
 
     Returns the child's summary (None when killed) and, when killed, the seconds until every process
@@ -206,6 +235,8 @@ def run_child(model, images, out, workers, kill_after=None, timeout=None):
     from labeler.batch import JOURNAL_NAME
 
     cmd = [sys.executable, "-m", "benchmarks.scale", "--child", images, out, str(workers or 0)]
+    if milestones:
+        cmd += ["--milestones", *map(str, milestones)] + (["--milestone-log", log] if log else [])
     from labeler.cluster import PIN_ENV
 
     # one BLAS thread in the client too, as the command line sets it and as every worker has it:
@@ -277,71 +308,27 @@ def lost_and_duplicated(out, reference, n_inputs):
     return lost, dup + stray, len(finished)
 
 
-def main(argv=None):
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--n", type=int, default=2000, help="images of the speed-up run")
-    ap.add_argument("--n-mid", type=int, default=10_000, help="images of the first RSS run")
-    ap.add_argument("--n-big", type=int, default=100_000, help="images of the second RSS run")
-    ap.add_argument("--n-kill", type=int, default=None, help="images of the kill runs (default: --n)")
-    ap.add_argument("--model", help=".aam model (default: trained on --train-images LFPW images, cached in --work)")
-    ap.add_argument("--train-images", type=int, default=400)
-    ap.add_argument("--work", default="/tmp/aam-scale-bench", help="collections and outputs go here")
-    ap.add_argument("--skip-rss", action="store_true", help="leave out the two RSS runs")
-    ap.add_argument("--train-sizes", type=int, nargs="*", default=[5000, 20000],
-                    help="training runs on this many augmented faces (none: leave training out)")
-    ap.add_argument("--exact-up-to", type=int, default=5000, help="also train the exact path up to this size")
-    ap.add_argument("--child", nargs=3, metavar=("IMAGES", "OUT", "WORKERS"), help=argparse.SUPPRESS)
-    ap.add_argument("--train-child", nargs=2, metavar=("N", "PCA"), help=argparse.SUPPRESS)
-    a = ap.parse_args(argv)
-    if a.child:
-        child(a.child[0], a.child[1], int(a.child[2]) or None)
-        return 0
-    if a.train_child:
-        train_child(int(a.train_child[0]), a.train_child[1])
-        return 0
-    load_start = os.getloadavg()
-    os.makedirs(a.work, exist_ok=True)
-    model = os.path.abspath(a.model or ensure_model(os.path.join(a.work, f"model_{a.train_images}.aam"),
-                                                    a.train_images))
-    sources = source_images()
-    n_kill = a.n_kill or a.n
-    result = {"benchmark": "scale", "n": a.n, "n_mid": a.n_mid, "n_big": a.n_big, "n_kill": n_kill,
-              "model": model, "cpus": os.cpu_count()}
-
-    def fresh(name):
-        p = os.path.join(a.work, name)
-        shutil.rmtree(p, ignore_errors=True)
-        return p
-
-    coll = make_collection(os.path.join(a.work, f"links_{a.n}"), a.n, sources)
-    serial, _ = run_child(model, coll, fresh("out_serial"), 0)
-    two, _ = run_child(model, coll, fresh("out_2w"), 2)
-    reference = tree(os.path.join(a.work, "out_serial"))
-    result.update(serial_s=serial["seconds"], two_workers_s=two["seconds"],
-                  speedup_2_workers=round(serial["seconds"] / two["seconds"], 3),
-                  speedup_2_workers_fitting=round(two["fitting_per_second"] / serial["fitting_per_second"], 3),
-                  identical_outputs=tree(os.path.join(a.work, "out_2w")) == reference,
-                  outputs=len(reference), serial_per_s=serial["per_second"], two_workers_per_s=two["per_second"],
-                  serial_client_cpu_s=serial["client_cpu_s"], two_workers_client_cpu_s=two["client_cpu_s"])
-    print(f"speed-up {result['speedup_2_workers']} ({serial['seconds']} s -> {two['seconds']} s), identical "
-          f"{result['identical_outputs']}", file=sys.stderr)
-
+def _kill_runs(a, model, sources, n_kill, reference, fresh, result):
+    """The worker-kill and client-kill runs (see the module's docstring); their counts go into ``result``."""
     # the reference of the kill runs: the first n_kill images of the serial run (same names)
     kcoll = make_collection(os.path.join(a.work, f"links_{n_kill}"), n_kill, sources)
-    kref = {k: v for k, v in reference.items() if int(os.path.basename(k)[4:11]) < n_kill} if n_kill <= a.n \
-        else None
+    kref = None
+    if reference is not None and n_kill <= a.n:
+        kref = {k: v for k, v in reference.items() if int(os.path.basename(k)[4:11]) < n_kill}
     if kref is None:
         run_child(model, kcoll, fresh("out_kill_ref"), 0)
         kref = tree(os.path.join(a.work, "out_kill_ref"))
 
     # a worker SIGKILLed a third of the way (this process is the client: it knows the worker pids)
+    import dask
     from distributed import Client, LocalCluster
 
     from labeler.batch import annotate
+    from labeler.cluster import PIN_ENV, QUIET_DASK
 
-    from labeler.cluster import PIN_ENV
-
-    cluster = LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None, env=PIN_ENV)
+    with dask.config.set(QUIET_DASK):  # the settings of the command's own local cluster
+        cluster = LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None,
+                               env=PIN_ENV)
     client = Client(cluster)
     pids = list(client.run(os.getpid).values())
     seen = []
@@ -368,20 +355,89 @@ def main(argv=None):
                   client_kill_workers_gone_s=workers_gone_s)
     print(f"client restart: lost {lost}, duplicated {dup}, {resumed['skipped']} resumed", file=sys.stderr)
 
-    if not a.skip_rss:
-        for key, n in (("10k", a.n_mid), ("100k", a.n_big)):
-            c = make_collection(os.path.join(a.work, f"links_{n}"), n, sources)
-            s, _ = run_child(model, c, fresh(f"out_rss_{n}"), 2)
-            result[f"client_rss_mb_{key}"] = s["peak_rss_mb"]
-            result[f"client_rss_end_mb_{key}"] = s["rss_end_mb"]
-            result[f"per_second_{key}"] = s["per_second"]
-            result[f"annotated_{key}"] = s["ok"] + s["review"]
-            print(f"{n} images: client peak RSS {s['peak_rss_mb']} MB, {s['per_second']} images/s", file=sys.stderr)
-        result["client_rss_growth_mb"] = round(result["client_rss_mb_100k"] - result["client_rss_mb_10k"], 1)
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--n", type=int, default=2000, help="images of the speed-up run")
+    ap.add_argument("--n-mid", type=int, default=10_000, help="the RSS run's first reading, after this many images")
+    ap.add_argument("--n-big", type=int, default=100_000, help="images of the RSS run (its second reading at the end)")
+    ap.add_argument("--n-kill", type=int, default=None, help="images of the kill runs (default: --n)")
+    ap.add_argument("--model", help=".aam model (default: trained on --train-images LFPW images, cached in --work)")
+    ap.add_argument("--train-images", type=int, default=400)
+    ap.add_argument("--work", default="/tmp/aam-scale-bench", help="collections and outputs go here")
+    ap.add_argument("--train-sizes", type=int, nargs="*", default=[5000, 20000],
+                    help="training runs on this many augmented faces (none: leave training out)")
+    ap.add_argument("--exact-up-to", type=int, default=5000, help="also train the exact path up to this size")
+    ap.add_argument("--parts", nargs="+", choices=PARTS, default=list(PARTS),
+                    help="what to measure (default: all): speedup, kill (worker and client kills), rss, train")
+    ap.add_argument("--milestone-every", type=int, default=10_000,
+                    help="the RSS run also logs the client's RSS every this many images")
+    ap.add_argument("--child", nargs=3, metavar=("IMAGES", "OUT", "WORKERS"), help=argparse.SUPPRESS)
+    ap.add_argument("--milestones", type=int, nargs="*", default=(), help=argparse.SUPPRESS)
+    ap.add_argument("--milestone-log", help=argparse.SUPPRESS)
+    ap.add_argument("--train-child", nargs=2, metavar=("N", "PCA"), help=argparse.SUPPRESS)
+    a = ap.parse_args(argv)
+    if a.child:
+        child(a.child[0], a.child[1], int(a.child[2]) or None, milestones=a.milestones, log=a.milestone_log)
+        return 0
+    if a.train_child:
+        train_child(int(a.train_child[0]), a.train_child[1])
+        return 0
+    load_start = os.getloadavg()
+    os.makedirs(a.work, exist_ok=True)
+    model = os.path.abspath(a.model or ensure_model(os.path.join(a.work, f"model_{a.train_images}.aam"),
+                                                    a.train_images))
+    sources = source_images()
+    n_kill = a.n_kill or a.n
+    result = {"benchmark": "scale", "n": a.n, "n_mid": a.n_mid, "n_big": a.n_big, "n_kill": n_kill,
+              "model": model, "cpus": os.cpu_count()}
+
+    def fresh(name):
+        p = os.path.join(a.work, name)
+        shutil.rmtree(p, ignore_errors=True)
+        return p
+
+    reference = None
+    if "speedup" in a.parts:
+        coll = make_collection(os.path.join(a.work, f"links_{a.n}"), a.n, sources)
+        serial, _ = run_child(model, coll, fresh("out_serial"), 0)
+        two, _ = run_child(model, coll, fresh("out_2w"), 2)
+        reference = tree(os.path.join(a.work, "out_serial"))
+        result.update(serial_s=serial["seconds"], two_workers_s=two["seconds"],
+                      speedup_2_workers=round(serial["seconds"] / two["seconds"], 3),
+                      speedup_2_workers_fitting=round(two["fitting_per_second"] / serial["fitting_per_second"], 3),
+                      identical_outputs=tree(os.path.join(a.work, "out_2w")) == reference,
+                      outputs=len(reference), serial_per_s=serial["per_second"], two_workers_per_s=two["per_second"],
+                      serial_client_cpu_s=serial["client_cpu_s"], two_workers_client_cpu_s=two["client_cpu_s"],
+                      load_average_after_speedup=[round(x, 2) for x in os.getloadavg()])
+        print(f"speed-up {result['speedup_2_workers']} ({serial['seconds']} s -> {two['seconds']} s), identical "
+              f"{result['identical_outputs']}", file=sys.stderr)
+
+    if "kill" in a.parts:
+        _kill_runs(a, model, sources, n_kill, reference, fresh, result)
+
+    if "rss" in a.parts:
+        # one run of --n-big images; the client's RSS is read when --n-mid and when --n-big inputs were handled
+        n = a.n_big
+        c = make_collection(os.path.join(a.work, f"links_{n}"), n, sources)
+        marks = sorted({a.n_mid, n, *range(a.milestone_every, n + 1, a.milestone_every)})
+        log = os.path.join(a.work, f"rss_{n}.jsonl")
+        if os.path.exists(log):
+            os.remove(log)
+        s, _ = run_child(model, c, fresh(f"out_rss_{n}"), 2, milestones=marks, log=log)
+        at = s["rss_at"]
+        result.update(client_rss_mb_10k=at[str(a.n_mid)]["rss_mb"], client_rss_mb_100k=at[str(n)]["rss_mb"],
+                      client_rss_growth_mb=round(at[str(n)]["rss_mb"] - at[str(a.n_mid)]["rss_mb"], 1),
+                      client_peak_rss_mb_100k=s["peak_rss_mb"], per_second_100k=s["per_second"],
+                      fitting_per_second_100k=s["fitting_per_second"], seconds_100k=s["seconds"],
+                      annotated_100k=s["ok"] + s["review"], failed_100k=s["failed"],
+                      client_cpu_s_100k=s["client_cpu_s"], rss_milestones=log)
+        print(f"{n} images: client RSS {result['client_rss_mb_10k']} MB at {a.n_mid}, "
+              f"{result['client_rss_mb_100k']} MB at {n}, {s['per_second']} images/s", file=sys.stderr)
     from labeler.cluster import PIN_ENV
 
     runs = []
-    for n in a.train_sizes:
+    for n in (a.train_sizes if "train" in a.parts else ()):
         for pca in (("exact", "dask") if n <= a.exact_up_to else ("dask",)):
             out = subprocess.run([sys.executable, "-m", "benchmarks.scale", "--train-child", str(n), pca], cwd=REPO,
                                  env=dict(os.environ, **PIN_ENV), check=True, capture_output=True, text=True)
@@ -398,6 +454,7 @@ def main(argv=None):
         if pairs:
             result["train_nme_dask_over_exact"] = round(pairs[-1][0]["nme_mean"] / pairs[-1][1]["nme_mean"], 4)
     result["load_average_start"] = [round(x, 2) for x in load_start]
+    result["nice"] = os.nice(0)
     result["load_average_end"] = [round(x, 2) for x in os.getloadavg()]
     print(json.dumps(result))
     return 0

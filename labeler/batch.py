@@ -114,8 +114,19 @@ class Journal:
         return e[3] if e[3] in ("ok", "review") else None
 
     def append(self, entry):
-        """Record one finished input (a dict with at least ``input``)."""
+        """Record one finished input (a dict with at least ``input``); it reaches the file at :meth:`commit`.
+
+        Call it only after the input's output file was written: a line lost with a killed client
+        (not yet committed) makes the next run redo that input and rewrite the same file.
+        """
         self._f.write(json.dumps(entry, allow_nan=False) + "\n")
+
+    def commit(self):
+        """Hand the lines appended so far to the file system (one write), fsyncing at most every ``sync_every`` s.
+
+        :func:`labeler.cluster.run_tasks` calls it once per task (``after``), so a chunk of
+        results costs one write, not one per input.
+        """
         self._f.flush()
         now = time.monotonic()
         if now - self._last_sync >= self._sync_every:
@@ -655,7 +666,8 @@ def annotate(model_path, images, out, fmt="project", *, workers=None, scheduler=
                 n_workers = len(client.scheduler_info()["workers"])
             ship_model(client, data)
             bar.t0 = time.perf_counter()  # throughput of the fitting, not of the cluster's start
-            run_tasks(fit_image_task, jobs(), handle, client=client, window=window, label="annotate")
+            run_tasks(fit_image_task, jobs(), handle, client=client, window=window, label="annotate",
+                      after=journal.commit)
     except BaseException:
         if fmt == "project":
             target.project.close()  # give the write lock back; what was saved stays saved
@@ -747,7 +759,8 @@ def fit_on_cluster(args, start_fn=None, log=None):
     try:
         with _client_or_none(args.workers, args.scheduler) as client:
             ship_model(client, data)
-            run_tasks(fit_image_task, jobs(), handle, client=client, label="fit")
+            run_tasks(fit_image_task, jobs(), handle, client=client, label="fit",
+                      after=None if journal is None else journal.commit)
     finally:
         if journal is not None:
             journal.close()

@@ -17,14 +17,22 @@ What travels
 
 The runner (:func:`run_tasks`)
 ------------------------------
-Tasks are submitted in a sliding window (at most ``window`` in flight, through
-:class:`distributed.as_completed`), so the client holds a bounded number of futures and results
-whatever the size of the collection; each result is handed to the caller's ``handle`` as it
-completes (the caller writes it atomically and journals it) and then dropped. A task whose
-worker died is re-run by Dask on another worker (the scheduler's ``allowed-failures``); one that
-killed workers every time (:class:`distributed.KilledWorker`, e.g. an image that crashes a
-decoder) is reported as that input's failure and the run goes on. Any other exception raised
-inside a task is a bug and stops the run with that exception.
+On a cluster one Dask task runs a *chunk* of jobs (:func:`run_chunk`): every task costs the
+client (which, with a local cluster, is also the scheduler) a submit, the scheduler's
+transitions and the gathering of its result, about 20 ms of CPU on this 2-core machine, as much
+as a tenth of an image's detection and fit; a chunk shares that among its jobs. The chunk size
+follows the measured throughput (:class:`ChunkSizer`: about :data:`TASK_SECONDS` of work per
+task; one job per task until the first results came back). Chunks are submitted in a sliding
+window (at most ``window`` tasks in flight, through :class:`distributed.as_completed`), so the
+client holds a bounded number of futures and results whatever the size of the collection; each
+job's result is handed to the caller's ``handle`` as its chunk completes (the caller writes it
+atomically and journals it), then ``after`` is called once for the chunk (e.g. one journal flush)
+and the results are dropped. A chunk whose worker died is re-run by Dask on another worker (the
+scheduler's ``allowed-failures``); one that killed workers every time
+(:class:`distributed.KilledWorker`, e.g. an image that crashes a decoder) is split into one task
+per job, and a single job that kills its workers every time is reported as that input's failure
+while the run goes on. Any other exception raised inside a task is a bug and stops the run with
+that exception.
 
 Code that starts a :class:`distributed.LocalCluster` must live in an importable module (the
 workers are spawned processes that import it): this one.
@@ -36,7 +44,9 @@ import contextlib
 import hashlib
 import itertools
 import logging
+import math
 import os
+import time
 
 from aam.errors import ClusterError
 
@@ -46,11 +56,39 @@ from .worker_state import (PIN_ENV, opencv_threads, pin_threads, register_model_
 #: Message batches Dask's connections and scheduler keep for debugging (its default: 1000)
 LOW_LEVEL_LOG_LENGTH = 50
 
+#: Dask settings of a run (the client, and the local cluster's scheduler, nannies and workers, which
+#: inherit them): Dask's periodic bookkeeping is slowed down. With its defaults an idle 2-worker local
+#: cluster cost this machine 130-150 ms of CPU per second (the client process, which holds the
+#: scheduler and the nannies, 50-60; each worker 40), 7 % of its two cores taken from the
+#: workers' fitting; with these 20 (11 and 4-5). Each setting only feeds diagnostics or balances
+#: work that the sliding window already balances:
+#:
+#: * ``admin.tick.interval`` (20 ms): the event-loop lag probe behind "event loop unresponsive" warnings;
+#: * ``admin.system-monitor.interval`` (500 ms): psutil samples for the dashboard's graphs;
+#: * ``admin.system-monitor.gil.enabled``: the GIL-contention sampler;
+#: * ``worker.profile.enabled``: each worker's statistical profiler (a stack sample every 10 ms);
+#: * ``worker.memory.monitor-interval`` (100 ms): how often a nanny checks its worker's memory
+#:   limit (still once a second);
+#: * ``scheduler.work-stealing``: moves queued tasks between workers every 100 ms; the runner keeps
+#:   only a small window of tasks in flight, which the scheduler hands to whichever worker is free.
+QUIET_DASK = {"distributed.admin.tick.interval": "1s",
+              "distributed.admin.system-monitor.interval": "5s",
+              "distributed.admin.system-monitor.gil.enabled": False,
+              "distributed.worker.profile.enabled": False,
+              "distributed.worker.memory.monitor-interval": "1s",
+              "distributed.scheduler.work-stealing": False}
+
 #: Tasks between two clearings of Dask's key cache (see :func:`run_tasks`)
 KEY_CACHE_EVERY = 5000
 
 #: Tasks in flight per worker thread in the sliding window
 WINDOW_PER_THREAD = 4
+
+#: Seconds of work one cluster task aims at (:class:`ChunkSizer`)
+TASK_SECONDS = 1.0
+
+#: Most jobs in one cluster task
+MAX_CHUNK = 64
 
 
 
@@ -144,7 +182,8 @@ def open_client(workers=None, scheduler=None, timeout=30):
         # Dask keeps the last `low-level-log-length` message batches of each connection for its
         # developers (1000 by default); the scheduler of a local cluster lives in this process, so at
         # 10^5 tasks those logs would be most of the client's memory
-        stack.enter_context(dask.config.set({"distributed.admin.low-level-log-length": LOW_LEVEL_LOG_LENGTH}))
+        stack.enter_context(dask.config.set({"distributed.admin.low-level-log-length": LOW_LEVEL_LOG_LENGTH,
+                                             **QUIET_DASK}))
         if scheduler:
             try:
                 client = distributed.Client(scheduler, timeout=timeout)
@@ -190,6 +229,57 @@ def ship_model(client, data):
 # ============================================================================ the runner
 
 
+class ChunkSizer:
+    """Jobs per cluster task, from the throughput measured so far: about ``seconds`` of work per task.
+
+    Parameters
+    ----------
+    seconds : float
+        Work per task to aim at (:data:`TASK_SECONDS`).
+    most : int
+        Upper bound (:data:`MAX_CHUNK`).
+    fixed : int, optional
+        Always this many jobs per task instead.
+    """
+
+    def __init__(self, seconds=TASK_SECONDS, most=MAX_CHUNK, fixed=None):
+        if fixed is not None and int(fixed) < 1:
+            raise ClusterError(f"jobs per task must be at least 1, got {fixed}")
+        self.seconds, self.most, self.fixed = float(seconds), int(most), fixed
+        self.jobs = 0
+        self.busy_s = 0.0
+
+    def measured(self, n_jobs, seconds):
+        """Record that a task of ``n_jobs`` jobs ran ``seconds`` on its worker."""
+        self.jobs += int(n_jobs)
+        self.busy_s += float(seconds)
+
+    def size(self):
+        """Jobs for the next task: one until something was measured, then ``seconds`` over the mean job time."""
+        if self.fixed is not None:
+            return int(self.fixed)
+        if self.jobs == 0:
+            return 1
+        per_job = self.busy_s / self.jobs
+        if per_job <= 0:
+            return self.most
+        return max(1, min(self.most, int(math.floor(self.seconds / per_job + 0.5))))
+
+
+def run_chunk(func, jobs):
+    """A cluster task: ``func(job)`` for each job of a chunk, in order.
+
+    Returns
+    -------
+    tuple
+        ``(results, seconds)``: the list of results and the seconds the chunk took on this worker
+        (what :class:`ChunkSizer` sizes the next chunks from).
+    """
+    t = time.perf_counter()
+    out = [func(job) for job in jobs]
+    return out, time.perf_counter() - t
+
+
 def default_window(client):
     """Tasks in flight: :data:`WINDOW_PER_THREAD` per worker thread of the cluster (at least 8)."""
     if client is None:
@@ -198,7 +288,7 @@ def default_window(client):
     return max(8, WINDOW_PER_THREAD * max(threads, 1))
 
 
-def run_tasks(func, jobs, handle, client=None, window=None, label="task"):
+def run_tasks(func, jobs, handle, client=None, window=None, label="task", chunk=None, after=None):
     """Run ``func(job)`` for every job, in this process or on a cluster; ``handle`` each result as it comes.
 
     Parameters
@@ -207,10 +297,11 @@ def run_tasks(func, jobs, handle, client=None, window=None, label="task"):
         A module-level function (importable on the workers) taking one job (plain data) and
         returning plain data.
     jobs : iterable of (tag, job)
-        Consumed lazily: only ``window`` jobs are submitted ahead of the results.
+        Consumed lazily: only ``window`` tasks are submitted ahead of the results.
     handle : callable
-        ``handle(tag, job, result, error)`` on the client, once per job, in completion order:
-        ``error`` is None, or a message when the task could not run (its workers died every time).
+        ``handle(tag, job, result, error)`` on the client, once per job, in completion order
+        (the jobs of one chunk in their order): ``error`` is None, or a message when the job
+        could not run (its workers died every time).
     client : distributed.Client, optional
         None runs every job here, in order, with OpenCV at one thread as on a worker
         (:func:`~labeler.worker_state.opencv_threads`; restored afterwards), so that the results
@@ -219,6 +310,11 @@ def run_tasks(func, jobs, handle, client=None, window=None, label="task"):
         Most tasks in flight (default :func:`default_window`).
     label : str
         Prefix of the tasks' keys (the scheduler's logs and dashboard show them).
+    chunk : int, optional
+        Jobs per cluster task; default: sized from the throughput (:class:`ChunkSizer`).
+    after : callable, optional
+        Called with no argument after the results of each task (each job, in this process) were
+        handled: e.g. to flush a journal once per chunk.
 
     Returns
     -------
@@ -231,50 +327,78 @@ def run_tasks(func, jobs, handle, client=None, window=None, label="task"):
             for tag, job in jobs:
                 handle(tag, job, func(job), None)
                 n += 1
+                if after is not None:
+                    after()
         return n
     distributed = require_distributed()
     from dask.utils import key_split
 
     window = int(window or default_window(client))
+    sizer = ChunkSizer(fixed=chunk)
     it = iter(jobs)
+    singles = []  # (tag, job) of a chunk that killed its workers, to run one per task
     group = f"{label}-{os.urandom(6).hex()}"  # one task group per run: the scheduler keeps per-group state
     pending = distributed.as_completed()
-    meta = {}  # future key -> (tag, job), at most `window` entries
+    meta = {}  # future key -> [(tag, job), ...], at most `window` entries
+    tasks = 0
+
+    def take(count):
+        if singles:
+            return [singles.pop()]
+        return list(itertools.islice(it, count))
 
     def submit(count):
-        """Submit up to ``count`` more jobs in one message to the scheduler; False when none are left."""
-        nonlocal n
-        batch = list(itertools.islice(it, count))
-        if not batch:
+        """Submit up to ``count`` more tasks in one message to the scheduler; False when no job is left."""
+        nonlocal n, tasks
+        chunks = []
+        for _ in range(count):
+            c = take(sizer.size())
+            if not c:
+                break
+            chunks.append(c)
+        if not chunks:
             return False
-        futs = client.map(func, [job for _, job in batch], key=[(group, n + j) for j in range(len(batch))],
-                          pure=False)
-        for fut, (tag, job) in zip(futs, batch):
-            meta[fut.key] = (tag, job)
+        futs = client.map(run_chunk, [func] * len(chunks), [[job for _, job in c] for c in chunks],
+                          key=[(group, tasks + j) for j in range(len(chunks))], pure=False)
+        for fut, c in zip(futs, chunks):
+            meta[fut.key] = c
             pending.add(fut)
-        n += len(batch)
+        tasks += len(chunks)
+        n += sum(len(c) for c in chunks)
         return True
 
     more = submit(window)
+    done_tasks = 0
     for fut in pending:
-        tag, job = meta.pop(fut.key)
+        batch = meta.pop(fut.key)
         if fut.status == "cancelled":
-            raise ClusterError(f"the cluster cancelled the task of {tag} (scheduler restarted or shut down)")
+            raise ClusterError(f"the cluster cancelled the task of {batch[0][0]} (scheduler restarted or shut down)")
         if fut.status == "error":
             exc = fut.exception()
-            if isinstance(exc, distributed.KilledWorker):
-                handle(tag, job, None, f"the task killed its worker every time it ran ({exc})")
-            else:
+            if not isinstance(exc, distributed.KilledWorker):
                 fut.result()  # a bug in the task: raise it here with its remote traceback
+            if len(batch) > 1:  # one of its jobs may be the culprit: run each alone
+                singles.extend(reversed(batch))
+                n -= len(batch)
+                more = True
+            else:
+                tag, job = batch[0]
+                handle(tag, job, None, f"the task killed its worker every time it ran ({exc})")
         else:
-            handle(tag, job, fut.result(), None)
+            results, seconds = fut.result()
+            sizer.measured(len(batch), seconds)
+            for (tag, job), result in zip(batch, results):
+                handle(tag, job, result, None)
+            del results
+        if after is not None:
+            after()
         fut.release()
         del fut
+        done_tasks += 1
         if more and len(meta) <= window // 2:  # refill half a window at a time: fewer, larger messages
             more = submit(window - len(meta))
-            done = n - len(meta)
-            if done // KEY_CACHE_EVERY != (done - window) // KEY_CACHE_EVERY:
-                # dask.utils.key_split memoises up to 100,000 task keys (a pure speed-up); with a local
-                # cluster its scheduler runs in this process, so 10^5 tasks would grow it all run long
-                key_split.cache_clear()
+        if done_tasks % KEY_CACHE_EVERY == 0:
+            # dask.utils.key_split memoises up to 100,000 task keys (a pure speed-up); with a local
+            # cluster its scheduler runs in this process, so 10^5 tasks would grow it all run long
+            key_split.cache_clear()
     return n
