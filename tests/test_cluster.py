@@ -297,3 +297,61 @@ def test_serial_tasks_run_with_one_opencv_thread_like_a_worker():
         assert cv2.getNumThreads() == 2  # restored for the rest of the process
     finally:
         cv2.setNumThreads(before)
+
+
+def test_chunk_sizer_aims_at_a_second_of_work_per_task():
+    from labeler.cluster import ChunkSizer
+
+    sizer = ChunkSizer(seconds=1.0, most=64)
+    assert sizer.size() == 1  # nothing measured yet: one job per task
+    sizer.measured(4, 1.0)  # 0.25 s per job
+    assert sizer.size() == 4
+    sizer.measured(4, 0.0)  # faster jobs since: the mean over everything measured (0.125 s)
+    assert sizer.size() == 8
+    sizer.measured(1000, 0.001)
+    assert sizer.size() == 64  # never more than `most`
+    slow = ChunkSizer(seconds=1.0)
+    slow.measured(1, 30.0)
+    assert slow.size() == 1  # never fewer than one
+    assert ChunkSizer(fixed=5).size() == 5
+    with pytest.raises(ClusterError, match="at least 1"):
+        ChunkSizer(fixed=0)
+
+
+def _square_or_die(job):
+    if job == 4:
+        os._exit(1)  # what a decoder crash does to its worker process
+    return job * job
+
+
+def test_chunks_run_each_job_once_and_a_chunk_that_kills_its_worker_is_split():
+    """Three jobs per task; the task holding the job that kills every worker it runs on is re-run
+    one job per task: its other jobs succeed, that one alone is reported, and the run goes on."""
+    import dask
+    from distributed import Client, LocalCluster
+
+    from labeler.cluster import run_tasks
+
+    with dask.config.set({"distributed.scheduler.allowed-failures": 0}):  # the first death is final
+        c = LocalCluster(n_workers=1, threads_per_worker=1, processes=True, dashboard_address=None)
+    try:
+        with Client(c) as client:
+            got, errors, commits = {}, {}, []
+
+            def handle(tag, job, result, error):
+                assert tag not in got and tag not in errors  # never handled twice
+                if error is None:
+                    got[tag] = result
+                else:
+                    errors[tag] = error
+
+            # one task in flight: no other task shares the dying worker (with allowed-failures 0 it
+            # would be reported too), and a result is gathered before the next task starts
+            n = run_tasks(_square_or_die, [(k, k) for k in range(8)], handle, client=client, chunk=3, window=1,
+                          after=lambda: commits.append(1))
+    finally:
+        c.close()
+    assert n == 8
+    assert got == {k: k * k for k in range(8) if k != 4}
+    assert list(errors) == [4] and "killed its worker" in errors[4]
+    assert len(commits) < 8  # once per task, not once per job
