@@ -1,0 +1,262 @@
+"""Jaw landmarks on the visible face outline, as the 300-W / iBUG-68 annotators place them.
+
+The iBUG-68 jaw points 0-16 are not fixed points of the face: annotators put them on the face's
+visible outline (its *occluding contour*), so when the head turns, the points on the side turning
+away slide round the cheek to the new silhouette, and the points on the side turning towards the
+camera move back towards the ear.  A fixed landmark vertex (:attr:`HeadMesh.landmarks`) does
+neither: at 25 degrees of yaw it sits well inside the face on the far side.  Detectors and
+landmark predictors trained on 300-W (dlib's 68-point predictor among them) learned the outline,
+so exact landmarks that are compared with them must follow it too.
+
+The method is the "landmark marching" of Zhu et al. (*High-fidelity pose and expression
+normalization for face recognition in the wild*, CVPR 2015), generalised from horizontal lines to
+any direction so that it also covers the chin:
+
+1. for each jaw point ``k`` its fixed vertex ``p_k`` and the outward direction ``o_k`` of the
+   frontal jaw outline there (perpendicular to the outline through the neighbouring points, in
+   the head's x-y plane, pointing away from the nose) define a cutting plane through ``p_k`` that
+   contains ``o_k`` and the frontal view axis +z;
+2. the plane cuts the skin in a polyline; the part within ``inward`` cm (towards the face
+   centre) and ``outward`` cm (towards the ear or under the jaw) of ``p_k``, measured along the
+   polyline, is the point's *band* (:func:`jaw_contour_bands`, computed once on the neutral mesh
+   and stored as mesh-edge crossings, so it follows the blendshapes);
+3. for a view (a projection function), the landmark is the band point that lies farthest out
+   along the image direction of ``o_k`` (:func:`contour_landmark_points`): where the band turns
+   away from the camera, which is the occluding contour.  For a frontal view this is the frontal
+   silhouette, where the fixed vertices were chosen.
+
+How long the bands are (defaults for the default head, in cm): the cheeks of the hm08 head are
+flat from front to back (about 15 degrees off the view axis over 5 cm), so at 25 degrees of yaw
+the far side's outline lies up to 5 cm in front of the frontal silhouette: ``inward`` is 6 cm.
+``outward`` is 1 cm: behind the frontal silhouette the side of the head runs almost straight back
+to the ear, so on the near side a longer band would carry the points onto the ear, where the
+face outline ends; under the jaw it is enough for the chin's outline under +-10 degrees of pitch.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from aam.errors import MeshError
+
+#: iBUG-68 jaw points (0-based)
+JAW_POINTS = tuple(range(17))
+
+
+@dataclass(frozen=True)
+class ContourBands:
+    """The skin cross-sections the jaw landmarks slide along (see the module docstring).
+
+    Attributes
+    ----------
+    points : tuple of int
+        Which of the 68 landmarks each band belongs to.
+    edge_a, edge_b : tuple of (M_k,) int64 arrays
+        The mesh edges the band crosses, in order along the band (inner end first).
+    t : tuple of (M_k,) float64 arrays
+        Where on each edge: ``v[a] + t * (v[b] - v[a])``.
+    outward : (K, 3) float64
+        The outward direction ``o_k`` in head coordinates (unit, z = 0).
+    """
+
+    points: tuple
+    edge_a: tuple
+    edge_b: tuple
+    t: tuple
+    outward: np.ndarray
+
+    def band_points(self, k, vertices):
+        """``(M_k, 3)`` positions of band ``k``'s points on ``vertices`` (the neutral or blended mesh)."""
+        v = np.asarray(vertices, dtype=np.float64)
+        a, b, t = self.edge_a[k], self.edge_b[k], self.t[k]
+        return v[a] + t[:, None] * (v[b] - v[a])
+
+
+def jaw_outward_directions(jaw_xy, centre_xy):
+    """Unit outward normals of a frontal jaw outline.
+
+    Parameters
+    ----------
+    jaw_xy : (17, 2) array_like
+        The jaw points' (x, y) in head coordinates, iBUG order.
+    centre_xy : (2,) array_like
+        A point inside the face (the nose); normals point away from it.
+
+    Returns
+    -------
+    (17, 2) float64
+        Perpendicular to the outline through each point's neighbours (one-sided at the ends).
+    """
+    p = np.asarray(jaw_xy, dtype=np.float64)
+    c = np.asarray(centre_xy, dtype=np.float64).reshape(2)
+    nxt = np.r_[p[1:], p[-1:]]
+    prv = np.r_[p[:1], p[:-1]]
+    tang = nxt - prv
+    normal = np.stack([tang[:, 1], -tang[:, 0]], axis=1)
+    normal /= np.linalg.norm(normal, axis=1, keepdims=True)
+    flip = np.sum(normal * (p - c), axis=1) < 0
+    normal[flip] *= -1.0
+    return normal
+
+
+def _cross_section(vertices, faces, point, normal):
+    """Crossings of a plane with the mesh edges: ``(a, b, t, segments)``.
+
+    ``a, b, t`` describe one crossing per distinct crossed edge; ``segments`` (S, 2) joins the two
+    crossings of each face the plane cuts.
+    """
+    s = (vertices - point) @ normal
+    pos = s > 0
+    f = faces[pos[faces].any(axis=1) & ~pos[faces].all(axis=1)]
+    if len(f) == 0:
+        return None
+    ea = np.concatenate([f[:, 0], f[:, 1], f[:, 2]])
+    eb = np.concatenate([f[:, 1], f[:, 2], f[:, 0]])
+    crossed = pos[ea] != pos[eb]
+    lo, hi = np.minimum(ea, eb), np.maximum(ea, eb)
+    key = lo * len(vertices) + hi
+    uniq, inv = np.unique(key[crossed], return_inverse=True)
+    a, b = uniq // len(vertices), uniq % len(vertices)
+    t = s[a] / (s[a] - s[b])
+    # each cut face has exactly two crossed edges (in the order 01, 12, 20 of `crossed`)
+    node = np.full(len(key), -1, dtype=np.int64)
+    node[crossed] = inv
+    per_face = node.reshape(3, -1).T                   # (F_cut, 3), -1 where not crossed
+    seg = np.sort(per_face, axis=1)[:, 1:]             # the two crossed edges' nodes
+    return a, b, t, seg
+
+
+def _signed_arc(dist, pred, start, q):
+    """Arc length from ``start`` along the cross-section, negative on the branch towards the viewer.
+
+    The polyline leaves the fixed (frontal-silhouette) vertex in two directions: one round the
+    front of the face (towards +z, the inner side) and one backwards (the outer side).  Each node
+    belongs to the branch of the first node on its path from ``start``.
+    """
+    reached = np.isfinite(dist)
+    first = np.full(len(dist), -1, dtype=np.int64)
+    for i in np.flatnonzero(reached):
+        j = i
+        while j != start and pred[j] != start and pred[j] >= 0:
+            j = pred[j]
+        first[i] = j if i != start else start
+    arc = np.full(len(dist), np.inf)
+    arc[start] = 0.0
+    branches = [b for b in np.unique(first[reached]) if b != start]
+    for b in branches:
+        members = first == b
+        # the branch that goes towards the viewer (its points' mean z above the start's) is inside
+        inner = q[members, 2].mean() > q[start, 2]
+        arc[members] = -dist[members] if inner else dist[members]
+    return arc
+
+
+def jaw_contour_bands(head, inward=6.0, outward=1.0):
+    """The band each jaw landmark slides along (see the module docstring).
+
+    Parameters
+    ----------
+    head : HeadMesh
+        With 68 landmark vertices; only its skin faces are cut when it has parts.
+    inward, outward : float
+        Arc length of the band towards the face centre and away from it, from the fixed vertex
+        (head units: cm for the default head; see the module docstring for the defaults).
+
+    Returns
+    -------
+    ContourBands
+
+    Raises
+    ------
+    MeshError
+        When the head has no 68 landmarks or a plane misses the skin near a landmark.
+    """
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import dijkstra
+
+    if head.landmarks is None or len(head.landmarks) != 68:
+        raise MeshError(f"head {head.name!r} needs 68 landmark vertices for contour landmarks")
+    v = head.vertices
+    faces = head.faces
+    if head.parts is not None and "skin" in tuple(head.part_names):
+        skin = np.asarray(head.parts) == tuple(head.part_names).index("skin")
+        faces = faces[skin[faces].all(axis=1)]
+    lm = v[head.landmarks]
+    nose = lm[27:36].mean(axis=0)
+    out2 = jaw_outward_directions(lm[list(JAW_POINTS), :2], nose[:2])
+    outward_3d = np.c_[out2, np.zeros(len(out2))]
+    A, B, T = [], [], []
+    for j, k in enumerate(JAW_POINTS):
+        p = lm[k]
+        plane_n = np.array([-out2[j, 1], out2[j, 0], 0.0])
+        cut = _cross_section(v, faces, p, plane_n)
+        if cut is None:
+            raise MeshError(f"head {head.name!r}: no skin crosses the contour plane of landmark {k}")
+        a, b, t, seg = cut
+        q = v[a] + t[:, None] * (v[b] - v[a])
+        n = len(a)
+        w = np.linalg.norm(q[seg[:, 0]] - q[seg[:, 1]], axis=1) + 1e-9
+        graph = coo_matrix((w, (seg[:, 0], seg[:, 1])), shape=(n, n)).tocsr()
+        start = int(np.argmin(np.linalg.norm(q - p, axis=1)))
+        if np.linalg.norm(q[start] - p) > 1.0:
+            raise MeshError(f"head {head.name!r}: the skin cross-section misses landmark {k}")
+        dist, pred = dijkstra(graph, directed=False, indices=start, limit=max(inward, outward) + 1e-6,
+                              return_predecessors=True)
+        arc = _signed_arc(dist, pred, start, q)
+        keep = np.isfinite(arc) & (arc <= outward) & (arc >= -inward)
+        order = np.flatnonzero(keep)[np.argsort(arc[keep])]
+        A.append(a[order])
+        B.append(b[order])
+        T.append(t[order])
+    return ContourBands(points=JAW_POINTS, edge_a=tuple(A), edge_b=tuple(B), t=tuple(T), outward=outward_3d)
+
+
+def contour_landmark_points(head, project, weights=None, bands=None, vertices=None):
+    """The 68 landmarks for one view, with the jaw points on the visible outline.
+
+    Parameters
+    ----------
+    head : HeadMesh
+    project : callable
+        ``project(points3d (N, 3)) -> (N, 2)`` pixel positions in the view (for the renderer:
+        ``lambda p: renderer.project_points(p, yaw=..., pitch=..., roll=..., zoom=...)``).
+    weights : (6,) array_like, optional
+        Action weights (the blended mesh); ignored when ``vertices`` is given.
+    bands : ContourBands, optional
+        From :func:`jaw_contour_bands` (computed here when omitted; pass it when calling per frame).
+    vertices : (V, 3) array_like, optional
+        The posed mesh, when it is not ``head.blend(weights)``.
+
+    Returns
+    -------
+    (68, 3) float64
+        Mesh points: the fixed landmark vertices, except the jaw points, which are the band points
+        farthest out in the image (project them with the same ``project``).
+
+    Examples
+    --------
+    >>> pts3d = contour_landmark_points(head, lambda p: r.project_points(p, yaw=20))  # doctest: +SKIP
+    >>> xy = r.project_points(pts3d, yaw=20)                                           # doctest: +SKIP
+    """
+    if bands is None:
+        bands = jaw_contour_bands(head)
+    if vertices is not None:
+        v = np.asarray(vertices, dtype=np.float64)
+    else:
+        v = head.vertices if weights is None else head.blend(weights)
+    if v.shape != head.vertices.shape:
+        raise MeshError(f"vertices must be {head.vertices.shape}, got {v.shape}")
+    out = v[head.landmarks].copy()
+    for j, k in enumerate(bands.points):
+        q = bands.band_points(j, v)
+        base = out[k]
+        ends = np.asarray(project(np.stack([base, base + 0.5 * bands.outward[j]])), dtype=np.float64)
+        u = ends[1] - ends[0]
+        norm = np.linalg.norm(u)
+        if norm == 0 or len(q) == 0:
+            continue
+        xy = np.asarray(project(q), dtype=np.float64)
+        out[k] = q[int(np.argmax(xy @ (u / norm)))]
+    return out

@@ -1,0 +1,91 @@
+"""Jaw landmarks on the visible face outline (animator.rig.contour_landmarks)."""
+
+import numpy as np
+import pytest
+
+from aam.errors import MeshError
+from animator.rig.contour_landmarks import (JAW_POINTS, contour_landmark_points, jaw_contour_bands,
+                                            jaw_outward_directions)
+from animator.rig.head import HeadMesh, vertex_normals
+from animator.solve.projection import Camera, Pose, project, to_camera
+
+
+@pytest.fixture(scope="module")
+def bands(head):
+    return jaw_contour_bands(head)
+
+
+def view(yaw=0.0, pitch=0.0):
+    pose, cam = Pose(yaw=yaw, pitch=pitch, translation=np.array([0.0, 0.0, -60.0])), Camera()
+    return pose, cam, (lambda p: project(p, pose, cam))
+
+
+def facing(head, points, pose):
+    """|cos| between the surface normal at each point (nearest vertex) and the ray to the camera."""
+    n = vertex_normals(head.vertices, head.faces)
+    idx = np.argmin(np.linalg.norm(head.vertices[None] - points[:, None], axis=2), axis=1)
+    nc = n[idx] @ pose.rotation.T
+    ray = -to_camera(points, pose)
+    return np.abs(np.sum(nc * ray, axis=1)) / np.linalg.norm(ray, axis=1)
+
+
+def test_outward_directions_point_away_from_the_face():
+    t = np.linspace(-np.pi / 2, np.pi / 2, 17) - np.pi / 2       # a half circle below the centre
+    jaw = np.c_[np.cos(t), np.sin(t)] * 5.0
+    out = jaw_outward_directions(jaw, (0.0, 0.0))
+    np.testing.assert_allclose(out[1:-1], jaw[1:-1] / 5.0, atol=0.02)
+    assert np.all(np.sum(out * jaw / 5.0, axis=1) > 0.99)       # the ends use one neighbour
+
+
+def test_frontal_view_keeps_the_frontal_silhouette(head, bands):
+    pose, cam, proj = view()
+    fixed = proj(head.landmark_points())
+    moved = proj(contour_landmark_points(head, proj, bands=bands))
+    d_eye = np.linalg.norm(fixed[36] - fixed[45])
+    # the fixed jaw vertices were picked on the frontal silhouette: marching hardly moves them
+    assert np.linalg.norm(moved[:17] - fixed[:17], axis=1).max() < 0.06 * d_eye
+    np.testing.assert_array_equal(moved[17:], fixed[17:])
+
+
+@pytest.mark.parametrize("yaw", [25.0, -25.0])
+def test_far_side_jaw_points_slide_onto_the_occluding_contour(head, bands, yaw):
+    pose, cam, proj = view(yaw=yaw)
+    fixed3 = head.landmark_points()
+    moved3 = contour_landmark_points(head, proj, bands=bands)
+    # yaw > 0 turns the nose to the image right: the subject's left (points 9-16, x > 0) turns away
+    far = [10, 11, 12, 13] if yaw > 0 else [3, 4, 5, 6]
+    before, after = facing(head, fixed3[far], pose), facing(head, moved3[far], pose)
+    assert np.all(after < before)
+    assert np.all(after < 0.15)          # grazing view: on the outline
+    assert np.all(before > 0.3)          # the fixed vertices face the camera, inside the face
+    # in the image the far side's outline lies outside the fixed points
+    xy_fixed, xy_moved = proj(fixed3), proj(moved3)
+    outward = np.sign(yaw)                 # the far side is on the image right for yaw > 0
+    assert np.all((xy_moved[far, 0] - xy_fixed[far, 0]) * outward > 0)
+
+
+def test_bands_follow_the_blendshapes(head, bands):
+    pose, cam, proj = view()
+    w = np.zeros(len(head.actions))
+    w[list(head.actions).index("mouth_opened")] = 1.0
+    neutral = proj(contour_landmark_points(head, proj, bands=bands))
+    opened = proj(contour_landmark_points(head, proj, weights=w, bands=bands))
+    fixed_open = proj(head.landmark_points(w))
+    chin_band = proj(bands.band_points(8, head.blend(w)))
+    # the open jaw moves the chin's outline down; the fixed chin vertex (under the chin) slides back
+    # under the jaw and drops less, so the outline point is the lower one
+    assert opened[8, 1] - neutral[8, 1] > 10
+    assert opened[8, 1] > fixed_open[8, 1] + 5
+    assert opened[8, 1] == pytest.approx(chin_band[:, 1].max())
+
+
+def test_a_head_without_landmarks_is_refused():
+    v = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0]], float)
+    h = HeadMesh(vertices=v, faces=np.array([[0, 1, 2]]), deltas=np.zeros((6, 3, 3)))
+    with pytest.raises(MeshError, match="68 landmark"):
+        jaw_contour_bands(h)
+
+
+def test_band_covers_each_jaw_point(bands):
+    assert bands.points == JAW_POINTS
+    assert all(len(a) >= 5 for a in bands.edge_a)
