@@ -71,17 +71,24 @@ def breakdown(errors, threshold=0.08):
             "nme_mean_without_failed": float(found[~bad].mean()) if (~bad).any() else float("nan")}
 
 
-def run_ours(model, test_dir, fitter, limit, start_scales=None):
+def run_ours(model, test_dir, fitter, limit, start_scales=None, detector_settings=None):
     """``evaluate --init detect`` with ``fitter``; returns ``(row, details)`` (per-image dicts).
 
     ``start_scales`` (a tuple) replaces the photo chain's :data:`~animator.face_pipeline.FIT_SETTINGS`
-    start scales (to compare multi-start settings); None keeps the command's chain exactly.
+    start scales, ``detector_settings`` (a dict of :class:`aam.detection.RotationInvariantDetector`
+    arguments) its detector's defaults, to compare settings; with neither the command's chain runs
+    exactly.
     """
+    from aam.detection import RotationInvariantDetector
     from animator.face_pipeline import fit_pipeline
     from labeler.cli import evaluate
 
     details = []
-    pipe = None if start_scales is None else fit_pipeline(model, fitter=fitter, start_scales=start_scales)
+    pipe = None
+    if start_scales is not None or detector_settings:
+        kw = {} if start_scales is None else {"start_scales": start_scales}
+        pipe = fit_pipeline(model, detector=RotationInvariantDetector(**(detector_settings or {})), fitter=fitter,
+                            **kw)
     t0 = time.perf_counter()
     out = evaluate(model, test_dir, "detect", fitter, limit, details=details, pipeline=pipe)
     wall = time.perf_counter() - t0
@@ -137,6 +144,10 @@ def main(argv=None):
     ap.add_argument("--fitters", default="best,cascade", help="our fitters to run (comma-separated)")
     ap.add_argument("--limit", type=int, default=None, help="first N test images")
     ap.add_argument("--start-scales", help="box scales to start from, e.g. 0.85,1 (default: the fit command's)")
+    ap.add_argument("--confirm-neighbours", type=int, default=None,
+                    help="the detector's confirm_neighbours (default: the photo chain's detector)")
+    ap.add_argument("--max-roll", type=float, default=None,
+                    help="the detector's max_roll_deg (default: the photo chain's detector)")
     ap.add_argument("--no-dlib", action="store_true")
     ap.add_argument("--details-out", help="write every side's per-image results here (JSON)")
     ap.add_argument("--peer-timeout", type=float, default=3600)
@@ -165,8 +176,13 @@ def main(argv=None):
     start_scales = None if not args.start_scales else tuple(float(v) for v in args.start_scales.split(","))
     if start_scales is not None:
         result["start_scales"] = list(start_scales)
+    det_settings = {} if args.confirm_neighbours is None else {"confirm_neighbours": args.confirm_neighbours}
+    if args.max_roll is not None:
+        det_settings["max_roll_deg"] = args.max_roll
+    if det_settings:
+        result["detector_settings"] = det_settings
     for fitter in [f for f in args.fitters.split(",") if f]:
-        row, details = run_ours(model, args.test, fitter, args.limit, start_scales)
+        row, details = run_ours(model, args.test, fitter, args.limit, start_scales, det_settings)
         name = f"ours/{fitter}"
         result["ours"][name] = {k: row[k] for k in ROW_KEYS + ("fitter", "rejected", "wall_s") if k in row}
         result["breakdown"][name] = breakdown([d["nme"] for d in details])

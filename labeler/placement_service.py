@@ -23,7 +23,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from aam.errors import ModelError
-from animator.face_pipeline import FIT_SETTINGS
+from animator.face_pipeline import FIT_SETTINGS, PHOTO_DETECTOR
 
 
 @dataclass
@@ -108,7 +108,7 @@ class PlacementService:
     max_iters : int
         Fitting iterations per scale.
     detector : aam.detection.RotationInvariantDetector, optional
-        Default: ``RotationInvariantDetector()`` (as the ``fit`` command).
+        Default: one with :data:`animator.face_pipeline.PHOTO_DETECTOR` settings (as the ``fit`` command).
     start_scales : sequence of float
         Box scalings a fit from a detection starts from (the lowest cost is kept).
     face_choice : {"largest", "best"}
@@ -136,7 +136,7 @@ class PlacementService:
         self._examples = {}
         self._detections = {}
         self.min_examples = 3
-        self.detector = detector if detector is not None else RotationInvariantDetector()
+        self.detector = detector if detector is not None else RotationInvariantDetector(**PHOTO_DETECTOR)
         self.detector_name = "rotation-invariant"
 
     # -- model -------------------------------------------------------------------------

@@ -60,6 +60,15 @@ DEFAULT_PERTURBATIONS = 8
 #: 0.0412 / 0.0396 / 0.0382 / 0.0379.
 DEFAULT_RIDGE = 3.0
 DEFAULT_NOISE = 0.04
+#: Starts placed from a face detector's box are wrong in scale more than the shared benchmark's
+#: (whose scale has a 4 % standard deviation, menpofit's ``randn`` recipe): the placement calibration (``aam/data/placement.json``,
+#: fitted on LFPW train) measured a median absolute deviation of the box-to-face scale of 0.0219
+#: on 0.498, i.e. a standard deviation of about 1.4826 * 4.4 % = 6.5 %. A fraction
+#: :data:`DETECTOR_FRACTION` of the training starts get this log-normal scale spread on top of the
+#: benchmark recipe (:func:`perturb_like_detector`), so the cascade learns to correct it.
+DETECTOR_SCALE_SD = 0.065
+#: Fraction of each face's training starts drawn with :data:`DETECTOR_SCALE_SD` (0: benchmark starts only).
+DETECTOR_FRACTION = 0.5
 
 
 def default_stages(n):
@@ -200,6 +209,8 @@ class CascadedRegression:
         self.frame_size = (int(frame_size[0]), int(frame_size[1]))
         self.diagonal = float(diagonal)
         self.pad = padded_frame(self.frame_size, self.diagonal, 1.0)[0]
+        #: how the stages were trained (set by :func:`train_cascade`; empty for a loaded cascade)
+        self.training = {}
         n = len(self.reference_shape)
         for k, st in enumerate(self.stages):
             D = stage_dimension(n, st.grid)
@@ -301,6 +312,32 @@ def perturb_like_benchmark(reference_shape, gt_shape, rng, noise=0.04):
                            noise * rng.uniform(-1.0, 1.0, size=2))
 
 
+def perturb_like_detector(reference_shape, gt_shape, rng, noise=0.04, scale_sd=DETECTOR_SCALE_SD):
+    """A start shape like one placed from a face detector's box.
+
+    :func:`perturb_like_benchmark`'s rotation and shift, but a scale drawn log-normally with
+    standard deviation ``scale_sd`` (:data:`DETECTOR_SCALE_SD`: the spread of the detector boxes'
+    scale relative to the face, measured by the placement calibration).
+    """
+    scale = float(np.exp(scale_sd * rng.standard_normal()))
+    theta = np.deg2rad(180.0 * noise * rng.uniform(-1.0, 1.0))
+    return perturb_aligned(np.asarray(reference_shape, dtype=np.float64), gt_shape, scale, theta,
+                           noise * rng.uniform(-1.0, 1.0, size=2))
+
+
+def training_starts(reference_shape, gt_shape, rng, n, noise=0.04, detector_fraction=None,
+                    scale_sd=DETECTOR_SCALE_SD):
+    """``n`` perturbed starts of one face, ``(n, N, 2)``: the last ``round(n * detector_fraction)``
+    like a detector's (:func:`perturb_like_detector`), the others like the benchmark's
+    (:func:`perturb_like_benchmark`); ``detector_fraction`` defaults to :data:`DETECTOR_FRACTION`."""
+    f = DETECTOR_FRACTION if detector_fraction is None else float(detector_fraction)
+    if not 0.0 <= f <= 1.0:
+        raise ModelError(f"detector_fraction must be in [0, 1], got {f}")
+    n_det = int(round(n * f))
+    return np.stack([perturb_like_benchmark(reference_shape, gt_shape, rng, noise) for _ in range(n - n_det)]
+                    + [perturb_like_detector(reference_shape, gt_shape, rng, noise, scale_sd) for _ in range(n_det)])
+
+
 class NormalEquations:
     """Running sums for ridge regression ``Y ~ X W + b`` without keeping the samples.
 
@@ -364,7 +401,8 @@ class NormalEquations:
 
 def train_cascade(faces, reference_shape, frame_size, diagonal, template=None, stages=DEFAULT_STAGES,
                   n_perturbations=DEFAULT_PERTURBATIONS, noise=DEFAULT_NOISE, ridge=DEFAULT_RIDGE,
-                  augment_mirror=False, seed=0, exact_stages=None, progress=None):
+                  augment_mirror=False, seed=0, exact_stages=None, progress=None, detector_fraction=None,
+                  detector_scale_sd=None):
     """Learn the stages of a :class:`CascadedRegression`.
 
     Parameters
@@ -397,10 +435,17 @@ def train_cascade(faces, reference_shape, frame_size, diagonal, template=None, s
         all four, which trains three times longer).
     progress : callable, optional
         ``progress(done, total, message)`` once per face and stage; may raise to cancel.
+    detector_fraction : float, optional
+        Fraction of the starts drawn with a face detector's scale spread
+        (:func:`training_starts`; default :data:`DETECTOR_FRACTION`).
+    detector_scale_sd : float, optional
+        That spread (default :data:`DETECTOR_SCALE_SD`).
 
     Returns
     -------
     CascadedRegression
+        Its ``training`` attribute records the start recipe (``detector_fraction``,
+        ``detector_scale_sd``).
     """
     ref = np.asarray(reference_shape, dtype=np.float64)
     n = len(ref)
@@ -414,6 +459,8 @@ def train_cascade(faces, reference_shape, frame_size, diagonal, template=None, s
     if augment_mirror and template is None:
         raise ModelError("augment_mirror needs the template's mirror pairs")
     exact_stages = resolve_exact_stages(specs, exact_stages)
+    det_fraction = DETECTOR_FRACTION if detector_fraction is None else float(detector_fraction)
+    det_sd = DETECTOR_SCALE_SD if detector_scale_sd is None else float(detector_scale_sd)
     pad = padded_frame(frame_size, diagonal, 1.0)[0]
     ref_pad = ref + pad
     report = progress or (lambda *a: None)
@@ -424,8 +471,7 @@ def train_cascade(faces, reference_shape, frame_size, diagonal, template=None, s
     for i, (canvas, gt) in enumerate(faces):
         for v in range(variants):
             g = _variant_shape(gt, canvas, v, template)
-            current.append(np.stack([perturb_like_benchmark(ref_pad, g, rng, noise)
-                                     for _ in range(n_perturbations)]))
+            current.append(training_starts(ref_pad, g, rng, n_perturbations, noise, det_fraction, det_sd))
     done_stages = []
     total = len(specs) * len(faces)
     n_samples = len(current) * n_perturbations
@@ -455,7 +501,9 @@ def train_cascade(faces, reference_shape, frame_size, diagonal, template=None, s
             report(k * len(faces) + i + 1, total, f"cascade stage {k + 1}/{len(specs)}: face {i + 1}/{len(faces)}")
         W, b = ne.solve(ridge)
         done_stages.append(CascadeStage(scale, cell, grid, W, b))
-    return CascadedRegression(done_stages, ref, frame_size, diagonal)
+    cascade = CascadedRegression(done_stages, ref, frame_size, diagonal)
+    cascade.training = {"detector_fraction": det_fraction, "detector_scale_sd": det_sd}
+    return cascade
 
 
 def resolve_exact_stages(stages, exact_stages=None):
