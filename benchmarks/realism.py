@@ -17,11 +17,21 @@ Both use 4x MSAA; the head is composited over the background with its exact cove
 renders, over black and over white). dlib's HOG frontal face detector (upsampled once) and its
 68-point predictor (``shape_predictor_68_face_landmarks.dat`` from face-recognition-models) run
 in their own venv (:mod:`benchmarks.peers`, ``_dlib_realism_worker.py``). A face counts as
-detected when a detection's centre lies inside the box of the exact landmarks (the landmark
-vertices projected with the render's camera, :meth:`HeadRenderer.project_points`); NME is
-dlib's mean point error over the detected faces, normalised by the exact outer-eye-corner
-distance (:func:`aam.metrics.nme`). The jaw landmarks are mesh vertices, not the silhouette
-dlib was trained to find, so at large yaw part of the NME is that difference, in both looks.
+detected when a detection's centre lies inside the box of the exact landmarks; NME is dlib's
+mean point error over the detected faces, normalised by the exact outer-eye-corner distance
+(:func:`aam.metrics.nme`).
+
+The exact landmarks follow the 300-W annotation convention dlib was trained on
+(:func:`animator.rig.contour_landmarks.contour_landmark_points`): the landmark vertices
+projected with the render's camera (:meth:`HeadRenderer.project_points`), except the jaw points
+0-16, which lie on the face's visible outline for that pose (on the far side of a turned head
+the fixed jaw vertices would sit inside the face). ``--fixed-jaw`` scores against the fixed
+vertices instead, for comparison.
+
+The key light's distribution (``lights`` in the JSON) is the same for both looks: a directional
+light from azimuth +-70 degrees and elevation -10 to 50 degrees of the camera axis, intensity
+0.9-1.4 times the renderer's default; the realistic look adds its default SH environment
+(:func:`animator.render.lighting.studio_environment`), the classic look its constant ambient.
 
 Prints one JSON line last: ``detect_rate``, ``dlib_nme_mean`` (after), ``detect_rate_before``,
 ``dlib_nme_mean_before``, medians, per-group mean errors (``nme_by_group``: jaw, brows, nose,
@@ -41,6 +51,8 @@ import time
 import numpy as np
 
 WIDTH, HEIGHT = 640, 480
+#: the key light's distribution, the same for both looks (reported in the JSON)
+KEY_LIGHT = {"azimuth_deg": (-70.0, 70.0), "elevation_deg": (-10.0, 50.0), "gain": (0.9, 1.4)}
 
 
 def random_scenes(n, seed=0, max_yaw=25.0):
@@ -49,12 +61,12 @@ def random_scenes(n, seed=0, max_yaw=25.0):
     scenes = []
     for k in range(n):
         w = rng.uniform(0, 1, 6) * (rng.uniform(size=6) < 0.5)
-        az, el = np.radians(rng.uniform(-70, 70)), np.radians(rng.uniform(-10, 50))
+        az, el = np.radians(rng.uniform(*KEY_LIGHT["azimuth_deg"])), np.radians(rng.uniform(*KEY_LIGHT["elevation_deg"]))
         scenes.append({
             "weights": w, "yaw": rng.uniform(-max_yaw, max_yaw), "pitch": rng.uniform(-10, 10),
             "roll": rng.uniform(-10, 10),
             "light_dir": np.array([np.sin(az) * np.cos(el), np.sin(el), np.cos(az) * np.cos(el)]),
-            "light_gain": rng.uniform(0.9, 1.4), "face_px": rng.uniform(130, 220),
+            "light_gain": rng.uniform(*KEY_LIGHT["gain"]), "face_px": rng.uniform(130, 220),
             "dx": rng.uniform(-60, 60), "dy": rng.uniform(-30, 30), "background_seed": 1000 + seed * 7919 + k,
         })
     return scenes
@@ -63,9 +75,10 @@ def random_scenes(n, seed=0, max_yaw=25.0):
 class LookRenderer:
     """One look (``"classic"`` or ``"realistic"``) of the default head, composited over backgrounds."""
 
-    def __init__(self, head, look, quality="high", samples=4):
+    def __init__(self, head, look, quality="high", samples=4, contour_jaw=True):
         from animator.render.materials import head_materials
         from animator.render.renderer import HeadRenderer, part_colors
+        from animator.rig.contour_landmarks import jaw_contour_bands
 
         self.head = head
         self.r = HeadRenderer(width=WIDTH, height=HEIGHT, samples=samples)
@@ -77,6 +90,7 @@ class LookRenderer:
         self.base_light = np.array(self.r.light_color, dtype=float)
         p = self.r.project_points(head.landmark_points())
         self.px_per_zoom = float(p[8, 1] - p[36:48, 1].mean())
+        self.bands = jaw_contour_bands(head) if contour_jaw else None
 
     def render(self, scene, background):
         """``(image (H, W, 3) uint8, landmarks (68, 2))`` of one scene over ``background``."""
@@ -93,9 +107,19 @@ class LookRenderer:
         black = np.roll(black, (dy, dx), axis=(0, 1))
         uncovered = np.roll(uncovered, (dy, dx), axis=(0, 1))
         img = np.clip(black + uncovered * background.astype(np.float32), 0, 255).round().astype(np.uint8)
-        pts = r.project_points(self.head.landmark_points(s["weights"]), yaw=s["yaw"], pitch=s["pitch"],
-                               roll=s["roll"], zoom=zoom)
-        return img, pts + [dx, dy]
+        return img, self.landmarks(s) + [dx, dy]
+
+    def landmarks(self, scene):
+        """``(68, 2)`` exact landmarks of a scene in the render (before the (dx, dy) shift)."""
+        from animator.rig.contour_landmarks import contour_landmark_points
+        s = scene
+        zoom = s["face_px"] / self.px_per_zoom
+
+        def project(p):
+            return self.r.project_points(p, yaw=s["yaw"], pitch=s["pitch"], roll=s["roll"], zoom=zoom)
+        if self.bands is None:
+            return project(self.head.landmark_points(s["weights"]))
+        return project(contour_landmark_points(self.head, project, weights=s["weights"], bands=self.bands))
 
     def release(self):
         self.r.release()
@@ -145,6 +169,8 @@ def main(argv=None):
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--quality", default="high", help="preset of the realistic look (draft or high)")
     ap.add_argument("--save-dir", help="keep the renders (PNG) here")
+    ap.add_argument("--fixed-jaw", action="store_true",
+                    help="score against the fixed jaw vertices instead of the visible outline")
     args = ap.parse_args(argv)
 
     from PIL import Image
@@ -159,7 +185,9 @@ def main(argv=None):
     save = args.save_dir
     if save:
         os.makedirs(save, exist_ok=True)
-    looks = {"before": LookRenderer(head, "classic", args.quality), "after": LookRenderer(head, "realistic", args.quality)}
+    contour = not args.fixed_jaw
+    looks = {"before": LookRenderer(head, "classic", args.quality, contour_jaw=contour),
+             "after": LookRenderer(head, "realistic", args.quality, contour_jaw=contour)}
     items = {k: [] for k in looks}
     render_s = {k: 0.0 for k in looks}
     for i, s in enumerate(scenes):
@@ -177,7 +205,10 @@ def main(argv=None):
     res = {k: run_dlib(items[k], tmp) for k in looks}
     dlib_s = time.perf_counter() - t0
     out = {"benchmark": "realism", "n": args.n, "seed": args.seed, "quality_after": args.quality,
-           "size": [WIDTH, HEIGHT], "max_yaw_deg": 25}
+           "size": [WIDTH, HEIGHT], "max_yaw_deg": 25,
+           "landmarks": "jaw on the visible outline" if contour else "fixed vertices",
+           "key_light": {k: list(v) for k, v in KEY_LIGHT.items()},
+           "ambient": {"after": "SH of lighting.studio_environment", "before": "constant (classic look)"}}
     for k, suffix in (("after", ""), ("before", "_before")):
         rate, errs, by_group = score(res[k]["results"], [g for _, g in items[k]])
         out[f"nme_by_group{suffix}"] = by_group

@@ -64,8 +64,16 @@ def evaluate_sh(coeffs, normals):
     return np.maximum(_sh_basis_polys(np.asarray(normals, dtype=np.float64).reshape(-1, 3)) @ coeffs, 0.0)
 
 
-def studio_environment(sky=(0.22, 0.24, 0.29), floor=(0.07, 0.06, 0.05), fill=(0.11, 0.10, 0.085)):
-    """A default environment: sky above, floor below, a soft fill from the viewer's side (+z)."""
+def studio_environment(sky=(0.55, 0.60, 0.72), floor=(0.175, 0.15, 0.125), fill=(0.275, 0.25, 0.21)):
+    """A default environment: sky above, floor below, a soft fill from the viewer's side (+z).
+
+    Its brightness sets the lighting ratio: with the renderer's default key light (1.25) the lit
+    side of the face is about three times as bright as the side in shadow ((key + fill) : fill
+    of about 3 : 1, a usual portrait ratio).  An environment 2.5 times darker (the first
+    default) gave 5-6 : 1, a dramatic low-key light under which a side key left half the face
+    too dark to read: dlib's face detector missed 7 of 80 ``benchmarks.realism`` renders with
+    it and 1 of 80 with this one (same scenes).
+    """
     sky, floor, fill = (np.asarray(c, dtype=np.float64) for c in (sky, floor, fill))
 
     def env(d):
