@@ -115,6 +115,53 @@ def load_inputs(train_dir, test_dir, init_path, init_key, limit_train=None, limi
     return train, test
 
 
+START_SHAPES_WORKER = os.path.join(HERE, "_menpo_start_shapes_worker.py")
+
+
+def make_start_shapes(test_dir, reference_shape_xy, refresh=False, timeout=1800):
+    """The ``init_procrustes`` start shapes of ``test_dir``, made like the shared LFPW file.
+
+    The labelled images of ``test_dir`` (sorted by name, seeded by their index) get the recipe of
+    ``../shared/benchmarks/lfpw_testset_init_shapes.json`` from menpo itself, in the menpofit venv
+    (``_menpo_start_shapes_worker.py``; run on the LFPW test ground truth it reproduces that file's
+    ``init_procrustes`` exactly), with ``reference_shape_xy`` (the LFPW file's reference shape: the
+    menpofit reference shape of the LFPW training shapes, which both sides train on). The file is
+    written to the user cache (``<cache>/benchmarks/start_shapes``, :func:`animator.cache.user_cache_dir`),
+    never to the repository, keyed by the images' names and ground truth, the reference shape, the
+    worker's source and the venv's requirements; later runs reuse it.
+
+    Returns
+    -------
+    str
+        Path of the JSON file (the shared file's layout, read by :func:`common.load_init_shapes`).
+    """
+    from aam.dataset import find_labelled_images
+
+    items = find_labelled_images(test_dir)
+    if not items:
+        raise SystemExit(f"{test_dir}: no labelled images")
+    task = {"reference_shape_xy": reference_shape_xy,
+            "images": [{"image": os.path.basename(it.image_path), "seed": k,
+                        "gt": np.asarray(it.load_shape(68), dtype=np.float64).tolist()}
+                       for k, it in enumerate(items)]}
+    key = common.settings_hash({"task": common.settings_hash(task), "reqs": MENPOFIT_REQS,
+                                "worker_sha": common.file_sha256(START_SHAPES_WORKER)})
+    name = os.path.basename(os.path.normpath(test_dir))
+    parent = os.path.basename(os.path.dirname(os.path.normpath(test_dir)))
+    out = os.path.join(user_cache_dir("benchmarks", "start_shapes"), f"{parent}_{name}-{key}.json")
+    if os.path.exists(out) and not refresh:
+        log(f"start shapes: using {out}")
+        return out
+    py = ensure_venv(VENV_NAMES["menpofit"], MENPOFIT_REQS)
+    with tempfile.TemporaryDirectory() as tmp:
+        tp = os.path.join(tmp, "task.json")
+        with open(tp, "w") as f:
+            json.dump(task, f)
+        log(f"start shapes: making {len(items)} with menpo ({out})")
+        run_in_venv(py, START_SHAPES_WORKER, ["--task", tp, "--out", out], timeout=timeout)
+    return out
+
+
 def settings_for(args):
     with open(args.init_shapes) as f:
         meta = json.load(f)["meta"]
@@ -278,8 +325,13 @@ def rescore(configs, gts):
 # ours
 # ----------------------------------------------------------------------------------------------
 
-def run_ours(settings, train, test, features, progress=True):
+def run_ours(settings, train, test, features, progress=True, cascade_stages=0, cascade_features=None):
     """Train and fit our AAM on exactly the inputs the peers get; raises ImportError if absent.
+
+    With ``cascade_stages`` the model of ``cascade_features`` (default: the last of ``features``)
+    also learns a cascade (:mod:`aam.fitting.cascade`) and gets the rows ``cascade`` (the learned
+    cascade alone, our fast configuration) and ``cascade+accurate`` (the model's best fitter:
+    the cascade then Wiberg, with the model's default refinement iterations).
 
     Returns ``(rows, meta)``: figures per ``features/fitter`` and the load average around the run.
     """
@@ -305,23 +357,29 @@ def run_ours(settings, train, test, features, progress=True):
     gts = [t["gt"] for t in test]
     rows = {}
     meta = {"loadavg_before": common.machine_info()["loadavg"]}
+    cascade_features = cascade_features or features[-1]
     for feat in features:
+        stages = cascade_stages if feat == cascade_features else 0
         t0 = time.perf_counter()
         model = train_aam(greys, shapes, IBUG68, diagonal=settings["diagonal"],
                           scales=tuple(settings["scales"]), n_shape=tuple(settings["n_shape"]),
-                          n_appearance=tuple(settings["n_appearance"]), features=feat)
+                          n_appearance=tuple(settings["n_appearance"]), features=feat,
+                          cascade_stages=stages)
         train_s = time.perf_counter() - t0
-        log(f"ours: trained features={feat} in {train_s:.1f} s")
-        for fitter in ("fast", "accurate"):
+        log(f"ours: trained features={feat} in {train_s:.1f} s (cascade stages {stages})")
+        fitters = ("fast", "accurate") + (("cascade", "cascade+accurate") if stages else ())
+        for fitter in fitters:
+            # the AAM fitters get the peers' iteration budget; after the cascade, the model's default
+            kw = ({"max_iters": list(settings["max_iters"])} if fitter in ("fast", "accurate")
+                  else {"record_costs": False})  # as benchmarks.cascade times them
             g0, off0 = tests[0]
-            model.fit(g0, test[0]["init"] - off0, fitter=fitter,
-                      max_iters=list(settings["max_iters"]))  # untimed warm-up
+            model.fit(g0, test[0]["init"] - off0, fitter=fitter, **kw)  # untimed warm-up
             out, ms, cpu, iters = [], [], [], []
             for (g, off), t in zip(tests, test):
                 init = t["init"] - off
                 c1 = time.process_time()
                 t1 = time.perf_counter()
-                r = model.fit(g, init, fitter=fitter, max_iters=list(settings["max_iters"]))
+                r = model.fit(g, init, fitter=fitter, **kw)
                 ms.append((time.perf_counter() - t1) * 1e3)
                 cpu.append((time.process_time() - c1) * 1e3)
                 out.append(np.asarray(r.shape, dtype=np.float64) + off)
@@ -356,6 +414,14 @@ def ratios(ours, menpofit_rows, features):
     acc = {k: v for k, v in ours.items() if k.endswith("/accurate")}
     ours_best = min(acc, key=lambda k: acc[k]["nme_mean"]) if acc else None
     top = {"menpofit_most_accurate": best, "ours_most_accurate": ours_best}
+    if best:
+        # the learned cascade's rows against menpofit's most accurate configuration
+        for name in ("cascade", "cascade+accurate"):
+            row = next((v for k, v in ours.items() if k.endswith("/" + name)), None)
+            if row:
+                key = "best" if name == "cascade+accurate" else "cascade"
+                top[f"{key}_nme_ratio_vs_menpofit_best"] = row["nme_mean"] / menpofit_rows[best]["nme_mean"]
+                top[f"{key}_better_than_menpofit_best"] = bool(row["nme_mean"] < menpofit_rows[best]["nme_mean"])
     if best and ours_best:
         top["accurate_speedup"] = (menpofit_rows[best]["fit_ms_median"]
                                    / acc[ours_best]["fit_ms_median"])
@@ -373,7 +439,15 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--train", required=True, help="folder of training images with .pts")
     ap.add_argument("--test", required=True, help="folder of the LFPW test images with .pts")
-    ap.add_argument("--init-shapes", default=common.DEFAULT_INIT_SHAPES)
+    ap.add_argument("--init-shapes", default=common.DEFAULT_INIT_SHAPES,
+                    help="start-shape JSON (default: the shared LFPW file); with --make-init-shapes, the file "
+                         "whose reference shape the new start shapes use")
+    ap.add_argument("--make-init-shapes", action="store_true",
+                    help="make the --test set's start shapes with the LFPW file's recipe (menpo, in the menpofit "
+                         "venv) into the user cache, and use them (e.g. for HELEN)")
+    ap.add_argument("--cascade-stages", type=int, default=4,
+                    help="also train a cascade of N stages for the --primary-features model and add its "
+                         "rows cascade and cascade+accurate (0: none)")
     ap.add_argument("--init-key", default="init_procrustes")
     ap.add_argument("--features", default="intensity,igo")
     ap.add_argument("--primary-features", default="igo",
@@ -403,12 +477,17 @@ def main(argv=None):
         if f not in FEATURES:
             ap.error(f"unknown features {f!r} (choose from {', '.join(FEATURES)})")
 
+    if args.make_init_shapes:
+        with open(args.init_shapes) as f:
+            ref_xy = json.load(f)["meta"]["reference_shape_xy"]
+        args.init_shapes = make_start_shapes(args.test, ref_xy, args.refresh_peers)
     settings = settings_for(args)
     train, test = load_inputs(args.train, args.test, args.init_shapes, args.init_key,
                               args.limit_train, args.limit_test)
     gts = [t["gt"] for t in test]
     task = task_json(settings, train, test)
-    result = {"benchmark": "vs_menpofit", "n_train": len(train), "n_test": len(test),
+    result = {"benchmark": "vs_menpofit", "test": os.path.abspath(args.test),
+              "init_shapes": os.path.abspath(args.init_shapes), "n_train": len(train), "n_test": len(test),
               "init_key": args.init_key, "machine": common.machine_info(),
               "settings": {k: v for k, v in settings.items() if k != "reference_shape_xy"},
               "n_test_rescaled": sum(1 for t in test if t["rescaled"] != 1.0)}
@@ -446,7 +525,8 @@ def main(argv=None):
     ours = {}
     if not args.no_ours:
         try:
-            ours, ours_meta = run_ours(settings, train, test, features)
+            ours, ours_meta = run_ours(settings, train, test, features, cascade_stages=args.cascade_stages,
+                                       cascade_features=args.primary_features)
             result["ours"] = brief(ours)
             result["ours_meta"] = ours_meta
         except ImportError as exc:
@@ -462,8 +542,8 @@ def main(argv=None):
         try:
             blas = np.show_config(mode="dicts")["Build Dependencies"]["blas"]
             result["ours_blas"] = {k: blas.get(k) for k in ("name", "version")}
-        except Exception:
-            pass
+        except (KeyError, TypeError):  # a numpy without this build information
+            result["ours_blas"] = None
 
     per, top = ratios(ours, menpofit_rows, features)
     result["ratios"] = per
