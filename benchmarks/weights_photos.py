@@ -1,0 +1,145 @@
+"""Basic-action weights on real photos: from our fits, from dlib's landmarks, against the annotation's.
+
+    python -m benchmarks.weights_photos --model MODEL.aam --test ../shared/datasets/lfpw/testset
+
+The weights are solved by the solver the ``animate`` command uses by default
+(:func:`animator.cli_animate._make_solver` with the command's defaults: the paper's 2-D solver,
+:class:`animator.solve.solver.WeightSolver`, on the expression database derived from the default
+head's rig, no smoothing), one photo at a time (:meth:`~animator.solve.solver.WeightSolver.solve`,
+its ``actions``: the six bounded action weights), from three sets of 68 landmarks per test image:
+
+* the human annotation (``.pts``): the reference weights;
+* ours: the photo chain from our own detector (``evaluate --init detect``, i.e.
+  :func:`benchmarks.from_detector.run_ours`, the model's best fitter), and with ``--init-shapes``
+  also from those start shapes (``evaluate --init FILE``: the shared LFPW start shapes);
+* dlib: its HOG detector and 68-point predictor (:func:`benchmarks.from_detector.run_dlib`, its
+  venv, the same run).
+
+``mae`` is the mean absolute difference of the six action weights from the annotation's, over
+the images where every detector-based side found the face (``n_common``; each side's misses are
+counted, and its MAE over all its own found faces is given too); ``mae_per_action`` splits it by
+action. The landmark NME of each side on the same images is reported beside it. The last stdout
+line is one JSON object.
+"""
+
+import argparse
+import json
+import os
+import sys
+import time
+from types import SimpleNamespace
+
+import numpy as np
+
+from benchmarks import common
+
+THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
+
+
+def log(msg):
+    print(f"[weights_photos {time.strftime('%H:%M:%S')}] {msg}", file=sys.stderr, flush=True)
+
+
+def animate_solver():
+    """The ``animate`` command's default weight solver (its own factory, with its defaults)."""
+    from animator.cli_animate import add_parser, _make_solver
+
+    ap = argparse.ArgumentParser()
+    add_parser(ap.add_subparsers())
+    args = ap.parse_args(["animate", "model.aam", "source", "--out", "unused.csv"])
+    solver, _ = _make_solver(args, 640, 480)  # the size only matters for --pose-aware
+    return solver
+
+
+def solve_all(solver, shapes):
+    """``(K, 6)`` action weights of each shape (NaN rows for None), one photo at a time."""
+    out = np.full((len(shapes), 6), np.nan)
+    for k, s in enumerate(shapes):
+        if s is None:
+            continue
+        solver.reset()
+        out[k] = solver.solve(np.asarray(s, dtype=np.float64)).actions
+    return out
+
+
+def side_figures(w, w_ref, errors, common_mask, action_names):
+    """A side's weight error against the annotation's, on the common images and on its own."""
+    found = np.all(np.isfinite(w), axis=1)
+    d = np.abs(w - w_ref)
+    e = np.asarray(errors, dtype=np.float64)
+    return {"n_found": int(found.sum()), "n_missed": int((~found).sum()),
+            "mae": float(d[common_mask].mean()) if common_mask.any() else float("nan"),
+            "mae_median_image": float(np.median(d[common_mask].mean(axis=1))) if common_mask.any() else float("nan"),
+            "mae_per_action": {a: float(v) for a, v in zip(action_names, d[common_mask].mean(axis=0))},
+            "mae_own_found": float(d[found].mean()) if found.any() else float("nan"),
+            "nme_mean_common": float(np.mean(e[common_mask])) if common_mask.any() else float("nan"),
+            "nme_median_common": float(np.median(e[common_mask])) if common_mask.any() else float("nan")}
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--model", required=True, help=".aam model with 68 iBUG points")
+    ap.add_argument("--test", required=True, help="folder of labelled test photos (.pts)")
+    ap.add_argument("--init-shapes", help="also fit from these start shapes (e.g. the shared LFPW file)")
+    ap.add_argument("--limit", type=int, default=None)
+    ap.add_argument("--no-dlib", action="store_true")
+    ap.add_argument("--blas-threads", type=int, default=1)
+    args = ap.parse_args(argv)
+    if args.blas_threads > 0:
+        want = str(args.blas_threads)
+        if any(os.environ.get(k) != want for k in THREAD_VARS):
+            env = dict(os.environ, **{k: want for k in THREAD_VARS})
+            argv = sys.argv[1:] if argv is None else list(argv)
+            os.execve(sys.executable, [sys.executable, "-m", "benchmarks.weights_photos", *argv], env)
+
+    from aam.dataset import find_labelled_images
+    from aam.model_io import load_aam
+    from animator.rig.actions import EXPRESSIVE_ACTIONS
+    from benchmarks.from_detector import run_dlib, run_ours
+    from labeler.cli import evaluate
+
+    model = load_aam(args.model)
+    if model.n_points != 68:
+        raise SystemExit(f"{args.model}: the default rig database has 68 iBUG points, the model {model.n_points}")
+    items = [{"image": os.path.abspath(it.image_path), "gt": np.asarray(it.load_shape(68), dtype=np.float64)}
+             for it in find_labelled_images(args.test)[:args.limit]]
+    gts = [it["gt"] for it in items]
+    solver = animate_solver()
+    actions = list(EXPRESSIVE_ACTIONS)
+    w_ref = solve_all(solver, gts)
+    sides, errors = {}, {}
+    row, det = run_ours(model, args.test, "best", args.limit)
+    log(f"ours from detector ({row['fitter']}): nme_mean {row['nme_mean']:.4f}, missed {row['n_missed']}")
+    sides["ours_detect"] = [None if d["fitted_shape"] is None else np.asarray(d["fitted_shape"]) for d in det]
+    errors["ours_detect"] = [d["nme"] for d in det]
+    if args.init_shapes:
+        det2 = []
+        evaluate(model, args.test, os.path.abspath(args.init_shapes), "best", args.limit, details=det2)
+        by_name = {os.path.abspath(d["image"]): d for d in det2}
+        sides["ours_start_shapes"] = [None if it["image"] not in by_name else np.asarray(by_name[it["image"]]["fitted_shape"])
+                                      for it in items]
+        errors["ours_start_shapes"] = [by_name[it["image"]]["nme"] if it["image"] in by_name else float("nan")
+                                       for it in items]
+    if not args.no_dlib:
+        dl = run_dlib(items, 3600)["configs"]["hog"]
+        sides["dlib_detect"] = [None if s is None else np.asarray(s) for s in dl["shapes"]]
+        errors["dlib_detect"] = common.errors_of(sides["dlib_detect"], gts)
+    weights = {k: solve_all(solver, v) for k, v in sides.items()}
+    detect_sides = [k for k in weights if k.endswith("_detect")]
+    common_mask = np.all([np.all(np.isfinite(weights[k]), axis=1) for k in detect_sides], axis=0)
+    result = {"benchmark": "weights_photos", "test": os.path.abspath(args.test), "n_test": len(items),
+              "model": os.path.abspath(args.model), "fitter": row["fitter"],
+              "solver": f"{type(solver).__name__} (animate's default: rig database of the default head)",
+              "n_common": int(common_mask.sum()), "actions": actions,
+              "reference_weights_mean": {a: float(v) for a, v in zip(actions, w_ref.mean(axis=0))},
+              "sides": {k: side_figures(weights[k], w_ref, errors[k], common_mask, actions) for k in weights},
+              "machine": common.machine_info()}
+    if "dlib_detect" in weights:
+        ours, theirs = result["sides"]["ours_detect"]["mae"], result["sides"]["dlib_detect"]["mae"]
+        result["ours_vs_dlib_mae_ratio"] = ours / theirs if theirs > 0 else float("nan")
+        result["ours_at_or_below_dlib"] = bool(ours <= theirs)
+    print(json.dumps(common.rounded(result)))
+
+
+if __name__ == "__main__":
+    main()
