@@ -18,6 +18,16 @@ single-face data it equals ``n_images`` and every figure is what it was before f
 
     python -m benchmarks.labelling_effort --data ../shared/datasets/imm_frontal
     python -m benchmarks.labelling_effort --data ../shared/datasets/lfpw/trainset --limit 200
+    python -m benchmarks.labelling_effort --data ../shared/datasets/lfpw/testset
+
+The peer, in the same run (68-point data; ``--no-dlib`` skips it): pre-annotating every face with
+dlib's HOG detector and 68-point predictor (its venv, :func:`benchmarks.from_detector.run_dlib`:
+the detection whose box holds the face's centre, largest overlap) and dragging the points
+farther than the same threshold: ``dlib_dragged_fraction_31_plus`` over the same faces. dlib does
+not learn from the project, so its fraction is the same at every position. A face dlib does not
+find starts from the workbench's own detector + mean shape placement of that face (the baseline's),
+as a user of such a tool would fall back to placing it (``dlib_faces_found``). dlib's predictor was
+trained on iBUG 300-W, LFPW train included, so LFPW test is the fair data for it.
 
 Prints progress to stderr and ONE JSON line last on stdout.
 """
@@ -65,9 +75,12 @@ def overlapping_detection(detections, shape):
 
 
 def simulate(items, template, every=10, min_verified=8, threshold=0.05, seconds_per_point=1.5, fitter="best",
-             max_iters=None, log=None, cascade_stages=PROJECT_CASCADE_STAGES):
+             max_iters=None, log=None, cascade_stages=PROJECT_CASCADE_STAGES, baseline_out=None):
     """Run the simulation over ``items`` (``aam.dataset.LabelledImage``, one per annotated face) and
     return the summary dict.
+
+    ``baseline_out``, a list, receives per face ``(baseline placement, ground truth)``: the
+    detector + mean shape start and the annotation in image pixels (for :func:`dlib_effort`).
 
     A single-face image is placed on the face the service picks (:meth:`PlacementService.detect`);
     each face of a group photo (``item.n_faces > 1``) on :func:`overlapping_detection` among every
@@ -77,6 +90,7 @@ def simulate(items, template, every=10, min_verified=8, threshold=0.05, seconds_
 
     svc = PlacementService(template, RetrainPolicy(min_verified, every), fitter=fitter, max_iters=max_iters)
     images, shapes = [], []
+    base_shapes = baseline_out if baseline_out is not None else []
     frac, base_frac, methods, found = [], [], [], []
     retrains, train_s, place_s = 0, 0.0, 0.0
     group = {"path": None, "image": None, "detections": None}  # the group photo being labelled
@@ -96,6 +110,7 @@ def simulate(items, template, every=10, min_verified=8, threshold=0.05, seconds_
         else:
             det = svc.detect(img)
         base = svc.initial(img, detection=det).shape
+        base_shapes.append((base, gt))
         res = svc.place(img, detection=det) if (svc.model is not None or svc.n_examples) else None
         place_s += time.perf_counter() - tp
         placed = res.shape if res is not None else base
@@ -150,6 +165,43 @@ def simulate(items, template, every=10, min_verified=8, threshold=0.05, seconds_
     }
 
 
+def dlib_effort(items, template, baseline, threshold=0.05, timeout=3600):
+    """Dragged fractions when dlib pre-annotates every face (see the module docstring).
+
+    Parameters
+    ----------
+    items : list of aam.dataset.LabelledImage
+        The simulated faces, in order.
+    template : aam.templates.Template
+        A 68-point iBUG template.
+    baseline : list of ((N, 2), (N, 2))
+        Per face, the workbench's detector + mean shape placement and the ground truth, as
+        :func:`simulate` used them (the fallback for a face dlib misses; the ground truth).
+    threshold : float
+
+    Returns
+    -------
+    dict
+        ``dlib_dragged_fraction`` per range, ``dlib_dragged_fraction_31_plus``, ``dlib_faces_found``.
+    """
+    from benchmarks.from_detector import run_dlib
+
+    tasks = [{"image": os.path.abspath(it.image_path), "gt": np.asarray(gt, dtype=np.float64)}
+             for it, (_, gt) in zip(items, baseline)]
+    shapes = run_dlib(tasks, timeout)["configs"]["hog"]["shapes"]
+    frac, found = [], []
+    for s, (base, gt) in zip(shapes, baseline):
+        placed = base if s is None else np.asarray(s, dtype=np.float64)
+        d = template.normalising_distance(gt)
+        frac.append(float(np.mean(np.linalg.norm(placed - gt, axis=1) > threshold * d)))
+        found.append(s is not None)
+    frac = np.array(frac)
+    return {"dlib_dragged_fraction": _range_means(frac),
+            "dlib_dragged_fraction_31_plus": round(float(frac[30:].mean()), 4) if len(frac) > 30 else None,
+            "dlib_dragged_fraction_all": round(float(frac.mean()), 4) if len(frac) else None,
+            "dlib_faces_found": round(float(np.mean(found)), 4) if found else 0.0}
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--data", required=True, help="folder of images with same-stem .pts/.asf annotations "
@@ -165,6 +217,7 @@ def main(argv=None):
     ap.add_argument("--cascade-stages", type=int, default=PROJECT_CASCADE_STAGES,
                     help="cascade stages of each project model (default: the app's; 0: AAM only)")
     ap.add_argument("--quiet", action="store_true")
+    ap.add_argument("--no-dlib", action="store_true", help="skip the dlib pre-annotation peer")
     a = ap.parse_args(argv)
 
     from aam.dataset import find_labelled_images, guess_template
@@ -175,10 +228,21 @@ def main(argv=None):
         items = items[: a.limit]
     template = get_template(a.template) if a.template else guess_template(items)
     log = None if a.quiet else (lambda m: print(m, file=sys.stderr, flush=True))
+    baseline = []
     out = simulate(items, template, a.every, a.min_verified, a.threshold, a.seconds_per_point, a.fitter, log=log,
-                   cascade_stages=a.cascade_stages)
+                   cascade_stages=a.cascade_stages, baseline_out=baseline)
     out["data"] = os.path.abspath(a.data)
     out["fitter"], out["cascade_stages"] = a.fitter, a.cascade_stages
+    if not a.no_dlib:
+        if template.n_points == 68:
+            out.update(dlib_effort(items, template, baseline, a.threshold))
+        else:
+            out["dlib_dragged_fraction_31_plus"] = None
+            out["dlib_note"] = f"dlib's predictor has 68 iBUG points, this data {template.n_points}"
+    try:
+        out["loadavg"] = [round(v, 2) for v in os.getloadavg()]
+    except OSError:
+        out["loadavg"] = None
     print(json.dumps(out))
     return 0
 
