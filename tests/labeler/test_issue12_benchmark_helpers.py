@@ -1,0 +1,25 @@
+"""Small pure helpers of the issue-12 benchmarks (from_detector, weights_photos)."""
+
+import numpy as np
+import pytest
+
+
+def test_breakdown_counts_misses_and_failures():
+    from benchmarks.from_detector import breakdown
+
+    b = breakdown([0.02, 0.04, float("nan"), 0.5])
+    assert b["n_missed"] == 1 and b["n_failed_found"] == 1
+    assert b["failed_share_of_mean"] == pytest.approx(0.5 / 3)
+    assert b["nme_mean_without_failed"] == pytest.approx(0.03)
+
+
+def test_side_figures_use_the_common_images():
+    from benchmarks.weights_photos import side_figures
+
+    ref = np.zeros((3, 6))
+    w = np.array([[0.1] * 6, [np.nan] * 6, [0.3] * 6])
+    mask = np.array([True, False, False])
+    f = side_figures(w, ref, [0.02, float("nan"), 0.04], mask, [f"a{k}" for k in range(6)])
+    assert f["n_found"] == 2 and f["n_missed"] == 1
+    assert f["mae"] == pytest.approx(0.1) and f["mae_own_found"] == pytest.approx(0.2)
+    assert f["nme_mean_common"] == pytest.approx(0.02)
