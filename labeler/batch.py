@@ -485,6 +485,9 @@ class _ProjectOutput:
     """An ``auto``-status labelling project (:mod:`labeler.project`); faces to review listed in ``review.json``.
 
     Images a person verified are never touched; a rejected fit leaves the image's record as it was.
+    The project's index is written now and then rather than per record
+    (:meth:`~labeler.project.Project.batch_saves`) and each record is forgotten once saved, so a
+    10^5-image batch neither slows down quadratically nor grows the client's memory by its records.
     """
 
     def __init__(self, folder, images, template):
@@ -506,6 +509,8 @@ class _ProjectOutput:
             self.project = Project.create(folder, images=src, template=template, image_root=root)
         self.project.lock_for_writing()
         self.folder = folder
+        self._batch = self.project.batch_saves()
+        self._batch.__enter__()
 
     def inputs(self):
         p = self.project
@@ -521,11 +526,19 @@ class _ProjectOutput:
     def write(self, rel, path, result):
         if result["accepted"]:
             self.project.set_points(rel, np.asarray(result["points"], dtype=np.float64), status="auto")
+            self.project.forget_record(rel)
             return "ok", self.project.record_path(rel)
         return "review", None
 
     def mark_broken(self, rel, message):
         self.project.set_broken(rel, message)
+
+    def close(self):
+        """Write the project's index (the end of its batch of saves) and give the write lock back."""
+        if self._batch is not None:
+            batch, self._batch = self._batch, None
+            batch.__exit__(None, None, None)
+        self.project.close()
 
     def finish(self, journal_path):
         """Write ``review.json`` (latest verdict of every rejected image) and release the lock."""
@@ -544,7 +557,7 @@ class _ProjectOutput:
                   for rel, e in sorted(latest.items()) if e is not None and self.project.status(rel) != "verified"]
         out = os.path.join(self.folder, REVIEW_FILE)
         atomic_write_json(out, {"format": "aam-workbench-review", "images": review}, indent=None)
-        self.project.close()
+        self.close()
         return out
 
 
@@ -670,7 +683,7 @@ def annotate(model_path, images, out, fmt="project", *, workers=None, scheduler=
                       after=journal.commit)
     except BaseException:
         if fmt == "project":
-            target.project.close()  # give the write lock back; what was saved stays saved
+            target.close()  # write the index, give the write lock back; what was saved stays saved
         raise
     finally:
         journal.close()

@@ -35,6 +35,7 @@ Examples
 [('/tmp/faces/01_01.jpg', array(...))]
 """
 
+import contextlib
 import errno
 import hashlib
 import json
@@ -61,6 +62,11 @@ FORMAT_VERSION = 1
 MAX_MANIFEST_BYTES = 64_000_000
 MAX_RECORD_BYTES = 4_000_000
 MAX_IMAGES = 1_000_000
+
+#: Inside :meth:`Project.batch_saves`: seconds between two index writes (at least), and the most of
+#: the time spent writing the index (each write is proportional to the project's size)
+INDEX_BATCH_SECONDS = 2.0
+INDEX_BATCH_SHARE = 0.05
 #: most faces one image may hold (a crowd photo); each face is its own record
 MAX_FACES = 256
 
@@ -582,6 +588,7 @@ class Project:
         self.read_only_reason = "opened read-only" if read_only else None
         self.lock = ProjectLock(self.folder)
         self._index_dirty = False
+        self._index_batch = None  # inside batch_saves: [seconds between index writes, time of the last, its cost]
         self.faces = {}  # rel -> number of faces, for images with more than one
 
     # -- the image root and writing ---------------------------------------------------------
@@ -947,6 +954,50 @@ class Project:
         if isinstance(d, dict) and isinstance(d.get("broken"), dict):
             self._broken = {rel: m for rel, m in d["broken"].items() if rel in self._pos and isinstance(m, str)}
 
+    def _save_index_soon(self):
+        """Write the index now, or (inside :meth:`batch_saves`) when its next write is due; a failed write
+        leaves it for the next save (the index is a cache, see :meth:`_load_index`)."""
+        b = self._index_batch
+        if b is not None and time.monotonic() - b[1] < max(b[0], b[2] / INDEX_BATCH_SHARE):
+            self._index_dirty = True
+            return
+        try:
+            t = time.monotonic()
+            self._save_index()
+            if b is not None:
+                b[1], b[2] = time.monotonic(), time.monotonic() - t
+        except ProjectSaveError:
+            self._index_dirty = True
+
+    @contextlib.contextmanager
+    def batch_saves(self, every_s=INDEX_BATCH_SECONDS):
+        """A block of many saves (a batch pre-annotating 10^5 images): the index is written now and then, not per save.
+
+        Every :meth:`save_record` and :meth:`set_broken` rewrites the whole index (a cache of every
+        image's status), which makes a batch of *n* saves cost O(*n*\ :sup:`2`). Inside the block
+        the index is written at most every ``every_s`` seconds and at most
+        :data:`INDEX_BATCH_SHARE` of the time, and once more when the block ends. Records are
+        still written atomically one by one, so a crash inside the block loses no record: the
+        index is checked against each record file at open (:meth:`_load_index`) and a stale or
+        missing entry is read from the record; only "cannot show this image" markers set since the
+        last index write are lost (a batch re-runs those images and sets them again).
+
+        Parameters
+        ----------
+        every_s : float
+            Least seconds between two index writes.
+        """
+        if self._index_batch is not None:  # nested: the outer block decides
+            yield self
+            return
+        self._index_batch = [float(every_s), time.monotonic(), 0.0]
+        try:
+            yield self
+        finally:
+            self._index_batch = None
+            if self._index_dirty and not self.read_only:
+                self._save_index_soon()
+
     def _save_index(self):
         images = {k: e for k, e in self._index.items() if isinstance(k, str)}
         faces = {}
@@ -982,10 +1033,7 @@ class Project:
             self._broken.pop(rel, None)
         if self.read_only:
             return True
-        try:
-            self._save_index()
-        except ProjectSaveError:
-            self._index_dirty = True
+        self._save_index_soon()
         return True
 
     def status(self, image, face=None):
@@ -1116,12 +1164,9 @@ class Project:
         self._seen[key] = hashlib.sha1(body.encode("utf-8")).hexdigest()
         self._records[key] = rec
         self._index[key] = {"status": rec.status, "action": rec.action, "file": self._file_sig(rp)}
-        try:
-            self._save_index()
-        except ProjectSaveError:
-            # the record is saved; the index is a cache whose stale entry no longer matches the
-            # record file (see _load_index), so nothing is wrong on disk. Written with the next save.
-            self._index_dirty = True
+        # the record is saved; should the index write fail, the index is a cache whose stale entry no
+        # longer matches the record file (see _load_index), so nothing is wrong on disk
+        self._save_index_soon()
         return rec
 
     save_image_record = save_record
@@ -1142,12 +1187,20 @@ class Project:
             rec.action = action
         return self.save_record(rec) if save else rec
 
-    def reload_record(self, image, face=1):
-        """Forget the cached record and read it again from disk."""
+    def forget_record(self, image, face=1):
+        """Drop an image face's record from memory; the next :meth:`record` reads it from disk again.
+
+        A batch that saves 10^5 records forgets each once saved, so its memory stays flat (the
+        status stays known from the index). Unsaved changes to the cached record are dropped too.
+        """
         rel = self.images[self.index_of(image)]
         self._records.pop(_ck(rel, face), None)
         self._seen.pop(_ck(rel, face), None)
-        return self.record(rel, face)
+
+    def reload_record(self, image, face=1):
+        """Forget the cached record and read it again from disk."""
+        self.forget_record(image, face)
+        return self.record(image, face)
 
     # -- queries -------------------------------------------------------------------------
     def verified_indices(self):
