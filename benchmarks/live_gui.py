@@ -174,6 +174,7 @@ def main(argv=None):
     view.frameTimed.connect(lambda ms: paint_ms.append(ms))
     head0, label0, shown0 = view.live_frames_painted, fv.frames_painted, panel.frames_shown
     paints0 = view.frames_painted
+    shadows0 = view.renderer.shadow_maps_drawn
     stats = panel.thread.stats
     out0, drop0 = stats.frames_out, stats.frames_dropped
     c0 = time.process_time()
@@ -209,6 +210,8 @@ def main(argv=None):
         "frame_label_new_per_s": round(label_new / elapsed, 2),
         "results_shown_per_s": round(results_shown / elapsed, 2),
         "head_paints_per_s": round((view.frames_painted - paints0) / elapsed, 2),
+        # the draft preset redraws the shadow map only when a vertex moved more than a texel
+        "head_shadow_maps_per_s": round((view.renderer.shadow_maps_drawn - shadows0) / elapsed, 2),
         "pipeline_fps": round(fitted / elapsed, 2),
         "pipeline_frames_dropped": int(dropped),
         "gui_ms": {k: round(float(np.median(v)), 3) for k, v in sorted(show_ms.items()) if v},

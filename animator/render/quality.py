@@ -33,6 +33,12 @@ class Quality:
         PCF taps per shaded pixel (1, 4 or 9), each a bilinear 2x2 depth comparison.
     detail : bool
         Tiling pore/wrinkle normal and roughness map on the skin.
+    shadow_reuse_texels : float
+        The shadow map is drawn again only when some vertex has moved more than this many
+        shadow-map texels (in world space, where the light looks from) since it was last drawn,
+        or the light, the map size or the mesh changed; 0 draws it for every frame.  The shadow
+        a frame shows is then at most this far from its exact one, also on a still frame (unlike
+        refreshing every n-th frame, which left a stale shadow on the last frame of a take).
     """
 
     name: str
@@ -42,6 +48,7 @@ class Quality:
     shadow_size: int = 1024
     shadow_taps: int = 9
     detail: bool = True
+    shadow_reuse_texels: float = 0.0
 
     def with_(self, **changes) -> "Quality":
         """A copy with some fields changed."""
@@ -49,7 +56,8 @@ class Quality:
 
 
 QUALITY_PRESETS = {
-    "draft": Quality("draft", view_scale=0.5, samples=0, shadows=True, shadow_size=256, shadow_taps=1, detail=False),
+    "draft": Quality("draft", view_scale=0.5, samples=0, shadows=True, shadow_size=256, shadow_taps=1, detail=False,
+                     shadow_reuse_texels=1.0),
     "high": Quality("high", view_scale=1.0, samples=4, shadows=True, shadow_size=1024, shadow_taps=9, detail=True),
 }
 #: the preset interactive views and the live pipeline use unless told otherwise

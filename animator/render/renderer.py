@@ -427,6 +427,8 @@ class HeadRenderer:
         their backs cannot be seen from outside) and draws open parts (lashes, teeth, a neck
         cut) from both sides, so the picture is the same as False and llvmpipe draws the
         default head about a third faster; True culls everything (open parts show holes)
+    shadow_maps_drawn : int, how many times the key light's shadow map was drawn (the quality
+        preset's ``shadow_reuse_texels`` lets a frame reuse the last one)
     """
 
     def __init__(self, ctx=None, width: int = 640, height: int = 480, samples: int = 0,
@@ -468,6 +470,9 @@ class HeadRenderer:
         self._normal_tex = self._rough_tex = None
         self._materials = None
         self._light_vp = None
+        self._shadow_state = None  # (size, light direction, world vertices) the shadow map was drawn with
+        self._world_vertices_src = None
+        self.shadow_maps_drawn = 0
         self._groups = ()        # (kind, first face, count, culled) per draw, see set_mesh
         self.look = "realistic"
         self.ambient_sh = None   # (9, 3) SH coefficients; None: animator.render.lighting.studio_environment
@@ -495,6 +500,7 @@ class HeadRenderer:
         self.cull_back_faces = "auto"
 
         self._vbo = self._uvbo = self._ibo = None
+        self._vertices_now = None
         self._n_closed = 0   # the index buffer holds the closed parts' faces first (see set_mesh)
         self._n_faces = 0
         self._n_vertices = 0
@@ -648,6 +654,7 @@ class HeadRenderer:
             lo, hi = v.min(axis=0), v.max(axis=0)
             self._center = (lo + hi) / 2.0
             self._radius = max(float(np.linalg.norm(hi - lo)) / 2.0, 1e-9)
+        self._shadow_state = None
         self.update_vertices(v, normals, curvature)
 
     @_gl
@@ -674,6 +681,7 @@ class HeadRenderer:
             k = np.asarray(curvature, dtype=np.float64).reshape(-1)
             if k.shape != (self._n_vertices,):
                 raise MeshError(f"curvature must be ({self._n_vertices},), got shape {k.shape}")
+        self._vertices_now = v
         data = np.empty((self._n_vertices, 7), dtype="f4")
         data[:, :3] = v
         data[:, 3:6] = n
@@ -793,82 +801,87 @@ class HeadRenderer:
             self._vaos[key] = vao
         return prog, vao
 
-    def _set_uniforms(self, prog, cam: CameraMatrices, light_dir):
-        def put(name, value):
-            uniform = prog.get(name, None)  # the GLSL compiler drops unused uniforms
-            if uniform is not None:
-                uniform.value = value
+    def _frame_uniforms(self, cam: CameraMatrices, light_dir):
+        """This frame's uniform values and texture units, the same for every draw of the frame.
 
-        prog["u_model"].write(_gl_matrix(cam.model))
-        prog["u_view"].write(_gl_matrix(cam.view))
-        prog["u_proj"].write(_gl_matrix(cam.proj))
+        Returns ``(values, textures)``: ``values`` maps a uniform name to ``bytes`` (written
+        raw: matrices, arrays) or a number/tuple (``uniform.value``); ``textures`` maps a
+        texture unit to the texture to bind there.
+        """
+        f4 = np.float32
+        values = {"u_model": _gl_matrix(cam.model), "u_view": _gl_matrix(cam.view), "u_proj": _gl_matrix(cam.proj)}
         ld = np.asarray(self.light_dir if light_dir is None else light_dir, dtype=np.float64)
         ld = ld / max(np.linalg.norm(ld), 1e-12)
-        put("u_camera", tuple(cam.eye))
-        put("u_light_dir", tuple(ld))
-        put("u_light_color", tuple(np.asarray(self.light_color, dtype=float)))
-        put("u_ambient", tuple(np.asarray(self.ambient, dtype=float)))
-        put("u_albedo", tuple(srgb_to_linear(self.albedo)))
-        put("u_diffuse_lut_size", self._lut_sizes[0])
-        put("u_beckmann_lut_size", self._lut_sizes[1])
-        put("u_curvature_scale", self.r_min_mm * self.curvature_scale / self._mm_per_unit())
-        put("u_roughness", float(np.clip(self.roughness, self.m_min, 1.0)))
-        put("u_m_min", self.m_min)
-        put("u_specular", float(self.specular))
-        put("u_phong_specular", float(self.phong_specular))
-        put("u_phong_shininess", float(self.phong_shininess))
         real = self.look == "realistic"
-        put("u_exposure", float(self.exposure_realistic if real else self.exposure))
-        put("u_diffuse_lut", 0)
-        put("u_beckmann_lut", 1)
-        put("u_albedo_tex", 2)
-        self._diffuse_tex.use(0)
-        self._beckmann_tex.use(1)
-        self._albedo_tex.use(2)
+        values.update({
+            "u_camera": tuple(cam.eye), "u_light_dir": tuple(ld),
+            "u_light_color": tuple(np.asarray(self.light_color, dtype=float)),
+            "u_ambient": tuple(np.asarray(self.ambient, dtype=float)),
+            "u_albedo": tuple(srgb_to_linear(self.albedo)),
+            "u_diffuse_lut_size": self._lut_sizes[0], "u_beckmann_lut_size": self._lut_sizes[1],
+            "u_curvature_scale": self.r_min_mm * self.curvature_scale / self._mm_per_unit(),
+            "u_roughness": float(np.clip(self.roughness, self.m_min, 1.0)), "u_m_min": self.m_min,
+            "u_specular": float(self.specular), "u_phong_specular": float(self.phong_specular),
+            "u_phong_shininess": float(self.phong_shininess),
+            "u_exposure": float(self.exposure_realistic if real else self.exposure),
+            "u_diffuse_lut": 0, "u_beckmann_lut": 1, "u_albedo_tex": 2})
+        textures = {0: self._diffuse_tex, 1: self._beckmann_tex, 2: self._albedo_tex}
         if not real:
-            return
-        rot = cam.model[:3, :3]
-        u = prog.get("u_model_rot", None)
-        if u is not None:
-            u.write(np.ascontiguousarray(rot.T, dtype="f4").tobytes())
-        u = prog.get("u_sh", None)
-        if u is not None:
-            u.write(np.ascontiguousarray(self._sh_coefficients(), dtype="f4").tobytes())
+            return values, textures
+        values["u_model_rot"] = np.ascontiguousarray(cam.model[:3, :3].T, dtype=f4).tobytes()
+        values["u_sh"] = np.ascontiguousarray(self._sh_coefficients(), dtype=f4).tobytes()
         if self._light_vp is not None:
-            u = prog.get("u_light_vp", None)
-            if u is not None:
-                u.write(_gl_matrix(self._light_vp))
             size = self._shadow_tex.size[0]
-            put("u_shadow_texel", (1.0 / size, 1.0 / size))
-            # depth range of the light's box is 3 radii; bias a few texels' worth of depth
-            put("u_shadow_bias", float(self.shadow_bias_texels * (2.0 / size) / 3.0))
-            put("u_shadow_normal_offset", float(self.shadow_normal_offset_texels * 2.0 * self._radius / size))
-            put("u_shadow_map", 3)
+            values.update({
+                "u_light_vp": _gl_matrix(self._light_vp), "u_shadow_texel": (1.0 / size, 1.0 / size),
+                # depth range of the light's box is 3 radii; bias a few texels' worth of depth
+                "u_shadow_bias": float(self.shadow_bias_texels * (2.0 / size) / 3.0),
+                "u_shadow_normal_offset": float(self.shadow_normal_offset_texels * 2.0 * self._radius / size),
+                "u_shadow_map": 3})
             # a depth-compare sampler for the PCF taps, plain texels for the one-tap path
             cmp = "<=" if self.quality.shadow_taps >= 4 else ""
             if self._shadow_tex.compare_func != cmp:
                 self._shadow_tex.compare_func = cmp
-            self._shadow_tex.use(3)
+            textures[3] = self._shadow_tex
         m = self._materials
         if m is not None and m.eye_centers is not None:
-            u = prog.get("u_eye_center", None)
-            if u is not None:
-                u.write(np.ascontiguousarray(m.eye_centers, dtype="f4").tobytes())
-            put("u_eye_radius", float(m.eye_radius))
-            put("u_iris_color", tuple(srgb_to_linear(m.iris_color)))
-            put("u_iris_size", float(m.iris_size))
-            put("u_pupil_size", float(m.pupil_size))
-        if prog.get("u_detail", None) is not None:
-            put("u_detail", 4)
-            put("u_detail_scale", float(self.detail_scale))
-            put("u_detail_strength", float(self.detail_strength))
-            self._detail_texture().use(4)
+            values.update({
+                "u_eye_center": np.ascontiguousarray(m.eye_centers, dtype=f4).tobytes(),
+                "u_eye_radius": float(m.eye_radius), "u_iris_color": tuple(srgb_to_linear(m.iris_color)),
+                "u_iris_size": float(m.iris_size), "u_pupil_size": float(m.pupil_size)})
+        values.update({"u_detail": 4, "u_detail_scale": float(self.detail_scale),
+                       "u_detail_strength": float(self.detail_strength)})
         if self._normal_tex is not None:
-            put("u_normal_map", 5)
-            self._normal_tex.use(5)
+            values["u_normal_map"] = 5
+            textures[5] = self._normal_tex
         if self._rough_tex is not None:
-            put("u_roughness_map", 6)
-            self._rough_tex.use(6)
+            values["u_roughness_map"] = 6
+            textures[6] = self._rough_tex
+        return values, textures
+
+    @staticmethod
+    def _apply_uniforms(prog, values):
+        """Write ``values`` (:meth:`_frame_uniforms`) into ``prog``, skipping what it already holds.
+
+        Each program remembers what was last written to it (``prog.extra``), so a frame costs
+        only the uniforms that changed (the matrices, mostly) instead of every uniform of every
+        draw; uniforms the GLSL compiler dropped are skipped.
+        """
+        cache = prog.extra
+        if cache is None:
+            cache = prog.extra = {}
+        for name, value in values.items():
+            entry = cache.get(name)
+            if entry is None:
+                entry = cache[name] = [prog.get(name, None), None]
+            uniform = entry[0]
+            if uniform is None or entry[1] == value:
+                continue
+            if isinstance(value, bytes):
+                uniform.write(value)
+            else:
+                uniform.value = value
+            entry[1] = value
 
     def _sh_coefficients(self):
         if self.ambient_sh is None:
@@ -891,6 +904,28 @@ class HeadRenderer:
             self._detail_tex.filter = (moderngl.LINEAR_MIPMAP_NEAREST, moderngl.LINEAR)
             self._detail_tex.repeat_x = self._detail_tex.repeat_y = True
         return self._detail_tex
+
+    def _light_key(self, light_dir):
+        ld = np.asarray(self.light_dir if light_dir is None else light_dir, dtype=np.float64)
+        return tuple(np.round(ld / max(np.linalg.norm(ld), 1e-12), 12))
+
+    def _world_vertices(self, cam):
+        """The current vertices where the light sees them: world space, ``model @ v``."""
+        m = cam.model
+        return self._vertices_now @ m[:3, :3].T + m[:3, 3]
+
+    def _shadow_map_current(self, cam, light_dir) -> bool:
+        """Whether the shadow map drawn last still holds for this frame (see ``Quality.shadow_reuse_texels``)."""
+        tol = float(getattr(self.quality, "shadow_reuse_texels", 0.0))
+        state = self._shadow_state
+        if tol <= 0.0 or state is None or self._shadow_tex is None:
+            return False
+        size, light, world, _ = state
+        if size != int(self.quality.shadow_size) or light != self._light_key(light_dir):
+            return False
+        d = self._world_vertices(cam) - world
+        texel = 2.0 * self._radius / size       # the light's orthographic box is 2 radii across
+        return float(np.max(np.einsum("ij,ij->i", d, d))) <= (tol * texel) ** 2
 
     def _render_shadow_map(self, cam, light_dir):
         """Depth of the head seen from the key light (the pose of ``cam``) into the shadow map."""
@@ -915,6 +950,8 @@ class HeadRenderer:
         ld = np.asarray(self.light_dir if light_dir is None else light_dir, dtype=np.float64)
         # the head's bounding sphere in world space: the model matrix turns it about the centre
         self._light_vp = light_view_projection(ld, self._center, self._radius)
+        self._shadow_state = (size, self._light_key(light_dir), self._world_vertices(cam), self._light_vp)
+        self.shadow_maps_drawn += 1
         self._shadow_prog["u_light_mvp"].write(_gl_matrix(self._light_vp @ cam.model))
         self._shadow_fbo.use()
         self._shadow_fbo.viewport = (0, 0, size, size)
@@ -959,7 +996,10 @@ class HeadRenderer:
         cam = self.camera(yaw, pitch, roll, zoom, w, h)
         self._light_vp = None
         if self.look == "realistic" and self.quality.shadows:
-            self._render_shadow_map(cam, light_dir)
+            if self._shadow_map_current(cam, light_dir):
+                self._light_vp = self._shadow_state[3]
+            else:
+                self._render_shadow_map(cam, light_dir)
         framebuffer.use()
         framebuffer.viewport = tuple(int(x) for x in viewport)
         if clear:
@@ -971,9 +1011,16 @@ class HeadRenderer:
             raise ValueError(f"cull_back_faces must be 'auto', True or False, got {cull!r}")
         # (material kind, first face, face count, closed) of each draw: see set_mesh for the order
         materials = self._features(mode)[4][1] == 1
+        values, textures = self._frame_uniforms(cam, light_dir)
+        detail_bound = False
+        for unit, tex in textures.items():
+            tex.use(unit)
         for kind, first, count, closed in self._groups:
             prog, vao = self._vertex_array(mode, kind if materials else 0)
-            self._set_uniforms(prog, cam, light_dir)
+            self._apply_uniforms(prog, values)
+            if not detail_bound and prog.get("u_detail", None) is not None:
+                self._detail_texture().use(4)
+                detail_bound = True
             culled = closed if cull == "auto" else bool(cull)
             (self.ctx.enable if culled else self.ctx.disable)(moderngl.CULL_FACE)
             lash = materials and kind == 3

@@ -187,6 +187,40 @@ def test_shadow_map_darkens_under_the_brow_not_the_forehead(gl_ctx, head):
     assert lum(shadowed, fy, fx) > 60
 
 
+def test_draft_reuses_the_shadow_map_only_within_its_tolerance(gl_ctx, head):
+    """Draft reuses the key light's shadow map while no vertex moved more than a texel, never beyond."""
+    from animator.render.quality import quality_preset
+    q = quality_preset("draft")
+    assert q.shadow_reuse_texels == 1.0 and quality_preset("high").shadow_reuse_texels == 0.0
+    r = _renderer(gl_ctx, head, quality="draft", size=(160, 160))
+    kw = dict(zoom=2.0, light_dir=(0.0, 0.9, 0.25))
+    w = np.zeros(len(head.actions))
+    w[list(head.actions).index("right_eyebrow_raised")] = 1.0
+    raised = head.blend(w)
+    texel = 2.0 * r.frame_radius / q.shadow_size
+    moved = np.linalg.norm(raised - head.vertices, axis=1).max()
+    assert moved > 3 * texel                              # a raised brow moves well over a texel
+
+    r.render(**kw)
+    drawn = r.shadow_maps_drawn
+    r.render(**kw)                                        # nothing moved: the same map
+    assert r.shadow_maps_drawn == drawn
+    r.update_vertices(head.vertices + (0.4 * texel / moved) * (raised - head.vertices))
+    r.render(**kw)                                        # under half a texel: still the same map
+    assert r.shadow_maps_drawn == drawn
+    r.update_vertices(raised)
+    img = r.render(**kw).astype(float)                    # the brow is up: drawn again
+    assert r.shadow_maps_drawn == drawn + 1
+    r.render(light_dir=(0.3, 0.9, 0.25), zoom=2.0)        # another light: drawn again
+    assert r.shadow_maps_drawn == drawn + 2
+    r.render(**kw)
+    r.set_quality(q.with_(shadow_reuse_texels=0.0))
+    exact = r.render(**kw).astype(float)                  # drawn for this frame
+    assert r.shadow_maps_drawn == drawn + 4
+    r.release()
+    np.testing.assert_array_equal(img, exact)             # the reused map was this frame's
+
+
 def test_iris_differs_from_sclera_in_a_rendered_eye(gl_ctx, head):
     from animator.render.materials import head_materials
     m = head_materials(head, iris="blue")
