@@ -27,12 +27,10 @@ to the size asked), each run in its own client process:
   ``client_kill_workers_gone_s``: seconds until the killed client's workers had closed (null: still
   running after 30 s, then killed).
 
-* ``train``: ``train_aam`` on ``--train-sizes`` images (the shared LFPW training photos, each
-  copy mirrored or not and turned/scaled/shifted by a seeded random similarity, made on the fly so
-  the images are never all in memory), with the appearance PCA over Dask arrays
-  (``appearance_pca="dask"``) and, for sizes up to ``--exact-up-to``, the exact path too; per run
-  the seconds, the peak RSS and the NME of the model on the LFPW test set (fast fitter, the
-  perturbed starts of ``evaluate``).
+* ``train``: :func:`benchmarks.train_scaling.augmented_runs` on ``--train-sizes`` augmented faces
+  (the shared LFPW training photos mirrored and turned/scaled/shifted on the fly): per run the
+  seconds, peak RSS and LFPW-test NME of the Dask-PCA path, and of the exact path up to
+  ``--exact-up-to`` images.
 
 Prints one JSON line last (and the load average, since the machine may be shared).
 """
@@ -131,99 +129,11 @@ def child(images, out, workers, scheduler=None, milestones=(), log=None):
     summary = annotate(os.environ["SCALE_MODEL"], [images], out, "pts", fitter="fast", workers=workers,
                        scheduler=scheduler, on_result=on_result if milestones else None)
     ru = resource.getrusage(resource.RUSAGE_SELF)
+    kids = resource.getrusage(resource.RUSAGE_CHILDREN)  # a local cluster's workers, ended and waited for
     summary.update(peak_rss_mb=round(ru.ru_maxrss / 1024, 1), rss_end_mb=round(rss_mb(), 1),
                    client_cpu_s=round(ru.ru_utime + ru.ru_stime, 1),  # with a local cluster: client + scheduler
-                   rss_at=rss_at)
+                   workers_cpu_s=round(kids.ru_utime + kids.ru_stime, 1), rss_at=rss_at)
     print(json.dumps(summary))
-
-
-class AugmentedFaces:
-    """``n`` training faces made on the fly from labelled photos: a seeded random similarity
-    (turn up to 10 degrees, scale 0.9-1.1, shift up to 5 % of the face) and a mirror every other copy.
-
-    Indexing gives the grey float32 image; :attr:`shapes` holds every landmark set (small).
-    """
-
-    def __init__(self, items, n, seed=0):
-        import numpy as np
-
-        from aam.templates import IBUG68
-
-        self.items, self.n = items, int(n)
-        rng = np.random.default_rng(seed)
-        self.params = [(int(rng.integers(len(items))), bool(k % 2), rng.uniform(-10, 10), rng.uniform(0.9, 1.1),
-                        rng.uniform(-0.05, 0.05, 2)) for k in range(self.n)]
-        self._gt = [it.load_shape(68) for it in items]
-        self._size = {}
-        self.shapes = []
-        for k in range(self.n):
-            src, flip, *_ = self.params[k]
-            w = self._width(src)
-            s = IBUG68.flip_shape(self._gt[src], w) if flip else self._gt[src]
-            self.shapes.append(self._transform(k, w, s))
-
-    def _width(self, src):
-        if src not in self._size:
-            from PIL import Image
-
-            with Image.open(self.items[src].image_path) as im:
-                self._size[src] = im.size[0]
-        return self._size[src]
-
-    def _matrix(self, k, shape):
-        import numpy as np
-
-        _, _, deg, scale, shift = self.params[k]
-        c = shape.mean(axis=0)
-        a = np.deg2rad(deg)
-        R = scale * np.array([[np.cos(a), -np.sin(a)], [np.sin(a), np.cos(a)]])
-        extent = np.ptp(shape, axis=0).max()
-        t = c - R @ c + shift * extent
-        return np.hstack([R, t[:, None]])
-
-    def _transform(self, k, w, shape):
-        M = self._matrix(k, shape)
-        return shape @ M[:, :2].T + M[:, 2]
-
-    def __len__(self):
-        return self.n
-
-    def __getitem__(self, k):
-        import cv2
-        import numpy as np
-
-        from aam.imageio import load_image, to_gray
-        from aam.templates import IBUG68
-
-        src, flip, *_ = self.params[k]
-        gray = to_gray(load_image(self.items[src].image_path), np.float32)
-        s = self._gt[src]
-        if flip:
-            gray = np.ascontiguousarray(gray[:, ::-1])
-            s = IBUG68.flip_shape(s, gray.shape[1])
-        M = self._matrix(k, s)
-        return cv2.warpAffine(gray, M, (gray.shape[1], gray.shape[0]), flags=cv2.INTER_LINEAR,
-                              borderMode=cv2.BORDER_REPLICATE)
-
-    def __iter__(self):
-        return (self[k] for k in range(self.n))
-
-
-def train_child(n, pca):
-    """One training run (its own process, so the peak RSS is its own); prints seconds, peak RSS, NME."""
-    from aam.dataset import find_labelled_images
-    from aam.templates import IBUG68
-    from aam.training import train_aam
-    from labeler.cli import evaluate
-
-    faces = AugmentedFaces(find_labelled_images(os.path.join(DATASETS, "lfpw", "trainset")), n)
-    t = time.perf_counter()
-    model = train_aam(faces, faces.shapes, IBUG68, appearance_pca=pca)
-    seconds = time.perf_counter() - t
-    rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
-    ev = evaluate(model, os.path.join(DATASETS, "lfpw", "testset"), "perturbed", "fast")
-    print(json.dumps({"n": n, "pca": pca, "train_s": round(seconds, 1), "peak_rss_mb": round(rss, 1),
-                      "nme_mean": round(ev["nme_mean"], 5), "nme_median": round(ev["nme_median"], 5)}))
 
 
 def run_child(model, images, out, workers, kill_after=None, timeout=None, milestones=(), log=None):
@@ -375,13 +285,9 @@ def main(argv=None):
     ap.add_argument("--child", nargs=3, metavar=("IMAGES", "OUT", "WORKERS"), help=argparse.SUPPRESS)
     ap.add_argument("--milestones", type=int, nargs="*", default=(), help=argparse.SUPPRESS)
     ap.add_argument("--milestone-log", help=argparse.SUPPRESS)
-    ap.add_argument("--train-child", nargs=2, metavar=("N", "PCA"), help=argparse.SUPPRESS)
     a = ap.parse_args(argv)
     if a.child:
         child(a.child[0], a.child[1], int(a.child[2]) or None, milestones=a.milestones, log=a.milestone_log)
-        return 0
-    if a.train_child:
-        train_child(int(a.train_child[0]), a.train_child[1])
         return 0
     load_start = os.getloadavg()
     os.makedirs(a.work, exist_ok=True)
@@ -409,6 +315,12 @@ def main(argv=None):
                       identical_outputs=tree(os.path.join(a.work, "out_2w")) == reference,
                       outputs=len(reference), serial_per_s=serial["per_second"], two_workers_per_s=two["per_second"],
                       serial_client_cpu_s=serial["client_cpu_s"], two_workers_client_cpu_s=two["client_cpu_s"],
+                      two_workers_workers_cpu_s=two["workers_cpu_s"],
+                      # what two cores of its own would give: the serial run's CPU over half of everything
+                      # the 2-worker run used (client, scheduler and workers); the wall-clock ratio also
+                      # depends on what else the machine runs (see the load averages)
+                      speedup_2_workers_cpu_bound=round(
+                          2 * serial["client_cpu_s"] / (two["client_cpu_s"] + two["workers_cpu_s"]), 3),
                       load_average_after_speedup=[round(x, 2) for x in os.getloadavg()])
         print(f"speed-up {result['speedup_2_workers']} ({serial['seconds']} s -> {two['seconds']} s), identical "
               f"{result['identical_outputs']}", file=sys.stderr)
@@ -434,25 +346,10 @@ def main(argv=None):
                       client_cpu_s_100k=s["client_cpu_s"], rss_milestones=log)
         print(f"{n} images: client RSS {result['client_rss_mb_10k']} MB at {a.n_mid}, "
               f"{result['client_rss_mb_100k']} MB at {n}, {s['per_second']} images/s", file=sys.stderr)
-    from labeler.cluster import PIN_ENV
+    if "train" in a.parts and a.train_sizes:
+        from benchmarks.train_scaling import augmented_runs
 
-    runs = []
-    for n in (a.train_sizes if "train" in a.parts else ()):
-        for pca in (("exact", "dask") if n <= a.exact_up_to else ("dask",)):
-            out = subprocess.run([sys.executable, "-m", "benchmarks.scale", "--train-child", str(n), pca], cwd=REPO,
-                                 env=dict(os.environ, **PIN_ENV), check=True, capture_output=True, text=True)
-            runs.append(json.loads(out.stdout.strip().splitlines()[-1]))
-            print(f"train {n} ({pca}): {runs[-1]}", file=sys.stderr)
-    if runs:
-        result["train"] = runs
-        dask_runs = sorted((r for r in runs if r["pca"] == "dask"), key=lambda r: r["n"])
-        if len(dask_runs) >= 2:
-            lo, hi = dask_runs[0], dask_runs[-1]
-            result["train_time_ratio_per_image"] = round((hi["train_s"] / hi["n"]) / (lo["train_s"] / lo["n"]), 3)
-            result["train_peak_rss_mb_max"] = max(r["peak_rss_mb"] for r in dask_runs)
-        pairs = [(r, e) for r in dask_runs for e in runs if e["pca"] == "exact" and e["n"] == r["n"]]
-        if pairs:
-            result["train_nme_dask_over_exact"] = round(pairs[-1][0]["nme_mean"] / pairs[-1][1]["nme_mean"], 4)
+        result["train"] = augmented_runs(a.train_sizes, a.exact_up_to)
     result["load_average_start"] = [round(x, 2) for x in load_start]
     result["nice"] = os.nice(0)
     result["load_average_end"] = [round(x, 2) for x in os.getloadavg()]
