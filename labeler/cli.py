@@ -437,7 +437,8 @@ def _add_annotate(sub):
     p.add_argument("--max-iters", type=int, default=FIT_SETTINGS["max_iters"], help="fitter iterations per scale")
     p.add_argument("--face", default=FIT_SETTINGS["face_choice"], choices=["largest", "best"])
     p.add_argument("--start-scales", type=float, nargs="+", default=list(FIT_SETTINGS["start_scales"]))
-    p.add_argument("--window", type=int, help="tasks in flight on a cluster (default: 4 per worker thread)")
+    p.add_argument("--window", type=int, help="tasks in flight on a cluster, each of as many images as take about "
+                                               "a second (default: 4 per worker thread)")
     p.add_argument("--json", action="store_true", help="print the summary as one JSON line")
     from .cluster import add_cluster_arguments
     add_cluster_arguments(p)
