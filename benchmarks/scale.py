@@ -52,6 +52,43 @@ ORPHAN_WAIT_S = 30.0
 PARTS = ("speedup", "kill", "rss", "train")
 
 
+#: What a run copies of the working tree (see :func:`run_from_snapshot`)
+CODE_DIRS = ("aam", "animator", "labeler", "benchmarks", "shaders", "sample_projects")
+
+
+def code_version(repo=REPO):
+    """``git describe``-like name of the code in ``repo``: the commit, ``+dirty`` when files differ from it."""
+    try:
+        head = subprocess.run(["git", "-C", repo, "rev-parse", "--short", "HEAD"], capture_output=True, text=True,
+                              check=True).stdout.strip()
+        dirty = subprocess.run(["git", "-C", repo, "status", "--porcelain", "--untracked-files=no", "--", *CODE_DIRS],
+                               capture_output=True, text=True, check=True).stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        return None
+    return head + ("+dirty" if dirty else "")
+
+
+def run_from_snapshot(work, argv):
+    """Run this benchmark again from a copy of the code, so every run of it uses the same code.
+
+    Its runs take tens of minutes, one process after the other, in a working tree other people
+    commit to; a child that imported a file changed since the previous child started would compare
+    two versions of the code (a detector change between the in-process and the 2-worker run made
+    66 of 2,000 outputs differ). The copy goes to ``work/code-<pid>`` (removed at the end of the
+    run); the datasets stay where they are (``$AAM_DATASETS``). Does not return.
+    """
+    code = os.path.join(work, f"code-{os.getpid()}")  # one per run: two runs may share a work folder
+    shutil.rmtree(code, ignore_errors=True)
+    for d in CODE_DIRS:
+        if os.path.isdir(os.path.join(REPO, d)):
+            shutil.copytree(os.path.join(REPO, d), os.path.join(code, d),
+                            ignore=shutil.ignore_patterns("__pycache__", "*.pyc"))
+    env = dict(os.environ, SCALE_CODE=code, SCALE_CODE_VERSION=code_version() or "unknown",
+               AAM_DATASETS=os.path.abspath(DATASETS))
+    os.chdir(code)
+    os.execve(sys.executable, [sys.executable, "-m", "benchmarks.scale", *argv], env)
+
+
 def source_images():
     """The shared LFPW and HELEN photos, in a fixed order."""
     from aam.imageio import is_image_file
@@ -289,14 +326,17 @@ def main(argv=None):
     if a.child:
         child(a.child[0], a.child[1], int(a.child[2]) or None, milestones=a.milestones, log=a.milestone_log)
         return 0
-    load_start = os.getloadavg()
     os.makedirs(a.work, exist_ok=True)
+    if os.environ.get("SCALE_CODE") != REPO:
+        again = (sys.argv[1:] if argv is None else list(argv)) + ["--work", os.path.abspath(a.work)]
+        run_from_snapshot(os.path.abspath(a.work), again + (["--model", os.path.abspath(a.model)] if a.model else []))
+    load_start = os.getloadavg()
     model = os.path.abspath(a.model or ensure_model(os.path.join(a.work, f"model_{a.train_images}.aam"),
                                                     a.train_images))
     sources = source_images()
     n_kill = a.n_kill or a.n
     result = {"benchmark": "scale", "n": a.n, "n_mid": a.n_mid, "n_big": a.n_big, "n_kill": n_kill,
-              "model": model, "cpus": os.cpu_count()}
+              "model": model, "cpus": os.cpu_count(), "code": os.environ.get("SCALE_CODE_VERSION")}
 
     def fresh(name):
         p = os.path.join(a.work, name)
@@ -353,6 +393,8 @@ def main(argv=None):
     result["load_average_start"] = [round(x, 2) for x in load_start]
     result["nice"] = os.nice(0)
     result["load_average_end"] = [round(x, 2) for x in os.getloadavg()]
+    if os.path.basename(REPO).startswith("code-") and os.path.dirname(REPO) == os.path.abspath(a.work):
+        shutil.rmtree(REPO, ignore_errors=True)  # this run's copy of the code
     print(json.dumps(result))
     return 0
 
