@@ -68,7 +68,7 @@ def code_version(repo=REPO):
     return head + ("+dirty" if dirty else "")
 
 
-def run_from_snapshot(work, argv):
+def run_from_snapshot(work, argv, module="benchmarks.scale"):
     """Run this benchmark again from a copy of the code, so every run of it uses the same code.
 
     Its runs take tens of minutes, one process after the other, in a working tree other people
@@ -86,7 +86,18 @@ def run_from_snapshot(work, argv):
     env = dict(os.environ, SCALE_CODE=code, SCALE_CODE_VERSION=code_version() or "unknown",
                AAM_DATASETS=os.path.abspath(DATASETS))
     os.chdir(code)
-    os.execve(sys.executable, [sys.executable, "-m", "benchmarks.scale", *argv], env)
+    os.execve(sys.executable, [sys.executable, "-m", module, *argv], env)
+
+
+def in_snapshot():
+    """Whether this process runs from the copy :func:`run_from_snapshot` made."""
+    return os.environ.get("SCALE_CODE") == REPO
+
+
+def remove_snapshot(work):
+    """Remove this run's copy of the code (the folder it runs from), if it is one in ``work``."""
+    if in_snapshot() and os.path.basename(REPO).startswith("code-") and os.path.dirname(REPO) == os.path.abspath(work):
+        shutil.rmtree(REPO, ignore_errors=True)
 
 
 def source_images():
@@ -327,7 +338,7 @@ def main(argv=None):
         child(a.child[0], a.child[1], int(a.child[2]) or None, milestones=a.milestones, log=a.milestone_log)
         return 0
     os.makedirs(a.work, exist_ok=True)
-    if os.environ.get("SCALE_CODE") != REPO:
+    if not in_snapshot():
         again = (sys.argv[1:] if argv is None else list(argv)) + ["--work", os.path.abspath(a.work)]
         run_from_snapshot(os.path.abspath(a.work), again + (["--model", os.path.abspath(a.model)] if a.model else []))
     load_start = os.getloadavg()
@@ -393,8 +404,7 @@ def main(argv=None):
     result["load_average_start"] = [round(x, 2) for x in load_start]
     result["nice"] = os.nice(0)
     result["load_average_end"] = [round(x, 2) for x in os.getloadavg()]
-    if os.path.basename(REPO).startswith("code-") and os.path.dirname(REPO) == os.path.abspath(a.work):
-        shutil.rmtree(REPO, ignore_errors=True)  # this run's copy of the code
+    remove_snapshot(a.work)
     print(json.dumps(result))
     return 0
 

@@ -25,6 +25,7 @@ import os
 import resource
 import subprocess
 import sys
+import tempfile
 import time
 
 REPO = os.path.abspath(os.path.join(os.path.dirname(__file__), ".."))
@@ -189,6 +190,8 @@ def main(argv=None):
     ap.add_argument("--augmented", action="store_true",
                     help="augmented LFPW faces, Dask PCA (and exact up to --exact-up-to), with the LFPW-test NME")
     ap.add_argument("--exact-up-to", type=int, default=5000)
+    ap.add_argument("--work", default=os.path.join(tempfile.gettempdir(), "aam-train-scaling"),
+                    help="--augmented runs from a copy of the code made here")
     ap.add_argument("--child", type=int, help=argparse.SUPPRESS)
     ap.add_argument("--augmented-child", nargs=2, metavar=("N", "PCA"), help=argparse.SUPPRESS)
     a = ap.parse_args(argv)
@@ -200,8 +203,16 @@ def main(argv=None):
         return 0
     load_start = os.getloadavg()
     if a.augmented:
+        from benchmarks.scale import in_snapshot, remove_snapshot, run_from_snapshot
+
+        if not in_snapshot():  # its runs take tens of minutes: all of them with the code of its start
+            work = os.path.abspath(a.work)
+            run_from_snapshot(work, (sys.argv[1:] if argv is None else list(argv)) + ["--work", work],
+                              module="benchmarks.train_scaling")
         result = augmented_runs(a.sizes or [5000, 10000, 20000], a.exact_up_to)
+        remove_snapshot(a.work)
         print(json.dumps({"benchmark": "train_scaling", "augmented": True, **result,
+                          "code": os.environ.get("SCALE_CODE_VERSION"),
                           "load_average_start": [round(x, 2) for x in load_start],
                           "load_average_end": [round(x, 2) for x in os.getloadavg()], "nice": os.nice(0)}))
         return 0
