@@ -27,6 +27,10 @@ to the size asked), each run in its own client process:
   ``client_kill_workers_gone_s``: seconds until the killed client's workers had closed (null: still
   running after 30 s, then killed).
 
+* ``project_save_ms_*``: milliseconds per record saving the ``auto`` records of a new project
+  of ``--project-sizes`` images one by one, as ``annotate --format project`` does
+  (:func:`project_saves`): with the index rewritten at each save (the small size only) and in
+  :meth:`~labeler.project.Project.batch_saves`; and the RSS growth over those saves;
 * ``train``: :func:`benchmarks.train_scaling.augmented_runs` on ``--train-sizes`` augmented faces
   (the shared LFPW training photos mirrored and turned/scaled/shifted on the fly): per run the
   seconds, peak RSS and LFPW-test NME of the Dask-PCA path, and of the exact path up to
@@ -49,7 +53,7 @@ REPO = os.path.abspath(os.path.join(os.path.dirname(__file__), ".."))
 DATASETS = os.environ.get("AAM_DATASETS") or os.path.join(REPO, "..", "shared", "datasets")
 SOURCES = ("lfpw/trainset", "lfpw/testset", "helen/testset")
 ORPHAN_WAIT_S = 30.0
-PARTS = ("speedup", "kill", "rss", "train")
+PARTS = ("speedup", "kill", "rss", "project", "train")
 
 
 #: What a run copies of the working tree (see :func:`run_from_snapshot`)
@@ -266,6 +270,46 @@ def lost_and_duplicated(out, reference, n_inputs):
     return lost, dup + stray, len(finished)
 
 
+def project_saves(folder, n, batch):
+    """Milliseconds per record saving ``n`` ``auto`` records one by one into a new ``n``-image project.
+
+    As ``annotate --format project`` does: :meth:`~labeler.project.Project.set_points`, then
+    :meth:`~labeler.project.Project.forget_record`, inside :meth:`~labeler.project.Project.batch_saves`
+    when ``batch`` (else each save rewrites the index, as the GUI's saves do). The images are hard
+    links to one small PNG (the project never decodes them here). Returns ``(ms per record, RSS
+    growth in MB over the saves)``.
+    """
+    import contextlib
+
+    import numpy as np
+
+    from aam.imageio import save_image
+    from labeler.project import Project
+
+    shutil.rmtree(folder, ignore_errors=True)
+    imgs = os.path.join(folder, "imgs")
+    os.makedirs(imgs)
+    src = os.path.join(folder, "src.png")
+    save_image(src, np.full((48, 64), 128, np.uint8))
+    for k in range(n):
+        os.link(src, os.path.join(imgs, f"img_{k:07d}.png"))
+    p = Project.create(os.path.join(folder, "proj"), images=imgs, template="ibug68")
+    shape = np.column_stack([np.linspace(5, 55, 68), np.linspace(5, 40, 68)])
+    rss0 = rss_mb()
+    t = time.perf_counter()
+    with p.batch_saves() if batch else contextlib.nullcontext():
+        for i in range(n):
+            p.set_points(i, shape, status="auto")
+            p.forget_record(i)
+    ms = (time.perf_counter() - t) * 1000 / n
+    grown = rss_mb() - rss0
+    counts = Project.open(p.folder).counts()
+    if counts["auto"] != n:
+        raise RuntimeError(f"{p.folder}: {counts['auto']} of {n} records saved")
+    shutil.rmtree(folder, ignore_errors=True)
+    return round(ms, 3), round(grown, 1)
+
+
 def _kill_runs(a, model, sources, n_kill, reference, fresh, result):
     """The worker-kill and client-kill runs (see the module's docstring); their counts go into ``result``."""
     # the reference of the kill runs: the first n_kill images of the serial run (same names)
@@ -327,7 +371,9 @@ def main(argv=None):
                     help="training runs on this many augmented faces (none: leave training out)")
     ap.add_argument("--exact-up-to", type=int, default=5000, help="also train the exact path up to this size")
     ap.add_argument("--parts", nargs="+", choices=PARTS, default=list(PARTS),
-                    help="what to measure (default: all): speedup, kill (worker and client kills), rss, train")
+                    help="what to measure (default: all): speedup, kill (worker and client kills), rss, project, train")
+    ap.add_argument("--project-sizes", type=int, nargs=2, default=[2000, 20000], metavar=("SMALL", "BIG"),
+                    help="the project part's two project sizes (records saved one by one, as annotate does)")
     ap.add_argument("--milestone-every", type=int, default=10_000,
                     help="the RSS run also logs the client's RSS every this many images")
     ap.add_argument("--child", nargs=3, metavar=("IMAGES", "OUT", "WORKERS"), help=argparse.SUPPRESS)
@@ -397,6 +443,15 @@ def main(argv=None):
                       client_cpu_s_100k=s["client_cpu_s"], rss_milestones=log)
         print(f"{n} images: client RSS {result['client_rss_mb_10k']} MB at {a.n_mid}, "
               f"{result['client_rss_mb_100k']} MB at {n}, {s['per_second']} images/s", file=sys.stderr)
+    if "project" in a.parts:
+        small, big = a.project_sizes
+        for n, batch in ((small, False), (small, True), (big, True)):
+            ms, grown = project_saves(os.path.join(a.work, "project_saves"), n, batch)
+            key = f"project_save_ms_{n}" + ("_batched" if batch else "_index_each_save")
+            result[key], result[key.replace("_save_ms_", "_save_rss_growth_mb_")] = ms, grown
+            print(f"project of {n}: {ms} ms per record ({'batched' if batch else 'index at each save'}), "
+                  f"RSS +{grown} MB", file=sys.stderr)
+
     if "train" in a.parts and a.train_sizes:
         from benchmarks.train_scaling import augmented_runs
 
