@@ -40,6 +40,28 @@ import time
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 
+def thread_cpu_seconds():
+    """CPU seconds (user + system) per thread name of this process, from ``/proc/self/task`` ({} elsewhere)."""
+    out = {}
+    base = "/proc/self/task"
+    try:
+        tids = os.listdir(base)
+    except OSError:
+        return out
+    tick = os.sysconf("SC_CLK_TCK")
+    for tid in tids:
+        try:
+            with open(f"{base}/{tid}/comm") as f:
+                name = f.read().strip()
+            with open(f"{base}/{tid}/stat") as f:
+                fields = f.read().rsplit(")", 1)[1].split()
+        except OSError:
+            continue   # the thread ended meanwhile
+        # fields after the name: state is [0], utime [11], stime [12]
+        out[name] = out.get(name, 0.0) + (int(fields[11]) + int(fields[12])) / tick
+    return out
+
+
 def _reexec_under_xvfb(argv):
     """Run this module again under ``xvfb-run`` (returns its exit code), or None without one."""
     xvfb = shutil.which("xvfb-run")
@@ -178,6 +200,7 @@ def main(argv=None):
     stats = panel.thread.stats
     out0, drop0 = stats.frames_out, stats.frames_dropped
     c0 = time.process_time()
+    threads0 = thread_cpu_seconds()
     prof = None
     if args.profile:
         import cProfile
@@ -190,6 +213,7 @@ def main(argv=None):
         prof.disable()
         prof.dump_stats(args.profile)
     cpu_gui_process = time.process_time() - c0
+    threads1 = thread_cpu_seconds()
     head_new = view.live_frames_painted - head0
     label_new = fv.frames_painted - label0
     results_shown = panel.frames_shown - shown0
@@ -217,6 +241,10 @@ def main(argv=None):
         "gui_ms": {k: round(float(np.median(v)), 3) for k, v in sorted(show_ms.items()) if v},
         "head_paint_ms_median": round(float(np.median(paint_ms)), 3) if paint_ms else None,
         "gui_process_cpu_per_s": round(cpu_gui_process / elapsed, 3),
+        # where that CPU went, by thread name (the GUI thread is the process's own name; llvmpipe-N
+        # rasterise the head; the rest are Qt's and the dock's)
+        "gui_process_threads_cpu_per_s": {k: round((threads1.get(k, 0.0) - v) / elapsed, 3)
+                                          for k, v in sorted(threads0.items()) if threads1.get(k, 0.0) - v > 0.005 * elapsed},
         # load-independent: frames shown per CPU-second of this process (its threads and llvmpipe's)
         "frames_shown_per_gui_cpu_s": round(min(head_new, label_new) / max(cpu_gui_process, 1e-9), 2),
         "gl_renderer": gl.get("GL_RENDERER"), "cpu_count": os.cpu_count(),

@@ -147,7 +147,23 @@ def detach_current_context() -> None:
             continue
 
 
-_GL_FINISH = []
+_GL_FUNCTIONS = {}
+
+
+def _gl_function(name):
+    """A no-argument GL entry point (``glFinish``, ``glFlush``) through ctypes, or None without a GL library."""
+    import ctypes
+    if name not in _GL_FUNCTIONS:
+        fn = None
+        for lib in ("libOpenGL.so.0", "libGL.so.1"):  # libglvnd dispatches to EGL and GLX contexts alike
+            try:
+                fn = getattr(ctypes.CDLL(lib), name)
+                fn.restype, fn.argtypes = None, []
+                break
+            except (OSError, AttributeError):
+                continue
+        _GL_FUNCTIONS[name] = fn
+    return _GL_FUNCTIONS[name]
 
 
 def gl_finish_releasing_gil(ctx) -> None:
@@ -157,21 +173,21 @@ def gl_finish_releasing_gil(ctx) -> None:
     which stops every other Python thread (decoding, fitting) for the whole frame. A ctypes
     call releases the GIL. Falls back to ``ctx.finish()`` without a GL library to call.
     """
-    import ctypes
-    if not _GL_FINISH:
-        fn = None
-        for name in ("libOpenGL.so.0", "libGL.so.1"):  # libglvnd dispatches to EGL and GLX contexts alike
-            try:
-                fn = ctypes.CDLL(name).glFinish
-                fn.restype, fn.argtypes = None, []
-                break
-            except (OSError, AttributeError):
-                continue
-        _GL_FINISH.append(fn)
-    if _GL_FINISH[0] is None:
+    fn = _gl_function("glFinish")
+    if fn is None:
         ctx.finish()
     else:
-        _GL_FINISH[0]()
+        fn()
+
+
+def gl_flush(ctx) -> None:
+    """``glFlush``: hand the queued drawing to the GPU (llvmpipe's threads) without waiting for it.
+
+    Without a GL library to call it does nothing: the drawing then starts at the next read.
+    """
+    fn = _gl_function("glFlush")
+    if fn is not None:
+        fn()
 
 
 def create_headless_context(require: int = 330, detach: bool = True):
@@ -501,6 +517,7 @@ class HeadRenderer:
 
         self._vbo = self._uvbo = self._ibo = None
         self._vertices_now = None
+        self._submitted = None   # (framebuffer, width, height) of a frame submit() started
         self._n_closed = 0   # the index buffer holds the closed parts' faces first (see set_mesh)
         self._n_faces = 0
         self._n_vertices = 0
@@ -1038,6 +1055,7 @@ class HeadRenderer:
 
     def _release_framebuffers(self):
         """Release the offscreen framebuffers and their attachments (textures, renderbuffers)."""
+        self._submitted = None       # a submitted frame goes with its framebuffer
         for obj in (self._fbo, self._resolve_fbo):
             if obj is not None:
                 for att in list(obj.color_attachments) + [obj.depth_attachment]:
@@ -1099,18 +1117,55 @@ class HeadRenderer:
         -------
         numpy.ndarray, (height, width, 3) uint8 RGB, row 0 at the top (None without readback).
         """
-        self._offscreen()
-        self.render_to(self._fbo, (0, 0, self.width, self.height), mode, yaw, pitch, roll, zoom,
-                       light_dir, background)
-        gl_finish_releasing_gil(self.ctx)
         if not readback:
+            self._offscreen()
+            self.render_to(self._fbo, (0, 0, self.width, self.height), mode, yaw, pitch, roll, zoom,
+                           light_dir, background)
+            gl_finish_releasing_gil(self.ctx)
             return None
+        self.submit(mode, yaw, pitch, roll, zoom, light_dir, background)
+        return self.fetch()
+
+    @_gl
+    def submit(self, mode: str | None = None, yaw: float = 0.0, pitch: float = 0.0, roll: float = 0.0,
+               zoom: float = 1.0, light_dir=None, background=None) -> CameraMatrices:
+        """Draw a frame offscreen and start the GPU on it without waiting for it.
+
+        :meth:`fetch` reads the image back (waiting only if it is not finished yet); in between
+        the caller's thread is free, and a software rasteriser draws on its own threads
+        meanwhile.  :meth:`render` is ``submit`` followed by ``fetch``.  Arguments as for
+        :meth:`render`.
+
+        Returns
+        -------
+        CameraMatrices of the frame.
+        """
+        self._offscreen()
+        cam = self.render_to(self._fbo, (0, 0, self.width, self.height), mode, yaw, pitch, roll, zoom,
+                             light_dir, background)
         src = self._fbo
         if self._resolve_fbo is not None:
             self.ctx.copy_framebuffer(self._resolve_fbo, self._fbo)
             src = self._resolve_fbo
+        gl_flush(self.ctx)
+        self._submitted = (src, self.width, self.height)
+        return cam
+
+    @_gl
+    def fetch(self):
+        """The image of the last :meth:`submit`, or None when there is none (or it was already fetched).
+
+        Returns
+        -------
+        numpy.ndarray, (height, width, 3) uint8 RGB, row 0 at the top, at the size it was drawn.
+        """
+        if self._submitted is None:
+            return None
+        src, w, h = self._submitted
+        self._submitted = None
+        gl_finish_releasing_gil(self.ctx)
         raw = src.read(components=3, alignment=1)
-        img = np.frombuffer(raw, dtype=np.uint8).reshape(self.height, self.width, 3)
+        img = np.frombuffer(raw, dtype=np.uint8).reshape(h, w, 3)
         return np.ascontiguousarray(img[::-1])
 
     @_gl

@@ -9,6 +9,13 @@ of CPU per repaint against 0.5 ms for a raster window), which capped the live pr
 10 updates a second.  The head is drawn at the quality preset's internal resolution
 (:mod:`animator.render.quality`: ``draft`` renders half size and lets the painter scale it up).
 
+The view is *pipelined* by default: a paint shows the frame the renderer finished since the
+previous paint and starts drawing the newest state (:meth:`HeadRenderer.submit`), so the software
+rasteriser's threads draw while the GUI thread paints the rest of the window and handles the
+next result; a follow-up paint shows the last frame once the view stops changing.  The head on
+screen is one paint behind the newest vertices while they keep changing (about 30 ms at 30
+paints a second).  ``pipelined=False`` draws and waits in every paint.
+
 Controls: left drag orbits the head (yaw / pitch), the wheel zooms, right drag moves the light
 (azimuth / elevation), ``M`` toggles skin / Lambert + Phong, ``R`` resets the view.  Everything
 is also available as methods, so scripts and tests drive it without a mouse;
@@ -31,7 +38,7 @@ import time
 from collections import deque
 
 import numpy as np
-from PySide6.QtCore import QPointF, QRect, Qt, Signal
+from PySide6.QtCore import QPointF, QRect, Qt, QTimer, Signal
 from PySide6.QtGui import QColor, QImage, QPainter, QSurfaceFormat
 from PySide6.QtWidgets import QWidget
 
@@ -80,6 +87,8 @@ class HeadView(QWidget):
     quality : str or animator.render.quality.Quality, optional
         Preset (:data:`animator.render.quality.QUALITY_PRESETS`; default ``"draft"``): the
         internal resolution and MSAA the head is drawn with before it is scaled to the widget.
+    pipelined : bool
+        Show each frame one paint late and draw the next meanwhile (see the module docstring).
 
     Attributes
     ----------
@@ -101,13 +110,16 @@ class HeadView(QWidget):
         The baked skin tables are in use.
     """
 
+    #: a submitted frame is shown by a follow-up paint this many ms later, unless a change came first
+    FOLLOW_UP_MS = 20
+
     fpsChanged = Signal(float)
     frameTimed = Signal(float)
     viewChanged = Signal()
     lutsReady = Signal()
     _lutsBaked = Signal(object)
 
-    def __init__(self, parent=None, luts=None, lut_size=(256, 256), quality=None):
+    def __init__(self, parent=None, luts=None, lut_size=(256, 256), quality=None, pipelined=True):
         from animator.render.quality import quality_preset
         super().__init__(parent)
         self.setFocusPolicy(Qt.FocusPolicy.StrongFocus)
@@ -137,6 +149,16 @@ class HeadView(QWidget):
         self._vertex_generation = 0
         self._painted_generation = 0
         self._quality = quality_preset(quality)
+        self.pipelined = bool(pipelined)
+        self._state = 0            # bumped by every change that alters the picture
+        self._image = None         # (image, state key, vertex generation, camera) shown by paints
+        self._inflight = None      # (state key, vertex generation, camera) of a submitted frame
+        # shows a submitted frame when no newer change comes within FOLLOW_UP_MS (one timer,
+        # restarted by every submit, so a stream of results does not queue extra paints)
+        self._follow_up = QTimer(self)
+        self._follow_up.setSingleShot(True)
+        self._follow_up.setInterval(self.FOLLOW_UP_MS)
+        self._follow_up.timeout.connect(self.update)
         self._lutsBaked.connect(self._install_luts)
         if luts is None:
             n_ndotl, n_curv = lut_size
@@ -158,14 +180,14 @@ class HeadView(QWidget):
     def _install_luts(self, tables):
         if isinstance(tables, Exception):
             self.gl_error = f"skin tables failed: {tables}"
-            self.update()
+            self._changed()
             return
         self._luts = tables
         self._luts_final = True
         if self.renderer is not None:
             self.renderer.set_luts(*tables, r_min_mm=DEFAULT_R_MIN_MM, m_min=DEFAULT_M_MIN)
         self.lutsReady.emit()
-        self.update()
+        self._changed()
 
     @property
     def luts_ready(self) -> bool:
@@ -207,25 +229,68 @@ class HeadView(QWidget):
         ratio = self.devicePixelRatioF()
         return max(int(round(self.width() * ratio)), 1), max(int(round(self.height() * ratio)), 1)
 
-    def render_image(self) -> np.ndarray:
-        """Render the current view at the internal size: (h, w, 3) uint8 RGB (row 0 at the top)."""
+    def _changed(self):
+        """The picture changed (view, light, mesh, options): draw it again at the next paint."""
+        self._state += 1
+        self.update()
+
+    def _render_key(self):
+        return self._state, self.render_size(), self.mode
+
+    def _view_args(self):
+        return dict(mode=self.mode, yaw=self.yaw, pitch=self.pitch, roll=self.roll, zoom=self.zoom,
+                    light_dir=self.light_direction())
+
+    def _at_internal_size(self, draw):
+        """Run ``draw()`` with the renderer at the internal size, then leave it at the widget's pixels.
+
+        The renderer's size and camera are left at the widget's pixels: points projected with
+        it (renderer.project_points, last_camera) land on the picture as shown.
+        """
         r = self.renderer
         r.width, r.height = self.render_size()
         r.samples = self._quality.samples
-        img = r.render(mode=self.mode, yaw=self.yaw, pitch=self.pitch, roll=self.roll, zoom=self.zoom,
-                       light_dir=self.light_direction())
-        # the renderer's size and camera are left at the widget's pixels: points projected with
-        # it (renderer.project_points, last_camera) land on the picture as shown
-        r.width, r.height = self._pixel_size()
-        self.last_camera = r.camera(self.yaw, self.pitch, self.roll, self.zoom)
+        try:
+            return draw()
+        finally:
+            r.width, r.height = self._pixel_size()
+
+    def render_image(self) -> np.ndarray:
+        """Render the current view at the internal size: (h, w, 3) uint8 RGB (row 0 at the top)."""
+        self._inflight = None          # its framebuffer is drawn over here
+        img = self._at_internal_size(lambda: self.renderer.render(**self._view_args()))
+        self.last_camera = self.renderer.camera(self.yaw, self.pitch, self.roll, self.zoom)
         return img
+
+    def _frame_to_show(self):
+        """``(image, vertex generation)`` for this paint (see the module docstring)."""
+        key = self._render_key()
+        if not self.pipelined:
+            self._image = (self.render_image(), key, self._vertex_generation, self.last_camera)
+            return self._image[0], self._image[2]
+        if self._inflight is not None:
+            img = self.renderer.fetch()
+            if img is not None:
+                self._image = (img,) + self._inflight
+                self.last_camera = self._inflight[2]
+            self._inflight = None
+        shown = self._image
+        if shown is None or shown[1][1] != key[1]:
+            # nothing drawn at this size yet: draw this frame now
+            self._image = (self.render_image(), key, self._vertex_generation, self.last_camera)
+        elif shown[1] != key:
+            self._at_internal_size(lambda: self.renderer.submit(**self._view_args()))
+            self._inflight = (key, self._vertex_generation,
+                              self.renderer.camera(self.yaw, self.pitch, self.roll, self.zoom))
+            self._follow_up.start()
+        return self._image[0], self._image[2]
 
     def paintEvent(self, event):  # noqa: N802 - Qt API
         t0 = time.perf_counter()
         if not self._ensure_renderer() or self.renderer.n_vertices == 0:
             self._paint_message(self.gl_error or "no head loaded")
             return
-        img = self.render_image()
+        img, generation = self._frame_to_show()
         h, w = img.shape[:2]
         qimg = QImage(img.data, w, h, 3 * w, QImage.Format.Format_RGB888)
         painter = QPainter(self)
@@ -236,8 +301,8 @@ class HeadView(QWidget):
         del qimg  # it borrowed img's buffer
         self.last_frame_ms = (time.perf_counter() - t0) * 1e3
         self.frames_painted += 1
-        if self._painted_generation != self._vertex_generation:
-            self._painted_generation = self._vertex_generation
+        if self._painted_generation != generation:
+            self._painted_generation = generation
             self.live_frames_painted += 1
         self.frameTimed.emit(self.last_frame_ms)
         self._count_frame()
@@ -288,7 +353,7 @@ class HeadView(QWidget):
         else:
             self.renderer.set_mesh(*args, materials=materials)
         self._vertex_generation += 1
-        self.update()
+        self._changed()
 
     def update_vertices(self, vertices, normals=None, curvature=None):
         """Move the vertices of the current mesh (blendshapes); normals/curvature recomputed when omitted."""
@@ -299,7 +364,7 @@ class HeadView(QWidget):
         else:
             self.renderer.update_vertices(vertices, normals, curvature)
         self._vertex_generation += 1
-        self.update()
+        self._changed()
 
     #: HeadRenderer attributes :meth:`set_renderer_option` may set
     RENDERER_OPTIONS = ("albedo", "light_color", "ambient", "roughness", "specular", "phong_specular",
@@ -314,14 +379,14 @@ class HeadView(QWidget):
         self._options[name] = value
         if self.renderer is not None:
             setattr(self.renderer, name, value)
-        self.update()
+        self._changed()
 
     def set_albedo_texture(self, image=None):
         """Albedo image (H, W, 3) uint8 sRGB through the mesh UVs; None goes back to the uniform albedo."""
         self._options_texture = image
         if self.renderer is not None:
             self.renderer.set_albedo_texture(image)
-        self.update()
+        self._changed()
 
     # ---------------------------------------------------------------- view state
 
@@ -331,7 +396,7 @@ class HeadView(QWidget):
             raise ValueError(f"mode must be 'skin' or 'lambert', got {mode!r}")
         self.mode = mode
         self.viewChanged.emit()
-        self.update()
+        self._changed()
 
     def set_view(self, yaw=None, pitch=None, roll=None, zoom=None):
         """Set any of yaw/pitch/roll (degrees, the head's rotation) and zoom (> 0)."""
@@ -346,7 +411,7 @@ class HeadView(QWidget):
         if zoom is not None:
             self.zoom = float(np.clip(zoom, 0.2, 20.0))
         self.viewChanged.emit()
-        self.update()
+        self._changed()
 
     @property
     def quality(self) -> str:
@@ -360,7 +425,7 @@ class HeadView(QWidget):
         if self.renderer is not None:
             self.renderer.set_quality(self._quality)
         self.viewChanged.emit()
-        self.update()
+        self._changed()
 
     def render_size(self):
         """``(width, height)`` in pixels of the image the head is drawn into before scaling."""
@@ -375,7 +440,7 @@ class HeadView(QWidget):
         self.light_azimuth = float(azimuth)
         self.light_elevation = float(np.clip(elevation, -89.0, 89.0))
         self.viewChanged.emit()
-        self.update()
+        self._changed()
 
     def set_light_direction(self, direction):
         """Light direction as a world vector towards the light (x right, y up, z to the viewer)."""

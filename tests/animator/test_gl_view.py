@@ -226,3 +226,41 @@ def test_headless_renderer_and_headview_in_one_thread(view, luts):
     assert (shown.sum(-1) > 0).mean() > 0.1
     np.testing.assert_array_equal(offscreen.render(background=(0, 0, 0)), first)
     offscreen.release()
+
+
+def shown(view):
+    """What the widget's paint draws (QWidget.grab runs paintEvent), as (H, W, 3) uint8."""
+    img = view.grab().toImage().convertToFormat(QImage.Format.Format_RGB888)
+    w, h = img.width(), img.height()
+    buf = np.frombuffer(img.constBits(), np.uint8, count=img.sizeInBytes()).reshape(h, img.bytesPerLine())
+    return buf[:, : w * 3].reshape(h, w, 3).copy()
+
+
+@pytest.mark.parametrize("pipelined", [True, False])
+def test_pipelined_view_shows_new_vertices_one_paint_late(gl_display, qtbot, luts, pipelined):
+    from animator.ui.head_view import HeadView
+    view = HeadView(luts=luts, pipelined=pipelined)
+    view.resize(W, H)
+    qtbot.addWidget(view)
+    view.set_renderer_option("background", (0.0, 0.0, 0.0))
+    v, f, _ = uv_sphere(1.0, 24, 48)
+    view.set_mesh(v * np.array([0.6, 1.0, 1.0]), f)
+    view.show()
+    qtbot.waitExposed(view)
+
+    def width():
+        return (shown(view).sum(-1) > 0).any(0).sum()
+    narrow = width()
+    painted = view.live_frames_painted
+    view.update_vertices(v)
+    first = width()                      # the paint right after the change
+    qtbot.wait(5 * view.FOLLOW_UP_MS)    # a follow-up paint, if one is due, has run
+    settled = width()
+    assert settled > 1.4 * narrow        # in the end the new vertices are on screen
+    if pipelined:
+        assert first == narrow           # one paint late: the frame drawn before the change
+    else:
+        assert first == settled          # drawn and waited for in the paint
+    assert view.live_frames_painted > painted
+    # the grab is what the widget shows (up to the two smooth scalings' rounding)
+    assert np.abs(grab(view).astype(int) - shown(view)).mean() < 1.0
