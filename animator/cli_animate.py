@@ -8,7 +8,10 @@ judge the fit, solve the basic-action weights), then one CSV row per frame (a fr
 accepted fit has ``face`` 0 and says why in ``no_face_reason``). The defaults are the Animate
 tab's (:data:`animator.face_pipeline.ANIMATE_SETTINGS`), so both give the same weights.
 With ``--render`` the default head, driven by the weights, is rendered with the skin shader into a
-video (needs :mod:`animator.render.renderer` and an OpenGL context; imported only then).
+video (needs :mod:`animator.render.renderer` and an OpenGL context; imported only then);
+``--head-maps DIR`` gives it a custom head's albedo/normal/roughness PNGs
+(:func:`animator.render.maps.load_head_maps`; a bad file stops the command before any work, with
+a message naming the file).
 
 The expression database comes from ``--db`` (a file saved by
 :meth:`animator.solve.expression_db.ExpressionDatabase.save`) or, by default, from the default head's
@@ -36,6 +39,9 @@ def add_parser(subparsers):
     p.add_argument("--out", required=True, help="CSV file of per-frame weights (written atomically)")
     p.add_argument("--render", help="also render the driven head into this video (.mp4/.avi)")
     p.add_argument("--quality", default=None, help="--render quality preset: draft or high (animator.render.quality)")
+    p.add_argument("--head-maps", metavar="DIR",
+                   help="--render the head with its own maps: a folder with albedo.png, normal.png and/or "
+                        "roughness.png (square PNGs of one size, through the mesh UVs)")
     p.add_argument("--db", help="expression database (.json/.npz), or 'project' for the performer's database "
                    "beside the model (model.aam -> model.expressions.json); default: derived from the default head")
     p.add_argument("--fitter", choices=("fast", "accurate"), default=ANIMATE_SETTINGS["fitter"])
@@ -83,7 +89,7 @@ def _make_solver(args, width, height):
 class _VideoOut:
     """The driven head rendered into a video, created on the first frame."""
 
-    def __init__(self, path, head, fps, quality=None):
+    def __init__(self, path, head, fps, quality=None, maps=None):
         from animator.render import renderer as R  # GL needed only here
         from animator.render.materials import head_materials
         from animator.render.quality import quality_preset
@@ -94,6 +100,8 @@ class _VideoOut:
         self.r.set_quality(q)
         materials = head_materials(head) if head.parts is not None else None
         self.r.set_mesh(head.vertices, head.faces, uvs=head.uvs, materials=materials)
+        if maps is not None:
+            self.r.set_surface_maps(maps)
         self.writer = None
 
     def add(self, actions):
@@ -134,6 +142,13 @@ def run(args):
 
     try:
         export = AnimateExport.from_args(args)  # bad --export/--stream/--channels fail before any work
+        maps = None
+        if getattr(args, "head_maps", None):
+            if not args.render:
+                print("error: --head-maps is for --render (the rendered head's maps)", file=sys.stderr)
+                return 2
+            from animator.render.maps import load_head_maps
+            maps = load_head_maps(args.head_maps)   # a bad map fails before any work, naming its file
         model = load_aam(args.model)
         src = open_source(args.source)
         src.open()
@@ -156,7 +171,7 @@ def run(args):
                                     fitter=args.fitter, max_iters=args.max_iters, start_scales=args.start_scales,
                                     face_choice=args.face, calibrate_first=args.calibrate_first)
                 if args.render:
-                    video = _VideoOut(args.render, head, args.fps, args.quality)
+                    video = _VideoOut(args.render, head, args.fps, args.quality, maps)
             res = face.process(frame, continuous=src.continuous, dt=dt)
             export.add(frame, res, solver, head)
             if res.weights is None:

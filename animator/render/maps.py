@@ -128,3 +128,38 @@ def load_surface_maps(albedo=None, normal=None, roughness=None):
                              f"{first[0]} is {first[1][1]}x{first[1][0]}; the maps of one head must share a size")
         setattr(out, kind, arr)
     return out
+
+
+#: the file names :func:`load_head_maps` looks for in a head's folder
+MAP_FILES = {"albedo": "albedo.png", "normal": "normal.png", "roughness": "roughness.png"}
+
+
+def load_head_maps(folder):
+    """A custom head's maps from one folder: ``albedo.png``, ``normal.png``, ``roughness.png``.
+
+    Any of the three may be missing, not all of them; each present file is checked as
+    :func:`load_surface_maps` checks it.
+
+    Parameters
+    ----------
+    folder : str or os.PathLike
+
+    Returns
+    -------
+    SurfaceMaps
+
+    Raises
+    ------
+    aam.errors.TextureMapError
+        When ``folder`` is not a folder, holds none of the three files, or a file is bad (the
+        message names the file).
+    """
+    folder = os.fspath(folder)
+    if not os.path.isdir(folder):
+        raise file_error(TextureMapError, folder, "head maps: not a folder")
+    paths = {k: os.path.join(folder, name) for k, name in MAP_FILES.items()}
+    present = {k: p for k, p in paths.items() if os.path.exists(p)}
+    if not present:
+        raise file_error(TextureMapError, folder, "head maps: none of " + ", ".join(MAP_FILES.values())
+                         + " is in this folder")
+    return load_surface_maps(**present)

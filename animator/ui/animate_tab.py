@@ -178,10 +178,26 @@ class AnimatorTab(QWidget):
         self.quality_box = QComboBox()
         self.quality_box.addItems(list(QUALITY_PRESETS))
         self.quality_box.setCurrentText(self.view.quality)
-        self.quality_box.setToolTip("draft: half-resolution view, 512 px shadow map; high: full resolution, "
-                                    "4x MSAA, 1024 px shadow map, skin pore detail")
+        self.quality_box.setToolTip("draft: half-resolution view, 256 px shadow map (drawn again when the face "
+                                    "moves more than a texel); high: full resolution, 4x MSAA, 1024 px shadow "
+                                    "map, skin pore detail")
         self.quality_box.currentTextChanged.connect(self.view.set_quality)
         form.addRow("Quality", self.quality_box)
+        maps_row = QWidget()
+        ml = QHBoxLayout(maps_row)
+        ml.setContentsMargins(0, 0, 0, 0)
+        self.maps_button = QPushButton("Head maps…")
+        self.maps_button.setToolTip("A folder with the head's albedo.png, normal.png and/or roughness.png "
+                                    "(square PNGs of one size, through the mesh UVs)")
+        self.maps_button.clicked.connect(self._maps_dialog)
+        self.maps_clear = QPushButton("Own")
+        self.maps_clear.setToolTip("Back to the head's own materials")
+        self.maps_clear.clicked.connect(lambda: self.load_head_maps(None))
+        self.maps_label = QLabel("head's own")
+        for w in (self.maps_button, self.maps_clear, self.maps_label):
+            ml.addWidget(w)
+        ml.addStretch(1)
+        form.addRow("Maps", maps_row)
         self.view_reset = QPushButton("Reset view")
         self.view_reset.clicked.connect(self.view.reset_view)
         form.addRow("", self.view_reset)
@@ -604,6 +620,35 @@ class AnimatorTab(QWidget):
         from animator.solve.project_db import database_path_for_model
         if project is not None:
             self.db_choice.set_database_path(database_path_for_model(os.path.join(project.folder, "model.aam")))
+
+    def load_head_maps(self, folder):
+        """Use a custom head's maps from ``folder`` (:func:`animator.render.maps.load_head_maps`); None: the head's own.
+
+        A bad folder or file is reported (its message names the file) and the view keeps what it
+        showed; returns whether the maps are in use.
+        """
+        from aam.errors import TextureMapError
+        from animator.render.maps import load_head_maps
+        if folder is None:
+            self.view.set_surface_maps(None)
+            self.maps_label.setText("head's own")
+            self.maps_label.setToolTip("")
+            return True
+        try:
+            maps = load_head_maps(folder)
+        except TextureMapError as e:
+            self._report("Cannot load the head maps", str(e))
+            return False
+        self.view.set_surface_maps(maps)
+        kinds = [k for k in ("albedo", "normal", "roughness") if getattr(maps, k) is not None]
+        self.maps_label.setText(os.path.basename(os.path.normpath(folder)))
+        self.maps_label.setToolTip(f"{os.fspath(folder)}: {', '.join(kinds)}")
+        return True
+
+    def _maps_dialog(self):
+        folder = QFileDialog.getExistingDirectory(self, "Folder with albedo.png, normal.png, roughness.png")
+        if folder:
+            self.load_head_maps(folder)
 
     def shutdown(self):
         """Stop a running fit (the main window calls this when it closes)."""

@@ -9,12 +9,15 @@ of CPU per repaint against 0.5 ms for a raster window), which capped the live pr
 10 updates a second.  The head is drawn at the quality preset's internal resolution
 (:mod:`animator.render.quality`: ``draft`` renders half size and lets the painter scale it up).
 
-The view is *pipelined* by default: a paint shows the frame the renderer finished since the
-previous paint and starts drawing the newest state (:meth:`HeadRenderer.submit`), so the software
-rasteriser's threads draw while the GUI thread paints the rest of the window and handles the
-next result; a follow-up paint shows the last frame once the view stops changing.  The head on
-screen is one paint behind the newest vertices while they keep changing (about 30 ms at 30
-paints a second).  ``pipelined=False`` draws and waits in every paint.
+The view is *pipelined* by default while its picture keeps changing (changes less than
+:attr:`HeadView.STREAM_INTERVAL_S` apart: live results, a slider drag): a paint shows the frame
+the renderer finished since the previous paint and starts drawing the newest state
+(:meth:`HeadRenderer.submit`), so the software rasteriser's threads draw while the GUI thread
+paints the rest of the window and handles the next result; a follow-up paint shows the last
+frame once the stream stops.  The head on screen is then one paint behind the newest vertices
+(about 30 ms at 30 paints a second).  A change on its own (a click, loading maps, a screenshot
+after a pause) is drawn and waited for in the paint that follows it, as with
+``pipelined=False``.
 
 Controls: left drag orbits the head (yaw / pitch), the wheel zooms, right drag moves the light
 (azimuth / elevation), ``M`` toggles skin / Lambert + Phong, ``R`` resets the view.  Everything
@@ -112,6 +115,9 @@ class HeadView(QWidget):
 
     #: a submitted frame is shown by a follow-up paint this many ms later, unless a change came first
     FOLLOW_UP_MS = 20
+    #: changes closer together than this (s) are a stream (live results, a slider drag), which the
+    #: pipelined view draws one paint late; a change on its own is drawn in the paint that follows it
+    STREAM_INTERVAL_S = 0.1
 
     fpsChanged = Signal(float)
     frameTimed = Signal(float)
@@ -133,6 +139,7 @@ class HeadView(QWidget):
         self._luts_final = luts is not None
         self._options = {}
         self._options_texture = None
+        self._options_maps = None
         self.yaw, self.pitch, self.roll, self.zoom = 0.0, 0.0, 0.0, 1.0
         self.mode = "skin"
         self.light_azimuth, self.light_elevation = -40.0, 25.0
@@ -153,6 +160,8 @@ class HeadView(QWidget):
         self._state = 0            # bumped by every change that alters the picture
         self._image = None         # (image, state key, vertex generation, camera) shown by paints
         self._inflight = None      # (state key, vertex generation, camera) of a submitted frame
+        self._last_change = -1e9   # perf_counter of the last change, and the time since the one before
+        self._change_interval = 1e9
         # shows a submitted frame when no newer change comes within FOLLOW_UP_MS (one timer,
         # restarted by every submit, so a stream of results does not queue extra paints)
         self._follow_up = QTimer(self)
@@ -214,7 +223,9 @@ class HeadView(QWidget):
         for name, value in self._options.items():
             setattr(self.renderer, name, value)
         self.renderer.set_quality(self._quality)
-        if self._options_texture is not None:
+        if self._options_maps is not None:
+            self.renderer.set_surface_maps(self._options_maps)
+        elif self._options_texture is not None:
             self.renderer.set_albedo_texture(self._options_texture)
         if self._mesh is not None:
             args, materials = self._mesh
@@ -231,6 +242,9 @@ class HeadView(QWidget):
 
     def _changed(self):
         """The picture changed (view, light, mesh, options): draw it again at the next paint."""
+        now = time.perf_counter()
+        self._change_interval = now - self._last_change
+        self._last_change = now
         self._state += 1
         self.update()
 
@@ -265,7 +279,8 @@ class HeadView(QWidget):
     def _frame_to_show(self):
         """``(image, vertex generation)`` for this paint (see the module docstring)."""
         key = self._render_key()
-        if not self.pipelined:
+        streaming = self._change_interval < self.STREAM_INTERVAL_S
+        if not self.pipelined or not streaming:
             self._image = (self.render_image(), key, self._vertex_generation, self.last_camera)
             return self._image[0], self._image[2]
         if self._inflight is not None:
@@ -387,6 +402,20 @@ class HeadView(QWidget):
         if self.renderer is not None:
             self.renderer.set_albedo_texture(image)
         self._changed()
+
+    def set_surface_maps(self, maps=None):
+        """A custom head's maps (:class:`animator.render.maps.SurfaceMaps`: albedo, normal, roughness
+        through the mesh UVs); None goes back to the head's own materials."""
+        self._options_maps = maps
+        self._options_texture = None
+        if self.renderer is not None:
+            self.renderer.set_surface_maps(maps)
+        self._changed()
+
+    @property
+    def surface_maps(self):
+        """The :class:`~animator.render.maps.SurfaceMaps` in use (None: the head's own materials)."""
+        return self._options_maps
 
     # ---------------------------------------------------------------- view state
 

@@ -237,30 +237,34 @@ def shown(view):
 
 
 @pytest.mark.parametrize("pipelined", [True, False])
-def test_pipelined_view_shows_new_vertices_one_paint_late(gl_display, qtbot, luts, pipelined):
+def test_pipelined_view_shows_a_stream_one_paint_late(gl_display, qtbot, luts, pipelined):
     from animator.ui.head_view import HeadView
     view = HeadView(luts=luts, pipelined=pipelined)
     view.resize(W, H)
     qtbot.addWidget(view)
     view.set_renderer_option("background", (0.0, 0.0, 0.0))
     v, f, _ = uv_sphere(1.0, 24, 48)
-    view.set_mesh(v * np.array([0.6, 1.0, 1.0]), f)
+    view.set_mesh(v * np.array([0.5, 1.0, 1.0]), f)
     view.show()
     qtbot.waitExposed(view)
 
     def width():
         return (shown(view).sum(-1) > 0).any(0).sum()
+    qtbot.wait(int(1500 * view.STREAM_INTERVAL_S))
     narrow = width()
+    view.update_vertices(v * np.array([0.6, 1.0, 1.0]))     # on its own: drawn in the next paint
+    alone = width()
+    assert alone > narrow
     painted = view.live_frames_painted
-    view.update_vertices(v)
-    first = width()                      # the paint right after the change
-    qtbot.wait(5 * view.FOLLOW_UP_MS)    # a follow-up paint, if one is due, has run
+    view.update_vertices(v)                                  # right after it: a stream
+    first = width()                                          # the paint right after the change
+    qtbot.wait(5 * view.FOLLOW_UP_MS)                        # the follow-up paint, if one is due
     settled = width()
-    assert settled > 1.4 * narrow        # in the end the new vertices are on screen
+    assert settled > 1.4 * narrow                            # in the end the newest vertices are shown
     if pipelined:
-        assert first == narrow           # one paint late: the frame drawn before the change
+        assert first == alone        # one paint late: the frame drawn before the change
     else:
-        assert first == settled          # drawn and waited for in the paint
+        assert first == settled      # drawn and waited for in the paint
     assert view.live_frames_painted > painted
     # the grab is what the widget shows (up to the two smooth scalings' rounding)
     assert np.abs(grab(view).astype(int) - shown(view)).mean() < 1.0
