@@ -17,7 +17,11 @@ Counted, all in the GUI thread:
 ``frames_shown_per_s`` is the smaller of the first two per second of the run (a result counts
 as shown when both the head and the frame reached the screen). ``pipeline_fps`` is the worker's
 rate (frames fitted per second, dropped ones excluded) from the same run, beside it.
-``gui_ms`` breaks down the GUI thread's time per result (head draw, result display, ...).
+``gui_ms`` breaks down the GUI thread's time per result (head draw, result display, ...), and
+``gui_process_threads_cpu_per_s`` the process's CPU by thread (the GUI thread, llvmpipe's
+rasteriser threads, the dock's pipeline thread, Qt's pool). The head view is pipelined (it shows
+each streamed frame one paint late and draws the next meanwhile, :class:`animator.ui.head_view.HeadView`);
+``--no-pipeline`` measures the draw-and-wait view in the same conditions.
 On a machine shared with other work the GUI process may not get a core: ``gui_process_cpu_per_s``
 is the CPU it got, and ``frames_shown_per_gui_cpu_s`` the frames it shows per CPU-second (what one
 free core would allow at most), which depends far less on the load than the rates do.
@@ -82,6 +86,8 @@ def main(argv=None):
     ap.add_argument("--look", choices=("realistic", "classic"), default=None,
                     help="head view look (default: the view's, realistic); classic for a same-conditions baseline")
     ap.add_argument("--front", choices=("animate", "label"), default="animate", help="tab in front")
+    ap.add_argument("--no-pipeline", action="store_true",
+                    help="head view draws and waits in every paint (HeadView.pipelined = False), for a baseline")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--default-samples", type=int, default=None,
                     help="MSAA samples of Qt's default surface format (default: set_default_gl_format's)")
@@ -149,6 +155,7 @@ def main(argv=None):
         view.set_quality(args.quality)
     if args.look is not None:
         view.set_renderer_option("look", args.look)
+    view.pipelined = not args.no_pipeline
 
     def pump(seconds, until=None):
         end = time.perf_counter() + seconds
@@ -226,7 +233,7 @@ def main(argv=None):
     out = {
         "benchmark": "live_gui", "window": [w, h], "front_tab": args.front, "seconds": round(elapsed, 2),
         "video_fps": 60, "video_size": [640, 480], "quality": view.quality,
-        "look": view.renderer.look if view.renderer is not None else None,
+        "look": view.renderer.look if view.renderer is not None else None, "pipelined": view.pipelined,
         "head_view_px": [view.width(), view.height()], "head_render_px": list(view.render_size()),
         "frame_label_px": [panel.frame_view.width(), panel.frame_view.height()],
         "frames_shown_per_s": round(min(head_new, label_new) / elapsed, 2),
