@@ -6,11 +6,14 @@ vector into a :class:`DiskRows` file instead of an in-memory matrix; :func:`buil
 then reads it back in row blocks as a :mod:`dask.array` and computes
 
 * the mean and the total variance in one pass;
-* the leading modes of the centred rows with :func:`dask.array.linalg.svd_compressed`
-  (randomised SVD with power iterations, Halko et al. 2011), a few more passes over the blocks.
+* the leading modes of the centred rows by a randomised SVD with power iterations (Halko et al.
+  2011), a few more passes over the blocks, each its own :func:`dask.compute`.
 
-Only a few blocks (:data:`BLOCK_BYTES` each) and the ``(n, k)`` sketch are in memory at a time,
-so the client's memory stays bounded whatever the number of images. Small sets keep the exact
+Only a few blocks (:data:`BLOCK_BYTES` each) and the ``(n, q)`` / ``(d, q)`` factors of the
+sketch are in memory at a time, so the client's memory stays bounded whatever the number of
+images but for those factors (``q`` = modes + :data:`OVERSAMPLE`: 1.4 MB per 1,000 images).
+(:func:`dask.array.linalg.svd_compressed` computes the same in one graph, which keeps each block
+in memory until its last use: the peak grew by 0.7 of every added MB of rows.) Small sets keep the exact
 path (:func:`aam.appearance_model.build_appearance_model`). Dask is the optional ``[cluster]``
 extra; without it :class:`~aam.errors.ClusterError` says how to install it.
 """
@@ -153,8 +156,44 @@ def pca_rows(mode, n, dims):
     return [DiskRows(n, d) for d in dims]
 
 
+def _pass(X, per_block, how):
+    """One pass over the row blocks of ``X``: ``per_block(block, start, stop)`` for each, stacked or summed.
+
+    Each pass is its own :func:`dask.compute` (threads), so a block read from the file is dropped
+    once its result is made, and a sum is a tree of pairwise sums (each part dropped once added):
+    only a few blocks and parts are in memory whatever the number of rows. (One graph for every
+    pass would keep each block until its last use, in the last pass.)
+
+    Parameters
+    ----------
+    X : dask.array.Array
+    per_block : callable
+    how : {"stack", "sum"}
+        ``"stack"``: the results one under the other (:func:`numpy.vstack`); ``"sum"``: their sum.
+    """
+    import dask
+
+    starts = np.cumsum((0,) + X.chunks[0])
+    parts = [dask.delayed(per_block)(X[a:b], int(a), int(b)) for a, b in zip(starts[:-1], starts[1:])]
+    if how == "stack":
+        out = dask.delayed(np.vstack)(parts)
+    else:
+        while len(parts) > 1:
+            parts = [dask.delayed(np.add)(parts[i], parts[i + 1]) if i + 1 < len(parts) else parts[i]
+                     for i in range(0, len(parts), 2)]
+        out = parts[0]
+    with dask.config.set(scheduler="threads"):
+        return out.compute()
+
+
 def build_appearance_model_dask(rows, n_components=None, variance=None, seed=0, block_rows=None):
     """PCA of ``rows`` (a :class:`DiskRows` or an in-memory array) with bounded memory.
+
+    A randomised SVD (Halko, Martinsson & Tropp 2011, Algorithm 4.4: a Gaussian sketch,
+    :data:`POWER_ITERATIONS` power iterations with re-orthonormalisation, :data:`OVERSAMPLE`
+    extra directions) of the centred rows, made of separate passes over the row blocks (the mean
+    and total variance, then each product with the rows); between passes only the ``(n, q)``
+    and ``(d, q)`` factors stay in memory (``q`` = modes + oversampling), not the rows.
 
     Parameters
     ----------
@@ -176,7 +215,6 @@ def build_appearance_model_dask(rows, n_components=None, variance=None, seed=0, 
         rows, eigenvalues = squared singular values / (n - 1)).
     """
     da = _require_dask_array()
-    import dask
 
     X = rows.to_dask(block_rows) if isinstance(rows, DiskRows) else da.from_array(
         np.asarray(rows, dtype=np.float32), chunks=(int(block_rows or max(1, BLOCK_BYTES // (4 * rows.shape[1]))), -1))
@@ -187,18 +225,38 @@ def build_appearance_model_dask(rows, n_components=None, variance=None, seed=0, 
     elif variance is None:
         k_max = min(k_max, 300)
     k_max = min(k_max, d)
-    with dask.config.set(scheduler="threads"):
-        mean, sq = dask.compute(X.mean(axis=0, dtype=np.float64), (X.astype(np.float64) ** 2).sum())
-        mean32 = mean.astype(np.float32)
-        if k_max <= 0:
-            return AppearanceModel(mean32, np.zeros((0, d), np.float32), np.zeros(0))
-        total = max(float(sq) - n * float(mean @ mean), 0.0)  # sum of squared centred norms
-        q = min(k_max if variance is None else min(n - 1, d, 500), n - 1, d)
-        Xc = (X - mean32).rechunk({1: -1})
-        u, s, vt = da.linalg.svd_compressed(Xc, k=q, n_power_iter=POWER_ITERATIONS, n_oversamples=OVERSAMPLE,
-                                            seed=seed, compute=False)
-        s, vt = dask.compute(s, vt)
-    s = np.asarray(s, dtype=np.float64)
+
+    def moments(blk, a, b):  # the column sums, then the sum of squares, in one vector
+        blk = np.asarray(blk, dtype=np.float64)
+        return np.append(blk.sum(axis=0), np.einsum("ij,ij->", blk, blk))
+
+    sums = _pass(X, moments, "sum")
+    mean = sums[:d] / max(n, 1)
+    sq = sums[d]
+    mean32 = mean.astype(np.float32)
+    if k_max <= 0:
+        return AppearanceModel(mean32, np.zeros((0, d), np.float32), np.zeros(0))
+    total = max(float(sq) - n * float(mean @ mean), 0.0)  # sum of squared centred norms
+    q = min(k_max if variance is None else min(n - 1, d, 500), n - 1, d)
+    width = min(q + OVERSAMPLE, n, d)
+
+    def centred(blk):
+        return np.asarray(blk, dtype=np.float64) - mean
+
+    def times(right):  # (X - mean) @ right, (n, width)
+        return _pass(X, lambda blk, a, b: centred(blk) @ right, "stack")
+
+    def transposed_times(left):  # (X - mean).T @ left, (d, width)
+        return _pass(X, lambda blk, a, b: centred(blk).T @ left[a:b], "sum")
+
+    rng = np.random.default_rng(seed)
+    Q, _ = np.linalg.qr(times(rng.standard_normal((d, width))))
+    for _ in range(POWER_ITERATIONS):
+        Z, _ = np.linalg.qr(transposed_times(Q))
+        Q, _ = np.linalg.qr(times(Z))
+    B = transposed_times(Q).T  # Q.T @ (X - mean), (width, d)
+    _, s, vt = np.linalg.svd(B, full_matrices=False)
+    s, vt = s[:q], vt[:q]
     ev = s ** 2
     k = min(q, k_max)
     if variance is not None and total > 0:

@@ -26,12 +26,13 @@ def test_disk_rows_pca_matches_the_exact_pca():
         rows[i] = v
     try:
         exact = build_appearance_model(X.copy(), n_components=15)
-        approx = build_appearance_model_dask(rows, n_components=15, block_rows=40)  # 8 blocks
-        np.testing.assert_allclose(approx.mean, exact.mean, atol=1e-4)
-        np.testing.assert_allclose(approx.eigenvalues, exact.eigenvalues, rtol=1e-4)
-        # the same modes (up to sign), orthonormal
-        np.testing.assert_allclose(np.abs(np.sum(approx.components * exact.components, axis=1)), 1, atol=1e-4)
-        np.testing.assert_allclose(approx.components @ approx.components.T, np.eye(15), atol=1e-5)
+        for block_rows in (40, 7):  # 8 blocks; 43 (an odd count: the pairwise sums leave one over)
+            approx = build_appearance_model_dask(rows, n_components=15, block_rows=block_rows)
+            np.testing.assert_allclose(approx.mean, exact.mean, atol=1e-4)
+            np.testing.assert_allclose(approx.eigenvalues, exact.eigenvalues, rtol=1e-4)
+            # the same modes (up to sign), orthonormal
+            np.testing.assert_allclose(np.abs(np.sum(approx.components * exact.components, axis=1)), 1, atol=1e-4)
+            np.testing.assert_allclose(approx.components @ approx.components.T, np.eye(15), atol=1e-5)
     finally:
         rows.close()
     small = low_rank(200, 300)
