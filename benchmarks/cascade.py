@@ -244,7 +244,9 @@ def _train(args, greys, shapes, result):
                           "perturbations": args.perturbations,
                           "stages": [[st.scale, st.cell, st.grid] for st in model.cascade.stages]
                           if model.cascade is not None else [],
-                          "ridge": casc.get("ridge")}
+                          "ridge": casc.get("ridge"),
+                          # the start recipe (detector-like scale spread), recorded by train_cascade
+                          "cascade_starts": getattr(model.cascade, "training", None)}
     return model
 
 
