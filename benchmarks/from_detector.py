@@ -76,19 +76,19 @@ def run_ours(model, test_dir, fitter, limit, start_scales=None, detector_setting
 
     ``start_scales`` (a tuple) replaces the photo chain's :data:`~animator.face_pipeline.FIT_SETTINGS`
     start scales, ``detector_settings`` (a dict of :class:`aam.detection.RotationInvariantDetector`
-    arguments) its detector's defaults, to compare settings; with neither the command's chain runs
-    exactly.
+    arguments) some of its detector's :data:`~animator.face_pipeline.PHOTO_DETECTOR` settings, to
+    compare settings; with neither the command's chain runs exactly.
     """
     from aam.detection import RotationInvariantDetector
-    from animator.face_pipeline import fit_pipeline
+    from animator.face_pipeline import PHOTO_DETECTOR, fit_pipeline
     from labeler.cli import evaluate
 
     details = []
     pipe = None
     if start_scales is not None or detector_settings:
         kw = {} if start_scales is None else {"start_scales": start_scales}
-        pipe = fit_pipeline(model, detector=RotationInvariantDetector(**(detector_settings or {})), fitter=fitter,
-                            **kw)
+        det = RotationInvariantDetector(**{**PHOTO_DETECTOR, **detector_settings}) if detector_settings else None
+        pipe = fit_pipeline(model, detector=det, fitter=fitter, **kw)
     t0 = time.perf_counter()
     out = evaluate(model, test_dir, "detect", fitter, limit, details=details, pipeline=pipe)
     wall = time.perf_counter() - t0
@@ -145,9 +145,9 @@ def main(argv=None):
     ap.add_argument("--limit", type=int, default=None, help="first N test images")
     ap.add_argument("--start-scales", help="box scales to start from, e.g. 0.85,1 (default: the fit command's)")
     ap.add_argument("--confirm-neighbours", type=int, default=None,
-                    help="the detector's confirm_neighbours (default: the photo chain's detector)")
+                    help="the detector's confirm_neighbours (default: the photo chain's, PHOTO_DETECTOR)")
     ap.add_argument("--max-roll", type=float, default=None,
-                    help="the detector's max_roll_deg (default: the photo chain's detector)")
+                    help="the detector's max_roll_deg (default: the photo chain's, PHOTO_DETECTOR)")
     ap.add_argument("--no-dlib", action="store_true")
     ap.add_argument("--details-out", help="write every side's per-image results here (JSON)")
     ap.add_argument("--peer-timeout", type=float, default=3600)
