@@ -424,6 +424,7 @@ def run_pipeline(sample="synthetic-head", out=".", n_images=None, max_frames=24,
             + ("; weights MAE vs truth " + ", ".join(f"{k} {v:.3f}" for k, v in mae_by.items()) if mae_by else ""))
 
     st.start("render")
+    from animator.render.lighting import low_key_environment, sh_irradiance
     from animator.render.renderer import HeadRenderer, part_colors
 
     frame_paths = []
@@ -436,6 +437,9 @@ def run_pipeline(sample="synthetic-head", out=".", n_images=None, max_frames=24,
         try:
             colors = part_colors(head.parts, head.part_names) if head.parts is not None else None
             r.set_mesh(head.vertices, head.faces, uvs=head.uvs, colors=colors)
+            # the Fig. 8 pair under a low-key environment: the everyday one's fill hides most of
+            # the skin's scattering into the shadow side
+            r.ambient_sh = sh_irradiance(low_key_environment())
             p = r.project_points(head.landmark_points())
             zoom = 0.37 * RENDER_SIZE[1] / float(p[8, 1] - p[36:48, 1].mean())
             prog = progress_factory("render ")

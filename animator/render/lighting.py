@@ -83,6 +83,16 @@ def studio_environment(sky=(0.55, 0.60, 0.72), floor=(0.175, 0.15, 0.125), fill=
     return env
 
 
+def low_key_environment():
+    """The first default environment, 2.5 times darker than :func:`studio_environment`.
+
+    A lighting ratio of about 5-6 : 1: too dark on the shadow side for everyday viewing, but
+    where the pre-integrated skin's red scattering across the terminator shows most, so the
+    paper's Fig. 8 comparison (pre-integrated skin against Lambert + Phong) is lit with it.
+    """
+    return studio_environment(sky=(0.22, 0.24, 0.29), floor=(0.07, 0.06, 0.05), fill=(0.11, 0.10, 0.085))
+
+
 def light_view_projection(light_dir, center, radius):
     """Orthographic world -> clip matrix (4, 4) of a directional light's shadow map.
 
