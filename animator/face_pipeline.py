@@ -72,12 +72,20 @@ _SEARCH = object()  # "no detection given: search the frame"
 #: frames that start from a detection
 ANIMATE_SETTINGS = {"fitter": "fast", "max_iters": 10, "start_scales": MULTI_START_SCALES, "face_choice": "best"}
 
+#: Box scalings photo fitting starts from (the best fit by residual wins). The detection-to-shape
+#: calibration already sets the size, but a start 15 % off in size is where the fits that fail
+#: begin. From our detector with the 4-stage cascade model (``benchmarks.from_detector``), one start
+#: vs these three: LFPW test NME mean 0.0379 vs 0.0365; HELEN test (330 images, not used to choose
+#: them) 0.0442 vs 0.0415 and failures at 0.08 7.6 % vs 5.2 %, for about 2.5x the fit time (about
+#: 25 -> 50 ms a face, against 110-140 ms of detection)
+PHOTO_START_SCALES = (0.85, 1.0, 1.15)
+
 #: Settings of landmark fitting on photos: the ``fit`` command's defaults, ``evaluate --init
 #: detect``, the Label tab's placement refinement and the Train tab's held-out evaluation (these
 #: two choose the face overlapping the annotation instead, where there is one): the model's best
 #: fitter (its learned cascade then Wiberg when it has a cascade, else Wiberg) with its default
-#: iterations, the largest face (the subject of a photo), one start, no tracking
-FIT_SETTINGS = {"fitter": "best", "max_iters": None, "start_scales": (1.0,), "face_choice": "largest",
+#: iterations, the largest face (the subject of a photo), :data:`PHOTO_START_SCALES`, no tracking
+FIT_SETTINGS = {"fitter": "best", "max_iters": None, "start_scales": PHOTO_START_SCALES, "face_choice": "largest",
                 "tracking": False}
 
 #: The detector of photo fitting (:func:`fit_pipeline`'s default, :class:`aam.detection.RotationInvariantDetector`
