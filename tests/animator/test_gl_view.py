@@ -59,7 +59,8 @@ def test_headview_in_an_xcb_subprocess_when_this_process_cannot():
     expected = len(tests) - 1                    # all but this one, which skips in the child
     passed = re.search(r"(\d+) passed", run.stdout)
     skipped = re.search(r"(\d+) skipped", run.stdout)
-    assert passed and int(passed.group(1)) == expected, tail
+    # parametrized tests pass once per case, so at least one pass per other test function
+    assert passed and int(passed.group(1)) >= expected, tail
     assert skipped and int(skipped.group(1)) == 1, tail   # only "already the child process"
 
 W, H = 320, 240
