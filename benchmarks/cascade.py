@@ -34,7 +34,7 @@ import time
 import numpy as np
 
 from benchmarks import common
-from benchmarks.vs_menpofit import THREAD_VARS, load_inputs
+from benchmarks.vs_menpofit import load_inputs
 
 SUMMARY_KEYS = ("fit_ms_median", "fit_cpu_ms_median", "nme_mean", "nme_median", "auc_0.08",
                 "failure_rate_0.08")
@@ -163,12 +163,7 @@ def main(argv=None):
     ap.add_argument("--load-model", help="fit with this .aam instead of training one (no training figures)")
     ap.add_argument("--blas-threads", type=int, default=1)
     args = ap.parse_args(argv)
-    if args.blas_threads > 0:
-        want = str(args.blas_threads)
-        if any(os.environ.get(k) != want for k in THREAD_VARS):
-            env = dict(os.environ, **{k: want for k in THREAD_VARS})
-            argv = sys.argv[1:] if argv is None else list(argv)
-            os.execve(sys.executable, [sys.executable, "-m", "benchmarks.cascade", *argv], env)
+    common.pin_blas_threads("benchmarks.cascade", args.blas_threads, argv)
 
     from aam.imageio import load_image
 

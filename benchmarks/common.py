@@ -20,6 +20,34 @@ import sys
 
 import numpy as np
 
+#: BLAS/OpenMP thread-count variables a timed benchmark pins (:func:`pin_blas_threads`)
+THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
+
+
+def pin_blas_threads(module, threads, argv=None):
+    """Run benchmark ``module`` again with :data:`THREAD_VARS` set to ``threads``, unless they are.
+
+    numpy reads these when it loads, so a process started without them restarts itself (the
+    environment is passed on to any peer venv it runs). ``threads <= 0`` leaves the environment
+    as it is. Returns only when nothing needs to change.
+
+    Parameters
+    ----------
+    module : str
+        The benchmark's module name (``"benchmarks.cascade"``), run with ``python -m``.
+    threads : int
+    argv : list of str, optional
+        The benchmark's arguments (default: this process's ``sys.argv[1:]``).
+    """
+    if threads <= 0:
+        return
+    want = str(threads)
+    if any(os.environ.get(k) != want for k in THREAD_VARS):
+        env = dict(os.environ, **{k: want for k in THREAD_VARS})
+        argv = sys.argv[1:] if argv is None else list(argv)
+        os.execve(sys.executable, [sys.executable, "-m", module, *argv], env)
+
+
 #: The shared start shapes for the LFPW test set (see ../shared/benchmarks/README.md).
 DEFAULT_INIT_SHAPES = os.path.abspath(os.path.join(
     os.path.dirname(__file__), "..", "..", "shared", "benchmarks", "lfpw_testset_init_shapes.json"))

@@ -39,7 +39,6 @@ from benchmarks import common
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 DLIB_WORKER = os.path.join(HERE, "_dlib_landmarks_worker.py")
-THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
 ROW_KEYS = ("n", "n_missed", "nme_mean", "nme_median", "auc_0.08", "failure_rate_0.08", "auc_0.08_found",
             "failure_rate_0.08_found", "fit_ms_median", "detect_ms_median")
 
@@ -153,12 +152,7 @@ def main(argv=None):
     ap.add_argument("--peer-timeout", type=float, default=3600)
     ap.add_argument("--blas-threads", type=int, default=1)
     args = ap.parse_args(argv)
-    if args.blas_threads > 0:
-        want = str(args.blas_threads)
-        if any(os.environ.get(k) != want for k in THREAD_VARS):
-            env = dict(os.environ, **{k: want for k in THREAD_VARS})
-            argv = sys.argv[1:] if argv is None else list(argv)
-            os.execve(sys.executable, [sys.executable, "-m", "benchmarks.from_detector", *argv], env)
+    common.pin_blas_threads("benchmarks.from_detector", args.blas_threads, argv)
 
     from aam.dataset import find_labelled_images
     from aam.model_io import load_aam

@@ -75,7 +75,6 @@ VENV_NAMES = {"menpofit": "menpofit-holistic-aam", "dlib": "dlib-68-landmarks"}
 FEATURES = {"intensity": "no_op", "igo": "igo"}
 SUMMARY_KEYS = ("train_s", "fit_ms_median", "fit_cpu_ms_median", "nme_mean", "nme_median",
                 "auc_0.08", "failure_rate_0.08")
-THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
 
 
 def log(msg):
@@ -464,14 +463,7 @@ def main(argv=None):
     ap.add_argument("--peer-blas-as-is", action="store_true",
                     help="do not set OPENBLAS_CORETYPE for a peer whose OpenBLAS misdetects the CPU")
     args = ap.parse_args(argv)
-    if args.blas_threads > 0:
-        want = str(args.blas_threads)
-        if any(os.environ.get(k) != want for k in THREAD_VARS):
-            # numpy reads these when it loads, so start again with them set; run_in_venv passes
-            # the same environment on to the peers
-            env = dict(os.environ, **{k: want for k in THREAD_VARS})
-            argv = sys.argv[1:] if argv is None else list(argv)
-            os.execve(sys.executable, [sys.executable, "-m", "benchmarks.vs_menpofit", *argv], env)
+    common.pin_blas_threads("benchmarks.vs_menpofit", args.blas_threads, argv)
     features = [f for f in args.features.split(",") if f]
     for f in features:
         if f not in FEATURES:

@@ -32,7 +32,6 @@ import numpy as np
 
 from benchmarks import common
 
-THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
 
 
 def log(msg):
@@ -84,12 +83,7 @@ def main(argv=None):
     ap.add_argument("--no-dlib", action="store_true")
     ap.add_argument("--blas-threads", type=int, default=1)
     args = ap.parse_args(argv)
-    if args.blas_threads > 0:
-        want = str(args.blas_threads)
-        if any(os.environ.get(k) != want for k in THREAD_VARS):
-            env = dict(os.environ, **{k: want for k in THREAD_VARS})
-            argv = sys.argv[1:] if argv is None else list(argv)
-            os.execve(sys.executable, [sys.executable, "-m", "benchmarks.weights_photos", *argv], env)
+    common.pin_blas_threads("benchmarks.weights_photos", args.blas_threads, argv)
 
     from aam.dataset import find_labelled_images
     from aam.model_io import load_aam

@@ -70,7 +70,6 @@ def test_animate_head_maps_fail_before_any_work(tmp_path, capsys):
 
 @pytest.fixture
 def tab(qtbot, gl_ctx, head):
-    pytest.importorskip("PySide6")
     from animator.render.skin_luts import bake_beckmann_lut, bake_diffuse_lut
     from animator.ui.animate_tab import AnimatorTab
     luts = bake_diffuse_lut(n_ndotl=64, n_curvature=32, n_samples=129), bake_beckmann_lut(64, 32)
