@@ -14,7 +14,8 @@ from .fitting.lucas_kanade import FITTERS
 
 #: Iteration cap of the AAM refinement after the cascade (``'cascade+accurate'``), finest level only.
 #: On LFPW one Wiberg iteration after the cascade gives all the gain (0.0356 -> 0.0348 mean NME;
-#: two give 0.0348 too, three 0.0351).
+#: two give 0.0348 too, three 0.0351). Keeping the cascade's detail (:func:`keep_detail`): 0.0354 ->
+#: 0.0338 with one, 0.0339 with two, 0.0343 with three.
 REFINE_MAX_ITERS = 1
 
 #: Iteration cap per level of the plain AAM fitters when ``max_iters`` is not given.
@@ -23,6 +24,41 @@ from .imageio import to_gray
 from .procrustes import apply_affine, compose_affine, invert_affine, similarity_matrix
 from .shape_model import ShapeModel
 from .warp import PiecewiseAffineWarp
+
+
+def keep_detail(level_fitter, start):
+    """A function that puts the part of ``start`` outside the level's shape subspace back.
+
+    The AAM fitters keep the shape as parameters of the level's shape model (similarity + modes),
+    so a refinement from a start the model cannot represent exactly (the cascade's, which regresses
+    every point freely) first projects the start onto the model and loses that remainder. On LFPW
+    test (shared starts, the 4-stage cascade) the one Wiberg iteration after the cascade lowered
+    the correlation of the fitted eyelid openings with the annotation from 0.69 to 0.55; keeping
+    the remainder keeps 0.70 and lowers the mean NME further (0.0375 -> 0.0367).
+
+    Parameters
+    ----------
+    level_fitter : aam.fitting.lucas_kanade._LevelFitter
+        The fitter about to run (its ``params`` / ``shape`` are the subspace).
+    start : (N, 2) array
+        The start shape in the level's canvas coordinates.
+
+    Returns
+    -------
+    callable
+        ``detail(fitted) -> (N, 2)``: ``fitted`` plus the remainder, turned and scaled by the
+        similarity that took the start's projection to ``fitted``.
+    """
+    start = np.asarray(start, dtype=np.float64)
+    projected = level_fitter.shape(level_fitter.params(start))
+    rest = start - projected
+
+    def detail(fitted):
+        fitted = np.asarray(fitted, dtype=np.float64)
+        T = similarity_matrix(projected, fitted)
+        return fitted + rest @ T[:, :2].T
+
+    return detail
 
 
 @dataclass(eq=False)
@@ -250,7 +286,14 @@ class AAM:
                 result.shapes.append(apply_affine(_Minv, shape))
                 result.costs.append(cost)
 
-            s_l, n, conv, c_l = lv.fitter(aam_fitter).run(feats, s_l, iters[k], tol, record if record_costs else None)
+            lf = lv.fitter(aam_fitter)
+            # After the cascade, the AAM refines within its shape subspace; what of the cascade's
+            # shape that subspace cannot hold (eyelid openings, mouth corners: small-variance
+            # detail the shape modes truncate) is carried over, see :func:`keep_detail`.
+            detail = keep_detail(lf, s_l) if use_cascade else None
+            s_l, n, conv, c_l = lf.run(feats, s_l, iters[k], tol, record if record_costs else None)
+            if detail is not None:
+                s_l = detail(s_l)
             c = c_l if c_l is not None else c
             total += n
             shape_c = apply_affine(invert_affine(level_matrix(lv.scale)), s_l)

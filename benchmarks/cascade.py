@@ -142,6 +142,8 @@ def main(argv=None):
     ap.add_argument("--init-shapes", default=common.DEFAULT_INIT_SHAPES)
     ap.add_argument("--init-key", default="init_procrustes")
     ap.add_argument("--features", default="igo")
+    ap.add_argument("--diagonal", type=float, default=150.0,
+                    help="reference-frame bounding-box diagonal at scale 1, pixels (the model's resolution)")
     ap.add_argument("--stages", default="4", help="stage count, or scale,cell,grid;... per stage")
     ap.add_argument("--perturbations", type=int, default=8)
     ap.add_argument("--ridge", type=float, default=None)
@@ -217,7 +219,7 @@ def _train(args, greys, shapes, result):
     kw = {} if args.ridge is None else {"cascade_ridge": args.ridge}
     t0 = time.perf_counter()
     c0 = time.process_time()
-    model = train_aam(greys, shapes, IBUG68, diagonal=150, scales=(0.5, 1.0), n_shape=(5, 15),
+    model = train_aam(greys, shapes, IBUG68, diagonal=args.diagonal, scales=(0.5, 1.0), n_shape=(5, 15),
                       n_appearance=(50, 150), features=args.features, augment_mirror=args.mirror,
                       cascade_stages=stages, cascade_perturbations=args.perturbations,
                       cascade_mirror=False if args.no_cascade_mirror else None,

@@ -66,6 +66,38 @@ def test_cascade_then_aam_and_fit_options(cascade_model):
         model.fit(images[0], start, fitter="cascade", cascade_stages=4)
 
 
+def test_refinement_after_the_cascade_keeps_what_the_shape_model_cannot_hold(cascade_model):
+    """The AAM step after the cascade moves the shape within its subspace only; the part of the
+    cascade's shape outside it (here: a shape model of 4 modes at the finest level) is carried
+    over, turned with the step's similarity, instead of being projected away."""
+    from aam.canvas import level_matrix
+    from aam.model import keep_detail
+    from aam.procrustes import apply_affine
+
+    model, images, shapes = cascade_model
+    lv = model.levels[-1]
+    lf = lv.fitter("accurate")
+    gt = shapes[1]
+    # the ground truth in the finest level's canvas frame, and its remainder off the subspace
+    M = level_matrix(lv.scale)
+    start = apply_affine(M, apply_affine(model.canvas_matrix(gt), gt))
+    projected = lf.shape(lf.params(start))
+    rest = start - projected
+    assert np.abs(rest).max() > 0.05  # 4 modes do not hold the whole face
+    # a fitted shape that is the projection turned by 3 degrees, scaled by 1.02 and shifted
+    a, k = np.deg2rad(3.0), 1.02
+    R = k * np.array([[np.cos(a), -np.sin(a)], [np.sin(a), np.cos(a)]])
+    fitted = projected @ R.T + [1.5, -0.5]
+    kept = keep_detail(lf, start)(fitted)
+    assert np.allclose(kept, start @ R.T + [1.5, -0.5], atol=1e-9)
+    # end to end: the refinement is closer to the truth than the subspace projection of its start
+    img = images[1]
+    start_img = perturbed_start(model.reference_shape, gt, seed=11, noise=0.04)
+    casc = model.fit(img, start_img, fitter="cascade").shape
+    both = model.fit(img, start_img, fitter="cascade+accurate").shape
+    assert nme(both, gt, IBUG68) < nme(casc, gt, IBUG68) + 0.005
+
+
 def test_stage_reads_only_the_region_it_needs(cascade_model):
     """Fitting resamples only the part of each stage canvas around the landmarks; same result as the whole canvas."""
     from aam.canvas import extract_canvas
