@@ -64,26 +64,12 @@ def add_parser(subparsers):
     return p
 
 
-def _make_solver(args, width, height):
-    from animator.solve.expression_db import ExpressionDatabase
-    from animator.solve.solver import PoseAwareSolver, WeightSolver
+def _solver_from_args(args, width, height):
+    """The solver and head of the command's options (:func:`animator.solve.factory.make_solver`)."""
+    from animator.solve.factory import make_solver
 
-    smoothing = None if args.smoothing == "none" else args.smoothing
-    head = None
-    if args.pose_aware or args.render or not args.db:
-        from animator.rig.head import default_head
-        head = default_head(progress=lambda d, t, m: print(f"[head {d}/{t}] {m}", file=sys.stderr))
-    if args.pose_aware:
-        from animator.solve.projection import Camera
-        cam = Camera(width=width, height=height, focal=args.focal or float(width))
-        return PoseAwareSolver(head, camera=cam, smoothing=smoothing, alpha=args.alpha), head
-    if args.db:  # a database file, or the performer's beside the model (FacePipeline checks its point count)
-        from animator.solve.project_db import choose_database, database_path_for_model
-        path = database_path_for_model(args.model) if args.db == "project" else args.db
-        db = choose_database("project", db_path=path)[0]
-    else:
-        db = ExpressionDatabase.from_head(head)
-    return WeightSolver(db, smoothing=smoothing, alpha=args.alpha), head
+    return make_solver(width, height, db=args.db, model_path=args.model, smoothing=args.smoothing, alpha=args.alpha,
+                       pose_aware=args.pose_aware, focal=args.focal, need_head=bool(args.render))
 
 
 class _VideoOut:
@@ -166,7 +152,7 @@ def run(args):
                 break
             if face is None:
                 h, w = frame.image.shape[:2]
-                solver, head = _make_solver(args, w, h)
+                solver, head = _solver_from_args(args, w, h)
                 face = FacePipeline(model, solver=solver, detector=RotationInvariantDetector(max_roll_deg=90),
                                     fitter=args.fitter, max_iters=args.max_iters, start_scales=args.start_scales,
                                     face_choice=args.face, calibrate_first=args.calibrate_first)

@@ -3,7 +3,7 @@
     python -m benchmarks.weights_photos --model MODEL.aam --test ../shared/datasets/lfpw/testset
 
 The weights are solved by the solver the ``animate`` command uses by default
-(:func:`animator.cli_animate._make_solver` with the command's defaults: the paper's 2-D solver,
+(:func:`animator.solve.factory.make_solver` with the command's defaults: the paper's 2-D solver,
 :class:`animator.solve.solver.WeightSolver`, on the expression database derived from the default
 head's rig, no smoothing), one photo at a time (:meth:`~animator.solve.solver.WeightSolver.solve`,
 its ``actions``: the six bounded action weights), from three sets of 68 landmarks per test image:
@@ -40,12 +40,12 @@ def log(msg):
 
 def animate_solver():
     """The ``animate`` command's default weight solver (its own factory, with its defaults)."""
-    from animator.cli_animate import add_parser, _make_solver
+    from animator.cli_animate import add_parser, _solver_from_args
 
     ap = argparse.ArgumentParser()
     add_parser(ap.add_subparsers())
     args = ap.parse_args(["animate", "model.aam", "source", "--out", "unused.csv"])
-    solver, _ = _make_solver(args, 640, 480)  # the size only matters for --pose-aware
+    solver, _ = _solver_from_args(args, 640, 480)  # the size only matters for --pose-aware
     return solver
 
 

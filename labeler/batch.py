@@ -24,7 +24,6 @@ nothing is ever written twice under two names.
 
 from __future__ import annotations
 
-import argparse
 import csv
 import hashlib
 import io
@@ -316,9 +315,9 @@ def _solver_for(digest, solver_settings, width, height):
            (width, height) if solver_settings.get("pose_aware") else None)
     got = _SOLVERS.get(key)
     if got is None:
-        from animator.cli_animate import _make_solver
+        from animator.solve.factory import make_solver
 
-        got = _SOLVERS[key] = _make_solver(argparse.Namespace(render=None, **solver_settings), width, height)
+        got = _SOLVERS[key] = make_solver(width, height, **solver_settings)
     return got[0]
 
 
@@ -872,6 +871,7 @@ def animate_on_cluster(args, log=None):
     from aam.atomic import atomic_write_text
     from animator.live.sources import FolderSource, open_source
     from animator.rig.actions import ACTIONS, EXPRESSIVE_ACTIONS
+    from animator.solve.project_db import database_path_for_model
 
     log = log or sys.stderr
     for opt, on in (("--render", args.render), ("--export", getattr(args, "export", None)),
@@ -886,7 +886,9 @@ def animate_on_cluster(args, log=None):
     data, _ = read_model_bytes(args.model)
     settings = {"fitter": args.fitter, "max_iters": _iters(args.max_iters), "face_choice": args.face,
                 "start_scales": [float(x) for x in args.start_scales]}
-    solver = {"db": args.db, "smoothing": args.smoothing, "alpha": args.alpha, "pose_aware": args.pose_aware,
+    # the workers have the model's bytes, not its path: the performer's database is named here
+    db = database_path_for_model(args.model) if args.db == "project" else args.db
+    solver = {"db": db, "smoothing": args.smoothing, "alpha": args.alpha, "pose_aware": args.pose_aware,
               "focal": args.focal}
     rows, skipped = {}, []
     t0 = time.perf_counter()

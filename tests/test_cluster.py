@@ -269,6 +269,22 @@ def test_animate_on_a_cluster_writes_the_in_process_csv(data, cluster, tmp_path)
     assert main(base + ["--out", str(tmp_path / "b.csv"), "--scheduler", c.scheduler_address]) == 0
     a = (tmp_path / "a.csv").read_text()
     assert a == (tmp_path / "b.csv").read_text() and a.count("\n") >= 4
+    # the performer's database beside the model ("--db project"): the workers get its file from the
+    # client (they hold the model's bytes, not its path) and solve as the in-process run does
+    from animator.rig.head import default_head
+    from animator.solve.expression_db import ExpressionDatabase
+    from animator.solve.project_db import database_path_for_model
+
+    model = tmp_path / "performer.aam"
+    model.write_bytes(open(data["model"], "rb").read())
+    m = ExpressionDatabase.from_head(default_head()).mean_shapes.copy()
+    m[1:] = m[0] + 0.5 * (m[1:] - m[0])  # a performer whose actions move half as far as the rig's
+    ExpressionDatabase(m, source="test performer", template="ibug68").save(database_path_for_model(str(model)))
+    own = ["animate", str(model), str(folder), "--db", "project"]
+    assert main(own + ["--out", str(tmp_path / "p.csv")]) == 0
+    assert main(own + ["--out", str(tmp_path / "q.csv"), "--scheduler", c.scheduler_address]) == 0
+    p = (tmp_path / "p.csv").read_text()
+    assert p == (tmp_path / "q.csv").read_text() and p != a
     video = tmp_path / "clip.avi"
     video.write_bytes(b"not a video, but not an image either")
     assert main(["animate", data["model"], str(video), "--out", str(tmp_path / "c.csv"),
