@@ -203,34 +203,6 @@ def shape_to_detection(shape, template=None, calibration=None):
                      neighbours=0, score=0.0, bin_deg=roll, source="shape")
 
 
-class NoFaceError(ModelError):
-    """:func:`place_on_image` found no face."""
-
-
-def place_on_image(image, reference_shape, detector=None, template=None, transform="similarity"):
-    """Detect the best face in ``image`` and place ``reference_shape`` on it.
-
-    Returns
-    -------
-    (shape, detection)
-
-    Raises
-    ------
-    NoFaceError
-        No face was found (a :class:`aam.errors.ModelError`).
-    ImageLoadError
-        The image is not usable.
-    """
-    detector = detector or RotationInvariantDetector()
-    faces = detector.detect(image, stop_at_first=True)
-    if not faces:
-        raise NoFaceError(f"no face found in the {np.shape(image)[1]}x{np.shape(image)[0]} image "
-                          f"(rolls {detector.range_deg[0]:g} to {detector.range_deg[1]:g} deg, "
-                          f"faces of at least {detector.min_size:g} px); place the shape by hand")
-    det = max(faces, key=lambda d: (d.score, d.size))
-    return place_shape(reference_shape, det, template, transform=transform), det
-
-
 def match_detection(faces, shape, template, max_dist=0.6):
     """The face among ``faces`` matching an annotated ``shape`` (centre within ``max_dist``
     normalising distances of the mean of the inner points), or ``None``."""

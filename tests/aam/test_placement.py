@@ -7,9 +7,10 @@ import pytest
 from aam.dataset import LabelledImage, find_labelled_images
 from aam.detection import Detection, RotationInvariantDetector, _affine, wrap_deg
 from aam.errors import ImageLoadError, ModelError, TemplateError
-from aam.placement import (NoFaceError, fit_calibration, load_calibration, normalise_reference,
-                           place_on_image, place_shape, shape_to_detection)
+from aam.placement import (fit_calibration, load_calibration, normalise_reference,
+                           place_shape, shape_to_detection)
 from aam.templates import IBUG68, IMM73
+from animator.face_pipeline import choose_face
 from tests.conftest import dataset_path
 
 
@@ -101,19 +102,19 @@ def test_placement_on_rotated_real_faces():
         M, size = _affine(1.0, -roll, (image.shape[1], image.shape[0]))
         r = cv2.warpAffine(image, M, size, borderMode=cv2.BORDER_REPLICATE)
         s = shape @ M[:, :2].T + M[:, 2]
-        placed, d = place_on_image(r, IBUG68.mean_shape, det, IBUG68)
+        # the photo chain's face choice on the priority search's faces, then the calibrated placement
+        d = choose_face(det.detect(r, stop_at_first=True), "best")
+        placed = place_shape(IBUG68.mean_shape, d, IBUG68)
         errors.append(nme(placed, s))
     # an initial placement from a box only: the median over the 300-W images is about 0.1
     assert np.median(errors) < 0.12 and max(errors) < 0.2, errors
 
 
-def test_place_on_image_no_face():
+def test_no_face_places_nothing():
     det = RotationInvariantDetector(bin_step_deg=60)
-    with pytest.raises(NoFaceError, match="no face"):
-        place_on_image(np.full((120, 160), 90, np.uint8), IBUG68.mean_shape, det)
-    assert issubclass(NoFaceError, ModelError)
+    assert choose_face(det.detect(np.full((120, 160), 90, np.uint8), stop_at_first=True), "best") is None
     with pytest.raises(ImageLoadError):
-        place_on_image(None, IBUG68.mean_shape, det)
+        det.detect(None)
 
 
 def test_calibration_refit_matches_stored():
