@@ -210,8 +210,9 @@ class AAM:
             Start shape in image pixels (from a detector, a previous frame, a perturbed truth...).
         fitter : str
             One of :attr:`fitters`: ``'fast'`` (project-out IC), ``'accurate'`` (Wiberg IC),
-            ``'cascade'`` (learned cascade alone), ``'cascade+fast'`` or ``'cascade+accurate'``
-            (the cascade, then that AAM fitter at the finest level); ``'best'`` runs
+            ``'cascade'`` (learned cascade alone), ``'cascade:k'`` (its first k stages alone),
+            ``'cascade+fast'`` or ``'cascade+accurate'`` (the cascade, then that AAM fitter at the
+            finest level); ``'best'`` runs
             :attr:`best_fitter` (the most accurate one the model has), ``'quickest'``
             :attr:`fast_fitter`.
         max_iters : int or sequence of int, optional
@@ -232,7 +233,11 @@ class AAM:
         -------
         FitResult
         """
-        use_cascade, aam_fitter = self._parse_fitter(fitter)
+        use_cascade, aam_fitter, named_stages = self._parse_fitter(fitter)
+        if named_stages is not None:
+            if cascade_stages is not None and int(cascade_stages) != named_stages:
+                raise ModelError(f"fitter {fitter!r} runs {named_stages} cascade stages, cascade_stages says {cascade_stages}")
+            cascade_stages = named_stages
         s0 = np.asarray(initial_shape, dtype=np.float64)
         if s0.shape != (self.n_points, 2) or not np.all(np.isfinite(s0)):
             raise ModelError(f"initial shape must be {self.n_points} finite (x, y) points, got {s0.shape}")
@@ -309,16 +314,33 @@ class AAM:
         :attr:`fast_fitter`, any other name itself (checked by :meth:`fit`)."""
         return {"best": self.best_fitter, "quickest": self.fast_fitter}.get(fitter, fitter)
 
+    def check_fitter(self, fitter):
+        """Raise :class:`~aam.errors.ModelError` (naming the choices) unless :meth:`fit` can run ``fitter``.
+
+        Besides :attr:`fitters`, ``'best'`` and ``'quickest'``, a model with a cascade of K stages
+        runs ``'cascade:k'`` (its first k < K stages alone: the fast configuration, e.g.
+        ``'cascade:3'`` of the default four).
+        """
+        self._parse_fitter(fitter)
+
     def _parse_fitter(self, fitter):
-        """``(use_cascade, aam_fitter_or_None)`` for a fitter name, or a ModelError naming the choices."""
+        """``(use_cascade, aam_fitter_or_None, cascade_stages_or_None)`` for a fitter name, or a
+        ModelError naming the choices."""
         fitter = self.resolve_fitter(fitter)
+        name, _, stages = str(fitter).partition(":")
+        if stages and name == "cascade" and self.cascade is not None:
+            if not stages.isdigit() or not 1 <= int(stages) < len(self.cascade):
+                raise ModelError(f"fitter {fitter!r}: this model's cascade has {len(self.cascade)} stages; "
+                                 f"'cascade:k' runs the first k, 1 <= k < {len(self.cascade)}")
+            return True, None, int(stages)
         if fitter not in self.fitters:
             extra = "" if self.cascade is not None else " (cascade fitters need a model trained with cascade_stages)"
-            raise ModelError(f"unknown fitter {fitter!r}; this model has {', '.join(self.fitters)}{extra}")
+            more = f", cascade:1 to cascade:{len(self.cascade) - 1}" if self.cascade is not None and len(self.cascade) > 1 else ""
+            raise ModelError(f"unknown fitter {fitter!r}; this model has {', '.join(self.fitters)}{more}{extra}")
         if fitter in FITTERS:
-            return False, fitter
+            return False, fitter, None
         head, _, tail = fitter.partition("+")
-        return True, (tail or None)
+        return True, (tail or None), None
 
     def residual_cost(self, gray, shape):
         """Projected-out AAM residual of ``shape`` (image pixels) at the finest level, per value.

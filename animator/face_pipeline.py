@@ -321,9 +321,7 @@ class FacePipeline:
         from aam.detection import RotationInvariantDetector
         from aam.tracking import FaceTracker
 
-        known = tuple(model.fitters) + ("best", "quickest")
-        if fitter not in known:
-            raise ModelError(f"unknown fitter {fitter!r}; this model has {', '.join(known)}")
+        model.check_fitter(fitter)  # ModelError naming the model's fitters
         if face_choice not in FACE_CHOICES:
             raise ModelError(f"unknown face choice {face_choice!r}; use one of {', '.join(FACE_CHOICES)}")
         if transform not in ("similarity", "affine"):

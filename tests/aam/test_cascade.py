@@ -1,5 +1,7 @@
 """The learned cascaded fitter: it reduces the error of held-out faces, synthetic and real."""
 
+import argparse
+
 import numpy as np
 import pytest
 
@@ -64,6 +66,23 @@ def test_cascade_then_aam_and_fit_options(cascade_model):
     assert nme(one.shape, gt, IBUG68) > nme(quiet.shape, gt, IBUG68)
     with pytest.raises(ModelError, match="cascade_stages must be 1 to 3"):
         model.fit(images[0], start, fitter="cascade", cascade_stages=4)
+    # the same first stages by name (what --fitter cascade:K and the photo chain take)
+    two = model.fit(images[0], start, fitter="cascade:2")
+    assert np.allclose(two.shape, model.fit(images[0], start, fitter="cascade", cascade_stages=2).shape)
+    for bad in ("cascade:3", "cascade:0", "cascade:x"):
+        with pytest.raises(ModelError, match="first k, 1 <= k < 3"):
+            model.fit(images[0], start, fitter=bad)
+    with pytest.raises(ModelError, match="runs 2 cascade stages"):
+        model.fit(images[0], start, fitter="cascade:2", cascade_stages=1)
+    from animator.face_pipeline import FacePipeline
+    from labeler.cli import fitter_name
+
+    assert FacePipeline(model, fitter="cascade:2").fitter == "cascade:2"
+    with pytest.raises(ModelError, match="cascade:1 to cascade:2"):
+        FacePipeline(model, fitter="cascade+cascade")
+    assert fitter_name("cascade:3") == "cascade:3"
+    with pytest.raises(argparse.ArgumentTypeError, match="unknown fitter 'cascade:'"):
+        fitter_name("cascade:")
 
 
 def test_refinement_after_the_cascade_keeps_what_the_shape_model_cannot_hold(cascade_model):
