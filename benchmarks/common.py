@@ -144,15 +144,6 @@ def match_to_dataset(entries, local_gts, image_sizes, proportion=0.5, tol=1e-3):
     return out
 
 
-def file_sha256(path):
-    """Hex SHA-256 of a file's bytes (to key caches on the exact inputs)."""
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
-
-
 def settings_hash(settings):
     """A short, stable hash of a JSON-able settings dict (key order does not matter)."""
     blob = json.dumps(settings, sort_keys=True, separators=(",", ":")).encode()

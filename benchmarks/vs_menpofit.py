@@ -54,7 +54,7 @@ import time
 
 import numpy as np
 
-from animator.cache import user_cache_dir
+from animator.cache import file_sha256, user_cache_dir
 from benchmarks import common
 from benchmarks.peers import ensure_venv, run_in_venv
 
@@ -144,7 +144,7 @@ def make_start_shapes(test_dir, reference_shape_xy, refresh=False, timeout=1800)
                         "gt": np.asarray(it.load_shape(68), dtype=np.float64).tolist()}
                        for k, it in enumerate(items)]}
     key = common.settings_hash({"task": common.settings_hash(task), "reqs": MENPOFIT_REQS,
-                                "worker_sha": common.file_sha256(START_SHAPES_WORKER)})
+                                "worker_sha": file_sha256(START_SHAPES_WORKER)})
     name = os.path.basename(os.path.normpath(test_dir))
     parent = os.path.basename(os.path.dirname(os.path.normpath(test_dir)))
     out = os.path.join(user_cache_dir("benchmarks", "start_shapes"), f"{parent}_{name}-{key}.json")
@@ -246,7 +246,7 @@ def peer_cache_path(name, reqs, worker, task, extra_args, fix_blas=True):
               "test": [(os.path.basename(t["image"]), t["gt"], t["init"], t["crop"])
                        for t in task["test"]]}
     key = common.settings_hash({
-        "peer": name, "reqs": reqs, "worker_sha": common.file_sha256(worker),
+        "peer": name, "reqs": reqs, "worker_sha": file_sha256(worker),
         "inputs": common.settings_hash(inputs), "args": extra_args, "fix_blas": fix_blas,
         "cpu": common.machine_info()["cpu"], "n_cpus": os.cpu_count(),
         "env": {k: os.environ.get(k) for k in ("OPENBLAS_CORETYPE", "OPENBLAS_L2_SIZE",

@@ -71,15 +71,10 @@ def cluster():
 
 
 def outputs(folder):
-    """``{relative path: bytes}`` of every file under ``folder`` except the journal."""
-    out = {}
-    for root, _, files in os.walk(folder):
-        for fn in files:
-            if fn.startswith(".aam-workbench-journal"):
-                continue
-            p = os.path.join(root, fn)
-            out[os.path.relpath(p, folder)] = open(p, "rb").read()
-    return out
+    """``{relative path: bytes}`` of every file under ``folder`` except the journal (the scale benchmark's comparison)."""
+    from benchmarks.scale import tree
+
+    return tree(folder)
 
 
 @pytest.fixture(scope="module")
