@@ -974,7 +974,7 @@ class Project:
         """A block of many saves (a batch pre-annotating 10^5 images): the index is written now and then, not per save.
 
         Every :meth:`save_record` and :meth:`set_broken` rewrites the whole index (a cache of every
-        image's status), which makes a batch of *n* saves cost O(*n*\ :sup:`2`). Inside the block
+        image's status), which makes a batch of *n* saves cost O(*n* squared). Inside the block
         the index is written at most every ``every_s`` seconds and at most
         :data:`INDEX_BATCH_SHARE` of the time, and once more when the block ends. Records are
         still written atomically one by one, so a crash inside the block loses no record: the
