@@ -2,12 +2,46 @@
 
 Simulates a user labelling a folder of annotated images in file order with the workbench's real
 placement code (:class:`labeler.placement_service.PlacementService`): each image is placed
-(detector + mean shape, refined by the project model once there is one: the same
-:class:`animator.face_pipeline.FacePipeline` call as ``aam-workbench fit``); every point
-farther than ``threshold`` x the template's normalising distance (outer eye corners) from the
-ground truth counts as dragged and is set to the ground truth; the others stay where they were
-placed; the image is then verified and the model retrained every ``every`` images, as the app
-does. The baseline is "detector + mean shape only" on the same detections.
+(detector + mean shape; once three images are verified, the project's own placement prior on the
+detection; refined by the project model once there is one: the same
+:class:`animator.face_pipeline.FacePipeline` as ``aam-workbench fit``, fitted from the prior and
+from the ``fit`` command's box-placed starts, the lowest cost kept, see
+:meth:`PlacementService.place`); every point farther than ``threshold`` x the template's
+normalising distance (outer eye corners) from the ground truth counts as dragged and is set to
+the ground truth; the others stay where they were placed; the image is then verified and the
+model retrained every ``every`` images, as the app does (:func:`labeler.placement_service.train_project_model`,
+whose mode counts grow with the project: :func:`~labeler.placement_service.project_mode_counts`).
+The baseline is "detector + mean shape only" on the same detections.
+
+Picking the face (``face_picks``). On a photo with one annotated face the service places on the
+face it chooses (``"largest"``, as the Label tab). When that is not the annotated face (LFPW:
+a bystander, a poster, a false detection larger than the subject) and a detection overlaps the
+annotated face (:func:`overlapping_detection`), the Label tab shows that detection as a dashed
+box (:func:`labeler.placement_service.free_detections`: the detections no placed face covers);
+the simulated user clicks it, and the face is placed again from that detection
+(``LabelTab.label_offered_face``, which places it from the clicked detection). Such a click is
+counted in ``face_picks`` and its dragged points are those of the second placement; when the
+wrong placement covers the annotated face's detection (no dashed box for it), every point is
+dragged, as before. In the Label tab the click adds the clicked person as a further face of the
+photo (``LabelTab.place_face_on``: the face shown already has points); the mistaken first
+placement stays there, auto-placed and never verified, so it neither trains the model nor
+teaches the placement prior, but it keeps the image's own status at "auto" (the project counts
+such an image among its verified faces for training, not among its verified images for the
+retrain schedule, which the simulation does count it in), and the Label tab has no action to
+remove that face. The baseline and dlib's fallback use the detection the user ends on. ``--no-face-picks`` turns the
+click off (every such face dragged, the earlier figures).
+
+What the placement gained for small projects, measured before choosing (model trained on the
+first N LFPW train faces with the prior taught from their detections, placing the first 100
+LFPW test faces, fraction of points dragged; "annotated face": placed on the detection that
+overlaps the annotation, as after a click): at N = 100, 0.3225 from the prior alone (the earlier
+placement), 0.310 from the prior and the box-placed starts (0.274 on the annotated face); the
+growing mode counts, 0.307 (0.272); the cascade trained from starts perturbed by 0.10 instead
+of 0.04 (:data:`labeler.placement_service.PROJECT_CASCADE_NOISE`), 0.294 (0.256); at N = 50
+0.358 -> 0.342 (0.325 -> 0.310). Tried and left: 16 and 24 cascade perturbations per face
+(0.269 and 0.271 on the annotated face against 0.272, for two and three times the cascade's
+training time), noise 0.07 (0.259) and 0.13 (0.259). The cascade's mirrored faces were already
+on (:func:`aam.training.train_aam`'s default for templates with mirror pairs).
 
 Group photos (300-W style ``name_1.pts``, ``name_2.pts`` beside ``name.jpg``; see
 :func:`aam.dataset.find_labelled_images`) are labelled face by face: each annotated face is placed
@@ -75,24 +109,27 @@ def overlapping_detection(detections, shape):
 
 
 def simulate(items, template, every=10, min_verified=8, threshold=0.05, seconds_per_point=1.5, fitter="best",
-             max_iters=None, log=None, cascade_stages=PROJECT_CASCADE_STAGES, baseline_out=None):
+             max_iters=None, log=None, cascade_stages=PROJECT_CASCADE_STAGES, baseline_out=None, picks=True):
     """Run the simulation over ``items`` (``aam.dataset.LabelledImage``, one per annotated face) and
     return the summary dict.
 
     ``baseline_out``, a list, receives per face ``(baseline placement, ground truth)``: the
     detector + mean shape start and the annotation in image pixels (for :func:`dlib_effort`).
 
-    A single-face image is placed on the face the service picks (:meth:`PlacementService.detect`);
-    each face of a group photo (``item.n_faces > 1``) on :func:`overlapping_detection` among every
-    face detected in the image (:meth:`PlacementService.detect_all`, run once per image).
+    A single-face image is placed on the face the service picks (what :meth:`PlacementService.detect`
+    returns, chosen from :meth:`PlacementService.detect_all`), then, with ``picks`` and when that
+    is not the annotated face, on the offered detection of the annotated face (a click, counted in
+    ``face_picks``; see the module docstring); each face of a group photo (``item.n_faces > 1``)
+    on :func:`overlapping_detection` among every face detected in the image (run once per image).
     """
-    from labeler.placement_service import PlacementService, RetrainPolicy, train_project_model
+    from animator.face_pipeline import choose_face
+    from labeler.placement_service import PlacementService, RetrainPolicy, free_detections, train_project_model
 
     svc = PlacementService(template, RetrainPolicy(min_verified, every), fitter=fitter, max_iters=max_iters)
     images, shapes = [], []
     base_shapes = baseline_out if baseline_out is not None else []
     frac, base_frac, methods, found = [], [], [], []
-    retrains, train_s, place_s = 0, 0.0, 0.0
+    retrains, train_s, place_s, face_picks = 0, 0.0, 0.0, 0
     group = {"path": None, "image": None, "detections": None}  # the group photo being labelled
     t0 = time.perf_counter()
     for k, it in enumerate(items):
@@ -103,17 +140,30 @@ def simulate(items, template, every=10, min_verified=8, threshold=0.05, seconds_
         else:
             img, gt = it.load(template.n_points)
         tp = time.perf_counter()
+        use_model = svc.model is not None or svc.n_examples > 0
+        picked = False
         if n_faces > 1:
             if group["path"] != it.image_path:
                 group.update(path=it.image_path, image=img, detections=svc.detect_all(img))
             det = overlapping_detection(group["detections"], gt)
+            res = svc.place(img, detection=det) if use_model else None
         else:
-            det = svc.detect(img)
+            dets = svc.detect_all(img)
+            det = choose_face(dets, svc.face_choice)  # what svc.detect picks (the Label tab's own choice)
+            res = svc.place(img, detection=det) if use_model else None
+            own = overlapping_detection(dets, gt) if picks else None
+            if own is not None and own is not det:
+                # placed on another face than the annotated one: the Label tab offers the faces no
+                # placed face covers as dashed boxes, and the user clicks the annotated one
+                shown = res.shape if res is not None else svc.initial(img, detection=det).shape
+                if any(d is own for d in free_detections(dets, [shown])):
+                    det, picked = own, True
+                    res = svc.place(img, detection=det) if use_model else None
         base = svc.initial(img, detection=det).shape
         base_shapes.append((base, gt))
-        res = svc.place(img, detection=det) if (svc.model is not None or svc.n_examples) else None
         place_s += time.perf_counter() - tp
         placed = res.shape if res is not None else base
+        face_picks += picked
         d = template.normalising_distance(gt)
         dragged = np.linalg.norm(placed - gt, axis=1) > threshold * d
         b_dragged = np.linalg.norm(base - gt, axis=1) > threshold * d
@@ -128,6 +178,7 @@ def simulate(items, template, every=10, min_verified=8, threshold=0.05, seconds_
         found.append(det is not None)
         if log:
             face = f" face {it.face}/{n_faces}" if n_faces > 1 else ""
+            face += " (face picked)" if picked else ""
             log(f"[{k + 1}/{len(items)}] {os.path.basename(it.image_path)}{face} {methods[-1]:8s} dragged "
                 f"{dragged.mean():.3f} (baseline {b_dragged.mean():.3f})")
         if svc.wants_training(len(shapes)):
@@ -151,6 +202,7 @@ def simulate(items, template, every=10, min_verified=8, threshold=0.05, seconds_
         "fitter": fitter,
         "detector": svc.detector_name,
         "faces_found": round(float(np.mean(found)), 4) if found else 0.0,
+        "face_picks": face_picks,
         "dragged_fraction": _range_means(frac),
         "baseline_dragged_fraction": _range_means(base_frac),
         "dragged_fraction_31_plus": round(float(frac[30:].mean()), 4) if len(frac) > 30 else None,
@@ -218,6 +270,8 @@ def main(argv=None):
                     help="cascade stages of each project model (default: the app's; 0: AAM only)")
     ap.add_argument("--quiet", action="store_true")
     ap.add_argument("--no-dlib", action="store_true", help="skip the dlib pre-annotation peer")
+    ap.add_argument("--no-face-picks", action="store_true",
+                    help="never click an offered face: a placement on another face is dragged point by point")
     a = ap.parse_args(argv)
 
     from aam.dataset import find_labelled_images, guess_template
@@ -230,7 +284,7 @@ def main(argv=None):
     log = None if a.quiet else (lambda m: print(m, file=sys.stderr, flush=True))
     baseline = []
     out = simulate(items, template, a.every, a.min_verified, a.threshold, a.seconds_per_point, a.fitter, log=log,
-                   cascade_stages=a.cascade_stages, baseline_out=baseline)
+                   cascade_stages=a.cascade_stages, baseline_out=baseline, picks=not a.no_face_picks)
     out["data"] = os.path.abspath(a.data)
     out["fitter"], out["cascade_stages"] = a.fitter, a.cascade_stages
     if not a.no_dlib:

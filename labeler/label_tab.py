@@ -27,7 +27,7 @@ from aam.errors import ImageLoadError, ProjectError, WorkbenchError
 from aam.imageio import load_image
 
 from .editor import LandmarkEditor
-from .placement_service import PlacementService, RetrainPolicy, train_project_model
+from .placement_service import PlacementService, RetrainPolicy, free_detections, is_labelled, train_project_model
 from .project import ACTION_TAGS, face_status
 from .recovery import RecoveryJournal
 from .shortcuts import make_actions
@@ -36,38 +36,6 @@ from .undo_commands import AnnotationDoc, SetActionCommand, SetStatusCommand
 from .workers import Task, guarded
 
 DEFAULT_AUTOSAVE_S = 30
-
-
-def _labelled(shape):
-    """True when ``shape`` has at least three placed points (enough to say where the face is)."""
-    return np.isfinite(np.asarray(shape, dtype=np.float64)).all(axis=1).sum() >= 3
-
-
-def _covers(face_box, det_box, max_iou):
-    """True when a labelled face (its points' box) covers a detection: they overlap by at least
-    ``max_iou``, or the face's centre lies inside the detection's box."""
-    from animator.face_pipeline import box_iou
-
-    cx, cy = face_box[0] + face_box[2] / 2, face_box[1] + face_box[3] / 2
-    x, y, w, h = det_box
-    return box_iou(det_box, face_box) >= max_iou or (x <= cx <= x + w and y <= cy <= y + h)
-
-
-def free_detections(detections, shapes, max_other_iou=0.3):
-    """The detections no labelled face covers (see :func:`_covers`): the faces still to offer.
-
-    Parameters
-    ----------
-    detections : sequence of aam.detection.Detection
-    shapes : sequence of (N, 2) arrays
-        The image's faces (unlabelled ones, all NaN or fewer than three points, cover nothing).
-    max_other_iou : float
-        Overlap from which a face covers a detection.
-    """
-    from animator.face_pipeline import shape_box
-
-    boxes = [shape_box(s) for s in shapes if _labelled(s)]
-    return [d for d in detections if not any(_covers(b, d.box, max_other_iou) for b in boxes)]
 
 
 def face_detection(detections, shape, other_shapes, min_iou=0.05, max_other_iou=0.3):
@@ -80,7 +48,7 @@ def face_detection(detections, shape, other_shapes, min_iou=0.05, max_other_iou=
 
     dets = list(detections)
     shape = np.asarray(shape, dtype=np.float64)
-    if _labelled(shape):
+    if is_labelled(shape):
         own = shape_box(shape)
         scored = [(box_iou(d.box, own), d) for d in dets]
         scored = [(o, d) for o, d in scored if o >= min_iou]
@@ -118,7 +86,7 @@ def own_detection(shape, template):
     from animator.face_pipeline import shape_box
 
     s = np.asarray(shape, dtype=np.float64)
-    if not _labelled(s):
+    if not is_labelled(s):
         return None
     if np.isfinite(s).all():
         return shape_to_detection(s, template)
@@ -598,7 +566,7 @@ class LabelTab(QWidget):
         if doc is None or stack is None or self.project.read_only:
             self.status_message.emit("Nothing to edit here: no face can be added.")
             return None
-        if not _labelled(doc.points):
+        if not is_labelled(doc.points):
             self._face_seed[self.face_key(self.current, self.current_face)] = detection
             self.auto_place()
             return self.current_face
@@ -666,7 +634,7 @@ class LabelTab(QWidget):
         for f in range(1, self.project.n_faces(i) + 1):
             pts = doc.points if f == self.current_face else self._face_points(i, f)
             shapes.append(pts)
-            if f != self.current_face and _labelled(pts):
+            if f != self.current_face and is_labelled(pts):
                 x, y, bw, bh = shape_box(pts)
                 pad = 0.1 * max(bw, bh)  # the points' box grown a little: the person, not only the landmarks
                 others.append((f, (x - pad, y - pad, bw + 2 * pad, bh + 2 * pad)))

@@ -91,6 +91,66 @@ def centre_placement(template, width, height, reference_shape=None):
     return place_shape(ref, box, template)
 
 
+def is_labelled(shape):
+    """True when ``shape`` has at least three placed points (enough to say where the face is)."""
+    return np.isfinite(np.asarray(shape, dtype=np.float64)).all(axis=1).sum() >= 3
+
+
+def covers_detection(face_box, det_box, max_iou):
+    """True when a labelled face (its points' box) covers a detection: they overlap by at least
+    ``max_iou``, or the face's centre lies inside the detection's box."""
+    from animator.face_pipeline import box_iou
+
+    cx, cy = face_box[0] + face_box[2] / 2, face_box[1] + face_box[3] / 2
+    x, y, w, h = det_box
+    return box_iou(det_box, face_box) >= max_iou or (x <= cx <= x + w and y <= cy <= y + h)
+
+
+def free_detections(detections, shapes, max_other_iou=0.3):
+    """The detections no labelled face covers (see :func:`covers_detection`): the faces the Label
+    tab offers as dashed boxes, one click to label each (the labelling-effort benchmark models
+    that click with the same test).
+
+    Parameters
+    ----------
+    detections : sequence of aam.detection.Detection
+    shapes : sequence of (N, 2) arrays
+        The image's faces (unlabelled ones, all NaN or fewer than three points, cover nothing).
+    max_other_iou : float
+        Overlap from which a face covers a detection.
+
+    Returns
+    -------
+    list of aam.detection.Detection
+    """
+    from animator.face_pipeline import shape_box
+
+    boxes = [shape_box(s) for s in shapes if is_labelled(s)]
+    return [d for d in detections if not any(covers_detection(b, d.box, max_other_iou) for b in boxes)]
+
+
+def lowest_cost(results):
+    """Of several :class:`animator.face_pipeline.FaceResult` of one face, the accepted one with the
+    lowest finite cost (the earlier on a tie); the first when none is accepted.
+
+    Parameters
+    ----------
+    results : sequence of FaceResult
+        Non-empty; fits of the same model and fitter on the same image, so their costs compare.
+
+    Returns
+    -------
+    FaceResult
+    """
+    best = None
+    for r in results:
+        if r.accepted and np.isfinite(r.cost) and (best is None or r.cost < best.cost):
+            best = r
+    if best is None:
+        best = next((r for r in results if r.accepted), results[0])
+    return best
+
+
 class PlacementService:
     """Place shapes on images the way the workbench does (detector, then the project model).
 
@@ -113,10 +173,18 @@ class PlacementService:
         Box scalings a fit from a detection starts from (the lowest cost is kept).
     face_choice : {"largest", "best"}
         Which of several detected faces to place on.
+    prior_and_box_starts : bool
+        Once the project prior exists, refine from it *and* from the detection's box-placed
+        starts, keeping the lowest fitter cost (:meth:`place`); False: from the prior only.
+        Model trained on the first 100 LFPW train faces, placing the first 100 LFPW test
+        faces, points dragged (farther than 0.05 x eye distance): 0.3225 from the prior alone,
+        0.311 from the box starts alone, 0.310 from both (0.284 / 0.275 / 0.274 on the
+        detection of the annotated face), for about four fits a placement instead of one.
     """
 
     def __init__(self, template, policy=None, fitter=FIT_SETTINGS["fitter"], max_iters=FIT_SETTINGS["max_iters"],
-                 detector=None, start_scales=FIT_SETTINGS["start_scales"], face_choice=FIT_SETTINGS["face_choice"]):
+                 detector=None, start_scales=FIT_SETTINGS["start_scales"], face_choice=FIT_SETTINGS["face_choice"],
+                 prior_and_box_starts=True):
         from aam.detection import RotationInvariantDetector
 
         if face_choice not in ("largest", "best"):
@@ -127,6 +195,7 @@ class PlacementService:
         self.max_iters = max_iters
         self.start_scales = tuple(start_scales)
         self.face_choice = face_choice
+        self.prior_and_box_starts = bool(prior_and_box_starts)
         self.model = None
         self.trained_on = 0
         self.face = None
@@ -304,8 +373,12 @@ class PlacementService:
 
         The start shape is the project prior (:meth:`learned_shape`) once enough verified images
         exist, else the detector + mean shape; the project model (when trained) then fits. With
-        no prior and no locked points the fit is the ``fit`` command's (from the detection).
-        A fit the component rejects leaves the start shape, with the reason in the message.
+        no prior and no locked points the fit is the ``fit`` command's (from the detection). With
+        a prior, no locked points and a detection (and :attr:`prior_and_box_starts`), the model
+        also fits from the ``fit`` command's box-placed starts (:attr:`start_scales`, one call of
+        the component from the detection) and the accepted fit of lowest cost is kept
+        (:func:`lowest_cost`). A fit the component rejects leaves the start shape, with the
+        reason in the message.
         """
         from aam.procrustes import apply_affine, similarity_matrix
 
@@ -322,6 +395,7 @@ class PlacementService:
             shape, own_start = prior, True
             base = PlacementResult(prior, "prior", base.message.replace(
                 "mean shape placed.", f"placed from {self.n_examples} verified images."), base.detection)
+        user_points = False
         if lk is not None and lk.any() and current is not None:
             cur = np.asarray(current, dtype=np.float64)
             ok = lk & np.all(np.isfinite(cur), axis=1)
@@ -329,16 +403,23 @@ class PlacementService:
                 shape = apply_affine(similarity_matrix(shape[ok], cur[ok]), shape)
             shape = shape.copy()
             shape[ok] = cur[ok]
-            lk, own_start = ok, True
+            lk, own_start, user_points = ok, True, bool(ok.any())
         if self.model is None:
             return PlacementResult(shape, base.method, base.message, base.detection)
-        res = self.refine_result(image, shape if own_start else None, base.detection)
+        fits = [("the project prior" if prior is not None and not user_points else "the start shape",
+                 self.refine_result(image, shape if own_start else None, base.detection))]
+        if prior is not None and not user_points and base.detection is not None and self.prior_and_box_starts:
+            # the fit command's box-placed starts too; the lowest cost wins (see the class docstring)
+            fits.append(("the face box", self.refine_result(image, None, base.detection)))
+        res = lowest_cost([r for _, r in fits])
+        start = next(name for name, r in fits if r is res)
         if not res.accepted:
             return PlacementResult(shape, base.method, f"{base.message} Model refinement rejected: {res.reason}.",
                                    base.detection)
+        via = f", from {start}" if len(fits) > 1 else ""
         return PlacementResult(restore_locked(res.shape, shape, lk), "model",
-                               f"{base.message} Refined by the project model (trained on {self.trained_on} images).",
-                               base.detection)
+                               f"{base.message} Refined by the project model (trained on {self.trained_on} images"
+                               f"{via}).", base.detection)
 
 
 def restore_locked(fitted, start, locked):
@@ -375,9 +456,49 @@ def from_box_frame(q, detection):
 PROJECT_CASCADE_STAGES = 4
 
 
-def train_project_model(images, shapes, template, progress=None, small=True, features="igo",
-                        cascade_stages=PROJECT_CASCADE_STAGES):
-    """Train the AAM used to refine placements (small mode counts: few images, fast to fit).
+#: shape and appearance modes (coarse, fine) of a project model trained on many images: the
+#: training defaults (:func:`aam.training.train_aam`)
+PROJECT_FULL_MODES = ((5, 15), (50, 150))
+
+
+def project_mode_counts(n_images):
+    """Shape and appearance mode counts of a project model trained on ``n_images`` faces.
+
+    The full counts (:data:`PROJECT_FULL_MODES`), each capped by what ``n_images`` samples can
+    hold (shape: ``n - 2``, appearance: ``n - 1``), so the counts grow with the project and reach
+    the full ones at 152 images. Measured (model on the first N LFPW train faces, placing the
+    first 100 LFPW test faces, fraction of points dragged) against the earlier small counts
+    ((4, 10) shape, (20, 50) appearance, same caps): 0.417 vs 0.419 at N = 20, 0.391 vs 0.393 at
+    30, 0.349 vs 0.358 at 50, 0.307 vs 0.310 at 100; training no slower.
+
+    Parameters
+    ----------
+    n_images : int
+
+    Returns
+    -------
+    ((int, int), (int, int))
+        ``(n_shape, n_appearance)``, each per pyramid level (coarse, fine).
+    """
+    n = int(n_images)
+    (s0, s1), (a0, a1) = PROJECT_FULL_MODES
+    cs, ca = max(n - 2, 1), max(n - 1, 1)
+    return (min(s0, cs), min(s1, cs)), (min(a0, ca), min(a1, ca))
+
+
+#: size of the perturbed starts the project model's cascade learns from (``cascade_noise`` of
+#: :func:`aam.training.train_aam`, whose default 0.04 matches the shared LFPW start shapes). The
+#: Label tab's starts come from our detector and the project prior, farther off than that: model
+#: on the first 100 LFPW train faces (4 stages, 8 perturbations a face and its mirror), placing
+#: the first 100 LFPW test faces on the detection of the annotated face, fraction of points
+#: dragged 0.272 with 0.04, 0.259 with 0.07, 0.256 with 0.10 (16 perturbations at 0.04: 0.269,
+#: 24: 0.271, for two and three times the cascade's training time)
+PROJECT_CASCADE_NOISE = 0.10
+
+
+def train_project_model(images, shapes, template, progress=None, features="igo",
+                        cascade_stages=PROJECT_CASCADE_STAGES, cascade_noise=PROJECT_CASCADE_NOISE):
+    """Train the AAM used to refine placements, its mode counts growing with the project.
 
     Parameters
     ----------
@@ -385,8 +506,6 @@ def train_project_model(images, shapes, template, progress=None, small=True, fea
     shapes : sequence of (N, 2) arrays
     template : aam.templates.Template
     progress : callable(done, total, message), optional
-    small : bool
-        Few shape/appearance modes (a project's first models are trained on few images).
     features : str
     cascade_stages : int
         Stages of the learned cascaded fitter trained with it (0: none). Placement refines with
@@ -396,13 +515,13 @@ def train_project_model(images, shapes, template, progress=None, small=True, fea
     Returns
     -------
     aam.model.AAM
+
+    Notes
+    -----
+    Mode counts: :func:`project_mode_counts`.
     """
     from aam.training import train_aam
 
-    n = len(images)
-    if small:
-        n_shape = (min(4, max(n - 2, 1)), min(10, max(n - 2, 1)))
-        n_app = (min(20, max(n - 1, 1)), min(50, max(n - 1, 1)))
-        return train_aam(images, shapes, template, n_shape=n_shape, n_appearance=n_app, features=features,
-                         progress=progress, cascade_stages=cascade_stages)
-    return train_aam(images, shapes, template, features=features, progress=progress, cascade_stages=cascade_stages)
+    n_shape, n_app = project_mode_counts(len(images))
+    return train_aam(images, shapes, template, n_shape=n_shape, n_appearance=n_app, features=features,
+                     progress=progress, cascade_stages=cascade_stages, cascade_noise=cascade_noise)

@@ -85,3 +85,33 @@ def test_single_face_data_figures_unchanged_by_faces(tmp_path):
     assert all(it.n_faces == 1 and it.face == 1 for it in items)
     out = simulate(items, IMM73, min_verified=50)
     assert out["faces_labelled"] == out["n_images"] == 3 and out["group_photos"] == 0
+
+
+def test_a_face_the_service_did_not_choose_is_picked_by_a_click(tmp_path):
+    """A photo with one annotated face and a larger unannotated one: the service places on the
+    larger ("largest"), the Label tab offers the annotated face as a dashed box, and the simulated
+    user clicks it (``face_picks``) instead of dragging every point."""
+    from aam.dataset import find_labelled_images
+    from aam.templates import IMM73
+
+    items = find_labelled_images(dataset_path("imm_frontal"))[:2]
+    (a, _), (b, sb) = items[0].load(73), items[1].load(73)
+    f = 0.6
+    small = cv2.resize(b, (int(b.shape[1] * f), int(b.shape[0] * f)), interpolation=cv2.INTER_AREA)
+    canvas = np.zeros((a.shape[0], a.shape[1] + small.shape[1], 3), np.uint8)
+    canvas[:, :a.shape[1]] = a
+    y0 = (a.shape[0] - small.shape[0]) // 2
+    canvas[y0:y0 + small.shape[0], a.shape[1]:] = small
+    save_image(str(tmp_path / "two.png"), canvas)
+    write_pts(str(tmp_path / "two.pts"), sb * f + [a.shape[1], y0])
+    photo = find_labelled_images(tmp_path)
+    assert len(photo) == 1 and photo[0].n_faces == 1
+    log = []
+    picked = simulate(photo, IMM73, min_verified=50, log=log.append)
+    dragging = simulate(photo, IMM73, min_verified=50, picks=False)
+    assert picked["face_picks"] == 1 and dragging["face_picks"] == 0
+    assert "(face picked)" in log[0]
+    # on the other person every point is dragged; on the clicked face the mean shape's usual share
+    assert dragging["dragged_fraction"]["1-10"] == 1.0
+    assert picked["dragged_fraction"]["1-10"] < 0.8
+    assert picked["baseline_dragged_fraction"]["1-10"] == picked["dragged_fraction"]["1-10"]
