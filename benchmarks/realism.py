@@ -25,8 +25,9 @@ The exact landmarks follow the 300-W annotation convention dlib was trained on
 (:func:`animator.rig.contour_landmarks.contour_landmark_points`): the landmark vertices
 projected with the render's camera (:meth:`HeadRenderer.project_points`), except the jaw points
 0-16, which lie on the face's visible outline for that pose (on the far side of a turned head
-the fixed jaw vertices would sit inside the face). ``--fixed-jaw`` scores against the fixed
-vertices instead, for comparison.
+the fixed jaw vertices would sit inside the face), up to the ear's root at the ear's height
+(the ``ears`` mask of :func:`animator.render.materials.head_region_masks`). ``--fixed-jaw``
+scores against the fixed vertices instead, for comparison.
 
 The key light's distribution (``lights`` in the JSON) is the same for both looks: a directional
 light from azimuth +-70 degrees and elevation -10 to 50 degrees of the camera axis, intensity
@@ -78,6 +79,7 @@ class LookRenderer:
     def __init__(self, head, look, quality="high", samples=4, contour_jaw=True):
         from animator.render.materials import head_materials
         from animator.render.renderer import HeadRenderer, part_colors
+        from animator.render.materials import head_region_masks
         from animator.rig.contour_landmarks import jaw_contour_bands
 
         self.head = head
@@ -90,7 +92,7 @@ class LookRenderer:
         self.base_light = np.array(self.r.light_color, dtype=float)
         p = self.r.project_points(head.landmark_points())
         self.px_per_zoom = float(p[8, 1] - p[36:48, 1].mean())
-        self.bands = jaw_contour_bands(head) if contour_jaw else None
+        self.bands = jaw_contour_bands(head, ears=head_region_masks(head).get("ears")) if contour_jaw else None
 
     def render(self, scene, background):
         """``(image (H, W, 3) uint8, landmarks (68, 2))`` of one scene over ``background``."""

@@ -13,8 +13,9 @@ Where the values come from
   ``mpfb_inside-mouth`` and the subsurface map ``sss.png``), sampled at the vertices' UVs
   (:func:`anny_region_masks`, cached).  Lips and ears are redder, lids darker, the inside of
   the mouth dark red, and ``sss.png`` gives the translucency (ears, nostrils, lids).
-* Brows are painted into the vertex albedo around a curve through the brow landmarks (17-26)
-  of the neutral mesh, so they move with the brow-raise blendshapes as the skin does.
+* Brows lie below their landmarks (17-26), which are the brow's upper edge as the 300-W annotators
+  mark it (:func:`brow_density`); they are painted into the vertex albedo of the
+  neutral mesh, so they move with the brow-raise blendshapes as the skin does.
 * Hair (optional, on by default) colours the scalp above a hairline that follows the head.
 * Ambient occlusion per vertex (:func:`animator.render.occlusion.vertex_occlusion`, the mean of
   the neutral and an open-mouth pose, cached) darkens the ambient light in eye sockets,
@@ -148,6 +149,24 @@ def fit_sphere(points):
     return c, float(np.sqrt(max(sol[3] + c @ c, 1e-12)))
 
 
+def head_region_masks(head):
+    """The region masks of a head: :func:`anny_region_masks` for one with anny's UVs (the default head).
+
+    Parameters
+    ----------
+    head : animator.rig.head.HeadMesh
+
+    Returns
+    -------
+    dict
+        Name -> (V,) float in [0, 1] (``lips``, ``eyelids``, ``ears``, ``inside_mouth``, ``sss``);
+        empty for other heads.
+    """
+    if head.uvs is not None and "anny" in (head.name or "").lower():
+        return anny_region_masks(head.uvs)
+    return {}
+
+
 def anny_region_masks(uvs, wheel_path=None, blur_px=6):
     """The anny region masks sampled at UVs: dict name -> (V,) float in [0, 1] (cached).
 
@@ -228,52 +247,60 @@ def _smoothstep(a, b, x):
     return t * t * (3 - 2 * t)
 
 
-def _polyline_distance(p, line):
-    """Distance of points (N, 3) to a polyline (M, 3) and the arc-length parameter in [0, 1]."""
-    best = np.full(len(p), np.inf)
-    param = np.zeros(len(p))
-    seg_len = np.linalg.norm(np.diff(line, axis=0), axis=1)
-    total = seg_len.sum()
-    start = np.r_[0.0, np.cumsum(seg_len)]
-    for k in range(len(line) - 1):
-        a, b = line[k], line[k + 1]
-        ab = b - a
-        t = np.clip(((p - a) @ ab) / max(ab @ ab, 1e-12), 0.0, 1.0)
-        d = np.linalg.norm(p - (a + t[:, None] * ab), axis=1)
-        closer = d < best
-        best[closer] = d[closer]
-        param[closer] = (start[k] + t[closer] * seg_len[k]) / total
-    return best, param
-
-
-def brow_density(vertices, normals, brow_right, brow_left, thickness=0.55, lift=0.07):
+def brow_density(vertices, normals, brow_right, brow_left, height=0.85, tail=0.3, soft=0.2):
     """How much brow hair covers each vertex, in [0, 1] (0 away from the brows).
+
+    The brow landmarks are the brow's *upper edge*, from the inner end of the head (21 / 22) to
+    the tip of the tail (17 / 26), as the 300-W / iBUG-68 annotators mark a brow on a photo; the
+    hair lies below that edge.  In the head's frontal (x, y) plane the upper edge is the polyline
+    through the landmarks, and a vertex at ``x`` is covered when it lies between the edge and
+    ``height(x)`` below it, where the height tapers linearly from ``height`` at the inner end to
+    ``tail * height`` at the tip.  Every boundary (upper and lower edge, both ends) is a linear
+    ramp ``soft`` wide on each side, so that the per-vertex coverage, interpolated across the
+    triangles (the mesh is about 0.4-0.7 cm apart at the brows), reaches one half exactly on the
+    edge: the drawn brow's upper edge and ends are where the landmarks are.
 
     Parameters
     ----------
     vertices, normals : (V, 3)
         The neutral mesh.
     brow_right, brow_left : (5, 3)
-        Brow landmarks (iBUG 17-21 and 22-26), inner end last / first as in iBUG order.
-    thickness : float
-        Half height of the brow at its inner end (mesh units: cm for the default head); the tail
-        tapers to 45 % of it.
-    lift : float
-        The hair's centre line sits this far above the landmarks.  0.07 cm: measured with
-        dlib's predictor (benchmarks.realism), whose brow points then land on the landmarks on
-        average (0.25 put them 0.18 cm above).
+        Brow landmarks (iBUG 17-21 and 22-26: each runs along x, tail to head on the subject's
+        right, head to tail on the left).
+    height : float
+        The brow's height at its inner end (mesh units: cm for the default head).  0.85 cm: an
+        adult brow is about a quarter to a third of the eye's width (corner to corner, 2.5 cm on
+        the default head) at its head and body, as on the LFPW photos.
+    tail : float
+        The height at the tail's tip as a fraction of ``height``.
+    soft : float
+        Half width of the linear ramps at the brow's edges (cm).
+
+    Returns
+    -------
+    (V,) float64
     """
     v = np.asarray(vertices, dtype=np.float64)
     n = np.asarray(normals, dtype=np.float64)
     dens = np.zeros(len(v))
-    for line, inner_first in ((np.asarray(brow_right, float), False), (np.asarray(brow_left, float), True)):
-        line = line + np.array([0.0, lift, 0.0])
-        d, t = _polyline_distance(v, line)
-        along = t if inner_first else 1.0 - t       # 0 at the inner end
-        half = thickness * (1.0 - 0.55 * along)
-        # hairs fade in at the inner end and out at the tail
-        ends = _smoothstep(-0.02, 0.12, along) * (1.0 - _smoothstep(0.85, 1.02, along))
-        dens = np.maximum(dens, (1.0 - _smoothstep(0.55 * half, 1.05 * half, d)) * ends)
+    for line in (np.asarray(brow_right, float), np.asarray(brow_left, float)):
+        line = line[np.argsort(line[:, 0])]                # np.interp needs increasing x
+        ends_x = line[[0, -1], 0]
+        x_in, x_tip = (ends_x if abs(ends_x[0]) < abs(ends_x[1]) else ends_x[::-1])   # inner: nearer the midline
+        length = abs(x_tip - x_in)
+        x = v[:, 0]
+        along = (x - x_in) / (x_tip - x_in)                # 0 at the inner end, 1 at the tip (unclipped)
+        edge_y = np.interp(x, line[:, 0], line[:, 1])      # the upper edge above each vertex
+        edge_z = np.interp(x, line[:, 0], line[:, 2])
+        below = edge_y - v[:, 1]                           # depth below the upper edge
+        h = height * (1.0 - (1.0 - tail) * np.clip(along, 0.0, 1.0))
+
+        def ramp(s):
+            return np.clip(0.5 + s / (2.0 * soft), 0.0, 1.0)
+        cover = ramp(below) * ramp(h - below)
+        cover *= ramp(along * length) * ramp((1.0 - along) * length)
+        cover *= np.abs(v[:, 2] - edge_z) < 1.5            # on the brow ridge, not the lids or the scalp
+        dens = np.maximum(dens, cover)
     dens *= _smoothstep(0.1, 0.4, n[:, 2])            # front-facing skin only
     return dens
 
@@ -361,8 +388,8 @@ def head_materials(head, tone=DEFAULT_TONE, iris=DEFAULT_IRIS, hair=DEFAULT_HAIR
     params[:, 1] = 1.0   # roughness multiplier
     params[:, 2] = 1.0   # specular scale
 
-    if masks is None and head.uvs is not None and "anny" in (head.name or "").lower():
-        masks = anny_region_masks(head.uvs)
+    if masks is None:
+        masks = head_region_masks(head) or None
     noise = _value_noise(v, 1.7, seed=3)
     lin[skin] *= (0.97 + 0.06 * noise[skin])[:, None]          # blotchy variation of the base tone
     normals = head.normals()
@@ -389,11 +416,11 @@ def head_materials(head, tone=DEFAULT_TONE, iris=DEFAULT_IRIS, hair=DEFAULT_HAIR
                                      (lm[30], 1.4, (1.0, 0.88, 0.88))):
             w = np.exp(-np.sum((v - centre) ** 2, axis=1) / radius ** 2) * skin
             lin *= 1.0 + w[:, None] * (np.array(tint) - 1.0)
-        # brows
+        # brows (below their landmarks: brow_density)
         dens = brow_density(v, normals, lm[17:22], lm[22:27]) * skin
         strands = 0.75 + 0.25 * _value_noise(v, 9.0, seed=5)
-        dens = np.clip(dens * strands * 1.1, 0.0, 1.0)
-        lin = lin * (1.0 - 0.92 * dens[:, None]) + 0.92 * dens[:, None] * srgb_to_linear(brow_c)
+        cov = np.clip(dens * strands * 1.1, 0.0, 0.95)
+        lin = lin * (1.0 - cov[:, None]) + cov[:, None] * srgb_to_linear(brow_c)
         params[:, 1] *= 1.0 + 0.8 * dens
         params[:, 2] *= 1.0 - 0.6 * dens
         if hair_c is not None:

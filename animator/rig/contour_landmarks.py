@@ -28,9 +28,14 @@ any direction so that it also covers the chin:
 How long the bands are (defaults for the default head, in cm): the cheeks of the hm08 head are
 flat from front to back (about 15 degrees off the view axis over 5 cm), so at 25 degrees of yaw
 the far side's outline lies up to 5 cm in front of the frontal silhouette: ``inward`` is 6 cm.
-``outward`` is 1 cm: behind the frontal silhouette the side of the head runs almost straight back
-to the ear, so on the near side a longer band would carry the points onto the ear, where the
-face outline ends; under the jaw it is enough for the chin's outline under +-10 degrees of pitch.
+``outward`` is 1 cm: under the jaw it is enough for the chin's outline under +-10 degrees of
+pitch.  The upper jaw points (0-2 and 14-16 on the default head) lie at the height of the ear:
+there the face's visible outline ends at the ear's root (the 300-W annotators put these points
+on the front edge of the ear when it shows, as on LFPW's turned faces), and behind the frontal
+silhouette the side of the head runs back to the ear, widening a little; given an ear mask
+(``ears``), a band that meets the ear within ``outward_ear`` (5 cm) runs out to its root and
+stops there, so the point takes the ear's front edge once the near side turns towards the camera
+(and at the ear root in a frontal view where the head is widest there) but never lands on the ear.
 """
 
 from __future__ import annotations
@@ -153,7 +158,7 @@ def _signed_arc(dist, pred, start, q):
     return arc
 
 
-def jaw_contour_bands(head, inward=6.0, outward=1.0):
+def jaw_contour_bands(head, inward=6.0, outward=1.0, ears=None, outward_ear=5.0):
     """The band each jaw landmark slides along (see the module docstring).
 
     Parameters
@@ -163,6 +168,13 @@ def jaw_contour_bands(head, inward=6.0, outward=1.0):
     inward, outward : float
         Arc length of the band towards the face centre and away from it, from the fixed vertex
         (head units: cm for the default head; see the module docstring for the defaults).
+    ears : (V,) array_like, optional
+        An ear mask in [0, 1] per vertex (for the default head the ``ears`` region of
+        :func:`animator.render.materials.anny_region_masks`).  A band whose outer part meets the
+        ear (mask 0.5) within ``outward_ear`` runs out to the ear's root instead of ``outward``:
+        the face's outline there ends at the ear, where the annotators put the upper jaw points.
+    outward_ear : float
+        How far out a band may look for the ear.
 
     Returns
     -------
@@ -180,6 +192,10 @@ def jaw_contour_bands(head, inward=6.0, outward=1.0):
         raise MeshError(f"head {head.name!r} needs 68 landmark vertices for contour landmarks")
     v = head.vertices
     faces = head.faces
+    if ears is not None:
+        ears = np.asarray(ears, dtype=np.float64).reshape(-1)
+        if ears.shape != (len(v),):
+            raise MeshError(f"ears must be ({len(v)},), got shape {ears.shape}")
     if head.parts is not None and "skin" in tuple(head.part_names):
         skin = np.asarray(head.parts) == tuple(head.part_names).index("skin")
         faces = faces[skin[faces].all(axis=1)]
@@ -202,10 +218,16 @@ def jaw_contour_bands(head, inward=6.0, outward=1.0):
         start = int(np.argmin(np.linalg.norm(q - p, axis=1)))
         if np.linalg.norm(q[start] - p) > 1.0:
             raise MeshError(f"head {head.name!r}: the skin cross-section misses landmark {k}")
-        dist, pred = dijkstra(graph, directed=False, indices=start, limit=max(inward, outward) + 1e-6,
+        reach = max(inward, outward, outward_ear if ears is not None else 0.0)
+        dist, pred = dijkstra(graph, directed=False, indices=start, limit=reach + 1e-6,
                               return_predecessors=True)
         arc = _signed_arc(dist, pred, start, q)
-        keep = np.isfinite(arc) & (arc <= outward) & (arc >= -inward)
+        out_to = outward
+        if ears is not None:
+            on_ear = (ears[a] * (1.0 - t) + ears[b] * t >= 0.5) & np.isfinite(arc) & (arc > 0) & (arc <= outward_ear)
+            if on_ear.any():
+                out_to = float(arc[on_ear].min()) - 1e-9         # up to the ear's root, not onto the ear
+        keep = np.isfinite(arc) & (arc <= out_to) & (arc >= -inward)
         order = np.flatnonzero(keep)[np.argsort(arc[keep])]
         A.append(a[order])
         B.append(b[order])

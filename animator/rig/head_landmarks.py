@@ -23,6 +23,14 @@ of the frontal neutral and mouth-opened renders, and on the landmark sanity test
   nose) and on the inner mouth corners (lips); each template point took the nearest visible,
   front-facing skin vertex (33, 51, 57 restricted to the midline); the hm08 head has no brow hair,
   so the brows sit on the brow ridge where ``browOuterUp``/``browInnerUp`` move the skin;
+* **outer lips** 48-59 were then moved onto the visible vermilion border, where an annotator
+  marks them on a render: the 0.5 contour of the lip mask (``mpfb_lips``, which colours the lips,
+  :func:`animator.render.materials.anny_region_masks`).  49-51 and 57-59 took, in their own
+  column (51 and 57 on the midline), the front-facing skin vertex nearest the contour's crossing
+  going out from the mouth slit; the mouth corner 48 the vertex where the contour crosses the
+  slit's line beyond the inner corner 60.  The template placement had left the lower lip points
+  0.3 cm below the lip, in the lip-chin crease (lip mask 0.05), and 48 0.45 cm out on the cheek
+  (lip mask 0.04);
 * **jaw** 0-16: rays from the nose tip toward the template's jaw points (placed by eye and mouth
   corners); each took the farthest vertex on the frontal silhouette (normal nearly perpendicular
   to the view, in front of the ears, below the eyes).
@@ -43,7 +51,7 @@ ANNY_LANDMARK_SOURCE_VERTICES = (
     286, 359, 5072, 7120, 7055,  # lower nose
     1063, 1081, 54, 1077, 47, 6776,  # right eye (36 outer corner)
     7769, 6838, 7773, 7755, 13372, 6831,  # left eye (45 outer corner)
-    3738, 448, 458, 467, 7217, 7208, 10406, 7130, 7240, 491, 485, 370,  # outer lips
+    425, 410, 456, 455, 7215, 7170, 7185, 7166, 7241, 492, 486, 406,  # outer lips
     3733, 470, 474, 7226, 10401, 7280, 540, 535,  # inner lips
 )
 """68 vertex ids into anny's ``base.obj`` (0-based), iBUG-68 order."""

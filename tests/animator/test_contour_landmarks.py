@@ -89,3 +89,29 @@ def test_a_head_without_landmarks_is_refused():
 def test_band_covers_each_jaw_point(bands):
     assert bands.points == JAW_POINTS
     assert all(len(a) >= 5 for a in bands.edge_a)
+
+
+@pytest.mark.parametrize("yaw", [20.0, -20.0])
+def test_near_side_upper_jaw_points_reach_the_ear_root_not_the_ear(head, bands, yaw):
+    from animator.render.materials import head_region_masks
+    ears = head_region_masks(head)["ears"]
+    ear_bands = jaw_contour_bands(head, ears=ears)
+    pose, cam, proj = view(yaw=yaw)
+    plain = proj(contour_landmark_points(head, proj, bands=bands))
+    moved3 = contour_landmark_points(head, proj, bands=ear_bands)
+    moved = proj(moved3)
+    # yaw > 0 turns the nose to the image right: the subject's right (points 0-2, image left) is near
+    near = [0, 2] if yaw > 0 else [16, 14]
+    outward = -np.sign(yaw)
+    d_eye = np.linalg.norm(plain[36] - plain[45])
+    assert np.all((moved[near, 0] - plain[near, 0]) * outward > 0.03 * d_eye)   # out to the ear's front edge
+    for k in near:                                                              # but not onto the ear
+        a, b, t = ear_bands.edge_a[k], ear_bands.edge_b[k], ear_bands.t[k]
+        i = np.argmin(np.linalg.norm(ear_bands.band_points(k, head.vertices) - moved3[k], axis=1))
+        assert ears[a[i]] * (1 - t[i]) + ears[b[i]] * t[i] < 0.5
+    # the far side and the frontal view do not change
+    far = [10, 11, 12, 13] if yaw > 0 else [3, 4, 5, 6]
+    np.testing.assert_allclose(moved[far], plain[far], atol=1e-9)
+    pose0, cam0, proj0 = view()
+    np.testing.assert_allclose(proj0(contour_landmark_points(head, proj0, bands=ear_bands))[:17],
+                               proj0(contour_landmark_points(head, proj0, bands=bands))[:17], atol=0.03 * d_eye)

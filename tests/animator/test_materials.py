@@ -128,7 +128,7 @@ def test_materials_of_the_default_head(head):
         return out
     lips = near(lm[[51, 57]].mean(0))
     cheek = near(lm[[2, 31]].mean(0) + [0, 0.5, 3.0])
-    brow = near(lm[19] + [0, 0.25, 0], 6)
+    brow = near(lm[19] - [0, 0.4, 0], 4)                          # brows lie below their upper-edge landmarks
     forehead = near(lm[19] + [0, 2.5, 0])
     redness = m.albedo[:, 0] / np.maximum(m.albedo[:, 1], 1e-6)
     assert redness[lips].mean() > redness[cheek].mean() + 0.15      # redder lips
