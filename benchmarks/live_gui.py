@@ -16,7 +16,14 @@ Counted, all in the GUI thread:
 
 ``frames_shown_per_s`` is the smaller of the first two per second of the run (a result counts
 as shown when both the head and the frame reached the screen). ``pipeline_fps`` is the worker's
-rate (frames fitted per second, dropped ones excluded) from the same run, beside it.
+rate (frames fitted per second, dropped ones excluded) from the same run, beside it. The dock
+fits on demand (:attr:`animator.ui.live_dock.LivePanel.fit_on_demand`): the worker fits the
+newest frame when the GUI takes the last result, so ``pipeline_fps`` follows the shown rate and
+``pipeline_results_discarded`` (results fitted but replaced unseen) stays 0;
+``--no-fit-on-demand`` measures the worker fitting every frame it keeps up with.
+``capture_to_frame_paint_ms_median`` is the latency the user sees: from a frame's capture in the
+worker to the paint event that draws it in the dock. The measured seconds run Qt's event loop
+(``QEventLoop.exec``), as the application does.
 ``gui_ms`` breaks down the GUI thread's time per result (head draw, result display, ...), and
 ``gui_process_threads_cpu_per_s`` the process's CPU by thread (the GUI thread, llvmpipe's
 rasteriser threads, the dock's pipeline thread, Qt's pool). The head view is pipelined (it shows
@@ -88,10 +95,14 @@ def main(argv=None):
     ap.add_argument("--front", choices=("animate", "label"), default="animate", help="tab in front")
     ap.add_argument("--no-pipeline", action="store_true",
                     help="head view draws and waits in every paint (HeadView.pipelined = False), for a baseline")
+    ap.add_argument("--no-fit-on-demand", action="store_true",
+                    help="the worker fits every frame it keeps up with (LivePanel.fit_on_demand = False), for a baseline")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--default-samples", type=int, default=None,
                     help="MSAA samples of Qt's default surface format (default: set_default_gl_format's)")
     ap.add_argument("--profile", metavar="FILE", help="write a cProfile of the GUI thread's run to FILE")
+    ap.add_argument("--screenshot", metavar="PNG", help="save the main window (QWidget.grab) at the end of the run, "
+                    "and the head view alone beside it (NAME-head.png)")
     args = ap.parse_args(argv)
 
     if not os.environ.get("DISPLAY"):
@@ -173,6 +184,7 @@ def main(argv=None):
 
     fv = panel.frame_view
 
+    panel.fit_on_demand = not args.no_fit_on_demand
     panel.set_source("video", video, loop=True)
     if not panel.load_model(model_path):
         print(f"cannot load the model: {panel.errors}", file=sys.stderr)
@@ -198,7 +210,30 @@ def main(argv=None):
         for k, v in getattr(panel, "last_show_breakdown", {}).items():
             show_ms[k].append(v)
 
-    panel.show_result = timed_show
+    # latency the user sees: from the frame's capture (the worker's perf_counter: one monotonic
+    # clock for every process here) to the paint event that draws it in the dock's frame view
+    captured = {}
+    latency_ms = []
+
+    def timed_show_capture(res, _show=timed_show):
+        _show(res)
+        if getattr(res, "t_capture", None) is not None:
+            captured[fv.frames_set] = res.t_capture
+
+    from PySide6.QtCore import QEvent, QObject
+
+    class PaintLatency(QObject):
+        def eventFilter(self, obj, ev):  # noqa: N802 - Qt API
+            if ev.type() == QEvent.Type.Paint:
+                t = captured.pop(fv.frames_set, None)
+                if t is not None:
+                    latency_ms.append((time.perf_counter() - t) * 1e3)
+                captured.clear()
+            return False
+
+    latency_filter = PaintLatency()
+    fv.installEventFilter(latency_filter)
+    panel.show_result = timed_show_capture
     paint_ms = []
     view.frameTimed.connect(lambda ms: paint_ms.append(ms))
     head0, label0, shown0 = view.live_frames_painted, fv.frames_painted, panel.frames_shown
@@ -206,6 +241,7 @@ def main(argv=None):
     shadows0 = view.renderer.shadow_maps_drawn
     stats = panel.thread.stats
     out0, drop0 = stats.frames_out, stats.frames_dropped
+    discarded0 = panel.thread.results_discarded
     c0 = time.process_time()
     threads0 = thread_cpu_seconds()
     prof = None
@@ -214,18 +250,35 @@ def main(argv=None):
         prof = cProfile.Profile()
         prof.enable()
     t_start = time.perf_counter()
-    pump(args.seconds)
+    # the measured seconds run Qt's own event loop, as the application does (app.exec()): it
+    # sleeps until the next event instead of polling, so a result is handled when it arrives
+    from PySide6.QtCore import QEventLoop, Qt, QTimer
+    loop = QEventLoop()
+    end = QTimer()
+    end.setSingleShot(True)
+    end.setTimerType(Qt.TimerType.PreciseTimer)
+    end.timeout.connect(loop.quit)
+    end.start(int(round(args.seconds * 1e3)))
+    loop.exec()
     elapsed = time.perf_counter() - t_start
     if prof is not None:
         prof.disable()
         prof.dump_stats(args.profile)
     cpu_gui_process = time.process_time() - c0
     threads1 = thread_cpu_seconds()
+    if args.screenshot:
+        # what the window shows while the preview runs (the widgets paint themselves into the grab)
+        win.grab().save(args.screenshot)
+        root, ext = os.path.splitext(args.screenshot)
+        view.grab().save(f"{root}-head{ext or '.png'}")
     head_new = view.live_frames_painted - head0
     label_new = fv.frames_painted - label0
     results_shown = panel.frames_shown - shown0
     fitted = stats.frames_out - out0
     dropped = stats.frames_dropped - drop0
+    discarded = panel.thread.results_discarded - discarded0
+    fit_on_demand = panel.thread.demand is not None
+    fv.removeEventFilter(latency_filter)
     panel.show_result = orig_show
     panel.stop()
     pump(0.5)
@@ -245,6 +298,9 @@ def main(argv=None):
         "head_shadow_maps_per_s": round((view.renderer.shadow_maps_drawn - shadows0) / elapsed, 2),
         "pipeline_fps": round(fitted / elapsed, 2),
         "pipeline_frames_dropped": int(dropped),
+        # frames fitted whose result the GUI replaced by a newer one before showing it (fitted for nothing)
+        "pipeline_results_discarded": int(discarded), "fit_on_demand": fit_on_demand,
+        "capture_to_frame_paint_ms_median": round(float(np.median(latency_ms)), 1) if latency_ms else None,
         "gui_ms": {k: round(float(np.median(v)), 3) for k, v in sorted(show_ms.items()) if v},
         "head_paint_ms_median": round(float(np.median(paint_ms)), 3) if paint_ms else None,
         "gui_process_cpu_per_s": round(cpu_gui_process / elapsed, 3),

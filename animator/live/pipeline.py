@@ -26,6 +26,16 @@ stage is; files and folders default to processing every frame. :meth:`LivePipeli
 ``stop_event``) ends a run cleanly from any thread; an exception in any stage stops the run and
 is re-raised by :meth:`~LivePipeline.run`. Statistics keep a bounded history, so a run of hours
 does not grow memory.
+
+Fitting only what is shown (``demand``)
+---------------------------------------
+A consumer slower than the pipeline (a GUI showing 30 results a second of a 60 fps video)
+would otherwise get results it never shows, each fitted at full cost on a CPU it shares with
+the consumer.  With a :class:`Demand` the detect/fit/solve stage starts a frame only with a
+credit, and then takes the *newest* captured frame.  The consumer gives a credit back
+(:meth:`Demand.grant`) when it takes a result to show (so the next one is fitted meanwhile) or
+discards one.  Capture still reads (and decodes) every frame in real time; the frames the fit
+stage skips are counted as dropped.
 """
 
 from __future__ import annotations
@@ -145,6 +155,75 @@ class _Stopped(Exception):
     pass
 
 
+class Demand:
+    """How many more results a consumer is ready for: the fit stage starts a frame only with a credit.
+
+    Thread-safe.  Each frame the fit stage starts takes one credit (:meth:`take`); the consumer
+    gives one back for every result it takes or discards (:meth:`grant`).  A credit lost on the
+    way cannot stall the run: after ``max_wait_s`` without one the stage fits the newest frame
+    anyway.
+
+    Parameters
+    ----------
+    credits : int
+        Results fitted ahead of the consumer at most; 1 (a consumer that grants when it takes a
+        result) fits the next frame while the consumer shows the last.
+    max_wait_s : float
+        Longest wait for a credit before fitting anyway.
+
+    Attributes
+    ----------
+    waits : int
+        Times :meth:`take` had to wait for a credit (the consumer was the slower side).
+    """
+
+    def __init__(self, credits: int = 1, max_wait_s: float = 0.25):
+        if int(credits) < 1:
+            raise ValueError(f"credits must be at least 1, got {credits!r}")
+        self.credits = int(credits)
+        self.max_wait_s = float(max_wait_s)
+        self._available = int(credits)
+        self._cond = threading.Condition()
+        self._listeners = []
+        self.waits = 0
+
+    def add_listener(self, fn) -> None:
+        """Call ``fn()`` after every :meth:`grant` (e.g. to pass the credit on to a worker process)."""
+        self._listeners.append(fn)
+
+    def remove_listener(self, fn) -> None:
+        """Stop calling ``fn`` (added with :meth:`add_listener`); nothing happens when it is not there."""
+        if fn in self._listeners:
+            self._listeners.remove(fn)
+
+    def grant(self, n: int = 1) -> None:
+        """The consumer is done with ``n`` results (shown or discarded): the stage may start ``n`` more."""
+        with self._cond:
+            self._available = min(self._available + int(n), self.credits)
+            self._cond.notify_all()
+        for fn in list(self._listeners):
+            fn()
+
+    def take(self, stop=None) -> bool:
+        """Wait for a credit and take it; False when ``stop`` (an Event-like object) was set meanwhile.
+
+        Returns True without a credit after :attr:`max_wait_s` (see the class docstring).
+        """
+        deadline = time.monotonic() + self.max_wait_s
+        with self._cond:
+            if self._available <= 0:
+                self.waits += 1
+            while self._available <= 0:
+                if stop is not None and stop.is_set():
+                    return False
+                left = deadline - time.monotonic()
+                if left <= 0.0:
+                    return True
+                self._cond.wait(min(left, 0.05))
+            self._available -= 1
+            return True
+
+
 def _put(q, item, stop, drop, stats=None):
     """Put ``item`` on bounded queue ``q``; when full either drop the oldest item or wait (until stop)."""
     while True:
@@ -234,6 +313,7 @@ class LivePipeline:
         self._stop = threading.Event()
         self._lock = threading.Lock()
         self._last_t = None
+        self._last_index = None
 
     # the face pipeline's parts, for callers that configure or inspect them
     solver = property(lambda self: self.face.solver)
@@ -247,6 +327,7 @@ class LivePipeline:
         """Forget the track, the cost history and the smoothing state (a new video)."""
         self.face.reset()
         self._last_t = None
+        self._last_index = None
 
     def forget_track(self):
         """Next frame starts from a detection."""
@@ -289,7 +370,7 @@ class LivePipeline:
     # ---------------------------------------------------------------- streams
 
     def run(self, source, on_result=None, max_frames=None, threaded=True, drop_frames=None, queue_size=2,
-            stop_event=None, stats=None, realtime=False):
+            stop_event=None, stats=None, realtime=False, demand=None):
         """Run ``source`` through the pipeline until it ends, ``max_frames``, or :meth:`stop`.
 
         Parameters
@@ -313,6 +394,10 @@ class LivePipeline:
             Read files no faster than their frame rate (``source.fps``, else 30 per second), as a
             camera delivers them: a preview plays a video at its speed instead of as fast as the
             stages allow. Cameras are paced by themselves.
+        demand : Demand, optional
+            Fit a frame only while the consumer has room for its result, and then the newest
+            frame (see the module docstring); threaded runs only (a sequential run fits every
+            frame it reads).
 
         Returns
         -------
@@ -351,7 +436,7 @@ class LivePipeline:
                 self._run_sequential(src, on_result, max_frames, stop, stats, continuous, dt_default, pace)
             else:
                 self._run_threaded(src, on_result, max_frames, stop, stats, continuous, dt_default, drop,
-                                   max(int(queue_size), 1), pace)
+                                   max(int(queue_size), 1), pace, demand)
         finally:
             self._running = False
             src.close()
@@ -359,7 +444,11 @@ class LivePipeline:
 
     def _dt(self, frame, dt_default, live):
         if not live:
-            return dt_default
+            # a file's clock is its frame index: frames skipped in between (dropped, or not
+            # fitted for want of demand) count, a loop back to the start does not
+            last, self._last_index = self._last_index, frame.index
+            gap = frame.index - last if last is not None and not frame.cut else 1
+            return dt_default * max(gap, 1)
         t = frame.t_capture
         dt = dt_default if self._last_t is None else max(t - self._last_t, 1e-3)
         self._last_t = t
@@ -404,7 +493,8 @@ class LivePipeline:
             res = self.process(fr, continuous=continuous, dt=self._dt(fr, dt_default, src.live))
             self._finish(res, on_result, stats)
 
-    def _run_threaded(self, src, on_result, max_frames, stop, stats, continuous, dt_default, drop, qsize, pace=None):
+    def _run_threaded(self, src, on_result, max_frames, stop, stats, continuous, dt_default, drop, qsize, pace=None,
+                      demand=None):
         q_frames, q_mesh, q_out = (queue.Queue(maxsize=qsize) for _ in range(3))
         errors = []
 
@@ -429,6 +519,9 @@ class LivePipeline:
             finally:
                 _put_end(q_frames)
 
+        # with demand at most its credits are in flight, so only capture drops frames
+        drop_fitted = drop and demand is None
+
         def stage(q_in, work, q_out):
             """A worker loop: take from ``q_in``, apply ``work``, pass on; always pass the end marker on."""
             def loop():
@@ -437,14 +530,41 @@ class LivePipeline:
                         item = _get(q_in, stop)
                         if item is _END:
                             break
-                        _put(q_out, work(item), stop, drop, stats)
+                        _put(q_out, work(item), stop, drop_fitted, stats)
                 finally:
                     _put_end(q_out)
             return loop
 
-        fit_solve = stage(q_frames, lambda fr: self.track_fit_solve(
-            fr, continuous=continuous, dt=self._dt(fr, dt_default, src.live)), q_mesh)
-        fit_solve.__name__ = "fit_solve"
+        def newest_on_demand():
+            """The newest captured frame once the consumer has room (``demand``), the older ones dropped."""
+            if not demand.take(stop):
+                raise _Stopped
+            item = _get(q_frames, stop)
+            while item is not _END:
+                try:
+                    newer = q_frames.get_nowait()
+                except queue.Empty:
+                    break
+                with stats._lock:
+                    stats.frames_dropped += 1
+                item = newer
+            return item
+
+        def fit_one(fr):
+            return self.track_fit_solve(fr, continuous=continuous, dt=self._dt(fr, dt_default, src.live))
+
+        def fit_solve():
+            if demand is None:
+                return stage(q_frames, fit_one, q_mesh)()
+            try:
+                while True:
+                    item = newest_on_demand()
+                    if item is _END:
+                        break
+                    _put(q_mesh, fit_one(item), stop, False, stats)
+            finally:
+                _put_end(q_mesh)
+
         mesh = stage(q_mesh, self.update_mesh, q_out)
         mesh.__name__ = "mesh"
 

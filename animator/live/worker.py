@@ -36,7 +36,7 @@ import numpy as np
 
 from aam import errors as aam_errors
 
-from animator.live.pipeline import LiveResult, RunStats
+from animator.live.pipeline import Demand, LiveResult, RunStats
 from animator.live.sources import CameraSource, FolderSource, SourceError, VideoSource, open_source
 
 #: result slots in flight between the child and the parent
@@ -191,13 +191,20 @@ def _child_main(config_json, inbox, outbox):
 
     ring = _Ring(send, RING_SLOTS)
 
+    cfg_run = json.loads(config_json).get("run", {})
+    demand = Demand(cfg_run["demand"]) if cfg_run.get("demand") else None
+
     def control():
-        # acknowledgements free slots; "stop", or the parent going away, ends the run
+        # acknowledgements free slots, "want" passes on a credit of the parent's Demand;
+        # "stop", or the parent going away, ends the run
         try:
             while True:
                 msg = read_message(inbox)
                 if msg == b"ack":
                     ring.free.release()
+                elif msg == b"want":
+                    if demand is not None:
+                        demand.grant()
                 else:
                     break
         except (OSError, ValueError):
@@ -243,8 +250,9 @@ def _child_main(config_json, inbox, outbox):
             return {"frames_in": stats.frames_in, "frames_dropped": stats.frames_dropped, "t_first": stats._t_first}
 
         cpu0 = time.process_time()
+        run_kwargs = {k: v for k, v in cfg["run"].items() if k != "demand"}
         pipe.run(_open_spec(cfg["source"]), on_result=lambda res: ring.send(res, stop, counters), threaded=True,
-                 stop_event=stop, stats=stats, **cfg["run"])
+                 stop_event=stop, stats=stats, demand=demand, **run_kwargs)
         send(json.dumps({"kind": "end", "cpu_s": time.process_time() - cpu0, **counters()}).encode())
     except BaseException as e:  # noqa: BLE001 - everything goes back to the parent, which raises it
         try:
@@ -351,6 +359,8 @@ class ProcessPipeline:
         json.dumps([self.detector_kwargs, solver, pipeline_kwargs])  # fail here, not in the child
         self._stop = threading.Event()
         self._running = False
+        self._send_lock = threading.Lock()
+        self._stop_sent_to = None
         #: CPU seconds the worker spent in its last complete run (all its threads; start-up excluded)
         self.worker_cpu_s = None
         #: the worker (``subprocess.Popen``) while :meth:`run` runs, else None
@@ -384,12 +394,15 @@ class ProcessPipeline:
         return model_path, head
 
     def run(self, source, on_result=None, max_frames=None, threaded=True, drop_frames=None, queue_size=2,
-            stop_event=None, stats=None, realtime=False, loop=False, start_timeout=120.0):
+            stop_event=None, stats=None, realtime=False, loop=False, start_timeout=120.0, demand=None):
         """Run ``source`` through the pipeline in a worker process; the same contract as
         :meth:`LivePipeline.run <animator.live.pipeline.LivePipeline.run>`.
 
         ``threaded`` is accepted for compatibility (the worker always runs threaded);
         ``start_timeout`` bounds the wait for the worker's first message (imports, model, head).
+        ``demand`` (a :class:`~animator.live.pipeline.Demand`) paces the worker's fitting to the
+        consumer: the worker holds a Demand with as many credits, and each :meth:`Demand.grant
+        <animator.live.pipeline.Demand.grant>` here passes one credit on to it.
 
         Returns
         -------
@@ -403,7 +416,7 @@ class ProcessPipeline:
         self._stop.clear()
         self._running = True
         tmp = tempfile.mkdtemp(prefix="aam-live-")
-        shm, proc, stop_sent, slot_bytes = None, None, False, 0
+        shm, proc, stop_sent, slot_bytes, want = None, None, False, 0, None
         inbox = queue.Queue()
         try:
             model_path, head = self._files(tmp)
@@ -411,7 +424,7 @@ class ProcessPipeline:
                    "solver": self.solver_kwargs, "pipeline": self.pipeline_kwargs, "source": spec,
                    "db_path": self.db_path, "neutral": self.neutral,
                    "run": {"max_frames": max_frames, "drop_frames": drop_frames, "queue_size": queue_size,
-                           "realtime": realtime}}
+                           "realtime": realtime, "demand": None if demand is None else demand.credits}}
             # a fresh interpreter (not multiprocessing: nothing is pickled, no __main__ re-import);
             # it inherits this environment, OPENBLAS_NUM_THREADS included (the command line sets
             # it to 1), so it computes what a LivePipeline here would
@@ -422,6 +435,10 @@ class ProcessPipeline:
                                     stdout=subprocess.PIPE, env=env)
             self.process = proc
             write_message(proc.stdin, json.dumps(cfg).encode())
+            if demand is not None:
+                def want(proc=proc):
+                    self._send(proc, b"want")
+                demand.add_listener(want)
 
             def reader():
                 try:
@@ -438,8 +455,8 @@ class ProcessPipeline:
             got_any = False
             while True:
                 if not stop_sent and (self._stop.is_set() or (stop_event is not None and stop_event.is_set())):
-                    write_message(proc.stdin, b"stop")
                     stop_sent = True
+                    self._send(proc, b"stop")
                 try:
                     raw = inbox.get(timeout=0.05)
                 except queue.Empty:
@@ -463,7 +480,7 @@ class ProcessPipeline:
                     slot_bytes = msg["slot_bytes"]
                 elif kind == "result":
                     res = self._result(msg, shm, slot_bytes)
-                    write_message(proc.stdin, b"ack")
+                    self._send(proc, b"ack")
                     self._count(stats, msg)
                     if stop_sent:
                         continue  # results after a stop are not shown
@@ -480,6 +497,8 @@ class ProcessPipeline:
         finally:
             self._running = False
             self.process = None
+            if want is not None:
+                demand.remove_listener(want)
             if proc is not None:
                 try:
                     proc.stdin.close()  # the worker's control thread sees the end and stops
@@ -497,6 +516,24 @@ class ProcessPipeline:
                     _remove_orphaned_ring(self.ring_name)
             shutil.rmtree(tmp, ignore_errors=True)
         return stats
+
+    def _send(self, proc, payload):
+        """One message to the worker; from the run's thread and (``want``) the consumer's, so locked.
+
+        No credit is sent after ``stop`` or once the worker's input is closed: a late one is moot.
+        """
+        with self._send_lock:
+            if payload == b"want":
+                if self._stop_sent_to is proc:
+                    return
+                try:
+                    write_message(proc.stdin, payload)
+                except (OSError, ValueError):
+                    pass          # the worker is gone or going: the run loop reports why
+                return
+            if payload == b"stop":
+                self._stop_sent_to = proc
+            write_message(proc.stdin, payload)
 
     @staticmethod
     def _count(stats, msg):

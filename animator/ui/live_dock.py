@@ -5,7 +5,9 @@ index, video file, image folder), Start / Stop, an fps and latency readout and t
 frame with the fitted shape drawn over it. The work runs in a :class:`PipelineThread` (a
 ``QThread`` running :meth:`animator.live.pipeline.LivePipeline.run`, by default inside a worker
 process: :class:`animator.live.worker.ProcessPipeline`); the GUI thread only
-paints the newest result, so a slow GUI never queues frames. The head is drawn by the Animate
+paints the newest result, so a slow GUI never queues frames, and the pipeline fits a frame only
+when the GUI is about to want its result (:attr:`LivePanel.fit_on_demand`), so frames the
+screen could not show are not fitted on the CPU the drawing needs. The head is drawn by the Animate
 tab's shared :class:`animator.ui.head_view.HeadView`, whose sliders and bar plot follow the live
 weights: the main window hands the tab to the dock (``LiveDock(animator_tab=tab)`` or
 :meth:`LivePanel.set_animator_tab`). The dock knows the tab only through the small
@@ -30,7 +32,7 @@ from PySide6.QtWidgets import (QCheckBox, QComboBox, QDockWidget, QFileDialog, Q
                                QMessageBox, QPushButton, QSizePolicy, QSpinBox, QStackedWidget, QVBoxLayout,
                                QWidget)
 
-from animator.live.pipeline import LivePipeline, RunStats
+from animator.live.pipeline import Demand, LivePipeline, RunStats
 from animator.live.sources import CameraSource, FolderSource, SourceError, VideoSource
 from animator.live.worker import ProcessPipeline, source_spec
 
@@ -71,8 +73,21 @@ class PipelineThread(QThread):
     coalesce : bool
         Deliver only the newest result when the GUI is still busy with the previous one (live
         preview); False delivers every result (batch runs over a folder).
+    fit_on_demand : bool
+        With ``coalesce``: the pipeline fits the newest frame when the GUI takes the last result
+        (:class:`animator.live.pipeline.Demand` with one credit, given back by :meth:`take`), so
+        the next result is fitted while this one is shown and no frame is fitted that the GUI
+        could not show.  False fits every frame the pipeline keeps up with and coalesces the
+        surplus here.
     run_kwargs : dict
         Passed to :meth:`LivePipeline.run` (``threaded``, ``max_frames``, ``drop_frames``...).
+
+    Attributes
+    ----------
+    demand : animator.live.pipeline.Demand or None
+        The credit the GUI gives back (:meth:`take`, or a result replaced unseen), when fitting on demand.
+    results_discarded : int
+        Results that arrived while a newer one replaced them before the GUI took them.
 
     Signals
     -------
@@ -88,10 +103,14 @@ class PipelineThread(QThread):
     failed = Signal(str, str)
     done = Signal(object)
 
-    def __init__(self, pipeline, source, coalesce=True, parent=None, **run_kwargs):
+    def __init__(self, pipeline, source, coalesce=True, parent=None, fit_on_demand=True, **run_kwargs):
         super().__init__(parent)
         self.pipeline, self.source, self.coalesce = pipeline, source, coalesce
+        self.demand = Demand(credits=1) if coalesce and fit_on_demand else None
+        if self.demand is not None:
+            run_kwargs = {**run_kwargs, "demand": self.demand}
         self.run_kwargs = run_kwargs
+        self.results_discarded = 0
         self.stats = RunStats()
         self._lock = threading.Lock()
         self._pending = None
@@ -103,17 +122,25 @@ class PipelineThread(QThread):
             self.result.emit(res)
             return
         with self._lock:
+            replaced = self._pending is not None
             self._pending = res
-            if self._in_flight:
-                return          # the GUI picks the newest one up when it is done with the last
+            in_flight = self._in_flight
             self._in_flight = True
-        self.result.emit(None)  # a wake-up; the receiver calls take()
+            if replaced:
+                self.results_discarded += 1
+        if replaced and self.demand is not None:
+            self.demand.grant()       # the replaced result's credit (a fit without one, after a wait)
+        if not in_flight:
+            self.result.emit(None)    # a wake-up; the receiver calls take()
+        # else the GUI picks the newest one up when it is done with the last
 
     def take(self):
         """The newest undelivered result (GUI thread, after a ``result(None)`` wake-up), or None."""
         with self._lock:
             res, self._pending = self._pending, None
-            return res
+        if res is not None and self.demand is not None:
+            self.demand.grant()   # the next frame is fitted while this one is shown
+        return res
 
     def release(self):
         """The GUI finished showing a result: the next one may be announced."""
@@ -194,17 +221,18 @@ def draw_shape(img, shape, edges=None, color=(40, 230, 90), radius=2.0):
         return out
     s = np.asarray(shape, dtype=np.float64)
     ok = np.isfinite(s).all(axis=1)
-    fixed = np.round(s * 16.0).astype(np.int32)      # 4 fractional bits (shift=4)
+    fixed = np.zeros(s.shape, dtype=np.int32)
+    fixed[ok] = np.round(s[ok] * 16.0).astype(np.int32)      # 4 fractional bits (shift=4)
     thick = max(1, int(round(out.shape[1] / 480.0)))
     col = tuple(int(c) for c in color)
-    if edges is not None:
-        lines = [fixed[[i, j]] for i, j in edges if ok[i] and ok[j]]
-        if lines:
-            cv2.polylines(out, lines, False, col, thick, cv2.LINE_AA, shift=4)
+    if edges is not None and len(edges):
+        e = np.asarray(edges, dtype=np.intp).reshape(-1, 2)
+        e = e[ok[e].all(axis=1)]                    # both ends placed
+        if len(e):
+            cv2.polylines(out, list(fixed[e]), False, col, thick, cv2.LINE_AA, shift=4)
     r16 = int(round(radius * 16))
-    for (x, y), good in zip(fixed, ok):
-        if good:
-            cv2.circle(out, (int(x), int(y)), r16, col, -1, cv2.LINE_AA, shift=4)
+    for x, y in fixed[ok].tolist():
+        cv2.circle(out, (x, y), r16, col, -1, cv2.LINE_AA, shift=4)
     return out
 
 
@@ -230,6 +258,7 @@ class FrameView(QWidget):
         super().__init__(parent)
         self._text = text
         self._image = None
+        self._array = None
         self.frames_set = 0
         self.frames_painted = 0
         self._painted = 0
@@ -238,11 +267,27 @@ class FrameView(QWidget):
     def set_image(self, qimage):
         """Show ``qimage`` (a QImage) from the next paint on."""
         self._image = qimage
+        self._array = None
         self.frames_set += 1
         self.update()
 
+    def set_array(self, rgb):
+        """Show an RGB uint8 ``(H, W, 3)`` C-contiguous array from the next paint on, without a copy.
+
+        The view keeps the array and draws from its memory, so the caller must not write to it
+        afterwards (give it a fresh array per frame, as :func:`draw_shape` returns).
+        """
+        a = np.asarray(rgb)
+        if a.dtype != np.uint8 or a.ndim != 3 or a.shape[2] != 3 or not a.flags.c_contiguous:
+            raise ValueError(f"set_array needs a C-contiguous (H, W, 3) uint8 array, got {a.dtype} {a.shape}")
+        h, w = a.shape[:2]
+        self.set_image(QImage(a.data, w, h, 3 * w, QImage.Format.Format_RGB888))
+        self._array = a           # the QImage borrows its memory
+
     def image(self):
-        """The QImage shown (None before the first)."""
+        """The QImage shown (None before the first); a copy of its own when it views an array."""
+        if self._image is not None and self._array is not None:
+            return self._image.copy()
         return self._image
 
     def pixmap(self):
@@ -251,16 +296,23 @@ class FrameView(QWidget):
 
     def paintEvent(self, ev):  # noqa: N802 - Qt API
         p = QPainter(self)
-        p.fillRect(self.rect(), QColor(30, 30, 36))
         img = self._image
         if img is None:
+            p.fillRect(self.rect(), QColor(30, 30, 36))
             p.setPen(QColor(187, 187, 187))
             p.drawText(self.rect(), Qt.AlignmentFlag.AlignCenter | Qt.TextFlag.TextWordWrap, self._text)
         else:
             w, h = self.width(), self.height()
             s = min(w / max(img.width(), 1), h / max(img.height(), 1))
             tw, th = max(int(img.width() * s), 1), max(int(img.height() * s), 1)
-            p.drawImage(QRect((w - tw) // 2, (h - th) // 2, tw, th), img)  # no SmoothPixmapTransform: nearest
+            target = QRect((w - tw) // 2, (h - th) // 2, tw, th)
+            # only the bars beside the frame are filled: the frame covers the rest
+            for bar in (QRect(0, 0, w, target.top()), QRect(0, target.bottom() + 1, w, h - target.bottom() - 1),
+                        QRect(0, target.top(), target.left(), th),
+                        QRect(target.right() + 1, target.top(), w - target.right() - 1, th)):
+                if bar.width() > 0 and bar.height() > 0:
+                    p.fillRect(bar, QColor(30, 30, 36))
+            p.drawImage(target, img)  # no SmoothPixmapTransform: nearest
             if self._painted != self.frames_set:
                 self._painted = self.frames_set
                 self.frames_painted += 1
@@ -407,6 +459,10 @@ class LivePanel(QWidget):
         of taking turns for the GIL; False keeps them in a thread of this process.
     pipeline : LivePipeline or ProcessPipeline or None
         Made on the first Start (assign one to choose its settings).
+    fit_on_demand : bool
+        Fit a frame only when the panel has room to show its result (:class:`PipelineThread`'s
+        ``fit_on_demand``; the default): a pipeline faster than the screen leaves its spare CPU
+        to drawing instead of fitting frames nobody sees.  Takes effect at the next Start.
 
     Signals
     -------
@@ -434,6 +490,7 @@ class LivePanel(QWidget):
         self.thread = None
         self.pipeline = None
         self.use_worker_process = True
+        self.fit_on_demand = True
         self.show_error_dialogs = True
         self.errors = []
         self.last_result = None
@@ -634,7 +691,7 @@ class LivePanel(QWidget):
         self.frames_shown = 0
         # a preview plays files at their own speed and always shows the newest frame
         kw = {"realtime": True, "drop_frames": True, **run_kwargs}
-        self.thread = PipelineThread(self.pipeline, src, coalesce=True, **kw)
+        self.thread = PipelineThread(self.pipeline, src, coalesce=True, fit_on_demand=self.fit_on_demand, **kw)
         self.thread.result.connect(self._on_result)
         self.thread.failed.connect(self._on_failed)
         self.thread.done.connect(self._on_done)
@@ -701,8 +758,7 @@ class LivePanel(QWidget):
         """
         t0 = time.perf_counter()
         edges = getattr(self.model.template, "edges", None) if self.model is not None else None
-        img = rgb_to_qimage(draw_shape(res.image, res.shape, edges))
-        self.frame_view.set_image(img)
+        self.frame_view.set_array(draw_shape(res.image, res.shape, edges))  # a fresh array: no copy
         t1 = time.perf_counter()
         tab = getattr(self, "_tab", None)
         # a target with a head view (the Animate tab) gets the head every frame, the rest throttled

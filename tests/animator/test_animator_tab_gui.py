@@ -223,12 +223,18 @@ def test_live_dock_fits_in_a_worker_process(tab, data, qtbot):
     panel.set_animator_tab(tab)
     panel.set_model(data["model"])
     panel.set_source("video", data["video"], loop=True)
+    panel.fit_on_demand = True
     assert panel.start()
     assert isinstance(panel.pipeline, ProcessPipeline)
     qtbot.waitUntil(lambda: panel.frames_shown >= 5, timeout=60000)
     res = panel.last_result
     assert res.image.shape[2] == 3 and res.weights is not None and res.vertices is not None
     assert tab.actions.shape == (6,) and np.all((tab.actions >= 0) & (tab.actions <= 1))
+    # fitting on demand: the worker fits what the panel shows, nothing is fitted to be
+    # replaced unseen
+    t = panel.thread
+    assert t.demand is not None and t.results_discarded == 0
+    assert t.stats.frames_out <= panel.frames_shown + 2
     panel.stop()
     assert not panel.running and panel.start_button.isEnabled()
     # a missing camera, reported by the worker: a message, the dock stays usable
@@ -324,3 +330,50 @@ def test_live_dock_drives_only_the_tab_handed_to_it(data, qtbot):
     np.testing.assert_array_equal(tab.actions, shown.weights.actions)
     assert not np.array_equal(tab.actions, before)
     tab.shutdown()
+
+
+def test_pipeline_thread_gives_a_credit_per_result_taken_or_replaced(qtbot):
+    """Fitting on demand: every result the GUI takes, or that a newer one replaces unseen, gives
+    the pipeline one credit back (so none is lost and none is fitted ahead of need)."""
+    from PySide6.QtCore import Qt
+    from animator.ui.live_dock import PipelineThread
+    t = PipelineThread(pipeline=None, source=None, fit_on_demand=True)
+    d = t.demand
+    assert d is not None and d.credits == 1 and d.take()      # the pipeline fits a first frame
+    wakeups = []
+    t.result.connect(wakeups.append, type=Qt.ConnectionType.DirectConnection)
+    t._deliver("a")
+    assert wakeups == [None] and d._available == 0
+    t._deliver("b")                                    # the GUI had not taken "a": replaced
+    assert t.results_discarded == 1 and d._available == 1
+    assert d.take()
+    assert t.take() == "b" and d._available == 1       # taken: the next frame is fitted meanwhile
+    t.release()
+    assert t.take() is None and wakeups == [None]
+    plain = PipelineThread(pipeline=None, source=None, fit_on_demand=False)
+    assert plain.demand is None and "demand" not in plain.run_kwargs
+    assert PipelineThread(pipeline=None, source=None, coalesce=False, fit_on_demand=True).demand is None
+
+
+def test_frame_view_shows_an_array_without_copying_it(qtbot):
+    from animator.ui.live_dock import FrameView, draw_shape
+    v = FrameView("waiting")
+    qtbot.addWidget(v)
+    v.resize(200, 200)
+    v.show()
+    img = np.zeros((50, 100, 3), np.uint8)
+    img[:, :50] = (250, 10, 10)
+    shape = np.array([[10.0, 10.0], [np.nan, np.nan], [90.0, 40.0]])
+    drawn = draw_shape(img, shape, edges=[(0, 1), (0, 2)])
+    assert drawn[10, 10, 1] > 200 and drawn[40, 90, 1] > 200           # points drawn, green
+    assert not np.array_equal(drawn, img) and img[10, 10, 1] == 10      # on a copy
+    v.set_array(drawn)
+    assert v.frames_set == 1
+    shot = v.grab().toImage()
+    assert shot.pixelColor(50, 100).red() > 200 and shot.pixelColor(150, 100).red() < 60
+    own = v.image()
+    assert own.width() == 100 and own.constBits() is not None
+    with pytest.raises(ValueError, match="uint8"):
+        v.set_array(np.zeros((5, 5, 3), np.float32))
+    with pytest.raises(ValueError, match="C-contiguous"):
+        v.set_array(drawn[:, ::2])

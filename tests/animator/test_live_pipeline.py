@@ -333,3 +333,66 @@ def test_memory_does_not_grow_over_hundreds_of_frames(live_data):
     assert stats.frames_out == 200 and stats.frames_with_face >= 190
     growth_mb = (marks[1] - marks[0]) / 2 ** 20
     assert growth_mb < 2.0, f"traced memory grew {growth_mb:.1f} MB between frames 40 and 199"
+
+
+# ------------------------------------------------------------------------------- fitting on demand
+
+
+def test_demand_credits_wait_grant_and_stop():
+    from animator.live.pipeline import Demand
+    with pytest.raises(ValueError, match="at least 1"):
+        Demand(0)
+    d = Demand(credits=1, max_wait_s=5.0)
+    assert d.take() is True                      # the first credit is there
+    granted = []
+    d.add_listener(lambda: granted.append(1))
+    threading.Timer(0.1, d.grant).start()
+    t0 = time.perf_counter()
+    assert d.take() is True                      # waits for the grant
+    assert 0.05 < time.perf_counter() - t0 < 2.0 and d.waits == 1 and granted == [1]
+    d.grant(5)                                    # never more than `credits` ahead
+    assert d.take() and d._available == 0
+    stop = threading.Event()
+    threading.Timer(0.1, stop.set).start()
+    assert d.take(stop) is False                  # a stop ends the wait
+    quick = Demand(credits=1, max_wait_s=0.05)
+    quick.take()
+    t0 = time.perf_counter()
+    assert quick.take() is True and time.perf_counter() - t0 < 1.0   # a lost credit cannot stall a run
+
+
+def test_frames_are_fitted_on_demand_newest_first(live_data):
+    """A consumer that takes a result only every 100 ms gets results fitted from the newest
+    frame when it asks; the frames in between are read (and counted as dropped), not fitted."""
+    from animator.live.pipeline import Demand
+    pipe = make_pipeline(live_data)
+    demand = Demand(credits=1, max_wait_s=5.0)
+    seen = []
+
+    def consumer(res):
+        seen.append(res)
+        time.sleep(0.1)      # the GUI shows it ...
+        demand.grant()       # ... and is ready for the next
+
+    # the clip plays in real time (30 fps): about 3 frames per consumer step
+    stats = pipe.run(VideoSource(live_data["video"]), on_result=consumer, realtime=True, drop_frames=True,
+                     demand=demand)
+    idx = [r.index for r in seen]
+    assert stats.frames_in == N_VIDEO
+    assert 4 <= stats.frames_out <= N_VIDEO // 2 and len(seen) == stats.frames_out
+    assert stats.frames_out + stats.frames_dropped >= N_VIDEO - 2      # the rest were read, not fitted
+    assert idx == sorted(idx) and max(np.diff(idx)) >= 2               # frames skipped in between
+    assert demand.waits >= len(seen) - 2                               # the consumer set the pace
+    # tracking follows the face across the skipped frames
+    truth = live_data["video_shapes"]
+    assert all(r.face_found for r in seen)
+    assert float(np.median([_nme(r.shape, truth[r.index]) for r in seen])) < 0.06
+
+
+def test_file_time_step_counts_skipped_frames(pipeline):
+    from animator.live.sources import Frame
+    img = np.zeros((4, 4, 3), np.uint8)
+    pipeline.reset()
+    dts = [pipeline._dt(Frame(i, "f", img, 0.0, cut=(i == 0 and k == 1)), 0.01, False)
+           for k, i in ((0, 0), (0, 1), (0, 4), (0, 5), (1, 0))]
+    np.testing.assert_allclose(dts, [0.01, 0.01, 0.03, 0.01, 0.01])   # a loop back (cut) is one step

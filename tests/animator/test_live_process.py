@@ -112,3 +112,24 @@ def test_a_killed_worker_is_reported_and_cleaned_up(live_data):
     assert not pipe.running and pipe.process is None
     with pytest.raises(FileNotFoundError):       # its shared memory did not outlive it
         shared_memory.SharedMemory(name=pipe.ring_name)
+
+
+def test_worker_fits_on_demand(live_data):
+    """Credits granted here reach the worker: it fits about one frame per consumer step, the
+    newest one, instead of every frame of the real-time clip."""
+    import time
+
+    from animator.live.pipeline import Demand
+    demand = Demand(credits=1)
+    seen = []
+
+    def consumer(res):
+        seen.append(res.index)
+        time.sleep(0.1)
+        demand.grant()
+
+    stats = make_process_pipeline(live_data).run(live_data["video"], on_result=consumer, realtime=True,
+                                                 drop_frames=True, demand=demand)
+    assert stats.frames_in == N_VIDEO and 4 <= stats.frames_out <= N_VIDEO // 2
+    assert len(seen) == stats.frames_out and seen == sorted(seen) and max(np.diff(seen)) >= 2
+    assert demand._listeners == []                  # the run let go of its relay to the worker
