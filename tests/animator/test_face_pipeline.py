@@ -157,7 +157,9 @@ def test_tracking_carries_over_in_a_sequence_and_reset_starts_again(data):
     assert all(r.accepted for r in seq)
     assert all(r.tracked and r.detection is None for r in seq[1:])
     np.testing.assert_array_equal(seq[2].initial_shape, seq[1].shape)   # started from the last shape
-    assert _nme(seq[-1].shape, data["video_shapes"][5]) < 0.08
+    # the small test AAM follows the renders' open mouths only roughly (mouth NME about 0.17):
+    # 0.078 with the template-placed outer lips, 0.085 since they lie on the visible vermilion border
+    assert _nme(seq[-1].shape, data["video_shapes"][5]) < 0.095
     # reset(): the next frame is a detection again, and the whole run repeats exactly
     face.reset()
     again = [face.process(f, continuous=True) for f in frames]
