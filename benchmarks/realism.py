@@ -36,7 +36,8 @@ light from azimuth +-70 degrees and elevation -10 to 50 degrees of the camera ax
 
 Prints one JSON line last: ``detect_rate``, ``dlib_nme_mean`` (after), ``detect_rate_before``,
 ``dlib_nme_mean_before``, medians, per-group mean errors (``nme_by_group``: jaw, brows, nose,
-eyes, mouth), timings, load average. ``--save-dir`` keeps the renders and dlib's points.
+eyes, mouth), dlib's systematic offsets and spreads per group in the face's frame for the
+realistic look (``offsets_by_group``, :func:`face_frame_offsets`), timings, load average. ``--save-dir`` keeps the renders and dlib's points.
 """
 
 from __future__ import annotations
@@ -165,6 +166,49 @@ def score(results, truths):
     return sum(r["detected"] for r in results) / max(len(results), 1), errs, by_group
 
 
+def face_frame_offsets(results, truths):
+    """dlib's mean offset from the exact landmarks per group, in the face's own frame.
+
+    Each detected face's errors are expressed along its right axis (outer eye corner 36 to 45)
+    and up axis (perpendicular, towards the brows), in units of that face's eye distance; the
+    per-landmark means over the faces separate a systematic offset (where the head's landmark sits
+    against where dlib, trained on 300-W annotations, puts it) from the spread about it.
+
+    Returns
+    -------
+    dict
+        Group -> ``{"mean_offset": mean length of the per-landmark mean offsets, "right", "up":
+        the group's mean offset components, "spread": mean per-landmark standard deviation (the
+        length of the two axes' deviations), "residual": mean error after removing each
+        landmark's mean offset}``; ``"all"`` has the same for the 68 points.
+    """
+    offs = []
+    for r, g in zip(results, truths):
+        if not r["detected"]:
+            continue
+        p, g = np.asarray(r["points"], dtype=np.float64), np.asarray(g, dtype=np.float64)
+        right = g[45] - g[36]
+        d = np.linalg.norm(right)
+        right /= d
+        up = np.array([right[1], -right[0]])          # image y points down
+        if (g[27] - g[57]) @ up < 0:
+            up = -up
+        e = p - g
+        offs.append(np.stack([e @ right, e @ up], axis=1) / d)
+    if not offs:
+        return {}
+    o = np.array(offs)                                 # (faces, 68, 2)
+    mean, sd = o.mean(axis=0), o.std(axis=0)
+    out = {}
+    for name, idx in list(GROUPS.items()) + [("all", range(68))]:
+        i = list(idx)
+        out[name] = {"mean_offset": round(float(np.linalg.norm(mean[i], axis=1).mean()), 4),
+                     "right": round(float(mean[i, 0].mean()), 4), "up": round(float(mean[i, 1].mean()), 4),
+                     "spread": round(float(np.linalg.norm(sd[i], axis=1).mean()), 4),
+                     "residual": round(float(np.linalg.norm(o[:, i] - mean[i], axis=2).mean()), 4)}
+    return out
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--n", type=int, default=80, help="renders per look")
@@ -214,6 +258,8 @@ def main(argv=None):
     for k, suffix in (("after", ""), ("before", "_before")):
         rate, errs, by_group = score(res[k]["results"], [g for _, g in items[k]])
         out[f"nme_by_group{suffix}"] = by_group
+        if k == "after":
+            out["offsets_by_group"] = face_frame_offsets(res[k]["results"], [g for _, g in items[k]])
         out[f"detect_rate{suffix}"] = round(rate, 4)
         out[f"dlib_nme_mean{suffix}"] = round(float(np.mean(errs)), 4) if errs else None
         out[f"dlib_nme_median{suffix}"] = round(float(np.median(errs)), 4) if errs else None
