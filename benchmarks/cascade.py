@@ -147,6 +147,8 @@ def main(argv=None):
     ap.add_argument("--stages", default="4", help="stage count, or scale,cell,grid;... per stage")
     ap.add_argument("--perturbations", type=int, default=8)
     ap.add_argument("--ridge", type=float, default=None)
+    ap.add_argument("--noise", type=float, default=None,
+                    help="size of the cascade's perturbed training starts (default: train_aam's, 0.04)")
     ap.add_argument("--mirror", action="store_true", help="train on the mirrored images too")
     ap.add_argument("--no-cascade-mirror", action="store_true",
                     help="train the cascade without the mirrored faces (by default it uses them, "
@@ -217,6 +219,8 @@ def _train(args, greys, shapes, result):
 
     stages = parse_stages(args.stages)
     kw = {} if args.ridge is None else {"cascade_ridge": args.ridge}
+    if args.noise is not None:
+        kw["cascade_noise"] = args.noise
     t0 = time.perf_counter()
     c0 = time.process_time()
     model = train_aam(greys, shapes, IBUG68, diagonal=args.diagonal, scales=(0.5, 1.0), n_shape=(5, 15),
@@ -242,6 +246,7 @@ def _train(args, greys, shapes, result):
                           "stages": [[st.scale, st.cell, st.grid] for st in model.cascade.stages]
                           if model.cascade is not None else [],
                           "ridge": casc.get("ridge"),
+                          "noise": casc.get("noise"),
                           # the start recipe (detector-like scale spread), recorded by train_cascade
                           "cascade_starts": getattr(model.cascade, "training", None)}
     return model
