@@ -36,12 +36,16 @@ first N LFPW train faces with the prior taught from their detections, placing th
 LFPW test faces, fraction of points dragged; "annotated face": placed on the detection that
 overlaps the annotation, as after a click): at N = 100, 0.3225 from the prior alone (the earlier
 placement), 0.310 from the prior and the box-placed starts (0.274 on the annotated face); the
-growing mode counts, 0.307 (0.272); the cascade trained from starts perturbed by 0.10 instead
-of 0.04 (:data:`labeler.placement_service.PROJECT_CASCADE_NOISE`), 0.294 (0.256); at N = 50
-0.358 -> 0.342 (0.325 -> 0.310). Tried and left: 16 and 24 cascade perturbations per face
-(0.269 and 0.271 on the annotated face against 0.272, for two and three times the cascade's
-training time), noise 0.07 (0.259) and 0.13 (0.259). The cascade's mirrored faces were already
-on (:func:`aam.training.train_aam`'s default for templates with mirror pairs).
+growing mode counts, 0.307 (0.272); the cascade trained from starts perturbed by 0.07 instead
+of 0.04 (:data:`labeler.placement_service.PROJECT_CASCADE_NOISE`), 0.298 (0.259; 0.10: 0.294
+and 0.256, 0.13: 0.299 and 0.259). This benchmark on IMM frontal chose between them:
+``dragged_fraction_31_plus`` 0.1175 with 0.04, 0.1008 with 0.07, 0.1253 with 0.10 (the
+placement before these changes, on the same ``aam`` code: 0.1412). Tried and left: 16 and 24
+cascade perturbations per face (0.269 and 0.271 on the annotated face against 0.272 at 0.04,
+for two and three times the cascade's training time). The cascade's mirrored faces were already
+on (:func:`aam.training.train_aam`'s default for templates with mirror pairs). Fitting from the
+box-placed starts alone measured about the same as from both (within 0.003 either way on LFPW;
+0.108 against 0.112 on IMM frontal persons 7-12 from a model of persons 1-6).
 
 Group photos (300-W style ``name_1.pts``, ``name_2.pts`` beside ``name.jpg``; see
 :func:`aam.dataset.find_labelled_images`) are labelled face by face: each annotated face is placed

@@ -488,12 +488,14 @@ def project_mode_counts(n_images):
 
 #: size of the perturbed starts the project model's cascade learns from (``cascade_noise`` of
 #: :func:`aam.training.train_aam`, whose default 0.04 matches the shared LFPW start shapes). The
-#: Label tab's starts come from our detector and the project prior, farther off than that: model
+#: Label tab's starts come from our detector and the project prior, farther off than that. Model
 #: on the first 100 LFPW train faces (4 stages, 8 perturbations a face and its mirror), placing
 #: the first 100 LFPW test faces on the detection of the annotated face, fraction of points
-#: dragged 0.272 with 0.04, 0.259 with 0.07, 0.256 with 0.10 (16 perturbations at 0.04: 0.269,
-#: 24: 0.271, for two and three times the cascade's training time)
-PROJECT_CASCADE_NOISE = 0.10
+#: dragged: 0.272 with 0.04, 0.259 with 0.07, 0.256 with 0.10, 0.259 with 0.13 (16 perturbations
+#: at 0.04: 0.269, 24: 0.271, for two and three times the cascade's training time).
+#: ``benchmarks.labelling_effort`` on IMM frontal (31+): 0.1175 with 0.04, 0.1008 with 0.07,
+#: 0.1253 with 0.10; so 0.07
+PROJECT_CASCADE_NOISE = 0.07
 
 
 def train_project_model(images, shapes, template, progress=None, features="igo",
