@@ -97,7 +97,8 @@ MIN_VIEW_S = 0.4
 
 
 def _train_from_paths(paths, shapes, template, service=None, keys=None, max_prior=60, progress=None):
-    """Load the verified images and train the (small) project model; runs in a worker thread.
+    """Load the verified images and train the project model
+    (:func:`.placement_service.train_project_model`); runs in a worker thread.
 
     Verified images that have not yet taught the placement prior (imported annotations, images
     verified in an earlier session) are run through the detector too, up to ``max_prior`` of them.
