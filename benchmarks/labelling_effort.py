@@ -13,6 +13,15 @@ model retrained every ``every`` images, as the app does (:func:`labeler.placemen
 whose mode counts grow with the project: :func:`~labeler.placement_service.project_mode_counts`).
 The baseline is "detector + mean shape only" on the same detections.
 
+Seed data (``--seed FOLDER``, repeatable). The simulated project has seed data
+(:mod:`labeler.seed_data`, File ▸ Seed data in the app): labelled folders its model also learns
+from, e.g. a public set in the same markup. A first model is trained on the seed before the first
+image, and each retrain learns from the seed and the verified faces, every
+:meth:`~labeler.placement_service.RetrainPolicy.retrain_step` images (10, or 10 % of the seed's
+size when larger). The seed must be other data than ``--data`` (refused when it is the same
+folder); the JSON names it (``seed``, ``seed_faces``). Without ``--seed`` the project learns from
+its own images only, the paper's loop.
+
 Picking the face (``face_picks``). On a photo with one annotated face the service places on the
 face it chooses (``"largest"``, as the Label tab). When that is not the annotated face (LFPW:
 a bystander, a poster, a false detection larger than the subject) and a detection overlaps the
@@ -113,12 +122,18 @@ def overlapping_detection(detections, shape):
 
 
 def simulate(items, template, every=10, min_verified=8, threshold=0.05, seconds_per_point=1.5, fitter="best",
-             max_iters=None, log=None, cascade_stages=PROJECT_CASCADE_STAGES, baseline_out=None, picks=True):
+             max_iters=None, log=None, cascade_stages=PROJECT_CASCADE_STAGES, baseline_out=None, picks=True,
+             seed=None):
     """Run the simulation over ``items`` (``aam.dataset.LabelledImage``, one per annotated face) and
     return the summary dict.
 
     ``baseline_out``, a list, receives per face ``(baseline placement, ground truth)``: the
     detector + mean shape start and the annotation in image pixels (for :func:`dlib_effort`).
+
+    ``seed`` (image paths and shapes, :func:`labeler.seed_data.load_seed_items`) is the project's
+    seed data, as the Label tab uses it: a first model is trained on it before the first image,
+    every retrain learns from it too, and retrains come every
+    :meth:`~labeler.placement_service.RetrainPolicy.retrain_step` images.
 
     A single-face image is placed on the face the service picks (what :meth:`PlacementService.detect`
     returns, chosen from :meth:`PlacementService.detect_all`), then, with ``picks`` and when that
@@ -130,12 +145,28 @@ def simulate(items, template, every=10, min_verified=8, threshold=0.05, seconds_
     from labeler.placement_service import PlacementService, RetrainPolicy, free_detections, train_project_model
 
     svc = PlacementService(template, RetrainPolicy(min_verified, every), fitter=fitter, max_iters=max_iters)
+    seed = seed if seed is not None and len(seed[0]) else None
+    svc.n_seed = len(seed[0]) if seed else 0
     images, shapes = [], []
     base_shapes = baseline_out if baseline_out is not None else []
     frac, base_frac, methods, found = [], [], [], []
     retrains, train_s, place_s, face_picks = 0, 0.0, 0.0, 0
     group = {"path": None, "image": None, "detections": None}  # the group photo being labelled
     t0 = time.perf_counter()
+
+    def retrain():
+        nonlocal retrains, train_s
+        tt = time.perf_counter()
+        model = train_project_model(images, shapes, template, cascade_stages=cascade_stages, seed=seed)
+        svc.set_model(model, len(shapes))
+        train_s += time.perf_counter() - tt
+        retrains += 1
+        if log:
+            extra = f" + {svc.n_seed} seed faces" if seed else ""
+            log(f"    retrained on {len(shapes)} faces{extra} in {time.perf_counter() - tt:.1f} s")
+
+    if svc.wants_training(0):  # seed data: a model before the first image, as the Label tab trains one
+        retrain()
     for k, it in enumerate(items):
         n_faces = getattr(it, "n_faces", 1)
         if n_faces > 1 and group["path"] == it.image_path:
@@ -186,13 +217,7 @@ def simulate(items, template, every=10, min_verified=8, threshold=0.05, seconds_
             log(f"[{k + 1}/{len(items)}] {os.path.basename(it.image_path)}{face} {methods[-1]:8s} dragged "
                 f"{dragged.mean():.3f} (baseline {b_dragged.mean():.3f})")
         if svc.wants_training(len(shapes)):
-            tt = time.perf_counter()
-            model = train_project_model(images, shapes, template, cascade_stages=cascade_stages)
-            svc.set_model(model, len(shapes))
-            train_s += time.perf_counter() - tt
-            retrains += 1
-            if log:
-                log(f"    retrained on {len(shapes)} faces in {time.perf_counter() - tt:.1f} s")
+            retrain()
     frac, base_frac = np.array(frac), np.array(base_frac)
     n = template.n_points
     return {
@@ -201,7 +226,8 @@ def simulate(items, template, every=10, min_verified=8, threshold=0.05, seconds_
         "group_photos": len({it.image_path for it in items if getattr(it, "n_faces", 1) > 1}),
         "template": template.name,
         "threshold_x_normalising_distance": threshold,
-        "retrain_every": every,
+        "retrain_every": svc.policy.retrain_step(svc.n_seed),
+        "seed_faces": svc.n_seed,
         "min_verified": min_verified,
         "fitter": fitter,
         "detector": svc.detector_name,
@@ -276,6 +302,8 @@ def main(argv=None):
     ap.add_argument("--no-dlib", action="store_true", help="skip the dlib pre-annotation peer")
     ap.add_argument("--no-face-picks", action="store_true",
                     help="never click an offered face: a placement on another face is dragged point by point")
+    ap.add_argument("--seed", action="append", default=[], metavar="FOLDER",
+                    help="seed data of the simulated project (a labelled folder; repeatable), as File > Seed data")
     a = ap.parse_args(argv)
 
     from aam.dataset import find_labelled_images, guess_template
@@ -287,9 +315,18 @@ def main(argv=None):
     template = get_template(a.template) if a.template else guess_template(items)
     log = None if a.quiet else (lambda m: print(m, file=sys.stderr, flush=True))
     baseline = []
+    seed = None
+    if a.seed:
+        from labeler.seed_data import load_seed_items
+
+        seed = load_seed_items(a.seed, template, log=log)
+        data = os.path.realpath(a.data)
+        if any(os.path.realpath(f) == data for f in a.seed):
+            raise SystemExit("error: --seed must not be the --data folder (the simulated user labels it)")
     out = simulate(items, template, a.every, a.min_verified, a.threshold, a.seconds_per_point, a.fitter, log=log,
-                   cascade_stages=a.cascade_stages, baseline_out=baseline, picks=not a.no_face_picks)
+                   cascade_stages=a.cascade_stages, baseline_out=baseline, picks=not a.no_face_picks, seed=seed)
     out["data"] = os.path.abspath(a.data)
+    out["seed"] = [os.path.abspath(f) for f in a.seed]
     out["fitter"], out["cascade_stages"] = a.fitter, a.cascade_stages
     if not a.no_dlib:
         if template.n_points == 68:

@@ -96,12 +96,13 @@ def own_detection(shape, template):
 MIN_VIEW_S = 0.4
 
 
-def _train_from_paths(paths, shapes, template, service=None, keys=None, max_prior=60, progress=None):
+def _train_from_paths(paths, shapes, template, service=None, keys=None, max_prior=60, progress=None, seed=None):
     """Load the verified images and train the project model
     (:func:`.placement_service.train_project_model`); runs in a worker thread.
 
     Verified images that have not yet taught the placement prior (imported annotations, images
     verified in an earlier session) are run through the detector too, up to ``max_prior`` of them.
+    ``seed`` (image paths and shapes of the project's seed data) is learnt from too.
     """
     images = []
     taught = 0
@@ -119,7 +120,7 @@ def _train_from_paths(paths, shapes, template, service=None, keys=None, max_prio
         if progress:
             progress(len(paths) + int(done * len(paths) / max(total, 1)), 2 * len(paths), message)
 
-    return train_project_model(images, shapes, template, progress=prog)
+    return train_project_model(images, shapes, template, progress=prog, seed=seed)
 
 
 class LabelTab(QWidget):
@@ -168,6 +169,8 @@ class LabelTab(QWidget):
         self._dets = {}        # image path -> every face detected in it (this session)
         self._offer_dets = []  # detections offered on the image shown (no face covers them)
         self._face_seed = {}   # face key -> the detection a face just added is placed from
+        self._seed = ([], [])  # the project's seed data: image paths and shapes (labeler.seed_data)
+        self._retrain_after = False  # the seed changed while a training ran: train again after it
         self._train_disabled = None
         self._placed_at = None  # (image index, time.monotonic()) of the last placement applied
         self._journal_failing = False
@@ -338,6 +341,7 @@ class LabelTab(QWidget):
         self.journal = RecoveryJournal(project.folder)
         self.service = PlacementService(project.template, RetrainPolicy(self.min_spin.value(), self.every_spin.value()),
                                         detector=self.detector)
+        self._load_seed()
         self.editor.set_template(project.template)
         self.group_combo.clear()
         self.group_combo.addItem("(choose a group)", None)
@@ -903,7 +907,8 @@ class LabelTab(QWidget):
         if not force and not self.service.wants_training(n):
             return False
         items = self.project.verified_items()
-        if len(items) < 2:
+        seed = self._seed
+        if len(items) + len(seed[0]) < 2:
             return False
         try:
             import aam.training  # noqa: F401
@@ -917,19 +922,51 @@ class LabelTab(QWidget):
         # a photo with several faces teaches no prior here: its one detection is not every face's
         keys = [self.project.images[self.project.index_of(p)] for p in paths]
         keys = [k if self.project.n_faces(k) == 1 else None for k in keys]
-        t = Task(_train_from_paths, paths, shapes, self.project.template, self.service, keys, parent=self)
-        t.progress.connect(lambda d, tot, m: self.model_label.setText(f"training on {len(items)} images ... {100 * d // max(tot, 1)}%"))
+        what = f"{len(items)} images" + (f" + {len(seed[0])} seed faces" if seed[0] else "")
+        t = Task(_train_from_paths, paths, shapes, self.project.template, self.service, keys, seed=seed, parent=self)
+        t.progress.connect(lambda d, tot, m: self.model_label.setText(f"training on {what} ... {100 * d // max(tot, 1)}%"))
         t.finished.connect(lambda model, n=len(items): self._model_ready(model, n))
         t.failed.connect(lambda m, tb: (self.model_label.setText("training failed"), self.report_error("Project model training failed", m)))
         self._train_task = t.start()
-        self.model_label.setText(f"training on {len(items)} images ...")
+        self.model_label.setText(f"training on {what} ...")
         return True
 
     def _model_ready(self, model, n):
         self.service.set_model(model, n)
-        self.model_label.setText(f"trained on {n} verified images; placements are refined by fitting it")
-        self.status_message.emit(f"Project model trained on {n} images: new placements use it.")
+        seed = f" and {len(self._seed[0])} seed faces" if self._seed[0] else ""
+        self.model_label.setText(f"trained on {n} verified images{seed}; placements are refined by fitting it")
+        self.status_message.emit(f"Project model trained on {n} images{seed}: new placements use it.")
         self.project_model_changed.emit(model)
+        if self._retrain_after:
+            self._retrain_after = False
+            QTimer.singleShot(0, lambda: self.maybe_train(force=True))
+
+    def _load_seed(self):
+        """Read the project's seed data (:mod:`labeler.seed_data`); a problem is shown and the project
+        model then learns from the verified images only."""
+        from .seed_data import load_seed_items, seed_folders
+
+        self._seed = ([], [])
+        folders = seed_folders(self.project)
+        if folders:
+            skipped = []
+            try:
+                self._seed = load_seed_items(folders, self.project.template, log=skipped.append)
+            except ProjectError as e:
+                self.report_error("Seed data unusable", e)
+            if skipped:
+                self.report_error("Some seed annotations were left out", "\n".join(skipped[:20]))
+        self.service.n_seed = len(self._seed[0])
+
+    def seed_data_changed(self):
+        """The project's seed folders changed: read them again and retrain the project model now."""
+        if self.project is None:
+            return False
+        self._load_seed()
+        if self._train_task is not None and self._train_task.running:
+            self._retrain_after = True  # the running training has the old seed; train again when it ends
+            return False
+        return self.maybe_train(force=True)
 
     def set_project_model(self, model, trained_on):
         """Use an externally trained model (e.g. from the Train tab) for placement."""

@@ -18,6 +18,7 @@ from animator.ui.live_dock import LiveDock
 
 from .label_tab import LabelTab
 from .project import PROJECT_FILE, Project, ProjectLockedError, ProjectReadOnlyError, _writable_folder
+from .seed_data import seed_folders, set_seed_folders
 from .train_tab import TrainTab
 from .workers import guarded
 
@@ -186,6 +187,8 @@ class MainWindow(QMainWindow):
         self.recent_menu = f.addMenu("Recent projects")
         self._update_recent_menu()
         self._act(f, "Locate image folder ...", self._locate_images_dialog)
+        self._act(f, "Seed data: add a labelled folder ...", self._seed_folder_dialog)
+        self._act(f, "Seed data: clear", self.clear_seed_data)
         f.addAction(self.label_tab.actions["save"])
         f.addSeparator()
         self._act(f, "Import .pts / .asf files ...", lambda: self._import_dialog("landmarks"))
@@ -375,6 +378,37 @@ class MainWindow(QMainWindow):
                                                   os.path.dirname(self.project.image_root))
         if folder:
             self.locate_images(folder)
+
+    @guarded("Cannot use the seed data")
+    def add_seed_folder(self, folder):
+        """Add a labelled folder (images + ``.pts``/``.asf``) to the project's seed data
+        (:mod:`labeler.seed_data`); the project model retrains with it at once."""
+        if self.project is None:
+            raise WorkbenchError("open a project first")
+        folders = seed_folders(self.project)
+        full = os.path.abspath(folder)
+        if full not in folders:
+            folders.append(full)
+        set_seed_folders(self.project, folders)  # ProjectError naming an unusable folder
+        self.label_tab.seed_data_changed()
+        self.show_status(f"Seed data: {len(folders)} folder(s); the project model is retrained with them.")
+
+    @guarded("Cannot clear the seed data")
+    def clear_seed_data(self):
+        """The project model learns from the project's own verified images only again."""
+        if self.project is None:
+            raise WorkbenchError("open a project first")
+        set_seed_folders(self.project, [])
+        self.label_tab.seed_data_changed()
+        self.show_status("Seed data cleared: the project model learns from this project's images only.")
+
+    def _seed_folder_dialog(self):
+        if self.project is None:
+            return
+        folder = QFileDialog.getExistingDirectory(self, "Labelled folder to seed the project model with",
+                                                  os.path.dirname(self.project.folder))
+        if folder:
+            self.add_seed_folder(folder)
 
     @guarded("Cannot use the trained model")
     def _model_trained(self, model):

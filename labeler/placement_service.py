@@ -63,8 +63,16 @@ class RetrainPolicy:
 
     min_verified: int = 8
     every: int = 10
+    #: with seed data (:mod:`labeler.seed_data`), retrain only after this fraction of the seed's
+    #: size in new verified images, when that is more than :attr:`every`: each retrain learns from
+    #: the whole seed again (about a minute for 800 faces), and ten more faces change little
+    seed_fraction: float = 0.1
 
-    def should_train(self, n_verified, trained_on):
+    def retrain_step(self, n_seed=0):
+        """Newly verified images between retrains: :attr:`every`, or more with a large seed."""
+        return max(self.every, 1, int(round(self.seed_fraction * n_seed)))
+
+    def should_train(self, n_verified, trained_on, n_seed=0, has_model=None):
         """True when a (new) model should be trained.
 
         Parameters
@@ -73,12 +81,17 @@ class RetrainPolicy:
             Verified images now.
         trained_on : int
             Verified images the current model was trained on (0 when there is none).
+        n_seed : int
+            Seed faces the project model also learns from: with any, the first model is trained
+            at once (from the seed alone).
+        has_model : bool, optional
+            Whether there is a model (default: ``trained_on > 0``; a model trained on the seed
+            alone has ``trained_on == 0``).
         """
-        if n_verified < max(self.min_verified, 2):
-            return False
-        if trained_on <= 0:
-            return True
-        return n_verified - trained_on >= max(self.every, 1)
+        has_model = trained_on > 0 if has_model is None else bool(has_model)
+        if not has_model:
+            return n_seed >= 2 or n_verified >= max(self.min_verified, 2)
+        return n_verified - trained_on >= self.retrain_step(n_seed)
 
 
 def centre_placement(template, width, height, reference_shape=None):
@@ -198,6 +211,8 @@ class PlacementService:
         self.prior_and_box_starts = bool(prior_and_box_starts)
         self.model = None
         self.trained_on = 0
+        #: seed faces the project model learns from besides the verified ones (:mod:`labeler.seed_data`)
+        self.n_seed = 0
         self.face = None
         # placements may run in worker threads; OpenCV cascades and the fitter caches are not
         # meant to be shared by concurrent calls
@@ -232,8 +247,9 @@ class PlacementService:
                             start_scales=self.start_scales, face_choice=self.face_choice)
 
     def wants_training(self, n_verified):
-        """Policy check against the current model."""
-        return self.policy.should_train(n_verified, self.trained_on if self.model is not None else 0)
+        """Policy check against the current model (and :attr:`n_seed`)."""
+        return self.policy.should_train(n_verified, self.trained_on if self.model is not None else 0, self.n_seed,
+                                        has_model=self.model is not None)
 
     # -- project placement prior -----------------------------------------------------------
     def learn(self, detection, shape, key=None):
@@ -499,7 +515,7 @@ PROJECT_CASCADE_NOISE = 0.07
 
 
 def train_project_model(images, shapes, template, progress=None, features="igo",
-                        cascade_stages=PROJECT_CASCADE_STAGES, cascade_noise=PROJECT_CASCADE_NOISE):
+                        cascade_stages=PROJECT_CASCADE_STAGES, cascade_noise=PROJECT_CASCADE_NOISE, seed=None):
     """Train the AAM used to refine placements, its mode counts growing with the project.
 
     Parameters
@@ -507,6 +523,9 @@ def train_project_model(images, shapes, template, progress=None, features="igo",
     images : sequence of arrays or paths
     shapes : sequence of (N, 2) arrays
     template : aam.templates.Template
+    seed : (list of str, list of (N, 2) arrays), optional
+        Seed faces (:func:`labeler.seed_data.load_seed_items`: image paths, read one at a time
+        while training, and their shapes) learnt from together with ``images``.
     progress : callable(done, total, message), optional
     features : str
     cascade_stages : int
@@ -524,6 +543,8 @@ def train_project_model(images, shapes, template, progress=None, features="igo",
     """
     from aam.training import train_aam
 
+    if seed is not None and len(seed[0]):
+        images, shapes = list(images) + list(seed[0]), list(shapes) + list(seed[1])
     n_shape, n_app = project_mode_counts(len(images))
     return train_aam(images, shapes, template, n_shape=n_shape, n_appearance=n_app, features=features,
                      progress=progress, cascade_stages=cascade_stages, cascade_noise=cascade_noise)

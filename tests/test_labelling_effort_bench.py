@@ -115,3 +115,39 @@ def test_a_face_the_service_did_not_choose_is_picked_by_a_click(tmp_path):
     assert dragging["dragged_fraction"]["1-10"] == 1.0
     assert picked["dragged_fraction"]["1-10"] < 0.8
     assert picked["baseline_dragged_fraction"]["1-10"] == picked["dragged_fraction"]["1-10"]
+
+
+def test_seed_data_gives_a_model_before_the_first_image(tmp_path, capsys):
+    """With seed data (other persons of IMM) the first faces are refined by a model at once, and
+    need fewer points dragged than the same faces in a project that learns from itself only (which
+    has nothing but the detector and the mean shape for its first three faces)."""
+    import shutil
+
+    from aam.dataset import find_labelled_images
+    from aam.templates import IMM73
+    from labeler.seed_data import load_seed_items
+
+    src = dataset_path("imm_frontal")
+    names = sorted(n[:-4] for n in os.listdir(src) if n.endswith(".jpg"))
+    seed_dir, data_dir = tmp_path / "seed", tmp_path / "data"
+    seed_dir.mkdir()
+    data_dir.mkdir()
+    for n in names:
+        person = int(n.split("_")[0])
+        dst = seed_dir if person <= 6 else data_dir if person >= 11 else None
+        if dst is not None:
+            for ext in (".jpg", ".asf"):
+                shutil.copy(os.path.join(src, n + ext), dst / (n + ext))
+    items = find_labelled_images(data_dir)[:3]
+    seed = load_seed_items([str(seed_dir)], IMM73)
+    assert len(seed[0]) >= 40
+    seeded = simulate(items, IMM73, min_verified=50, seed=seed)
+    alone = simulate(items, IMM73, min_verified=50)
+    assert seeded["seed_faces"] == len(seed[0]) and seeded["retrains"] == 1 and alone["retrains"] == 0
+    assert seeded["dragged_fraction"]["1-10"] < alone["dragged_fraction"]["1-10"] - 0.05, (seeded, alone)
+    # the command line names the seed, and refuses the labelled folder itself as its seed
+    assert main(["--data", str(data_dir), "--limit", "2", "--seed", str(seed_dir), "--quiet", "--no-dlib"]) == 0
+    out = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert out["seed"] == [str(seed_dir)] and out["seed_faces"] == len(seed[0])
+    with pytest.raises(SystemExit, match="must not be the --data folder"):
+        main(["--data", str(data_dir), "--seed", str(data_dir), "--quiet", "--no-dlib"])

@@ -377,3 +377,37 @@ def test_file_menu_exports_the_animation(synth_project, make_window):
     file_menu = next(a.menu() for a in win.menuBar().actions() if a.text().replace("&", "") == "File")
     actions = {a.text(): a for a in file_menu.actions()}
     assert actions["Export animation…"] is win.animator_tab.export_action
+
+
+def test_seed_data_from_the_file_menu_trains_the_project_model(synth_project, make_window, qtbot, tmp_path):
+    """File ▸ Seed data: a labelled folder (IMM faces) gives the project a model before any image
+    is verified; the Label tab says what it was trained on; an unusable folder is reported and
+    changes nothing; clearing goes back to the project's own images."""
+    import shutil
+
+    from labeler.seed_data import seed_folders
+    from tests.conftest import dataset_path
+
+    src = dataset_path("imm_frontal")
+    seed = tmp_path / "imm_seed"
+    seed.mkdir()
+    for n in sorted(n for n in os.listdir(src) if n.endswith(".jpg"))[:10]:
+        shutil.copy(os.path.join(src, n), seed / n)
+        shutil.copy(os.path.join(src, n[:-4] + ".asf"), seed / (n[:-4] + ".asf"))
+    w = make_window(synth_project.folder, auto_train=True)
+    lt = w.label_tab
+    assert lt.service.model is None
+    menu = [a.text() for a in w.menuBar().actions()[0].menu().actions()]
+    assert "Seed data: add a labelled folder ..." in menu and "Seed data: clear" in menu
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    w.add_seed_folder(str(empty))
+    assert any("seed data" in m for _, m in w.errors) and seed_folders(w.project) == []
+    w.add_seed_folder(str(seed))
+    assert seed_folders(w.project) == [str(seed)] and lt.service.n_seed == 10
+    qtbot.waitUntil(lambda: lt.service.model is not None, timeout=240000)
+    assert lt.model_label.text().startswith("trained on 0 verified images and 10 seed faces")
+    shot(w, "seed_data_trained.png")
+    assert Project.open(synth_project.folder).settings["seed_data"] == [str(seed)]
+    w.clear_seed_data()
+    assert seed_folders(w.project) == [] and lt.service.n_seed == 0

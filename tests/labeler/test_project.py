@@ -251,6 +251,10 @@ def test_retrain_policy():
     assert not p.should_train(4, 0)
     assert p.should_train(5, 0)
     assert not p.should_train(7, 5) and p.should_train(8, 5)
+    # seed data: a first model at once, from the seed alone; then retrains every 10 % of the seed
+    assert p.should_train(0, 0, n_seed=330) and not p.should_train(0, 0, n_seed=330, has_model=True)
+    assert p.retrain_step(330) == 33 and p.retrain_step(20) == 3
+    assert not p.should_train(32, 0, n_seed=330, has_model=True) and p.should_train(33, 0, n_seed=330, has_model=True)
 
 
 def test_no_face_falls_back_to_centre():
