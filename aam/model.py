@@ -318,7 +318,7 @@ class AAM:
         """Raise :class:`~aam.errors.ModelError` (naming the choices) unless :meth:`fit` can run ``fitter``.
 
         Besides :attr:`fitters`, ``'best'`` and ``'quickest'``, a model with a cascade of K stages
-        runs ``'cascade:k'`` (its first k < K stages alone: the fast configuration, e.g.
+        runs ``'cascade:k'`` (its first k <= K stages alone: the fast configuration, e.g.
         ``'cascade:3'`` of the default four).
         """
         self._parse_fitter(fitter)
@@ -329,13 +329,13 @@ class AAM:
         fitter = self.resolve_fitter(fitter)
         name, _, stages = str(fitter).partition(":")
         if stages and name == "cascade" and self.cascade is not None:
-            if not stages.isdigit() or not 1 <= int(stages) < len(self.cascade):
+            if not stages.isdigit() or not 1 <= int(stages) <= len(self.cascade):
                 raise ModelError(f"fitter {fitter!r}: this model's cascade has {len(self.cascade)} stages; "
-                                 f"'cascade:k' runs the first k, 1 <= k < {len(self.cascade)}")
+                                 f"'cascade:k' runs the first k, 1 <= k <= {len(self.cascade)}")
             return True, None, int(stages)
         if fitter not in self.fitters:
             extra = "" if self.cascade is not None else " (cascade fitters need a model trained with cascade_stages)"
-            more = f", cascade:1 to cascade:{len(self.cascade) - 1}" if self.cascade is not None and len(self.cascade) > 1 else ""
+            more = f", cascade:1 to cascade:{len(self.cascade)}" if self.cascade is not None else ""
             raise ModelError(f"unknown fitter {fitter!r}; this model has {', '.join(self.fitters)}{more}{extra}")
         if fitter in FITTERS:
             return False, fitter, None

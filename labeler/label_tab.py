@@ -939,7 +939,7 @@ class LabelTab(QWidget):
         self.project_model_changed.emit(model)
         if self._retrain_after:
             self._retrain_after = False
-            QTimer.singleShot(0, lambda: self.maybe_train(force=True))
+            QTimer.singleShot(0, self.seed_data_changed)  # the seed changed during this training
 
     def _load_seed(self):
         """Read the project's seed data (:mod:`labeler.seed_data`); a problem is shown and the project
@@ -965,6 +965,11 @@ class LabelTab(QWidget):
         self._load_seed()
         if self._train_task is not None and self._train_task.running:
             self._retrain_after = True  # the running training has the old seed; train again when it ends
+            return False
+        if not self._seed[0] and len(self.project.verified_items()) < 2:
+            # the model came from the seed alone: without it there is nothing to learn from yet
+            self.service.set_model(None, 0)
+            self.model_label.setText("none yet")
             return False
         return self.maybe_train(force=True)
 

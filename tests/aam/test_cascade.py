@@ -69,8 +69,9 @@ def test_cascade_then_aam_and_fit_options(cascade_model):
     # the same first stages by name (what --fitter cascade:K and the photo chain take)
     two = model.fit(images[0], start, fitter="cascade:2")
     assert np.allclose(two.shape, model.fit(images[0], start, fitter="cascade", cascade_stages=2).shape)
-    for bad in ("cascade:3", "cascade:0", "cascade:x"):
-        with pytest.raises(ModelError, match="first k, 1 <= k < 3"):
+    assert np.allclose(model.fit(images[0], start, fitter="cascade:3").shape, quiet.shape)  # all of them
+    for bad in ("cascade:4", "cascade:0", "cascade:x"):
+        with pytest.raises(ModelError, match="first k, 1 <= k <= 3"):
             model.fit(images[0], start, fitter=bad)
     with pytest.raises(ModelError, match="runs 2 cascade stages"):
         model.fit(images[0], start, fitter="cascade:2", cascade_stages=1)
@@ -78,7 +79,7 @@ def test_cascade_then_aam_and_fit_options(cascade_model):
     from labeler.cli import fitter_name
 
     assert FacePipeline(model, fitter="cascade:2").fitter == "cascade:2"
-    with pytest.raises(ModelError, match="cascade:1 to cascade:2"):
+    with pytest.raises(ModelError, match="cascade:1 to cascade:3"):
         FacePipeline(model, fitter="cascade+cascade")
     assert fitter_name("cascade:3") == "cascade:3"
     with pytest.raises(argparse.ArgumentTypeError, match="unknown fitter 'cascade:'"):

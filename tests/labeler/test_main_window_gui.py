@@ -411,3 +411,5 @@ def test_seed_data_from_the_file_menu_trains_the_project_model(synth_project, ma
     assert Project.open(synth_project.folder).settings["seed_data"] == [str(seed)]
     w.clear_seed_data()
     assert seed_folders(w.project) == [] and lt.service.n_seed == 0
+    # nothing verified to learn from: the seed's model goes (also when a training was running)
+    qtbot.waitUntil(lambda: lt.service.model is None and lt.model_label.text() == "none yet", timeout=240000)
