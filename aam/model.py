@@ -34,7 +34,8 @@ def keep_detail(level_fitter, start):
     every point freely) first projects the start onto the model and loses that remainder. On LFPW
     test (shared starts, the 4-stage cascade) the one Wiberg iteration after the cascade lowered
     the correlation of the fitted eyelid openings with the annotation from 0.69 to 0.55; keeping
-    the remainder keeps 0.70 and lowers the mean NME further (0.0375 -> 0.0367).
+    the remainder keeps 0.71 and lowers the best fitter's mean NME (``benchmarks.cascade``:
+    0.0346 -> 0.0338).
 
     Parameters
     ----------
