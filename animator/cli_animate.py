@@ -64,8 +64,16 @@ def add_parser(subparsers):
     return p
 
 
-def _solver_from_args(args, width, height):
-    """The solver and head of the command's options (:func:`animator.solve.factory.make_solver`)."""
+def solver_from_args(args, width, height):
+    """The solver and head of the command's parsed options (:func:`animator.solve.factory.make_solver`).
+
+    Public so that what measures "what ``animate`` gives" (``benchmarks.weights_photos``) maps the
+    same options the same way.
+
+    Returns
+    -------
+    (solver, head or None)
+    """
     from animator.solve.factory import make_solver
 
     return make_solver(width, height, db=args.db, model_path=args.model, smoothing=args.smoothing, alpha=args.alpha,
@@ -152,7 +160,7 @@ def run(args):
                 break
             if face is None:
                 h, w = frame.image.shape[:2]
-                solver, head = _solver_from_args(args, w, h)
+                solver, head = solver_from_args(args, w, h)
                 face = FacePipeline(model, solver=solver, detector=RotationInvariantDetector(max_roll_deg=90),
                                     fitter=args.fitter, max_iters=args.max_iters, start_scales=args.start_scales,
                                     face_choice=args.face, calibrate_first=args.calibrate_first)

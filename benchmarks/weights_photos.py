@@ -40,12 +40,12 @@ def log(msg):
 
 def animate_solver():
     """The ``animate`` command's default weight solver (its own factory, with its defaults)."""
-    from animator.cli_animate import add_parser, _solver_from_args
+    from animator.cli_animate import add_parser, solver_from_args
 
     ap = argparse.ArgumentParser()
     add_parser(ap.add_subparsers())
     args = ap.parse_args(["animate", "model.aam", "source", "--out", "unused.csv"])
-    solver, _ = _solver_from_args(args, 640, 480)  # the size only matters for --pose-aware
+    solver, _ = solver_from_args(args, 640, 480)  # the size only matters for --pose-aware
     return solver
 
 
