@@ -6,12 +6,23 @@ placement code (:class:`labeler.placement_service.PlacementService`): each image
 detection; refined by the project model once there is one: the same
 :class:`animator.face_pipeline.FacePipeline` as ``aam-workbench fit``, fitted from the prior and
 from the ``fit`` command's box-placed starts, the lowest cost kept, see
-:meth:`PlacementService.place`); every point farther than ``threshold`` x the template's
-normalising distance (outer eye corners) from the ground truth counts as dragged and is set to
-the ground truth; the others stay where they were placed; the image is then verified and the
-model retrained every ``every`` images, as the app does (:func:`labeler.placement_service.train_project_model`,
+:meth:`PlacementService.place`); the user then drags points until every point is within
+``threshold`` x the template's normalising distance (outer eye corners) of the ground truth; the
+image is then verified and the model retrained every ``every`` images, as the app does (:func:`labeler.placement_service.train_project_model`,
 whose mode counts grow with the project: :func:`~labeler.placement_service.project_mode_counts`).
 The baseline is "detector + mean shape only" on the same detections.
+
+Dragging (:func:`labeler.drag_follow.drags_to_correct`). Once there is a project model the Label
+tab's "Points follow drags" is on (its default): while the user drags a point, the points they
+have not placed yet follow it by the model's and the project's past corrections
+(:class:`labeler.drag_follow.DragFollow`, learnt from each verified face's placement ->
+verified shape, :meth:`PlacementService.learn_correction`). The simulated user drags the point
+farthest off onto the ground truth, the others follow, and so on until every point is within the
+threshold (``--drag-order index``: the first off point in template order instead). Every drag
+counts as one dragged point. ``--no-follow`` (and the faces placed before the first model):
+every point farther than the threshold is dragged, the others stay where they were placed (the
+figures before following existed). The baseline and dlib's figure count every far point, as
+without following (dlib's imglab has none).
 
 Seed data (``--seed FOLDER``, repeatable). The simulated project has seed data
 (:mod:`labeler.seed_data`, File ▸ Seed data in the app): labelled folders its model also learns
@@ -123,7 +134,7 @@ def overlapping_detection(detections, shape):
 
 def simulate(items, template, every=10, min_verified=8, threshold=0.05, seconds_per_point=1.5, fitter="best",
              max_iters=None, log=None, cascade_stages=PROJECT_CASCADE_STAGES, baseline_out=None, picks=True,
-             seed=None):
+             seed=None, follow=True, drag_order="worst"):
     """Run the simulation over ``items`` (``aam.dataset.LabelledImage``, one per annotated face) and
     return the summary dict.
 
@@ -142,6 +153,7 @@ def simulate(items, template, every=10, min_verified=8, threshold=0.05, seconds_
     on :func:`overlapping_detection` among every face detected in the image (run once per image).
     """
     from animator.face_pipeline import choose_face
+    from labeler.drag_follow import drags_to_correct
     from labeler.placement_service import PlacementService, RetrainPolicy, free_detections, train_project_model
 
     svc = PlacementService(template, RetrainPolicy(min_verified, every), fitter=fitter, max_iters=max_iters)
@@ -200,13 +212,15 @@ def simulate(items, template, every=10, min_verified=8, threshold=0.05, seconds_
         placed = res.shape if res is not None else base
         face_picks += picked
         d = template.normalising_distance(gt)
-        dragged = np.linalg.norm(placed - gt, axis=1) > threshold * d
+        # the Label tab's "points follow drags" is on while there is a project model
+        follower = svc.drag_follow() if follow and res is not None else None
+        dragged, verified = drags_to_correct(placed, gt, threshold * d, follower, drag_order)
         b_dragged = np.linalg.norm(base - gt, axis=1) > threshold * d
-        verified = placed.copy()
-        verified[dragged] = gt[dragged]
         images.append(img)
         shapes.append(verified)
         svc.learn(det, verified)  # the verified image joins the project's placement prior, as in the app
+        if res is not None and res.method == "model":
+            svc.learn_correction(placed, verified)  # as the Label tab does when the face is verified
         frac.append(dragged.mean())
         base_frac.append(b_dragged.mean())
         methods.append(res.method if res is not None else ("detector" if det is not None else "centre"))
@@ -230,6 +244,8 @@ def simulate(items, template, every=10, min_verified=8, threshold=0.05, seconds_
         "seed_faces": svc.n_seed,
         "min_verified": min_verified,
         "fitter": fitter,
+        "follow": bool(follow),
+        "drag_order": drag_order,
         "detector": svc.detector_name,
         "faces_found": round(float(np.mean(found)), 4) if found else 0.0,
         "face_picks": face_picks,
@@ -302,6 +318,12 @@ def main(argv=None):
     ap.add_argument("--no-dlib", action="store_true", help="skip the dlib pre-annotation peer")
     ap.add_argument("--no-face-picks", action="store_true",
                     help="never click an offered face: a placement on another face is dragged point by point")
+    ap.add_argument("--no-follow", action="store_true",
+                    help="points do not follow a dragged point: every point off by more than the threshold "
+                         "is dragged (the Label tab with 'Points follow drags' off)")
+    ap.add_argument("--drag-order", choices=("worst", "index"), default="worst",
+                    help="with following, which point the simulated user drags next: the farthest off "
+                         "(default) or the first in template order")
     ap.add_argument("--seed", action="append", default=[], metavar="FOLDER",
                     help="seed data of the simulated project (a labelled folder; repeatable), as File > Seed data")
     a = ap.parse_args(argv)
@@ -324,7 +346,8 @@ def main(argv=None):
         if any(os.path.realpath(f) == data for f in a.seed):
             raise SystemExit("error: --seed must not be the --data folder (the simulated user labels it)")
     out = simulate(items, template, a.every, a.min_verified, a.threshold, a.seconds_per_point, a.fitter, log=log,
-                   cascade_stages=a.cascade_stages, baseline_out=baseline, picks=not a.no_face_picks, seed=seed)
+                   cascade_stages=a.cascade_stages, baseline_out=baseline, picks=not a.no_face_picks, seed=seed,
+                   follow=not a.no_follow, drag_order=a.drag_order)
     out["data"] = os.path.abspath(a.data)
     out["seed"] = [os.path.abspath(f) for f in a.seed]
     out["fitter"], out["cascade_stages"] = a.fitter, a.cascade_stages

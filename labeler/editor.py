@@ -111,6 +111,10 @@ class LandmarkEditor(QWidget):
         self._face_items = []
         #: True while the next left drag draws a face box (:meth:`start_face_box`)
         self.box_mode = False
+        #: Callable returning the :class:`labeler.drag_follow.DragFollow` that moves the points
+        #: the user has not placed along with a dragged one, or ``None`` (no following). Ctrl
+        #: while dragging moves the grabbed points alone.
+        self.follow_source = None
 
         self.view = pg.GraphicsView(self)
         self.view.setFocusPolicy(Qt.StrongFocus)
@@ -476,7 +480,8 @@ class LandmarkEditor(QWidget):
                     self.set_selection((self._sel | {hit}) if ev.modifiers() & Qt.ShiftModifier else [hit])
                 pts = self.doc.points
                 idx = np.array(sorted(i for i in self._sel if np.isfinite(pts[i, 0])), dtype=np.int64)
-                self._drag = {"mode": "move", "idx": idx, "start": pts[idx].copy(), "origin": np.array([p0.x(), p0.y()])}
+                self._drag = {"mode": "move", "idx": idx, "start": pts[idx].copy(), "origin": np.array([p0.x(), p0.y()]),
+                              "follow": None if ev.modifiers() & Qt.ControlModifier else self._follow_plan(pts, idx)}
             else:
                 self._drag = {"mode": "band", "mods": ev.modifiers()}
         if self._drag is None:
@@ -484,14 +489,16 @@ class LandmarkEditor(QWidget):
         if self._drag["mode"] == "move":
             p = self.vb.mapToView(ev.pos())
             delta = np.array([p.x(), p.y()]) - self._drag["origin"]
-            new = self._drag["start"] + delta
-            self.doc.set_points_live(self._drag["idx"], new)
+            idx, old, new = self._drag_targets(self._drag, delta)
+            self.doc.set_points_live(idx, new)
             if ev.isFinish():
                 d, self._drag = self._drag, None
                 if np.any(delta != 0):
                     n = len(d["idx"])
-                    self.stack.push(MovePointsCommand(self.doc, d["idx"], d["start"], new,
-                                                      "Move point" if n == 1 else f"Move {n} points"))
+                    text = "Move point" if n == 1 else f"Move {n} points"
+                    if len(idx) > n:
+                        text += f" ({len(idx) - n} followed)"
+                    self.stack.push(MovePointsCommand(self.doc, idx, old, new, text, pin=d["idx"]))
                     self._report_selection()
         elif self._drag["mode"] == "face":
             self.vb.updateScaleBox(ev.buttonDownPos(), ev.pos())
@@ -517,6 +524,33 @@ class LandmarkEditor(QWidget):
                     self.set_selection(self._sel | inside)
                 else:
                     self.set_selection(inside)
+
+    def _follow_plan(self, pts, idx):
+        """What follows a drag of the points ``idx`` of the shape ``pts``: ``None`` when nothing
+        does (no follow source, no model, an incomplete shape), else the free points, their start
+        positions and the gain from the dragged points' displacement (pinned and locked points
+        stay, see :meth:`labeler.drag_follow.DragFollow.gain`)."""
+        follow = self.follow_source() if self.follow_source is not None else None
+        if follow is None or not len(idx):
+            return None
+        fixed = self.doc.pinned | self.doc.locked
+        fixed[idx] = True
+        free, fixed_idx, K = follow.gain(pts, fixed)
+        if not len(free):
+            return None
+        moving = np.isin(fixed_idx, idx)  # the dragged rows of the displacement; pinned ones stay
+        return {"free": free, "free_start": pts[free].copy(), "K": K[:, np.repeat(moving, 2)]}
+
+    def _drag_targets(self, drag, delta):
+        """``(indices, old positions, new positions)`` of the points a drag by ``delta`` moves."""
+        new = drag["start"] + delta
+        plan = drag["follow"]
+        if plan is None:
+            return drag["idx"], drag["start"], new
+        disp = np.tile(delta, len(drag["idx"]))
+        followed = plan["free_start"] + (plan["K"] @ disp).reshape(-1, 2)
+        return (np.concatenate([drag["idx"], plan["free"]]), np.vstack([drag["start"], plan["free_start"]]),
+                np.vstack([new, followed]))
 
     def _finish_face_box(self, a_scene, b_scene):
         """Emit :attr:`face_box_drawn` for a drag from ``a_scene`` to ``b_scene`` (clipped to the image)."""
@@ -701,7 +735,8 @@ class LandmarkEditor(QWidget):
         new = np.asarray(shape, dtype=np.float64).copy()
         lk = self.doc.locked & np.isfinite(self.doc.points[:, 0])
         new[lk] = self.doc.points[lk]
-        self.stack.push(ReplaceShapeCommand(self.doc, new, None, status, text))
+        # a new placement: none of its points was placed by the user, all follow drags again
+        self.stack.push(ReplaceShapeCommand(self.doc, new, None, status, text, pinned=np.zeros(len(new), bool)))
 
     # ------------------------------------------------------------------ view
     def fit_to_window(self):

@@ -20,7 +20,7 @@ import time
 import numpy as np
 from PySide6.QtCore import QSettings, Qt, QTimer, Signal
 from PySide6.QtGui import QUndoGroup, QUndoStack
-from PySide6.QtWidgets import (QComboBox, QFormLayout, QGroupBox, QHBoxLayout, QLabel, QPushButton, QSpinBox,
+from PySide6.QtWidgets import (QCheckBox, QComboBox, QFormLayout, QGroupBox, QHBoxLayout, QLabel, QPushButton, QSpinBox,
                                QSplitter, QUndoView, QVBoxLayout, QWidget)
 
 from aam.errors import ImageLoadError, ProjectError, WorkbenchError
@@ -156,6 +156,7 @@ class LabelTab(QWidget):
         self.current_face = 1
         self.image = None
         self.docs = {}  # face key (image path, "path#2" for a second face) -> (AnnotationDoc, QUndoStack)
+        self._placements = {}
         self.async_placement = True
         self.auto_train = True
         self.recovery_policy = "restore"  # "restore", "discard" or "ask" (calls ask_restore(list of images))
@@ -244,9 +245,16 @@ class LabelTab(QWidget):
         self.every_spin.setValue(int(self.settings.value("placement/every", 10)))
         self.min_spin.valueChanged.connect(self._policy_changed)
         self.every_spin.valueChanged.connect(self._policy_changed)
+        self.follow_check = QCheckBox("Points follow drags")
+        self.follow_check.setToolTip(
+            "While you drag a point, the points you have not moved yet follow it the way the project "
+            "model and your earlier corrections say they are off (Ctrl+drag moves the point alone)")
+        self.follow_check.setChecked(str(self.settings.value("placement/follow", "true")).lower() == "true")
+        self.follow_check.toggled.connect(lambda on: self.settings.setValue("placement/follow", bool(on)))
         ml.addRow(self.model_label)
         ml.addRow("Train after verified", self.min_spin)
         ml.addRow("Retrain every", self.every_spin)
+        ml.addRow(self.follow_check)
 
         sl.addWidget(self.name_label)
         face_row = QHBoxLayout()
@@ -281,6 +289,7 @@ class LabelTab(QWidget):
         lay.addWidget(split)
 
         self.actions = make_actions(self, self._handlers(), self.settings, editor_widget=self.editor)
+        self.editor.follow_source = self.drag_follow
 
         self.autosave_timer = QTimer(self)
         self.autosave_timer.timeout.connect(self.autosave)
@@ -336,6 +345,7 @@ class LabelTab(QWidget):
         self.project = project
         self.model_label.setText("none yet")  # a model of the previous project is not this one's
         self._dets, self._offer_dets, self._face_seed = {}, [], {}
+        self._placements = {}  # face key -> the project model's placement (a correction once verified)
         self._placed_at = None
         self._journal_failing = False
         self.journal = RecoveryJournal(project.folder)
@@ -717,6 +727,10 @@ class LabelTab(QWidget):
             if self.current != i or d is not doc:
                 return  # the user moved on; the placement is stale
             self.editor.place_all(res.shape, status="auto", text=text)
+            if res.method == "model":
+                self._placements[key] = d.points  # with its locked points, as shown
+            else:
+                self._placements.pop(key, None)
             self._placed_at = (i, time.monotonic())
             self._refresh_faces()
             self.status_message.emit(res.message)
@@ -772,9 +786,22 @@ class LabelTab(QWidget):
         if doc.status != "verified":
             stack.push(SetStatusCommand(doc, "verified"))
         self.save_current()
-        self.service.learn_key(doc.record().key, doc.points)  # teaches the project's placement prior
+        key = doc.record().key
+        self.service.learn_key(key, doc.points)  # teaches the project's placement prior
+        placed = self._placements.pop(key, None)
+        if placed is not None:  # how this placement was corrected teaches the drags to follow
+            self.service.learn_correction(placed, doc.points, key)
         self.maybe_train()
         return True
+
+    def drag_follow(self):
+        """What moves the points the user has not placed along with a dragged one (the editor's
+        :attr:`~labeler.editor.LandmarkEditor.follow_source`): the project model's
+        :class:`~labeler.drag_follow.DragFollow`, or ``None`` when "Points follow drags" is off or
+        there is no project model yet."""
+        if self.service is None or not self.follow_check.isChecked():
+            return None
+        return self.service.drag_follow()
 
     def placement_running(self):
         """True while a placement for the image shown is being computed."""

@@ -218,6 +218,8 @@ class PlacementService:
         # meant to be shared by concurrent calls
         self._lock = threading.RLock()
         self._examples = {}
+        self._corrections = {}
+        self._follow = None  # the DragFollow of the current model and corrections (built on demand)
         self._detections = {}
         self.min_examples = 3
         self.detector = detector if detector is not None else RotationInvariantDetector(**PHOTO_DETECTOR)
@@ -236,6 +238,7 @@ class PlacementService:
             raise ModelError(f"model has {model.n_points} points, the project template {self.template.n_points}")
         with self._lock:
             self.model = model
+            self._follow = None
             self.trained_on = int(trained_on) if model is not None else 0
             self.face = None if model is None else self.make_face_pipeline(model)
 
@@ -276,6 +279,41 @@ class PlacementService:
         with self._lock:
             self._examples[key if key is not None else f"#{len(self._examples)}"] = q
         return True
+
+    def learn_correction(self, placed, verified, key=None):
+        """Remember how the user corrected a placement (``placed`` -> ``verified``), so that drags
+        on later faces move the other points the way this project's placements tend to be wrong
+        (:class:`labeler.drag_follow.DragFollow`). Returns whether it was kept (complete shapes only)."""
+        from .drag_follow import DragFollow
+
+        placed = np.asarray(placed, dtype=np.float64)
+        if placed.shape != (self.template.n_points, 2):
+            return False
+        v = DragFollow.correction_vector_for(self.template, placed, verified)
+        if v is None:
+            return False
+        with self._lock:
+            self._corrections[key if key is not None else f"#{len(self._corrections)}"] = v
+            self._follow = None
+        return True
+
+    @property
+    def n_corrections(self):
+        """Corrections learnt by :meth:`learn_correction`."""
+        return len(self._corrections)
+
+    def drag_follow(self):
+        """The :class:`labeler.drag_follow.DragFollow` of the project model and the corrections
+        learnt so far, or ``None`` while there is no project model."""
+        from .drag_follow import DragFollow
+
+        with self._lock:
+            if self.model is None:
+                return None
+            if self._follow is None:
+                corr = np.array(list(self._corrections.values())) if self._corrections else None
+                self._follow = DragFollow(self.model.levels[-1].shape_model, self.template, corr)
+            return self._follow
 
     def learn_key(self, key, shape):
         """:meth:`learn` with the detection cached by :meth:`place` for ``key`` (``False`` if none)."""

@@ -80,7 +80,9 @@ SHORTCUTS = (
 
 #: Mouse gestures, shown in the help overlay (not actions).
 MOUSE_HELP = (
-    ("Left drag on a point", "Move it (or the whole selection when it is selected)"),
+    ("Left drag on a point", "Move it (or the whole selection when it is selected); with 'Points follow "
+                             "drags' on, the points you have not moved yet follow it"),
+    ("Ctrl + left drag on a point", "Move it alone (nothing follows)"),
     ("Left drag on empty space", "Rubber-band select (Shift adds, Ctrl toggles)"),
     ("Click a point", "Select it (Shift adds, Ctrl toggles); double-click selects its group"),
     ("Click a face box", "Edit that face (solid box); label a detected face (dashed box)"),

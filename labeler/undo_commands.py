@@ -32,6 +32,9 @@ class AnnotationDoc(QObject):
         self._rec = record.copy()
         if self._rec.locked is None:
             self._rec.locked = np.zeros(len(self._rec.points), bool)
+        # points the user dragged since the last whole-shape placement: they no longer follow
+        # other drags (labeler.drag_follow); an editing aid, not saved with the annotation
+        self._pinned = np.zeros(len(self._rec.points), bool)
 
     # -- read ------------------------------------------------------------------------------
     @property
@@ -53,6 +56,11 @@ class AnnotationDoc(QObject):
     def locked(self):
         """``(N,)`` bool locks (a copy)."""
         return self._rec.locked.copy()
+
+    @property
+    def pinned(self):
+        """``(N,)`` bool: points dragged by the user since the last placement (a copy)."""
+        return self._pinned.copy()
 
     @property
     def status(self):
@@ -103,6 +111,10 @@ class AnnotationDoc(QObject):
         self._rec.locked[idx] = np.asarray(flags, dtype=bool)
         self.changed.emit(idx)
 
+    def set_pinned(self, pinned):
+        """Replace the :attr:`pinned` mask."""
+        self._pinned = np.asarray(pinned, dtype=bool).copy()
+
     def set_state(self, state):
         """Restore a :meth:`state` snapshot."""
         pts, vis, status = state
@@ -129,10 +141,11 @@ class MovePointsCommand(QUndoCommand):
     """Move some points from ``old`` to ``new`` positions.
 
     ``merge=True`` marks an arrow-key nudge: consecutive nudges of the same points merge into one
-    undo step.
+    undo step. ``pin`` (indices) are the points the user dragged (the others of ``idx`` followed
+    them): they become :attr:`AnnotationDoc.pinned`, and undo restores the earlier pins.
     """
 
-    def __init__(self, doc, idx, old, new, text="Move point", merge=False):
+    def __init__(self, doc, idx, old, new, text="Move point", merge=False, pin=None):
         super().__init__(text)
         self.doc = doc
         self.idx = np.asarray(idx, dtype=np.int64).copy()
@@ -140,6 +153,10 @@ class MovePointsCommand(QUndoCommand):
         self.new = np.asarray(new, dtype=np.float64).reshape(-1, 2).copy()
         self.old_vis = doc.visibility[self.idx]
         self.merge = merge
+        self.old_pinned = doc.pinned
+        self.new_pinned = self.old_pinned.copy()
+        if pin is not None:
+            self.new_pinned[np.asarray(pin, dtype=np.int64)] = True
 
     def id(self):  # noqa: A003 (Qt API name)
         return NUDGE_ID if self.merge else -1
@@ -151,9 +168,11 @@ class MovePointsCommand(QUndoCommand):
         return True
 
     def redo(self):
+        self.doc.set_pinned(self.new_pinned)
         self.doc.set_points(self.idx, self.new)
 
     def undo(self):
+        self.doc.set_pinned(self.old_pinned)
         self.doc.set_points(self.idx, self.old)
         self.doc.set_visibility(self.idx, self.old_vis)
 
@@ -193,12 +212,19 @@ class SetLockedCommand(QUndoCommand):
 
 
 class ReplaceShapeCommand(QUndoCommand):
-    """Replace the whole shape at once (place all, re-place, mirror, clear) - one undo step."""
+    """Replace the whole shape at once (place all, re-place, mirror, clear) - one undo step.
 
-    def __init__(self, doc, new_points, new_visibility=None, new_status=None, text="Place all points"):
+    ``pinned`` replaces :attr:`AnnotationDoc.pinned` (``None`` keeps it; a new placement passes
+    no pins: its points all follow drags again).
+    """
+
+    def __init__(self, doc, new_points, new_visibility=None, new_status=None, text="Place all points",
+                 pinned=None):
         super().__init__(text)
         self.doc = doc
         self.old = doc.state()
+        self.old_pinned = doc.pinned
+        self.new_pinned = self.old_pinned if pinned is None else np.asarray(pinned, dtype=bool).copy()
         pts = np.asarray(new_points, dtype=np.float64).copy()
         if new_visibility is None:
             vis = self.old[1].copy()
@@ -209,9 +235,11 @@ class ReplaceShapeCommand(QUndoCommand):
         self.new = (pts, vis, new_status or self.old[2])
 
     def redo(self):
+        self.doc.set_pinned(self.new_pinned)
         self.doc.set_state(self.new)
 
     def undo(self):
+        self.doc.set_pinned(self.old_pinned)
         self.doc.set_state(self.old)
 
 

@@ -158,3 +158,48 @@ def test_click_places_selected_unlabelled_point(editor):
     assert doc.visibility[20] == 2 and editor.selection() == [21]
     stack.undo()
     assert np.isnan(doc.points[20]).all()
+
+
+def test_points_follow_a_drag_and_dragged_points_stay(editor, tmp_path):
+    """'Points follow drags': the unplaced points move with a dragged one (one undo step); points
+    the user dragged stay put on later drags; Ctrl+drag moves the point alone; a new placement
+    lets every point follow again."""
+    from PySide6.QtCore import Qt
+
+    from labeler.drag_follow import DragFollow
+
+    from .test_drag_follow import _shape_model
+
+    doc, stack = editor.doc, editor.stack
+    editor.follow_source = lambda: DragFollow(_shape_model(), IMM73)
+    before = doc.points
+    drag(editor, before[40], before[40] + [12, -8])
+    after = doc.points
+    np.testing.assert_allclose(after[40], before[40] + [12, -8], atol=1.0)
+    moved = np.linalg.norm(after - before, axis=1)
+    assert np.median(moved) > 2.0  # the others followed the drag
+    assert stack.count() == 1 and "followed" in stack.text(0)
+    assert doc.pinned[40] and doc.pinned.sum() == 1
+    editor.grab().save(str(tmp_path / "drag_follow.png"))
+    stack.undo()
+    np.testing.assert_array_equal(doc.points, before)
+    assert not doc.pinned.any()
+    stack.redo()
+    # a second drag elsewhere: the dragged point 40 stays where the user put it
+    p40 = doc.points[40]
+    drag(editor, doc.points[10], doc.points[10] + [-10, 6])
+    np.testing.assert_array_equal(doc.points[40], p40)
+    assert doc.pinned[[10, 40]].all()
+    # Ctrl+drag moves only the grabbed point
+    cur = doc.points
+    drag(editor, cur[60], cur[60] + [8, 8], mods=Qt.ControlModifier)
+    changed = np.flatnonzero(np.any(doc.points != cur, axis=1))
+    assert list(changed) == [60]
+    # a new placement: nothing is pinned any more
+    editor.place_all(synthetic_shape(IMM73, 320, 240, seed=3))
+    assert not doc.pinned.any()
+    # without a follow source (no project model yet) a drag moves the point alone
+    editor.follow_source = lambda: None
+    cur = doc.points
+    drag(editor, cur[20], cur[20] + [5, 5])
+    assert list(np.flatnonzero(np.any(doc.points != cur, axis=1))) == [20]
