@@ -524,7 +524,7 @@ class _ProjectOutput:
 
     def write(self, rel, path, result):
         if result["accepted"]:
-            self.project.set_points(rel, np.asarray(result["points"], dtype=np.float64), status="auto")
+            self.project.set_points(rel, np.asarray(result["points"], dtype=np.float64), status="auto", placed=True)
             self.project.forget_record(rel)
             return "ok", self.project.record_path(rel)
         return "review", None

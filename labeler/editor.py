@@ -728,15 +728,21 @@ class LandmarkEditor(QWidget):
         self.stack.push(ReplaceShapeCommand(self.doc, new, None, None, f"Mirror {len(moved)} points"))
         self.status_message.emit(f"Mirrored {len(moved)} points onto the other side.")
 
-    def place_all(self, shape, status="auto", text="Place all points"):
-        """Replace every point at once (one undo step); locked points keep their position."""
+    def place_all(self, shape, status="auto", text="Place all points", by_model=False):
+        """Replace every point at once (one undo step); locked points keep their position.
+
+        ``by_model``: the shape is a project model's placement; the annotation remembers it
+        (:attr:`~labeler.undo_commands.AnnotationDoc.placed`, with the locked points as shown) so
+        its correction can be learnt when the face is verified.
+        """
         if not self._editable(need_selection=False):
             return
         new = np.asarray(shape, dtype=np.float64).copy()
         lk = self.doc.locked & np.isfinite(self.doc.points[:, 0])
         new[lk] = self.doc.points[lk]
         # a new placement: none of its points was placed by the user, all follow drags again
-        self.stack.push(ReplaceShapeCommand(self.doc, new, None, status, text, pinned=np.zeros(len(new), bool)))
+        self.stack.push(ReplaceShapeCommand(self.doc, new, None, status, text, pinned=np.zeros(len(new), bool),
+                                            placed=new.copy() if by_model else None))
 
     # ------------------------------------------------------------------ view
     def fit_to_window(self):

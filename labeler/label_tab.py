@@ -156,7 +156,6 @@ class LabelTab(QWidget):
         self.current_face = 1
         self.image = None
         self.docs = {}  # face key (image path, "path#2" for a second face) -> (AnnotationDoc, QUndoStack)
-        self._placements = {}
         self.async_placement = True
         self.auto_train = True
         self.recovery_policy = "restore"  # "restore", "discard" or "ask" (calls ask_restore(list of images))
@@ -345,13 +344,15 @@ class LabelTab(QWidget):
         self.project = project
         self.model_label.setText("none yet")  # a model of the previous project is not this one's
         self._dets, self._offer_dets, self._face_seed = {}, [], {}
-        self._placements = {}  # face key -> the project model's placement (a correction once verified)
         self._placed_at = None
         self._journal_failing = False
         self.journal = RecoveryJournal(project.folder)
         self.service = PlacementService(project.template, RetrainPolicy(self.min_spin.value(), self.every_spin.value()),
                                         detector=self.detector)
         self._load_seed()
+        # corrections of earlier sessions (placement -> verified) teach "points follow drags" now
+        for key, placed, points in project.verified_corrections():
+            self.service.learn_correction(placed, points, key)
         self.editor.set_template(project.template)
         self.group_combo.clear()
         self.group_combo.addItem("(choose a group)", None)
@@ -726,11 +727,7 @@ class LabelTab(QWidget):
             d, s = self.current_doc()
             if self.current != i or d is not doc:
                 return  # the user moved on; the placement is stale
-            self.editor.place_all(res.shape, status="auto", text=text)
-            if res.method == "model":
-                self._placements[key] = d.points  # with its locked points, as shown
-            else:
-                self._placements.pop(key, None)
+            self.editor.place_all(res.shape, status="auto", text=text, by_model=res.method == "model")
             self._placed_at = (i, time.monotonic())
             self._refresh_faces()
             self.status_message.emit(res.message)
@@ -788,9 +785,8 @@ class LabelTab(QWidget):
         self.save_current()
         key = doc.record().key
         self.service.learn_key(key, doc.points)  # teaches the project's placement prior
-        placed = self._placements.pop(key, None)
-        if placed is not None:  # how this placement was corrected teaches the drags to follow
-            self.service.learn_correction(placed, doc.points, key)
+        if doc.placed is not None:  # how this placement was corrected teaches the drags to follow
+            self.service.learn_correction(doc.placed, doc.points, key)
         self.maybe_train()
         return True
 

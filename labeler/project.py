@@ -406,6 +406,10 @@ class ImageRecord:
         :func:`file_stamp` of the image when it was annotated.
     face : int
         Which face of the image (1-based; an image may show several people).
+    placed : ndarray or None
+        ``(N, 2)``: the project model's placement these points were corrected from (kept so the
+        correction, placed -> verified, teaches "points follow drags" in later sessions too;
+        :mod:`labeler.drag_follow`). ``None`` when the points were not placed by a project model.
     """
 
     image: str
@@ -418,6 +422,7 @@ class ImageRecord:
     stamp: dict = None
     extra: dict = field(default_factory=dict)
     face: int = 1
+    placed: np.ndarray = None
 
     @classmethod
     def empty(cls, image, n_points, face=1):
@@ -434,7 +439,7 @@ class ImageRecord:
         """Deep copy (arrays copied)."""
         return ImageRecord(self.image, self.points.copy(), self.visibility.copy(), self.status, self.action,
                            self.locked.copy(), self.size, dict(self.stamp) if self.stamp else None, dict(self.extra),
-                           self.face)
+                           self.face, None if self.placed is None else self.placed.copy())
 
     @property
     def n_labelled(self):
@@ -451,6 +456,8 @@ class ImageRecord:
              "size": list(self.size) if self.size else None, "stamp": self.stamp}
         if self.face != 1:
             d["face"] = int(self.face)
+        if self.placed is not None:
+            d["placed"] = [[round(x, 3), round(y, 3)] for x, y in np.asarray(self.placed, dtype=np.float64).tolist()]
         return d
 
     def same_content(self, other):
@@ -538,7 +545,15 @@ class ImageRecord:
         face = d.get("face", 1)
         if not is_int(face) or not 1 <= face <= MAX_FACES:
             raise bad(f"face number {face!r} must be 1..{MAX_FACES}")
-        return cls(image, pts, vis, status, action, locked, size, stamp, face=face)
+        placed = d.get("placed")
+        if placed is not None:
+            if not (isinstance(placed, list) and len(placed) == n_points
+                    and all(isinstance(p, list) and len(p) == 2
+                            and all(isinstance(v, (int, float)) and not isinstance(v, bool) and abs(v) < 1e7 for v in p)
+                            for p in placed)):
+                raise bad(f"'placed' must list {n_points} finite [x, y] points")
+            placed = np.array(placed, dtype=np.float64)
+        return cls(image, pts, vis, status, action, locked, size, stamp, face=face, placed=placed)
 
 
 @dataclass
@@ -1171,14 +1186,21 @@ class Project:
 
     save_image_record = save_record
 
-    def set_points(self, image, points, visibility=None, status="verified", action=None, save=True, face=1):
-        """Convenience: set an image face's points (NaN rows unlabelled) and status, then save."""
+    def set_points(self, image, points, visibility=None, status="verified", action=None, save=True, face=1,
+                   placed=False):
+        """Convenience: set an image face's points (NaN rows unlabelled) and status, then save.
+
+        ``placed=True`` marks the points as a model's placement (:attr:`ImageRecord.placed`, whose
+        correction the user's verification teaches); otherwise any earlier placement is dropped
+        (these points replace it).
+        """
         i = self.index_of(image)
         rec = self.record(i, face).copy()
         pts = np.asarray(points, dtype=np.float64)
         if pts.shape != (self.template.n_points, 2):
             raise ProjectError(f"{self.images[i]}: expected {self.template.n_points} points, got {pts.shape}")
         rec.points = pts.copy()
+        rec.placed = pts.copy() if placed is True and np.all(np.isfinite(pts)) else None
         if visibility is None:
             visibility = np.where(np.isfinite(rec.points[:, 0]), 2, 0)
         rec.visibility = np.asarray(visibility, dtype=np.uint8)
@@ -1226,6 +1248,21 @@ class Project:
             if not include_incomplete and rec.n_labelled != self.template.n_points:
                 continue
             out.append((self.image_path(i), rec.points.copy()))
+        return out
+
+    def verified_corrections(self):
+        """``[(face key, placed, verified points)]`` of the verified faces that were placed by a
+        project model (:attr:`ImageRecord.placed`) and have every point: the corrections
+        "points follow drags" learns from. Faces whose record cannot be read are left out (the
+        Label tab reports them when they are opened)."""
+        out = []
+        for i, f in self.verified_faces():
+            try:
+                rec = self.record(i, f)
+            except ProjectError:
+                continue
+            if rec.placed is not None and rec.n_labelled == self.template.n_points:
+                out.append((rec.key, rec.placed.copy(), rec.points.copy()))
         return out
 
     def tagged_items(self):

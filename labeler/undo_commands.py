@@ -111,6 +111,15 @@ class AnnotationDoc(QObject):
         self._rec.locked[idx] = np.asarray(flags, dtype=bool)
         self.changed.emit(idx)
 
+    @property
+    def placed(self):
+        """The project model's placement the points were corrected from, or ``None`` (a copy)."""
+        return None if self._rec.placed is None else self._rec.placed.copy()
+
+    def set_placed(self, placed):
+        """Replace :attr:`placed` (``None``: the points were not placed by a project model)."""
+        self._rec.placed = None if placed is None else np.asarray(placed, dtype=np.float64).copy()
+
     def set_pinned(self, pinned):
         """Replace the :attr:`pinned` mask."""
         self._pinned = np.asarray(pinned, dtype=bool).copy()
@@ -215,16 +224,19 @@ class ReplaceShapeCommand(QUndoCommand):
     """Replace the whole shape at once (place all, re-place, mirror, clear) - one undo step.
 
     ``pinned`` replaces :attr:`AnnotationDoc.pinned` (``None`` keeps it; a new placement passes
-    no pins: its points all follow drags again).
+    no pins: its points all follow drags again). ``placed`` is a new placement's
+    :attr:`AnnotationDoc.placed` (``False``, the default, keeps it; ``None`` clears it).
     """
 
     def __init__(self, doc, new_points, new_visibility=None, new_status=None, text="Place all points",
-                 pinned=None):
+                 pinned=None, placed=False):
         super().__init__(text)
         self.doc = doc
         self.old = doc.state()
         self.old_pinned = doc.pinned
         self.new_pinned = self.old_pinned if pinned is None else np.asarray(pinned, dtype=bool).copy()
+        self.old_placed = doc.placed
+        self.new_placed = self.old_placed if placed is False else placed
         pts = np.asarray(new_points, dtype=np.float64).copy()
         if new_visibility is None:
             vis = self.old[1].copy()
@@ -236,10 +248,12 @@ class ReplaceShapeCommand(QUndoCommand):
 
     def redo(self):
         self.doc.set_pinned(self.new_pinned)
+        self.doc.set_placed(self.new_placed)
         self.doc.set_state(self.new)
 
     def undo(self):
         self.doc.set_pinned(self.old_pinned)
+        self.doc.set_placed(self.old_placed)
         self.doc.set_state(self.old)
 
 

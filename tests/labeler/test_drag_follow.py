@@ -155,3 +155,38 @@ def test_service_without_model_has_no_follow():
     assert not svc.learn_correction(np.zeros((5, 2)), np.zeros((5, 2)))  # wrong point count
     assert svc.learn_correction(_face(), _face() + 1.0)
     assert svc.n_corrections == 1
+
+
+def test_placement_is_kept_with_the_annotation(synth_project):
+    """The model's placement a face was corrected from survives saving and loading (so later
+    sessions learn its correction); a malformed one is refused with the file named."""
+    import json
+
+    from aam.errors import ProjectError
+    from labeler.project import ImageRecord, Project
+
+    p = synth_project
+    shape = _face(scale=60.0, at=(160.0, 120.0))
+    p.set_points(0, shape, status="auto", placed=True)
+    verified = shape + 2.0
+    p.set_points(1, verified, status="verified")
+    rec = p.record(0).copy()
+    rec.points = verified
+    rec.status = "verified"
+    p.save_record(rec)
+    again = Project.open(p.folder)
+    np.testing.assert_allclose(again.record(0).placed, shape, atol=1e-3)
+    assert again.record(1).placed is None  # typed in, never placed by a model
+    (key, placed, points), = again.verified_corrections()
+    assert key == again.images[0]
+    np.testing.assert_allclose(points - placed, 2.0, atol=2e-3)
+    # new points replace the placement unless they are one
+    again.set_points(0, shape, status="auto")
+    assert again.record(0).placed is None
+    d = rec.to_dict()
+    d["placed"] = [[1.0, 2.0]] * 5
+    with pytest.raises(ProjectError, match=r"x\.json.*'placed' must list 73"):
+        ImageRecord.from_dict(d, IMM73.n_points, source="x.json")
+    d["placed"] = [[1.0, float("nan")]] * 73
+    with pytest.raises(ProjectError, match="'placed'"):
+        ImageRecord.from_dict(json.loads(json.dumps(d)), IMM73.n_points, source="x.json")

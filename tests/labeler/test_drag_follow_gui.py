@@ -38,6 +38,7 @@ def test_label_tab_follow_and_corrections(imm_project, make_window, settings, tm
     w.grab().save(str(tmp_path / "label_tab_follow.png"))
     assert tab.verify()
     assert tab.service.n_corrections == 1  # the placement -> verified correction was learnt
+    np.testing.assert_allclose(tab.project.record(10).placed, placed, atol=1e-3)  # saved with the face
     # off: a drag moves the point alone, and the choice is remembered
     tab.follow_check.setChecked(False)
     assert tab.drag_follow() is None
@@ -48,3 +49,13 @@ def test_label_tab_follow_and_corrections(imm_project, make_window, settings, tm
     cur = doc.points
     drag(tab.editor, cur[j], cur[j] + [8, 4])
     assert list(np.flatnonzero(np.any(doc.points != cur, axis=1))) == [j]
+    # undoing a placement restores the earlier one (the correction must come from what was shown)
+    stack = tab.current_doc()[1]
+    shown = doc.placed
+    tab.auto_place()
+    stack.undo()
+    np.testing.assert_allclose(doc.placed, shown)
+    # a later session learns the saved correction when it opens the project
+    w.close()
+    w2 = make_window(imm_project.folder)
+    assert w2.label_tab.service.n_corrections == 1
