@@ -3,6 +3,13 @@
     python -m benchmarks.cascade --train ../shared/datasets/lfpw/trainset \\
                                  --test ../shared/datasets/lfpw/testset
 
+``--train`` takes one or more labelled folders (e.g. LFPW train and HELEN test); their images are
+pooled in the order given (``train_folders`` in the JSON and the saved model's provenance
+``training_folders``: each folder and its image count; with
+``--load-model`` no training images are read and ``--train`` may be left out).
+A training image that is also a test image (same file) is refused: the test folder must stay
+held out. A folder used for training can then no longer be a fair test set for that model.
+
 Same inputs and preprocessing as ``benchmarks.vs_menpofit`` (its ``load_inputs``: greyscale crops
 with menpo's 50 % margin, the ``init_procrustes`` start shapes moved into the crop), the same model
 size (reference diagonal 150, scales 0.5/1.0, 5/15 shape and 50/150 appearance modes, IGO), and the
@@ -38,6 +45,53 @@ from benchmarks.vs_menpofit import load_inputs
 
 SUMMARY_KEYS = ("fit_ms_median", "fit_cpu_ms_median", "nme_mean", "nme_median", "auc_0.08",
                 "failure_rate_0.08")
+
+
+def training_items(folders, test_images=(), limit=None):
+    """Training items (``{"image", "gt"}`` dicts, like ``load_inputs``) of several labelled folders.
+
+    Parameters
+    ----------
+    folders : sequence of str
+        Labelled folders (images with same-named ``.pts``), pooled in this order.
+    test_images : iterable of str
+        Test image paths; a training image that is one of them (the same file, or a copy with the
+        same bytes) raises ``SystemExit``.
+    limit : int, optional
+        Keep the first ``limit`` items of the pooled list.
+
+    Returns
+    -------
+    items : list of dict
+    per_folder : list of dict
+        ``{"path", "n"}`` for each folder (before ``limit``).
+    """
+    from aam.dataset import find_labelled_images
+
+    held_out = {_file_digest(p) for p in test_images}
+    items, per_folder, seen = [], [], set()
+    for folder in folders:
+        n = 0
+        for it in find_labelled_images(folder):
+            real = os.path.realpath(it.image_path)
+            if _file_digest(real) in held_out:
+                raise SystemExit(f"{it.image_path}: a test image is in the training folders")
+            key = (real, os.path.realpath(it.annotation_path))  # a group photo's faces are distinct
+            if key in seen:
+                continue  # the same folder (or face) given twice: train on it once
+            seen.add(key)
+            items.append({"image": os.path.abspath(it.image_path),
+                          "gt": np.asarray(it.load_shape(68), dtype=np.float64)})
+            n += 1
+        per_folder.append({"path": os.path.abspath(folder), "n": n})
+    return items[:limit], per_folder
+
+
+def _file_digest(path):
+    import hashlib
+
+    with open(path, "rb") as f:
+        return hashlib.sha256(f.read()).hexdigest()
 
 
 def log(msg):
@@ -137,7 +191,8 @@ def parse_stages(text):
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--train", required=True, help="folder of training images with .pts")
+    ap.add_argument("--train", nargs="+", metavar="FOLDER",
+                    help="one or more folders of training images with .pts (pooled)")
     ap.add_argument("--test", required=True, help="folder of the LFPW test images with .pts")
     ap.add_argument("--init-shapes", default=common.DEFAULT_INIT_SHAPES)
     ap.add_argument("--init-key", default="init_procrustes")
@@ -167,12 +222,18 @@ def main(argv=None):
     ap.add_argument("--load-model", help="fit with this .aam instead of training one (no training figures)")
     ap.add_argument("--blas-threads", type=int, default=1)
     args = ap.parse_args(argv)
+    if not args.train and not args.load_model:
+        ap.error("--train is required unless --load-model is given")
     common.pin_blas_threads("benchmarks.cascade", args.blas_threads, argv)
 
+    from aam.dataset import find_labelled_images
     from aam.imageio import load_image
 
-    train, test = load_inputs(args.train, args.test, args.init_shapes, args.init_key,
-                              args.limit_train, args.limit_test)
+    _, test = load_inputs(args.test, args.test, args.init_shapes, args.init_key, 0, args.limit_test)
+    train, per_folder = [], []
+    if not args.load_model:  # a loaded model needs no training images
+        held_out = [it.image_path for it in find_labelled_images(args.test)]
+        train, per_folder = training_items(args.train, held_out, args.limit_train)
     t0 = time.perf_counter()
     greys, shapes = [], []
     for t in train:
@@ -185,6 +246,7 @@ def main(argv=None):
         tests.append((g.astype(np.float32), off))
     log(f"loaded {len(greys)} training and {len(tests)} test images in {time.perf_counter() - t0:.1f} s")
     result = {"benchmark": "cascade", "n_train": len(train), "n_test": len(test), "init_key": args.init_key,
+              "train_folders": per_folder, "test": os.path.abspath(args.test),
               "machine": common.machine_info()}
     start = common.summarise(common.errors_of([t["init"] for t in test], [t["gt"] for t in test]))
     result["start"] = {k: start[k] for k in SUMMARY_KEYS if k in start}
@@ -233,6 +295,8 @@ def _train(args, greys, shapes, result):
     peak_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
     casc = model.provenance.get("cascade") or {}
     log(f"trained in {train_s:.1f} s (cascade {casc.get('train_seconds', 0):.1f} s), peak RSS {peak_mb:.0f} MB")
+    # which folders the model learnt from, so that a later benchmark can tell a held-out test set
+    model.provenance["training_folders"] = result.get("train_folders", [])
     if args.save_model:
         from aam.model_io import save_aam
 

@@ -20,6 +20,10 @@ Each side also gets a breakdown of where its error comes from (``breakdown``): m
 than 0.08 and their share of the mean, and the mean without them; ``worst`` lists our worst images
 with the detector's box size in eye distances and the judge's reason, for looking at overlays.
 
+``test_in_training`` says whether ``--test`` is one of the model's training folders (its
+provenance ``training_folders``, written by ``benchmarks.cascade --save-model``; null when the
+model does not record them); when it is, the figures are training error and a warning is logged.
+
 Timing: per image, the pipeline's own stage timings (``fit_ms_median``: placement and fit;
 ``detect_ms_median``: detection and face choice) for ours; dlib's predictor and detector calls for
 dlib. BLAS/OpenMP threads are set to ``--blas-threads`` (1) for every side. The last stdout line is
@@ -68,6 +72,20 @@ def breakdown(errors, threshold=0.08):
     return {"n_missed": int(np.sum(~np.isfinite(e))), "n_failed_found": int(bad.sum()),
             "failed_share_of_mean": float(found[bad].sum() / len(found)) if len(found) else float("nan"),
             "nme_mean_without_failed": float(found[~bad].mean()) if (~bad).any() else float("nan")}
+
+
+def trained_on(model, test_dir):
+    """Whether ``test_dir`` is one of the folders the model was trained on.
+
+    ``True`` / ``False`` from the model's provenance ``training_folders`` (written by
+    ``benchmarks.cascade --save-model``), ``None`` when the model does not record them (e.g.
+    ``aam-workbench train``); a ``True`` test set measures training error, not accuracy.
+    """
+    folders = model.provenance.get("training_folders")
+    if not folders:
+        return None
+    test = os.path.realpath(test_dir)
+    return any(os.path.realpath(f["path"]) == test for f in folders)
 
 
 def run_ours(model, test_dir, fitter, limit, start_scales=None, detector_settings=None):
@@ -163,9 +181,13 @@ def main(argv=None):
     gts = [it["gt"] for it in items]
     result = {"benchmark": "from_detector", "test": os.path.abspath(args.test), "n_test": len(items),
               "model": os.path.abspath(args.model), "model_fitters": list(model.fitters),
-              "model_provenance": {k: model.provenance.get(k) for k in ("cascade", "features", "n_images")
+              "model_provenance": {k: model.provenance.get(k)
+                                   for k in ("cascade", "features", "n_training_images", "training_folders")
                                    if k in model.provenance},
+              "test_in_training": trained_on(model, args.test),
               "machine": common.machine_info(), "ours": {}, "breakdown": {}}
+    if result["test_in_training"]:
+        log(f"warning: {args.test} is one of the model's training folders: this measures training error")
     per_image = {}
     start_scales = None if not args.start_scales else tuple(float(v) for v in args.start_scales.split(","))
     if start_scales is not None:

@@ -18,8 +18,10 @@ its ``actions``: the six bounded action weights), from three sets of 68 landmark
 ``mae`` is the mean absolute difference of the six action weights from the annotation's, over
 the images where every detector-based side found the face (``n_common``; each side's misses are
 counted, and its MAE over all its own found faces is given too); ``mae_per_action`` splits it by
-action. The landmark NME of each side on the same images is reported beside it. The last stdout
-line is one JSON object.
+action. The landmark NME of each side on the same images is reported beside it.
+``test_in_training`` says whether ``--test`` is one of the model's training folders (from its
+provenance, see :func:`benchmarks.from_detector.trained_on`; null when the model does not record
+them): a trained-on test set measures training error. The last stdout line is one JSON object.
 """
 
 import argparse
@@ -88,7 +90,7 @@ def main(argv=None):
     from aam.dataset import find_labelled_images
     from aam.model_io import load_aam
     from animator.rig.actions import EXPRESSIVE_ACTIONS
-    from benchmarks.from_detector import run_dlib, run_ours
+    from benchmarks.from_detector import run_dlib, run_ours, trained_on
     from labeler.cli import evaluate
 
     model = load_aam(args.model)
@@ -97,6 +99,9 @@ def main(argv=None):
     items = [{"image": os.path.abspath(it.image_path), "gt": np.asarray(it.load_shape(68), dtype=np.float64)}
              for it in find_labelled_images(args.test)[:args.limit]]
     gts = [it["gt"] for it in items]
+    held = trained_on(model, args.test)
+    if held:
+        log(f"warning: {args.test} is one of the model's training folders: this measures training error")
     solver = animate_solver()
     actions = list(EXPRESSIVE_ACTIONS)
     w_ref = solve_all(solver, gts)
@@ -122,6 +127,9 @@ def main(argv=None):
     common_mask = np.all([np.all(np.isfinite(weights[k]), axis=1) for k in detect_sides], axis=0)
     result = {"benchmark": "weights_photos", "test": os.path.abspath(args.test), "n_test": len(items),
               "model": os.path.abspath(args.model), "fitter": row["fitter"],
+              "model_n_training_images": model.provenance.get("n_training_images"),
+              "model_training_folders": model.provenance.get("training_folders"),
+              "test_in_training": held,
               "solver": f"{type(solver).__name__} (animate's default: rig database of the default head)",
               "n_common": int(common_mask.sum()), "actions": actions,
               "reference_weights_mean": {a: float(v) for a, v in zip(actions, w_ref.mean(axis=0))},
