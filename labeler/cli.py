@@ -37,7 +37,8 @@ def fitter_name(text):
 
 def _add_train(sub):
     p = sub.add_parser("train", help="train an AAM from a labelled folder or a labelling project")
-    p.add_argument("data", help="folder of images with same-named .pts/.asf files, or a labelling project folder")
+    p.add_argument("data", nargs="+", help="folder(s) of images with same-named .pts/.asf files, or labelling "
+                                           "project folders; several are pooled (one template)")
     p.add_argument("--out", required=True, help="the .aam file to write")
     p.add_argument("--template", help="template name (ibug68, imm73) or file; default: guessed from the point count")
     p.add_argument("--features", default="igo", choices=["igo", "intensity", "gradient", "hog", "dsift"],
@@ -92,9 +93,16 @@ def cmd_train(args):
         raise WorkbenchError(f"--fitter-stages must be 0 to 10, got {args.fitter_stages}")
     if args.fitter_perturbations is not None and args.fitter_perturbations < 1:
         raise WorkbenchError(f"--fitter-perturbations must be at least 1, got {args.fitter_perturbations}")
-    pairs, tmpl = load_training_data(args.data, args.template)
+    pairs, tmpl = [], None
+    for folder in args.data:
+        more, t = load_training_data(folder, args.template)
+        if tmpl is not None and (t.n_points != tmpl.n_points or t.name != tmpl.name):
+            raise WorkbenchError(f"{folder}: {t.n_points}-point template {t.name}, the other folders' is "
+                                 f"{tmpl.name} ({tmpl.n_points} points)")
+        tmpl = tmpl or t
+        pairs += more
     if len(pairs) < 2:
-        raise WorkbenchError(f"{args.data}: need at least 2 labelled images to train, found {len(pairs)}")
+        raise WorkbenchError(f"{', '.join(args.data)}: need at least 2 labelled images to train, found {len(pairs)}")
     extra = f", cascade of {args.fitter_stages} stages" if args.fitter_stages else ""
     print(f"training on {len(pairs)} images, template {tmpl.name}, features {args.features}{extra}", file=sys.stderr)
     cascade_kw = {} if args.fitter_perturbations is None else {"cascade_perturbations": args.fitter_perturbations}
