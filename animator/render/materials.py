@@ -12,7 +12,8 @@ Where the values come from
   (``anny/data/mpfb2/textures/``: ``mpfb_lips``, ``mpfb_eyelids``, ``mpfb_ears``,
   ``mpfb_inside-mouth`` and the subsurface map ``sss.png``), sampled at the vertices' UVs
   (:func:`anny_region_masks`, cached).  Lips and ears are redder, lids darker, the inside of
-  the mouth dark red, and ``sss.png`` gives the translucency (ears, nostrils, lids).
+  the mouth dark red, and ``sss.png`` gives the translucency (ears, nostrils, lids).  The lip
+  mask is sharpened (:data:`LIP_EDGE`) so that the vermilion border is a crisp edge.
 * Brows lie below their landmarks (17-26), which are the brow's upper edge as the 300-W annotators
   mark it (:func:`brow_density`); they are painted into the vertex albedo of the
   neutral mesh, so they move with the brow-raise blendshapes as the skin does.
@@ -71,6 +72,8 @@ HAIR_COLORS = {
     "grey": (0.55, 0.54, 0.52),
 }
 DEFAULT_HAIR = "dark brown"
+#: the lip mask values between which the vermilion border is drawn (sharpened mask, see head_materials)
+LIP_EDGE = (0.25, 0.6)
 #: how much darker the neck below the jaw line is than the face (:func:`neck_shade`)
 DEFAULT_NECK_SHADE = 0.25
 
@@ -460,6 +463,11 @@ def head_materials(head, tone=DEFAULT_TONE, iris=DEFAULT_IRIS, hair=DEFAULT_HAIR
         def m(name):
             return np.clip(masks.get(name, np.zeros(V)), 0.0, 1.0) * skin
         lips, lids, ears, mouth = m("lips"), m("eyelids"), m("ears"), m("inside_mouth")
+        # the vermilion border is a sharp line on a face, but the mask, blurred and sampled at the
+        # vertices, rises from 0.05 to 0.95 over 1.2 cm across the upper lip's border: sharpen it
+        # to a ramp over the middle of the mask (the border where it crosses 0.43, at the lip
+        # landmarks to within one vertex), so the lips' outline reads as it does on a face
+        lips = _smoothstep(LIP_EDGE[0], LIP_EDGE[1], lips)
         sss = np.clip(masks.get("sss", np.zeros(V)), 0.0, 1.0)
         lin *= 1.0 + lips[:, None] * (np.array([0.95, 0.42, 0.45]) - 1.0)
         lin *= 1.0 + ears[:, None] * (np.array([1.0, 0.80, 0.78]) - 1.0)
