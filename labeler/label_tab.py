@@ -7,11 +7,15 @@ unverified. Every edit is an undo command on the image's own stack; unsaved edit
 are verified the project model is (re)trained in the background
 (:class:`labeler.placement_service.RetrainPolicy`).
 
-Group photos: every face of an image is its own record (face selector, Add face). The image is
-searched for faces once per session (by its first placement, or in the background when it opens
-already labelled); the canvas draws the other faces and the detected faces nobody labelled yet,
-and a click on one, or a box drawn with Alt+drag (or B, then drag), labels that person. A face is
-always placed from the detection that overlaps it, never another person's (:func:`face_detection`).
+Group photos: every face of an image is its own record (face selector, Add face, Remove face). The
+image is searched for faces once per session (by its first placement, or in the background when it
+opens already labelled); the canvas draws the other faces and the detected faces nobody labelled
+yet, and a click on one, or a box drawn with Alt+drag (or B, then drag), labels that person. A face
+is always placed from the detection that overlaps it, never another person's (:func:`face_detection`).
+When the face shown is only the program's own placement, untouched (:meth:`LabelTab.is_unedited_auto`),
+a click on a detected face moves that face there instead of adding one: the automatic placement
+had landed on the wrong person. *Remove face* takes a face away (its record is kept as a backup,
+:meth:`labeler.project.Project.remove_face`).
 """
 
 import os
@@ -91,6 +95,22 @@ def own_detection(shape, template):
     if np.isfinite(s).all():
         return shape_to_detection(s, template)
     return box_detection(shape_box(s))
+
+
+def renumber_face_keys(d, rel, face, n):
+    """Renumber a dict keyed by face key (``rel``, ``rel#2`` ...) after face ``face`` of ``n`` of
+    image ``rel`` was removed: its entry is popped (and returned, ``None`` when absent), the later
+    faces' entries move down one number; other keys are left alone."""
+    def key(f):
+        return rel if f == 1 else f"{rel}#{f}"
+
+    gone = d.pop(key(face), None)
+    for f in range(face + 1, n + 1):
+        if key(f) in d:
+            d[key(f - 1)] = d.pop(key(f))
+    return gone
+
+
 #: a placement that arrived less than this long ago is not verified by a key press: the user has
 #: not seen it yet (the key may have been queued behind the result)
 MIN_VIEW_S = 0.4
@@ -169,6 +189,8 @@ class LabelTab(QWidget):
         self._dets = {}        # image path -> every face detected in it (this session)
         self._offer_dets = []  # detections offered on the image shown (no face covers them)
         self._face_seed = {}   # face key -> the detection a face just added is placed from
+        # face key -> the undo command of the placement the program chose the face for (no click, no box)
+        self._own_placement = {}
         self._seed = ([], [])  # the project's seed data: image paths and shapes (labeler.seed_data)
         self._retrain_after = False  # the seed changed while a training ran: train again after it
         self._train_disabled = None
@@ -229,6 +251,10 @@ class LabelTab(QWidget):
         self.add_face_btn = QPushButton("Add face")
         self.add_face_btn.setToolTip("Label one more person in this photo (placed on a detected face no other face covers)")
         self.add_face_btn.clicked.connect(self.add_face)
+        self.remove_face_btn = QPushButton("Remove face")
+        self.remove_face_btn.setToolTip("Remove the face shown (Shift+Delete); its record is kept as a backup in "
+                                        "annotations/. The only face of a photo is cleared instead")
+        self.remove_face_btn.clicked.connect(self.remove_face)
         self.group_combo = QComboBox()
         self.group_combo.activated.connect(self._group_chosen)
 
@@ -259,6 +285,7 @@ class LabelTab(QWidget):
         face_row = QHBoxLayout()
         face_row.addWidget(self.face_combo, 1)
         face_row.addWidget(self.add_face_btn)
+        face_row.addWidget(self.remove_face_btn)
         sl.addLayout(face_row)
         sl.addWidget(self.status_label)
         sl.addLayout(nav)
@@ -308,7 +335,7 @@ class LabelTab(QWidget):
             "delete_points": e.delete_selection, "select_all": e.select_all, "select_group": e.select_group,
             "select_none": e.select_none, "next_point": e.select_next_point, "fit": e.fit_to_window,
             "zoom_in": lambda: e.zoom(1.25), "zoom_out": lambda: e.zoom(0.8), "reset_levels": e.reset_levels,
-            "help": e.toggle_help, "draw_face": e.start_face_box,
+            "help": e.toggle_help, "draw_face": e.start_face_box, "remove_face": self.remove_face,
             "nudge_left": lambda: e.nudge(-s, 0), "nudge_right": lambda: e.nudge(s, 0),
             "nudge_up": lambda: e.nudge(0, -s), "nudge_down": lambda: e.nudge(0, s),
             "nudge_left_fast": lambda: e.nudge(-f, 0), "nudge_right_fast": lambda: e.nudge(f, 0),
@@ -343,7 +370,7 @@ class LabelTab(QWidget):
             self.close_project()
         self.project = project
         self.model_label.setText("none yet")  # a model of the previous project is not this one's
-        self._dets, self._offer_dets, self._face_seed = {}, [], {}
+        self._dets, self._offer_dets, self._face_seed, self._own_placement = {}, [], {}, {}
         self._placed_at = None
         self._journal_failing = False
         self.journal = RecoveryJournal(project.folder)
@@ -440,16 +467,22 @@ class LabelTab(QWidget):
             doc = AnnotationDoc(rec, self)
             stack = QUndoStack(self)
             stack.setUndoLimit(0)  # unlimited
-            stack.indexChanged.connect(lambda _ix, r=rel: self._edited(r))
+            # by the document, not its key: removing a face renumbers the faces after it
+            stack.indexChanged.connect(lambda _ix, d=doc: self._edited(self.doc_key(d)))
             stack.cleanChanged.connect(lambda _c: self._update_side())
             doc.meta_changed.connect(self._update_side)
             self.undo_group.addStack(stack)
             self.docs[rel] = (doc, stack)
         return self.docs[rel]
 
+    def doc_key(self, doc):
+        """The face key of an open document (it changes when an earlier face of its image is removed)."""
+        face = doc.record().face
+        return doc.image if face == 1 else f"{doc.image}#{face}"
+
     def _edited(self, rel):
         if rel not in self.docs:
-            return  # a stack of a closed project
+            return  # a stack of a closed project (or of a removed face)
         doc, stack = self.docs[rel]
         # journal every state, clean ones too: after "edit, undo back to saved" the last entry
         # must be the saved state, or a crash would bring back the undone edit
@@ -473,8 +506,12 @@ class LabelTab(QWidget):
         self._update_side()
 
     @guarded("Cannot open the image")
-    def open_image(self, i, face=1):
-        """Show image ``i`` and its face ``face`` (saving the previous one if it changed)."""
+    def open_image(self, i, face=1, place=True):
+        """Show image ``i`` and its face ``face`` (saving the previous one if it changed).
+
+        An unlabelled face is placed automatically unless ``place`` is False (a face the user has
+        just cleared with :meth:`remove_face`: placing it again would bring back what they removed).
+        """
         if self.project is None or i is None:
             return
         face = min(max(int(face), 1), self.project.n_faces(int(i)))
@@ -515,14 +552,19 @@ class LabelTab(QWidget):
             pass
         if self.project.read_only:
             banner.append(f"Read-only: {self.project.read_only_reason}.")
+        op = self.project.pending_removal
+        unfinished = op is not None and op.get("image") == rel
+        if unfinished and not self.project.read_only:
+            banner.append(f"Removing face {op.get('face')} of this image stopped part way: press Remove face to "
+                          "finish it (nothing is lost); until then it cannot be edited.")
         self.editor.set_image(self.image, " ".join(banner) or None)
         self.undo_group.setActiveStack(stack)
-        editable = self.image is not None and not self.project.read_only
+        editable = self.image is not None and not self.project.read_only and not unfinished
         self.editor.set_document(doc, stack if editable else None)
         self._refresh_faces()
         self._update_side()
         self.image_changed.emit(self.current)
-        if editable and doc.status == "unlabelled" and not np.isfinite(doc.points).any():
+        if place and editable and doc.status == "unlabelled" and not np.isfinite(doc.points).any():
             self.auto_place()  # detects every face on the way (the boxes follow the placement)
         else:
             self.ensure_detections()
@@ -573,26 +615,181 @@ class LabelTab(QWidget):
         self.status_message.emit(f"Face {n} added to {self.project.images[self.current]}.")
         return n
 
-    def place_face_on(self, detection):
+    def place_face_on(self, detection, replace_auto=False):
         """Label the person at ``detection``: the face shown when it has no points yet, else a new face.
 
-        Returns the face number placed, or ``None`` (nothing editable).
+        Parameters
+        ----------
+        detection : aam.detection.Detection
+            The face the user pointed at.
+        replace_auto : bool
+            Also place the face shown there (instead of adding a face) when it is only the
+            program's own placement, untouched (:meth:`is_unedited_auto`): that placement landed
+            on the wrong person. One undo step brings it back.
+
+        Returns
+        -------
+        int or None
+            The face number placed, or ``None`` (nothing editable).
         """
         doc, stack = self.current_doc()
         if doc is None or stack is None or self.project.read_only:
             self.status_message.emit("Nothing to edit here: no face can be added.")
             return None
+        key = self.face_key(self.current, self.current_face)
         if not is_labelled(doc.points):
-            self._face_seed[self.face_key(self.current, self.current_face)] = detection
+            self._face_seed[key] = detection
             self.auto_place()
+            return self.current_face
+        if replace_auto and self.is_unedited_auto(doc, stack):
+            self._face_seed[key] = detection
+            self.auto_place(text="Place on the face clicked")
+            self.status_message.emit(f"Face {self.current_face} moved to the face you clicked (its automatic "
+                                     "placement was on someone else; Ctrl+Z puts it back).")
             return self.current_face
         return self.add_face(detection)
 
+    def is_unedited_auto(self, doc=None, stack=None):
+        """True when the face shown (or ``doc``/``stack``) is only an automatic placement nobody touched.
+
+        That is: status ``auto``, and either the last step of its undo history is a placement the
+        program made on a face it chose itself (not one the user clicked or drew) with no edit
+        after it, or (nothing done to it this session) its saved points are exactly the project
+        model's placement they came from (:attr:`labeler.project.ImageRecord.placed`). A face with
+        any edit, lock, tag or verification of the user's is never one.
+        """
+        if doc is None:
+            doc, stack = self.current_doc()
+        if doc is None or stack is None or doc.status != "auto":
+            return False
+        ix = stack.index()
+        if ix == 0:  # as loaded: only a model placement saved unchanged is known to be untouched
+            placed = doc.placed
+            return placed is not None and np.allclose(doc.points, placed, atol=1e-3)
+        ref = self._own_placement.get(self.doc_key(doc))
+        return ref is not None and stack.command(ix - 1) is ref
+
     def label_offered_face(self, k):
-        """Editor slot: the user clicked the ``k``-th detected face offered on the image."""
+        """Editor slot: the user clicked the ``k``-th detected face offered on the image.
+
+        The face shown moves there when it is only an untouched automatic placement
+        (:meth:`is_unedited_auto`); otherwise the clicked person becomes a new face.
+        """
         if 0 <= k < len(self._offer_dets):
-            return self.place_face_on(self._offer_dets[k])
+            return self.place_face_on(self._offer_dets[k], replace_auto=True)
         return None
+
+    def remove_face(self):
+        """Remove the face shown (its record is kept as a backup; the faces after it move down one
+        number), then show the face before it. The only face of an image is cleared instead and
+        left unplaced (click a dashed box or draw one to label the right person).
+
+        The image's unsaved edits are saved first: the removed face's go with it into the backup
+        (:meth:`labeler.project.Project.remove_face`), the other faces keep theirs and their undo
+        histories (renumbered with them). Problems are reported, never raised; nothing changes then.
+
+        Returns
+        -------
+        str or None
+            The backup's path (``None``: nothing was saved of that face, or nothing was removed).
+        """
+        if self.project is None or self.current is None:
+            return None
+        i, face = self.current, self.current_face
+        rel = self.project.images[i]
+        if self.project.read_only:
+            self.status_message.emit(f"Face {face} not removed: the project is {self.project.read_only_reason}.")
+            return None
+        if self.project.pending_removal is not None:  # an earlier removal stopped part way: finish it first
+            return self._finish_removal(self.project.pending_removal)
+        n = self.project.n_faces(i)
+        if self._place_task is not None and self._place_task.running:
+            self._place_task.cancel()  # a placement still computing for the face shown goes with it
+        try:
+            # 1. save this image's edits: the journal names faces by number, so none may stay only there
+            for f in range(1, n + 1):
+                doc, stack = self.docs.get(self.face_key(i, f), (None, None))
+                if doc is not None and not stack.isClean():
+                    self._save(doc, stack)
+            # 2. every edit of the image is saved: its journal entries would now point at wrong faces
+            if self.journal is not None:
+                self.journal.forget_image(rel)
+            # 3. the records (crash-safe in the project)
+            backup = self.project.remove_face(i, face)
+        except (WorkbenchError, OSError) as e:
+            started = self.project.pending_removal is not None
+            if started:
+                e = ProjectError(f"{e} Press Remove face again to finish it once the cause is fixed; until then "
+                                 "this image cannot be edited.")
+            self.report_error(f"Cannot remove face {face} of {rel}", e)
+            if started:
+                self.open_image(i, face)  # shown read-only: its records are part way through renumbering
+            self._update_side()
+            return None
+        self._removed(i, face, n, backup)
+        return backup
+
+    def _finish_removal(self, op):
+        """Finish a removal that stopped part way (:meth:`labeler.project.Project.finish_interrupted_removal`),
+        then bring the documents in line; returns the backup's path (or ``None``)."""
+        rel, face, n = op["image"], op["face"], op["n"]
+        try:
+            self.project.finish_interrupted_removal()
+        except (WorkbenchError, OSError) as e:
+            self.report_error(f"Cannot finish removing face {face} of {rel}", e)
+            return None
+        backup = os.path.join(self.project.annotations_dir, op["backup"]) if op.get("backup") else None
+        self._removed(self.project.index_of(rel), face, n, backup)
+        return backup
+
+    def _removed(self, i, face, n, backup):
+        """Face ``face`` of ``n`` of image ``i`` is removed on disk: reconcile the documents and show
+        the face before it (the image shown stays shown)."""
+        rel = self.project.images[i]
+        self._drop_removed_face(rel, face, n)
+        kept = f" (kept as annotations/{os.path.basename(backup)})" if backup else ""
+        if self.current != i:
+            self.list_panel.refresh(i)
+            self._update_side()
+        elif n == 1:
+            self.current_face = 1
+            self.open_image(i, 1, place=False)
+        else:
+            self.current_face = max(face - 1, 1)
+            self.open_image(i, self.current_face)
+        if n == 1:
+            self.status_message.emit(f"Face cleared on {rel}{kept}: click a dashed box or draw one (B) to label "
+                                     "the right person.")
+        else:
+            later = f"; faces {face + 1}-{n} are now {face}-{n - 1}" if face < n else ""
+            self.status_message.emit(f"Face {face} removed from {rel}{kept}{later}.")
+
+    def _drop_removed_face(self, rel, face, n):
+        """After face ``face`` of ``n`` of ``rel`` was removed: its document and undo history go, the
+        later faces' documents (with their histories) and per-face state move down one number."""
+        gone = renumber_face_keys(self.docs, rel, face, n)
+        if gone is not None:
+            doc, stack = gone
+            self.undo_group.removeStack(stack)
+            stack.blockSignals(True)
+            stack.deleteLater()
+            doc.deleteLater()
+        for f in range(face, n):
+            entry = self.docs.get(rel if f == 1 else f"{rel}#{f}")
+            if entry is not None:
+                # AnnotationDoc keeps its record privately and offers no setter for the face number;
+                # the document object (which its undo commands refer to) must stay the same one
+                entry[0]._rec.face = f
+        for d in (self._face_seed, self._own_placement):
+            renumber_face_keys(d, rel, face, n)
+        svc = self.service
+        if svc is not None:
+            # the placement service keys what it learnt by face key too (prior examples, corrections,
+            # detections to learn from); PlacementService has no call to renumber them
+            with svc._lock:
+                for d in (svc._examples, svc._corrections, svc._detections):
+                    renumber_face_keys(d, rel, face, n)
+                svc._follow = None
 
     @guarded("Cannot add the face")
     def add_face_in_box(self, box):
@@ -727,7 +924,13 @@ class LabelTab(QWidget):
             d, s = self.current_doc()
             if self.current != i or d is not doc:
                 return  # the user moved on; the placement is stale
+            before = s.index()
             self.editor.place_all(res.shape, status="auto", text=text, by_model=res.method == "model")
+            if s.index() != before:
+                if seed is None:  # the program chose the face: a click may move it (is_unedited_auto)
+                    self._own_placement[self.doc_key(d)] = s.command(s.index() - 1)
+                else:  # on the face the user pointed at
+                    self._own_placement.pop(self.doc_key(d), None)
             self._placed_at = (i, time.monotonic())
             self._refresh_faces()
             self.status_message.emit(res.message)

@@ -213,6 +213,8 @@ class MainWindow(QMainWindow):
         lab = mb.addMenu("&Label")
         for k in ("verify", "verify_next", "replace", "place_mean", "next_image", "prev_image", "next_unverified"):
             lab.addAction(self.label_tab.actions[k])
+        lab.addSeparator()
+        lab.addAction(self.label_tab.actions["remove_face"])
         v = mb.addMenu("&View")
         for k in ("fit", "zoom_in", "zoom_out", "reset_levels"):
             v.addAction(self.label_tab.actions[k])

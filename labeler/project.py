@@ -7,6 +7,9 @@ Layout::
         annotations/
             _index.json         cache of status/tag/file stamp per image (fast open, rebuilt if lost)
             <name>.<hash>.json  one record per image: points, visibility, status, tag, locks, stamp
+            <name>.<hash>.faceN.json            face N of a group photo (N >= 2)
+            <record name>.<time>.removed        a removed face's record, kept (Project.remove_face)
+            _removing.json      only while a face is being removed (finished at the next open after a crash)
         recovery.jsonl          unsaved edits journal (see :mod:`labeler.recovery`)
         .aam-workbench.lock     who writes the project now (one writer at a time, see :class:`ProjectLock`)
         *.jpg ...               the images (anywhere inside the image root, never outside)
@@ -71,6 +74,11 @@ INDEX_BATCH_SHARE = 0.05
 MAX_FACES = 256
 
 LOCK_FILE = ".aam-workbench.lock"
+#: in ``annotations/``: the face removal in progress (see :meth:`Project.remove_face`)
+REMOVAL_FILE = "_removing.json"
+REMOVAL_FORMAT = "aam-workbench-face-removal"
+#: a removed face's record is kept in ``annotations/`` under its own name plus a time and this suffix
+REMOVED_SUFFIX = ".removed"
 
 STATUSES = ("unlabelled", "auto", "verified")
 #: Basic-action ids of the animator's expression database (paper section 3.1).
@@ -360,6 +368,20 @@ def _writable_folder(folder):
     return True
 
 
+def _fsync_dir(folder):
+    """Make renames and unlinks in ``folder`` durable (where the platform lets a folder be opened)."""
+    try:
+        fd = os.open(folder, os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass  # some file systems cannot fsync a folder; the rename itself is still atomic
+    finally:
+        os.close(fd)
+
+
 def record_filename(rel, face=1):
     """Annotation file name of an image's face: readable stem plus a hash of the relative path (no
     clashes); face 1 keeps the single-face name, so old projects load unchanged."""
@@ -605,6 +627,8 @@ class Project:
         self._index_dirty = False
         self._index_batch = None  # inside batch_saves: [seconds between index writes, time of the last, its cost]
         self.faces = {}  # rel -> number of faces, for images with more than one
+        #: the face removal under way or interrupted (the content of ``annotations/_removing.json``)
+        self.pending_removal = None
 
     # -- the image root and writing ---------------------------------------------------------
     @property
@@ -656,7 +680,13 @@ class Project:
         """
         if self.read_only:
             raise ProjectReadOnlyError(f"{self.folder}: {self.read_only_reason}")
-        return self.lock.acquire(take_over=take_over)
+        took = self.lock.acquire(take_over=take_over)
+        if self.pending_removal is not None:  # left at open because another writer held the lock then
+            try:
+                self.finish_interrupted_removal()
+            except ProjectSaveError:
+                pass  # still pending: that image stays unsaved until it is finished (Project.remove_face)
+        return took
 
     def close(self):
         """Release the write lock (the project object stays readable)."""
@@ -834,6 +864,7 @@ class Project:
         proj = cls(folder, template, images, settings=settings, image_root=root, read_only=read_only)
         proj.faces = {rel: n for rel, n in faces.items() if n > 1}
         proj._load_index()
+        proj._resume_removal()
         return proj
 
     # -- paths ---------------------------------------------------------------------------
@@ -896,6 +927,7 @@ class Project:
         if n > MAX_FACES:
             raise ProjectError(f"{rel}: at most {MAX_FACES} faces per image")
         self._check_writable(self.manifest_path)
+        self._check_not_removing(rel, "no face added")
         self.faces[rel] = n
         if save:
             try:
@@ -915,6 +947,328 @@ class Project:
         if not 1 <= face <= self.n_faces(i):
             raise ProjectError(f"{self.images[i]}: has {self.n_faces(i)} face(s), not face {face}")
         return i, face
+
+    # -- removing a face ------------------------------------------------------------------
+    @property
+    def removal_path(self):
+        """Path of ``annotations/_removing.json``: the face removal under way (or interrupted)."""
+        return os.path.join(self.annotations_dir, REMOVAL_FILE)
+
+    def removed_backups(self, image):
+        """Paths of the kept records of this image's removed faces, oldest first (to the second;
+        backups made within one second of each other are ordered by name).
+
+        Each is an ordinary annotation record (JSON, see :meth:`ImageRecord.to_dict`) still naming
+        the face number it had; nothing in the workbench reads them again.
+        """
+        rel = self.images[self.index_of(image)]
+        prefix = record_filename(rel, 1)[:-len(".json")]
+        try:
+            names = os.listdir(self.annotations_dir)
+        except FileNotFoundError:
+            return []
+
+        def when(name):  # "<record>.json.<YYYYmmdd-HHMMSS>[-k].removed"
+            stamp = name[:-len(REMOVED_SUFFIX)].rsplit(".", 1)[-1]
+            k = stamp[16:]
+            return stamp[:15], int(k) if k.isdigit() else 1, name
+
+        own = sorted((n for n in names if n.startswith(prefix) and n.endswith(REMOVED_SUFFIX)), key=when)
+        return [os.path.join(self.annotations_dir, n) for n in own]
+
+    def _backup_path(self, rel, face):
+        base = record_filename(rel, face) + time.strftime(".%Y%m%d-%H%M%S")
+        for k in range(1, 10_000):
+            name = base + ("" if k == 1 else f"-{k}") + REMOVED_SUFFIX
+            path = os.path.join(self.annotations_dir, name)
+            if not os.path.exists(path):
+                return path
+        raise ProjectError(f"{rel}: too many removed-face backups named {base}*{REMOVED_SUFFIX}")
+
+    def _check_not_removing(self, rel, what):
+        op = self.pending_removal
+        if op is not None and op.get("image") == rel:
+            raise ProjectError(f"{rel}: {what}: removing face {op.get('face')} of this image is unfinished "
+                               f"({self.removal_path}); reopen the project to finish it")
+
+    def _journalled_faces(self, rel):
+        """Faces of image ``rel`` that the recovery journal holds edits of (the journal names faces
+        by number, so they must be saved and dropped from it before the numbers change)."""
+        from .recovery import RecoveryJournal  # recovery imports this module
+
+        entries, _damaged = RecoveryJournal(self.folder).entries(self.template.n_points)
+        return sorted({rec.face for _seq, _t, rec in entries if rec.image == rel})
+
+    def remove_face(self, image, face):
+        """Remove one face of an image; the faces after it move down one number.
+
+        Nothing is deleted: the removed face's record file is renamed to a backup in
+        ``annotations/`` (``<record name>.<date-time>.removed``, see :meth:`removed_backups`). The
+        records of the later faces are rewritten under the number below (their ``face`` field
+        changes, each write atomic), then ``project.json``'s face count and the index are updated.
+
+        Removing the only face of an image clears it: its record goes to the backup the same way
+        and the image is unlabelled again (what "remove this face" means to someone whose only
+        face was placed on the wrong thing; it can then be labelled afresh).
+
+        Crash safety: before anything is renamed the removal is written to
+        ``annotations/_removing.json`` (:attr:`removal_path`), and after each step the step
+        reached. A crash or power cut at any point leaves either the old state or a removal that
+        the next :meth:`open` (or :meth:`lock_for_writing`) finishes from where it stopped, so no
+        record is lost or duplicated. Until then the image's records are not saved.
+
+        Parameters
+        ----------
+        image : int or str
+            Index or path of the image.
+        face : int
+            The face to remove (1-based).
+
+        Returns
+        -------
+        str or None
+            Path of the backup of the removed face's record, ``None`` when that face had never
+            been saved (nothing to keep).
+
+        Raises
+        ------
+        ProjectReadOnlyError
+            The project is read-only (the message gives its reason).
+        ProjectConflictError
+            A record of a face concerned changed on disk since this project read it.
+        ProjectError
+            No such face; the recovery journal holds edits of this image (save them and drop them
+            from the journal first, :meth:`labeler.recovery.RecoveryJournal.forget_image`; the
+            Label tab does); a later face's record cannot be read; an earlier removal is
+            unfinished. Nothing has changed on disk then.
+        ProjectSaveError
+            Writing failed part way (disk full, ...): nothing is lost; once the cause is fixed the
+            removal is finished by :meth:`finish_interrupted_removal` or when the project is
+            opened again. Until then this image's records are not saved and no other face is removed.
+        """
+        i = self.index_of(image)
+        rel = self.images[i]
+        n = self.n_faces(i)
+        if isinstance(face, bool) or not isinstance(face, (int, np.integer)) or not 1 <= int(face) <= n:
+            raise ProjectError(f"{rel}: has {n} face(s); there is no face {face!r} to remove")
+        face = int(face)
+        what = f"face {face} not removed"
+        if self.read_only:
+            raise ProjectReadOnlyError(f"{rel}: {what}: the project is {self.read_only_reason}")
+        if self.pending_removal is not None or os.path.exists(self.removal_path):
+            other = (self.pending_removal or {}).get("image", "an image")
+            raise ProjectError(f"{rel}: {what}: an earlier face removal (of {other}) is unfinished "
+                               f"({self.removal_path}); reopen the project to finish it")
+        faces = self._journalled_faces(rel)
+        if faces:
+            raise ProjectError(f"{rel}: {what}: the recovery journal holds edits of face(s) "
+                               f"{', '.join(map(str, faces))} of this image; save them and drop them from the "
+                               "journal first (face numbers are about to change)")
+        for f in range(face, n + 1):
+            p = self.record_path(i, f)
+            if not os.path.exists(p):
+                continue
+            if f > face:  # its face number is rewritten: it must be a record this version reads
+                try:
+                    self.record(i, f)
+                except ProjectError as e:
+                    raise ProjectError(f"{rel}: {what}: the annotation of face {f} cannot be read, so it cannot "
+                                       f"be renumbered ({e}); reset it first") from None
+            key = _ck(rel, f)
+            if key in self._seen and self._content_sig(p) != self._seen[key]:
+                raise ProjectConflictError(f"{p}: {what}: another program changed this annotation since it was "
+                                           "opened here (two windows on one project?); reopen the project")
+        backup = self._backup_path(rel, face) if os.path.exists(self.record_path(i, face)) else None
+        op = {"format": REMOVAL_FORMAT, "version": FORMAT_VERSION, "image": rel, "face": face, "n": n,
+              "backup": None if backup is None else os.path.basename(backup), "next": face, "time": time.time()}
+        self._write_json(self.removal_path, op)  # from here on a crash is finished at the next open
+        self.pending_removal = op
+        self._run_removal(op)
+        return backup
+
+    def finish_interrupted_removal(self):
+        """Finish a face removal that a crash (or a failed write) interrupted; returns its description
+        (``image``, ``face``, ...) or ``None`` when there was none.
+
+        :meth:`open` calls this when ``annotations/_removing.json`` exists, unless the project is
+        read-only or another writer holds its lock (then :meth:`lock_for_writing` does).
+
+        Raises
+        ------
+        ProjectError
+            The removal file is malformed (the annotation files are left as they are).
+        ProjectSaveError
+            A write failed again.
+        """
+        op = self._read_removal()
+        if op is None:
+            if self.pending_removal is not None:  # another writer finished it meanwhile: take its face count
+                rel = self.pending_removal["image"]
+                d = _read_json(self.manifest_path, MAX_MANIFEST_BYTES)
+                n = (d.get("faces") or {}).get(rel, 1) if isinstance(d, dict) else 1
+                self._set_face_count(rel, n if isinstance(n, int) and 1 <= n <= MAX_FACES else 1)
+                self._drop_face_caches(rel, 1, MAX_FACES)
+                self.pending_removal = None
+            return None
+        self._check_writable(self.removal_path)
+        self.pending_removal = op
+        self._run_removal(op)
+        return op
+
+    def _read_removal(self):
+        """The validated content of :attr:`removal_path`, or ``None`` when there is no removal under way."""
+        p = self.removal_path
+        if not os.path.isfile(p):
+            return None
+        op = _read_json(p, MAX_RECORD_BYTES)
+
+        def bad(problem):
+            return file_error(ProjectError, p, f"an interrupted face removal cannot be finished: {problem}. The "
+                              "annotation files are as it left them; move this file away to open the project as it is")
+
+        def is_int(v):
+            return isinstance(v, int) and not isinstance(v, bool)
+
+        if not isinstance(op, dict) or op.get("format") != REMOVAL_FORMAT:
+            raise bad("not a face-removal file")
+        rel, face, n, nxt, backup = (op.get(k) for k in ("image", "face", "n", "next", "backup"))
+        if not isinstance(rel, str) or rel not in self._pos:
+            raise bad(f"image {rel!r} is not in the project")
+        if not (is_int(face) and is_int(n) and is_int(nxt) and 1 <= face <= n <= MAX_FACES and face <= nxt <= n + 1):
+            raise bad(f"bad face numbers (face {face!r} of {n!r}, step {nxt!r})")
+        if backup is not None and not (isinstance(backup, str) and backup.endswith(REMOVED_SUFFIX)
+                                       and os.path.basename(backup) == backup and not backup.startswith(".")):
+            raise bad(f"bad backup name {backup!r}")
+        count = self.faces.get(rel, 1)
+        if count not in (n, max(n - 1, 1)):
+            raise bad(f"{rel} has {count} face(s) in {PROJECT_FILE}, the removal started with {n}")
+        return op
+
+    def _resume_removal(self):
+        """At open: finish an interrupted removal when this project may write
+        (see :meth:`finish_interrupted_removal`)."""
+        op = self._read_removal()
+        if op is None:
+            return
+        self.pending_removal = op
+        if self.read_only or self.lock.held:
+            return
+        probe = ProjectLock(self.folder)
+        try:
+            probe.acquire()
+        except ProjectError:  # locked: that writer may be removing the face right now; or not writable
+            return
+        try:
+            self.finish_interrupted_removal()
+        except ProjectSaveError:
+            pass  # a write failed again (disk full ...): still pending, finished later; the project opens
+        finally:
+            probe.release()
+
+    def _run_removal(self, op):
+        """Do the steps of a removal from ``op['next']`` on (each idempotent), then the face count,
+        the caches and the index; removes :attr:`removal_path` last."""
+        rel, face, n = op["image"], op["face"], op["n"]
+        i = self._pos[rel]
+        bodies = {}
+        step = op["next"]
+        try:
+            while step <= n:
+                if step == face:
+                    self._removal_backup(i, face, op["backup"])
+                else:
+                    bodies[step - 1] = self._removal_shift(i, step)
+                step += 1
+                op = dict(op, next=step)
+                self._write_json(self.removal_path, op)
+                self.pending_removal = op
+        except OSError as e:
+            cause = _WRITE_CAUSES.get(e.errno, e.strerror or str(e))
+            raise ProjectSaveError(f"{rel}: removing face {face} stopped at step {step} of {n}: {cause}. Nothing is "
+                                   f"lost: the removal is recorded in {self.removal_path} and finishes when the "
+                                   "project is opened again (fix the cause first).") from None
+        self._set_face_count(rel, max(n - 1, 1))
+        self.save_manifest()
+        self._renumber_caches(rel, face, n, bodies)
+        self._save_index_soon()
+        try:
+            os.unlink(self.removal_path)
+        except FileNotFoundError:
+            pass
+        except OSError as e:
+            raise save_error(self.removal_path, e) from None
+        _fsync_dir(self.annotations_dir)
+        self.pending_removal = None
+
+    def _set_face_count(self, rel, n):
+        if n > 1:
+            self.faces[rel] = n
+        else:
+            self.faces.pop(rel, None)
+
+    def _removal_backup(self, i, face, backup):
+        """Step 1 of a removal: the removed face's record becomes its backup (nothing when it was never saved)."""
+        if backup is None:
+            return
+        dst = os.path.join(self.annotations_dir, backup)
+        if os.path.exists(dst):
+            return  # done before an interruption
+        try:
+            os.replace(self.record_path(i, face), dst)
+        except FileNotFoundError:
+            return  # neither file: there was nothing to keep
+        _fsync_dir(self.annotations_dir)
+
+    def _removal_shift(self, i, j):
+        """A later step of a removal: face ``j``'s record becomes face ``j - 1``'s (its ``face`` field
+        rewritten, then the old file removed); returns the new file's text (``None``: no record, or
+        an unreadable one moved down as it is)."""
+        src, dst = self.record_path(i, j), self.record_path(i, j - 1)
+        try:
+            with open(src, "rb") as f:
+                raw = f.read(MAX_RECORD_BYTES + 1)
+        except FileNotFoundError:
+            return None  # never saved, or moved down before an interruption (the step was not recorded yet)
+        d = None
+        if len(raw) <= MAX_RECORD_BYTES:
+            try:
+                d = json.loads(raw.decode("utf-8"), parse_constant=_no_constants)
+            except (UnicodeDecodeError, json.JSONDecodeError, ValueError, RecursionError):
+                d = None
+        if not isinstance(d, dict):
+            # damaged since the check in remove_face: moved down as it is (the Label tab reports it), never lost
+            os.replace(src, dst)
+            _fsync_dir(self.annotations_dir)
+            return None
+        if j - 1 == 1:
+            d.pop("face", None)  # face 1 records carry no face number (as before faces existed)
+        else:
+            d["face"] = j - 1
+        body = json.dumps(d, indent=None, allow_nan=False) + "\n"
+        atomic_write_text(dst, body)
+        os.unlink(src)  # a crash before this leaves both: the step is redone (the same text written again)
+        _fsync_dir(self.annotations_dir)
+        return body
+
+    def _drop_face_caches(self, rel, first, last):
+        for f in range(first, last + 1):
+            for cache in (self._records, self._seen, self._index):
+                cache.pop(_ck(rel, f), None)
+
+    def _renumber_caches(self, rel, face, n, bodies):
+        """The in-memory records, file signatures and index entries after face ``face`` of ``n`` went."""
+        old = {f: (self._records.get(_ck(rel, f)), self._index.get(_ck(rel, f))) for f in range(face + 1, n + 1)}
+        self._drop_face_caches(rel, face, n)
+        for f, (rec, entry) in old.items():
+            key, body = _ck(rel, f - 1), bodies.get(f - 1)
+            path = self.record_path(self._pos[rel], f - 1)
+            if rec is not None and (body is not None or not os.path.exists(path)):
+                rec.face = f - 1
+                self._records[key] = rec
+                self._seen[key] = None if body is None else hashlib.sha1(body.encode("utf-8")).hexdigest()
+            if entry is not None and body is not None:
+                self._index[key] = {"status": entry["status"], "action": entry.get("action"),
+                                    "file": self._file_sig(path)}
 
     @staticmethod
     def _content_sig(path):
@@ -1159,6 +1513,7 @@ class Project:
                     pass
         rp = self.record_path(i, face)
         self._check_writable(rp)
+        self._check_not_removing(rel, f"{rp} not saved")
         if not os.path.isdir(self.folder):
             raise save_error(rp, OSError(errno.ENOENT, "no such folder"))
         try:

@@ -10,6 +10,11 @@ line is left and every earlier entry stays. The journal keeps a small emergency 
 (``recovery.reserve``) beside it: when the disk fills up, the reserve is deleted to make room
 and the edit is still journalled; it is put back once there is space again.
 
+Entries name a face by its number (``record.face``). Before a face of an image is removed (and the
+later faces renumbered, :meth:`labeler.project.Project.remove_face`) the image's edits are saved
+and :meth:`RecoveryJournal.forget_image` drops its entries, so no entry is ever applied to a face
+that took another's number.
+
 On open, :meth:`RecoveryJournal.pending` returns, per image, the last intact journalled record that
 differs from what is saved — what the user would lose without recovery.
 
@@ -27,6 +32,7 @@ import os
 import time
 import zlib
 
+from aam.atomic import atomic_write_bytes
 from aam.errors import ProjectError
 
 from .project import ImageRecord
@@ -147,6 +153,57 @@ class RecoveryJournal:
         except FileNotFoundError:
             pass
         self._seq = 0
+
+    def forget_image(self, image):
+        """Drop every journalled edit of one image (all its faces); the other lines stay as they are.
+
+        For an image whose edits are saved and whose faces are about to be renumbered
+        (:meth:`labeler.project.Project.remove_face` refuses while the journal names the image).
+        The journal is rewritten atomically, so a crash leaves either the old or the new one.
+
+        Parameters
+        ----------
+        image : str
+            The image's project-relative path.
+
+        Returns
+        -------
+        int
+            How many entries were dropped.
+        """
+        if not os.path.isfile(self.path):
+            return 0
+        if os.path.getsize(self.path) > MAX_JOURNAL_BYTES:
+            raise ProjectError(f"{self.path}: recovery journal is implausibly large; not read")
+        self.close()
+        keep, dropped = [], 0
+        with open(self.path, "rb") as f:
+            for raw in f:
+                raw = raw.strip()
+                if not raw:
+                    continue
+                if self._line_image(raw) == image:
+                    dropped += 1
+                else:
+                    keep.append(raw + b"\n")  # damaged lines too: they are skipped on read, as before
+        if dropped:
+            atomic_write_bytes(self.path, b"".join(keep))
+        return dropped
+
+    @staticmethod
+    def _line_image(raw):
+        """The image an intact journal line is about, ``None`` for a damaged one (see :meth:`_parse_line`)."""
+        try:
+            d = json.loads(raw.decode("utf-8"), parse_constant=_reject_constant)
+        except (UnicodeDecodeError, json.JSONDecodeError, RecursionError, _JournalDamage):
+            return None
+        if not isinstance(d, dict) or not {"crc", "seq", "time", "record"} <= d.keys():
+            return None
+        crc = d.pop("crc")
+        if not isinstance(crc, int) or zlib.crc32(_canon(d).encode("utf-8")) & 0xFFFFFFFF != crc:
+            return None
+        rec = d["record"]
+        return rec.get("image") if isinstance(rec, dict) else None
 
     def close(self):
         """Close the journal file (it stays on disk)."""

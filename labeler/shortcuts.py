@@ -57,6 +57,8 @@ SHORTCUTS = (
     Shortcut("mirror", ("M",), "Mirror the selected points onto the other side of the face", "Label"),
     Shortcut("delete_points", ("Delete", "Backspace"), "Mark the selected points unlabelled", "Label"),
     Shortcut("draw_face", ("B",), "Add a face: drag a box around it (or Alt+drag); Esc cancels", "Label"),
+    Shortcut("remove_face", ("Shift+Del",), "Remove the face shown (kept as a backup; the only face is cleared)",
+             "Label"),
     # selection
     Shortcut("select_all", ("Ctrl+A",), "Select all points", "Select", "editor"),
     Shortcut("select_group", ("G",), "Extend the selection to whole groups (eye, brow, mouth ...)", "Select"),
