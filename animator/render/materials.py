@@ -17,10 +17,7 @@ Where the values come from
 * Brows lie below their landmarks (17-26), which are the brow's upper edge as the 300-W annotators
   mark it (:func:`brow_density`); they are painted into the vertex albedo of the
   neutral mesh, so they move with the brow-raise blendshapes as the skin does.
-* Hair (optional, on by default) colours the scalp above a hairline that follows the head and
-  comes down the temples in front of the ears (:func:`hair_amount`).
-* The neck below the jaw line is a little darker than the face (:func:`neck_shade`,
-  ``neck=``), so the jaw's outline shows against it as it does in photographs.
+* Hair (optional, on by default) colours the scalp above a hairline that follows the head.
 * Ambient occlusion per vertex (:func:`animator.render.occlusion.vertex_occlusion`, the mean of
   the neutral and an open-mouth pose, cached) darkens the ambient light in eye sockets,
   nostrils, the mouth and on the teeth behind the lips.
@@ -74,8 +71,6 @@ HAIR_COLORS = {
 DEFAULT_HAIR = "dark brown"
 #: the lip mask values between which the vermilion border is drawn (sharpened mask, see head_materials)
 LIP_EDGE = (0.25, 0.6)
-#: how much darker the neck below the jaw line is than the face (:func:`neck_shade`)
-DEFAULT_NECK_SHADE = 0.25
 
 #: the anny wheel's region masks, (name in masks, member in the wheel)
 ANNY_MASKS = {
@@ -316,33 +311,14 @@ def brow_density(vertices, normals, brow_right, brow_left, height=0.85, tail=0.3
 def hair_amount(vertices, brow_y, front_z, ears=None):
     """Scalp hair coverage in [0, 1] from a hairline that follows the head (mesh units: cm).
 
-    The hairline sits 5.6 cm above the brows over the forehead and comes down the temples in
-    front of the ears, as an adult's does: 3 cm above the brows 3 cm behind them, level with
-    the brows at the temple (6 cm behind), and as a short sideburn to 2.5 cm below the brows
-    just in front of the ear (7.3 cm behind: the ear's front edge on the default head); then
-    it rises over the ear (to just above it) and drops to the nape behind, with a 0.8 cm soft
-    edge.  Ears (a mask) stay bare.  (The first hairline ran from 2.5 cm above the brows at
-    the temple straight to the top of the ear, so the head showed bare skin above and in front
-    of the ears, like a bald cap.)
-
-    Parameters
-    ----------
-    vertices : (V, 3) array_like
-        The neutral mesh.
-    brow_y, front_z : float
-        The brows' mean height and depth (landmarks 17-26).
-    ears : (V,) array_like, optional
-        Ear mask in [0, 1] (:func:`head_region_masks`).
-
-    Returns
-    -------
-    (V,) float64
+    The hairline sits 5.6 cm above the brows over the forehead, drops to just above the ears at
+    the sides and to the nape behind, with a 0.8 cm soft edge; ears (a mask) stay bare.
     """
     v = np.asarray(vertices, dtype=np.float64)
     rel_z = v[:, 2] - front_z                          # 0 at the brows' depth, negative behind
     # hairline height relative to the brows as a function of depth (front to back)
-    zs = np.array([-30.0, -15.0, -10.5, -8.5, -7.3, -6.0, -4.5, -3.0, 0.0, 10.0])
-    ys = np.array([-7.0, -7.0, -5.0, -1.0, -2.5, 0.5, 3.0, 4.8, 5.6, 5.6])
+    zs = np.array([-30.0, -15.0, -10.5, -8.5, -6.0, -3.0, 0.0, 10.0])
+    ys = np.array([-7.0, -7.0, -5.0, 0.5, 2.5, 4.8, 5.6, 5.6])
     line = brow_y + np.interp(rel_z, zs, ys)
     # temples: the hairline recedes a little at the corners of the forehead
     line += 0.6 * _smoothstep(2.5, 5.5, np.abs(v[:, 0])) * _smoothstep(-4.0, 0.0, rel_z)
@@ -350,40 +326,6 @@ def hair_amount(vertices, brow_y, front_z, ears=None):
     if ears is not None:
         amount *= 1.0 - _smoothstep(0.15, 0.5, ears)
     return amount
-
-
-def neck_shade(vertices, jaw, depth=1.5, behind=4.6):
-    """How far each vertex lies on the neck below the jaw line, in [0, 1] (mesh units: cm).
-
-    In the head's frontal (x, y) plane the jaw line is the polyline through the jaw landmarks
-    (0-16, the frontal outline from ear to ear); a vertex below it is on the neck or under the
-    jaw and chin.  The amount ramps from 0 on the jaw line to 1 at ``depth`` below it (a
-    smoothstep) on the front half of the neck: it is full up to ``behind`` cm behind the depth
-    of the jaw's ear ends (landmarks 0 and 16) and fades to 0 over the next 1.5 cm back (the
-    back of the neck and the nape are not shaded; on the default head the neck's front lies
-    1-6 cm behind the jaw's ear ends).
-
-    Parameters
-    ----------
-    vertices : (V, 3) array_like
-        The neutral mesh.
-    jaw : (17, 3) array_like
-        Jaw landmarks 0-16.
-    depth : float
-        How far below the jaw line the amount reaches 1.
-    behind : float
-        Where the fade to the back of the neck starts, cm behind the jaw's ear ends.
-
-    Returns
-    -------
-    (V,) float64
-    """
-    v = np.asarray(vertices, dtype=np.float64)
-    j = np.asarray(jaw, dtype=np.float64)
-    ear_z = float(j[[0, -1], 2].mean())               # the outline's ends, at the ears
-    j = j[np.argsort(j[:, 0], kind="stable")]          # np.interp needs increasing x
-    below = np.interp(v[:, 0], j[:, 0], j[:, 1]) - v[:, 1]
-    return _smoothstep(0.0, depth, below) * _smoothstep(ear_z - behind - 1.5, ear_z - behind, v[:, 2])
 
 
 def _value_noise(points, scale, seed=0):
@@ -398,7 +340,7 @@ def _value_noise(points, scale, seed=0):
 
 
 def head_materials(head, tone=DEFAULT_TONE, iris=DEFAULT_IRIS, hair=DEFAULT_HAIR, brows=None, masks=None,
-                   occlusion=True, neck=DEFAULT_NECK_SHADE):
+                   occlusion=True):
     """Per-vertex materials of ``head`` (see the module docstring).
 
     Parameters
@@ -419,11 +361,6 @@ def head_materials(head, tone=DEFAULT_TONE, iris=DEFAULT_IRIS, hair=DEFAULT_HAIR
     occlusion : bool or (V,) array
         Per-vertex ambient visibility: computed with OpenGL (:mod:`animator.render.occlusion`)
         when True, none (1 everywhere) when False, or given.
-    neck : float in [0, 1)
-        How much darker the neck's albedo is below the jaw line (:func:`neck_shade`): the
-        skin under the jaw and on the neck is in the face's shade under most light and reads
-        darker than the face in photographs, but the shadow map casts that shade only when the
-        key light is well above the chin; 0 leaves the neck the face's tone.
 
     Returns
     -------
@@ -494,9 +431,6 @@ def head_materials(head, tone=DEFAULT_TONE, iris=DEFAULT_IRIS, hair=DEFAULT_HAIR
         lin = lin * (1.0 - cov[:, None]) + cov[:, None] * srgb_to_linear(brow_c)
         params[:, 1] *= 1.0 + 0.8 * dens
         params[:, 2] *= 1.0 - 0.6 * dens
-        if not 0.0 <= float(neck) < 1.0:
-            raise ValueError(f"neck shade must be in [0, 1), got {neck!r}")
-        lin *= (1.0 - float(neck) * neck_shade(v, lm[:17]) * skin)[:, None]
         if hair_c is not None:
             brow_y = float(lm[17:27, 1].mean())
             front_z = float(lm[17:27, 2].mean())
