@@ -42,13 +42,10 @@ the simulated user clicks it, and the face is placed again from that detection
 (``LabelTab.label_offered_face``, which places it from the clicked detection). Such a click is
 counted in ``face_picks`` and its dragged points are those of the second placement; when the
 wrong placement covers the annotated face's detection (no dashed box for it), every point is
-dragged, as before. In the Label tab the click adds the clicked person as a further face of the
-photo (``LabelTab.place_face_on``: the face shown already has points); the mistaken first
-placement stays there, auto-placed and never verified, so it neither trains the model nor
-teaches the placement prior, but it keeps the image's own status at "auto" (the project counts
-such an image among its verified faces for training, not among its verified images for the
-retrain schedule, which the simulation does count it in), and the Label tab has no action to
-remove that face. The baseline and dlib's fallback use the detection the user ends on. ``--no-face-picks`` turns the
+dragged, as before. In the Label tab the click moves the face shown onto the clicked person
+(``LabelTab.label_offered_face``: the face is only the program's untouched placement), as
+simulated; a mistaken face can also be removed (*Remove face*). The baseline and dlib's fallback
+use the detection the user ends on. ``--no-face-picks`` turns the
 click off (every such face dragged, the earlier figures).
 
 What the placement gained for small projects, measured before choosing (model trained on the

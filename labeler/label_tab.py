@@ -32,7 +32,7 @@ from aam.imageio import load_image
 
 from .editor import LandmarkEditor
 from .placement_service import PlacementService, RetrainPolicy, free_detections, is_labelled, train_project_model
-from .project import ACTION_TAGS, face_status
+from .project import ACTION_TAGS, face_status, renumber_face_keys
 from .recovery import RecoveryJournal
 from .shortcuts import make_actions
 from .thumbnails import ThumbnailPanel
@@ -95,20 +95,6 @@ def own_detection(shape, template):
     if np.isfinite(s).all():
         return shape_to_detection(s, template)
     return box_detection(shape_box(s))
-
-
-def renumber_face_keys(d, rel, face, n):
-    """Renumber a dict keyed by face key (``rel``, ``rel#2`` ...) after face ``face`` of ``n`` of
-    image ``rel`` was removed: its entry is popped (and returned, ``None`` when absent), the later
-    faces' entries move down one number; other keys are left alone."""
-    def key(f):
-        return rel if f == 1 else f"{rel}#{f}"
-
-    gone = d.pop(key(face), None)
-    for f in range(face + 1, n + 1):
-        if key(f) in d:
-            d[key(f - 1)] = d.pop(key(f))
-    return gone
 
 
 #: a placement that arrived less than this long ago is not verified by a key press: the user has
@@ -777,19 +763,12 @@ class LabelTab(QWidget):
         for f in range(face, n):
             entry = self.docs.get(rel if f == 1 else f"{rel}#{f}")
             if entry is not None:
-                # AnnotationDoc keeps its record privately and offers no setter for the face number;
-                # the document object (which its undo commands refer to) must stay the same one
-                entry[0]._rec.face = f
+                # the same document object (its undo commands refer to it) now edits face f
+                entry[0].set_face(f)
         for d in (self._face_seed, self._own_placement):
             renumber_face_keys(d, rel, face, n)
-        svc = self.service
-        if svc is not None:
-            # the placement service keys what it learnt by face key too (prior examples, corrections,
-            # detections to learn from); PlacementService has no call to renumber them
-            with svc._lock:
-                for d in (svc._examples, svc._corrections, svc._detections):
-                    renumber_face_keys(d, rel, face, n)
-                svc._follow = None
+        if self.service is not None:
+            self.service.renumber_faces(rel, face, n)
 
     @guarded("Cannot add the face")
     def add_face_in_box(self, box):

@@ -302,6 +302,17 @@ class PlacementService:
         """Corrections learnt by :meth:`learn_correction`."""
         return len(self._corrections)
 
+    def renumber_faces(self, rel, face, n):
+        """Face ``face`` of ``n`` of image ``rel`` was removed: forget what was learnt from it (prior
+        example, correction, detection) and move the later faces' entries down a number, as their
+        face keys (:attr:`labeler.project.ImageRecord.key`) now are."""
+        from .project import renumber_face_keys
+
+        with self._lock:
+            for d in (self._examples, self._corrections, self._detections):
+                renumber_face_keys(d, rel, face, n)
+            self._follow = None
+
     def drag_follow(self):
         """The :class:`labeler.drag_follow.DragFollow` of the project model and the corrections
         learnt so far, or ``None`` while there is no project model."""

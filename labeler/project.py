@@ -395,6 +395,20 @@ def _ck(rel, face):
     return rel if face == 1 else (rel, int(face))
 
 
+def renumber_face_keys(d, rel, face, n):
+    """Renumber a dict keyed by face key (``rel``, ``rel#2`` ...) after face ``face`` of ``n`` of
+    image ``rel`` was removed: its entry is popped (and returned, ``None`` when absent), the later
+    faces' entries move down one number; other keys are left alone."""
+    def key(f):
+        return rel if f == 1 else f"{rel}#{f}"
+
+    gone = d.pop(key(face), None)
+    for f in range(face + 1, n + 1):
+        if key(f) in d:
+            d[key(f - 1)] = d.pop(key(f))
+    return gone
+
+
 def face_status(statuses):
     """The status of an image from its faces' statuses: verified when every face is."""
     statuses = list(statuses)

@@ -120,6 +120,11 @@ class AnnotationDoc(QObject):
         """Replace :attr:`placed` (``None``: the points were not placed by a project model)."""
         self._rec.placed = None if placed is None else np.asarray(placed, dtype=np.float64).copy()
 
+    def set_face(self, face):
+        """Make this document edit face ``face`` of its image (an earlier face was removed and
+        the later ones moved down a number)."""
+        self._rec.face = int(face)
+
     def set_pinned(self, pinned):
         """Replace the :attr:`pinned` mask."""
         self._pinned = np.asarray(pinned, dtype=bool).copy()

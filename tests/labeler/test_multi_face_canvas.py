@@ -95,11 +95,17 @@ def test_every_detected_face_is_offered_and_a_click_labels_it(party, make_window
     offered = sorted(person_of(np.array([[b[0] + b[2] / 2, b[1] + b[3] / 2]])) for b in ed.offers)
     assert offered == [0, 1]
     shot(w, "multi_face_offers.png")
-    # a click inside person 0's dashed box labels person 0 as face 2, from that detection
+    # face 1 is only the program's untouched placement: a click inside person 0's dashed box moves
+    # it there (the user meant that person), placed from that detection; person 2 is offered now
     click(ed, 100, 60)
-    assert lt.project.n_faces(i) == 2 and lt.current_face == 2
+    assert lt.project.n_faces(i) == 1 and lt.current_face == 1
     assert person_of(lt.current_doc()[0].points) == 0
     assert lt.current_doc()[0].status == "auto"
+    assert sorted(person_of(np.array([[b[0] + b[2] / 2, b[1] + b[3] / 2]])) for b in ed.offers) == [1, 2]
+    # face 1 now sits on the face the user chose: a click on person 2 labels person 2 as face 2
+    click(ed, 500, 60)
+    assert lt.project.n_faces(i) == 2 and lt.current_face == 2
+    assert person_of(lt.current_doc()[0].points) == 2
     assert [person_of(np.array([[b[0] + b[2] / 2, b[1] + b[3] / 2]])) for b in ed.offers] == [1]
     assert [n for n, _b in ed.other_faces] == [1]
     click(ed, 300, 60)
@@ -109,14 +115,14 @@ def test_every_detected_face_is_offered_and_a_click_labels_it(party, make_window
     tip = lt.list_panel.model.data(lt.list_panel.model.index(i), Qt.ToolTipRole)
     assert "face 3: auto-placed (check it)" in tip
     # a click inside another face's solid box switches to it (its own points and undo history)
-    (b,) = [b for n, b in ed.other_faces if n == 1]
+    (b,) = [b for n, b in ed.other_faces if n == 2]
     assert b[0] < 500 < b[0] + b[2]
     click(ed, b[0] + 4, b[1] + 4)  # the corner of its box: no point there
-    assert lt.current_face == 1 and person_of(lt.current_doc()[0].points) == 2
-    assert sorted(n for n, _b in ed.other_faces) == [2, 3]
+    assert lt.current_face == 2 and person_of(lt.current_doc()[0].points) == 2
+    assert sorted(n for n, _b in ed.other_faces) == [1, 3]
     shot(w, "multi_face_three_labelled.png")
     # each face re-placed stays on its own person (the detection that overlaps it)
-    for f, person in ((1, 2), (2, 0), (3, 1)):
+    for f, person in ((1, 0), (2, 2), (3, 1)):
         lt.select_face(f)
         lt.replace_points()
         assert person_of(lt.current_doc()[0].points) == person, f
@@ -131,6 +137,7 @@ def test_drag_a_box_around_a_missed_face(party, make_window):
     ed = lt.editor
     i = party.index_of("party.png")
     assert person_of(lt.current_doc()[0].points) == 2
+    assert lt.verify()  # a checked face stays: the click on person 0 adds a face
     click(ed, 100, 60)
     assert lt.current_face == 2 and person_of(lt.current_doc()[0].points) == 0
     assert ed.offers == []
@@ -209,6 +216,7 @@ def test_boxes_arrive_from_the_background_placement(party, make_window, qtbot):
     detector_calls = lt.service.detector.calls
     ed.fit_to_window()
     QApplication.processEvents()
+    assert lt.verify()  # a checked face stays: the click on person 0 adds a face
     click(ed, 100, 60)
     qtbot.waitUntil(lambda: lt.current_face == 2 and np.isfinite(lt.current_doc()[0].points).all(), timeout=20000)
     assert person_of(lt.current_doc()[0].points) == 0
