@@ -22,10 +22,12 @@ The covariance ``C`` is, in the image frame of the shape on screen:
   :attr:`DragFollow.min_corrections` of them: the assistant learns how its placements tend to be
   wrong on these photos.
 
-Measured on 100 LFPW faces placed by a 60-face project model, a user who always drags the worst
-point drags 37.6 % of the points without following, 23.0 % with the shape-model covariance and
-19.0 % with the learned corrections blended in (``benchmarks.labelling_effort`` reports the
-figures of the whole simulated session).
+The constants (:attr:`DragFollow.mode_scale` ... :attr:`DragFollow.learned_weight`) were chosen on
+a small grid over 100 LFPW train faces (images 61-160) placed by a project model of the first 60:
+a user who always drags the worst point drags 37.6 % of the points without following, 23.0 % with
+the shape-model covariance and 19.0 % with the learned corrections blended in. Those faces are
+part of ``benchmarks.labelling_effort --data lfpw/trainset --limit 200``; its LFPW test and IMM
+runs are data the constants never saw.
 """
 
 import numpy as np
