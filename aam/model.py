@@ -147,7 +147,8 @@ class AAM:
 
         ``'fast'`` (project-out IC) and ``'accurate'`` (Wiberg IC) always; with a cascade also
         ``'cascade'`` (the learned regressor alone) and ``'cascade+fast'`` / ``'cascade+accurate'``
-        (the cascade, then that AAM fitter at the finest level).
+        (the cascade, then that AAM fitter at the finest level, then the cascade's part stages
+        when it has some).
         """
         names = ["fast", "accurate"]
         if self.cascade is not None:
@@ -159,7 +160,8 @@ class AAM:
         """The most accurate fitter this model has (what placement and the Train tab should use).
 
         ``'cascade+accurate'`` when the model carries a cascade (on LFPW it beats both the cascade
-        alone and Wiberg alone, see ``benchmarks.cascade``), else ``'accurate'``.
+        alone and Wiberg alone, see ``benchmarks.cascade``; its part stages, the eyes and brows at
+        twice the resolution by default, run after the Wiberg step), else ``'accurate'``.
         """
         return "cascade+accurate" if self.cascade is not None else "accurate"
 
@@ -213,7 +215,8 @@ class AAM:
             One of :attr:`fitters`: ``'fast'`` (project-out IC), ``'accurate'`` (Wiberg IC),
             ``'cascade'`` (learned cascade alone), ``'cascade:k'`` (its first k stages alone),
             ``'cascade+fast'`` or ``'cascade+accurate'`` (the cascade, then that AAM fitter at the
-            finest level); ``'best'`` runs
+            finest level, then the cascade's part stages if it has any: see
+            :attr:`~aam.fitting.cascade.CascadedRegression.n_main`); ``'best'`` runs
             :attr:`best_fitter` (the most accurate one the model has), ``'quickest'``
             :attr:`fast_fitter`.
         max_iters : int or sequence of int, optional
@@ -264,7 +267,11 @@ class AAM:
             stage_shapes = []
             if cascade_stages is not None and not 1 <= int(cascade_stages) <= len(self.cascade):
                 raise ModelError(f"cascade_stages must be 1 to {len(self.cascade)}, got {cascade_stages}")
-            start = self.cascade.run(gray, s0, n_stages=cascade_stages,
+            n_run = len(self.cascade) if cascade_stages is None else int(cascade_stages)
+            # With an AAM refinement the part stages (the trailing ones that move some landmarks at a
+            # finer scale) run after it, on the refined shape; alone, the stages run in order.
+            n_before = n_run if aam_fitter is None else min(n_run, self.cascade.n_main)
+            start = self.cascade.run(gray, s0, n_stages=n_before,
                                      record=stage_shapes.append if record_costs else None)
             if record_costs:
                 result.shapes.extend(stage_shapes[:-1])
@@ -304,8 +311,12 @@ class AAM:
             total += n
             shape_c = apply_affine(invert_affine(level_matrix(lv.scale)), s_l)
         result.shape = apply_affine(invert_affine(M1), shape_c)
+        if use_cascade and n_run > n_before:
+            # the part stages, last; the cost stays the AAM's last (what callers compare starts by:
+            # the part stages move a few points by a pixel or two)
+            result.shape = self.cascade.run(gray, result.shape, n_stages=n_run, first=n_before)
         result.shapes.append(result.shape)
-        result.n_iters = total + (len(self.cascade) if use_cascade else 0)
+        result.n_iters = total + (n_run if use_cascade else 0)
         result.converged = conv
         result.appearance_params = None if c is None else np.asarray(c)
         return result

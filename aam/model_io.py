@@ -14,7 +14,10 @@ Version 2 adds the learned cascaded fitter (:mod:`aam.fitting.cascade`) and the 
      "stages": [{"scale": 0.5, "cell": 7, "grid": 2}, ...]}
 
 with two arrays per stage ``k``: ``cascade{k}_weights`` ``(N * grid^2 * n_bins, 2N)`` float32 and
-``cascade{k}_bias`` ``(2N,)`` float64. Version-1 files (no cascade) still load; a model without a
+``cascade{k}_bias`` ``(2N,)`` float64. A *part stage* (one that reads and moves only some landmarks,
+:class:`~aam.fitting.cascade.CascadeStage` ``points``) also lists them, ``{"scale": 2.0, "cell": 4,
+"grid": 3, "points": [17, 18, ...]}`` (distinct, increasing), and its arrays have ``P = len(points)``
+in place of ``N``. Files whose stages have no ``points`` (written before part stages) load as before. Version-1 files (no cascade) still load; a model without a
 cascade and with version-1 features can still be written as version 1 for older readers
 (``save_aam(..., format_version=1)``).
 
@@ -86,11 +89,17 @@ def _descriptor_manifest():
             "pooling": cascade_mod.POOLING, "pad_fraction": cascade_mod.PAD_FRACTION}
 
 
+def _stage_manifest(st):
+    out = {"scale": float(st.scale), "cell": int(st.cell), "grid": int(st.grid)}
+    if st.points is not None:
+        out["points"] = [int(i) for i in st.points]
+    return out
+
+
 def _cascade_manifest(casc):
     if casc is None:
         return None
-    return {"descriptor": _descriptor_manifest(),
-            "stages": [{"scale": float(st.scale), "cell": int(st.cell), "grid": int(st.grid)} for st in casc.stages]}
+    return {"descriptor": _descriptor_manifest(), "stages": [_stage_manifest(st) for st in casc.stages]}
 
 
 def save_aam(model, path, format_version=FORMAT_VERSION):
@@ -367,21 +376,34 @@ def _load_cascade(m, arrays, path, ref, frame_size, diagonal):
     n = len(ref)
     stages = []
     for k, st in enumerate(c["stages"]):
-        if not isinstance(st, dict) or set(st) != {"scale", "cell", "grid"}:
-            raise _fail(path, f"cascade stage {k} must have exactly 'scale', 'cell' and 'grid'")
+        if not isinstance(st, dict) or not {"scale", "cell", "grid"} <= set(st) <= {"scale", "cell", "grid", "points"}:
+            raise _fail(path, f"cascade stage {k} must have exactly 'scale', 'cell' and 'grid' (and, for a part "
+                              f"stage, 'points')")
         scale, cell, grid = st["scale"], st["cell"], st["grid"]
+        points = _part_points(st["points"], n, k, path) if "points" in st else None
         if not (isinstance(scale, (int, float)) and not isinstance(scale, bool) and 0 < scale <= 2):
             raise _fail(path, f"cascade stage {k}: bad scale {scale!r}")
         for name, v, hi in (("cell", cell, 32), ("grid", grid, 6)):
             if not (isinstance(v, int) and not isinstance(v, bool) and 1 <= v <= hi):
                 raise _fail(path, f"cascade stage {k}: bad {name} {v!r}")
-        D = cascade_mod.stage_dimension(n, grid)
-        W = _need(arrays, f"cascade{k}_weights", path, (D, 2 * n))
-        b = _need(arrays, f"cascade{k}_bias", path, (2 * n,))
+        p = n if points is None else len(points)
+        D = cascade_mod.stage_dimension(p, grid)
+        W = _need(arrays, f"cascade{k}_weights", path, (D, 2 * p))
+        b = _need(arrays, f"cascade{k}_bias", path, (2 * p,))
         if W.dtype != np.float32 or b.dtype != np.float64:
             raise _fail(path, f"cascade stage {k}: weights must be float32 and bias float64, got {W.dtype}/{b.dtype}")
-        stages.append(cascade_mod.CascadeStage(float(scale), cell, grid, W, b))
+        stages.append(cascade_mod.CascadeStage(float(scale), cell, grid, W, b, points))
     return cascade_mod.CascadedRegression(stages, ref, frame_size, diagonal)
+
+
+def _part_points(v, n, k, path):
+    """A part stage's ``points``: a non-empty list of distinct increasing landmark indices."""
+    if not (isinstance(v, list) and 1 <= len(v) <= n
+            and all(isinstance(i, int) and not isinstance(i, bool) and 0 <= i < n for i in v)
+            and all(a < b for a, b in zip(v, v[1:]))):
+        raise _fail(path, f"cascade stage {k}: 'points' must list distinct increasing landmark indices "
+                          f"in 0 to {n - 1}")
+    return np.asarray(v, dtype=np.int64)
 
 
 def _parse_npy(data, name, path):

@@ -10,8 +10,9 @@ from .appearance_model import build_appearance_model
 from .canvas import extract_canvas, level_matrix
 from .errors import ModelError
 from .features import feature_function
-from .fitting.cascade import (DEFAULT_NOISE, DEFAULT_PERTURBATIONS, DEFAULT_RIDGE, default_stages, face_canvas,
-                              resolve_exact_stages, train_cascade)
+from .fitting.cascade import (DEFAULT_NOISE, DEFAULT_PART_RIDGE, DEFAULT_PARTS, DEFAULT_PARTS_MIN_FACES,
+                              DEFAULT_PERTURBATIONS, DEFAULT_RIDGE, default_stages,
+                              face_band, face_canvas, part_points, resolve_exact_stages, train_cascade)
 from .imageio import load_image, to_gray
 from .model import AAM, AAMLevel
 from .procrustes import apply_affine, compose_affine, generalised_procrustes, similarity_matrix
@@ -52,7 +53,7 @@ def train_aam(images, shapes, template, *, diagonal=150.0, scales=(0.5, 1.0), n_
               n_appearance=(50, 150), features="igo", augment_mirror=False, cascade_stages=0,
               cascade_perturbations=DEFAULT_PERTURBATIONS, cascade_ridge=DEFAULT_RIDGE,
               cascade_noise=DEFAULT_NOISE, cascade_mirror=None, cascade_exact_stages=None, progress=None,
-              appearance_pca="auto"):
+              appearance_pca="auto", cascade_parts="default", cascade_part_ridge=DEFAULT_PART_RIDGE):
     """Train a multi-scale AAM.
 
     Parameters
@@ -90,6 +91,17 @@ def train_aam(images, shapes, template, *, diagonal=150.0, scales=(0.5, 1.0), n_
     cascade_exact_stages : int, optional
         The first stages learn from canvases aligned to each perturbed start, as fitting sees
         them (default: the coarse ones; see :func:`~aam.fitting.cascade.train_cascade`).
+    cascade_parts : "default", None or sequence of (scale, cell, grid, groups)
+        Part stages after the cascade's stages (:data:`~aam.fitting.cascade.DEFAULT_PARTS` by
+        default, when ``cascade_stages`` is a count above 0, the template has those groups and
+        there are at least :data:`~aam.fitting.cascade.DEFAULT_PARTS_MIN_FACES` training images;
+        an explicit list of stages gets none unless named here): each reads
+        and moves only the landmarks of ``groups`` (template group names, or landmark indices), at
+        its own ``scale`` (above 1: learnt from bands of the photos at that resolution,
+        :func:`~aam.fitting.cascade.face_band`). ``None`` or ``()``: none.
+    cascade_part_ridge : float, optional
+        Ridge strength of the part stages (:data:`~aam.fitting.cascade.DEFAULT_PART_RIDGE`;
+        ``None``: ``cascade_ridge``).
     progress : callable, optional
         ``progress(done, total, message)``; may raise :class:`TrainingCancelled`.
     appearance_pca : {"auto", "exact", "dask"}
@@ -132,6 +144,12 @@ def train_aam(images, shapes, template, *, diagonal=150.0, scales=(0.5, 1.0), n_
             raise ModelError(f"cascade_stages must be a count or (scale, cell, grid) triples, got {cascade_stages!r}") from None
         if len(stage_specs) > 10:
             raise ModelError(f"at most 10 cascade stages, got {len(stage_specs)}")
+    if isinstance(cascade_parts, str) and cascade_parts == "default" and (
+            not isinstance(cascade_stages, (int, np.integer)) or len(shapes) < DEFAULT_PARTS_MIN_FACES):
+        cascade_parts = None  # an explicit stage list is the whole cascade unless parts are named
+    part_specs = _part_specs(cascade_parts, template) if stage_specs else []
+    stage_specs = list(stage_specs) + part_specs
+    band_points = _band_points(stage_specs, template)
     n_img = len(shapes) * (2 if augment_mirror else 1)
     total = n_img + 2 * n_levels + 1 + len(stage_specs) * len(shapes)
 
@@ -154,6 +172,7 @@ def train_aam(images, shapes, template, *, diagonal=150.0, scales=(0.5, 1.0), n_
     X = pca_rows(appearance_pca, n_img, [w.n_pixels * n_ch for w in warps])
     aligned = []
     faces = []  # padded ground-truth canvases for the cascade
+    sources = [] if band_points else None  # their high-resolution bands, per stage of scale above 1
     row = 0
     for i, (im, s) in enumerate(zip(images, shapes)):
         img = load_image(im) if isinstance(im, (str, bytes)) or hasattr(im, "__fspath__") else np.asarray(im)
@@ -162,6 +181,9 @@ def train_aam(images, shapes, template, *, diagonal=150.0, scales=(0.5, 1.0), n_
             raise ModelError(f"training shape {i} lies far outside its image ({gray.shape[1]}x{gray.shape[0]})")
         if stage_specs:
             faces.append(face_canvas(gray, s, ref1, size1, diagonal))
+        if sources is not None:
+            sources.append({k: face_band(gray, s, ref1, size1, diagonal, stage_specs[k][0], pts)
+                            for k, pts in band_points.items()})
         variants = [(gray, s)]
         if augment_mirror:
             variants.append((np.ascontiguousarray(gray[:, ::-1]), template.flip_shape(s, gray.shape[1])))
@@ -204,20 +226,62 @@ def train_aam(images, shapes, template, *, diagonal=150.0, scales=(0.5, 1.0), n_
         c_mirror = bool(template.mirror) if cascade_mirror is None else bool(cascade_mirror)
         cascade = train_cascade(faces, ref1, size1, diagonal, template, stage_specs, cascade_perturbations,
                                 cascade_noise, cascade_ridge, c_mirror, seed=0, exact_stages=cascade_exact_stages,
-                                progress=cascade_progress)
+                                progress=cascade_progress, sources=sources, part_ridge=cascade_part_ridge)
         cascade_seconds = time.perf_counter() - t_c
-        faces = None
+        faces = sources = None
     provenance = {"n_training_images": len(shapes), "augment_mirror": bool(augment_mirror),
                   "software": f"aam-workbench {__version__}", "created": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
                   "train_seconds": round(time.perf_counter() - t_start, 3)}
     if cascade is not None:
-        provenance["cascade"] = {"stages": len(stage_specs), "perturbations": int(cascade_perturbations),
+        provenance["cascade"] = {"stages": len(stage_specs), "part_stages": len(part_specs),
+                                 "perturbations": int(cascade_perturbations),
                                  "mirror": c_mirror,
                                  "exact_stages": resolve_exact_stages(stage_specs, cascade_exact_stages),
                                  "ridge": float(cascade_ridge), "noise": float(cascade_noise),
                                  "train_seconds": round(cascade_seconds, 3)}
+        if part_specs and cascade_part_ridge is not None:
+            provenance["cascade"]["part_ridge"] = float(cascade_part_ridge)
     report(total, total, "done")
     return AAM(template, features, ref1, size1, levels, float(diagonal), provenance, cascade)
+
+
+def _part_specs(parts, template):
+    """``(scale, cell, grid, points)`` of the part stages ``parts`` names (see :func:`train_aam`)."""
+    if isinstance(parts, str) and parts == "default":
+        if not all(g in template.groups for spec in DEFAULT_PARTS for g in spec[3]):
+            return []  # a template without those groups gets no default part stage
+        parts = DEFAULT_PARTS
+    if not parts:
+        return []
+    out = []
+    for spec in parts:
+        try:
+            scale, cell, grid, groups = spec
+        except (TypeError, ValueError):
+            raise ModelError(f"a part stage is (scale, cell, grid, groups), got {spec!r}") from None
+        groups = list(groups)
+        pts = part_points(template, groups) if all(isinstance(g, str) for g in groups) else [int(i) for i in groups]
+        out.append((float(scale), int(cell), int(grid), pts))
+    if len(out) > 10:
+        raise ModelError(f"at most 10 part stages, got {len(out)}")
+    return out
+
+
+def _band_points(stage_specs, template):
+    """``{stage index: points}`` of the stages finer than the scale-1 canvas: the training bands to cut.
+
+    Each band covers the stage's points and their mirror partners (the band of a mirrored face is
+    the band flipped)."""
+    out = {}
+    for k, st in enumerate(stage_specs):
+        if float(st[0]) <= 1.0:
+            continue
+        pts = range(template.n_points) if len(st) < 4 or st[3] is None else st[3]
+        cur = {int(i) for i in pts}
+        if template.mirror:
+            cur.update(int(template.mirror_permutation[i]) for i in pts)
+        out[k] = sorted(cur)
+    return out
 
 
 def _count_or_fraction(v, count_key):

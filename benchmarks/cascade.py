@@ -176,7 +176,7 @@ def descriptor_costs(model, gray, shape, repeats=50):
             _, size = padded_frame(casc.frame_size, casc.diagonal, st.scale)
             Ms = casc.stage_matrix(shape, st.scale)
             c = extract_canvas(gray, Ms, size)
-            pts = apply_affine(Ms, shape)
+            pts = apply_affine(Ms, shape if st.points is None else shape[st.points])
             stage_ms.append(med(lambda c=c, pts=pts, st=st: stage_descriptors(c, pts, st)))
         out["cascade_stage_ms"] = stage_ms
     return out
@@ -187,6 +187,17 @@ def parse_stages(text):
     if ";" not in text and "," not in text:
         return int(text)
     return [(float(a), int(b), int(c)) for a, b, c in (s.split(",") for s in text.split(";") if s)]
+
+
+def parse_parts(text):
+    """``"none"`` or ``"2,4,3,right_eye+left_eye;..."`` (scale,cell,grid,groups per part stage)."""
+    if text.strip().lower() in ("none", ""):
+        return None
+    out = []
+    for item in (s for s in text.split(";") if s):
+        a, b, c, groups = item.split(",")
+        out.append((float(a), int(b), int(c), tuple(g for g in groups.split("+") if g)))
+    return out
 
 
 def main(argv=None):
@@ -200,6 +211,10 @@ def main(argv=None):
     ap.add_argument("--diagonal", type=float, default=150.0,
                     help="reference-frame bounding-box diagonal at scale 1, pixels (the model's resolution)")
     ap.add_argument("--stages", default="4", help="stage count, or scale,cell,grid;... per stage")
+    ap.add_argument("--parts", default=None,
+                    help="part stages after the cascade: 'none', or scale,cell,grid,group+group;... "
+                         "(default: train_aam's)")
+    ap.add_argument("--part-ridge", type=float, default=None, help="ridge of the part stages (default: train_aam's, 1.0)")
     ap.add_argument("--perturbations", type=int, default=8)
     ap.add_argument("--ridge", type=float, default=None)
     ap.add_argument("--noise", type=float, default=None,
@@ -281,6 +296,10 @@ def _train(args, greys, shapes, result):
 
     stages = parse_stages(args.stages)
     kw = {} if args.ridge is None else {"cascade_ridge": args.ridge}
+    if args.parts is not None:
+        kw["cascade_parts"] = parse_parts(args.parts)
+    if args.part_ridge is not None:
+        kw["cascade_part_ridge"] = args.part_ridge
     if args.noise is not None:
         kw["cascade_noise"] = args.noise
     t0 = time.perf_counter()
@@ -307,7 +326,8 @@ def _train(args, greys, shapes, result):
                           "cascade_mirror": casc.get("mirror"),
                           "exact_stages": casc.get("exact_stages"),
                           "perturbations": args.perturbations,
-                          "stages": [[st.scale, st.cell, st.grid] for st in model.cascade.stages]
+                          "stages": [[st.scale, st.cell, st.grid] + ([] if st.points is None else [len(st.points)])
+                                     for st in model.cascade.stages]
                           if model.cascade is not None else [],
                           "ridge": casc.get("ridge"),
                           "noise": casc.get("noise"),

@@ -31,6 +31,20 @@ the remaining error). On LFPW (4 stages, ridge 3) training the two coarse stages
 cascade from 0.0379 to 0.0356 mean NME; training all four exactly gives no more (0.0359) for three
 times the training time: the later stages, whose remaining error is small, lose little by the
 approximation.
+
+*Part stages* (:data:`DEFAULT_PARTS`) follow: each reads and moves only some landmarks (by
+default the eyes and brows), from descriptors of a canvas twice as fine (scale 2: most LFPW faces
+are larger than the scale-1 frame, median box diagonal 214 px against 150), cut to the region
+around those points only, so one costs about a tenth of the cascade. They learn from bands of the
+training photos at that scale (:func:`face_band`). With an AAM refinement they run after it
+(:attr:`CascadedRegression.n_main`). On LFPW test from the shared starts (``cascade+accurate``,
+LFPW train only) the eye-and-brow stage takes mean NME 0.0338 -> 0.0331 (eyes 0.0206 -> 0.0182,
+dlib's 0.0186; brows 0.0365 -> 0.0346, dlib's 0.0308; mouth and jaw unchanged) and the
+basic-action weights solved from the landmarks from MAE 0.0746 to 0.0702 (from our detector,
+``benchmarks.weights_photos``: 0.0753 -> 0.0717; dlib's 0.0508). What remains of that gap is
+mostly the jaw (ours 0.0553, dlib's 0.0412): putting the annotation's jaw into our cascade's
+shapes takes their weights MAE from 0.072 to 0.049, its eyes and brows only to 0.058, dlib's eyes
+and brows to 0.071.
 """
 
 from dataclasses import dataclass
@@ -54,6 +68,24 @@ POOLING = "triangle"
 #: landmark). :func:`default_stages` picks from it.
 STAGE_SCHEDULE = ((0.5, 7, 2), (0.5, 5, 2), (1.0, 8, 2), (1.0, 6, 2), (1.0, 5, 2), (1.0, 4, 2))
 DEFAULT_STAGES = STAGE_SCHEDULE[:4]
+#: Part stages after the cascade's stages (``train_aam(cascade_parts=...)``): (canvas scale, cell,
+#: grid, template groups whose landmarks the stage reads and moves). Measured on LFPW test after the
+#: Wiberg step (shared starts; mean NME / eyes / weights MAE): none 0.0338 / 0.0206 / 0.0746; eyes
+#: and brows at scale 2, cell 4, grid 3: 0.0331 / 0.0182 / 0.0702 (scale 1.5: 0.0332 / 0.0187 /
+#: 0.0713; cell 3, grid 4: 0.0331 / 0.0183 / 0.0708). A mouth stage after it (scale 2, cell 4,
+#: grid 3) gives 0.0324 / 0.0182 / 0.0686 (mouth 0.0270 -> 0.0248) but two part stages put the
+#: best fitter over its 15 ms (the eye-and-brow stage adds about 15 % to it, the mouth stage 9 %
+#: more); pass it in ``cascade_parts`` where the time allows. A jaw stage at scale 1 (cell 6 or 8,
+#: grid 3) moved the jaw's error by 1 % only; one stage for all points at scale 2 (cell 4, grid 2)
+#: gave 0.0337 for the cascade alone at three times a part stage's cost.
+DEFAULT_PARTS = ((2.0, 4, 3, ("right_eye", "left_eye", "right_brow", "left_brow")),)
+#: Training faces below which a cascade gets no default part stages (``cascade_parts="default"``):
+#: they were measured with LFPW's 805; smaller sets (a labelling project's model) keep the plain
+#: cascade until part stages are measured there.
+DEFAULT_PARTS_MIN_FACES = 300
+#: Ridge strength of the part stages (``train_aam(cascade_part_ridge=...)``): eyes and brows with
+#: 1 against 3 (the other stages'): weights MAE 0.0702 against 0.0708, eyes 0.0182 against 0.0183.
+DEFAULT_PART_RIDGE = 1.0
 DEFAULT_PERTURBATIONS = 8
 #: Ridge strength relative to the descriptors' variance. Strong regularisation pays: on LFPW
 #: (4 stages, no exact stage) 0.01 / 0.05 / 0.2 / 0.5 / 1.5 / 4 gave mean NME 0.0465 / 0.0437 /
@@ -111,9 +143,12 @@ class CascadeStage:
         Cell side, canvas pixels at this scale.
     grid : int
         Each landmark's patch is ``grid x grid`` cells.
-    weights : (D, 2N) float32
-        ``D = N * grid**2 * N_BINS``; maps descriptors to displacements in scale-1 reference pixels.
-    bias : (2N,) float64
+    weights : (D, 2P) float32
+        ``D = P * grid**2 * N_BINS``; maps descriptors to displacements in scale-1 reference pixels.
+    bias : (2P,) float64
+    points : (P,) int array or None
+        A *part stage* (:func:`part_stage_specs`): the landmarks it looks at and moves (sorted,
+        distinct); the others stay where they are. ``None``: all ``N`` landmarks (``P = N``).
     """
 
     scale: float
@@ -121,11 +156,16 @@ class CascadeStage:
     grid: int
     weights: np.ndarray
     bias: np.ndarray
+    points: object = None
 
     @property
     def n_features(self):
         """Descriptor length per landmark."""
         return self.grid * self.grid * N_BINS
+
+    def n_used(self, n_points):
+        """How many landmarks the stage reads and moves (``P``) in an ``n_points`` shape."""
+        return int(n_points) if self.points is None else len(self.points)
 
 
 def stage_dimension(n_points, grid):
@@ -213,20 +253,36 @@ class CascadedRegression:
         self.training = {}
         n = len(self.reference_shape)
         for k, st in enumerate(self.stages):
-            D = stage_dimension(n, st.grid)
-            if st.weights.shape != (D, 2 * n) or st.bias.shape != (2 * n,):
+            if st.points is not None:
+                st.points = check_part_points(st.points, n, f"cascade stage {k}")
+            p = st.n_used(n)
+            D = stage_dimension(p, st.grid)
+            if st.weights.shape != (D, 2 * p) or st.bias.shape != (2 * p,):
                 raise ModelError(f"cascade stage {k}: weights {st.weights.shape} / bias {st.bias.shape} "
-                                 f"do not fit {n} points with a {st.grid}x{st.grid} grid (expected {(D, 2 * n)})")
+                                 f"do not fit {p} points with a {st.grid}x{st.grid} grid (expected {(D, 2 * p)})")
 
     def __len__(self):
         return len(self.stages)
+
+    @property
+    def n_main(self):
+        """How many leading stages are not part stages: the trailing stages that move only some
+        landmarks (:attr:`CascadeStage.points`) come after them. A fit that refines the cascade's
+        result with an AAM fitter (``'cascade+accurate'``) runs these first, then the AAM, then the
+        part stages: the Wiberg step after an eye-and-brow stage (ridge 3) undid part of its gain on
+        LFPW test (mean NME 0.0333, eyes 0.0191, weights MAE 0.0735, against 0.0724 for the
+        cascade alone); after the Wiberg step the same kind of stage gives 0.0331, 0.0183, 0.0708."""
+        k = len(self.stages)
+        while k > 0 and self.stages[k - 1].points is not None:
+            k -= 1
+        return k
 
     def stage_matrix(self, shape, scale):
         """Image -> padded stage canvas matrix for the current ``shape`` (image pixels)."""
         M1 = similarity_matrix(shape, self.reference_shape)
         return compose_affine(level_matrix(scale), compose_affine(_translate(self.pad, self.pad), M1))
 
-    def run(self, gray, shape, n_stages=None, record=None):
+    def run(self, gray, shape, n_stages=None, record=None, first=0):
         """Apply the stages to ``shape`` (image pixels) on the float32 grey ``gray``.
 
         Parameters
@@ -235,6 +291,8 @@ class CascadedRegression:
         shape : (N, 2) array
         n_stages : int, optional
             Run only the first stages.
+        first : int
+            Skip the stages before this one (``stages[first:n_stages]`` run).
         record : callable, optional
             ``record(shape_in_image)`` after each stage.
 
@@ -243,7 +301,7 @@ class CascadedRegression:
         (N, 2) ndarray, image pixels.
         """
         s = np.asarray(shape, dtype=np.float64)
-        stages = self.stages[:n_stages]
+        stages = self.stages[first:n_stages]
         if not stages:
             return s
         reduced = {}
@@ -255,9 +313,16 @@ class CascadedRegression:
             src, Rinv = reduced[st.scale]
             M = compose_affine(level_matrix(st.scale), M1)
             _, size = padded_frame(self.frame_size, self.diagonal, st.scale)
-            x = roi_descriptors(src, compose_affine(M, Rinv), apply_affine(M, s), st.cell, st.grid, size)
-            delta = (x @ st.weights).astype(np.float64) + st.bias  # scale-1 reference pixels
-            s = apply_affine(invert_affine(M1), apply_affine(M1, s) + delta.reshape(-1, 2))
+            idx = st.points
+            x = roi_descriptors(src, compose_affine(M, Rinv), apply_affine(M, s if idx is None else s[idx]),
+                                st.cell, st.grid, size)
+            delta = ((x @ st.weights).astype(np.float64) + st.bias).reshape(-1, 2)  # scale-1 reference pixels
+            s1 = apply_affine(M1, s)
+            if idx is None:
+                s1 = s1 + delta
+            else:  # a part stage moves its own points only
+                s1[idx] += delta
+            s = apply_affine(invert_affine(M1), s1)
             if record is not None:
                 record(s)
         return s
@@ -402,7 +467,7 @@ class NormalEquations:
 def train_cascade(faces, reference_shape, frame_size, diagonal, template=None, stages=DEFAULT_STAGES,
                   n_perturbations=DEFAULT_PERTURBATIONS, noise=DEFAULT_NOISE, ridge=DEFAULT_RIDGE,
                   augment_mirror=False, seed=0, exact_stages=None, progress=None, detector_fraction=None,
-                  detector_scale_sd=None):
+                  detector_scale_sd=None, sources=None, part_ridge=None):
     """Learn the stages of a :class:`CascadedRegression`.
 
     Parameters
@@ -416,7 +481,8 @@ def train_cascade(faces, reference_shape, frame_size, diagonal, template=None, s
     diagonal : float
     template : aam.templates.Template, optional
         Needed for ``augment_mirror`` (mirror pairs).
-    stages : sequence of (scale, cell, grid)
+    stages : sequence of (scale, cell, grid) or (scale, cell, grid, points)
+        A 4-tuple is a *part stage*: it reads and moves only ``points`` (landmark indices).
     n_perturbations : int
         Perturbed starts per face (and per mirrored face).
     noise : float
@@ -440,6 +506,12 @@ def train_cascade(faces, reference_shape, frame_size, diagonal, template=None, s
         (:func:`training_starts`; default :data:`DETECTOR_FRACTION`).
     detector_scale_sd : float, optional
         That spread (default :data:`DETECTOR_SCALE_SD`).
+    sources : list of dict, optional
+        Per face, ``{stage index: (band, matrix)}`` (:func:`face_band` at that stage's scale): those
+        stages take their (not exact) descriptors from the band instead of the resampled scale-1
+        canvas (which has no detail finer than scale 1).
+    part_ridge : float, optional
+        Ridge strength of the part stages (default ``ridge``).
 
     Returns
     -------
@@ -449,15 +521,13 @@ def train_cascade(faces, reference_shape, frame_size, diagonal, template=None, s
     """
     ref = np.asarray(reference_shape, dtype=np.float64)
     n = len(ref)
-    specs = [(float(s), int(c), int(g)) for s, c, g in stages]
-    for s, c, g in specs:
-        if not (0 < s <= 2 and 1 <= c <= 32 and 1 <= g <= 6):
-            raise ModelError(f"bad cascade stage (scale {s}, cell {c}, grid {g}): need 0 < scale <= 2, "
-                             f"1 <= cell <= 32, 1 <= grid <= 6")
+    specs = [_stage_spec(st, n) for st in stages]
     if n_perturbations < 1:
         raise ModelError(f"n_perturbations must be at least 1, got {n_perturbations}")
     if augment_mirror and template is None:
         raise ModelError("augment_mirror needs the template's mirror pairs")
+    if sources is not None and len(sources) != len(faces):
+        raise ModelError(f"got {len(sources)} high-resolution sources for {len(faces)} faces")
     exact_stages = resolve_exact_stages(specs, exact_stages)
     det_fraction = DETECTOR_FRACTION if detector_fraction is None else float(detector_fraction)
     det_sd = DETECTOR_SCALE_SD if detector_scale_sd is None else float(detector_scale_sd)
@@ -476,9 +546,10 @@ def train_cascade(faces, reference_shape, frame_size, diagonal, template=None, s
     total = len(specs) * len(faces)
     n_samples = len(current) * n_perturbations
     kept = [None] * len(current)  # the previous stage's descriptors, while they fit the budget
-    for k, (scale, cell, grid) in enumerate(specs):
-        D = stage_dimension(n, grid)
-        ne = NormalEquations(D, 2 * n)
+    for k, spec in enumerate(specs):
+        scale, cell, grid, idx = spec
+        D = stage_dimension(n if idx is None else len(idx), grid)
+        ne = NormalEquations(D, 2 * (n if idx is None else len(idx)))
         prev = done_stages[-1] if done_stages else None
         keep = k + 1 < len(specs) and n_samples * D * 4 <= KEEP_DESCRIPTOR_BYTES
         j = 0
@@ -490,27 +561,107 @@ def train_cascade(faces, reference_shape, frame_size, diagonal, template=None, s
                 if prev is not None:
                     Xp = kept[j]
                     if Xp is None:  # not kept: compute them again
-                        Xp = _descriptors_at(img, cur, prev.scale, prev.cell, prev.grid, k - 1 < exact_stages, ref_pad)
+                        Xp = _descriptors_at(img, cur, specs[k - 1], k - 1 < exact_stages, ref_pad,
+                                             _source(sources, i, v, k - 1, canvas.shape[1]))
                     cur = cur + _apply_stage(Xp, cur, prev, ref_pad)
                     current[j] = cur
-                X = _descriptors_at(img, cur, scale, cell, grid, k < exact_stages, ref_pad)
+                X = _descriptors_at(img, cur, spec, k < exact_stages, ref_pad,
+                                    _source(sources, i, v, k, canvas.shape[1]))
                 M = _gt_frames(cur, g, ref_pad)  # targets in the frame of each current estimate
+                if idx is not None:
+                    M = M.reshape(len(cur), n, 2)[:, idx].reshape(len(cur), -1)
                 ne.add(X, M)
                 kept[j] = X if keep else None
                 j += 1
             report(k * len(faces) + i + 1, total, f"cascade stage {k + 1}/{len(specs)}: face {i + 1}/{len(faces)}")
-        W, b = ne.solve(ridge)
-        done_stages.append(CascadeStage(scale, cell, grid, W, b))
+        W, b = ne.solve(ridge if idx is None or part_ridge is None else part_ridge)
+        done_stages.append(CascadeStage(scale, cell, grid, W, b, idx))
     cascade = CascadedRegression(done_stages, ref, frame_size, diagonal)
     cascade.training = {"detector_fraction": det_fraction, "detector_scale_sd": det_sd}
     return cascade
+
+
+def _stage_spec(st, n):
+    """``(scale, cell, grid, points or None)`` of a stage given as a triple or a 4-tuple, checked."""
+    st = tuple(st)
+    if len(st) not in (3, 4):
+        raise ModelError(f"a cascade stage is (scale, cell, grid) or (scale, cell, grid, points), got {st!r}")
+    s, c, g = float(st[0]), int(st[1]), int(st[2])
+    if not (0 < s <= 2 and 1 <= c <= 32 and 1 <= g <= 6):
+        raise ModelError(f"bad cascade stage (scale {s}, cell {c}, grid {g}): need 0 < scale <= 2, "
+                         f"1 <= cell <= 32, 1 <= grid <= 6")
+    pts = st[3] if len(st) == 4 else None
+    return s, c, g, (None if pts is None else check_part_points(pts, n, "cascade part stage"))
+
+
+def check_part_points(points, n, what="part stage"):
+    """A part stage's landmark indices as a sorted int64 array, or a ModelError."""
+    a = np.asarray(points)
+    if a.ndim != 1 or len(a) < 1 or a.dtype.kind not in "iu":
+        raise ModelError(f"{what}: points must be a non-empty list of landmark indices, got {points!r}")
+    a = a.astype(np.int64)
+    if a.min() < 0 or a.max() >= n or np.any(np.diff(a) <= 0):
+        raise ModelError(f"{what}: points must be distinct, increasing and in 0 to {n - 1}")
+    return a
+
+
+def part_points(template, groups):
+    """Sorted landmark indices of the template's ``groups`` (names), or a ModelError naming them."""
+    missing = [g for g in groups if g not in template.groups]
+    if missing:
+        raise ModelError(f"template {template.name!r} has no landmark group {missing[0]!r} "
+                         f"(it has {', '.join(sorted(template.groups))})")
+    return sorted({int(i) for g in groups for i in template.groups[g]})
+
+
+def _source(sources, i, v, k, canvas_width):
+    """The high-resolution band of face ``i`` for stage ``k`` and variant ``v`` (mirrored when 1), or None."""
+    if sources is None or k not in sources[i]:
+        return None
+    band, A = sources[i][k]
+    if v == 0:
+        return band, A
+    wb = band.shape[1]
+    flip_c = np.array([[-1.0, 0.0, canvas_width - 1.0], [0.0, 1.0, 0.0]])
+    flip_b = np.array([[-1.0, 0.0, wb - 1.0], [0.0, 1.0, 0.0]])
+    return np.ascontiguousarray(band[:, ::-1]), compose_affine(flip_b, compose_affine(A, flip_c))
+
+
+#: Margin of a face's high-resolution band (:func:`face_band`) above and below its part points,
+#: as a fraction of the reference diagonal (room for the remaining error and the descriptor cells).
+BAND_MARGIN = 0.12
+
+
+def face_band(gray, shape, reference_shape, frame_size, diagonal, scale, points):
+    """A training face's padded canvas at ``scale``, cut to the full-width band around ``points``.
+
+    Part stages finer than the scale-1 canvas (scale above 1) learn from these: the band is
+    resampled from the photo itself, so it holds the detail a scale-1 canvas would lose.
+
+    Returns
+    -------
+    band : (h, w) float32
+    matrix : (2, 3)
+        Padded scale-1 canvas pixels (:func:`face_canvas`'s frame) to band pixels.
+    """
+    pad, (wc, _) = padded_frame(frame_size, diagonal, 1.0)
+    M = compose_affine(_translate(pad, pad), similarity_matrix(shape, reference_shape))
+    idx = np.asarray(points, dtype=np.int64)
+    ys = np.concatenate([apply_affine(M, np.asarray(shape, dtype=np.float64)[idx])[:, 1],
+                         np.asarray(reference_shape, dtype=np.float64)[idx, 1] + pad])
+    m = BAND_MARGIN * diagonal
+    y0, y1 = ys.min() - m, ys.max() + m
+    top = np.floor(scale * (y0 + 0.5) - 0.5)
+    A = compose_affine(_translate(0.0, -top), level_matrix(scale))
+    size = (int(np.ceil(wc * scale)), int(np.ceil(scale * (y1 - y0))) + 2)
+    return extract_canvas(gray, compose_affine(A, M), size), A
 
 
 def resolve_exact_stages(stages, exact_stages=None):
     """How many leading stages train exactly: ``exact_stages``, or by default the coarse ones (scale < 1)."""
     if exact_stages is not None:
         return int(exact_stages)
-    return next((k for k, (sc, _, _) in enumerate(stages) if float(sc) >= 1.0), len(stages))
+    return next((k for k, st in enumerate(stages) if float(st[0]) >= 1.0), len(stages))
 
 
 def _variant_shape(gt, canvas, v, template):
@@ -526,20 +677,27 @@ def _stage_canvas(img, scale):
     return (img if scale == 1.0 else extract_canvas(img, M, size)), M
 
 
-def _descriptors_at(img, shapes, scale, cell, grid, exact=False, ref_pad=None):
+def _descriptors_at(img, shapes, spec, exact=False, ref_pad=None, source=None):
     """Descriptors of ``shapes`` ``(P, N, 2)`` on a training face's padded canvas ``img``.
 
-    ``exact=False``: from one set of maps of the ground-truth-aligned canvas. ``exact=True``: each
-    shape from its own canvas, aligned to it, exactly as fitting sees it (one set of maps per shape).
+    ``spec`` is ``(scale, cell, grid, points)`` (points None: all). ``exact=False``: from one set
+    of maps of the ground-truth-aligned canvas, or of ``source = (band, matrix)`` (a
+    :func:`face_band` at the stage's scale) when given. ``exact=True``: each shape from its own
+    canvas, aligned to it, exactly as fitting sees it (one set of maps per shape).
     """
+    scale, cell, grid, idx = spec
+    sel = shapes if idx is None else shapes[:, idx]
     if not exact:
-        canvas, M = _stage_canvas(img, scale)
-        pts = apply_affine(M, shapes.reshape(-1, 2)).reshape(shapes.shape)
+        if source is not None:
+            canvas, M = source
+        else:
+            canvas, M = _stage_canvas(img, scale)
+        pts = apply_affine(M, sel.reshape(-1, 2)).reshape(sel.shape)
         return stage_descriptors(canvas, pts, (cell, grid))
     h, w = img.shape[:2]
     size = (int(np.ceil(w * scale)), int(np.ceil(h * scale)))
     out = []
-    for s, N in zip(shapes, _normalising(shapes, ref_pad)):
+    for s, N in zip(sel, _normalising(shapes, ref_pad)):
         M = compose_affine(level_matrix(scale), N)
         out.append(roi_descriptors(img, M, apply_affine(M, s), cell, grid, size))
     return np.stack(out)
@@ -563,7 +721,12 @@ def _apply_stage(X, cur, stage, ref_pad):
     """Displacements (canvas pixels) a trained stage gives the estimates ``cur`` from their descriptors ``X``."""
     delta = (X @ stage.weights).astype(np.float64) + stage.bias  # in each estimate's normalised frame
     inv = np.linalg.inv(_normalising(cur, ref_pad)[:, :, :2])  # back by the inverse linear part
-    return np.einsum("pij,pnj->pni", inv, delta.reshape(len(cur), -1, 2))
+    d = np.einsum("pij,pnj->pni", inv, delta.reshape(len(cur), -1, 2))
+    if stage.points is None:
+        return d
+    out = np.zeros_like(cur)
+    out[:, stage.points] = d
+    return out
 
 
 def face_canvas(gray, shape, reference_shape, frame_size, diagonal):
