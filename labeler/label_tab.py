@@ -701,7 +701,7 @@ class LabelTab(QWidget):
             if self.journal is not None:
                 self.journal.forget_image(rel)
             # 3. the records (crash-safe in the project)
-            backup = self.project.remove_face(i, face)
+            backup = self.project.remove_face(i, face, journal=self.journal)
         except (WorkbenchError, OSError) as e:
             started = self.project.pending_removal is not None
             if started:

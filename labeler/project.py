@@ -62,6 +62,8 @@ ANNOTATIONS_DIR = "annotations"
 INDEX_FILE = "_index.json"
 FORMAT_NAME = "aam-workbench-project"
 FORMAT_VERSION = 1
+#: the recovery journal of unsaved edits in a project folder (:mod:`labeler.recovery`)
+JOURNAL_FILE = "recovery.jsonl"
 MAX_MANIFEST_BYTES = 64_000_000
 MAX_RECORD_BYTES = 4_000_000
 MAX_IMAGES = 1_000_000
@@ -1005,15 +1007,20 @@ class Project:
             raise ProjectError(f"{rel}: {what}: removing face {op.get('face')} of this image is unfinished "
                                f"({self.removal_path}); reopen the project to finish it")
 
-    def _journalled_faces(self, rel):
+    def _journalled_faces(self, rel, journal):
         """Faces of image ``rel`` that the recovery journal holds edits of (the journal names faces
-        by number, so they must be saved and dropped from it before the numbers change)."""
-        from .recovery import RecoveryJournal  # recovery imports this module
+        by number, so they must be saved and dropped from it before the numbers change).
 
-        entries, _damaged = RecoveryJournal(self.folder).entries(self.template.n_points)
+        Without ``journal`` (the :class:`labeler.recovery.RecoveryJournal` of this folder, which
+        this module cannot import: the journal reads records with it) a journal file that holds
+        anything counts as holding edits of every face: they may be this image's."""
+        if journal is None:
+            path = os.path.join(self.folder, JOURNAL_FILE)
+            return list(range(1, self.n_faces(rel) + 1)) if os.path.exists(path) and os.path.getsize(path) else []
+        entries, _damaged = journal.entries(self.template.n_points)
         return sorted({rec.face for _seq, _t, rec in entries if rec.image == rel})
 
-    def remove_face(self, image, face):
+    def remove_face(self, image, face, journal=None):
         """Remove one face of an image; the faces after it move down one number.
 
         Nothing is deleted: the removed face's record file is renamed to a backup in
@@ -1037,6 +1044,9 @@ class Project:
             Index or path of the image.
         face : int
             The face to remove (1-based).
+        journal : labeler.recovery.RecoveryJournal, optional
+            The project's recovery journal; without it, a journal file that is not empty refuses
+            the removal (its entries could be this image's).
 
         Returns
         -------
@@ -1073,7 +1083,7 @@ class Project:
             other = (self.pending_removal or {}).get("image", "an image")
             raise ProjectError(f"{rel}: {what}: an earlier face removal (of {other}) is unfinished "
                                f"({self.removal_path}); reopen the project to finish it")
-        faces = self._journalled_faces(rel)
+        faces = self._journalled_faces(rel, journal)
         if faces:
             raise ProjectError(f"{rel}: {what}: the recovery journal holds edits of face(s) "
                                f"{', '.join(map(str, faces))} of this image; save them and drop them from the "

@@ -35,9 +35,7 @@ import zlib
 from aam.atomic import atomic_write_bytes
 from aam.errors import ProjectError
 
-from .project import ImageRecord
-
-JOURNAL_FILE = "recovery.jsonl"
+from .project import JOURNAL_FILE, ImageRecord
 RESERVE_FILE = "recovery.reserve"
 RESERVE_BYTES = 128 * 1024
 MAX_JOURNAL_BYTES = 512_000_000

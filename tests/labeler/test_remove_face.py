@@ -146,11 +146,14 @@ def test_journalled_edits_are_saved_and_dropped_first(trio):
     j.append(solo)
     with pytest.raises(ProjectError, match=r"party\.png: face 2 not removed: the recovery journal holds edits of "
                                            r"face\(s\) 3"):
+        p.remove_face(i, 2, journal=j)
+    # without the journal object, a journal that holds anything refuses
+    with pytest.raises(ProjectError, match=r"party\.png: face 2 not removed: the recovery journal holds edits"):
         p.remove_face(i, 2)
     # as the Label tab does: save the image's edits, drop its entries, then remove
     p.save_record(edited)
     assert j.forget_image("party.png") == 1
-    p.remove_face(i, 2)
+    p.remove_face(i, 2, journal=j)
     j.append(solo)  # the journal goes on after the rewrite
     q = Project.open(p.folder)
     pend = RecoveryJournal(q.folder).pending(q)
