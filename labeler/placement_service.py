@@ -219,7 +219,10 @@ class PlacementService:
         self._lock = threading.RLock()
         self._examples = {}
         self._corrections = {}
-        self._follow = None  # the DragFollow of the current model and corrections (built on demand)
+        # the DragFollow of the current model and corrections, built on demand (model, follow); its
+        # own lock, so that a drag never waits for a detection or fit holding _lock in a worker
+        self._follow = None
+        self._follow_lock = threading.Lock()
         self._detections = {}
         self.min_examples = 3
         self.detector = detector if detector is not None else RotationInvariantDetector(**PHOTO_DETECTOR)
@@ -237,8 +240,7 @@ class PlacementService:
         if model is not None and getattr(model, "n_points", self.template.n_points) != self.template.n_points:
             raise ModelError(f"model has {model.n_points} points, the project template {self.template.n_points}")
         with self._lock:
-            self.model = model
-            self._follow = None
+            self.model = model  # drag_follow notices the new model itself
             self.trained_on = int(trained_on) if model is not None else 0
             self.face = None if model is None else self.make_face_pipeline(model)
 
@@ -292,7 +294,7 @@ class PlacementService:
         v = DragFollow.correction_vector_for(self.template, placed, verified)
         if v is None:
             return False
-        with self._lock:
+        with self._follow_lock:
             self._corrections[key if key is not None else f"#{len(self._corrections)}"] = v
             self._follow = None
         return True
@@ -308,7 +310,7 @@ class PlacementService:
         face keys (:attr:`labeler.project.ImageRecord.key`) now are."""
         from .project import renumber_face_keys
 
-        with self._lock:
+        with self._lock, self._follow_lock:
             for d in (self._examples, self._corrections, self._detections):
                 renumber_face_keys(d, rel, face, n)
             self._follow = None
@@ -318,13 +320,14 @@ class PlacementService:
         learnt so far, or ``None`` while there is no project model."""
         from .drag_follow import DragFollow
 
-        with self._lock:
-            if self.model is None:
-                return None
-            if self._follow is None:
+        model = self.model
+        if model is None:
+            return None
+        with self._follow_lock:
+            if self._follow is None or self._follow[0] is not model:
                 corr = np.array(list(self._corrections.values())) if self._corrections else None
-                self._follow = DragFollow(self.model.levels[-1].shape_model, self.template, corr)
-            return self._follow
+                self._follow = (model, DragFollow(model.levels[-1].shape_model, self.template, corr))
+            return self._follow[1]
 
     def learn_key(self, key, shape):
         """:meth:`learn` with the detection cached by :meth:`place` for ``key`` (``False`` if none)."""

@@ -190,3 +190,27 @@ def test_placement_is_kept_with_the_annotation(synth_project):
     d["placed"] = [[1.0, float("nan")]] * 73
     with pytest.raises(ProjectError, match="'placed'"):
         ImageRecord.from_dict(json.loads(json.dumps(d)), IMM73.n_points, source="x.json")
+
+
+def test_a_drag_does_not_wait_for_a_running_placement():
+    """Detections and fits hold the service's lock in a worker thread for hundreds of ms; the
+    editor asks for the follow at every drag start, in the GUI thread, and must not wait for them."""
+    import threading
+
+    from aam.dataset import find_labelled_images
+    from labeler.placement_service import PlacementService, train_project_model
+    from tests.conftest import dataset_path
+
+    items = find_labelled_images(dataset_path("imm_frontal"))[:8]
+    imgs, shapes = zip(*(it.load(IMM73.n_points) for it in items))
+    svc = PlacementService(IMM73)
+    svc.set_model(train_project_model(imgs, shapes, IMM73, cascade_stages=0), len(shapes))
+    got = []
+    with svc._lock:  # as a placement running in a worker thread holds it
+        t = threading.Thread(target=lambda: got.append(svc.drag_follow()))
+        t.start()
+        t.join(timeout=10)
+        assert not t.is_alive() and isinstance(got[0], DragFollow)
+    assert svc.drag_follow() is got[0]  # cached until the model or the corrections change
+    svc.learn_correction(_face(), _face() + 1.0)
+    assert svc.drag_follow() is not got[0]
