@@ -314,6 +314,9 @@ class RotationInvariantDetector:
         self.refine = bool(refine)
         self.confirm_neighbours = int(confirm_neighbours)
         self.strong_neighbours = int(strong_neighbours)
+        #: ``detect(stop_at_first=True)`` ends once the bins beside a weak face scoring at least
+        #: this were searched (a third of the way from confirmed to sure, see :meth:`detect`).
+        self.settle_neighbours = self.confirm_neighbours + -(-(self.strong_neighbours - self.confirm_neighbours) // 3)
         self.roi_px = int(roi_px)
         self.max_pixels = int(max_pixels)
         #: Angle offsets (degrees) tried around a new face's roll, see :meth:`_refine`.
@@ -579,9 +582,11 @@ class RotationInvariantDetector:
         if small is None:
             return []
         order = self.bins_in_priority_order(start_bin) if bins is None else [float(b) for b in bins]
-        raws, weak = [], []
+        raws, weak, searched = [], [], set()
+        best_weak = None  # (score, bin) of the surest weak face so far
         for b in order:
             found = self._search_full_bin(small, scale, b, gray.shape)
+            searched.add(b)
             if stop_at_first and found:
                 dets = self._confirm(gray, self._merge(found))
                 if dets and (not self.refine or dets[0].score >= self.strong_neighbours):
@@ -589,12 +594,29 @@ class RotationInvariantDetector:
                 # nothing here survived a closer look, or only weakly: keep searching the next
                 # bins (a false face must not end the search), remember the weak ones
                 weak += dets
-                continue
-            raws += found
+                if dets and dets[0].score >= self.settle_neighbours and (
+                        best_weak is None or dets[0].score > best_weak[0]):
+                    best_weak = (dets[0].score, b)
+            elif not stop_at_first:
+                raws += found
+            if stop_at_first and best_weak is not None and self._neighbours_searched(best_weak[1], searched):
+                # A face is seen best within one bin of its roll, so once the bins beside a fairly
+                # sure weak face (score at least settle_neighbours) are searched without a sure
+                # face, the farther bins could only add other faces, which the fast mode never
+                # waits for (it stops at the first sure face too). Without this, a weakly seen face
+                # (about 1 photo in 8) cost every bin. Barely confirmed faces (often false ones)
+                # do not end the search: a real face rolled far away must still be found.
+                break
         if stop_at_first:
             return self._suppress(sorted(weak, key=lambda d: -d.score))
         dets = self._confirm(gray, self._merge(raws))
         return self._suppress(dets)
+
+    def _neighbours_searched(self, b, searched):
+        """Whether every bin within one bin step of bin ``b`` is in ``searched``."""
+        spacing = 360.0 / len(self.bins) if self.full_circle else self.bin_step_deg
+        near = [c for c in self.bins if self.angle_distance(c, b) <= 1.5 * spacing]
+        return all(c in searched for c in near)
 
     def _confirm(self, gray, dets):
         if not self.refine:
