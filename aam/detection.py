@@ -334,6 +334,8 @@ class RotationInvariantDetector:
         self._pyr_cache = None
         #: Number of cascade runs (full frames, ROIs and refinement crops) since construction.
         self.cascade_runs = 0
+        #: Of these, the full-frame bin searches (the costly ones: tens of ms each on a photo).
+        self.full_frame_runs = 0
 
     @staticmethod
     def _cascade_window(cascade):
@@ -401,6 +403,7 @@ class RotationInvariantDetector:
     def _search_full_bin(self, small, scale, angle, orig_size):
         """Cascade on the whole (downscaled) frame rotated into bin ``angle``; raw faces in original
         coordinates."""
+        self.full_frame_runs += 1
         M, (wn, hn) = _affine(1.0, angle, (small.shape[1], small.shape[0]))
         img = small if angle % 360 == 0 else cv2.warpAffine(small, M, (wn, hn), flags=cv2.INTER_LINEAR,
                                                               borderMode=cv2.BORDER_REPLICATE)

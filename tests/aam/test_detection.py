@@ -232,3 +232,23 @@ def test_gray_float_and_rgba_inputs(face):
         assert d and np.linalg.norm(np.subtract(d[0].center, rgb.center)) < 1.5
     assert as_gray_uint8(gray.astype(np.float32) / 255.0).dtype == np.uint8
     assert math.isfinite(rgb.score) and rgb.neighbours > 0
+
+
+def test_fast_mode_settles_on_a_weakly_seen_face_after_its_neighbour_bins():
+    """A real photo whose face the upright bin sees only weakly (score below "sure"): the fast
+    mode ends after the bins beside it instead of searching all 13 photo bins, with the face
+    the exhaustive search finds."""
+    from animator.face_pipeline import PHOTO_DETECTOR
+
+    folder = dataset_path("lfpw", "testset")
+    gray = as_gray_uint8(LabelledImage(f"{folder}/image_0109.jpg", f"{folder}/image_0109.pts").load()[0])
+    det = RotationInvariantDetector(**PHOTO_DETECTOR)
+    fast = det.detect(gray, stop_at_first=True)
+    fast_runs, det.full_frame_runs = det.full_frame_runs, 0
+    full = det.detect(gray)
+    assert len(det.bins) == 13
+    assert det.settle_neighbours <= fast[0].score < det.strong_neighbours
+    assert np.hypot(*np.subtract(fast[0].center, full[0].center)) < 0.05 * full[0].size
+    assert abs(fast[0].roll_deg - full[0].roll_deg) < 5.0
+    # upright and its two neighbours, against every bin
+    assert (fast_runs, det.full_frame_runs) == (3, 13)
