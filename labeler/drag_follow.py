@@ -119,7 +119,7 @@ class DragFollow:
             C = (1.0 - self.learned_weight) * C + self.learned_weight * scale * learned
         return C
 
-    def gain(self, points, fixed):
+    def gain(self, points, fixed, cov=None):
         """The matrix taking the displacements of the ``fixed`` points to those of the others.
 
         Parameters
@@ -128,6 +128,8 @@ class DragFollow:
             The shape on screen when the drag starts (points with NaN coordinates take no part).
         fixed : (N,) bool array_like
             Points placed by the user (pinned, locked, or being dragged).
+        cov : (2N, 2N) ndarray, optional
+            :meth:`covariance` of ``points``, when the caller already has it.
 
         Returns
         -------
@@ -146,13 +148,13 @@ class DragFollow:
         if not len(fixed_idx) or not len(free) or not np.all(finite):
             # the covariance needs the whole shape (its similarity to the model's mean)
             return free[:0], fixed_idx, np.zeros((0, 2 * len(fixed_idx)))
-        C = self.covariance(p)
+        C = self.covariance(p) if cov is None else cov
         fi = np.column_stack([2 * fixed_idx, 2 * fixed_idx + 1]).reshape(-1)
         ui = np.column_stack([2 * free, 2 * free + 1]).reshape(-1)
         K = np.linalg.solve(C[np.ix_(fi, fi)], C[np.ix_(fi, ui)]).T  # C_UF C_FF^-1 (C symmetric)
         return free, fixed_idx, K
 
-    def follow(self, points, fixed, displacement):
+    def follow(self, points, fixed, displacement, cov=None):
         """The shape after the ``fixed`` points moved by ``displacement`` and the others followed.
 
         Parameters
@@ -161,6 +163,8 @@ class DragFollow:
         fixed : (N,) bool array_like
         displacement : (N, 2) array_like
             Of the fixed points (rows of the others are ignored; zero for points that stay).
+        cov : (2N, 2N) ndarray, optional
+            :meth:`covariance` of ``points``, when the caller already has it.
 
         Returns
         -------
@@ -168,7 +172,7 @@ class DragFollow:
         """
         p = np.asarray(points, dtype=np.float64)
         disp = np.asarray(displacement, dtype=np.float64)
-        free, fixed_idx, K = self.gain(p, fixed)
+        free, fixed_idx, K = self.gain(p, fixed, cov)
         out = p.copy()
         out[fixed_idx] += disp[fixed_idx]
         if len(free):
@@ -209,6 +213,8 @@ def drags_to_correct(placed, truth, threshold, follow=None, order="worst"):
         return far, verified
     dragged = np.zeros(len(placed), bool)
     cur = placed.copy()
+    # every drag is conditioned on the same placement: its covariance is computed once
+    cov = follow.covariance(placed) if np.all(np.isfinite(placed)) else None
     while True:
         err = np.linalg.norm(cur - truth, axis=1)
         err[dragged] = 0.0
@@ -216,4 +222,4 @@ def drags_to_correct(placed, truth, threshold, follow=None, order="worst"):
         if not len(bad):
             return dragged, cur
         dragged[bad[np.argmax(err[bad])] if order == "worst" else bad[0]] = True
-        cur = follow.follow(placed, dragged, truth - placed)
+        cur = follow.follow(placed, dragged, truth - placed, cov)

@@ -1612,37 +1612,30 @@ class Project:
         """``[(image index, face)]`` of every verified face."""
         return [(i, f) for i, f in self.face_list() if self.status(i, f) == "verified"]
 
+    def _readable_verified(self):
+        """``(image index, record)`` of every verified face whose record can be read (the others
+        are left out here; the Label tab reports them when they are opened)."""
+        for i, f in self.verified_faces():
+            try:
+                yield i, self.record(i, f)
+            except ProjectError:
+                continue
+
     def verified_items(self, include_incomplete=False):
         """``[(image_path, shape)]`` of every verified face with every point labelled, for training
         (an image with several verified faces appears once per face).
 
         Occluded points (visibility 1) keep their position: AAM training needs every point.
         """
-        out = []
-        for i, f in self.verified_faces():
-            try:
-                rec = self.record(i, f)
-            except ProjectError:
-                continue
-            if not include_incomplete and rec.n_labelled != self.template.n_points:
-                continue
-            out.append((self.image_path(i), rec.points.copy()))
-        return out
+        return [(self.image_path(i), rec.points.copy()) for i, rec in self._readable_verified()
+                if include_incomplete or rec.n_labelled == self.template.n_points]
 
     def verified_corrections(self):
         """``[(face key, placed, verified points)]`` of the verified faces that were placed by a
         project model (:attr:`ImageRecord.placed`) and have every point: the corrections
-        "points follow drags" learns from. Faces whose record cannot be read are left out (the
-        Label tab reports them when they are opened)."""
-        out = []
-        for i, f in self.verified_faces():
-            try:
-                rec = self.record(i, f)
-            except ProjectError:
-                continue
-            if rec.placed is not None and rec.n_labelled == self.template.n_points:
-                out.append((rec.key, rec.placed.copy(), rec.points.copy()))
-        return out
+        "points follow drags" learns from."""
+        return [(rec.key, rec.placed.copy(), rec.points.copy()) for _i, rec in self._readable_verified()
+                if rec.placed is not None and rec.n_labelled == self.template.n_points]
 
     def tagged_items(self):
         """``[(image_path, shape, action)]`` of verified faces carrying a basic-action tag."""

@@ -169,39 +169,18 @@ class RecoveryJournal:
         int
             How many entries were dropped.
         """
-        if not os.path.isfile(self.path):
-            return 0
-        if os.path.getsize(self.path) > MAX_JOURNAL_BYTES:
-            raise ProjectError(f"{self.path}: recovery journal is implausibly large; not read")
         self.close()
         keep, dropped = [], 0
-        with open(self.path, "rb") as f:
-            for raw in f:
-                raw = raw.strip()
-                if not raw:
-                    continue
-                if self._line_image(raw) == image:
-                    dropped += 1
-                else:
-                    keep.append(raw + b"\n")  # damaged lines too: they are skipped on read, as before
+        for raw in self._raw_lines():
+            d = self._checked_line(raw)
+            rec = d["record"] if d is not None else None
+            if isinstance(rec, dict) and rec.get("image") == image:
+                dropped += 1
+            else:
+                keep.append(raw + b"\n")  # damaged lines too: they are skipped on read, as before
         if dropped:
             atomic_write_bytes(self.path, b"".join(keep))
         return dropped
-
-    @staticmethod
-    def _line_image(raw):
-        """The image an intact journal line is about, ``None`` for a damaged one (see :meth:`_parse_line`)."""
-        try:
-            d = json.loads(raw.decode("utf-8"), parse_constant=_reject_constant)
-        except (UnicodeDecodeError, json.JSONDecodeError, RecursionError, _JournalDamage):
-            return None
-        if not isinstance(d, dict) or not {"crc", "seq", "time", "record"} <= d.keys():
-            return None
-        crc = d.pop("crc")
-        if not isinstance(crc, int) or zlib.crc32(_canon(d).encode("utf-8")) & 0xFFFFFFFF != crc:
-            return None
-        rec = d["record"]
-        return rec.get("image") if isinstance(rec, dict) else None
 
     def close(self):
         """Close the journal file (it stays on disk)."""
@@ -219,31 +198,43 @@ class RecoveryJournal:
         n_damaged : int
             Lines that failed the checksum or did not parse.
         """
-        if not os.path.isfile(self.path):
-            return [], 0
-        if os.path.getsize(self.path) > MAX_JOURNAL_BYTES:
-            raise ProjectError(f"{self.path}: recovery journal is implausibly large; not read")
         out, bad = [], 0
-        with open(self.path, "rb") as f:
-            for raw in f:
-                raw = raw.strip()
-                if not raw:
-                    continue
-                entry = self._parse_line(raw, n_points)
-                if entry is None:
-                    bad += 1
-                else:
-                    out.append(entry)
+        for raw in self._raw_lines():
+            entry = self._parse_line(raw, n_points)
+            if entry is None:
+                bad += 1
+            else:
+                out.append(entry)
         if out:
             self._seq = max(self._seq, max(s for s, _, _ in out))
         return out, bad
 
-    def _parse_line(self, raw, n_points):
-        """``(seq, time, ImageRecord)`` of one journal line, or None when it is damaged.
+    def _raw_lines(self):
+        """The journal's non-empty lines (stripped bytes); none when there is no journal.
+
+        Raises
+        ------
+        ProjectError
+            The file is implausibly large (it is not read).
+        """
+        if not os.path.isfile(self.path):
+            return
+        if os.path.getsize(self.path) > MAX_JOURNAL_BYTES:
+            raise ProjectError(f"{self.path}: recovery journal is implausibly large; not read")
+        with open(self.path, "rb") as f:
+            for raw in f:
+                raw = raw.strip()
+                if raw:
+                    yield raw
+
+    @staticmethod
+    def _checked_line(raw):
+        """One journal line as its object (``seq``, ``time``, ``record``; the checksum taken off and
+        verified), or None when it is damaged.
 
         Damage (a torn write, a flipped bit, a hand edit) is recognised by explicit checks: not
-        UTF-8 JSON, not an object with ``crc``/``seq``/``time``/``record``, checksum mismatch, or
-        a record :meth:`ImageRecord.from_dict` rejects. Anything else is a bug and propagates.
+        UTF-8 JSON, not an object with ``crc``/``seq``/``time``/``record``, a ``crc`` that is not an
+        integer, or a checksum mismatch. Anything else is a bug and propagates.
         """
         try:
             d = json.loads(raw.decode("utf-8"), parse_constant=_reject_constant)
@@ -251,12 +242,24 @@ class RecoveryJournal:
             return None
         if not isinstance(d, dict) or not {"crc", "seq", "time", "record"} <= d.keys():
             return None
-        crc, seq, stamp = d.pop("crc"), d["seq"], d["time"]
-        if not isinstance(crc, int) or isinstance(crc, bool) or not isinstance(seq, int) or isinstance(seq, bool):
-            return None
-        if not isinstance(stamp, (int, float)) or isinstance(stamp, bool):
+        crc = d.pop("crc")
+        if not isinstance(crc, int) or isinstance(crc, bool):
             return None
         if zlib.crc32(_canon(d).encode("utf-8")) & 0xFFFFFFFF != crc:
+            return None
+        return d
+
+    def _parse_line(self, raw, n_points):
+        """``(seq, time, ImageRecord)`` of one journal line, or None when it is damaged
+        (:meth:`_checked_line`, a ``seq`` or ``time`` of the wrong type, or a record
+        :meth:`ImageRecord.from_dict` rejects)."""
+        d = self._checked_line(raw)
+        if d is None:
+            return None
+        seq, stamp = d["seq"], d["time"]
+        if not isinstance(seq, int) or isinstance(seq, bool):
+            return None
+        if not isinstance(stamp, (int, float)) or isinstance(stamp, bool):
             return None
         try:
             rec = ImageRecord.from_dict(d["record"], n_points, source=self.path)
