@@ -180,7 +180,8 @@ class AnimatorTab(QWidget):
         self.quality_box.setCurrentText(self.view.quality)
         self.quality_box.setToolTip("draft: half-resolution view, 256 px shadow map (drawn again when the face "
                                     "moves more than a texel); high: full resolution, 4x MSAA, 1024 px shadow "
-                                    "map, skin pore detail")
+                                    "map, skin pore detail. A picture left still for a moment is drawn again at high "
+                                    "quality whichever is chosen; draft is what moving pictures and live video get")
         self.quality_box.currentTextChanged.connect(self.view.set_quality)
         form.addRow("Quality", self.quality_box)
         maps_row = QWidget()

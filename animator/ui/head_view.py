@@ -8,6 +8,10 @@ repaint of any widget in it (measured here, Mesa llvmpipe under Xvfb, 1500x950 w
 of CPU per repaint against 0.5 ms for a raster window), which capped the live preview at about
 10 updates a second.  The head is drawn at the quality preset's internal resolution
 (:mod:`animator.render.quality`: ``draft`` renders half size and lets the painter scale it up).
+A picture left unchanged for :attr:`HeadView.STILL_MS` is drawn once more at the view's *still
+quality* (by default the ``high`` preset: full size, 4x MSAA, the finer shadow map and the skin
+detail), so a head the user has stopped moving shows no half-resolution steps; the next change
+goes back to the fast preset.  A live stream keeps changing, so it never waits for the still frame.
 
 The view is *pipelined* by default while its picture keeps changing (changes less than
 :attr:`HeadView.STREAM_INTERVAL_S` apart: live results, a slider drag): a paint shows the frame
@@ -92,6 +96,9 @@ class HeadView(QWidget):
         internal resolution and MSAA the head is drawn with before it is scaled to the widget.
     pipelined : bool
         Show each frame one paint late and draw the next meanwhile (see the module docstring).
+    still_quality : "auto", str, Quality or None
+        Preset a picture left unchanged for :attr:`STILL_MS` is drawn again with (see
+        :meth:`set_still_quality`); ``"auto"``: ``high`` unless ``quality`` already is it.
 
     Attributes
     ----------
@@ -118,6 +125,8 @@ class HeadView(QWidget):
     #: changes closer together than this (s) are a stream (live results, a slider drag), which the
     #: pipelined view draws one paint late; a change on its own is drawn in the paint that follows it
     STREAM_INTERVAL_S = 0.1
+    #: a picture unchanged for this many ms is drawn again at the still quality
+    STILL_MS = 300
 
     fpsChanged = Signal(float)
     frameTimed = Signal(float)
@@ -125,7 +134,8 @@ class HeadView(QWidget):
     lutsReady = Signal()
     _lutsBaked = Signal(object)
 
-    def __init__(self, parent=None, luts=None, lut_size=(256, 256), quality=None, pipelined=True):
+    def __init__(self, parent=None, luts=None, lut_size=(256, 256), quality=None, pipelined=True,
+                 still_quality="auto"):
         from animator.render.quality import quality_preset
         super().__init__(parent)
         self.setFocusPolicy(Qt.FocusPolicy.StrongFocus)
@@ -156,6 +166,15 @@ class HeadView(QWidget):
         self._vertex_generation = 0
         self._painted_generation = 0
         self._quality = quality_preset(quality)
+        self._still_setting = still_quality
+        self._still = None         # the still quality in force (None: no still frame)
+        self._settled = False      # the current picture is drawn at the still quality
+        # one timer, restarted by every change: it fires once the picture has been still for STILL_MS
+        self._still_timer = QTimer(self)
+        self._still_timer.setSingleShot(True)
+        self._still_timer.setInterval(self.STILL_MS)
+        self._still_timer.timeout.connect(self._settle)
+        self._resolve_still()
         self.pipelined = bool(pipelined)
         self._state = 0            # bumped by every change that alters the picture
         self._image = None         # (image, state key, vertex generation, camera) shown by paints
@@ -222,7 +241,7 @@ class HeadView(QWidget):
             return False
         for name, value in self._options.items():
             setattr(self.renderer, name, value)
-        self.renderer.set_quality(self._quality)
+        self.renderer.set_quality(self._active_quality())
         if self._options_maps is not None:
             self.renderer.set_surface_maps(self._options_maps)
         elif self._options_texture is not None:
@@ -246,10 +265,64 @@ class HeadView(QWidget):
         self._change_interval = now - self._last_change
         self._last_change = now
         self._state += 1
+        if self._settled:          # back to the fast preset until the picture is still again
+            self._settled = False
+            if self.renderer is not None:
+                self.renderer.set_quality(self._quality)
+        if self._still is not None:
+            self._still_timer.start()
         self.update()
 
+    def _active_quality(self):
+        """The preset the picture is drawn with now: the still quality once settled, else the view's."""
+        return self._still if self._settled else self._quality
+
+    def _settle(self):
+        """The picture has been still for :attr:`STILL_MS`: draw it again at the still quality."""
+        if self._still is None or self._settled or self.renderer is None:
+            return
+        self._settled = True
+        self.renderer.set_quality(self._still)
+        self._change_interval = 1e9    # the stream (if any) is over: the next paint draws and waits
+        self.update()
+
+    def _resolve_still(self):
+        from animator.render.quality import quality_preset
+        s = self._still_setting
+        if s == "auto":
+            s = None if self._quality.name == "high" else "high"
+        self._still = None if s is None else quality_preset(s)
+        if self._still == self._quality:
+            self._still = None
+        if self._still is None:
+            self._still_timer.stop()
+            if self._settled:
+                self._settled = False
+                if self.renderer is not None:
+                    self.renderer.set_quality(self._quality)
+
+    @property
+    def settled(self) -> bool:
+        """Whether the picture is drawn at the still quality (unchanged for :attr:`STILL_MS`)."""
+        return self._settled
+
+    @property
+    def still_quality(self):
+        """Name of the preset a still picture is drawn with, or None."""
+        return None if self._still is None else self._still.name
+
+    def set_still_quality(self, quality):
+        """Preset for a picture left unchanged for :attr:`STILL_MS`: a name, a Quality, ``"auto"``
+        (``high`` unless the view's preset is it) or None (always the view's preset)."""
+        if quality not in ("auto", None):
+            from animator.render.quality import quality_preset
+            quality = quality_preset(quality)   # an unknown name fails here, not at the timer
+        self._still_setting = quality
+        self._resolve_still()
+        self._changed()
+
     def _render_key(self):
-        return self._state, self.render_size(), self.mode
+        return self._state, self.render_size(), self.mode, self._active_quality().name
 
     def _view_args(self):
         return dict(mode=self.mode, yaw=self.yaw, pitch=self.pitch, roll=self.roll, zoom=self.zoom,
@@ -263,7 +336,7 @@ class HeadView(QWidget):
         """
         r = self.renderer
         r.width, r.height = self.render_size()
-        r.samples = self._quality.samples
+        r.samples = self._active_quality().samples
         try:
             return draw()
         finally:
@@ -309,7 +382,7 @@ class HeadView(QWidget):
         h, w = img.shape[:2]
         qimg = QImage(img.data, w, h, 3 * w, QImage.Format.Format_RGB888)
         painter = QPainter(self)
-        if self._quality.view_scale < 1.0:
+        if self._active_quality().view_scale < 1.0:
             painter.setRenderHint(QPainter.RenderHint.SmoothPixmapTransform)
         painter.drawImage(QRect(0, 0, self.width(), self.height()), qimg)
         painter.end()
@@ -451,6 +524,8 @@ class HeadView(QWidget):
         """Use a quality preset (name or :class:`~animator.render.quality.Quality`); see :mod:`animator.render.quality`."""
         from animator.render.quality import quality_preset
         self._quality = quality_preset(quality)
+        self._settled = False
+        self._resolve_still()
         if self.renderer is not None:
             self.renderer.set_quality(self._quality)
         self.viewChanged.emit()
@@ -459,7 +534,7 @@ class HeadView(QWidget):
     def render_size(self):
         """``(width, height)`` in pixels of the image the head is drawn into before scaling."""
         from animator.render.quality import internal_size
-        return internal_size(*self._pixel_size(), self._quality.view_scale)
+        return internal_size(*self._pixel_size(), self._active_quality().view_scale)
 
     def reset_view(self):
         self.set_view(0.0, 0.0, 0.0, 1.0)

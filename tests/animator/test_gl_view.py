@@ -269,3 +269,55 @@ def test_pipelined_view_shows_a_stream_one_paint_late(gl_display, qtbot, luts, p
     assert view.live_frames_painted > painted
     # the grab is what the widget shows (up to the two smooth scalings' rounding)
     assert np.abs(grab(view).astype(int) - shown(view)).mean() < 1.0
+
+
+def test_a_still_picture_is_redrawn_at_the_still_quality(gl_display, qtbot, luts, tmp_path):
+    """Draft while the picture changes; once it has been still for STILL_MS, full size with MSAA:
+    the silhouette is then close to a supersampled reference where the draft's half-size steps are not."""
+    import cv2
+
+    from animator.ui.head_view import HeadView
+    view = HeadView(luts=luts)                       # the default preset: draft, still quality "high"
+    view.resize(W, H)
+    qtbot.addWidget(view)
+    view.set_renderer_option("background", (0.0, 0.0, 0.0))
+    view.set_renderer_option("look", "classic")      # plain shading: the edges are what differs
+    v, f, _ = uv_sphere(1.0, 32, 64)
+    view.set_mesh(v * np.array([0.6, 1.0, 1.0]), f)
+    view.show()
+    qtbot.waitExposed(view)
+    assert view.quality == "draft" and view.still_quality == "high"
+    px = (int(W * view.devicePixelRatio()), int(H * view.devicePixelRatio()))
+    view.set_view(roll=20.0)                         # a slanted outline shows the steps
+    assert not view.settled and view.render_size() == (px[0] // 2, px[1] // 2)
+    draft = shown(view)
+    qtbot.waitUntil(lambda: view.settled, timeout=5000)
+    assert view.render_size() == px
+    still = shown(view)
+    assert np.abs(grab(view).astype(int) - still).mean() < 1.0  # screenshots take what the widget shows
+
+    # the reference: the same view at twice the size with 4x MSAA, area-averaged down
+    r = view.renderer
+    size = (r.width, r.height, r.samples)
+    r.width, r.height, r.samples = 2 * px[0], 2 * px[1], 4
+    try:
+        ref = r.render(mode=view.mode, yaw=view.yaw, pitch=view.pitch, roll=view.roll, zoom=view.zoom,
+                       light_dir=view.light_direction())
+    finally:
+        r.width, r.height, r.samples = size
+    ref = cv2.resize(ref, px, interpolation=cv2.INTER_AREA).astype(int)
+    edge = cv2.dilate((cv2.Canny((ref.sum(-1) > 30).astype(np.uint8) * 255, 50, 150) > 0).astype(np.uint8),
+                      np.ones((3, 3), np.uint8)) > 0
+    err_still = np.abs(still.astype(int) - ref)[edge].mean()
+    err_draft = np.abs(draft.astype(int) - ref)[edge].mean()
+    assert err_still < 0.5 * err_draft, (err_still, err_draft)
+    from PIL import Image
+    Image.fromarray(np.concatenate([draft, still], 1)).save(tmp_path / "draft_then_still.png")
+
+    view.update_vertices(v)                          # any change goes back to the fast preset
+    assert not view.settled and view.render_size() == (px[0] // 2, px[1] // 2)
+    view.set_still_quality(None)                     # no still frame: it stays draft
+    qtbot.wait(2 * view.STILL_MS)
+    assert not view.settled and view.still_quality is None
+    with pytest.raises(ValueError, match="nonsense"):
+        view.set_still_quality("nonsense")
