@@ -261,6 +261,7 @@ def main(argv=None):
     end.start(int(round(args.seconds * 1e3)))
     loop.exec()
     elapsed = time.perf_counter() - t_start
+    render_px = list(view.render_size())   # while the stream runs (a still picture is drawn larger)
     if prof is not None:
         prof.disable()
         prof.dump_stats(args.profile)
@@ -287,7 +288,9 @@ def main(argv=None):
         "benchmark": "live_gui", "window": [w, h], "front_tab": args.front, "seconds": round(elapsed, 2),
         "video_fps": 60, "video_size": [640, 480], "quality": view.quality,
         "look": view.renderer.look if view.renderer is not None else None, "pipelined": view.pipelined,
-        "head_view_px": [view.width(), view.height()], "head_render_px": list(view.render_size()),
+        "head_view_px": [view.width(), view.height()], "head_render_px": render_px,
+        # after the stop the picture is still: the head view draws it at its still quality
+        "head_still_px": list(view.render_size()) if view.settled else None,
         "frame_label_px": [panel.frame_view.width(), panel.frame_view.height()],
         "frames_shown_per_s": round(min(head_new, label_new) / elapsed, 2),
         "head_frames_per_s": round(head_new / elapsed, 2),
