@@ -26,6 +26,7 @@
 //   USE_NORMAL_MAP     1: tangent-space normal map through the UVs (a custom head's), tangent
 //                         frame from screen-space derivatives (Schueler 2013)
 //   USE_ROUGHNESS_MAP  1: roughness map through the UVs (r: Beckmann m, replaces u_roughness)
+//   NECK_FADE          1: the lowest part of the mesh (a bust's cut neck) fades into u_background
 // MATERIAL_KIND 3 is the lashes: kind 2's shading, drawn as blended thin strands.
 #ifndef SKIN_MODE
 #define SKIN_MODE 1
@@ -41,6 +42,9 @@
 #endif
 #ifndef MATERIALS
 #define MATERIALS 0
+#endif
+#ifndef NECK_FADE
+#define NECK_FADE 0
 #endif
 #ifndef MATERIAL_KIND
 #define MATERIAL_KIND 0
@@ -115,6 +119,8 @@ uniform float u_pupil_size;        // likewise for the pupil
 uniform mat3 u_model_rot;          // mesh -> world rotation
 uniform sampler2D u_normal_map;    // tangent-space normal * 0.5 + 0.5
 uniform sampler2D u_roughness_map; // r: Beckmann roughness (replaces u_roughness)
+uniform vec2 u_fade_y;             // realistic look: rest heights where the cut neck is gone / starts to fade
+uniform vec3 u_background;         // sRGB colour the frame was cleared to
 
 vec3 srgb_encode(vec3 c) {
     // 1.055 c^(1/2.4) - 0.055 from three square roots (Taylor's fit): within 0.25 of an 8-bit
@@ -366,5 +372,11 @@ void main() {
     float taper = 1.0 - smoothstep(0.02 * u_eye_radius, 0.22 * u_eye_radius, out_of_eye);
     alpha = 0.9 * taper * mix(cov * taper, 0.35, smoothstep(0.4, 1.2, fw));
 #endif
-    frag_color = vec4(srgb_encode(tone_map(color)), alpha);
+    vec3 shown = srgb_encode(tone_map(color));
+#if NECK_FADE
+    // the bust's cut neck fades into the background (mixed after encoding, so a render over
+    // black and one over white give the fade back as coverage)
+    shown = mix(u_background, shown, smoothstep(u_fade_y.x, u_fade_y.y, v_object.y));
+#endif
+    frag_color = vec4(shown, alpha);
 }

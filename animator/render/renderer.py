@@ -496,6 +496,10 @@ class HeadRenderer:
         self.shadow_normal_offset_texels = 2.5
         self.detail_scale = 1.6      # tiles per mesh unit (1 cm for the default head)
         self.detail_strength = 0.5
+        # the realistic look fades the lowest part of the mesh (a bust's cut neck) into the
+        # background over this fraction of the mesh's rest height; 0 keeps the hard cut
+        self.neck_fade = 0.1
+        self._rest_y = (0.0, 1.0)   # lowest and highest rest height of the mesh (set_mesh)
 
         self.mode = "skin"
         self.light_dir = np.array([-0.6, 0.45, 0.65])
@@ -667,6 +671,7 @@ class HeadRenderer:
                     first += count
         self._groups = tuple(groups)
         self._ibo = self.ctx.buffer(np.ascontiguousarray(f[order], dtype="u4").tobytes())
+        self._rest_y = (float(v[:, 1].min()), float(v[:, 1].max()))
         if reframe:
             lo, hi = v.min(axis=0), v.max(axis=0)
             self._center = (lo + hi) / 2.0
@@ -787,7 +792,8 @@ class HeadRenderer:
                 ("SHADOWS", int(real and q.shadows)), ("SHADOW_TAPS", int(q.shadow_taps)), ("SH_AMBIENT", int(real)), ("TONEMAP", int(real)),
                 ("DETAIL", int(real and q.detail and mode == "skin" and kind == 0)),
                 ("USE_NORMAL_MAP", int(real and self._normal_tex is not None)),
-                ("USE_ROUGHNESS_MAP", int(real and self._rough_tex is not None)))
+                ("USE_ROUGHNESS_MAP", int(real and self._rough_tex is not None)),
+                ("NECK_FADE", int(real and float(self.neck_fade) > 0.0)))
 
     def _program(self, key: tuple):
         """The program for a feature set (:meth:`_features`), compiled on first use."""
@@ -818,8 +824,10 @@ class HeadRenderer:
             self._vaos[key] = vao
         return prog, vao
 
-    def _frame_uniforms(self, cam: CameraMatrices, light_dir):
+    def _frame_uniforms(self, cam: CameraMatrices, light_dir, background=None):
         """This frame's uniform values and texture units, the same for every draw of the frame.
+
+        ``background`` is the colour the frame was cleared to (what the faded neck blends into).
 
         Returns ``(values, textures)``: ``values`` maps a uniform name to ``bytes`` (written
         raw: matrices, arrays) or a number/tuple (``uniform.value``); ``textures`` maps a
@@ -846,6 +854,7 @@ class HeadRenderer:
         if not real:
             return values, textures
         values["u_model_rot"] = np.ascontiguousarray(cam.model[:3, :3].T, dtype=f4).tobytes()
+        values.update(self._fade_uniforms(background))
         values["u_sh"] = np.ascontiguousarray(self._sh_coefficients(), dtype=f4).tobytes()
         if self._light_vp is not None:
             size = self._shadow_tex.size[0]
@@ -875,6 +884,23 @@ class HeadRenderer:
             values["u_roughness_map"] = 6
             textures[6] = self._rough_tex
         return values, textures
+
+    def _fade_uniforms(self, background=None):
+        """``u_fade_y`` (rest heights where the neck is gone and where its fade starts) and ``u_background``.
+
+        The fragment is mixed towards the background colour *after* tone mapping and sRGB
+        encoding, so rendering over black and over white recovers the fade as coverage (the
+        compositing :mod:`benchmarks.realism` and the sample renders use).
+        """
+        fade = float(self.neck_fade)
+        if not 0.0 <= fade <= 1.0:
+            raise ValueError(f"neck_fade must be in [0, 1], got {fade!r}")
+        lo, hi = self._rest_y
+        h = max(hi - lo, 1e-9)
+        # fade 0 (the program then has no fade): both edges below the mesh all the same
+        y = (lo, lo + fade * h) if fade > 0.0 else (lo - 2.0 * h, lo - h)
+        bg = np.asarray(self.background if background is None else background, dtype=float)
+        return {"u_fade_y": (float(y[0]), float(y[1])), "u_background": tuple(float(c) for c in bg[:3])}
 
     @staticmethod
     def _apply_uniforms(prog, values):
@@ -1028,7 +1054,7 @@ class HeadRenderer:
             raise ValueError(f"cull_back_faces must be 'auto', True or False, got {cull!r}")
         # (material kind, first face, face count, closed) of each draw: see set_mesh for the order
         materials = self._features(mode)[4][1] == 1
-        values, textures = self._frame_uniforms(cam, light_dir)
+        values, textures = self._frame_uniforms(cam, light_dir, background)
         detail_bound = False
         for unit, tex in textures.items():
             tex.use(unit)

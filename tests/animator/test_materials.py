@@ -269,3 +269,35 @@ def test_ambient_occlusion_open_on_a_sphere_low_in_cavities(gl_ctx, head):
     assert at(lm[19] + [0, 2.5, 0.5]) > 0.9               # the forehead sees the whole sky
     assert at(lm[39]) < 0.7                               # the inner eye corner does not
     assert ao[head.parts == head.part_names.index("teeth")].mean() < 0.3   # teeth behind closed lips
+
+
+def test_the_cut_neck_fades_into_the_background(gl_ctx, head):
+    """Rendered over black and over white, the realistic look's coverage falls smoothly to 0 over
+    the lowest tenth of the head (the cut neck) and stays 1 on the face; neck_fade 0 keeps the cut."""
+    r = _renderer(gl_ctx, head, size=(240, 320))
+    kw = dict(yaw=10.0)
+
+    def coverage():
+        black = r.render(background=(0, 0, 0), **kw).astype(float)
+        white = r.render(background=(1, 1, 1), **kw).astype(float)
+        return 1.0 - (white - black).mean(axis=2) / 255.0
+    faded = coverage()
+    r.neck_fade = 0.0
+    assert dict(r._features("skin"))["NECK_FADE"] == 0
+    hard = coverage()
+    lm = head.landmark_points()
+    y_chin, x_chin = _visible_pixel(r, lm[8], kw)
+    y_nose, x_nose = _visible_pixel(r, lm[30], kw)
+    r.neck_fade = 1.5
+    with pytest.raises(ValueError, match="neck_fade"):
+        r.render(**kw)
+    r.release()
+    rows = np.nonzero((hard > 0.5).any(axis=1))[0]
+    bottom = rows.max()                                  # the lowest row of the hard cut
+    assert hard[bottom - 2, :].max() > 0.99              # a hard cut: fully covered to the edge
+    assert faded[bottom - 2, :].max() < 0.2              # faded: almost gone there
+    # the fade is gradual (no new hard edge): along the neck's centre column it climbs in steps
+    col = faded[y_chin + 5:bottom + 1, x_chin]
+    assert np.all(np.diff(col) < 0.25) and col[0] > 0.95
+    assert faded[y_nose, x_nose] == pytest.approx(1.0, abs=0.01)   # the face is untouched
+    assert faded[y_chin, x_chin] == pytest.approx(1.0, abs=0.01)
