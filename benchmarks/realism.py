@@ -36,7 +36,8 @@ light from azimuth +-70 degrees and elevation -10 to 50 degrees of the camera ax
 
 Prints one JSON line last: ``detect_rate``, ``dlib_nme_mean`` (after), ``detect_rate_before``,
 ``dlib_nme_mean_before``, medians, per-group mean errors (``nme_by_group``: jaw, brows, nose,
-eyes, mouth), dlib's systematic offsets and spreads per group in the face's frame for the
+eyes, mouth), the same split by scene kind (``nme_by_scene_kind``: scenes without a strongly
+opened mouth or closed eye against the others, and by |yaw|, :func:`nme_by_scene_kind`), dlib's systematic offsets and spreads per group in the face's frame for the
 realistic look (``offsets_by_group``, :func:`face_frame_offsets`), timings, load average. ``--save-dir`` keeps the renders and dlib's points.
 """
 
@@ -166,6 +167,41 @@ def score(results, truths):
     return sum(r["detected"] for r in results) / max(len(results), 1), errs, by_group
 
 
+#: the actions whose strong settings (weight above STRONG) take faces past what 300-W's photos
+#: show: a mouth opened wider than about 0.3 eye distances (LFPW test has one such photo of 220,
+#: where dlib's NME is 0.046 against 0.028 on the others) and closed eyes
+STRONG_ACTIONS = ("mouth_opened", "right_eye_closed", "left_eye_closed")
+STRONG = 0.5
+YAW_BINS = ((0.0, 10.0), (10.0, 18.0), (18.0, 26.0))
+
+
+def nme_by_scene_kind(results, truths, scenes):
+    """dlib's mean NME over the detected faces split by what the scene asks of it.
+
+    ``mild``: no action of :data:`STRONG_ACTIONS` above :data:`STRONG`; ``strong``: the others;
+    ``abs_yaw``: by |yaw| bin (degrees). Each entry is ``{"n", "nme_mean"}``: the benchmark's
+    figure is their mix, so this tells the look apart from expressions and poses the detector
+    was hardly trained on.
+    """
+    from aam.metrics import nme
+    from animator.rig.actions import EXPRESSIVE_ACTIONS
+
+    cols = [list(EXPRESSIVE_ACTIONS).index(a) for a in STRONG_ACTIONS]
+    rows = []
+    for r, g, sc in zip(results, truths, scenes):
+        if r["detected"]:
+            e = nme(np.asarray(r["points"], dtype=np.float64), np.asarray(g, dtype=np.float64))
+            rows.append((e, bool(np.max(np.asarray(sc["weights"])[cols]) > STRONG), abs(float(sc["yaw"]))))
+
+    def cell(sel):
+        v = [e for (e, strong, yaw), keep in zip(rows, sel) if keep]
+        return {"n": len(v), "nme_mean": round(float(np.mean(v)), 4) if v else None}
+    out = {"mild": cell([not st for _, st, _ in rows]), "strong": cell([st for _, st, _ in rows]),
+           "abs_yaw": {f"{lo:g}-{hi:g}": cell([lo <= y < hi for _, _, y in rows]) for lo, hi in YAW_BINS}}
+    out["mild_abs_yaw_below_18"] = cell([(not st) and y < 18.0 for _, st, y in rows])
+    return out
+
+
 def face_frame_offsets(results, truths):
     """dlib's mean offset from the exact landmarks per group, in the face's own frame.
 
@@ -258,6 +294,7 @@ def main(argv=None):
     for k, suffix in (("after", ""), ("before", "_before")):
         rate, errs, by_group = score(res[k]["results"], [g for _, g in items[k]])
         out[f"nme_by_group{suffix}"] = by_group
+        out[f"nme_by_scene_kind{suffix}"] = nme_by_scene_kind(res[k]["results"], [g for _, g in items[k]], scenes)
         if k == "after":
             out["offsets_by_group"] = face_frame_offsets(res[k]["results"], [g for _, g in items[k]])
         out[f"detect_rate{suffix}"] = round(rate, 4)
