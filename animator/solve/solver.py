@@ -15,6 +15,16 @@ machine precision, which a Procrustes-then-solve pipeline cannot do (aligning ``
 shrinks and shifts it whenever the deltas have a similarity component).
 ``alignment="procrustes"`` keeps that classic two-step variant for comparison.
 
+The joint solve weighs the landmarks (:func:`default_point_weights`): the jaw contour counts
+:data:`JAW_WEIGHT` (0.3) of the other points. The jaw is the least reliable part of a fitted
+shape (on LFPW test our jaw error is 0.055 eye distances against 0.018 for the eyes, dlib's 0.041
+against 0.019), perspective moves it against the face, and only "mouth opened" moves it much, yet
+with equal weights its 17 points steer the similarity that every weight is read through. On 400
+frames of the rig's own shapes with the landmark errors of real fits added (ours or dlib's on
+LFPW test), the six weights' error against the true ones falls from 0.136 to 0.112 (ours) and
+from 0.096 to 0.083 (dlib's); on perspective renders with 1-2 px noise from 0.186 to 0.127;
+noise-free shapes are still solved exactly. ``point_weights=None`` gives the paper's equal weights.
+
 :class:`PoseAwareSolver` goes further when the head rig is known: it estimates the out-of-plane head
 pose from the rig's 3-D landmarks and solves with the deltas seen from that pose. Without a camera
 it alternates a scaled-orthographic pose fit and the joint solve (the eos approach); with a
@@ -44,25 +54,69 @@ from animator.solve.filters import ExponentialFilter, OneEuroFilter
 
 N_ACTIONS = len(EXPRESSIVE_ACTIONS)
 
+#: Weight of the jaw contour's points in the joint solve, relative to the others (see the module
+#: docstring; on the rig frames with real fitting errors 0.1-0.3 did equally well, 0 and 1 worse).
+JAW_WEIGHT = 0.3
 
-def _joint_problem(Y, s0, S, ridge=1e-12):
+
+def default_point_weights(db):
+    """``(N,)`` landmark weights of the joint solve for ``db``'s template, or None (all equal).
+
+    The jaw group of a built-in template (the database's ``template`` name, or the built-in
+    template with its point count when it names none) gets :data:`JAW_WEIGHT`; a custom or
+    unknown template, or one without a ``jaw`` group, keeps equal weights.
+    """
+    from aam.templates import BUILTIN_TEMPLATES, template_for_point_count
+
+    name = getattr(db, "template", None)
+    t = template_for_point_count(db.n_points) if name is None else BUILTIN_TEMPLATES.get(str(name).lower())
+    if t is None or t.n_points != db.n_points or "jaw" not in t.groups:
+        return None
+    w = np.ones(db.n_points)
+    w[list(t.groups["jaw"])] = JAW_WEIGHT
+    return w
+
+
+def _check_point_weights(w, n):
+    a = np.asarray(w, dtype=np.float64)
+    if a.shape != (n,) or not np.all(np.isfinite(a)) or np.any(a < 0) or np.count_nonzero(a) < 2:
+        raise ModelError(f"point_weights must be {n} finite, non-negative numbers, at least two of them "
+                         f"positive; got an array of shape {np.shape(w)}")
+    return a
+
+
+def _centred(X, wn, sw):
+    """``X (..., N, 2)`` minus its centroid over the points, weighted by ``wn`` (summing to 1) and
+    scaled by ``sw`` (the square roots of the weights, ``(N, 1)``); plain centring when ``wn`` is None."""
+    if wn is None:
+        return X - X.mean(axis=-2, keepdims=True)
+    return (X - np.einsum("n,...nj->...j", wn, X)[..., None, :]) * sw
+
+
+def _joint_problem(Y, s0, S, ridge=1e-12, point_weights=None):
     """Hessians and gradients of ``min_b ||(I - P_Q(Y))(s0 + S b)||^2`` for a batch.
 
     Y : (K, N, 2) observations; s0 : (N, 2) or (K, N, 2); S : (6, N, 2) or (K, 6, N, 2).
+    ``point_weights`` (N,) weighs each point's squared residual (the translation then follows the
+    weighted centroids); None weighs them equally.
     Returns H (K, 6, 6), g (K, 6), c (K,) with objective ``b^T H b + 2 g^T b + c``.
     Real arithmetic on flattened (x..., y...) vectors: numpy's complex matmul has no BLAS path
     for conjugated operands and is ~1000x slower here.
     """
     K, N = Y.shape[0], Y.shape[1]
-    Yc = Y - Y.mean(axis=1, keepdims=True)
+    wn = sw = None
+    if point_weights is not None:
+        w = np.asarray(point_weights, dtype=np.float64)
+        wn, sw = w / w.sum(), np.sqrt(w)[:, None]
+    Yc = _centred(Y, wn, sw)
     q1 = np.concatenate([Yc[..., 0], Yc[..., 1]], axis=-1)           # (K, 2N)
     nz = np.sqrt(np.einsum("ki,ki->k", q1, q1))
     if np.any(nz <= 1e-300):
         raise ModelError("cannot solve weights for a shape whose points all coincide")
     q1 /= nz[:, None]
     q2 = np.concatenate([-q1[:, N:], q1[:, :N]], axis=-1)             # i * q1
-    s0c = s0 - s0.mean(axis=-2, keepdims=True)
-    Sc = S - S.mean(axis=-2, keepdims=True)
+    s0c = _centred(s0, wn, sw)
+    Sc = _centred(S, wn, sw)
     s0f = np.concatenate([s0c[..., 0], s0c[..., 1]], axis=-1)        # (2N,) or (K, 2N)
     Sf = np.concatenate([Sc[..., 0], Sc[..., 1]], axis=-1)           # (6, 2N) or (K, 6, 2N)
     if Sf.ndim == 2:
@@ -235,6 +289,11 @@ class WeightSolver(_PostProcessing):
     alignment : {"joint", "procrustes"}
         "joint" (default, exact) removes the similarity together with the weights; "procrustes"
         first aligns the shape to ``s0``, then solves.
+    point_weights : "auto", (N,) array or None
+        Weight of each landmark's squared residual in the joint solve: ``"auto"``
+        (:func:`default_point_weights`: the jaw at :data:`JAW_WEIGHT`), an array, or None for
+        equal weights (the paper's). The "procrustes" alignment weighs them equally ("auto" then
+        means None; an array raises ValueError).
     lower, upper : float
         Bounds of the least-squares weights (0 and 1 as in the paper).
     smoothing : None, "exponential" or "one_euro"
@@ -252,10 +311,22 @@ class WeightSolver(_PostProcessing):
     """
 
     def __init__(self, db, alignment="joint", lower=0.0, upper=1.0, smoothing=None, gains=None,
-                 clamp=None, **filter_args):
+                 clamp=None, point_weights="auto", **filter_args):
         if alignment not in ("joint", "procrustes"):
             raise ValueError("alignment must be 'joint' or 'procrustes'")
         self.db = db
+        if isinstance(point_weights, str):
+            if point_weights != "auto":
+                raise ValueError(f"point_weights must be 'auto', an array or None, got {point_weights!r}")
+            point_weights = None if alignment == "procrustes" else default_point_weights(db)
+        elif point_weights is not None and alignment == "procrustes":
+            raise ValueError("point_weights apply to the joint alignment; the 'procrustes' alignment weighs "
+                             "every point equally")
+        #: (N,) landmark weights of the joint solve, or None (equal)
+        self.point_weights = None if point_weights is None else _check_point_weights(point_weights, db.n_points)
+        w = self.point_weights
+        self._wn = None if w is None else w / w.sum()
+        self._sw = None if w is None else np.sqrt(w)[:, None]
         self.alignment = alignment
         self.lower, self.upper = float(lower), float(upper)
         self._lo, self._hi = np.full(N_ACTIONS, self.lower), np.full(N_ACTIONS, self.upper)
@@ -264,8 +335,10 @@ class WeightSolver(_PostProcessing):
         self._init_post(smoothing, gains, clamp, **filter_args)
 
     def _set_s0(self, s0):
-        self._s0 = np.asarray(s0, dtype=np.float64) - np.mean(s0, axis=0)
-        Sc = self._S - self._S.mean(axis=1, keepdims=True)
+        self._s0_raw = np.asarray(s0, dtype=np.float64) - np.mean(s0, axis=0)
+        # the joint solve's terms, centred and scaled by the point weights
+        self._s0 = _centred(np.asarray(s0, dtype=np.float64), self._wn, self._sw)
+        Sc = _centred(self._S, self._wn, self._sw)
         self._Sf = np.concatenate([Sc[..., 0], Sc[..., 1]], axis=-1)  # (6, 2N)
         self._H0 = self._Sf @ self._Sf.T
         self._H0 = self._H0 + 1e-12 * np.trace(self._H0) / N_ACTIONS * np.eye(N_ACTIONS)
@@ -276,7 +349,7 @@ class WeightSolver(_PostProcessing):
         self._ss = float(s0f @ s0f)
 
     def _joint_one(self, y):
-        yc = y - y.mean(axis=0)
+        yc = _centred(y, self._wn, self._sw)
         n = math.sqrt(float(np.einsum("ij,ij->", yc, yc)))
         if n <= 1e-300:
             raise ModelError("cannot solve weights for a shape whose points all coincide")
@@ -293,7 +366,7 @@ class WeightSolver(_PostProcessing):
     @property
     def calibrated(self):
         """Whether a neutral frame replaced the database's ``s0``."""
-        return not np.allclose(self._s0, self.db.s0 - self.db.s0.mean(axis=0))
+        return not np.allclose(self._s0_raw, self.db.s0 - self.db.s0.mean(axis=0))
 
     def calibrate_neutral(self, shapes):
         """Use the user's neutral face: one ``(N, 2)`` shape or several ``(K, N, 2)`` (averaged).
@@ -322,10 +395,10 @@ class WeightSolver(_PostProcessing):
                 return b
             return b, math.sqrt(max(c + 2 * float(g @ b) + float(b @ H @ b), 0.0) / Y.shape[1])
         if self.alignment == "joint":
-            H, g, c = _joint_problem(Y, self._s0, self._S)
+            H, g, c = _joint_problem(Y, self._s0_raw, self._S, point_weights=self.point_weights)
         else:
-            aligned, _ = similarity_align(Y, self._s0[None])
-            r = aligned - aligned.mean(axis=1, keepdims=True) - self._s0
+            aligned, _ = similarity_align(Y, self._s0_raw[None])
+            r = aligned - aligned.mean(axis=1, keepdims=True) - self._s0_raw
             r = np.concatenate([r[..., 0], r[..., 1]], axis=-1)
             H = np.broadcast_to(self._H0, (len(Y), N_ACTIONS, N_ACTIONS))
             g = -(r @ self._Sf.T)

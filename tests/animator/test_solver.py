@@ -109,6 +109,77 @@ def test_bounds_are_respected_and_optimal():
         np.testing.assert_allclose(b[k], ref, atol=1e-8)
 
 
+def _weighted_reference(db, y, w):
+    """Bounded weighted least squares over (similarity, weights) by scipy, straight from the definition."""
+    n = db.n_points
+    x, yy = y[:, 0], y[:, 1]
+    A_T = np.zeros((2 * n, 4))
+    A_T[:n, 0], A_T[:n, 1], A_T[:n, 2] = x, -yy, 1.0
+    A_T[n:, 0], A_T[n:, 1], A_T[n:, 3] = yy, x, 1.0
+    A = np.hstack([A_T, -np.concatenate([db.deltas[..., 0], db.deltas[..., 1]], axis=1).T])
+    rhs = np.concatenate([db.s0[:, 0], db.s0[:, 1]])
+    sw = np.sqrt(np.concatenate([w, w]))
+    lo, hi = np.r_[np.full(4, -np.inf), np.zeros(6)], np.r_[np.full(4, np.inf), np.ones(6)]
+    return lsq_linear(A * sw[:, None], rhs * sw, bounds=(lo, hi), method="bvls", tol=1e-14).x[4:]
+
+
+def test_the_jaw_weighs_less_and_the_weighted_solve_is_exact(head):
+    from animator.solve.solver import JAW_WEIGHT, default_point_weights
+    from aam.templates import IBUG68
+    db = ExpressionDatabase.from_head(head)
+    w = default_point_weights(db)
+    jaw = list(IBUG68.groups["jaw"])
+    assert np.all(w[jaw] == JAW_WEIGHT) and np.sum(w == 1.0) == 68 - len(jaw)
+    s, plain = WeightSolver(db), WeightSolver(db, point_weights=None)
+    np.testing.assert_array_equal(s.point_weights, w)
+    assert plain.point_weights is None
+    rng = np.random.default_rng(11)
+    B = truth(rng, 40)
+    Y = transform(np.stack([db.synthesize(b) for b in B]), rng)
+    np.testing.assert_allclose(s.solve_raw(Y), B, atol=1e-9)            # noise-free: still exact
+    noisy = Y + rng.normal(size=Y.shape) * 3.0
+    batch = s.solve_raw(noisy)
+    for k in range(8):                                                   # the definition, by scipy
+        ref = _weighted_reference(db, noisy[k], w)
+        np.testing.assert_allclose(s.solve_raw(noisy[k]), ref, atol=1e-7)
+        np.testing.assert_allclose(batch[k], ref, atol=1e-7)
+
+
+def test_a_slipping_jaw_disturbs_the_eye_and_brow_weights_less(head):
+    """A fitter's jaw error (the contour drawn in or out and shifted, as in-the-wild fits do) moved
+    the similarity every weight is read through; with the jaw weighted down it moves them less."""
+    from aam.templates import IBUG68
+    db = ExpressionDatabase.from_head(head)
+    rng = np.random.default_rng(12)
+    B = truth(rng, 200)
+    Y = np.stack([db.synthesize(b) for b in B])
+    jaw = list(IBUG68.groups["jaw"])
+    iod = np.linalg.norm(Y[:, 45] - Y[:, 36], axis=1)
+    centre = Y[:, 27:36].mean(axis=1, keepdims=True)
+    scale = 1.0 + rng.normal(0, 0.04, (len(Y), 1, 1))
+    slip = rng.normal(0, 0.04, (len(Y), 1, 2)) * iod[:, None, None]
+    Y[:, jaw] = centre + (Y[:, jaw] - centre) * scale + slip
+    Y = transform(Y, rng)
+    err = {name: np.abs(WeightSolver(db, point_weights=pw).solve_raw(Y) - B)
+           for name, pw in (("weighted", "auto"), ("equal", None))}
+    eyes_brows = slice(2, 6)
+    assert err["weighted"][:, eyes_brows].mean() < 0.6 * err["equal"][:, eyes_brows].mean()
+    assert err["weighted"].mean() < err["equal"].mean()
+
+
+def test_point_weights_are_checked():
+    db = synthetic_db()
+    assert WeightSolver(db).point_weights is None         # no built-in template of 30 points: equal
+    with pytest.raises(ModelError, match="point_weights"):
+        WeightSolver(db, point_weights=np.ones(29))
+    with pytest.raises(ModelError, match="point_weights"):
+        WeightSolver(db, point_weights=-np.ones(30))
+    with pytest.raises(ValueError, match="point_weights"):
+        WeightSolver(db, point_weights="jaw")
+    with pytest.raises(ValueError, match="procrustes"):
+        WeightSolver(db, alignment="procrustes", point_weights=np.ones(30))
+
+
 def test_procrustes_variant_is_bounded_and_close_for_small_expressions():
     db = synthetic_db(6)
     rng = np.random.default_rng(6)
