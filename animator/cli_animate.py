@@ -55,6 +55,8 @@ def add_parser(subparsers):
     p.add_argument("--calibrate-first", action="store_true",
                    help="treat the first frame with a face as the user's neutral face")
     p.add_argument("--pose-aware", action="store_true", help="remove out-of-plane head pose with the head rig")
+    p.add_argument("--equal-point-weights", action="store_true",
+                   help="2-D solver: weigh every landmark equally (the paper's solve) instead of the jaw contour at 0.3")
     p.add_argument("--focal", type=float, help="camera focal length in pixels for --pose-aware")
     p.add_argument("--fps", type=float, default=30.0, help="frame rate of image folders and of --render")
     p.add_argument("--max-frames", type=int, default=MAX_FRAMES_DEFAULT)
@@ -77,7 +79,8 @@ def solver_from_args(args, width, height):
     from animator.solve.factory import make_solver
 
     return make_solver(width, height, db=args.db, model_path=args.model, smoothing=args.smoothing, alpha=args.alpha,
-                       pose_aware=args.pose_aware, focal=args.focal, need_head=bool(args.render))
+                       pose_aware=args.pose_aware, focal=args.focal, need_head=bool(args.render),
+                       equal_point_weights=args.equal_point_weights)
 
 
 class _VideoOut:

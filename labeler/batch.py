@@ -328,7 +328,8 @@ def animate_frame_task(job):
     ----------
     job : dict
         ``{"path", "model": digest, "settings": {"fitter", "max_iters", "start_scales",
-        "face_choice"}, "solver": {"db", "smoothing", "alpha", "pose_aware", "focal"}, "dt"}``.
+        "face_choice"}, "solver": {"db", "smoothing", "alpha", "pose_aware", "focal",
+        "equal_point_weights"}, "dt"}``.
 
     Returns
     -------
@@ -889,7 +890,7 @@ def animate_on_cluster(args, log=None):
     # the workers have the model's bytes, not its path: the performer's database is named here
     db = database_path_for_model(args.model) if args.db == "project" else args.db
     solver = {"db": db, "smoothing": args.smoothing, "alpha": args.alpha, "pose_aware": args.pose_aware,
-              "focal": args.focal}
+              "focal": args.focal, "equal_point_weights": args.equal_point_weights}
     rows, skipped = {}, []
     t0 = time.perf_counter()
 

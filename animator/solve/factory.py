@@ -10,7 +10,7 @@ from aam.errors import ModelError
 
 
 def make_solver(width, height, *, db=None, model_path=None, smoothing="none", alpha=0.5, pose_aware=False,
-                focal=None, need_head=False, progress=None):
+                focal=None, need_head=False, progress=None, equal_point_weights=False):
     """The basic-action weight solver for frames of ``width`` x ``height``, and the head rig if loaded.
 
     Parameters
@@ -35,6 +35,9 @@ def make_solver(width, height, *, db=None, model_path=None, smoothing="none", al
         Load the default head even when the solver does not need it (to render it).
     progress : callable, optional
         ``progress(done, total, message)`` while the head is built (default: to stderr).
+    equal_point_weights : bool
+        The 2-D solver weighs every landmark equally (the paper's solve) instead of the jaw
+        contour at :data:`animator.solve.solver.JAW_WEIGHT`; no effect on the pose-aware solver.
 
     Returns
     -------
@@ -71,4 +74,5 @@ def make_solver(width, height, *, db=None, model_path=None, smoothing="none", al
         database = choose_database("project", db_path=db)[0]
     else:
         database = ExpressionDatabase.from_head(head)
-    return WeightSolver(database, smoothing=smoothing, alpha=alpha), head
+    return WeightSolver(database, smoothing=smoothing, alpha=alpha,
+                        point_weights=None if equal_point_weights else "auto"), head

@@ -371,3 +371,16 @@ def test_pose_aware_warm_start_matches_cold_solve(head):
     s.solve(Y[0])
     far = project(head.landmark_points(B[5]), Pose(yaw=-18, pitch=-15, roll=-28, translation=np.array([4, -3, -d])), cam)
     np.testing.assert_allclose(s.solve(far).raw, B[5], atol=1e-6)
+
+
+def test_animate_option_gives_the_papers_equal_point_weights():
+    import argparse
+
+    from animator.cli_animate import add_parser, solver_from_args
+    ap = argparse.ArgumentParser()
+    add_parser(ap.add_subparsers())
+    base = ["animate", "model.aam", "source", "--out", "w.csv"]
+    default, _ = solver_from_args(ap.parse_args(base), 640, 480)
+    equal, _ = solver_from_args(ap.parse_args(base + ["--equal-point-weights"]), 640, 480)
+    assert default.point_weights is not None and default.point_weights.min() < 1.0
+    assert equal.point_weights is None
