@@ -373,6 +373,13 @@ class HeadView(QWidget):
             self._follow_up.start()
         return self._image[0], self._image[2]
 
+    def resizeEvent(self, event):  # noqa: N802 - Qt API
+        # a resize is a change: while the user drags the window's edge the head is drawn at the
+        # fast preset, and the still frame comes once the size stays put
+        super().resizeEvent(event)
+        if self._still is not None:
+            self._changed()
+
     def paintEvent(self, event):  # noqa: N802 - Qt API
         t0 = time.perf_counter()
         if not self._ensure_renderer() or self.renderer.n_vertices == 0:

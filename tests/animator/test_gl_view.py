@@ -316,6 +316,11 @@ def test_a_still_picture_is_redrawn_at_the_still_quality(gl_display, qtbot, luts
 
     view.update_vertices(v)                          # any change goes back to the fast preset
     assert not view.settled and view.render_size() == (px[0] // 2, px[1] // 2)
+    qtbot.waitUntil(lambda: view.settled, timeout=5000)
+    view.resize(W + 40, H)                           # so does a resize (dragging the window's edge)
+    assert not view.settled
+    qtbot.waitUntil(lambda: view.settled, timeout=5000)
+    assert view.render_size()[0] == int((W + 40) * view.devicePixelRatio())
     view.set_still_quality(None)                     # no still frame: it stays draft
     qtbot.wait(2 * view.STILL_MS)
     assert not view.settled and view.still_quality is None
