@@ -203,7 +203,8 @@ class WeightResult:
     raw : (6,) float64
         The bounded least-squares solution before smoothing, gain and clamp.
     residual : float
-        RMS point error of the fit in the database frame (s0 has unit RMS radius).
+        RMS point error of the fit in the database frame (s0 has unit RMS radius), each point
+        weighted by the solver's point weights.
     """
 
     actions: np.ndarray
@@ -327,6 +328,8 @@ class WeightSolver(_PostProcessing):
         w = self.point_weights
         self._wn = None if w is None else w / w.sum()
         self._sw = None if w is None else np.sqrt(w)[:, None]
+        # the residual is the point-weighted RMS error: the squared errors' sum over the weights' sum
+        self._weight_sum = float(db.n_points if w is None else w.sum())
         self.alignment = alignment
         self.lower, self.upper = float(lower), float(upper)
         self._lo, self._hi = np.full(N_ACTIONS, self.lower), np.full(N_ACTIONS, self.upper)
@@ -393,7 +396,7 @@ class WeightSolver(_PostProcessing):
             b = solve_box_qp_one(H, g, self._lo, self._hi, 100)
             if not return_residual:
                 return b
-            return b, math.sqrt(max(c + 2 * float(g @ b) + float(b @ H @ b), 0.0) / Y.shape[1])
+            return b, math.sqrt(max(c + 2 * float(g @ b) + float(b @ H @ b), 0.0) / self._weight_sum)
         if self.alignment == "joint":
             H, g, c = _joint_problem(Y, self._s0_raw, self._S, point_weights=self.point_weights)
         else:
@@ -406,7 +409,8 @@ class WeightSolver(_PostProcessing):
         b = solve_box_qp(H, g, self.lower, self.upper)
         if not return_residual:
             return b[0] if single else b
-        res = np.sqrt(np.maximum(c + 2 * np.sum(g * b, -1) + np.einsum("ki,kij,kj->k", b, H, b), 0) / Y.shape[1])
+        total = self._weight_sum if self.alignment == "joint" else Y.shape[1]
+        res = np.sqrt(np.maximum(c + 2 * np.sum(g * b, -1) + np.einsum("ki,kij,kj->k", b, H, b), 0) / total)
         return (b[0], res[0]) if single else (b, res)
 
 

@@ -120,7 +120,8 @@ def _weighted_reference(db, y, w):
     rhs = np.concatenate([db.s0[:, 0], db.s0[:, 1]])
     sw = np.sqrt(np.concatenate([w, w]))
     lo, hi = np.r_[np.full(4, -np.inf), np.zeros(6)], np.r_[np.full(4, np.inf), np.ones(6)]
-    return lsq_linear(A * sw[:, None], rhs * sw, bounds=(lo, hi), method="bvls", tol=1e-14).x[4:]
+    fit = lsq_linear(A * sw[:, None], rhs * sw, bounds=(lo, hi), method="bvls", tol=1e-14)
+    return fit.x[4:], np.sqrt(2.0 * fit.cost / w.sum())   # weights, point-weighted RMS residual
 
 
 def test_the_jaw_weighs_less_and_the_weighted_solve_is_exact(head):
@@ -139,10 +140,13 @@ def test_the_jaw_weighs_less_and_the_weighted_solve_is_exact(head):
     np.testing.assert_allclose(s.solve_raw(Y), B, atol=1e-9)            # noise-free: still exact
     noisy = Y + rng.normal(size=Y.shape) * 3.0
     batch = s.solve_raw(noisy)
+    _, batch_res = s.solve_raw(noisy, return_residual=True)
     for k in range(8):                                                   # the definition, by scipy
-        ref = _weighted_reference(db, noisy[k], w)
+        ref, res = _weighted_reference(db, noisy[k], w)
         np.testing.assert_allclose(s.solve_raw(noisy[k]), ref, atol=1e-7)
         np.testing.assert_allclose(batch[k], ref, atol=1e-7)
+        assert s.solve(noisy[k]).residual == pytest.approx(res, rel=1e-6)
+        assert batch_res[k] == pytest.approx(res, rel=1e-6)
 
 
 def test_a_slipping_jaw_disturbs_the_eye_and_brow_weights_less(head):
