@@ -10,7 +10,8 @@ For each head (the ICT-FaceKit research head with its exact 68 landmark vertices
 * project the blended landmark vertices with full perspective, add Gaussian pixel noise with a
   per-frame sigma uniform in [1, 2] px;
 * solve with (a) the paper's 2-D solver (:class:`animator.solve.solver.WeightSolver` on the expression
-  database derived from the rig, similarity removed jointly with the weights), (b) the
+  database derived from the rig, similarity removed jointly with the weights, the jaw contour's
+  points weighing 0.3 of the others), (b) the
   weak-perspective pose-aware solver (:class:`animator.solve.solver.PoseAwareSolver` without a camera)
   and (c) the perspective pose-aware solver (the same with the camera's focal length: rigid pose
   and weights by Gauss-Newton on the pixel error);

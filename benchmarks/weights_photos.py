@@ -4,8 +4,8 @@
 
 The weights are solved by the solver the ``animate`` command uses by default
 (:func:`animator.solve.factory.make_solver` with the command's defaults: the paper's 2-D solver,
-:class:`animator.solve.solver.WeightSolver`, on the expression database derived from the default
-head's rig, no smoothing), one photo at a time (:meth:`~animator.solve.solver.WeightSolver.solve`,
+:class:`animator.solve.solver.WeightSolver` with its default point weights (the jaw contour at
+0.3), on the expression database derived from the default head's rig, no smoothing), one photo at a time (:meth:`~animator.solve.solver.WeightSolver.solve`,
 its ``actions``: the six bounded action weights), from three sets of 68 landmarks per test image:
 
 * the human annotation (``.pts``): the reference weights;
