@@ -175,23 +175,22 @@ STRONG = 0.5
 YAW_BINS = ((0.0, 10.0), (10.0, 18.0), (18.0, 26.0))
 
 
-def nme_by_scene_kind(results, truths, scenes):
+def nme_by_scene_kind(results, errs, scenes):
     """dlib's mean NME over the detected faces split by what the scene asks of it.
+
+    ``errs`` are the detected faces' NMEs in order (:func:`score`'s).
 
     ``mild``: no action of :data:`STRONG_ACTIONS` above :data:`STRONG`; ``strong``: the others;
     ``abs_yaw``: by |yaw| bin (degrees). Each entry is ``{"n", "nme_mean"}``: the benchmark's
     figure is their mix, so this tells the look apart from expressions and poses the detector
     was hardly trained on.
     """
-    from aam.metrics import nme
     from animator.rig.actions import EXPRESSIVE_ACTIONS
 
     cols = [list(EXPRESSIVE_ACTIONS).index(a) for a in STRONG_ACTIONS]
-    rows = []
-    for r, g, sc in zip(results, truths, scenes):
-        if r["detected"]:
-            e = nme(np.asarray(r["points"], dtype=np.float64), np.asarray(g, dtype=np.float64))
-            rows.append((e, bool(np.max(np.asarray(sc["weights"])[cols]) > STRONG), abs(float(sc["yaw"]))))
+    detected = [sc for r, sc in zip(results, scenes) if r["detected"]]
+    rows = [(e, bool(np.max(np.asarray(sc["weights"])[cols]) > STRONG), abs(float(sc["yaw"])))
+            for e, sc in zip(errs, detected)]
 
     def cell(sel):
         v = [e for (e, strong, yaw), keep in zip(rows, sel) if keep]
@@ -294,7 +293,7 @@ def main(argv=None):
     for k, suffix in (("after", ""), ("before", "_before")):
         rate, errs, by_group = score(res[k]["results"], [g for _, g in items[k]])
         out[f"nme_by_group{suffix}"] = by_group
-        out[f"nme_by_scene_kind{suffix}"] = nme_by_scene_kind(res[k]["results"], [g for _, g in items[k]], scenes)
+        out[f"nme_by_scene_kind{suffix}"] = nme_by_scene_kind(res[k]["results"], errs, scenes)
         if k == "after":
             out["offsets_by_group"] = face_frame_offsets(res[k]["results"], [g for _, g in items[k]])
         out[f"detect_rate{suffix}"] = round(rate, 4)

@@ -895,12 +895,9 @@ class HeadRenderer:
         fade = float(self.neck_fade)
         if not 0.0 <= fade <= 1.0:
             raise ValueError(f"neck_fade must be in [0, 1], got {fade!r}")
-        lo, hi = self._rest_y
-        h = max(hi - lo, 1e-9)
-        # fade 0 (the program then has no fade): both edges below the mesh all the same
-        y = (lo, lo + fade * h) if fade > 0.0 else (lo - 2.0 * h, lo - h)
+        lo, hi = self._rest_y   # with fade 0 the program has no fade and ignores these
         bg = np.asarray(self.background if background is None else background, dtype=float)
-        return {"u_fade_y": (float(y[0]), float(y[1])), "u_background": tuple(float(c) for c in bg[:3])}
+        return {"u_fade_y": (lo, lo + fade * max(hi - lo, 1e-9)), "u_background": tuple(float(c) for c in bg[:3])}
 
     @staticmethod
     def _apply_uniforms(prog, values):

@@ -409,8 +409,8 @@ class WeightSolver(_PostProcessing):
         b = solve_box_qp(H, g, self.lower, self.upper)
         if not return_residual:
             return b[0] if single else b
-        total = self._weight_sum if self.alignment == "joint" else Y.shape[1]
-        res = np.sqrt(np.maximum(c + 2 * np.sum(g * b, -1) + np.einsum("ki,kij,kj->k", b, H, b), 0) / total)
+        res = np.sqrt(np.maximum(c + 2 * np.sum(g * b, -1) + np.einsum("ki,kij,kj->k", b, H, b), 0)
+                      / self._weight_sum)
         return (b[0], res[0]) if single else (b, res)
 
 
