@@ -75,6 +75,16 @@ def random_scenes(n, seed=0, max_yaw=25.0):
     return scenes
 
 
+def shifted(a, dy, dx, fill):
+    """``a`` (H, W, ...) moved by ``dy`` rows and ``dx`` columns, the uncovered border set to ``fill``."""
+    h, w = a.shape[:2]
+    out = np.full_like(a, fill)
+    ys, yd = (slice(0, h - dy), slice(dy, h)) if dy >= 0 else (slice(-dy, h), slice(0, h + dy))
+    xs, xd = (slice(0, w - dx), slice(dx, w)) if dx >= 0 else (slice(-dx, w), slice(0, w + dx))
+    out[yd, xd] = a[ys, xs]
+    return out
+
+
 class LookRenderer:
     """One look (``"classic"`` or ``"realistic"``) of the default head, composited over backgrounds."""
 
@@ -106,10 +116,11 @@ class LookRenderer:
         black = r.render(background=(0, 0, 0), **kw).astype(np.float32)
         white = r.render(background=(1, 1, 1), **kw).astype(np.float32)
         uncovered = np.clip((white - black).mean(axis=2, keepdims=True) / 255.0, 0.0, 1.0)
-        # move the head (not the background) by (dx, dy); the render's border is background
+        # move the head (not the background) by (dx, dy); what comes in at the border is background
+        # (a roll would wrap a neck cut by the frame's bottom round to its top)
         dx, dy = int(round(s["dx"])), int(round(s["dy"]))
-        black = np.roll(black, (dy, dx), axis=(0, 1))
-        uncovered = np.roll(uncovered, (dy, dx), axis=(0, 1))
+        black = shifted(black, dy, dx, 0.0)
+        uncovered = shifted(uncovered, dy, dx, 1.0)
         img = np.clip(black + uncovered * background.astype(np.float32), 0, 255).round().astype(np.uint8)
         return img, self.landmarks(s) + [dx, dy]
 

@@ -1,8 +1,9 @@
-"""benchmarks.realism's face-frame offsets: a systematic shift is told apart from the spread."""
+"""benchmarks.realism: face-frame offsets (a systematic shift is told apart from the spread) and
+moving a render without wrapping it round."""
 
 import numpy as np
 
-from benchmarks.realism import face_frame_offsets
+from benchmarks.realism import face_frame_offsets, shifted
 
 
 def _face(angle_deg, scale, shift):
@@ -33,3 +34,14 @@ def test_a_constant_upward_offset_in_the_face_frame_is_systematic_not_spread():
         assert abs(out[group]["mean_offset"] - 0.05) < 1e-9
         assert out[group]["spread"] < 1e-9 and out[group]["residual"] < 1e-9
     assert face_frame_offsets([{"detected": False, "points": None}], truths[:1]) == {}
+
+
+def test_moving_a_render_brings_in_the_fill_instead_of_wrapping_the_far_border_round():
+    a = np.arange(20, dtype=np.float32).reshape(4, 5)
+    up_left = shifted(a, -1, -2, -1.0)            # a neck cut by the bottom must not reappear on top
+    np.testing.assert_array_equal(up_left[:3, :3], a[1:, 2:])
+    assert (up_left[3] == -1).all() and (up_left[:, 3:] == -1).all()
+    down_right = shifted(a[..., None], 2, 1, 9.0)[..., 0]
+    np.testing.assert_array_equal(down_right[2:, 1:], a[:2, :4])
+    assert (down_right[:2] == 9).all() and (down_right[:, 0] == 9).all()
+    np.testing.assert_array_equal(shifted(a, 0, 0, 0.0), a)
