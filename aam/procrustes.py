@@ -58,6 +58,8 @@ def similarity_matrix(src, dst, weights=None):
     src, dst = np.broadcast_arrays(src, dst)
     if src.ndim not in (2, 3) or src.shape[-1] != 2:
         raise ValueError(f"similarity_matrix needs (N, 2) or (K, N, 2) points, got {src.shape}")
+    if weights is None and src.ndim == 2 and len(src) and np.isfinite(src).all() and np.isfinite(dst).all():
+        return _similarity_one(src, dst)
     ok = np.all(np.isfinite(src), axis=-1) & np.all(np.isfinite(dst), axis=-1)
     w = np.ones(src.shape[:-1]) if weights is None else np.broadcast_to(
         np.asarray(weights, dtype=np.float64), src.shape[:-1])
@@ -82,6 +84,24 @@ def similarity_matrix(src, dst, weights=None):
     M[..., 0, 2] = mu_d[..., 0] - (a * mu_s[..., 0] - b * mu_s[..., 1])
     M[..., 1, 2] = mu_d[..., 1] - (b * mu_s[..., 0] + a * mu_s[..., 1])
     return M
+
+
+def _similarity_one(src, dst):
+    """:func:`similarity_matrix` of one finite, unweighted ``(N, 2)`` pair, in a few numpy calls.
+
+    The general path's masks and einsums cost about 0.2 ms per call whatever the size; a fit
+    calls this several times per image.
+    """
+    mu_s, mu_d = src.mean(axis=0), dst.mean(axis=0)
+    xs, xd = src - mu_s, dst - mu_d
+    norm = float(np.vdot(xs, xs))
+    if norm <= 1e-300:
+        a, b = 1.0, 0.0
+    else:
+        a = float(np.vdot(xs, xd)) / norm
+        b = float(xs[:, 0] @ xd[:, 1] - xs[:, 1] @ xd[:, 0]) / norm
+    return np.array([[a, -b, mu_d[0] - (a * mu_s[0] - b * mu_s[1])],
+                     [b, a, mu_d[1] - (b * mu_s[0] + a * mu_s[1])]])
 
 
 def affine_matrix(src, dst):

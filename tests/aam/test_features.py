@@ -9,6 +9,12 @@ from aam import features as F
 from aam.errors import ModelError
 
 
+#: Tolerance of the pooled and normalised descriptors against the atan2 references: the code takes
+#: the angle from OpenCV's phase, within 0.01 degrees of atan2, which moves a bin weight by up to
+#: 2e-4 of the gradient magnitude. A misplaced bin, cell or anchor moves values by 1e-2 or more.
+PHASE_ATOL = 5e-4
+
+
 def _img(h=13, w=17, seed=0):
     rng = np.random.default_rng(seed)
     g = rng.random((h, w)).astype(np.float32)
@@ -74,9 +80,13 @@ def test_orientation_images_match_reference(n_bins, signed):
     got = F.orientation_images(g, n_bins, signed)
     want = ref_orientations(g, n_bins, signed)
     assert got.shape == want.shape and got.dtype == np.float32
-    np.testing.assert_allclose(got, want, atol=2e-6)
-    # soft binning keeps the magnitude: the bins of a pixel sum to its gradient magnitude
+    # OpenCV's phase (the fast path) is within 0.01 degrees of atan2: allow 0.02 degrees, i.e. a bin
+    # weight off by at most magnitude * n_bins / period * 0.02 degrees, plus float32 rounding
     gx, gy = F.central_gradient(g)
+    mag = np.hypot(gx, gy)[:, :, None]
+    period = 2 * math.pi if signed else math.pi
+    assert np.all(np.abs(got - want) <= mag * n_bins / period * math.radians(0.02) + 2e-6)
+    # soft binning keeps the magnitude: the bins of a pixel sum to its gradient magnitude
     np.testing.assert_allclose(got.sum(axis=2), np.hypot(gx, gy), atol=2e-6)
 
 
@@ -84,9 +94,9 @@ def test_orientation_images_match_reference(n_bins, signed):
 def test_box_and_triangle_pooling_match_reference(cell):
     g = _img(11, 14, seed=2)
     o = ref_orientations(g, 8, True)
-    np.testing.assert_allclose(F.pooled_orientations(g, 8, cell, True, "box"), ref_box(o, cell), atol=2e-6)
+    np.testing.assert_allclose(F.pooled_orientations(g, 8, cell, True, "box"), ref_box(o, cell), atol=PHASE_ATOL)
     np.testing.assert_allclose(F.pooled_orientations(g, 8, cell, True, "triangle"),
-                               ref_box(ref_box(o, cell), cell), atol=2e-6)
+                               ref_box(ref_box(o, cell), cell), atol=PHASE_ATOL)
 
 
 def test_hog_and_dsift_match_reference():
@@ -94,11 +104,11 @@ def test_hog_and_dsift_match_reference():
     hog = F.hog(g, cell=4)
     want = ref_normalise(ref_box(ref_orientations(g, 9, False), 4))
     assert hog.shape == (12, 15, 9)
-    np.testing.assert_allclose(hog, want, atol=2e-6)
+    np.testing.assert_allclose(hog, want, atol=PHASE_ATOL)
     ds = F.dsift(g, cell=4)
     want = ref_normalise(ref_box(ref_box(ref_orientations(g, 8, True), 4), 4))
     assert ds.shape == (12, 15, 8)
-    np.testing.assert_allclose(ds, want, atol=2e-6)
+    np.testing.assert_allclose(ds, want, atol=PHASE_ATOL)
     # unit length where there are edges, near zero where the image is flat
     flat = F.dsift(np.full((10, 10), 0.3, np.float32))
     assert np.abs(flat).max() == 0.0
@@ -136,7 +146,7 @@ def test_landmark_descriptors_match_reference(cell, grid, pooling):
                     x = px + (c - (grid - 1) / 2) * cell + shift
                     y = py + (r - (grid - 1) / 2) * cell + shift
                     cells.append(ref_bilinear(pooled, x, y))
-            np.testing.assert_allclose(got[i, j], ref_normalise(np.concatenate(cells)), atol=1e-5)
+            np.testing.assert_allclose(got[i, j], ref_normalise(np.concatenate(cells)), atol=PHASE_ATOL)
     # the same from the stacked (H, W, B) map as from its channel groups
     same = F.landmark_descriptors(F.pooled_orientations(g, 8, cell, True, pooling), pts, grid, cell,
                                   anchor_shift=shift)
@@ -152,4 +162,4 @@ def test_box_cell_is_centred_on_the_point():
     got = F.landmark_descriptors(F.pooled_groups(g, 8, cell, True, "box"), point, 1, cell,
                                  anchor_shift=F.pooling_anchor_shift(cell, "box"))
     want = ref_normalise(o[6:10, 8:12].mean(axis=(0, 1)))
-    np.testing.assert_allclose(got[0], want, atol=1e-5)
+    np.testing.assert_allclose(got[0], want, atol=PHASE_ATOL)
