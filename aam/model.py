@@ -160,7 +160,7 @@ class AAM:
         """The most accurate fitter this model has (what placement and the Train tab should use).
 
         ``'cascade+accurate'`` when the model carries a cascade (on LFPW it beats both the cascade
-        alone and Wiberg alone, see ``benchmarks.cascade``; its part stages, the eyes and brows at
+        alone and Wiberg alone, see ``benchmarks.cascade``; its part stages, the eyes and brows and then the mouth at
         twice the resolution by default, run after the Wiberg step), else ``'accurate'``.
         """
         return "cascade+accurate" if self.cascade is not None else "accurate"

@@ -93,8 +93,7 @@ def train_aam(images, shapes, template, *, diagonal=150.0, scales=(0.5, 1.0), n_
         them (default: the coarse ones; see :func:`~aam.fitting.cascade.train_cascade`).
     cascade_parts : "default", None or sequence of (scale, cell, grid, groups)
         Part stages after the cascade's stages (:data:`~aam.fitting.cascade.DEFAULT_PARTS` by
-        default, when ``cascade_stages`` is a count above 0, the template has those groups and
-        there are at least :data:`~aam.fitting.cascade.DEFAULT_PARTS_MIN_FACES` training images;
+        default, when ``cascade_stages`` is a count above 0 and there are at least :data:`~aam.fitting.cascade.DEFAULT_PARTS_MIN_FACES` training images;
         an explicit list of stages gets none unless named here): each reads
         and moves only the landmarks of ``groups`` (template group names, or landmark indices), at
         its own ``scale`` (above 1: learnt from bands of the photos at that resolution,
@@ -248,9 +247,8 @@ def train_aam(images, shapes, template, *, diagonal=150.0, scales=(0.5, 1.0), n_
 def _part_specs(parts, template):
     """``(scale, cell, grid, points)`` of the part stages ``parts`` names (see :func:`train_aam`)."""
     if isinstance(parts, str) and parts == "default":
-        if not all(g in template.groups for spec in DEFAULT_PARTS for g in spec[3]):
-            return []  # a template without those groups gets no default part stage
-        parts = DEFAULT_PARTS
+        # each default stage whose groups the template has (a template without them gets none)
+        parts = [spec for spec in DEFAULT_PARTS if all(g in template.groups for g in spec[3])]
     if not parts:
         return []
     out = []

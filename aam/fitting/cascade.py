@@ -33,7 +33,7 @@ times the training time: the later stages, whose remaining error is small, lose 
 approximation.
 
 *Part stages* (:data:`DEFAULT_PARTS`) follow: each reads and moves only some landmarks (by
-default the eyes and brows), from descriptors of a canvas twice as fine (scale 2: most LFPW faces
+default the eyes and brows, then the mouth), from descriptors of a canvas twice as fine (scale 2: most LFPW faces
 are larger than the scale-1 frame, median box diagonal 214 px against 150), cut to the region
 around those points only, so one costs about a tenth of the cascade. They learn from bands of the
 training photos at that scale (:func:`face_band`). With an AAM refinement they run after it
@@ -70,15 +70,18 @@ STAGE_SCHEDULE = ((0.5, 7, 2), (0.5, 5, 2), (1.0, 8, 2), (1.0, 6, 2), (1.0, 5, 2
 DEFAULT_STAGES = STAGE_SCHEDULE[:4]
 #: Part stages after the cascade's stages (``train_aam(cascade_parts=...)``): (canvas scale, cell,
 #: grid, template groups whose landmarks the stage reads and moves). Measured on LFPW test after the
-#: Wiberg step (shared starts; mean NME / eyes / weights MAE): none 0.0338 / 0.0206 / 0.0746; eyes
-#: and brows at scale 2, cell 4, grid 3: 0.0331 / 0.0182 / 0.0702 (scale 1.5: 0.0332 / 0.0187 /
-#: 0.0713; cell 3, grid 4: 0.0331 / 0.0183 / 0.0708). A mouth stage after it (scale 2, cell 4,
-#: grid 3) gives 0.0324 / 0.0182 / 0.0686 (mouth 0.0270 -> 0.0248) but two part stages put the
-#: best fitter over its 15 ms (the eye-and-brow stage adds about 15 % to it, the mouth stage 9 %
-#: more); pass it in ``cascade_parts`` where the time allows. A jaw stage at scale 1 (cell 6 or 8,
-#: grid 3) moved the jaw's error by 1 % only; one stage for all points at scale 2 (cell 4, grid 2)
-#: gave 0.0337 for the cascade alone at three times a part stage's cost.
-DEFAULT_PARTS = ((2.0, 4, 3, ("right_eye", "left_eye", "right_brow", "left_brow")),)
+#: Wiberg step (shared starts; mean NME / eyes / weights MAE with equal point weights): none
+#: 0.0338 / 0.0206 / 0.0746; eyes and brows at scale 2, cell 4, grid 3: 0.0331 / 0.0182 / 0.0702
+#: (scale 1.5: 0.0332 / 0.0187 / 0.0713; cell 3, grid 4: 0.0331 / 0.0183 / 0.0708). The mouth
+#: stage after it (scale 2, cell 4, grid 3) gives 0.0324 (mouth 0.0270 -> 0.0248); with the jaw
+#: weighted in the solver (its default) the weights MAE goes 0.0531 -> 0.0509, the smile's 0.063
+#: -> 0.057. It was left out while the best fitter was at its 15 ms budget; since the angles
+#: come from OpenCV's phase it runs at 10.3 ms with both stages (9.6 ms without the mouth's). A
+#: jaw stage at scale 1 (cell 6 or 8, grid 3) moved the jaw's error by 1 % only; one stage for
+#: all points at scale 2 (cell 4, grid 2) gave 0.0337 for the cascade alone at three times a part
+#: stage's cost.
+DEFAULT_PARTS = ((2.0, 4, 3, ("right_eye", "left_eye", "right_brow", "left_brow")),
+                 (2.0, 4, 3, ("mouth",)))
 #: Training faces below which a cascade gets no default part stages (``cascade_parts="default"``):
 #: they were measured with LFPW's 805; smaller sets (a labelling project's model) keep the plain
 #: cascade until part stages are measured there.
