@@ -833,6 +833,10 @@ class LivePanel(QWidget):
             self.thread = None
         self.start_button.setEnabled(True)
         self.stop_button.setEnabled(False)
+        # the last result's sliders and weights may still wait for the throttle's timer: show them
+        # now, while the tab is still ours (after a run ends the tab must show its last frame)
+        self._controls_timer.stop()
+        self._flush_controls()
         tab, self._tab = self._tab, None
         if tab is not None:
             tab.end_live()

@@ -319,6 +319,9 @@ def test_live_dock_drives_only_the_tab_handed_to_it(data, qtbot):
     handed = LiveDock(parent=win, animator_tab=tab)
     assert handed.panel.animator_tab is tab
     handed.panel.show_error_dialogs = False
+    # throttle the tab's controls hard, so the last result's sliders are still pending when the
+    # run ends: the end of the run must show them (it once left the tab on an older frame)
+    handed.panel.CONTROLS_HZ = 0.2
     handed.panel.pipeline = LivePipeline(data["model"], head=data["head"], placement_calibration=data["placement"])
     handed.panel.set_source("video", data["video"])
     tab.set_model(data["model"])
