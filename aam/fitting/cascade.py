@@ -49,11 +49,10 @@ and brows to 0.071.
 
 from dataclasses import dataclass
 
-import cv2
 import numpy as np
 import scipy.linalg
 
-from ..canvas import extract_canvas, level_matrix
+from ..canvas import area_reduced, extract_canvas, level_matrix
 from ..errors import ModelError
 from ..features import landmark_descriptors, pooled_groups, pooling_anchor_shift
 from ..procrustes import apply_affine, compose_affine, invert_affine, similarity_matrix
@@ -354,11 +353,7 @@ class CascadedRegression:
         x1, y1 = np.minimum(np.ceil(corners.max(axis=0)).astype(int), [W, H])
         if x1 - x0 < 2 or y1 - y0 < 2:
             return gray, ident
-        nw = max(int(round((x1 - x0) * zoom)), 1)
-        nh = max(int(round((y1 - y0) * zoom)), 1)
-        small = cv2.resize(np.asarray(gray[y0:y1, x0:x1], dtype=np.float32), (nw, nh), interpolation=cv2.INTER_AREA)
-        fx, fy = nw / (x1 - x0), nh / (y1 - y0)
-        return small, np.array([[fx, 0.0, fx * (0.5 - x0) - 0.5], [0.0, fy, fy * (0.5 - y0) - 0.5]])
+        return area_reduced(gray, x0, y0, x1, y1, zoom)
 
 
 # ----------------------------------------------------------------------------------------------
