@@ -27,7 +27,9 @@ the mirrored images too); its rows:
 Timing: only the fit call, per image, after one untimed warm-up, wall-clock (``fit_ms_median``)
 and process CPU (``fit_cpu_ms_median``), BLAS/OpenMP threads set to ``--blas-threads`` (1). The
 training time excludes image loading; ``peak_rss_mb`` is the process's peak resident memory after
-training (images loaded by the benchmark included). The slow menpofit peer is not run here.
+training (images loaded by the benchmark included). ``--upscale F`` enlarges each test crop F times
+(bicubic) with its start and annotated shapes: the cost of fitting faces as big as in F times
+larger photos (phone photos are 12 megapixels and more); the NME does not change with the scale. The slow menpofit peer is not run here.
 The last stdout line is one JSON object.
 """
 
@@ -236,6 +238,9 @@ def main(argv=None):
     ap.add_argument("--save-model", help="also write the trained model here (.aam)")
     ap.add_argument("--load-model", help="fit with this .aam instead of training one (no training figures)")
     ap.add_argument("--blas-threads", type=int, default=1)
+    ap.add_argument("--upscale", type=float, default=1.0,
+                    help="fit the test crops enlarged this many times, with their shapes (what faces "
+                         "in that much larger photos cost; NME does not depend on the scale)")
     args = ap.parse_args(argv)
     if not args.train and not args.load_model:
         ap.error("--train is required unless --load-model is given")
@@ -258,9 +263,15 @@ def main(argv=None):
     tests = []
     for t in test:
         g, off = common.crop_grey(load_image(t["image"]), t["gt"], 0.5)
+        if args.upscale != 1.0:  # as from a photo upscale times larger (pixel centres kept)
+            import cv2
+            g = cv2.resize(g, None, fx=args.upscale, fy=args.upscale, interpolation=cv2.INTER_CUBIC)
+            t["init"], t["gt"] = [(s + 0.5) * args.upscale - 0.5 for s in (t["init"], t["gt"])]
+            off = off * args.upscale
         tests.append((g.astype(np.float32), off))
     log(f"loaded {len(greys)} training and {len(tests)} test images in {time.perf_counter() - t0:.1f} s")
     result = {"benchmark": "cascade", "n_train": len(train), "n_test": len(test), "init_key": args.init_key,
+              "upscale": args.upscale,
               "train_folders": per_folder, "test": os.path.abspath(args.test),
               "machine": common.machine_info()}
     start = common.summarise(common.errors_of([t["init"] for t in test], [t["gt"] for t in test]))
