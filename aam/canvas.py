@@ -27,8 +27,9 @@ def area_reduced(gray, x0, y0, x1, y1, zoom):
     which OpenCV does on a fast path, and then takes the remaining factor, between 2 and 3, in one
     ``INTER_AREA`` step. That last step still spans at least two source pixels per output pixel,
     so the result stays close to one step: a model trained with one step fits LFPW and HELEN test
-    to the same NME (0.0324, 0.0354) and a 14-megapixel photo in 24 ms instead of 111. The crop
-    loses its last ``< k`` rows and columns so that ``k`` divides it; callers crop with a margin.
+    to the same NME (0.0324, 0.0354), and HELEN's faces enlarged twice (about 1000 pixels across,
+    ``benchmarks.cascade --upscale 2``) in 16.0 ms instead of 26.2. The crop loses its last
+    ``< k`` rows and columns so that ``k`` divides it; callers crop with a margin.
 
     Returns
     -------

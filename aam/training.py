@@ -93,8 +93,9 @@ def train_aam(images, shapes, template, *, diagonal=150.0, scales=(0.5, 1.0), n_
         them (default: the coarse ones; see :func:`~aam.fitting.cascade.train_cascade`).
     cascade_parts : "default", None or sequence of (scale, cell, grid, groups)
         Part stages after the cascade's stages (:data:`~aam.fitting.cascade.DEFAULT_PARTS` by
-        default, when ``cascade_stages`` is a count above 0 and there are at least :data:`~aam.fitting.cascade.DEFAULT_PARTS_MIN_FACES` training images;
-        an explicit list of stages gets none unless named here): each reads
+        default, each whose groups the template has, when ``cascade_stages`` is a count above 0
+        and there are at least :data:`~aam.fitting.cascade.DEFAULT_PARTS_MIN_FACES` training
+        images; an explicit list of stages gets none unless named here): each reads
         and moves only the landmarks of ``groups`` (template group names, or landmark indices), at
         its own ``scale`` (above 1: learnt from bands of the photos at that resolution,
         :func:`~aam.fitting.cascade.face_band`). ``None`` or ``()``: none.

@@ -29,8 +29,8 @@ and process CPU (``fit_cpu_ms_median``), BLAS/OpenMP threads set to ``--blas-thr
 training time excludes image loading; ``peak_rss_mb`` is the process's peak resident memory after
 training (images loaded by the benchmark included). ``--upscale F`` enlarges each test crop F times
 (bicubic) with its start and annotated shapes: the cost of fitting faces as big as in F times
-larger photos (phone photos are 12 megapixels and more); the NME does not change with the scale. The slow menpofit peer is not run here.
-The last stdout line is one JSON object.
+larger photos (phone photos are 12 megapixels and more); the NME does not change with the scale.
+The slow menpofit peer is not run here. The last stdout line is one JSON object.
 """
 
 import argparse
@@ -40,6 +40,7 @@ import resource
 import sys
 import time
 
+import cv2
 import numpy as np
 
 from benchmarks import common
@@ -264,7 +265,6 @@ def main(argv=None):
     for t in test:
         g, off = common.crop_grey(load_image(t["image"]), t["gt"], 0.5)
         if args.upscale != 1.0:  # as from a photo upscale times larger (pixel centres kept)
-            import cv2
             g = cv2.resize(g, None, fx=args.upscale, fy=args.upscale, interpolation=cv2.INTER_CUBIC)
             t["init"], t["gt"] = [(s + 0.5) * args.upscale - 0.5 for s in (t["init"], t["gt"])]
             off = off * args.upscale
