@@ -24,7 +24,7 @@ import io
 import sys
 import time
 
-from animator.face_pipeline import ANIMATE_SETTINGS
+from animator.face_pipeline import ANIMATE_SETTINGS, FITTER_HELP, fitter_name
 from animator.rig.actions import ACTIONS, EXPRESSIVE_ACTIONS
 
 MAX_FRAMES_DEFAULT = 100_000
@@ -44,7 +44,8 @@ def add_parser(subparsers):
                         "roughness.png (square PNGs of one size, through the mesh UVs)")
     p.add_argument("--db", help="expression database (.json/.npz), or 'project' for the performer's database "
                    "beside the model (model.aam -> model.expressions.json); default: derived from the default head")
-    p.add_argument("--fitter", choices=("fast", "accurate"), default=ANIMATE_SETTINGS["fitter"])
+    p.add_argument("--fitter", type=fitter_name, default=ANIMATE_SETTINGS["fitter"], metavar="FITTER",
+                   help=FITTER_HELP + " (default: %(default)s)")
     p.add_argument("--max-iters", type=int, default=ANIMATE_SETTINGS["max_iters"], help="fitter iterations per scale")
     p.add_argument("--start-scales", type=float, nargs="+", default=list(ANIMATE_SETTINGS["start_scales"]),
                    help="a fit from a detection starts from the face box scaled by each and keeps the best")
@@ -64,6 +65,20 @@ def add_parser(subparsers):
     add_export_arguments(p)  # --export, --export-format, --arkit-names, --channels, --stream
     p.set_defaults(func=run)
     return p
+
+
+def face_pipeline_from_args(args, model, solver):
+    """The per-frame :class:`~animator.face_pipeline.FacePipeline` of the command's parsed options.
+
+    Public so that what measures "what ``animate`` gives" (``benchmarks.weights_photos``) runs the
+    same chain.
+    """
+    from aam.detection import RotationInvariantDetector
+    from animator.face_pipeline import FacePipeline
+
+    return FacePipeline(model, solver=solver, detector=RotationInvariantDetector(max_roll_deg=90),
+                        fitter=args.fitter, max_iters=args.max_iters, start_scales=args.start_scales,
+                        face_choice=args.face, calibrate_first=args.calibrate_first)
 
 
 def solver_from_args(args, width, height):
@@ -129,12 +144,10 @@ def run(args):
     carried over only for videos and cameras.
     """
     from aam.atomic import atomic_write_text
-    from aam.detection import RotationInvariantDetector
     from aam.errors import WorkbenchError
     from aam.model_io import load_aam
 
     from animator.export.cli import AnimateExport
-    from animator.face_pipeline import FacePipeline
     from animator.live.sources import open_source
 
     try:
@@ -164,9 +177,7 @@ def run(args):
             if face is None:
                 h, w = frame.image.shape[:2]
                 solver, head = solver_from_args(args, w, h)
-                face = FacePipeline(model, solver=solver, detector=RotationInvariantDetector(max_roll_deg=90),
-                                    fitter=args.fitter, max_iters=args.max_iters, start_scales=args.start_scales,
-                                    face_choice=args.face, calibrate_first=args.calibrate_first)
+                face = face_pipeline_from_args(args, model, solver)
                 if args.render:
                     video = _VideoOut(args.render, head, args.fps, args.quality, maps)
             res = face.process(frame, continuous=src.continuous, dt=dt)

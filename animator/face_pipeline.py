@@ -42,6 +42,7 @@ Examples
 
 from __future__ import annotations
 
+import argparse
 import math
 import time
 from collections import deque
@@ -66,11 +67,33 @@ FACE_STAGES = ("detect_track", "fit", "solve")
 
 _SEARCH = object()  # "no detection given: search the frame"
 
+#: what ``--fitter`` accepts (:meth:`aam.model.AAM.fit`; cascade fitters need a model trained with
+#: ``--fitter-stages``), besides ``cascade:K`` (the first K stages of the cascade alone)
+FITTER_CHOICES = ["best", "quickest", "fast", "accurate", "cascade", "cascade+fast", "cascade+accurate"]
+
+#: ``--fitter``'s help, for every command that fits (each adds its default)
+FITTER_HELP = ("best: the most accurate fitter the model has; quickest: its fastest (the cascade when it "
+               "has one); also fast, accurate, cascade, cascade+fast, cascade+accurate, and cascade:K (the "
+               "first K cascade stages alone, e.g. cascade:3: the fast configuration)")
+
+
+def fitter_name(text):
+    """``--fitter``'s type: a :data:`FITTER_CHOICES` name or ``cascade:K`` (K checked against the model later)."""
+    name, sep, k = text.partition(":")
+    if text in FITTER_CHOICES or (sep and name == "cascade" and k.isdigit() and int(k) >= 1):
+        return text
+    raise argparse.ArgumentTypeError(f"unknown fitter {text!r}; use one of {', '.join(FITTER_CHOICES)} or cascade:K")
+
+
 #: Settings the Animate tab's image/folder runs and the ``animate`` command share (the command's
-#: defaults): the fast fitter, and each detected face fitted from four box scalings (a Haar box
-#: often hugs the inner face; :data:`aam.placement.MULTI_START_SCALES`), which only costs on
-#: frames that start from a detection
-ANIMATE_SETTINGS = {"fitter": "fast", "max_iters": 10, "start_scales": MULTI_START_SCALES, "face_choice": "best"}
+#: defaults): the model's quickest fitter (:attr:`aam.model.AAM.fast_fitter`: its learned cascade
+#: when it has one, else the fast AAM fitter with ``max_iters`` iterations), and each detected face
+#: fitted from four box scalings (a Haar box often hugs the inner face;
+#: :data:`aam.placement.MULTI_START_SCALES`), which only costs on frames that start from a
+#: detection. The cascade costs about twice the fast AAM fitter per fit (6.4 against 3.1 ms on LFPW)
+#: and fits photos to NME 0.0335 against 0.0627 (``benchmarks.cascade``); the weights ``animate``
+#: solves from photos follow (``benchmarks.weights_photos``, side ``animate``).
+ANIMATE_SETTINGS = {"fitter": "quickest", "max_iters": 10, "start_scales": MULTI_START_SCALES, "face_choice": "best"}
 
 #: Box scalings photo fitting starts from (the best fit by residual wins). The detection-to-shape
 #: calibration already sets the size, but a start 15 % off in size is where the fits that fail

@@ -12,6 +12,10 @@ its ``actions``: the six bounded action weights), from three sets of 68 landmark
 * ours: the photo chain from our own detector (``evaluate --init detect``, i.e.
   :func:`benchmarks.from_detector.run_ours`, the model's best fitter), and with ``--init-shapes``
   also from those start shapes (``evaluate --init FILE``: the shared LFPW start shapes);
+* the ``animate`` command: its own chain with its defaults (:func:`run_animate`: its detector,
+  the model's quickest fitter, box scalings and face choice), as a user animating photos gets
+  them (side ``animate``; it takes the best-scored face, not the annotated one, and is left out
+  of the common images, which stay those of the detector-based sides below);
 * dlib: its HOG detector and 68-point predictor (:func:`benchmarks.from_detector.run_dlib`, its
   venv, the same run).
 
@@ -40,15 +44,38 @@ def log(msg):
     print(f"[weights_photos {time.strftime('%H:%M:%S')}] {msg}", file=sys.stderr, flush=True)
 
 
-def animate_solver():
-    """The ``animate`` command's default weight solver (its own factory, with its defaults)."""
-    from animator.cli_animate import add_parser, solver_from_args
+def animate_args(*extra):
+    """The ``animate`` command's parsed options: its defaults, then ``extra`` command-line words."""
+    from animator.cli_animate import add_parser
 
     ap = argparse.ArgumentParser()
     add_parser(ap.add_subparsers())
-    args = ap.parse_args(["animate", "model.aam", "source", "--out", "unused.csv"])
-    solver, _ = solver_from_args(args, 640, 480)  # the size only matters for --pose-aware
+    return ap.parse_args(["animate", "model.aam", "source", "--out", "unused.csv", *extra])
+
+
+def animate_solver():
+    """The ``animate`` command's default weight solver (its own factory, with its defaults)."""
+    from animator.cli_animate import solver_from_args
+
+    solver, _ = solver_from_args(animate_args(), 640, 480)  # the size only matters for --pose-aware
     return solver
+
+
+def run_animate(model, items, fitter=None):
+    """Landmarks of each photo by the ``animate`` command's own chain, with its defaults
+    (:func:`animator.cli_animate.face_pipeline_from_args`: its detector, fitter, box scalings
+    and face choice, one photo at a time); ``None`` where it finds no face or its judge rejects
+    the fit (the command writes no weights for that frame)."""
+    from aam.imageio import load_image
+    from animator.cli_animate import face_pipeline_from_args
+
+    face = face_pipeline_from_args(animate_args(*(["--fitter", fitter] if fitter else [])), model, None)
+    out = []
+    for it in items:
+        res = face.process(load_image(it["image"]), continuous=False)
+        shape = res.shape  # the accepted fit: what the command solves weights from
+        out.append(None if shape is None else np.asarray(shape, dtype=np.float64))
+    return out
 
 
 def solve_all(solver, shapes):
@@ -63,8 +90,10 @@ def solve_all(solver, shapes):
 
 
 def side_figures(w, w_ref, errors, common_mask, action_names):
-    """A side's weight error against the annotation's, on the common images and on its own."""
+    """A side's weight error against the annotation's, on the common images (those of them it
+    found, for a side outside the common set) and on its own."""
     found = np.all(np.isfinite(w), axis=1)
+    common_mask = common_mask & found
     d = np.abs(w - w_ref)
     e = np.asarray(errors, dtype=np.float64)
     return {"n_found": int(found.sum()), "n_missed": int((~found).sum()),
@@ -83,6 +112,8 @@ def main(argv=None):
     ap.add_argument("--init-shapes", help="also fit from these start shapes (e.g. the shared LFPW file)")
     ap.add_argument("--limit", type=int, default=None)
     ap.add_argument("--no-dlib", action="store_true")
+    ap.add_argument("--animate-fitter", default=None,
+                    help="run the animate command's chain with this --fitter (default: the command's default)")
     ap.add_argument("--blas-threads", type=int, default=1)
     args = ap.parse_args(argv)
     common.pin_blas_threads("benchmarks.weights_photos", args.blas_threads, argv)
@@ -110,6 +141,12 @@ def main(argv=None):
     log(f"ours from detector ({row['fitter']}): nme_mean {row['nme_mean']:.4f}, missed {row['n_missed']}")
     sides["ours_detect"] = [None if d["fitted_shape"] is None else np.asarray(d["fitted_shape"]) for d in det]
     errors["ours_detect"] = [d["nme"] for d in det]
+    t0 = time.perf_counter()
+    animate_fitter = args.animate_fitter or animate_args().fitter
+    sides["animate"] = run_animate(model, items, animate_fitter)
+    errors["animate"] = common.errors_of(sides["animate"], gts)
+    log(f"the animate command's chain ({animate_fitter} fitter): "
+        f"{sum(s is None for s in sides['animate'])} missed, {time.perf_counter() - t0:.0f} s")
     if args.init_shapes:
         det2 = []
         evaluate(model, args.test, os.path.abspath(args.init_shapes), "best", args.limit, details=det2)
@@ -126,7 +163,7 @@ def main(argv=None):
     detect_sides = [k for k in weights if k.endswith("_detect")]
     common_mask = np.all([np.all(np.isfinite(weights[k]), axis=1) for k in detect_sides], axis=0)
     result = {"benchmark": "weights_photos", "test": os.path.abspath(args.test), "n_test": len(items),
-              "model": os.path.abspath(args.model), "fitter": row["fitter"],
+              "model": os.path.abspath(args.model), "fitter": row["fitter"], "animate_fitter": animate_fitter,
               "model_n_training_images": model.provenance.get("n_training_images"),
               "model_training_folders": model.provenance.get("training_folders"),
               "test_in_training": held,

@@ -17,22 +17,7 @@ import numpy as np  # noqa: E402
 from aam.errors import WorkbenchError  # noqa: E402
 
 
-#: what ``--fitter`` accepts (:meth:`aam.model.AAM.fit`; cascade fitters need a model trained with
-#: ``--fitter-stages``), besides ``cascade:K`` (the first K stages of the cascade alone)
-FITTER_CHOICES = ["best", "quickest", "fast", "accurate", "cascade", "cascade+fast", "cascade+accurate"]
-
-#: ``--fitter``'s help, for every command that fits
-FITTER_HELP = ("best (default): the most accurate fitter the model has; quickest: its fastest; also fast, "
-               "accurate, cascade, cascade+fast, cascade+accurate, and cascade:K (the first K cascade stages "
-               "alone, e.g. cascade:3: the fast configuration)")
-
-
-def fitter_name(text):
-    """``--fitter``'s type: a :data:`FITTER_CHOICES` name or ``cascade:K`` (K checked against the model later)."""
-    name, sep, k = text.partition(":")
-    if text in FITTER_CHOICES or (sep and name == "cascade" and k.isdigit() and int(k) >= 1):
-        return text
-    raise argparse.ArgumentTypeError(f"unknown fitter {text!r}; use one of {', '.join(FITTER_CHOICES)} or cascade:K")
+from animator.face_pipeline import FITTER_CHOICES, FITTER_HELP, fitter_name  # noqa: E402,F401  (--fitter, shared with animate)
 
 
 def _add_train(sub):
@@ -124,7 +109,8 @@ def _add_fit(sub):
     p.add_argument("--init", default="detect", choices=["bbox", "detect"],
                    help="start from the face detector (default) or from --bbox (whole image when omitted)")
     p.add_argument("--bbox", help="x,y,width,height of the face, for --init bbox")
-    p.add_argument("--fitter", default=FIT_SETTINGS["fitter"], type=fitter_name, metavar="FITTER", help=FITTER_HELP)
+    p.add_argument("--fitter", default=FIT_SETTINGS["fitter"], type=fitter_name, metavar="FITTER",
+                   help=FITTER_HELP + " (default: %(default)s)")
     p.add_argument("--max-iters", type=int, default=FIT_SETTINGS["max_iters"], help="fitter iterations per scale")
     p.add_argument("--face", default=FIT_SETTINGS["face_choice"], choices=["largest", "best"],
                    help="which of several detected faces to fit (largest, or highest detector score)")
@@ -225,7 +211,8 @@ def _add_evaluate(sub):
                    help="perturbed (default: 4%% similarity noise, seeded by image index), detect (the fit "
                         "command's detector and fit, on the face overlapping the annotation), or a JSON file of "
                         "start shapes")
-    p.add_argument("--fitter", default=FIT_SETTINGS["fitter"], type=fitter_name, metavar="FITTER", help=FITTER_HELP)
+    p.add_argument("--fitter", default=FIT_SETTINGS["fitter"], type=fitter_name, metavar="FITTER",
+                   help=FITTER_HELP + " (default: %(default)s)")
     p.add_argument("--limit", type=int, help="only the first N images")
     p.add_argument("--json", action="store_true", help="print one JSON line")
     from .cluster import add_cluster_arguments
@@ -451,7 +438,8 @@ def _add_annotate(sub):
     p.add_argument("--format", default="project", choices=ANNOTATE_FORMATS,
                    help="project: 'auto' records the GUI opens (default); pts/json: one file per face; "
                         "coco: per-image .json and one annotations.coco.json. Rejected fits go to review")
-    p.add_argument("--fitter", default=FIT_SETTINGS["fitter"], type=fitter_name, metavar="FITTER", help=FITTER_HELP)
+    p.add_argument("--fitter", default=FIT_SETTINGS["fitter"], type=fitter_name, metavar="FITTER",
+                   help=FITTER_HELP + " (default: %(default)s)")
     p.add_argument("--max-iters", type=int, default=FIT_SETTINGS["max_iters"], help="fitter iterations per scale")
     p.add_argument("--face", default=FIT_SETTINGS["face_choice"], choices=["largest", "best"])
     p.add_argument("--start-scales", type=float, nargs="+", default=list(FIT_SETTINGS["start_scales"]))

@@ -258,3 +258,29 @@ def test_animate_command_tracks_a_video(data, tmp_path):
         assert (row["face"] == "1") == r.accepted
         if r.accepted:
             assert abs(float(row["b_mouth_opened"]) - r.weights.actions[0]) < 1e-9
+
+
+def test_animate_takes_every_fitter_name_and_defaults_to_the_models_quickest(data):
+    """``animate --fitter`` accepts what ``fit`` accepts; its default is the model's quickest fitter:
+    the learned cascade when the model has one (photos: NME 0.0335 against the fast AAM's 0.0627
+    on LFPW test), the fast AAM fitter otherwise."""
+    import argparse
+
+    from aam.templates import IBUG68
+    from aam.training import train_aam
+    from animator.cli_animate import add_parser
+    from tests.aam import synthetic
+
+    ap = argparse.ArgumentParser()
+    add_parser(ap.add_subparsers())
+    base = ["animate", "m.aam", "src", "--out", "w.csv"]
+    assert ap.parse_args(base).fitter == ANIMATE_SETTINGS["fitter"] == "quickest"
+    for name in ("best", "cascade:3", "cascade+accurate", "fast"):
+        assert ap.parse_args(base + ["--fitter", name]).fitter == name
+    with pytest.raises(SystemExit):
+        ap.parse_args(base + ["--fitter", "sift"])
+    assert FacePipeline(data["model"], fitter=ANIMATE_SETTINGS["fitter"]).fitter == "fast"  # no cascade
+    images, shapes = synthetic.dataset(6, seed=3)
+    with_cascade = train_aam(images, shapes, IBUG68, diagonal=80, n_shape=(3, 4), n_appearance=(5, 8),
+                             cascade_stages=1, cascade_perturbations=2)
+    assert FacePipeline(with_cascade, fitter=ANIMATE_SETTINGS["fitter"]).fitter == "cascade"
