@@ -384,6 +384,7 @@ class FacePipeline:
         """Start a new sequence: forget the track, the cost history, the solver's temporal state
         (and its neutral calibration when :attr:`calibrate_first`)."""
         self._prev = None
+        self._prev2 = None   # the accepted shape before _prev, while both belong to the track
         self._costs = deque(maxlen=60)
         self._since_verify = 0
         self._misses = 0
@@ -396,8 +397,25 @@ class FacePipeline:
 
     def forget_track(self):
         """The next frame starts from a detection (the solver and the cost history are kept)."""
-        self._prev = None
+        self._prev = self._prev2 = None
         self.tracker.reset()
+
+    def _track_start(self):
+        """The start of a tracked fit: the last accepted shape moved on by the similarity between
+        the two last ones (constant velocity), or the last shape itself after a single one.
+
+        A face that keeps turning (a head tilting a few degrees a frame) otherwise starts each fit
+        as far behind as it moved since the previous frame.
+        """
+        from aam.procrustes import apply_affine, similarity_matrix
+        start = self._prev if self._prev2 is None else \
+            apply_affine(similarity_matrix(self._prev2, self._prev), self._prev)
+        if self.fitter.startswith("cascade"):
+            # the cascade learnt from the model's reference shape placed on a face, not from a
+            # face's own shape: place the reference where the tracked shape is
+            ref = self.model.reference_shape
+            return apply_affine(similarity_matrix(ref, start), ref)
+        return start
 
     @property
     def cost_history(self):
@@ -574,7 +592,7 @@ class FacePipeline:
                 res.tracked = True
                 t1 = time.perf_counter()
                 t_det += t1 - t0
-                fit, cost, reason = self._fit(grayf, self._prev, img.shape, gray, continuous)
+                fit, cost, reason = self._fit(grayf, self._track_start(), img.shape, gray, continuous)
                 t_fit += time.perf_counter() - t1
                 t0 = time.perf_counter()
                 if not reason:
@@ -613,7 +631,10 @@ class FacePipeline:
             res.accepted = True
             if continuous:
                 self._costs.append(cost)
-            self._prev = shape if (continuous and self.tracking) else None
+            keep = continuous and self.tracking
+            # the velocity only spans two fits of one track (not a re-detection's jump)
+            self._prev2 = self._prev if (keep and res.tracked) else None
+            self._prev = shape if keep else None
             self.tracker.update_from_shape(shape)
             if self.solver is not None:
                 if self._calibrate_pending:
@@ -623,7 +644,7 @@ class FacePipeline:
                 res.pose = self._pose()
         else:
             res.reason = reason
-            self._prev = None
+            self._prev = self._prev2 = None
         res.timings["solve"] = (time.perf_counter() - t0) * 1e3
         return res
 

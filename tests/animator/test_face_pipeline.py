@@ -156,7 +156,11 @@ def test_tracking_carries_over_in_a_sequence_and_reset_starts_again(data):
     assert seq[0].detection is not None and not seq[0].tracked
     assert all(r.accepted for r in seq)
     assert all(r.tracked and r.detection is None for r in seq[1:])
-    np.testing.assert_array_equal(seq[2].initial_shape, seq[1].shape)   # started from the last shape
+    np.testing.assert_array_equal(seq[1].initial_shape, seq[0].shape)   # started from the last shape
+    # ... and from the third frame on, moved on by the last two shapes' similarity (constant velocity)
+    from aam.procrustes import apply_affine, similarity_matrix
+    np.testing.assert_allclose(seq[2].initial_shape,
+                               apply_affine(similarity_matrix(seq[0].shape, seq[1].shape), seq[1].shape))
     # the small test AAM follows the renders' open mouths only roughly (mouth NME about 0.17):
     # 0.078 with the template-placed outer lips, 0.085 since they lie on the visible vermilion border
     assert _nme(seq[-1].shape, data["video_shapes"][5]) < 0.095
@@ -284,3 +288,42 @@ def test_animate_takes_every_fitter_name_and_defaults_to_the_models_quickest(dat
     with_cascade = train_aam(images, shapes, IBUG68, diagonal=80, n_shape=(3, 4), n_appearance=(5, 8),
                              cascade_stages=1, cascade_perturbations=2)
     assert FacePipeline(with_cascade, fitter=ANIMATE_SETTINGS["fitter"]).fitter == "cascade"
+
+
+def test_a_turning_face_is_tracked_with_its_velocity_and_the_cascade_starts_from_its_reference(data):
+    """A face rolling 4 degrees a frame: the tracked start is turned on by the last turn, so the
+    fits keep up; a cascade fitter starts from the model's reference shape placed there."""
+    import cv2
+
+    from aam.procrustes import apply_affine, similarity_matrix, similarity_params
+    from aam.templates import IBUG68
+    from aam.training import train_aam
+
+    still = data["stills"][0]
+    face = _face(data)
+    first = face.process(still)
+    assert first.accepted
+    c = first.shape.mean(axis=0)
+    frames, truths = [], []
+    for k in range(6):
+        M = cv2.getRotationMatrix2D((float(c[0]), float(c[1])), 4.0 * k, 1.0)
+        frames.append(cv2.warpAffine(still, M, still.shape[1::-1], borderMode=cv2.BORDER_REPLICATE))
+        truths.append(first.shape @ M[:, :2].T + M[:, 2])   # the still's fit, turned with the frame
+    seq = [face.process(f, continuous=True) for f in frames]
+    assert all(r.accepted for r in seq) and all(r.tracked for r in seq[1:])
+    for k in range(2, 6):   # each start is already turned by about the last frame's 4 degrees
+        turn = np.degrees(similarity_params(similarity_matrix(seq[k - 1].shape, seq[k].initial_shape))[1])
+        assert abs(abs(turn) - 4.0) < 1.5, (k, turn)
+    assert max(_nme(r.shape, t) for r, t in zip(seq, truths)) < 0.05
+    # a cascade model: the tracked start is its reference shape, placed by a similarity
+    imgs = [data["stills"][k] for k in range(len(data["stills"]))]
+    shapes = [face.process(im).shape for im in imgs]
+    keep = [i for i, sh in enumerate(shapes) if sh is not None]
+    casc = train_aam([imgs[i] for i in keep], [shapes[i] for i in keep], IBUG68, diagonal=80, n_shape=(3, 4),
+                     n_appearance=(5, 8), cascade_stages=1, cascade_perturbations=2)
+    cface = FacePipeline(casc, fitter="quickest", placement_calibration=data["placement"])
+    got = [cface.process(f, continuous=True) for f in frames[:3]]
+    assert got[1].tracked and got[2].tracked
+    ref = casc.reference_shape
+    placed = apply_affine(similarity_matrix(ref, got[2].initial_shape), ref)
+    np.testing.assert_allclose(got[2].initial_shape, placed, atol=1e-6)
