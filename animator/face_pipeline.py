@@ -289,7 +289,10 @@ class FacePipeline:
         Default: rolls up to +-90 degrees.
     fitter : str
         One of the model's :attr:`~aam.model.AAM.fitters`, or ``"best"`` (the most accurate the
-        model has: the cascade then Wiberg when it carries a cascade) or ``"quickest"``.
+        model has: the cascade then Wiberg when it carries a cascade) or ``"quickest"`` (the
+        default: the cascade when the model has one, else the fast AAM fitter; what the live dock
+        runs). Tracking rolling HELEN faces (``benchmarks.tracking``), the cascade fails on 11 % of
+        the frames at 7.6 ms a frame, the fast AAM fitter on 39 % at 3.4 ms.
     max_iters : int or None
         AAM fitter iterations per scale (None: the model's default, 20, or 1 after a cascade).
     start_scales : sequence of float
@@ -337,7 +340,7 @@ class FacePipeline:
         solver whose point count differs from the model's.
     """
 
-    def __init__(self, model, solver=None, detector=None, fitter="fast", max_iters=10, start_scales=(1.0,),
+    def __init__(self, model, solver=None, detector=None, fitter="quickest", max_iters=10, start_scales=(1.0,),
                  tracking=True, face_choice="best", stop_at_first=True, placement_calibration=None,
                  transform="similarity", max_cost_ratio=5.0, max_shape_distance=0.35, min_eye_px=8.0,
                  min_texture=2.0, verify_every=30, calibrate_first=False):

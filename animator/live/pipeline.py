@@ -277,7 +277,7 @@ class LivePipeline:
         from ``model``, ``solver`` and ``face_kwargs``.
     **face_kwargs
         :class:`~animator.face_pipeline.FacePipeline` settings: ``detector``, ``fitter``
-        (default ``"fast"``), ``max_iters`` (10), ``tracking`` (True), ``start_scales``,
+        (default ``"quickest"``: the model's cascade when it has one, else the fast AAM fitter), ``max_iters`` (10), ``tracking`` (True), ``start_scales``,
         ``face_choice``, ``stop_at_first``, ``placement_calibration``, the judging thresholds
         (``max_cost_ratio``, ``max_shape_distance``, ``min_eye_px``, ``min_texture``,
         ``verify_every``), ``calibrate_first``.
