@@ -405,7 +405,8 @@ class FacePipeline:
 
     def _track_start(self):
         """The start of a tracked fit: the last accepted shape moved on by the similarity between
-        the two last ones (constant velocity), or the last shape itself after a single one.
+        the two last ones (constant velocity), or the last shape itself after a single one; for a
+        cascade fitter, the model's reference shape placed there by a similarity.
 
         A face that keeps turning (a head tilting a few degrees a frame) otherwise starts each fit
         as far behind as it moved since the previous frame.
