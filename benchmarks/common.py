@@ -97,6 +97,16 @@ def load_init_shapes(path=None, key="init_procrustes"):
     return out
 
 
+def load_ibug68_model(path, why):
+    """The ``.aam`` model at ``path``; a benchmark that needs iBUG-68 points exits naming ``why``."""
+    from aam.model_io import load_aam
+
+    model = load_aam(path)
+    if model.n_points != 68:
+        raise SystemExit(f"{path}: {why} 68 iBUG points, the model has {model.n_points}")
+    return model
+
+
 def scale_translation_fit(src, dst):
     """Least-squares ``dst ~ s * src + t`` (isotropic scale, no rotation); returns ``(s, t)``."""
     src = np.asarray(src, dtype=np.float64)

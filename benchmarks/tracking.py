@@ -13,7 +13,7 @@ eye distance 36-44 px, moving and changing size; a new sequence is a new video).
 
 Per fitter: ``nme_median`` and ``failure_rate_0.08`` over all frames (a frame without an
 accepted shape counts as a failure), ``nme_mean_accepted`` over the accepted ones,
-``accepted_fraction``, ``tracked_fraction`` (frames fitted from the previous frame's shape) and
+``failure_rate_0.08_by_sequence`` (sequences differ widely), ``accepted_fraction``, ``tracked_fraction`` (frames fitted from the previous frame's shape) and
 ``frame_ms_median`` (the whole per-frame chain, detection included when it runs). BLAS threads
 are set to ``--blas-threads`` (1). The last stdout line is one JSON object.
 """
@@ -37,9 +37,10 @@ def track(model, frames, fitter):
     """Run the live chain with ``fitter`` over ``frames`` (``(gray, gt, seq)``); one row of figures."""
     from animator.face_pipeline import FacePipeline
 
-    errs, ms, accepted, tracked = [], [], 0, 0
+    errs, seqs, ms, accepted, tracked = [], [], [], 0, 0
     face, last = None, None
     for frame, gt, k in frames:
+        seqs.append(k)
         if k != last:  # a new video
             face, last = FacePipeline(model, solver=None, fitter=fitter), k
         t0 = time.perf_counter()
@@ -51,11 +52,13 @@ def track(model, frames, fitter):
         accepted += 1
         tracked += bool(res.tracked)
         errs.append(common.nme(np.asarray(res.shape), gt))
-    e = np.asarray(errs)
+    e, seqs = np.asarray(errs), np.asarray(seqs)
     ok = np.isfinite(e)
     return {"fitter": face.fitter, "n_frames": len(e), "nme_median": float(np.median(e)),
             "nme_mean_accepted": float(e[ok].mean()) if ok.any() else float("nan"),
-            "failure_rate_0.08": float(np.mean(e > 0.08)), "accepted_fraction": accepted / len(e),
+            "failure_rate_0.08": float(np.mean(e > 0.08)),
+            "failure_rate_0.08_by_sequence": [float(np.mean(e[seqs == k] > 0.08)) for k in np.unique(seqs)],
+            "accepted_fraction": accepted / len(e),
             "tracked_fraction": tracked / len(e), "frame_ms_median": float(np.median(ms))}
 
 
@@ -72,12 +75,9 @@ def main(argv=None):
     common.pin_blas_threads("benchmarks.tracking", args.blas_threads, argv)
 
     from aam.dataset import find_labelled_images
-    from aam.model_io import load_aam
     from benchmarks.detection import make_sequences
 
-    model = load_aam(args.model)
-    if model.n_points != 68:
-        raise SystemExit(f"{args.model}: the sequences are scored on iBUG-68 points, the model has {model.n_points}")
+    model = common.load_ibug68_model(args.model, "the sequences are scored on")
     skipped = []
     frames = list(make_sequences(find_labelled_images(args.data), args.frames, args.seq_len, args.seed, skipped))
     log(f"{len(frames)} frames in {len(set(k for _, _, k in frames))} sequences")

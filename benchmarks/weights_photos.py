@@ -119,14 +119,11 @@ def main(argv=None):
     common.pin_blas_threads("benchmarks.weights_photos", args.blas_threads, argv)
 
     from aam.dataset import find_labelled_images
-    from aam.model_io import load_aam
     from animator.rig.actions import EXPRESSIVE_ACTIONS
     from benchmarks.from_detector import run_dlib, run_ours, trained_on
     from labeler.cli import evaluate
 
-    model = load_aam(args.model)
-    if model.n_points != 68:
-        raise SystemExit(f"{args.model}: the default rig database has 68 iBUG points, the model {model.n_points}")
+    model = common.load_ibug68_model(args.model, "the default rig database has")
     items = [{"image": os.path.abspath(it.image_path), "gt": np.asarray(it.load_shape(68), dtype=np.float64)}
              for it in find_labelled_images(args.test)[:args.limit]]
     gts = [it["gt"] for it in items]
