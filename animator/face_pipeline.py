@@ -25,7 +25,9 @@ Per frame (:meth:`FacePipeline.process`)
    shape, close to the model's shape space (similarity-aligned distance to the reference shape)
    and, on a continuing sequence, a cost not far above the running median of accepted fits. A
    tracked fit that fails is retried from a fresh detection in the same frame; every
-   ``verify_every`` tracked frames the detector checks the tracked region;
+   ``verify_every`` tracked frames, and at once when a tracked fit's cost rises above
+   ``recheck_cost_ratio`` times the running median (a track sliding off the face), the detector
+   checks the tracked region and a clearly better fit from its face replaces the tracked one;
 5. *solve* the basic-action weights of an accepted shape (when a solver is configured), with
    the head pose when the pose-aware solver with a camera gives one.
 
@@ -329,6 +331,15 @@ class FacePipeline:
         While tracking, every this many frames the detector looks for a face in the tracked
         region; two misses in a row end the track, and a hit is fitted too and replaces the
         tracked fit when its cost is clearly lower. 0 turns it off.
+    recheck_cost_ratio : float
+        While tracking, a tracked fit whose cost exceeds this multiple of the running median
+        triggers the same check at once (at most every ``recheck_gap`` frames): a track that
+        slides off a turning face keeps a shape the judge still accepts (its cost rises 1.3-2.7
+        times, where ``max_cost_ratio`` would need 5), and waiting for ``verify_every`` leaves
+        it off for up to a second. The tracked fit stays when the detector's fit is no better,
+        so an expression that raises the cost costs a detection, not the face. 0 turns it off.
+    recheck_gap : int
+        Frames between two cost-triggered checks while the cost stays high.
     calibrate_first : bool
         The first accepted shape after :meth:`reset` is the user's neutral face
         (``solver.calibrate_neutral``; the 2-D :class:`~animator.solve.solver.WeightSolver`).
@@ -343,7 +354,7 @@ class FacePipeline:
     def __init__(self, model, solver=None, detector=None, fitter="quickest", max_iters=10, start_scales=(1.0,),
                  tracking=True, face_choice="best", stop_at_first=True, placement_calibration=None,
                  transform="similarity", max_cost_ratio=5.0, max_shape_distance=0.35, min_eye_px=8.0,
-                 min_texture=2.0, verify_every=30, calibrate_first=False):
+                 min_texture=2.0, verify_every=30, recheck_cost_ratio=1.3, recheck_gap=3, calibrate_first=False):
         from aam.detection import RotationInvariantDetector
         from aam.tracking import FaceTracker
 
@@ -375,6 +386,8 @@ class FacePipeline:
         self.min_eye_px = float(min_eye_px)
         self.min_texture = float(min_texture)
         self.verify_every = int(verify_every)
+        self.recheck_cost_ratio = float(recheck_cost_ratio)
+        self.recheck_gap = max(int(recheck_gap), 1)
         self.calibrate_first = bool(calibrate_first)
         ref = np.asarray(model.reference_shape, dtype=np.float64)
         self._ref_c = ref - ref.mean(axis=0)
@@ -438,6 +451,14 @@ class FacePipeline:
         aligned, _ = similarity_align(s, self._ref_c)
         return float(np.sqrt(np.mean(np.sum((aligned - self._ref_c) ** 2, axis=1)))) / self._ref_eye
 
+    def cost_rose(self, cost):
+        """Whether a fit's ``cost`` exceeds :attr:`recheck_cost_ratio` times the running median of
+        the sequence's accepted fits (at least five of them; False when the check is off)."""
+        if self.recheck_cost_ratio <= 0 or not math.isfinite(cost) or len(self._costs) < 5:
+            return False
+        ref = float(np.median(self._costs))
+        return ref > 0 and cost > self.recheck_cost_ratio * ref
+
     def judge(self, shape, cost, image_shape, gray=None, continuous=True):
         """Why ``shape`` is not an acceptable face fit ("" when it is).
 
@@ -496,12 +517,13 @@ class FacePipeline:
         return fit, cost, self.judge(fit.shape, cost, image_shape, gray, continuous)
 
     def _verify(self, gray, grayf, image_shape, fit, cost):
-        """Periodic check of a tracked fit: ``(fit, cost, reason, detection)``, the tracked fit or
-        a better one from a fresh detection; ``reason`` is non-empty when the track is given up."""
-        if not self.verify_every:
-            return fit, cost, "", None
+        """Check of a tracked fit, every :attr:`verify_every` frames or when its cost rose
+        (:attr:`recheck_cost_ratio`): ``(fit, cost, reason, detection)``, the tracked fit or a
+        better one from a fresh detection; ``reason`` is non-empty when the track is given up."""
         self._since_verify += 1
-        if self._since_verify < self.verify_every or self.tracker.last is None:
+        due = bool(self.verify_every) and self._since_verify >= self.verify_every
+        suspect = self._since_verify >= self.recheck_gap and self.cost_rose(cost)
+        if not (due or suspect) or self.tracker.last is None:
             return fit, cost, "", None
         self._since_verify = 0
         last = self.tracker.last

@@ -14,7 +14,8 @@ eye distance 36-44 px, moving and changing size; a new sequence is a new video).
 Per fitter: ``nme_median`` and ``failure_rate_0.08`` over all frames (a frame without an
 accepted shape counts as a failure), ``nme_mean_accepted`` over the accepted ones,
 ``failure_rate_0.08_by_sequence`` (sequences differ widely), ``accepted_fraction``, ``tracked_fraction`` (frames fitted from the previous frame's shape) and
-``frame_ms_median`` (the whole per-frame chain, detection included when it runs). BLAS threads
+``frame_ms_median`` (the whole per-frame chain, detection included when it runs).
+``--recheck-cost-ratio 0`` turns off the check a rising cost triggers (the chain before it). BLAS threads
 are set to ``--blas-threads`` (1). The last stdout line is one JSON object.
 """
 
@@ -33,8 +34,10 @@ def log(msg):
     print(f"[tracking {time.strftime('%H:%M:%S')}] {msg}", file=sys.stderr, flush=True)
 
 
-def track(model, frames, fitter):
-    """Run the live chain with ``fitter`` over ``frames`` (``(gray, gt, seq)``); one row of figures."""
+def track(model, frames, fitter, **settings):
+    """Run the live chain with ``fitter`` over ``frames`` (``(gray, gt, seq)``); one row of figures.
+
+    ``settings`` go to :class:`~animator.face_pipeline.FacePipeline` (e.g. ``recheck_cost_ratio``)."""
     from animator.face_pipeline import FacePipeline
 
     errs, seqs, ms, accepted, tracked = [], [], [], 0, 0
@@ -42,7 +45,7 @@ def track(model, frames, fitter):
     for frame, gt, k in frames:
         seqs.append(k)
         if k != last:  # a new video
-            face, last = FacePipeline(model, solver=None, fitter=fitter), k
+            face, last = FacePipeline(model, solver=None, fitter=fitter, **settings), k
         t0 = time.perf_counter()
         res = face.process(frame, continuous=True)
         ms.append((time.perf_counter() - t0) * 1e3)
@@ -70,25 +73,31 @@ def main(argv=None):
     ap.add_argument("--seq-len", type=int, default=60)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--fitters", default="fast,quickest,best")
+    ap.add_argument("--recheck-cost-ratio", type=float, default=None,
+                    help="FacePipeline's recheck_cost_ratio (default its own; 0: no cost-triggered check)")
     ap.add_argument("--blas-threads", type=int, default=1)
     args = ap.parse_args(argv)
     common.pin_blas_threads("benchmarks.tracking", args.blas_threads, argv)
 
     from aam.dataset import find_labelled_images
+    from animator.face_pipeline import FacePipeline
     from benchmarks.detection import make_sequences
 
     model = common.load_ibug68_model(args.model, "the sequences are scored on")
     skipped = []
     frames = list(make_sequences(find_labelled_images(args.data), args.frames, args.seq_len, args.seed, skipped))
     log(f"{len(frames)} frames in {len(set(k for _, _, k in frames))} sequences")
+    settings = {} if args.recheck_cost_ratio is None else {"recheck_cost_ratio": args.recheck_cost_ratio}
     rows = {}
     for name in (f for f in args.fitters.split(",") if f):
-        rows[name] = track(model, frames, name)
+        rows[name] = track(model, frames, name, **settings)
         r = rows[name]
         log(f"{name} ({r['fitter']}): nme_median {r['nme_median']:.4f} fail {r['failure_rate_0.08']:.3f} "
             f"accepted {r['accepted_fraction']:.3f} frame_ms {r['frame_ms_median']:.1f}")
     out = {"benchmark": "tracking", "model": os.path.abspath(args.model), "data": os.path.abspath(args.data),
            "frames": len(frames), "seq_len": args.seq_len, "seed": args.seed,
+           "recheck_cost_ratio": FacePipeline(model).recheck_cost_ratio if args.recheck_cost_ratio is None
+           else args.recheck_cost_ratio,
            "skipped_sources": len(skipped), "rows": rows, "machine": common.machine_info()}
     print(json.dumps(common.rounded(out)))
     return 0

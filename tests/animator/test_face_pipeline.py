@@ -327,3 +327,31 @@ def test_a_turning_face_is_tracked_with_its_velocity_and_the_cascade_starts_from
     ref = casc.reference_shape
     placed = apply_affine(similarity_matrix(ref, got[2].initial_shape), ref)
     np.testing.assert_allclose(got[2].initial_shape, placed, atol=1e-6)
+
+
+def test_a_track_whose_cost_rises_is_checked_by_the_detector_at_once(data):
+    """A face that turns 30 degrees between two frames: the tracked fit lags it, yet the judge
+    accepts it (cost about 3x the running median, under ``max_cost_ratio``). The cost-triggered
+    check finds the face again in the same frame; without it the lagging fit is what the user
+    gets until the periodic check, ``verify_every`` frames later."""
+    import cv2
+
+    still = data["stills"][0]
+    got = {}
+    for ratio in (0.0, 1.3):
+        face = _face(data, recheck_cost_ratio=ratio)
+        first = face.process(still, continuous=True)
+        for _ in range(6):   # a steady face: tracked, never checked
+            r = face.process(still, continuous=True)
+            assert r.accepted and r.tracked and r.detection is None
+        c = first.shape.mean(axis=0)
+        M = cv2.getRotationMatrix2D((float(c[0]), float(c[1])), 30.0, 1.0)
+        turned = cv2.warpAffine(still, M, still.shape[1::-1], borderMode=cv2.BORDER_REPLICATE)
+        res = face.process(turned, continuous=True)
+        got[ratio] = (res, _nme(res.shape, first.shape @ M[:, :2].T + M[:, 2]),
+                      res.cost / float(np.median(list(face.cost_history)[:-1])))
+    lagging, err, rise = got[0.0]
+    assert lagging.accepted and lagging.tracked and err > 0.02 and 1.3 < rise < 5.0
+    found, err, _ = got[1.3]
+    assert found.accepted and not found.tracked and found.detection is not None
+    assert err < 0.01
