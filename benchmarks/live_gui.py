@@ -88,6 +88,8 @@ def main(argv=None):
     ap.add_argument("--seconds", type=float, default=10.0, help="how long the preview plays")
     ap.add_argument("--frames", type=int, default=600, help="frames in the generated 60 fps video (it loops)")
     ap.add_argument("--train", type=int, default=60, help="renders the AAM is trained on")
+    ap.add_argument("--model", metavar="AAM", help="play with this .aam (e.g. one trained on photos with a cascade, "
+                    "which the dock fits with its cascade) instead of an AAM trained on --train renders")
     ap.add_argument("--size", default="1500x950", help="main window size")
     ap.add_argument("--quality", default=None, help="head view quality preset (default: the view's default)")
     ap.add_argument("--look", choices=("realistic", "classic"), default=None,
@@ -124,10 +126,13 @@ def main(argv=None):
     t0 = time.perf_counter()
     frames = HeadFrames(seed=args.seed)
     n_written = write_video(video, (img for img, _, _ in frames.sequence(args.frames, fps=60.0)), fps=60.0)
-    model = train_render_model(frames, n_train=args.train, seed=args.seed + 1)
+    if args.model:
+        model_path = os.path.abspath(args.model)
+    else:
+        model = train_render_model(frames, n_train=args.train, seed=args.seed + 1)
+        model_path = os.path.join(tmp, "model.aam")
+        save_aam(model, model_path)
     frames.release()
-    model_path = os.path.join(tmp, "model.aam")
-    save_aam(model, model_path)
     print(f"video ({n_written} frames at 60 fps) and model ready in {time.perf_counter() - t0:.1f} s",
           file=sys.stderr)
 
@@ -286,6 +291,9 @@ def main(argv=None):
     gl = view.renderer.gl_info() if view.renderer is not None else {}
     out = {
         "benchmark": "live_gui", "window": [w, h], "front_tab": args.front, "seconds": round(elapsed, 2),
+        "model": model_path if args.model else f"trained on {args.train} renders",
+        # the dock runs FacePipeline's default fitter, the model's quickest
+        "dock_fitter": panel.model.resolve_fitter("quickest"),
         "video_fps": 60, "video_size": [640, 480], "quality": view.quality,
         "look": view.renderer.look if view.renderer is not None else None, "pipelined": view.pipelined,
         "head_view_px": [view.width(), view.height()], "head_render_px": render_px,
