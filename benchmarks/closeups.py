@@ -4,6 +4,7 @@ Renders the default head offscreen (:class:`animator.render.renderer.HeadRendere
 the ``high`` preset: 4x MSAA, 1024 px shadow map, skin detail map) and writes:
 
 * ``eye.png`` - the subject's left eye: sclera, iris, pupil, cornea glint, lashes, lids;
+* ``blink.png`` - that eye open | closed (the lashes turn with the lid, :mod:`animator.rig.lashes`);
 * ``lips.png`` - the mouth, slightly open, in a three-quarter view;
 * ``ear_rim.png`` - the ear against a rim light from behind (translucency from ``sss.png``);
 * ``brows.png`` - neutral | both brows raised (the painted brows move with the blendshapes);
@@ -78,7 +79,12 @@ def main(argv=None):
                        "size": [int(img.shape[1]), int(img.shape[0])]}
 
     r.update_vertices(head.vertices)
-    save("eye.png", zoom_on(lm[42:48].mean(0), 9.0, yaw=-12, light_dir=(0.5, 0.55, 0.75)))
+    eye_view = dict(yaw=-12, light_dir=(0.5, 0.55, 0.75))
+    eye_open = zoom_on(lm[42:48].mean(0), 9.0, **eye_view)
+    save("eye.png", eye_open)
+    r.update_vertices(head.blend(weights(left_eye_closed=1.0)))
+    save("blink.png", np.concatenate([_label(eye_open, "open"), _label(zoom_on(lm[42:48].mean(0), 9.0, **eye_view), "closed")],
+                                     axis=1))
     r.update_vertices(head.blend(weights(mouth_opened=0.25, smile=0.3)))
     save("lips.png", zoom_on(lm[48:68].mean(0), 5.0, yaw=-25, light_dir=(0.6, 0.5, 0.7)))
     r.update_vertices(head.vertices)

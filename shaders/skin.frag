@@ -362,15 +362,19 @@ void main() {
     float alpha = 1.0;
 #if MATERIALS && MATERIAL_KIND == 3
     // lashes: ~45 strands across the lid (u runs along it), anti-aliased by their screen width;
-    // where they get thinner than a pixel they blend to their mean coverage
-    float f = v_uv.x * 950.0;
-    float fw = max(fwidth(f), 1e-4);
-    float cov = clamp((0.2 - abs(fract(f) - 0.5)) / fw + 0.5, 0.0, 1.0);
-    // thin towards the tips: the roots lie on the lid margin, next to the eyeball's surface
+    // where they get thinner than a pixel they blend to their mean coverage. The roots lie on
+    // the lid margin next to the eyeball's surface (the strips turn about the eyeball's centre
+    // with the lids, animator.rig.lashes); each strip's visible strand length, in eye radii,
+    // comes in the translucency slot (animator.render.materials.lash_lengths), and the strands
+    // thin and fade towards their tips.
     vec3 ec = v_object.x > 0.0 ? u_eye_center[0] : u_eye_center[1];
     float out_of_eye = length(v_object - ec) - u_eye_radius;
-    float taper = 1.0 - smoothstep(0.02 * u_eye_radius, 0.22 * u_eye_radius, out_of_eye);
-    alpha = 0.9 * taper * mix(cov * taper, 0.35, smoothstep(0.4, 1.2, fw));
+    float taper = 1.0 - smoothstep(0.02 * u_eye_radius, max(v_material.x, 0.05) * u_eye_radius, out_of_eye);
+    float f = v_uv.x * 950.0;
+    float fw = max(fwidth(f), 1e-4);
+    float half_width = 0.06 + 0.14 * taper;
+    float cov = clamp((half_width - abs(fract(f) - 0.5)) / fw + 0.5, 0.0, 1.0);
+    alpha = 0.9 * taper * mix(cov, 2.0 * half_width, smoothstep(0.4, 1.2, fw));
 #endif
     vec3 shown = srgb_encode(tone_map(color));
 #if NECK_FADE

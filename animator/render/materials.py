@@ -339,6 +339,47 @@ def _value_noise(points, scale, seed=0):
     return 0.5 + out / 12.0
 
 
+#: Visible strand length of the lashes, in eye radii from the eyeball's surface (the shader fades
+#: them out by it): the upper lashes are about twice as long as the lower ones.
+LASH_LENGTH_UPPER = 0.45
+LASH_LENGTH_LOWER = 0.18
+
+
+def lash_lengths(vertices, faces, lash, centres):
+    """Per-vertex strand length (eye radii) of each lash strip: :data:`LASH_LENGTH_UPPER` for a
+    strip whose vertices lie above its eyeball's centre on average, else :data:`LASH_LENGTH_LOWER`.
+
+    Parameters
+    ----------
+    vertices : (V, 3) array
+    faces : (F, 3) int array
+    lash : (V,) bool
+        The lash vertices.
+    centres : (2, 3) array
+        Eyeball centres, the one at x > 0 first.
+
+    Returns
+    -------
+    (V,) float64
+        0 off the lashes.
+    """
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    v = np.asarray(vertices, dtype=np.float64)
+    f = np.asarray(faces)
+    f = f[lash[f].all(axis=1)]
+    n = len(v)
+    adj = coo_matrix((np.ones(3 * len(f)), (f[:, [0, 1, 2]].ravel(), f[:, [1, 2, 0]].ravel())), shape=(n, n))
+    _, label = connected_components(adj, directed=False)
+    out = np.zeros(n)
+    for k in np.unique(label[lash]):
+        strip = lash & (label == k)
+        centre = centres[0] if v[strip, 0].mean() > 0 else centres[1]
+        out[strip] = LASH_LENGTH_UPPER if v[strip, 1].mean() > centre[1] else LASH_LENGTH_LOWER
+    return out
+
+
 def head_materials(head, tone=DEFAULT_TONE, iris=DEFAULT_IRIS, hair=DEFAULT_HAIR, brows=None, masks=None,
                    occlusion=True):
     """Per-vertex materials of ``head`` (see the module docstring).
@@ -470,5 +511,9 @@ def head_materials(head, tone=DEFAULT_TONE, iris=DEFAULT_IRIS, hair=DEFAULT_HAIR
         fits = [fit_sphere(v[eye & (v[:, 0] > 0)]), fit_sphere(v[eye & (v[:, 0] < 0)])]
         centres = np.array([fits[0][0], fits[1][0]])
         radius = float(np.mean([fits[0][1], fits[1][1]]))
+        lash = kind == KIND_LASH
+        if lash.any():
+            # the lashes' shading reads their strand length from the translucency slot
+            params[lash, 0] = lash_lengths(v, head.faces, lash, centres)[lash]
     return HeadMaterials(albedo=linear_to_srgb(lin), kind=kind, params=params.astype(np.float32),
                          eye_centers=centres, eye_radius=radius, iris_color=iris_c)

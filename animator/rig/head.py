@@ -294,6 +294,7 @@ def convert_anny_head(wheel_path, progress=None):
     subject's left is the viewer's right): ``left_eye_closed`` <- ``eyeBlinkLeft``.
     """
     from animator.rig.head_landmarks import ANNY_LANDMARK_SOURCE_VERTICES
+    from animator.rig.lashes import follow_lids
     from animator.rig.mesh_topology import boundary_loops, cap_boundary_loops
 
     names = sorted({t for parts in ANNY_TARGETS.values() for t, _ in parts})
@@ -357,6 +358,9 @@ def convert_anny_head(wheel_path, progress=None):
                 raise file_error(MeshError, wheel_path, f"face unit {tname} moves vertices outside the head region")
             deltas[a, r] += share * ANNY_SCALE * td
 
+    # the face units move only the skin; the lash strips turn with the lid margins
+    deltas = follow_lids(verts, deltas, part[index], PART_NAMES)
+
     lm_src = np.asarray(ANNY_LANDMARK_SOURCE_VERTICES, dtype=np.int64)
     landmarks = remap[lm_src] if len(lm_src) else None
     if landmarks is not None and (landmarks < 0).any():
@@ -372,7 +376,9 @@ def _conversion_fingerprint():
     """Short hash of everything the conversion depends on, so a changed recipe rebuilds the cache."""
     from animator.rig.head_landmarks import ANNY_LANDMARK_SOURCE_VERTICES
 
-    recipe = json.dumps([HEAD_FORMAT_VERSION, "neck capped", ANNY_WHEEL_SHA256, ANNY_SCALE, ANNY_HEAD_MIN_Y, ANNY_HELPER_PARTS,
+    from animator.rig.lashes import MARGIN_BAND
+
+    recipe = json.dumps([HEAD_FORMAT_VERSION, "neck capped", ["lashes follow the lids", MARGIN_BAND], ANNY_WHEEL_SHA256, ANNY_SCALE, ANNY_HEAD_MIN_Y, ANNY_HELPER_PARTS,
                          {k: list(v) for k, v in ANNY_TARGETS.items()}, list(ANNY_LANDMARK_SOURCE_VERTICES)],
                         sort_keys=True)
     return hashlib.sha256(recipe.encode()).hexdigest()[:12]

@@ -219,6 +219,35 @@ def test_default_head_actions_move_the_right_landmarks(head):
     assert Db[22:27, 1].mean() > 0.1 and Db[22:27, 1].mean() > 2 * Db[17:22, 1].mean()
 
 
+def test_default_head_lashes_close_with_the_lids(head):
+    """The face units move only the skin; the lash strips turn with the lid margins about the
+    eyeball's centre (:func:`animator.rig.lashes.follow_lids`), so a closed eye keeps its upper
+    lashes on the closed lid instead of leaving them where the open lid was."""
+    from scipy.spatial import cKDTree
+
+    v = head.vertices
+    part = lambda name: head.parts == head.part_names.index(name)
+    left = v[:, 0] > 0
+    centre = v[part("eye") & left].mean(axis=0)
+    radius = np.linalg.norm(v[part("eye") & left] - centre, axis=1).max()
+    lash = np.flatnonzero(part("eyelash") & left)
+    w = np.zeros(len(head.actions))
+    w[list(head.actions).index("left_eye_closed")] = 1.0
+    closed = head.blend(w)
+    # the upper strip's roots: on the eyeball's surface, above its centre
+    dist = np.linalg.norm(v[lash] - centre, axis=1)
+    roots = lash[(dist < radius + 0.05) & (v[lash, 1] > centre[1] + 0.2)]
+    assert len(roots) >= 5
+    assert (v[roots, 1] - closed[roots, 1]).mean() > 0.6          # they came down with the lid ...
+    lid = cKDTree(closed[part("skin")])
+    assert lid.query(closed[roots])[0].max() < 0.15               # ... and stay on its margin
+    assert lid.query(v[roots])[0].min() > 0.2                     # where they were is under the closed lid
+    moved = np.linalg.norm(closed[lash] - centre, axis=1)
+    assert np.abs(moved - dist).max() < 0.2                       # turned about the eyeball, not pushed into it
+    other = part("eyelash") & ~left
+    assert np.abs(closed[other] - v[other]).max() < 1e-9          # the other eye's lashes stay
+
+
 def test_default_head_is_cached(head):
     from animator.rig.head import default_head_cache_path
     assert os.path.exists(default_head_cache_path())

@@ -240,6 +240,39 @@ def test_iris_differs_from_sclera_in_a_rendered_eye(gl_ctx, head):
     assert abs(sclera[0] - sclera[2]) < 40                   # the sclera is nearly neutral
 
 
+def test_lashes_line_the_open_lid_and_the_closed_eyes_closure(gl_ctx, head):
+    """Upper lash strands show as dark strokes in front of the lid: above an open eye and along a
+    closed eye's closure line (the strips turn with the lid, :mod:`animator.rig.lashes`)."""
+    from animator.render.materials import LASH_LENGTH_LOWER, LASH_LENGTH_UPPER, head_materials
+    m = head_materials(head)
+    lash = head.parts == head.part_names.index("eyelash")
+    v = head.vertices
+    c, rad = m.eye_centers[0], m.eye_radius
+    upper = lash & (v[:, 0] > 0) & (m.params[:, 0] == np.float32(LASH_LENGTH_UPPER))
+    lower = lash & (v[:, 0] > 0) & (m.params[:, 0] == np.float32(LASH_LENGTH_LOWER))
+    assert upper.sum() > 40 and lower.sum() > 40
+    assert v[upper, 1].mean() > c[1] > v[lower, 1].mean()
+    r = _renderer(gl_ctx, head)
+    kw = dict(zoom=3.0, light_dir=(0.0, 0.3, 1.0))
+    w = np.zeros(len(head.actions))
+    darker = {}
+    for closed in (0.0, 1.0):
+        w[list(head.actions).index("left_eye_closed")] = closed
+        pose = head.blend(w)
+        r.update_vertices(pose)
+        img = r.render(background=(0, 0, 0), **kw).astype(float).mean(axis=2)
+        # strand points a fifth of an eye radius out of the eyeball, and the lid skin 3 px above them
+        out = np.linalg.norm(pose - c, axis=1) - rad
+        mid = upper & (out > 0.12 * rad) & (out < 0.28 * rad)
+        px = np.round(r.project_points(pose[mid], zoom=kw["zoom"])).astype(int)
+        strands = np.array([img[y - 1:y + 2, x - 2:x + 3].min() for x, y in px])
+        skin = np.array([img[y - 4, x - 2:x + 3].mean() for x, y in px])
+        darker[closed] = float(np.median(skin - strands))
+    r.release()
+    assert darker[0.0] > 60, darker        # open: strokes above the iris
+    assert darker[1.0] > 45, darker        # closed: strokes along the closure line (36 with the former 0.22-radius fade)
+
+
 def test_classic_look_is_the_old_renderer(gl_ctx, head):
     """The 'before' of benchmarks.realism: no materials, shadows, SH or tone curve in the program."""
     from animator.render.renderer import HeadRenderer, part_colors
