@@ -193,13 +193,17 @@ def parse_stages(text):
 
 
 def parse_parts(text):
-    """``"none"`` or ``"2,4,3,right_eye+left_eye;..."`` (scale,cell,grid,groups per part stage)."""
+    """``"none"`` or ``"2,4,3,right_eye+left_eye;..."`` (scale,cell,grid,groups per part stage);
+    a stage's groups may instead be point indices (``"2,3,3,48+54+60+64"``)."""
     if text.strip().lower() in ("none", ""):
         return None
     out = []
     for item in (s for s in text.split(";") if s):
         a, b, c, groups = item.split(",")
-        out.append((float(a), int(b), int(c), tuple(g for g in groups.split("+") if g)))
+        names = [g for g in groups.split("+") if g]
+        if all(g.isdigit() for g in names):
+            names = [int(g) for g in names]
+        out.append((float(a), int(b), int(c), tuple(names)))
     return out
 
 

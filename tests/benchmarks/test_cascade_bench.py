@@ -57,3 +57,10 @@ def test_train_is_required_without_a_loaded_model(capsys):
     with pytest.raises(SystemExit):
         main(["--test", "unused"])
     assert "--train is required" in capsys.readouterr().err
+
+
+def test_part_stages_by_group_names_or_point_indices():
+    from benchmarks.cascade import parse_parts
+    assert parse_parts("none") is None
+    assert parse_parts("2,4,3,right_eye+left_eye;2,3,3,48+54") == [(2.0, 4, 3, ("right_eye", "left_eye")),
+                                                                   (2.0, 3, 3, (48, 54))]
