@@ -78,9 +78,10 @@ def cmd_train(args):
         raise WorkbenchError(f"--fitter-stages must be 0 to 10, got {args.fitter_stages}")
     if args.fitter_perturbations is not None and args.fitter_perturbations < 1:
         raise WorkbenchError(f"--fitter-perturbations must be at least 1, got {args.fitter_perturbations}")
-    pairs, tmpl = [], None
+    pairs, tmpl, folders = [], None, []
     for folder in args.data:
         more, t = load_training_data(folder, args.template)
+        folders.append({"path": os.path.abspath(folder), "n": len(more)})
         if tmpl is not None and (t.n_points != tmpl.n_points or t.name != tmpl.name):
             raise WorkbenchError(f"{folder}: {t.n_points}-point template {t.name}, the other folders' is "
                                  f"{tmpl.name} ({tmpl.n_points} points)")
@@ -95,6 +96,9 @@ def cmd_train(args):
                       scales=tuple(args.scales), n_shape=_counts(args.n_shape), n_appearance=_counts(args.n_appearance),
                       features=args.features, augment_mirror=args.mirror, cascade_stages=args.fitter_stages,
                       progress=TextProgress(label="train "), **cascade_kw)
+    # where the model learnt from, so an evaluation on one of these folders can say it measures
+    # training error (benchmarks.from_detector.trained_on)
+    model.provenance["training_folders"] = folders
     save_aam(model, args.out)
     print(f"wrote {args.out} ({model.provenance['train_seconds']:.1f} s; best fitter {model.best_fitter})")
     return 0

@@ -27,6 +27,10 @@ def test_train_pools_folders_and_refuses_mixed_markups(tmp_path, capsys):
     assert main(["train", a, b, "--out", out] + small) == 0
     model = load_aam(out)
     assert model.provenance["n_training_images"] == 10  # both folders
+    # each folder is recorded, so an evaluation on one of them is known to measure training error
+    assert model.provenance["training_folders"] == [{"path": a, "n": 5}, {"path": b, "n": 5}]
+    from benchmarks.from_detector import trained_on
+    assert trained_on(model, a) is True and trained_on(model, imm) is False
     lfpw = dataset_path("lfpw", "testset")
     c = _folder(tmp_path, "c", lfpw, sorted(f[:-4] for f in os.listdir(lfpw) if f.endswith(".pts"))[:3])
     capsys.readouterr()
