@@ -38,6 +38,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from aam.errors import MeshError
+from animator.rig.eyes import eyeball_spheres
 
 #: material kinds (``MATERIAL_KIND`` in the fragment shader)
 KIND_SKIN, KIND_EYE, KIND_PART, KIND_LASH = 0, 1, 2, 3
@@ -140,16 +141,6 @@ class HeadMaterials:
     @property
     def n_vertices(self) -> int:
         return len(self.albedo)
-
-
-def fit_sphere(points):
-    """Least-squares sphere through points: ``(centre (3,), radius)``."""
-    p = np.asarray(points, dtype=np.float64)
-    A = np.c_[2 * p, np.ones(len(p))]
-    b = (p ** 2).sum(axis=1)
-    sol, *_ = np.linalg.lstsq(A, b, rcond=None)
-    c = sol[:3]
-    return c, float(np.sqrt(max(sol[3] + c @ c, 1e-12)))
 
 
 def head_region_masks(head):
@@ -506,11 +497,9 @@ def head_materials(head, tone=DEFAULT_TONE, iris=DEFAULT_IRIS, hair=DEFAULT_HAIR
     params[:, 3] = np.where(kind == KIND_LASH, 1.0, ao)
 
     centres, radius = None, 1.0
-    eye = kind == KIND_EYE
-    if eye.any() and (v[eye, 0] > 0).any() and (v[eye, 0] < 0).any():
-        fits = [fit_sphere(v[eye & (v[:, 0] > 0)]), fit_sphere(v[eye & (v[:, 0] < 0)])]
-        centres = np.array([fits[0][0], fits[1][0]])
-        radius = float(np.mean([fits[0][1], fits[1][1]]))
+    spheres = eyeball_spheres(v, kind == KIND_EYE)
+    if spheres is not None:
+        centres, radius = spheres
         lash = kind == KIND_LASH
         if lash.any():
             # the lashes' shading reads their strand length from the translucency slot

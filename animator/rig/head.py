@@ -378,7 +378,7 @@ def _conversion_fingerprint():
 
     from animator.rig.lashes import MARGIN_BAND
 
-    recipe = json.dumps([HEAD_FORMAT_VERSION, "neck capped", ["lashes follow the lids", MARGIN_BAND], ANNY_WHEEL_SHA256, ANNY_SCALE, ANNY_HEAD_MIN_Y, ANNY_HELPER_PARTS,
+    recipe = json.dumps([HEAD_FORMAT_VERSION, "neck capped", ["lashes follow the lids", MARGIN_BAND, "about the fitted eyeball spheres"], ANNY_WHEEL_SHA256, ANNY_SCALE, ANNY_HEAD_MIN_Y, ANNY_HELPER_PARTS,
                          {k: list(v) for k, v in ANNY_TARGETS.items()}, list(ANNY_LANDMARK_SOURCE_VERTICES)],
                         sort_keys=True)
     return hashlib.sha256(recipe.encode()).hexdigest()[:12]

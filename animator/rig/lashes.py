@@ -9,7 +9,8 @@ its closure line bare.
 :func:`follow_lids` gives the lash vertices deltas from the skin's. In a blink a lid margin slides
 over the eyeball, i.e. it turns about a horizontal axis through the eyeball's centre, so each
 lash vertex turns about that axis (the head's x axis) by the angle its nearest lid-margin skin
-vertex turns, plus that vertex's sideways (x) movement. A turn keeps the lashes' distances from
+vertex turns, plus that vertex's sideways (x) movement. The eyeballs are the spheres the eye
+shader uses (:func:`animator.rig.eyes.eyeball_spheres`). A turn keeps the lashes' distances from
 the eyeball's centre, which is what the lash shader thins and fades them by
 (``shaders/skin.frag``, ``MATERIAL_KIND 3``), so a closed eye shows the same strands along its
 closure line as an open one above its iris.
@@ -18,6 +19,8 @@ closure line as an open one above its iris.
 from __future__ import annotations
 
 import numpy as np
+
+from animator.rig.eyes import eyeball_spheres
 
 #: Skin vertices closer than this (head units, cm) to an eyeball's surface, in front of its
 #: centre, are the lid margins the lashes follow.
@@ -54,13 +57,14 @@ def follow_lids(vertices, deltas, parts, part_names, band=MARGIN_BAND):
     lash_all = parts == names.index("eyelash")
     eye_all = parts == names.index("eye")
     skin_all = parts == names.index("skin")
-    for side in (v[:, 0] > 0, v[:, 0] < 0):
+    spheres = eyeball_spheres(v, eye_all)
+    if spheres is None:
+        return out
+    centres, radius = spheres
+    for side, centre in zip((v[:, 0] > 0, v[:, 0] < 0), centres):
         lash = np.flatnonzero(lash_all & side)
-        eye = np.flatnonzero(eye_all & side)
-        if not len(lash) or not len(eye):
+        if not len(lash):
             continue
-        centre = v[eye].mean(axis=0)
-        radius = np.linalg.norm(v[eye] - centre, axis=1).max()
         skin = np.flatnonzero(skin_all & side)
         gap = np.linalg.norm(v[skin] - centre, axis=1) - radius
         margin = skin[(gap < band) & (v[skin, 2] > centre[2])]
