@@ -46,7 +46,9 @@ def add_parser(subparsers):
                    "beside the model (model.aam -> model.expressions.json); default: derived from the default head")
     p.add_argument("--fitter", type=fitter_name, default=ANIMATE_SETTINGS["fitter"], metavar="FITTER",
                    help=FITTER_HELP + " (default: %(default)s)")
-    p.add_argument("--max-iters", type=int, default=ANIMATE_SETTINGS["max_iters"], help="fitter iterations per scale")
+    p.add_argument("--max-iters", type=int, default=ANIMATE_SETTINGS["max_iters"],
+                   help="iterations per scale of the AAM fitters (fast, accurate); "
+                        "after a cascade the model's one refinement iteration runs")
     p.add_argument("--start-scales", type=float, nargs="+", default=list(ANIMATE_SETTINGS["start_scales"]),
                    help="a fit from a detection starts from the face box scaled by each and keeps the best")
     p.add_argument("--face", choices=("best", "largest"), default=ANIMATE_SETTINGS["face_choice"],

@@ -293,10 +293,14 @@ class FacePipeline:
         One of the model's :attr:`~aam.model.AAM.fitters`, or ``"best"`` (the most accurate the
         model has: the cascade then Wiberg when it carries a cascade) or ``"quickest"`` (the
         default: the cascade when the model has one, else the fast AAM fitter; what the live dock
-        runs). Tracking rolling HELEN faces (``benchmarks.tracking``), the cascade fails on 11 % of
-        the frames at 7.6 ms a frame, the fast AAM fitter on 39 % at 3.4 ms.
+        runs). Tracking rolling HELEN faces (``benchmarks.tracking``), the cascade fails on 1.7 % of
+        the frames at 5–8 ms a frame, the fast AAM fitter on 31 % at 2–4 ms.
     max_iters : int or None
-        AAM fitter iterations per scale (None: the model's default, 20, or 1 after a cascade).
+        Iterations per scale of the AAM fitters (``fast``, ``accurate``; None: the model's default,
+        20). A fitter that starts with the cascade (``cascade+accurate`` ...) keeps the model's own
+        refinement after it (one iteration, :data:`aam.model.REFINE_MAX_ITERS`): more drift from
+        the cascade's result (LFPW test 0.0324 with one, 0.0326 with two; ``animate``'s 10 took its
+        weights MAE from 0.065 to 0.071).
     start_scales : sequence of float
         A fit from a detection starts from the box scaled by each of these and keeps the lowest
         cost (:func:`aam.placement.fit_from_detection`); tracked frames start from the last
@@ -378,7 +382,8 @@ class FacePipeline:
         self.detector = detector if detector is not None else RotationInvariantDetector(max_roll_deg=90)
         self.tracker = FaceTracker(self.detector, template=self.template, calibration=placement_calibration)
         self.fitter, self.tracking = model.resolve_fitter(fitter), bool(tracking)
-        self.max_iters = None if max_iters is None else int(max_iters)
+        # after a cascade the model's one refinement iteration runs whatever the AAM fitters' cap
+        self.max_iters = None if (max_iters is None or str(self.fitter).startswith("cascade")) else int(max_iters)
         self.face_choice, self.stop_at_first, self.transform = face_choice, bool(stop_at_first), transform
         self.placement_calibration = placement_calibration
         self.max_cost_ratio = float(max_cost_ratio)

@@ -115,7 +115,9 @@ def _add_fit(sub):
     p.add_argument("--bbox", help="x,y,width,height of the face, for --init bbox")
     p.add_argument("--fitter", default=FIT_SETTINGS["fitter"], type=fitter_name, metavar="FITTER",
                    help=FITTER_HELP + " (default: %(default)s)")
-    p.add_argument("--max-iters", type=int, default=FIT_SETTINGS["max_iters"], help="fitter iterations per scale")
+    p.add_argument("--max-iters", type=int, default=FIT_SETTINGS["max_iters"],
+                   help="iterations per scale of the AAM fitters (fast, accurate); "
+                        "after a cascade the model's one refinement iteration runs")
     p.add_argument("--face", default=FIT_SETTINGS["face_choice"], choices=["largest", "best"],
                    help="which of several detected faces to fit (largest, or highest detector score)")
     p.add_argument("--start-scales", type=float, nargs="+", default=list(FIT_SETTINGS["start_scales"]),
@@ -444,7 +446,9 @@ def _add_annotate(sub):
                         "coco: per-image .json and one annotations.coco.json. Rejected fits go to review")
     p.add_argument("--fitter", default=FIT_SETTINGS["fitter"], type=fitter_name, metavar="FITTER",
                    help=FITTER_HELP + " (default: %(default)s)")
-    p.add_argument("--max-iters", type=int, default=FIT_SETTINGS["max_iters"], help="fitter iterations per scale")
+    p.add_argument("--max-iters", type=int, default=FIT_SETTINGS["max_iters"],
+                   help="iterations per scale of the AAM fitters (fast, accurate); "
+                        "after a cascade the model's one refinement iteration runs")
     p.add_argument("--face", default=FIT_SETTINGS["face_choice"], choices=["largest", "best"])
     p.add_argument("--start-scales", type=float, nargs="+", default=list(FIT_SETTINGS["start_scales"]))
     p.add_argument("--window", type=int, help="tasks in flight on a cluster, each of as many images as take about "

@@ -322,6 +322,11 @@ def test_a_turning_face_is_tracked_with_its_velocity_and_the_cascade_starts_from
     casc = train_aam([imgs[i] for i in keep], [shapes[i] for i in keep], IBUG68, diagonal=80, n_shape=(3, 4),
                      n_appearance=(5, 8), cascade_stages=1, cascade_perturbations=2)
     cface = FacePipeline(casc, fitter="quickest", placement_calibration=data["placement"])
+    # the AAM fitters' iteration cap does not reach the refinement after a cascade (one iteration,
+    # the model's own): ten Wiberg iterations drifted from the cascade's result
+    assert FacePipeline(casc, fitter="cascade+accurate", max_iters=10).max_iters is None
+    assert FacePipeline(casc, fitter="best", max_iters=10).max_iters is None
+    assert FacePipeline(casc, fitter="fast", max_iters=10).max_iters == 10
     got = [cface.process(f, continuous=True) for f in frames[:3]]
     assert got[1].tracked and got[2].tracked
     ref = casc.reference_shape
