@@ -425,18 +425,22 @@ def run_pipeline(sample="synthetic-head", out=".", n_images=None, max_frames=24,
 
     st.start("render")
     from animator.render.lighting import low_key_environment, sh_irradiance
-    from animator.render.renderer import HeadRenderer, part_colors
+    from animator.render.materials import head_materials
+    from animator.render.renderer import HeadRenderer, RenderError, part_colors
 
     frame_paths = []
     try:
         r = HeadRenderer(width=RENDER_SIZE[0], height=RENDER_SIZE[1], progress=progress_factory("luts   "))
-    except Exception as e:  # noqa: BLE001 - no OpenGL here: the model and weights are still useful
-        st.stop(f"skipped: no OpenGL context ({type(e).__name__}: {e})")
+    except RenderError as e:  # no OpenGL here: the model and weights are still useful
+        st.stop(f"skipped: no OpenGL context ({e})")
         r = None
     if r is not None:
         try:
             colors = part_colors(head.parts, head.part_names) if head.parts is not None else None
-            r.set_mesh(head.vertices, head.faces, uvs=head.uvs, colors=colors)
+            # the realistic look (skin regions, brows, hair, irises, lashes), as the Animate tab
+            # shows the head; its skin term is what the pair compares
+            materials = head_materials(head) if head.parts is not None else None
+            r.set_mesh(head.vertices, head.faces, uvs=head.uvs, colors=colors, materials=materials)
             # the Fig. 8 pair under a low-key environment: the everyday one's fill hides most of
             # the skin's scattering into the shadow side
             r.ambient_sh = sh_irradiance(low_key_environment())

@@ -218,14 +218,24 @@ def test_headless_demo_writes_model_weights_and_frames(demo_run, temp_cache):
         head = (np.abs(skin - bg).sum(-1) > 30) & (np.abs(lam - bg).sum(-1) > 30)
         head[: h // 10] = False  # the shading labels
         assert 0.1 < head.mean() < 0.6, f"{f.name}: the head covers {head.mean():.0%} of the frame"
+        # the realistic look, as the Animate tab shows the head: hair on the scalp, darker than the face
+        rows = np.flatnonzero(head.any(axis=1))
+        top, middle = head.copy(), head.copy()
+        top[rows[0] + (rows[-1] - rows[0]) // 12:] = False
+        middle[: (rows[0] + rows[-1]) // 2 - 10] = False
+        middle[(rows[0] + rows[-1]) // 2 + 10:] = False
+        assert skin.mean(-1)[top].mean() < 0.6 * skin.mean(-1)[middle].mean(), f.name
         # the head is lit: bright on the lit side, darker towards the terminator
         Y = lam.mean(-1)[head]
         assert np.percentile(Y, 90) - np.percentile(Y, 10) > 40
         # pre-integrated skin scatters red light across the terminator: the darker part of the
-        # face is redder (R / (G + B)) in the skin half than in the Lambert half
+        # face's skin is redder (R / (G + B)) in the skin half than in the Lambert half. The frames
+        # show the realistic look, so the skin is told from hair, brows, eyes and mouth by colour
         Yl = lam.mean(-1)
-        lo, hi = np.percentile(Yl[head], (5, 35))
-        band = head & (Yl >= lo) & (Yl <= hi)
+        bare = head & (lam[..., 0] - lam[..., 2] > 25) & (skin[..., 0] - skin[..., 2] > 25) & (lam[..., 0] > 70)
+        assert bare.sum() > 0.7 * head.sum(), f.name
+        lo, hi = np.percentile(Yl[bare], (5, 35))
+        band = bare & (Yl >= lo) & (Yl <= hi)
 
         def redness(x):
             return float((x[..., 0] / (x[..., 1] + x[..., 2] + 1e-6))[band].mean())
