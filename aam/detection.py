@@ -348,7 +348,8 @@ class RotationInvariantDetector:
             if w <= 0 or h <= 0:
                 raise ValueError
             return (w, h)
-        except Exception:
+        except (cv2.error, ValueError):
+            # an old-format cascade file has no window size node: OpenCV's classic 24x24 window
             return (24, 24)
         finally:
             fs.release()
