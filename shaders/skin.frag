@@ -369,11 +369,17 @@ void main() {
     // thin and fade towards their tips.
     vec3 ec = v_object.x > 0.0 ? u_eye_center[0] : u_eye_center[1];
     float out_of_eye = length(v_object - ec) - u_eye_radius;
-    float taper = 1.0 - smoothstep(0.02 * u_eye_radius, max(v_material.x, 0.05) * u_eye_radius, out_of_eye);
     float f = v_uv.x * 950.0;
+    // each strand its own length and a small sideways offset (a hash of its index), so the
+    // fringe is uneven as lashes are, not a comb
+    float strand = floor(f);
+    float h1 = fract(sin(strand * 12.9898) * 43758.5453);
+    float h2 = fract(sin(strand * 78.233) * 12543.853);
+    float len = max(v_material.x, 0.05) * (0.6 + 0.4 * h1);
+    float taper = 1.0 - smoothstep(0.02 * u_eye_radius, len * u_eye_radius, out_of_eye);
     float fw = max(fwidth(f), 1e-4);
     float half_width = 0.06 + 0.14 * taper;
-    float cov = clamp((half_width - abs(fract(f) - 0.5)) / fw + 0.5, 0.0, 1.0);
+    float cov = clamp((half_width - abs(fract(f) - 0.5 - 0.25 * (h2 - 0.5))) / fw + 0.5, 0.0, 1.0);
     alpha = 0.9 * taper * mix(cov, 2.0 * half_width, smoothstep(0.4, 1.2, fw));
 #endif
     vec3 shown = srgb_encode(tone_map(color));

@@ -332,8 +332,8 @@ def _value_noise(points, scale, seed=0):
 
 #: Visible strand length of the lashes, in eye radii from the eyeball's surface (the shader fades
 #: them out by it): the upper lashes are about twice as long as the lower ones.
-LASH_LENGTH_UPPER = 0.45
-LASH_LENGTH_LOWER = 0.18
+LASH_LENGTH_UPPER = 0.55
+LASH_LENGTH_LOWER = 0.22
 
 
 def lash_lengths(vertices, faces, lash, centres):
