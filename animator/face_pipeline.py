@@ -210,6 +210,9 @@ class FaceResult:
         from a given start shape, or when no face was found).
     n_faces : int
         Faces the detector returned this frame (0 when it did not run).
+    faces : tuple of aam.detection.Detection
+        Those faces (empty when the detector did not run): the one fitted is :attr:`detection`;
+        a user may pick another (``process(..., face_box=face.box)``, the Animate tab's click).
     tracked : bool
         The fit started from the previous frame's accepted shape.
     initial_shape : (N, 2) float64 or None
@@ -242,6 +245,7 @@ class FaceResult:
     image: np.ndarray = None
     detection: object = None
     n_faces: int = 0
+    faces: tuple = ()
     tracked: bool = False
     initial_shape: np.ndarray = None
     fitted_shape: np.ndarray = None
@@ -548,11 +552,11 @@ class FacePipeline:
         else a full search and :attr:`face_choice` (overlap with ``face_box`` when given)."""
         if face_box is None and self.tracker.last is not None:
             det = self.tracker.update(gray)
-            return det, int(det is not None)
+            return det, () if det is None else (det,)
         faces = self.detector.detect(gray, stop_at_first=self.stop_at_first)
         det = choose_face(faces, "overlap" if face_box is not None else self.face_choice, face_box)
         self.tracker.last = det
-        return det, len(faces)
+        return det, tuple(faces)
 
     # ---------------------------------------------------------------- one frame
 
@@ -633,7 +637,8 @@ class FacePipeline:
             if fit is None or reason:
                 lost = reason
                 if detection is _SEARCH:
-                    det, res.n_faces = self._find_face(gray, face_box)
+                    det, res.faces = self._find_face(gray, face_box)
+                    res.n_faces = len(res.faces)
                 else:
                     det = detection
                 t1 = time.perf_counter()

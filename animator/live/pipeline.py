@@ -343,12 +343,13 @@ class LivePipeline:
 
     # ---------------------------------------------------------------- one frame
 
-    def track_fit_solve(self, frame, continuous=True, dt=None):
+    def track_fit_solve(self, frame, continuous=True, dt=None, face_box=None):
         """The face pipeline's stages for one :class:`Frame` (or RGB image); returns a
-        :class:`LiveResult` without mesh."""
+        :class:`LiveResult` without mesh. ``face_box`` (x, y, width, height): fit the detected
+        face overlapping it (:meth:`~animator.face_pipeline.FacePipeline.process`)."""
         if not isinstance(frame, Frame):
             frame = Frame(0, "image", np.asarray(frame), time.perf_counter())
-        res = self.face.process(frame, continuous=continuous, dt=dt)
+        res = self.face.process(frame, continuous=continuous, dt=dt, face_box=face_box)
         return LiveResult(**{f.name: getattr(res, f.name) for f in dataclasses.fields(FaceResult)})
 
     def update_mesh(self, res):
@@ -363,9 +364,10 @@ class LivePipeline:
         res.t_done = time.perf_counter()
         return res
 
-    def process(self, frame, continuous=True, dt=None):
-        """All stages for one frame (a :class:`Frame` or an RGB uint8 image); returns a :class:`LiveResult`."""
-        return self.update_mesh(self.track_fit_solve(frame, continuous=continuous, dt=dt))
+    def process(self, frame, continuous=True, dt=None, face_box=None):
+        """All stages for one frame (a :class:`Frame` or an RGB uint8 image); returns a
+        :class:`LiveResult`. ``face_box``: see :meth:`track_fit_solve`."""
+        return self.update_mesh(self.track_fit_solve(frame, continuous=continuous, dt=dt, face_box=face_box))
 
     # ---------------------------------------------------------------- streams
 

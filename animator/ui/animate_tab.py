@@ -237,6 +237,10 @@ class AnimatorTab(QWidget):
         self.shape_points = pg.ScatterPlotItem(size=4, pen=None, brush=pg.mkBrush(255, 210, 40))
         self.image_plot.addItem(self.shape_lines)
         self.image_plot.addItem(self.shape_points)
+        # the other faces of a photo, as dashed boxes: a click on one fits that face instead
+        self.face_boxes = pg.PlotCurveItem(pen=pg.mkPen((120, 200, 255), width=1.5, style=Qt.DashLine))
+        self.image_plot.addItem(self.face_boxes)
+        self.image_plot.scene().sigMouseClicked.connect(self._image_clicked)
         fl.addWidget(self.image_plot, 3)
         self.result_list = QListWidget()
         self.result_list.setMaximumHeight(70)
@@ -523,14 +527,67 @@ class AnimatorTab(QWidget):
             self.show_result(self.results[k])
 
     def show_result(self, res):
-        """Show a :class:`~animator.live.pipeline.LiveResult`: image, fitted shape, weights, head."""
+        """Show a :class:`~animator.live.pipeline.LiveResult`: image, fitted shape, weights, head,
+        and the photo's other detected faces (dashed boxes; a click on one fits it instead)."""
         self.current_result = res
         self.image_item.setImage(res.image, autoLevels=False, levels=(0, 255))
         h, w = res.image.shape[:2]
         self.image_plot.getViewBox().setRange(xRange=(0, w), yRange=(0, h), padding=0.0)
         self.set_shape_overlay(res.shape)
+        others = self.other_faces(res)
+        if others:
+            xy = np.concatenate([self._box_outline(f.box) for f in others])
+            connect = np.tile(np.r_[np.ones(4, bool), False], len(others))
+            self.face_boxes.setData(xy[:, 0], xy[:, 1], connect=connect)
+            self.status_message.emit(f"{res.name}: {len(res.faces)} faces; click a dashed box to fit that face instead")
+        else:
+            self.face_boxes.setData([], [])
         if res.weights is not None:
             self._apply_actions(res.weights.actions, res.vertices, res.normals, res.curvature)
+
+    @staticmethod
+    def other_faces(res):
+        """The detected faces of ``res`` besides the one it fitted (``res.faces`` minus ``res.detection``)."""
+        return [f for f in getattr(res, "faces", ()) if f is not res.detection]
+
+    @staticmethod
+    def _box_outline(box):
+        x, y, w, h = box
+        return np.array([[x, y], [x + w, y], [x + w, y + h], [x, y + h], [x, y]], dtype=float)
+
+    def _image_clicked(self, ev):
+        vb = self.image_plot.getViewBox()
+        if not vb.sceneBoundingRect().contains(ev.scenePos()):
+            return
+        p = vb.mapSceneToView(ev.scenePos())
+        self.pick_face(p.x(), p.y())
+
+    def pick_face(self, x, y):
+        """Fit the current image's detected face whose box holds image point ``(x, y)`` instead of
+        the one shown (what a click on a dashed box does); returns whether it refitted.
+
+        The new result replaces the old one in :attr:`results` (and in an export's take).
+        """
+        res = self.current_result
+        if res is None or self.thread is not None or self.pipeline is None:
+            return False
+        hit = [f for f in self.other_faces(res)
+               if f.box[0] <= x <= f.box[0] + f.box[2] and f.box[1] <= y <= f.box[1] + f.box[3]]
+        if not hit:
+            return False
+        face = min(hit, key=lambda f: f.box[2] * f.box[3])   # the innermost of nested boxes
+        new = self.pipeline.process(res.image, continuous=False, face_box=face.box)
+        new.index, new.name = res.index, res.name
+        if res in self.results:
+            k = self.results.index(res)
+            self.results[k] = new
+            item = self.result_list.item(k)
+            if item is not None:
+                item.setText(new.name + ("" if new.face_found else f"  (no face: {new.lost_reason})"))
+        self.show_result(new)
+        self.status_message.emit(f"{res.name}: fitted the face at ({face.center[0]:.0f}, {face.center[1]:.0f})"
+                                 + ("" if new.face_found else f", no fit: {new.lost_reason}"))
+        return True
 
     def set_shape_overlay(self, shape):
         """Draw ``shape`` (N, 2) over the image (None clears it)."""

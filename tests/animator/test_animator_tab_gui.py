@@ -152,6 +152,46 @@ def test_run_on_image_and_folder_shows_shape_and_weights(tab, data, qtbot):
     assert tab.image_button.isEnabled()
 
 
+def test_a_photo_with_two_faces_offers_the_other_one_to_click(tab, data, qtbot, tmp_path):
+    """Two people in a photo: the tab fits one, draws the other's box dashed, and a click inside
+    that box fits the other face instead (its result replaces the first in the run)."""
+    from PySide6.QtCore import QPointF, Qt
+
+    from aam.imageio import load_image, save_image
+    from animator.live.pipeline import LivePipeline
+    a, b = (load_image(os.path.join(data["images"], f"face_{k}.png")) for k in (0, 1))
+    both = np.concatenate([a, b], axis=1)
+    path = str(tmp_path / "two_people.png")
+    save_image(path, both)
+    tab.set_model(data["model"])
+    tab.pipeline = LivePipeline(data["model"], head=data["head"], placement_calibration=data["placement"])
+    with qtbot.waitSignal(tab.results_ready, timeout=60000):
+        assert tab.run_on(path)
+    first = tab.results[0]
+    assert first.face_found and len(first.faces) == 2
+    other = tab.other_faces(first)
+    assert len(other) == 1
+    xs, _ = tab.face_boxes.getData()
+    assert len(xs) == 5                                          # one dashed box
+    on_left = first.shape[:, 0].mean() < a.shape[1]
+    # click the middle of the dashed box, as the user does
+    vb = tab.image_plot.getViewBox()
+    cx, cy = other[0].center
+    view_pt = tab.image_plot.mapFromScene(vb.mapViewToScene(QPointF(cx, cy)))
+    qtbot.mouseClick(tab.image_plot.viewport(), Qt.LeftButton, pos=view_pt)
+    second = tab.results[0]
+    assert second is not first and second.face_found and second.name == "two_people.png"
+    assert (second.shape[:, 0].mean() < a.shape[1]) != on_left   # the other person
+    x, y, w, h = other[0].box
+    c = second.shape.mean(axis=0)
+    assert x < c[0] < x + w and y < c[1] < y + h
+    np.testing.assert_allclose(tab.actions, second.weights.actions)
+    assert len(tab.other_faces(second)) == 1                     # and the first is offered back
+    assert tab.pick_face(-5.0, -5.0) is False                    # a click beside every box does nothing
+    qtbot.wait(100)
+    _save(tab, "animator_tab_two_faces.png")
+
+
 def test_live_dock_drives_the_tab(tab, data, qtbot):
     from animator.ui.live_dock import LiveDock
     from animator.live.pipeline import LivePipeline
