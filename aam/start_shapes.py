@@ -47,6 +47,27 @@ def perturb_aligned(reference_shape, gt_shape, scale, theta, shift_fraction):
     return (aligned - centre) @ R.T + centre + shift
 
 
+def parse_box(text, option="--bbox"):
+    """A face box typed by a user, ``"x,y,width,height"`` in pixels -> four floats.
+
+    Raises
+    ------
+    aam.errors.WorkbenchError
+        Not four finite numbers with a positive width and height (the message names ``option``).
+    """
+    import math
+
+    from .errors import WorkbenchError
+    try:
+        box = tuple(float(v) for v in str(text).split(","))
+    except ValueError:
+        box = ()
+    if len(box) != 4 or not all(math.isfinite(v) for v in box) or box[2] <= 0 or box[3] <= 0:
+        raise WorkbenchError(f"{option} must be x,y,width,height in pixels with a positive width and height, "
+                             f"got {text!r}")
+    return box
+
+
 def shape_in_box(reference_shape, box):
     """The reference shape scaled and moved so its bounding box fills ``box = (x, y, width, height)``.
 

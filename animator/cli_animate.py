@@ -53,6 +53,9 @@ def add_parser(subparsers):
                    help="a fit from a detection starts from the face box scaled by each and keeps the best")
     p.add_argument("--face", choices=("best", "largest"), default=ANIMATE_SETTINGS["face_choice"],
                    help="which of several detected faces to take (highest detector score, or largest)")
+    p.add_argument("--face-box", type=face_box_arg, metavar="X,Y,W,H",
+                   help="take the detected face that overlaps this box (pixels): in every image of a folder; "
+                        "in a video or camera until a face is fitted, which the track then follows")
     p.add_argument("--smoothing", choices=("none", "exponential", "one_euro"), default="none")
     p.add_argument("--alpha", type=float, default=0.5, help="exponential smoothing factor")
     p.add_argument("--calibrate-first", action="store_true",
@@ -137,6 +140,18 @@ class _VideoOut:
         self.r.release()
 
 
+def face_box_arg(text):
+    """``--face-box`` ``"X,Y,W,H"`` -> ``(x, y, w, h)`` floats (:func:`aam.start_shapes.parse_box`)."""
+    import argparse
+
+    from aam.errors import WorkbenchError
+    from aam.start_shapes import parse_box
+    try:
+        return parse_box(text, "--face-box")
+    except WorkbenchError as e:
+        raise argparse.ArgumentTypeError(str(e)) from None
+
+
 def run(args):
     """Run the ``animate`` command; returns the process exit status.
 
@@ -168,6 +183,7 @@ def run(args):
         print(f"error: {e}", file=sys.stderr)
         return 2
     face = video = None
+    picked = False
     rows = []
     t_start = time.perf_counter()
     dt = 1.0 / (src.fps or args.fps)
@@ -182,7 +198,11 @@ def run(args):
                 face = face_pipeline_from_args(args, model, solver)
                 if args.render:
                     video = _VideoOut(args.render, head, args.fps, args.quality, maps)
-            res = face.process(frame, continuous=src.continuous, dt=dt)
+            # --face-box picks the face of each still; in a video the face of the frames until one
+            # is accepted, which the track then follows
+            box = args.face_box if (not src.continuous or not picked) else None
+            res = face.process(frame, continuous=src.continuous, dt=dt, face_box=box)
+            picked = picked or res.accepted
             export.add(frame, res, solver, head)
             if res.weights is None:
                 rows.append([frame.index, frame.name, 0] + [""] * (len(ACTIONS) + len(EXPRESSIVE_ACTIONS) + 1)

@@ -136,20 +136,15 @@ def bbox_start(model, image, bbox=None):
     Raises
     ------
     WorkbenchError
-        ``bbox`` is not four numbers.
+        ``bbox`` is not four numbers with a positive width and height.
     """
-    from aam.start_shapes import shape_in_box
+    from aam.start_shapes import parse_box, shape_in_box
 
     if bbox is None:
         h, w = image.shape[:2]
         box = (w * 0.2, h * 0.2, w * 0.6, h * 0.6)
     else:
-        try:
-            box = [float(v) for v in bbox.split(",")]
-        except ValueError:
-            box = []
-        if len(box) != 4:
-            raise WorkbenchError(f"--bbox must be x,y,width,height, got {bbox!r}")
+        box = parse_box(bbox, "--bbox")
     return shape_in_box(model.reference_shape, box), {"bbox": list(box)}
 
 

@@ -264,6 +264,39 @@ def test_animate_command_tracks_a_video(data, tmp_path):
             assert abs(float(row["b_mouth_opened"]) - r.weights.actions[0]) < 1e-9
 
 
+def test_animate_face_box_picks_the_person(data, tmp_path, capsys):
+    """``animate --face-box X,Y,W,H`` fits the detected face overlapping the box: on a photo of two
+    people each box gives that person's weights; a malformed box is refused."""
+    from aam.imageio import save_image
+    from labeler.cli import main
+
+    a, b = data["stills"][0], data["stills"][1]
+    both = np.concatenate([a, b], axis=1)
+    folder = tmp_path / "photo"
+    folder.mkdir()
+    save_image(str(folder / "two.png"), both)
+    from aam.detection import RotationInvariantDetector
+    face = FacePipeline(data["model"], solver=_solver(data["head"]), detector=RotationInvariantDetector(max_roll_deg=90),
+                        **ANIMATE_SETTINGS)   # the command's own chain
+    found = face.process(both)
+    assert len(found.faces) == 2
+    rows = {}
+    for f in found.faces:
+        out = tmp_path / f"w{len(rows)}.csv"
+        box = ",".join(f"{v:.1f}" for v in f.box)
+        assert main(["animate", data["model_path"], str(folder), "--out", str(out), "--face-box", box]) == 0
+        row = next(csv.DictReader(open(out, newline="")))
+        assert row["face"] == "1"
+        rows[f.center[0] < a.shape[1]] = [float(row[f"b_{k}"]) for k in ("mouth_opened", "smile")]
+        # the same face as the component fits from that box
+        want = face.process(both, face_box=f.box)
+        assert abs(rows[f.center[0] < a.shape[1]][0] - want.weights.actions[0]) < 1e-9
+    assert set(rows) == {True, False} and rows[True] != rows[False]
+    with pytest.raises(SystemExit):
+        main(["animate", data["model_path"], str(folder), "--out", str(tmp_path / "x.csv"), "--face-box", "1,2,0,4"])
+    assert "positive width and height" in capsys.readouterr().err
+
+
 def test_animate_takes_every_fitter_name_and_defaults_to_the_models_quickest(data):
     """``animate --fitter`` accepts what ``fit`` accepts; its default is the model's quickest fitter:
     the learned cascade when the model has one (photos: NME 0.0335 against the fast AAM's 0.0627
