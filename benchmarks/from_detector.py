@@ -21,8 +21,8 @@ than 0.08 and their share of the mean, and the mean without them; ``worst`` list
 with the detector's box size in eye distances and the judge's reason, for looking at overlays.
 
 ``test_in_training`` says whether ``--test`` is one of the model's training folders (its
-provenance ``training_folders``, written by ``benchmarks.cascade --save-model`` and
-``aam-workbench train``; null when the model does not record them); when it is, the figures are training error and a warning is logged.
+provenance ``training_folders``, written by ``benchmarks.cascade --save-model``,
+``aam-workbench train`` and the Train tab; null when the model does not record them); when it is, the figures are training error and a warning is logged.
 
 Timing: per image, the pipeline's own stage timings (``fit_ms_median``: placement and fit;
 ``detect_ms_median``: detection and face choice) for ours; dlib's predictor and detector calls for
@@ -78,9 +78,9 @@ def trained_on(model, test_dir):
     """Whether ``test_dir`` is one of the folders the model was trained on.
 
     ``True`` / ``False`` from the model's provenance ``training_folders`` (written by
-    ``benchmarks.cascade --save-model`` and ``aam-workbench train``), ``None`` when the model does
-    not record them (the Train tab's models, earlier releases' files); a ``True`` test set
-    measures training error, not accuracy.
+    ``benchmarks.cascade --save-model``, ``aam-workbench train`` and the Train tab), ``None`` when
+    the model does not record them (earlier releases' files); a ``True`` test set measures
+    training error, not accuracy.
     """
     folders = model.provenance.get("training_folders")
     if not folders:

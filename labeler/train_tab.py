@@ -370,6 +370,11 @@ class TrainTab(QWidget):
 
     def _trained(self, model):
         self._idle()
+        if self.project is not None:
+            # where it learnt from (as `aam-workbench train` records), the held-out images excepted
+            model.provenance["training_folders"] = [{"path": os.path.abspath(self.project.folder),
+                                                     "n": len(self.trained_items),
+                                                     "held_out": len(self.heldout_items)}]
         self.set_model(model)
         self.progress.setValue(100)
         self.info.setText(f"Trained on {len(self.trained_items)} images"

@@ -1,5 +1,6 @@
 """The Train tab trains from image paths: one decoded image at a time, with progress and cancel."""
 
+import os
 import weakref
 
 import numpy as np
@@ -105,6 +106,7 @@ def test_train_tab_trains_from_paths(labelled, spy, qtbot, settings, tmp_path):
         assert not tab.train_btn.isEnabled() and tab.cancel_btn.isEnabled()
     model = blocker.args[0]
     assert model is tab.model and model.provenance["n_training_images"] == 8 == len(tab.trained_items)
+    assert model.provenance["training_folders"] == [{"path": os.path.abspath(labelled.folder), "n": 8, "held_out": 0}]
     assert spy.args == [p for p, _ in tab.trained_items] and max(spy.alive_at_call) <= 1
     assert tab.progress.value() == 100 and seen == sorted(seen) and seen[-1] == 100
     assert tab.train_btn.isEnabled() and not tab.cancel_btn.isEnabled() and tab.export_btn.isEnabled()
