@@ -569,8 +569,8 @@ class AnimatorTab(QWidget):
         The new result replaces the old one in :attr:`results` (and in an export's take).
         """
         res = self.current_result
-        if res is None or self.thread is not None or self.pipeline is None:
-            return False
+        if res is None or self.thread is not None or self.pipeline is None or getattr(self, "_live", False):
+            return False   # nothing shown, a run going on, or the live dock drives the head
         hit = [f for f in self.other_faces(res)
                if f.box[0] <= x <= f.box[0] + f.box[2] and f.box[1] <= y <= f.box[1] + f.box[3]]
         if not hit:

@@ -188,6 +188,9 @@ def test_a_photo_with_two_faces_offers_the_other_one_to_click(tab, data, qtbot, 
     np.testing.assert_allclose(tab.actions, second.weights.actions)
     assert len(tab.other_faces(second)) == 1                     # and the first is offered back
     assert tab.pick_face(-5.0, -5.0) is False                    # a click beside every box does nothing
+    tab.begin_live()                                             # nor one while the live dock drives the head
+    assert tab.pick_face(*tab.other_faces(second)[0].center) is False
+    tab.end_live()
     qtbot.wait(100)
     _save(tab, "animator_tab_two_faces.png")
 
