@@ -578,8 +578,9 @@ class AnimatorTab(QWidget):
         face = min(hit, key=lambda f: f.box[2] * f.box[3])   # the innermost of nested boxes
         new = self.pipeline.process(res.image, continuous=False, face_box=face.box)
         new.index, new.name = res.index, res.name
-        if res in self.results:
-            k = self.results.index(res)
+        # by identity: results are dataclasses holding arrays, so == between two would not do
+        k = next((i for i, r in enumerate(self.results) if r is res), None)
+        if k is not None:
             self.results[k] = new
             item = self.result_list.item(k)
             if item is not None:

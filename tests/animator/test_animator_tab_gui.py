@@ -169,6 +169,9 @@ def test_a_photo_with_two_faces_offers_the_other_one_to_click(tab, data, qtbot, 
         assert tab.run_on(path)
     first = tab.results[0]
     assert first.face_found and len(first.faces) == 2
+    # in a folder run the picked image need not be the first result
+    tab.results.insert(0, tab.results[0].__class__(**{**vars(first), "name": "another.png"}))
+    tab.result_list.insertItem(0, "another.png")
     other = tab.other_faces(first)
     assert len(other) == 1
     xs, _ = tab.face_boxes.getData()
@@ -179,7 +182,8 @@ def test_a_photo_with_two_faces_offers_the_other_one_to_click(tab, data, qtbot, 
     cx, cy = other[0].center
     view_pt = tab.image_plot.mapFromScene(vb.mapViewToScene(QPointF(cx, cy)))
     qtbot.mouseClick(tab.image_plot.viewport(), Qt.LeftButton, pos=view_pt)
-    second = tab.results[0]
+    second = tab.results[1]
+    assert tab.results[0].name == "another.png" and tab.result_list.item(1).text() == "two_people.png"
     assert second is not first and second.face_found and second.name == "two_people.png"
     assert (second.shape[:, 0].mean() < a.shape[1]) != on_left   # the other person
     x, y, w, h = other[0].box
