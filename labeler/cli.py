@@ -33,9 +33,10 @@ def _add_train(sub):
     p.add_argument("--n-appearance", type=float, nargs="+", default=[50, 150])
     p.add_argument("--diagonal", type=float, default=150.0, help="reference shape bounding-box diagonal (px)")
     p.add_argument("--mirror", action="store_true", help="also train on mirrored images")
-    p.add_argument("--fitter-stages", type=int, default=0, metavar="N",
-                   help="also learn a cascaded regression fitter of N stages (0-10; 4 is a good choice): "
-                        "the model then fits with 'cascade' (fast) and 'cascade+accurate' (best)")
+    p.add_argument("--fitter-stages", type=int, default=4, metavar="N",
+                   help="also learn a cascaded regression fitter of N stages (0-10; default 4, as the Train tab): "
+                        "the model then fits with 'cascade' (fast) and 'cascade+accurate' (best); "
+                        "0 for the AAM fitters alone (trains in seconds instead of about a minute for 800 faces)")
     p.add_argument("--fitter-perturbations", type=int, default=None, metavar="K",
                    help="perturbed starts per training image for the cascade (default 8)")
     p.set_defaults(func=cmd_train)

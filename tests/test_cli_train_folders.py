@@ -27,6 +27,7 @@ def test_train_pools_folders_and_refuses_mixed_markups(tmp_path, capsys):
     assert main(["train", a, b, "--out", out] + small) == 0
     model = load_aam(out)
     assert model.provenance["n_training_images"] == 10  # both folders
+    assert model.cascade is not None and len(model.cascade) == 4 and model.best_fitter == "cascade+accurate"  # as the Train tab
     # each folder is recorded, so an evaluation on one of them is known to measure training error
     assert model.provenance["training_folders"] == [{"path": a, "n": 5}, {"path": b, "n": 5}]
     from benchmarks.from_detector import trained_on
