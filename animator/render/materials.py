@@ -107,7 +107,8 @@ class HeadMaterials:
     params : (V, 4) float32
         Translucency in [0, 1], roughness multiplier, specular scale, ambient visibility in
         [0, 1] (:mod:`animator.render.occlusion`; for parts: -, dullness in [0, 1], specular
-        scale, visibility).
+        scale, visibility; for lashes the first is the strand length in eye radii,
+        :func:`lash_lengths`).
     eye_centers : (2, 3) float64 or None
         Eyeball centres in mesh coordinates, the one at x > 0 first.
     eye_radius : float
