@@ -75,23 +75,13 @@ def random_scenes(n, seed=0, max_yaw=25.0):
     return scenes
 
 
-def shifted(a, dy, dx, fill):
-    """``a`` (H, W, ...) moved by ``dy`` rows and ``dx`` columns, the uncovered border set to ``fill``."""
-    h, w = a.shape[:2]
-    out = np.full_like(a, fill)
-    ys, yd = (slice(0, h - dy), slice(dy, h)) if dy >= 0 else (slice(-dy, h), slice(0, h + dy))
-    xs, xd = (slice(0, w - dx), slice(dx, w)) if dx >= 0 else (slice(-dx, w), slice(0, w + dx))
-    out[yd, xd] = a[ys, xs]
-    return out
-
-
 class LookRenderer:
     """One look (``"classic"`` or ``"realistic"``) of the default head, composited over backgrounds."""
 
     def __init__(self, head, look, quality="high", samples=4, contour_jaw=True):
         from animator.render.materials import head_materials
-        from animator.render.renderer import HeadRenderer, part_colors
         from animator.render.materials import head_region_masks
+        from animator.render.renderer import HeadRenderer, part_colors
         from animator.rig.contour_landmarks import jaw_contour_bands
 
         self.head = head
@@ -108,20 +98,17 @@ class LookRenderer:
 
     def render(self, scene, background):
         """``(image (H, W, 3) uint8, landmarks (68, 2))`` of one scene over ``background``."""
+        from animator.render.renderer import over_background, shifted
         r, s = self.r, scene
         r.update_vertices(self.head.blend(s["weights"]))
         r.light_color = self.base_light * s["light_gain"]
         zoom = s["face_px"] / self.px_per_zoom
         kw = dict(yaw=s["yaw"], pitch=s["pitch"], roll=s["roll"], zoom=zoom, light_dir=s["light_dir"])
-        black = r.render(background=(0, 0, 0), **kw).astype(np.float32)
-        white = r.render(background=(1, 1, 1), **kw).astype(np.float32)
-        uncovered = np.clip((white - black).mean(axis=2, keepdims=True) / 255.0, 0.0, 1.0)
+        colour, coverage = r.render_layer(**kw)
         # move the head (not the background) by (dx, dy); what comes in at the border is background
         # (a roll would wrap a neck cut by the frame's bottom round to its top)
         dx, dy = int(round(s["dx"])), int(round(s["dy"]))
-        black = shifted(black, dy, dx, 0.0)
-        uncovered = shifted(uncovered, dy, dx, 1.0)
-        img = np.clip(black + uncovered * background.astype(np.float32), 0, 255).round().astype(np.uint8)
+        img = over_background(shifted(colour, dy, dx, 0.0), shifted(coverage, dy, dx, 0.0), background)
         return img, self.landmarks(s) + [dx, dy]
 
     def landmarks(self, scene):

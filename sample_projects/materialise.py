@@ -55,8 +55,6 @@ STAMP_FILE = ".materialised.json"
 TRUTH_FILE = "truth.json"
 #: Sample name -> manifest file in this package.
 SAMPLES = {"synthetic-head": "synthetic_head.json", "photos": "photos.json"}
-#: Background colour the head is rendered on before compositing (no shaded skin pixel is pure green).
-KEY_COLOUR = (0, 255, 0)
 MAX_SDIST_BYTES = 50_000_000
 MAX_TAR_MEMBERS = 20_000
 JAW_OCCLUDED_COS = -0.25
@@ -305,28 +303,6 @@ def random_background(rng, height, width):
     return np.clip(img, 0, 255).astype(np.uint8)
 
 
-def _shift(img, dx, dy, fill):
-    """Move an image by whole pixels, filling the uncovered border with ``fill``."""
-    out = np.empty_like(img)
-    out[:] = np.asarray(fill, dtype=img.dtype)
-    h, w = img.shape[:2]
-    xs, xd = (slice(0, w - dx), slice(dx, w)) if dx >= 0 else (slice(-dx, w), slice(0, w + dx))
-    ys, yd = (slice(0, h - dy), slice(dy, h)) if dy >= 0 else (slice(-dy, h), slice(0, h + dy))
-    out[yd, xd] = img[ys, xs]
-    return out
-
-
-def composite(render, background, key=KEY_COLOUR):
-    """Put a head rendered on the key colour onto ``background`` (edges softened by one pixel)."""
-    import cv2
-
-    is_bg = np.all(render == np.asarray(key, dtype=np.uint8), axis=-1)
-    fg = np.where(is_bg[..., None], background, render).astype(np.float32)
-    alpha = cv2.GaussianBlur((~is_bg).astype(np.float32), (3, 3), 0.6)[..., None]
-    out = alpha * fg + (1 - alpha) * background.astype(np.float32)
-    return np.clip(np.round(out), 0, 255).astype(np.uint8)
-
-
 def sample_weights(rng, tag_index, recipe):
     """Six action weights whose dominant action is ``ACTIONS[tag_index]`` (0 = 'normal': none >= 0.5)."""
     lo, hi = recipe.get("dominant_weight", (0.6, 1.0))
@@ -383,7 +359,7 @@ def _build_rendered(folder, manifest, progress):
     except WorkbenchError as e:
         raise SampleError(f"cannot get the default head for the synthetic sample: {e}") from None
     try:
-        from animator.render.renderer import HeadRenderer, part_colors, project_points
+        from animator.render.renderer import HeadRenderer, over_background, part_colors, project_points, shifted
 
         r = HeadRenderer(width=W, height=H, progress=_sub_progress(progress, 5, 8, total))
     except Exception as e:  # noqa: BLE001 - any GL start-up failure means "cannot render here"
@@ -395,7 +371,17 @@ def _build_rendered(folder, manifest, progress):
     records = []
     try:
         colors = part_colors(head.parts, head.part_names) if head.parts is not None else None
-        r.set_mesh(head.vertices, head.faces, uvs=head.uvs, colors=colors)
+        # "realistic": the head as the Animate tab shows it (materials, shadow, SH ambient, tone
+        # curve, the neck faded out); "classic": part colours and a constant ambient
+        look = recipe.get("look", "classic")
+        if look not in ("classic", "realistic"):
+            raise SampleError(f"unknown look {look!r} in the sample recipe (classic or realistic)")
+        r.look = look
+        materials = None
+        if look == "realistic" and head.parts is not None:
+            from animator.render.materials import head_materials
+            materials = head_materials(head)
+        r.set_mesh(head.vertices, head.faces, uvs=head.uvs, colors=colors, materials=materials)
         p = r.project_points(head.landmark_points())
         zoom = float(recipe.get("eye_to_chin_px", 105)) / float(p[8, 1] - p[36:48, 1].mean())
         truth.update(zoom=zoom, fov_y=float(r.fov_y), frame_center=r.frame_center.tolist(),
@@ -421,10 +407,11 @@ def _build_rendered(folder, manifest, progress):
             light /= np.linalg.norm(light)
             r.light_color = rng.uniform(0.95, 1.45) * (1 + rng.uniform(-0.08, 0.08, 3))
             r.ambient = np.full(3, rng.uniform(0.05, 0.14))
-            img = r.render(yaw=yaw, pitch=pitch, roll=roll, zoom=zoom, light_dir=light,
-                           background=np.asarray(KEY_COLOUR) / 255.0)
-            img = _shift(img, dx, dy, KEY_COLOUR)
-            img = composite(img, random_background(rng, H, W))
+            # the head as a layer (exact coverage at its edges and over the faded neck), moved by
+            # (dx, dy), over a random background
+            colour, coverage = r.render_layer(yaw=yaw, pitch=pitch, roll=roll, zoom=zoom, light_dir=light)
+            img = over_background(shifted(colour, dy, dx, 0.0), shifted(coverage, dy, dx, 0.0),
+                                  random_background(rng, H, W))
             rel = f"images/synth_{k:04d}.png"
             save_image(os.path.join(folder, rel), img)
             records.append((rel, shape, vis, tag))

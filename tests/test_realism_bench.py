@@ -3,7 +3,8 @@ moving a render without wrapping it round."""
 
 import numpy as np
 
-from benchmarks.realism import face_frame_offsets, shifted
+from animator.render.renderer import shifted
+from benchmarks.realism import face_frame_offsets
 
 
 def _face(angle_deg, scale, shift):

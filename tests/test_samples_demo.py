@@ -112,17 +112,10 @@ def test_weights_and_tags():
     assert M.dominant_action([0.1, 0.49, 0, 0, 0, 0]) == "normal"
 
 
-def test_composite_keeps_head_and_replaces_key():
+def test_random_backgrounds_are_textured():
     rng = np.random.default_rng(1)
     bg = M.random_background(rng, 64, 80)
     assert bg.shape == (64, 80, 3) and bg.dtype == np.uint8 and bg.std() > 5
-    render = np.zeros((64, 80, 3), np.uint8)
-    render[:] = M.KEY_COLOUR
-    render[20:40, 30:50] = (200, 150, 130)
-    out = M.composite(render, bg)
-    assert np.array_equal(out[25:35, 35:45], render[25:35, 35:45])  # inside the head: untouched
-    assert np.array_equal(out[:10, :10], bg[:10, :10])  # far outside: the background
-    assert not np.any(np.all(out == M.KEY_COLOUR, axis=-1))
 
 
 def _tar(path, members):

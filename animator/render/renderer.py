@@ -79,6 +79,27 @@ PART_ALBEDO_SRGB = {
 }
 
 
+def shifted(a, dy, dx, fill):
+    """``a`` (H, W, ...) moved by whole pixels, ``dy`` rows and ``dx`` columns; the uncovered border
+    is ``fill`` (moving a render layer: a roll would wrap a neck cut by the frame's bottom round
+    to its top)."""
+    h, w = a.shape[:2]
+    dy, dx = int(dy), int(dx)
+    out = np.empty_like(a)
+    out[...] = fill
+    ys, yd = (slice(0, h - dy), slice(dy, h)) if dy >= 0 else (slice(-dy, h), slice(0, h + dy))
+    xs, xd = (slice(0, w - dx), slice(dx, w)) if dx >= 0 else (slice(-dx, w), slice(0, w + dx))
+    out[yd, xd] = a[ys, xs]
+    return out
+
+
+def over_background(colour, coverage, background):
+    """A :meth:`HeadRenderer.render_layer` layer over ``background`` (H, W, 3): uint8 RGB."""
+    out = np.asarray(colour, dtype=np.float32) + (1.0 - np.asarray(coverage, dtype=np.float32)) \
+        * np.asarray(background, dtype=np.float32)
+    return np.clip(out, 0, 255).round().astype(np.uint8)
+
+
 def part_colors(parts, part_names, skin=DEFAULT_ALBEDO_SRGB, table=None):
     """Per-vertex sRGB albedo from part labels: skin colour, white eyes, dark lashes ...
 
@@ -889,8 +910,8 @@ class HeadRenderer:
         """``u_fade_y`` (rest heights where the neck is gone and where its fade starts) and ``u_background``.
 
         The fragment is mixed towards the background colour *after* tone mapping and sRGB
-        encoding, so rendering over black and over white recovers the fade as coverage (the
-        compositing :mod:`benchmarks.realism` and the sample renders use).
+        encoding, so rendering over black and over white recovers the fade as coverage
+        (:meth:`render_layer`, which :mod:`benchmarks.realism` and the synthetic sample use).
         """
         fade = float(self.neck_fade)
         if not 0.0 <= fade <= 1.0:
@@ -1148,6 +1169,33 @@ class HeadRenderer:
             return None
         self.submit(mode, yaw, pitch, roll, zoom, light_dir, background)
         return self.fetch()
+
+    def render_layer(self, **kwargs):
+        """The head as a layer to composite: ``(colour, coverage)``.
+
+        Two renders, over black and over white: where they differ the background shows through
+        (anti-aliased edges, the faded neck, :attr:`neck_fade`), so the coverage is exact where a
+        key colour would leave a fringe of mixed pixels. Put the layer over an image with
+        :func:`over_background`.
+
+        Parameters
+        ----------
+        **kwargs
+            Pose, light and ``mode``, as for :meth:`render` (``background`` is not allowed).
+
+        Returns
+        -------
+        colour : (height, width, 3) float32
+            The render over black (premultiplied by the coverage), 0-255.
+        coverage : (height, width, 1) float32
+            How much of each pixel the head covers, in [0, 1].
+        """
+        if "background" in kwargs:
+            raise ValueError("render_layer renders over black and white itself; composite with over_background")
+        black = self.render(background=(0, 0, 0), **kwargs).astype(np.float32)
+        white = self.render(background=(1, 1, 1), **kwargs).astype(np.float32)
+        coverage = 1.0 - np.clip((white - black).mean(axis=2, keepdims=True) / 255.0, 0.0, 1.0)
+        return black, coverage
 
     @_gl
     def submit(self, mode: str | None = None, yaw: float = 0.0, pitch: float = 0.0, roll: float = 0.0,

@@ -305,15 +305,19 @@ def test_ambient_occlusion_open_on_a_sphere_low_in_cavities(gl_ctx, head):
 
 
 def test_the_cut_neck_fades_into_the_background(gl_ctx, head):
-    """Rendered over black and over white, the realistic look's coverage falls smoothly to 0 over
-    the lowest tenth of the head (the cut neck) and stays 1 on the face; neck_fade 0 keeps the cut."""
+    """As a layer (rendered over black and over white, ``render_layer``), the realistic look's
+    coverage falls smoothly to 0 over the lowest tenth of the head (the cut neck) and stays 1 on
+    the face; neck_fade 0 keeps the cut. Over a background the layer shows it through the fade."""
+    from animator.render.renderer import over_background
     r = _renderer(gl_ctx, head, size=(240, 320))
     kw = dict(yaw=10.0)
 
     def coverage():
-        black = r.render(background=(0, 0, 0), **kw).astype(float)
-        white = r.render(background=(1, 1, 1), **kw).astype(float)
-        return 1.0 - (white - black).mean(axis=2) / 255.0
+        return r.render_layer(**kw)[1][..., 0].astype(float)
+    colour, cov = r.render_layer(**kw)
+    green = np.zeros(colour.shape, np.uint8)
+    green[..., 1] = 255
+    shown = over_background(colour, cov, green)
     faded = coverage()
     r.neck_fade = 0.0
     assert dict(r._features("skin"))["NECK_FADE"] == 0
@@ -333,4 +337,10 @@ def test_the_cut_neck_fades_into_the_background(gl_ctx, head):
     col = faded[y_chin + 5:bottom + 1, x_chin]
     assert np.all(np.diff(col) < 0.25) and col[0] > 0.95
     assert faded[y_nose, x_nose] == pytest.approx(1.0, abs=0.01)   # the face is untouched
+    np.testing.assert_array_equal(shown[y_nose, x_nose], np.round(colour[y_nose, x_nose]).astype(np.uint8))
+    assert tuple(shown[0, 0]) == (0, 255, 0)                       # the background where the head is not
+    mid = (faded > 0.3) & (faded < 0.7)                            # the fade mixes the two
+    assert mid.any() and (shown[mid][:, 1] < 250).all() and (shown[mid][:, 0] > 5).all()
+    with pytest.raises(ValueError, match="render_layer"):
+        r.render_layer(background=(0, 0, 0))
     assert faded[y_chin, x_chin] == pytest.approx(1.0, abs=0.01)
