@@ -95,6 +95,11 @@ def fitter_name(text):
 #: detection. The cascade costs about twice the fast AAM fitter per fit (6.4 against 3.1 ms on LFPW)
 #: and fits photos to NME 0.0335 against 0.0627 (``benchmarks.cascade``); the weights ``animate``
 #: solves from photos follow (``benchmarks.weights_photos``, side ``animate``).
+#: A tracked fit whose cost exceeds this multiple of the running median is checked by the detector
+#: at once (:class:`FacePipeline` ``recheck_cost_ratio``): on ``benchmarks.tracking``'s videos good
+#: tracked fits stay under 1.31x (99th percentile), fits that slid off the face reach 1.3-2.7x.
+RECHECK_COST_RATIO = 1.3
+
 ANIMATE_SETTINGS = {"fitter": "quickest", "max_iters": 10, "start_scales": MULTI_START_SCALES, "face_choice": "best"}
 
 #: Box scalings photo fitting starts from (the best fit by residual wins). The detection-to-shape
@@ -362,7 +367,8 @@ class FacePipeline:
     def __init__(self, model, solver=None, detector=None, fitter="quickest", max_iters=10, start_scales=(1.0,),
                  tracking=True, face_choice="best", stop_at_first=True, placement_calibration=None,
                  transform="similarity", max_cost_ratio=5.0, max_shape_distance=0.35, min_eye_px=8.0,
-                 min_texture=2.0, verify_every=30, recheck_cost_ratio=1.3, recheck_gap=3, calibrate_first=False):
+                 min_texture=2.0, verify_every=30, recheck_cost_ratio=RECHECK_COST_RATIO, recheck_gap=3,
+                 calibrate_first=False):
         from aam.detection import RotationInvariantDetector
         from aam.tracking import FaceTracker
 

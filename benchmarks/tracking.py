@@ -80,7 +80,7 @@ def main(argv=None):
     common.pin_blas_threads("benchmarks.tracking", args.blas_threads, argv)
 
     from aam.dataset import find_labelled_images
-    from animator.face_pipeline import FacePipeline
+    from animator.face_pipeline import RECHECK_COST_RATIO
     from benchmarks.detection import make_sequences
 
     model = common.load_ibug68_model(args.model, "the sequences are scored on")
@@ -96,8 +96,7 @@ def main(argv=None):
             f"accepted {r['accepted_fraction']:.3f} frame_ms {r['frame_ms_median']:.1f}")
     out = {"benchmark": "tracking", "model": os.path.abspath(args.model), "data": os.path.abspath(args.data),
            "frames": len(frames), "seq_len": args.seq_len, "seed": args.seed,
-           "recheck_cost_ratio": FacePipeline(model).recheck_cost_ratio if args.recheck_cost_ratio is None
-           else args.recheck_cost_ratio,
+           "recheck_cost_ratio": RECHECK_COST_RATIO if args.recheck_cost_ratio is None else args.recheck_cost_ratio,
            "skipped_sources": len(skipped), "rows": rows, "machine": common.machine_info()}
     print(json.dumps(common.rounded(out)))
     return 0

@@ -359,11 +359,12 @@ def _build_rendered(folder, manifest, progress):
     except WorkbenchError as e:
         raise SampleError(f"cannot get the default head for the synthetic sample: {e}") from None
     try:
-        from animator.render.renderer import HeadRenderer, over_background, part_colors, project_points, shifted
+        from animator.render.renderer import (HeadRenderer, RenderError, over_background, part_colors,
+                                              project_points, shifted)
 
         r = HeadRenderer(width=W, height=H, progress=_sub_progress(progress, 5, 8, total))
-    except Exception as e:  # noqa: BLE001 - any GL start-up failure means "cannot render here"
-        raise SampleError(f"cannot render the synthetic sample (no OpenGL context: {type(e).__name__}: {e})") from None
+    except RenderError as e:  # no OpenGL context here (the renderer collects each backend's failure)
+        raise SampleError(f"cannot render the synthetic sample (no OpenGL context: {e})") from None
     rng = np.random.default_rng(int(recipe["seed"]))
     os.makedirs(os.path.join(folder, "images"), exist_ok=True)
     tags = rng.permutation(np.arange(n) % len(ACTIONS))  # balanced: every action about n/7 times
