@@ -322,7 +322,9 @@ def main(argv=None):
                     help="with following, which point the simulated user drags next: the farthest off "
                          "(default) or the first in template order")
     ap.add_argument("--seed", action="append", default=[], metavar="FOLDER",
-                    help="seed data of the simulated project (a labelled folder; repeatable), as File > Seed data")
+                    help="seed data of the simulated project (a labelled folder; repeatable), as File > Seed data; "
+                         "'synthetic-faces' renders (once) and uses that sample's images, as File > Seed data: "
+                         "add synthetic faces")
     a = ap.parse_args(argv)
 
     from aam.dataset import find_labelled_images, guess_template
@@ -337,6 +339,9 @@ def main(argv=None):
     seed = None
     if a.seed:
         from labeler.seed_data import load_seed_items
+        from sample_projects.materialise import materialise
+
+        a.seed = [os.path.join(materialise(f).folder, "images") if f == "synthetic-faces" else f for f in a.seed]
 
         seed = load_seed_items(a.seed, template, log=log)
         data = os.path.realpath(a.data)

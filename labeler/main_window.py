@@ -20,7 +20,7 @@ from .label_tab import LabelTab
 from .project import PROJECT_FILE, Project, ProjectLockedError, ProjectReadOnlyError, _writable_folder
 from .seed_data import seed_folders, set_seed_folders
 from .train_tab import TrainTab
-from .workers import guarded
+from .workers import Task, guarded
 
 MAX_RECENT = 8
 
@@ -188,6 +188,7 @@ class MainWindow(QMainWindow):
         self._update_recent_menu()
         self._act(f, "Locate image folder ...", self._locate_images_dialog)
         self._act(f, "Seed data: add a labelled folder ...", self._seed_folder_dialog)
+        self._act(f, "Seed data: add synthetic faces (rendered here)", self.add_synthetic_seed)
         self._act(f, "Seed data: clear", self.clear_seed_data)
         f.addAction(self.label_tab.actions["save"])
         f.addSeparator()
@@ -394,6 +395,51 @@ class MainWindow(QMainWindow):
         set_seed_folders(self.project, folders)  # ProjectError naming an unusable folder
         self.label_tab.seed_data_changed()
         self.show_status(f"Seed data: {len(folders)} folder(s); the project model is retrained with them.")
+
+    @guarded("Cannot make the synthetic faces")
+    def add_synthetic_seed(self, n_images=None):
+        """Render the synthetic-faces sample (400 images of 50 random people with exact 68 iBUG
+        points, :mod:`sample_projects.materialise`; once, in the background, then cached) and add
+        its images to the project's seed data: a first model for a project of real photos that
+        has nothing labelled yet.
+
+        Parameters
+        ----------
+        n_images : int, optional
+            Images to render (the sample's 400 by default).
+
+        Returns
+        -------
+        labeler.workers.Task or None
+            The rendering task (None when the sample was already rendered and is added at once).
+        """
+        from sample_projects.materialise import is_materialised, load_manifest, materialise
+
+        if self.project is None:
+            raise WorkbenchError("open a project first")
+        sample = load_manifest("synthetic-faces")
+        if self.project.template.n_points != 68:
+            raise WorkbenchError(f"the synthetic faces carry the 68 {sample['template']} points; this project's "
+                                 f"template has {self.project.template.n_points}")
+        if is_materialised("synthetic-faces", n_images):
+            self.add_seed_folder(os.path.join(materialise("synthetic-faces", n_images).folder, "images"))
+            return None
+        t = Task(materialise, "synthetic-faces", n_images, parent=self)
+        t.progress.connect(lambda d, tot, m: self.show_status(f"Synthetic faces: {m} ({100 * d // max(tot, 1)}%)"))
+        project = self.project
+        t.finished.connect(lambda s: self._synthetic_seed_ready(s, project))
+        t.failed.connect(lambda m, tb: self.show_error("Cannot make the synthetic faces", m))
+        self._synthetic_task = t.start()
+        n = n_images or sample["source"][0]["n_images"]
+        self.show_status(f"Synthetic faces: rendering {n} images of random people (about a minute for 400, once) ...")
+        return self._synthetic_task
+
+    def _synthetic_seed_ready(self, sample, project):
+        folder = os.path.join(sample.folder, "images")
+        if self.project is not project:  # another project was opened while the faces rendered
+            self.show_status(f"Synthetic faces rendered in {folder}; add them with File ▸ Seed data.")
+            return
+        self.add_seed_folder(folder)
 
     @guarded("Cannot clear the seed data")
     def clear_seed_data(self):

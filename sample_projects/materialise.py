@@ -49,12 +49,12 @@ from aam.atomic import atomic_write_bytes, atomic_write_json
 from aam.errors import WorkbenchError, file_error
 
 #: Bumped when the materialising code changes what it produces (part of every recipe hash).
-MATERIALISE_VERSION = 1
+MATERIALISE_VERSION = 2
 MANIFEST_FORMAT = "aam-workbench-sample"
 STAMP_FILE = ".materialised.json"
 TRUTH_FILE = "truth.json"
 #: Sample name -> manifest file in this package.
-SAMPLES = {"synthetic-head": "synthetic_head.json", "photos": "photos.json"}
+SAMPLES = {"synthetic-head": "synthetic_head.json", "synthetic-faces": "synthetic_faces.json", "photos": "photos.json"}
 MAX_SDIST_BYTES = 50_000_000
 MAX_TAR_MEMBERS = 20_000
 JAW_OCCLUDED_COS = -0.25
@@ -343,8 +343,65 @@ def jaw_visibility(vertices, normals, landmarks, cam, threshold=JAW_OCCLUDED_COS
     return vis
 
 
+class _People:
+    """Who a rendered sample shows: the default head, or ``identities`` random people
+    (:func:`animator.rig.identities.random_identity`, each in a random skin tone, iris and hair
+    colour) taking turns in equal runs of images; with ``"landmarks": "contour"`` the jaw points
+    follow each pose's visible outline (the 300-W convention, for seeding work on photos)."""
+
+    def __init__(self, head, recipe, rng, progress=None):
+        self.head, self.recipe, self.rng = head, recipe, rng
+        landmarks = recipe.get("landmarks", "vertices")
+        if landmarks not in ("vertices", "contour"):
+            raise SampleError(f"unknown landmarks {landmarks!r} in the sample recipe (vertices or contour)")
+        self.contour = landmarks == "contour"
+        self.n_people = int(recipe.get("identities", 0))
+        self.targets = None
+        if self.n_people:
+            from animator.rig.head import ensure_anny_wheel
+            from animator.rig.identities import IdentityTargets
+
+            try:
+                self.targets = IdentityTargets(ensure_anny_wheel(progress=progress), head)
+            except WorkbenchError as e:
+                raise SampleError(f"cannot make random identities for the sample: {e}") from None
+        self.person, self.drawn, self.bands, self.chin_per_zoom = head, None, None, 1.0
+
+    def next_person(self, k, n):
+        """Whether image ``k`` of ``n`` starts a new person (always for the first image)."""
+        if k == 0:
+            return True
+        return bool(self.n_people) and k % max(1, -(-n // self.n_people)) == 0
+
+    def set_on(self, renderer):
+        """Draw the next person, put it on ``renderer`` and return its head."""
+        from animator.render.materials import SKIN_TONES, IRIS_COLORS, HAIR_COLORS, head_materials, head_region_masks
+        from animator.render.renderer import part_colors
+        from animator.rig.identities import random_identity
+
+        h = self.head
+        kw = {}
+        if self.targets is not None:
+            h, self.drawn = random_identity(self.targets, self.rng)
+            kw = {"tone": str(self.rng.choice(list(SKIN_TONES))), "iris": str(self.rng.choice(list(IRIS_COLORS))),
+                  "hair": str(self.rng.choice(list(HAIR_COLORS)))}
+            self.drawn.update(kw)
+        colors = part_colors(h.parts, h.part_names) if h.parts is not None else None
+        materials = head_materials(h, **kw) if renderer.look == "realistic" and h.parts is not None else None
+        renderer.set_mesh(h.vertices, h.faces, uvs=h.uvs, colors=colors, materials=materials)
+        p = renderer.project_points(h.landmark_points())
+        self.chin_per_zoom = float(p[8, 1] - p[36:48, 1].mean())
+        if self.contour:
+            from animator.rig.contour_landmarks import jaw_contour_bands
+
+            self.bands = jaw_contour_bands(h, ears=head_region_masks(h).get("ears"))
+        self.person = h
+        return h
+
+
 def _build_rendered(folder, manifest, progress):
     from aam.imageio import save_image
+    from aam.landmarks import write_pts
     from animator.rig.actions import ACTIONS, EXPRESSIVE_ACTIONS
     from animator.rig.head import default_head
     from labeler.project import Project
@@ -359,8 +416,7 @@ def _build_rendered(folder, manifest, progress):
     except WorkbenchError as e:
         raise SampleError(f"cannot get the default head for the synthetic sample: {e}") from None
     try:
-        from animator.render.renderer import (HeadRenderer, RenderError, over_background, part_colors,
-                                              project_points, shifted)
+        from animator.render.renderer import HeadRenderer, RenderError, over_background, project_points, shifted
 
         r = HeadRenderer(width=W, height=H, progress=_sub_progress(progress, 5, 8, total))
     except RenderError as e:  # no OpenGL context here (the renderer collects each backend's failure)
@@ -371,39 +427,49 @@ def _build_rendered(folder, manifest, progress):
     truth = {"actions": list(EXPRESSIVE_ACTIONS), "image_size": [W, H], "images": {}}
     records = []
     try:
-        colors = part_colors(head.parts, head.part_names) if head.parts is not None else None
         # "realistic": the head as the Animate tab shows it (materials, shadow, SH ambient, tone
         # curve, the neck faded out); "classic": part colours and a constant ambient
         look = recipe.get("look", "classic")
         if look not in ("classic", "realistic"):
             raise SampleError(f"unknown look {look!r} in the sample recipe (classic or realistic)")
         r.look = look
-        materials = None
-        if look == "realistic" and head.parts is not None:
-            from animator.render.materials import head_materials
-            materials = head_materials(head)
-        r.set_mesh(head.vertices, head.faces, uvs=head.uvs, colors=colors, materials=materials)
-        p = r.project_points(head.landmark_points())
-        zoom = float(recipe.get("eye_to_chin_px", 105)) / float(p[8, 1] - p[36:48, 1].mean())
-        truth.update(zoom=zoom, fov_y=float(r.fov_y), frame_center=r.frame_center.tolist(),
-                     frame_radius=float(r.frame_radius))
+        people = _People(head, recipe, rng, progress=_sub_progress(progress, 8, 9, total))
+        chin = recipe.get("eye_to_chin_px", 105)
+        chin = (float(chin), float(chin)) if np.isscalar(chin) else (float(chin[0]), float(chin[1]))
+        truth.update(fov_y=float(r.fov_y), eye_to_chin_px=list(chin))
+        if people.targets is not None:
+            truth["identities"] = []
         off = int(recipe.get("offset_px", 0))
         t_start = time.perf_counter()
         for k in range(n):
+            if people.next_person(k, n):
+                person = people.set_on(r)
+                if people.targets is not None:
+                    truth["identities"].append(people.drawn)
             w = sample_weights(rng, int(tags[k]), recipe)
             tag = dominant_action(w)
-            verts = head.blend(w)
+            verts = person.blend(w)
             normals, _ = r.update_vertices(verts)
+            zoom = float(rng.uniform(*chin)) / people.chin_per_zoom
             for _attempt in range(20):  # a pose that keeps every landmark well inside the image
                 yaw = float(rng.uniform(-1, 1) * recipe.get("yaw_deg", 15))
                 pitch = float(rng.uniform(-1, 1) * recipe.get("pitch_deg", 15))
                 roll = float(rng.uniform(-1, 1) * recipe.get("roll_deg", 20))
                 dx, dy = (int(v) for v in rng.integers(-off, off + 1, 2)) if off else (0, 0)
                 cam = r.camera(yaw, pitch, roll, zoom)
-                shape = project_points(verts[head.landmarks], cam) + (dx, dy)
+                shape = project_points(verts[person.landmarks], cam) + (dx, dy)
                 if shape.min() >= 4 and shape[:, 0].max() <= W - 5 and shape[:, 1].max() <= H - 5:
                     break
-            vis = jaw_visibility(verts, normals, head.landmarks, cam)
+            if people.bands is not None:
+                # the 300-W convention: jaw points on the face's visible outline, all visible
+                from animator.rig.contour_landmarks import contour_landmark_points
+
+                pts = contour_landmark_points(person, lambda p: project_points(p, cam), vertices=verts,
+                                              bands=people.bands)
+                shape = project_points(pts, cam) + (dx, dy)
+                vis = np.full(len(shape), 2, dtype=np.uint8)
+            else:
+                vis = jaw_visibility(verts, normals, person.landmarks, cam)
             light = np.array([rng.uniform(-1, 1), rng.uniform(-0.2, 0.9), rng.uniform(0.4, 1.2)])
             light /= np.linalg.norm(light)
             r.light_color = rng.uniform(0.95, 1.45) * (1 + rng.uniform(-0.08, 0.08, 3))
@@ -415,10 +481,15 @@ def _build_rendered(folder, manifest, progress):
                                   random_background(rng, H, W))
             rel = f"images/synth_{k:04d}.png"
             save_image(os.path.join(folder, rel), img)
+            # the points beside the image too: the images folder is then a labelled folder that
+            # training, evaluation and a project's seed data read (labeler.seed_data)
+            write_pts(os.path.join(folder, rel[:-4] + ".pts"), shape)
             records.append((rel, shape, vis, tag))
             truth["images"][rel] = {"weights": [round(float(v), 6) for v in w], "tag": tag,
                                     "yaw": yaw, "pitch": pitch, "roll": roll, "shift_px": [dx, dy],
-                                    "light_dir": [round(float(v), 6) for v in light]}
+                                    "light_dir": [round(float(v), 6) for v in light], "zoom": zoom}
+            if people.targets is not None:
+                truth["images"][rel]["identity"] = len(truth["identities"]) - 1
             if k % 4 == 0 or k == n - 1:
                 eta = (time.perf_counter() - t_start) / (k + 1) * (n - k - 1)
                 _say(progress, 8 + k + 1, total, f"rendered {k + 1}/{n} images ({eta:.0f} s left)")

@@ -413,3 +413,53 @@ def test_seed_data_from_the_file_menu_trains_the_project_model(synth_project, ma
     assert seed_folders(w.project) == [] and lt.service.n_seed == 0
     # nothing verified to learn from: the seed's model goes (also when a training was running)
     qtbot.waitUntil(lambda: lt.service.model is None and lt.model_label.text() == "none yet", timeout=240000)
+
+
+def test_synthetic_faces_seed_a_new_photo_project(make_window, qtbot, tmp_path, monkeypatch):
+    """File ▸ Seed data: add synthetic faces renders random people in the background (once) and
+    seeds the project model with them before any image is labelled; a project with another
+    template is told why it cannot use them."""
+    from aam.imageio import save_image
+    from aam.templates import IBUG68
+    from labeler.seed_data import seed_folders
+
+    from .conftest import synthetic_face
+
+    real = os.environ.get("AAM_WORKBENCH_CACHE") or os.path.join(
+        os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache"), "aam-workbench")
+    wheel = os.path.join(real, "anny", "anny-0.6.2-py3-none-any.whl")
+    if os.path.isfile(wheel):
+        monkeypatch.setenv("AAM_WORKBENCH_ANNY_WHEEL", wheel)
+    monkeypatch.setenv("AAM_WORKBENCH_CACHE", str(tmp_path / "cache"))
+    folder = tmp_path / "photos"
+    folder.mkdir()
+    for i in range(3):
+        save_image(str(folder / f"photo_{i}.png"), synthetic_face(seed=i))
+    Project.create(folder, template=IBUG68)
+    w = make_window(str(folder), auto_train=True)
+    lt = w.label_tab
+    menu = [a.text() for a in w.menuBar().actions()[0].menu().actions()]
+    assert "Seed data: add synthetic faces (rendered here)" in menu
+    assert lt.service.model is None
+    task = w.add_synthetic_seed(n_images=8)
+    assert task is not None and "rendering 8 images" in w.statusBar().currentMessage()
+    qtbot.waitUntil(lambda: bool(seed_folders(w.project)), timeout=240000)
+    assert not w.errors, w.errors
+    (seed,) = seed_folders(w.project)
+    assert os.path.basename(seed) == "images" and lt.service.n_seed == 8
+    qtbot.waitUntil(lambda: lt.service.model is not None, timeout=240000)
+    assert lt.model_label.text().startswith("trained on 0 verified images and 8 seed faces")
+    shot(w, "seed_synthetic_faces.png")
+    # rendered once: a second project gets them at once
+    assert w.add_synthetic_seed(n_images=8) is None and seed_folders(w.project) == [seed]
+    imm = tmp_path / "imm"
+    imm.mkdir()
+    save_image(str(imm / "face.png"), synthetic_face(seed=5))
+    from aam.templates import IMM73
+
+    Project.create(imm, template=IMM73)
+    w.open_project(str(imm))
+    w.add_synthetic_seed(n_images=8)
+    assert w.project.template.n_points == 73, w.errors
+    assert any("68 ibug68 points" in m and "73" in m for _, m in w.errors), w.errors
+    assert seed_folders(w.project) == []
