@@ -49,13 +49,27 @@ def gt_roll(shape):
     return roll_from_points(shape[36:42].mean(0), shape[42:48].mean(0))
 
 
+#: shortest sequence: its two abrupt roll jumps fall at least 5 frames from either end
+MIN_SEQ_LEN = 12
+
+
+def check_seq_len(seq_len):
+    """``seq_len`` as an int, or an argparse-friendly ValueError naming ``--seq-len``."""
+    if int(seq_len) < MIN_SEQ_LEN:
+        raise ValueError(f"--seq-len must be at least {MIN_SEQ_LEN} frames (each sequence has two abrupt "
+                         f"roll jumps at least 5 frames from its ends), got {seq_len}")
+    return int(seq_len)
+
+
 def make_sequences(items, n_frames, seq_len, seed, skipped=None):
     """Yield ``(frame gray uint8, gt shape (68, 2), seq_index)`` for the synthetic sequences.
 
     Only one face per image is annotated, so source images in which the upright search finds
     another face are skipped (their names are appended to ``skipped``): a tracker following the
-    other person would be scored as a miss.
+    other person would be scored as a miss. ``seq_len`` must be at least :data:`MIN_SEQ_LEN`; a
+    last sequence cut shorter than that by ``n_frames`` drifts without the jumps.
     """
+    seq_len = check_seq_len(seq_len)
     rng = np.random.default_rng(seed)
     screen = RotationInvariantDetector(max_roll_deg=0, min_size=40)
     n_seq = max(1, int(math.ceil(n_frames / seq_len)))
@@ -82,7 +96,7 @@ def make_sequences(items, n_frames, seq_len, seed, skipped=None):
         phase = rng.uniform(0, 2 * np.pi)
         period = rng.uniform(0.7, 1.3) * max(length, 60)
         roll = 75.0 * np.sin(2 * np.pi * t / period + phase)
-        for j in rng.choice(np.arange(5, length - 5), size=2, replace=False):
+        for j in (rng.choice(np.arange(5, length - 5), size=2, replace=False) if length >= MIN_SEQ_LEN else ()):
             roll[j:] += rng.choice([-1, 1]) * rng.uniform(30, 50)
         roll = np.where(roll > 90, 180 - roll, np.where(roll < -90, -180 - roll, roll))  # reflect
         eye = rng.uniform(36, 44) * (1 + 0.15 * np.sin(2 * np.pi * t / rng.uniform(30, 60) + rng.uniform(0, 6)))
@@ -141,11 +155,15 @@ def main(argv=None):
     ap = argparse.ArgumentParser(prog="python -m benchmarks.detection", description=__doc__.split("\n\n")[0])
     ap.add_argument("--data", default=os.path.join("..", "shared", "datasets", "helen", "testset"))
     ap.add_argument("--frames", type=int, default=150, help="total frames (default 150)")
-    ap.add_argument("--seq-len", type=int, default=30, help="frames per sequence (default 30)")
+    ap.add_argument("--seq-len", type=int, default=30, help=f"frames per sequence (default 30, at least {MIN_SEQ_LEN})")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--bin-step", type=float, default=20.0, help="orientation bin width, degrees (default 20)")
     ap.add_argument("--no-dlib", action="store_true", help="skip the dlib peer row")
     a = ap.parse_args(argv)
+    try:
+        check_seq_len(a.seq_len)
+    except ValueError as e:
+        ap.error(str(e))
 
     items = find_labelled_images(a.data)
     frames, gts, seqs, skipped = [], [], [], []

@@ -8,7 +8,10 @@ QSettings file, so the user's settings are untouched), and grabs:
   verified images, then fits the held-out part and draws the CED);
 * ``animate.png`` - the Animate tab with that model, after *Run on image* on a held-out render
   (fitted shape over the image, weight bars, the skin-shaded head driven by the weights);
-* ``label_photos.png`` - the Label tab on the photos sample, when it can be materialised.
+* ``label_photos.png`` - the Label tab on the photos sample, when it can be materialised;
+* ``label_seeded.png`` - a new project of one real photo (the photos sample's astronaut, not
+  annotated) seeded with *File ▸ Seed data: add synthetic faces*: its first placement, by the
+  model of the 400 synthetic faces.
 
 The OpenGL head view needs a real GL context: without a display the script re-runs itself under
 ``xvfb-run`` with ``QT_QPA_PLATFORM=xcb`` (Mesa llvmpipe). PNGs are written with Pillow and
@@ -91,6 +94,35 @@ def show_tab(win, widget):
             tabs.setCurrentIndex(i)
             return
     raise LookupError(f"no tab holds {type(widget).__name__}")
+
+
+def _seeded_shot(app, settings, photos, tmp, W, H, args, say):
+    """``label_seeded.png``: a one-photo project seeded with the synthetic faces (see the docstring)."""
+    from aam.templates import IBUG68
+    from labeler.main_window import MainWindow
+    from labeler.project import Project
+
+    src = next(os.path.join(photos.folder, p) for p in Project.open(photos.folder).images if "astronaut" in p)
+    folder = os.path.join(tmp, "seeded")
+    os.makedirs(folder)
+    shutil.copy(src, os.path.join(folder, os.path.basename(src)))
+    Project.create(folder, template=IBUG68)
+    w = MainWindow(settings)
+    w.show_error_dialogs = False
+    w.resize(W, H)
+    w.show()
+    w.open_project(folder)
+    say(0, 1, "rendering / training the synthetic seed faces")
+    w.add_synthetic_seed()
+    pump(app, until=lambda: w.label_tab.service.model is not None or w.errors, timeout=600.0)
+    w.label_tab.open_image(0)
+    pump(app, 1.0)
+    w.label_tab.replace_points(use_model=True)  # the photo was placed (mean shape) before the model came
+    pump(app, until=lambda: not w.label_tab.placement_running(), timeout=120.0)
+    pump(app, 1.0)
+    shot = save_png(w.grab().toImage(), os.path.join(args.out, "label_seeded.png"), args.max_kb)
+    w.close()
+    return shot
 
 
 def main(argv=None):
@@ -219,6 +251,7 @@ def main(argv=None):
                                              args.max_kb)
             photos = {"available": True, "image": pp.images[pick], "counts": pp.counts()}
             pw.close()
+            shots["label_seeded"] = _seeded_shot(app, settings, ps, tmp, W, H, args, say)
 
     win.close()
     pump(app, 0.3)

@@ -70,7 +70,7 @@ def main(argv=None):
     ap.add_argument("--model", required=True, help=".aam model with 68 iBUG points (e.g. trained on LFPW train)")
     ap.add_argument("--data", default=os.path.join("..", "shared", "datasets", "helen", "testset"))
     ap.add_argument("--frames", type=int, default=300)
-    ap.add_argument("--seq-len", type=int, default=60)
+    ap.add_argument("--seq-len", type=int, default=60, help="frames per video (at least 12)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--fitters", default="fast,quickest,best")
     ap.add_argument("--recheck-cost-ratio", type=float, default=None,
@@ -81,8 +81,12 @@ def main(argv=None):
 
     from aam.dataset import find_labelled_images
     from animator.face_pipeline import RECHECK_COST_RATIO
-    from benchmarks.detection import make_sequences
+    from benchmarks.detection import check_seq_len, make_sequences
 
+    try:
+        check_seq_len(args.seq_len)
+    except ValueError as e:
+        ap.error(str(e))
     model = common.load_ibug68_model(args.model, "the sequences are scored on")
     skipped = []
     frames = list(make_sequences(find_labelled_images(args.data), args.frames, args.seq_len, args.seed, skipped))

@@ -496,7 +496,7 @@ def build_parser():
     _add_evaluate(sub)
     _add_annotate(sub)
     _add_gui(sub)
-    for module in ("animator.cli_animate", "sample_projects.demo", "labeler.video_import"):
+    for module in ("animator.cli_animate", "sample_projects.demo", "sample_projects.materialise", "labeler.video_import"):
         try:
             mod = __import__(module, fromlist=["add_parser"])
         except ModuleNotFoundError as e:  # an optional part not installed; a bug inside it must still show

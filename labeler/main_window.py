@@ -6,9 +6,11 @@ the tab to the dock, and hands a model trained in the Train tab to the Label tab
 and the dock.
 """
 
+import json
 import os
+import sys
 
-from PySide6.QtCore import QEvent, QSettings, QSize, Qt, QTimer, Signal
+from PySide6.QtCore import QEvent, QProcess, QSettings, QSize, Qt, QTimer, Signal
 from PySide6.QtGui import QAction, QGuiApplication, QKeySequence
 from PySide6.QtWidgets import QFileDialog, QFrame, QInputDialog, QMainWindow, QMessageBox, QScrollArea, QTabWidget
 
@@ -20,7 +22,7 @@ from .label_tab import LabelTab
 from .project import PROJECT_FILE, Project, ProjectLockedError, ProjectReadOnlyError, _writable_folder
 from .seed_data import seed_folders, set_seed_folders
 from .train_tab import TrainTab
-from .workers import Task, guarded
+from .workers import guarded
 
 MAX_RECENT = 8
 
@@ -92,6 +94,7 @@ class MainWindow(QMainWindow):
         self.errors = []
         self.show_error_dialogs = True
         self._boxes = []
+        self._synthetic_proc = None  # the rendering of File ▸ Seed data: add synthetic faces
 
         self.tabs = QTabWidget()
         self.label_tab = LabelTab(self.settings)
@@ -399,9 +402,13 @@ class MainWindow(QMainWindow):
     @guarded("Cannot make the synthetic faces")
     def add_synthetic_seed(self, n_images=None):
         """Render the synthetic-faces sample (400 images of 50 random people with exact 68 iBUG
-        points, :mod:`sample_projects.materialise`; once, in the background, then cached) and add
-        its images to the project's seed data: a first model for a project of real photos that
-        has nothing labelled yet.
+        points, :mod:`sample_projects.materialise`; once, then cached) and add its images to the
+        project's seed data: a first model for a project of real photos that has nothing
+        labelled yet.
+
+        The rendering runs as ``aam-workbench sample synthetic-faces`` in its own process (its
+        progress lines reach the status bar): it opens its own OpenGL context and runs a minute
+        of Python, neither of which should share this process with the window's.
 
         Parameters
         ----------
@@ -410,10 +417,10 @@ class MainWindow(QMainWindow):
 
         Returns
         -------
-        labeler.workers.Task or None
-            The rendering task (None when the sample was already rendered and is added at once).
+        PySide6.QtCore.QProcess or None
+            The rendering process (None when the sample was already rendered and is added at once).
         """
-        from sample_projects.materialise import is_materialised, load_manifest, materialise
+        from sample_projects.materialise import is_materialised, load_manifest, sample_folder
 
         if self.project is None:
             raise WorkbenchError("open a project first")
@@ -422,20 +429,48 @@ class MainWindow(QMainWindow):
             raise WorkbenchError(f"the synthetic faces carry the 68 {sample['template']} points; this project's "
                                  f"template has {self.project.template.n_points}")
         if is_materialised("synthetic-faces", n_images):
-            self.add_seed_folder(os.path.join(materialise("synthetic-faces", n_images).folder, "images"))
+            self.add_seed_folder(os.path.join(sample_folder("synthetic-faces", n_images), "images"))
             return None
-        t = Task(materialise, "synthetic-faces", n_images, parent=self)
-        t.progress.connect(lambda d, tot, m: self.show_status(f"Synthetic faces: {m} ({100 * d // max(tot, 1)}%)"))
+        if self._synthetic_proc is not None and self._synthetic_proc.state() != QProcess.NotRunning:
+            self.show_status("Synthetic faces: already rendering ...")
+            return self._synthetic_proc
+        proc = QProcess(self)
+        proc.setProgram(sys.executable)
+        proc.setArguments(["-m", "labeler.cli", "sample", "synthetic-faces"]
+                          + (["--n-images", str(int(n_images))] if n_images else []))
         project = self.project
-        t.finished.connect(lambda s: self._synthetic_seed_ready(s, project))
-        t.failed.connect(lambda m, tb: self.show_error("Cannot make the synthetic faces", m))
-        self._synthetic_task = t.start()
+        err = []
+
+        def read_progress():
+            for line in bytes(proc.readAllStandardError()).decode("utf-8", "replace").splitlines():
+                parts = line.split(" ", 3)
+                if parts[0] == "progress" and len(parts) >= 3 and parts[1].isdigit() and parts[2].isdigit():
+                    pct = 100 * int(parts[1]) // max(int(parts[2]), 1)
+                    self.show_status(f"Synthetic faces: {parts[3] if len(parts) > 3 else ''} ({pct}%)")
+                else:
+                    err.append(line)
+
+        def finished(code, _status):
+            read_progress()
+            out = bytes(proc.readAllStandardOutput()).decode("utf-8", "replace").strip().splitlines()
+            if code != 0 or not out:
+                self.show_error("Cannot make the synthetic faces",
+                                "\n".join(err[-8:]) or f"the rendering process ended with status {code}")
+                return
+            self._synthetic_seed_ready(json.loads(out[-1])["images"], project)
+
+        proc.readyReadStandardError.connect(read_progress)
+        proc.finished.connect(finished)
+        proc.errorOccurred.connect(lambda e: self.show_error("Cannot make the synthetic faces",
+                                                             f"cannot start {sys.executable} ({e})")
+                                   if e == QProcess.FailedToStart else None)
+        proc.start()
+        self._synthetic_proc = proc
         n = n_images or sample["source"][0]["n_images"]
         self.show_status(f"Synthetic faces: rendering {n} images of random people (about a minute for 400, once) ...")
-        return self._synthetic_task
+        return proc
 
-    def _synthetic_seed_ready(self, sample, project):
-        folder = os.path.join(sample.folder, "images")
+    def _synthetic_seed_ready(self, folder, project):
         if self.project is not project:  # another project was opened while the faces rendered
             self.show_status(f"Synthetic faces rendered in {folder}; add them with File ▸ Seed data.")
             return
@@ -575,6 +610,9 @@ class MainWindow(QMainWindow):
                 return
         # background work stops before its widgets go (a running QThread destroyed aborts Qt)
         self.train_tab.shutdown()
+        if self._synthetic_proc is not None and self._synthetic_proc.state() != QProcess.NotRunning:
+            self._synthetic_proc.kill()  # its unfinished sample stays a .partial folder, never used
+            self._synthetic_proc.waitForFinished(5000)
         self.label_tab.close_project()
         if self.project is not None:
             self.project.close()

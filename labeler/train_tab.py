@@ -10,7 +10,7 @@ import os
 import numpy as np
 import pyqtgraph as pg
 from PySide6.QtCore import QSettings, Qt, Signal
-from PySide6.QtWidgets import (QComboBox, QDoubleSpinBox, QFileDialog, QFormLayout, QGridLayout, QGroupBox,
+from PySide6.QtWidgets import (QCheckBox, QComboBox, QDoubleSpinBox, QFileDialog, QFormLayout, QGridLayout, QGroupBox,
                                QHBoxLayout, QLabel, QProgressBar, QPushButton, QSlider, QSpinBox, QVBoxLayout, QWidget)
 
 from aam.errors import WorkbenchError
@@ -18,6 +18,7 @@ from aam.imageio import load_image
 from aam.metrics import auc, ced_curve, errors_of, failure_rate
 from aam.training import train_aam
 
+from .seed_data import check_seed_folder, load_seed_items, seed_folders
 from .workers import Task, guarded
 
 SCALE_CHOICES = {"0.5, 1.0": (0.5, 1.0), "1.0": (1.0,), "0.25, 0.5, 1.0": (0.25, 0.5, 1.0)}
@@ -33,7 +34,7 @@ def split_holdout(items, fraction, seed=0):
     return [it for i, it in enumerate(items) if i not in held], [it for i, it in enumerate(items) if i in held]
 
 
-def train_from_items(items, template, progress=None, **params):
+def train_from_items(items, template, progress=None, seed=(), **params):
     """Train an AAM from ``[(image_path, shape)]`` (the Train tab's worker-thread function).
 
     The paths go to :func:`aam.training.train_aam` as they are: it reads one image at a time, so
@@ -48,16 +49,30 @@ def train_from_items(items, template, progress=None, **params):
     progress : callable, optional
         ``progress(done, total, message)``, passed through; it may raise to cancel
         (:class:`labeler.workers.Cancelled`).
+    seed : sequence of str
+        Seed-data folders (:mod:`labeler.seed_data`) whose faces are trained on too; read here,
+        in the worker (a public set has thousands of annotation files).
     **params
         Keyword arguments of :func:`~aam.training.train_aam` (:meth:`TrainTab.params`).
 
     Returns
     -------
     aam.model.AAM
+        Its ``provenance["seed_faces"]`` counts the seed faces per folder (when there were any).
     """
     paths = [os.fspath(p) for p, _ in items]
     shapes = [s for _, s in items]
-    return train_aam(paths, shapes, template, progress=progress, **params)
+    counts = []
+    for folder in seed:
+        # a file that cannot be read is left out (the Label tab lists them when it reads the seed)
+        sp, ss = load_seed_items([folder], template, log=lambda _m: None)
+        paths += sp
+        shapes += ss
+        counts.append({"path": os.path.abspath(folder), "n": len(sp)})
+    model = train_aam(paths, shapes, template, progress=progress, **params)
+    if counts:
+        model.provenance["seed_faces"] = counts
+    return model
 
 
 def nme_errors(preds, gts, template):
@@ -140,6 +155,10 @@ class TrainTab(QWidget):
         self.cascade_stages.setValue(4)
         self.cascade_stages.setToolTip("Stages of the learned cascaded fitter trained with the AAM (0: none). "
                                        "Fitting and placement use the cascade then Wiberg when there is one.")
+        self.use_seed = QCheckBox("Also learn from the project's seed data")
+        self.use_seed.setChecked(True)
+        self.use_seed.setToolTip("The faces of File ▸ Seed data join the training (never the held-out "
+                                 "evaluation): more faces, a model that fits new photos better.")
         self.holdout = QDoubleSpinBox()
         self.holdout.setRange(0.0, 0.5)
         self.holdout.setSingleStep(0.05)
@@ -151,6 +170,7 @@ class TrainTab(QWidget):
         pf.addRow("Reference diagonal (px)", self.diagonal)
         pf.addRow("Cascaded fitter stages", self.cascade_stages)
         pf.addRow("Held out for evaluation", self.holdout)
+        pf.addRow(self.use_seed)
         self.train_btn = QPushButton("Train from verified images")
         self.train_btn.clicked.connect(self.start_training)
         self.cancel_btn = QPushButton("Cancel")
@@ -314,10 +334,11 @@ class TrainTab(QWidget):
                           + ("Train to build a model." if self.model is None else
                              f"Model trained on {len(self.trained_items)} images."))
 
-    def params(self):
-        """Keyword arguments for :func:`aam.training.train_aam` from the form."""
+    def params(self, n_seed=0):
+        """Keyword arguments for :func:`aam.training.train_aam` from the form (``n_seed``: seed
+        faces trained on besides the project's images)."""
         scales = SCALE_CHOICES[self.scales.currentText()]
-        n_train = max(len(self.trained_items), 2)
+        n_train = max(len(self.trained_items) + int(n_seed), 2)
         ns = self.n_shape.value()
         na = self.n_app.value()
         # coarser levels get fewer modes (half per halving), never more than the data supports
@@ -340,12 +361,15 @@ class TrainTab(QWidget):
             raise WorkbenchError(f"need at least 3 verified, fully labelled images to train (have {len(items)})")
         train, held = split_holdout(items, self.holdout.value())
         self.trained_items, self.heldout_items = train, held
-        params = self.params()
+        seed = seed_folders(self.project) if self.use_seed.isChecked() else []
+        # listed, not read (a ProjectError names a folder that has gone)
+        params = self.params(n_seed=sum(len(check_seed_folder(f, self.project.template)) for f in seed))
         self.progress.setValue(0)
         self.train_btn.setEnabled(False)
         self.cancel_btn.setEnabled(True)
-        self.info.setText(f"Training on {len(train)} images ({len(held)} held out) ...")
-        t = Task(train_from_items, train, self.project.template, parent=self, **params)
+        self.info.setText(f"Training on {len(train)} images ({len(held)} held out)"
+                          + (f" and the seed data ({len(seed)} folder{'s' * (len(seed) > 1)})" if seed else "") + " ...")
+        t = Task(train_from_items, train, self.project.template, parent=self, seed=seed, **params)
         t.progress.connect(self._progress)
         t.finished.connect(self._trained)
         t.failed.connect(lambda m, tb: (self._idle(), self.report_error("Training failed", m)))
@@ -375,9 +399,12 @@ class TrainTab(QWidget):
             model.provenance["training_folders"] = [{"path": os.path.abspath(self.project.folder),
                                                      "n": len(self.trained_items),
                                                      "held_out": len(self.heldout_items)}]
+            model.provenance["training_folders"] += model.provenance.get("seed_faces", [])
+        n_seed = sum(f["n"] for f in model.provenance.get("seed_faces", []))
         self.set_model(model)
         self.progress.setValue(100)
         self.info.setText(f"Trained on {len(self.trained_items)} images"
+                          + (f" and {n_seed} seed faces" if n_seed else "")
                           + (f"; evaluating on {len(self.heldout_items)} held-out images ..." if self.heldout_items else "."))
         self.status_message.emit("Model trained.")
         self.model_trained.emit(model)

@@ -679,3 +679,38 @@ def _build_photos(folder, manifest, progress):
         proj.set_points(path, shape, status="verified")
     _write_licences(folder, manifest)
     _say(progress, total, total, f"{len(annotated)} annotated and {len(unlabelled)} unlabelled photos")
+
+
+# ------------------------------------------------------------------------------ command line
+def add_parser(subparsers):
+    """Register ``sample`` on an ``argparse`` sub-parsers object (called by :mod:`labeler.cli`).
+
+    ``aam-workbench sample NAME [--n-images N] [--refresh]`` materialises a sample (once) and
+    prints one JSON line: ``name``, ``folder`` (the labelling project), ``images`` (its images
+    folder: with the rendered samples a labelled folder for ``train``, ``evaluate`` and seed data),
+    ``created``, ``seconds``. Progress goes to stderr as ``progress DONE TOTAL MESSAGE`` lines (the
+    GUI's *Seed data: add synthetic faces* runs this command in its own process and reads them).
+    """
+    p = subparsers.add_parser("sample", help="materialise a sample project (rendered or fetched, once) and print "
+                                             "where it is", description=add_parser.__doc__.splitlines()[0])
+    p.add_argument("name", choices=list_samples())
+    p.add_argument("--n-images", type=int, help="rendered images (rendered samples; >= 7)")
+    p.add_argument("--refresh", action="store_true", help="build it again even if cached")
+    p.set_defaults(func=_run_sample)
+    return p
+
+
+def _run_sample(args):
+    import sys
+
+    def progress(done, total, message=""):
+        print(f"progress {int(done)} {int(total)} {message}", file=sys.stderr, flush=True)
+
+    try:
+        s = materialise(args.name, n_images=args.n_images, progress=progress, refresh=args.refresh)
+    except SampleError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    print(json.dumps({"name": s.name, "folder": s.folder, "images": os.path.join(s.folder, "images"),
+                      "created": s.created, "seconds": round(s.seconds, 2)}), flush=True)
+    return 0

@@ -342,3 +342,20 @@ def test_synthetic_faces_are_seed_data_of_other_people(demo_run, temp_cache):
     recipe = dict(M.load_manifest("synthetic-faces")["source"][0], landmarks="fixed")
     with pytest.raises(M.SampleError, match="unknown landmarks 'fixed'"):
         M._People(None, recipe, np.random.default_rng(0))
+
+
+def test_sample_command_prints_where_the_sample_is(demo_run, temp_cache, capsys):
+    """``aam-workbench sample NAME`` materialises (here: finds the demo's cached copy) and prints
+    one JSON line; a bad size is a clear error and exit status 2."""
+    from labeler.cli import main
+
+    assert demo_run[0] == 0
+    assert main(["sample", "synthetic-head", "--n-images", "24"]) == 0
+    out = capsys.readouterr()
+    info = json.loads(out.out.strip().splitlines()[-1])
+    assert info["folder"] == M.sample_folder("synthetic-head", 24) and not info["created"]
+    assert info["images"] == os.path.join(info["folder"], "images") and os.path.isfile(
+        os.path.join(info["images"], "synth_0000.pts"))
+    assert out.err.startswith("progress ")
+    assert main(["sample", "synthetic-faces", "--n-images", "3"]) == 2
+    assert "at least 7" in capsys.readouterr().err

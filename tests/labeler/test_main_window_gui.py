@@ -415,7 +415,7 @@ def test_seed_data_from_the_file_menu_trains_the_project_model(synth_project, ma
     qtbot.waitUntil(lambda: lt.service.model is None and lt.model_label.text() == "none yet", timeout=240000)
 
 
-def test_synthetic_faces_seed_a_new_photo_project(make_window, qtbot, tmp_path, monkeypatch):
+def test_synthetic_faces_seed_a_new_photo_project(make_window, qtbot, tmp_path):
     """File ▸ Seed data: add synthetic faces renders random people in the background (once) and
     seeds the project model with them before any image is labelled; a project with another
     template is told why it cannot use them."""
@@ -425,12 +425,13 @@ def test_synthetic_faces_seed_a_new_photo_project(make_window, qtbot, tmp_path, 
 
     from .conftest import synthetic_face
 
-    real = os.environ.get("AAM_WORKBENCH_CACHE") or os.path.join(
-        os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache"), "aam-workbench")
-    wheel = os.path.join(real, "anny", "anny-0.6.2-py3-none-any.whl")
-    if os.path.isfile(wheel):
-        monkeypatch.setenv("AAM_WORKBENCH_ANNY_WHEEL", wheel)
-    monkeypatch.setenv("AAM_WORKBENCH_CACHE", str(tmp_path / "cache"))
+    import shutil
+
+    from sample_projects.materialise import sample_folder
+
+    # the user's cache (the window's head and LUTs are there), without this size of the sample,
+    # so the rendering runs as on a first use
+    shutil.rmtree(sample_folder("synthetic-faces", 8), ignore_errors=True)
     folder = tmp_path / "photos"
     folder.mkdir()
     for i in range(3):
@@ -441,8 +442,8 @@ def test_synthetic_faces_seed_a_new_photo_project(make_window, qtbot, tmp_path, 
     menu = [a.text() for a in w.menuBar().actions()[0].menu().actions()]
     assert "Seed data: add synthetic faces (rendered here)" in menu
     assert lt.service.model is None
-    task = w.add_synthetic_seed(n_images=8)
-    assert task is not None and "rendering 8 images" in w.statusBar().currentMessage()
+    proc = w.add_synthetic_seed(n_images=8)  # a separate process renders them
+    assert proc is not None and "rendering 8 images" in w.statusBar().currentMessage()
     qtbot.waitUntil(lambda: bool(seed_folders(w.project)), timeout=240000)
     assert not w.errors, w.errors
     (seed,) = seed_folders(w.project)
@@ -450,8 +451,11 @@ def test_synthetic_faces_seed_a_new_photo_project(make_window, qtbot, tmp_path, 
     qtbot.waitUntil(lambda: lt.service.model is not None, timeout=240000)
     assert lt.model_label.text().startswith("trained on 0 verified images and 8 seed faces")
     shot(w, "seed_synthetic_faces.png")
-    # rendered once: a second project gets them at once
+    # rendered once: a second time they are added at once
     assert w.add_synthetic_seed(n_images=8) is None and seed_folders(w.project) == [seed]
+    w.add_synthetic_seed(n_images=3)
+    assert any("at least 7" in m for _, m in w.errors) and seed_folders(w.project) == [seed]
+    w.errors.clear()
     imm = tmp_path / "imm"
     imm.mkdir()
     save_image(str(imm / "face.png"), synthetic_face(seed=5))

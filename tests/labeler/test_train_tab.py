@@ -129,3 +129,43 @@ def test_train_tab_cancel(labelled, qtbot, settings):
     qtbot.waitUntil(lambda: not task.running, timeout=60000)
     assert task.outcome == "cancelled" and tab.model is None
     assert tab.info.text() == "Training cancelled." and tab.train_btn.isEnabled()
+
+
+def test_train_tab_learns_from_the_seed_data_too(labelled, qtbot, settings, tmp_path):
+    """With seed data (File ▸ Seed data) the Train tab trains on it besides the verified images,
+    never holding seed faces out, and says so in the model's provenance; unticked, it does not."""
+    from aam.landmarks import write_pts
+    from labeler.seed_data import set_seed_folders
+
+    seed = tmp_path / "seed"
+    seed.mkdir()
+    for i in range(6):
+        save_image(str(seed / f"s_{i}.png"), synthetic_face(seed=100 + i))
+        write_pts(str(seed / f"s_{i}.pts"), synthetic_shape(IMM73, seed=100 + i))
+    set_seed_folders(labelled, [str(seed)])
+    tab = TrainTab(settings)
+    qtbot.addWidget(tab)
+    tab.set_project(labelled)
+    tab.holdout.setValue(0.25)
+    tab.scales.setCurrentText("1.0")
+    tab.n_shape.setValue(12)
+    tab.n_app.setValue(4)
+    tab.cascade_stages.setValue(0)
+    assert tab.use_seed.isChecked()
+    with qtbot.waitSignal(tab.model_trained, timeout=120000) as blocker:
+        tab.train_btn.click()
+        assert "and the seed data (1 folder)" in tab.info.text()
+    model = blocker.args[0]
+    assert len(tab.trained_items) == 6 and len(tab.heldout_items) == 2
+    assert model.provenance["n_training_images"] == 12
+    assert model.provenance["seed_faces"] == [{"path": str(seed), "n": 6}]
+    assert model.provenance["training_folders"][1] == {"path": str(seed), "n": 6}
+    # the shape modes are capped by every face trained on, not by the project's 6 alone
+    assert model.levels[-1].shape_model.n_components > 5
+    assert "Trained on 6 images and 6 seed faces" in tab.info.text()
+    qtbot.waitUntil(lambda: tab._eval_task is None or not tab._eval_task.running, timeout=120000)
+    tab.use_seed.setChecked(False)
+    with qtbot.waitSignal(tab.model_trained, timeout=120000) as blocker:
+        tab.train_btn.click()
+    assert blocker.args[0].provenance["n_training_images"] == 6 and "seed_faces" not in blocker.args[0].provenance
+    qtbot.waitUntil(lambda: tab._eval_task is None or not tab._eval_task.running, timeout=120000)
