@@ -18,6 +18,7 @@ from aam.errors import WorkbenchError
 from animator.ui.animate_tab import AnimatorTab
 from animator.ui.live_dock import LiveDock
 
+from . import gui_gc
 from .label_tab import LabelTab
 from .project import PROJECT_FILE, Project, ProjectLockedError, ProjectReadOnlyError, _writable_folder
 from .seed_data import seed_folders, set_seed_folders
@@ -96,6 +97,9 @@ class MainWindow(QMainWindow):
         self._boxes = []
         self._synthetic_proc = None  # the rendering of File ▸ Seed data: add synthetic faces
 
+        # before any tab starts a worker thread: a collection there could destroy Qt objects and
+        # deadlock with this thread (labeler.gui_gc)
+        gui_gc.install()
         self.tabs = QTabWidget()
         self.label_tab = LabelTab(self.settings)
         self.label_tab.recovery_policy = "ask"

@@ -20,3 +20,17 @@ def dataset_path(*parts):
 def datasets():
     """The datasets folder, or skip."""
     return dataset_path()
+
+
+@pytest.fixture(autouse=True)
+def _collect_garbage_in_the_main_thread():
+    """Once a main window has switched automatic collection off (labeler.gui_gc: it then runs on
+    the GUI thread's timer, which runs only while a test spins the event loop), collect after
+    each test so a long session does not pile up cyclic garbage."""
+    yield
+    import gc
+    import sys
+
+    mod = sys.modules.get("labeler.gui_gc")
+    if mod is not None and mod.installed():
+        gc.collect()
