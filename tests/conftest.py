@@ -23,14 +23,14 @@ def datasets():
 
 
 @pytest.fixture(autouse=True)
-def _collect_garbage_in_the_main_thread():
-    """Once a main window has switched automatic collection off (labeler.gui_gc: it then runs on
-    the GUI thread's timer, which runs only while a test spins the event loop), collect after
-    each test so a long session does not pile up cyclic garbage."""
+def _automatic_garbage_collection_between_tests():
+    """A main window switches automatic collection off for its process (labeler.gui_gc: it then
+    collects on the GUI thread's timer, which runs only while a test spins the event loop); the
+    next test starts with it on again, as a process without a window has it."""
     yield
     import gc
     import sys
 
     mod = sys.modules.get("labeler.gui_gc")
     if mod is not None and mod.installed():
-        gc.collect()
+        gc.enable()
