@@ -450,7 +450,8 @@ def _build_rendered(folder, manifest, progress):
             tag = dominant_action(w)
             verts = person.blend(w)
             normals, _ = r.update_vertices(verts)
-            zoom = float(rng.uniform(*chin)) / people.chin_per_zoom
+            # a fixed face size draws nothing: the synthetic-head sample keeps its random sequence
+            zoom = (float(rng.uniform(*chin)) if chin[1] > chin[0] else chin[0]) / people.chin_per_zoom
             for _attempt in range(20):  # a pose that keeps every landmark well inside the image
                 yaw = float(rng.uniform(-1, 1) * recipe.get("yaw_deg", 15))
                 pitch = float(rng.uniform(-1, 1) * recipe.get("pitch_deg", 15))
