@@ -443,15 +443,20 @@ class MainWindow(QMainWindow):
         proc.setArguments(["-m", "labeler.cli", "sample", "synthetic-faces"]
                           + (["--n-images", str(int(n_images))] if n_images else []))
         project = self.project
-        err = []
+        err, pending = [], [""]
 
         def read_progress():
-            for line in bytes(proc.readAllStandardError()).decode("utf-8", "replace").splitlines():
+            # whole lines only: a report may arrive split over two reads
+            text = pending[0] + bytes(proc.readAllStandardError()).decode("utf-8", "replace")
+            *lines, pending[0] = text.split("\n")
+            if proc.state() == QProcess.NotRunning and pending[0]:
+                lines, pending[0] = lines + [pending[0]], ""
+            for line in lines:
                 parts = line.split(" ", 3)
                 if parts[0] == "progress" and len(parts) >= 3 and parts[1].isdigit() and parts[2].isdigit():
                     pct = 100 * int(parts[1]) // max(int(parts[2]), 1)
                     self.show_status(f"Synthetic faces: {parts[3] if len(parts) > 3 else ''} ({pct}%)")
-                else:
+                elif line.strip():
                     err.append(line)
 
         def finished(code, _status):
