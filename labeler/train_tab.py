@@ -58,17 +58,20 @@ def train_from_items(items, template, progress=None, seed=(), **params):
     Returns
     -------
     aam.model.AAM
-        Its ``provenance["seed_faces"]`` counts the seed faces per folder (when there were any).
+        Its ``provenance["seed_faces"]`` counts the seed faces per folder (when there were any),
+        with ``left_out``: annotations that could not be read.
     """
     paths = [os.fspath(p) for p, _ in items]
     shapes = [s for _, s in items]
     counts = []
     for folder in seed:
-        # a file that cannot be read is left out (the Label tab lists them when it reads the seed)
-        sp, ss = load_seed_items([folder], template, log=lambda _m: None)
+        # a file that cannot be read is left out and counted (the Label tab names them when it
+        # reads the seed)
+        skipped = []
+        sp, ss = load_seed_items([folder], template, log=skipped.append)
         paths += sp
         shapes += ss
-        counts.append({"path": os.path.abspath(folder), "n": len(sp)})
+        counts.append({"path": os.path.abspath(folder), "n": len(sp)} | ({"left_out": len(skipped)} if skipped else {}))
     model = train_aam(paths, shapes, template, progress=progress, **params)
     if counts:
         model.provenance["seed_faces"] = counts
@@ -401,10 +404,12 @@ class TrainTab(QWidget):
                                                      "held_out": len(self.heldout_items)}]
             model.provenance["training_folders"] += model.provenance.get("seed_faces", [])
         n_seed = sum(f["n"] for f in model.provenance.get("seed_faces", []))
+        left_out = sum(f.get("left_out", 0) for f in model.provenance.get("seed_faces", []))
         self.set_model(model)
         self.progress.setValue(100)
         self.info.setText(f"Trained on {len(self.trained_items)} images"
                           + (f" and {n_seed} seed faces" if n_seed else "")
+                          + (f" ({left_out} unreadable seed annotations left out)" if left_out else "")
                           + (f"; evaluating on {len(self.heldout_items)} held-out images ..." if self.heldout_items else "."))
         self.status_message.emit("Model trained.")
         self.model_trained.emit(model)

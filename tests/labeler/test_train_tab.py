@@ -142,6 +142,8 @@ def test_train_tab_learns_from_the_seed_data_too(labelled, qtbot, settings, tmp_
     for i in range(6):
         save_image(str(seed / f"s_{i}.png"), synthetic_face(seed=100 + i))
         write_pts(str(seed / f"s_{i}.pts"), synthetic_shape(IMM73, seed=100 + i))
+    save_image(str(seed / "s_9.png"), synthetic_face(seed=109))
+    (seed / "s_9.pts").write_text("version: 1\nn_points: 73\n{\n1 2\n}\n")  # truncated: left out, counted
     set_seed_folders(labelled, [str(seed)])
     tab = TrainTab(settings)
     qtbot.addWidget(tab)
@@ -158,11 +160,11 @@ def test_train_tab_learns_from_the_seed_data_too(labelled, qtbot, settings, tmp_
     model = blocker.args[0]
     assert len(tab.trained_items) == 6 and len(tab.heldout_items) == 2
     assert model.provenance["n_training_images"] == 12
-    assert model.provenance["seed_faces"] == [{"path": str(seed), "n": 6}]
-    assert model.provenance["training_folders"][1] == {"path": str(seed), "n": 6}
+    assert model.provenance["seed_faces"] == [{"path": str(seed), "n": 6, "left_out": 1}]
+    assert model.provenance["training_folders"][1] == {"path": str(seed), "n": 6, "left_out": 1}
     # the shape modes are capped by every face trained on, not by the project's 6 alone
     assert model.levels[-1].shape_model.n_components > 5
-    assert "Trained on 6 images and 6 seed faces" in tab.info.text()
+    assert "Trained on 6 images and 6 seed faces (1 unreadable seed annotations left out)" in tab.info.text()
     qtbot.waitUntil(lambda: tab._eval_task is None or not tab._eval_task.running, timeout=120000)
     tab.use_seed.setChecked(False)
     with qtbot.waitSignal(tab.model_trained, timeout=120000) as blocker:
