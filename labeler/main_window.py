@@ -466,7 +466,12 @@ class MainWindow(QMainWindow):
                 self.show_error("Cannot make the synthetic faces",
                                 "\n".join(err[-8:]) or f"the rendering process ended with status {code}")
                 return
-            self._synthetic_seed_ready(json.loads(out[-1])["images"], project)
+            try:
+                folder = json.loads(out[-1])["images"]
+            except (ValueError, KeyError, TypeError):
+                self.show_error("Cannot make the synthetic faces", f"unexpected answer from the rendering process: {out[-1][:200]}")
+                return
+            self._synthetic_seed_ready(folder, project)
 
         proc.readyReadStandardError.connect(read_progress)
         proc.finished.connect(finished)
