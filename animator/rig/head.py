@@ -284,6 +284,17 @@ def _read_member(zf, name, path):
     return data.decode("utf-8", errors="replace")
 
 
+def skin_box_centre(skin_vertices):
+    """Centre of the skin's bounding box, on the midline (x = 0): the default head's origin.
+
+    The MakeHuman mesh is symmetric about x = 0, so the midline stays exact.
+    """
+    v = np.asarray(skin_vertices, dtype=np.float64)
+    c = (v.min(axis=0) + v.max(axis=0)) / 2
+    c[0] = 0.0
+    return c
+
+
 def convert_anny_head(wheel_path, progress=None):
     """Build the default :class:`HeadMesh` from the anny wheel (see the module docstring).
 
@@ -339,9 +350,7 @@ def convert_anny_head(wheel_path, progress=None):
     faces = cap_boundary_loops(faces, len(index), boundary_loops(skin_faces, len(index)))
 
     # centimetres, origin at the centre of the head's (skin) bounding box
-    skin = V0[index][part[index] == 0]
-    centre = (skin.min(0) + skin.max(0)) / 2
-    centre[0] = 0.0  # the mesh is symmetric about x = 0; keep the midline exact
+    centre = skin_box_centre(V0[index][part[index] == 0])
     T = np.eye(4)
     T[:3, :3] *= ANNY_SCALE
     T[:3, 3] = -ANNY_SCALE * centre

@@ -27,6 +27,7 @@ import zipfile
 import numpy as np
 
 from aam.errors import MeshError, file_error
+from animator.rig.head import skin_box_centre
 from animator.rig.obj_io import read_target
 
 MACRO_DIR = "anny/data/mpfb2/targets/macrodetails/"
@@ -162,12 +163,7 @@ def random_identity(targets, rng, modifier_probability=0.35, modifier_weight=(0.
     # centre (of its skin's bounding box, on the midline) where the default head has it
     verts = head.vertices + off
     skin = head.parts == 0 if head.parts is not None else np.ones(len(verts), dtype=bool)
-
-    def centre(v):
-        c = (v[skin].min(axis=0) + v[skin].max(axis=0)) / 2
-        c[0] = 0.0
-        return c
-    verts -= centre(verts) - centre(head.vertices)
+    verts -= skin_box_centre(verts[skin]) - skin_box_centre(head.vertices[skin])
     drawn = {"ethnicity": dict(zip(ETHNICITIES, np.round(eth, 4).tolist())), "male": round(male, 4),
              "old": round(old, 4), "modifiers": used}
     return dataclasses.replace(head, vertices=verts, name=f"{head.name}, random identity"), drawn
