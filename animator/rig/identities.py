@@ -91,7 +91,8 @@ class IdentityTargets:
         if missing or not self.pairs:
             raise file_error(MeshError, wheel_path, f"wheel lacks the MakeHuman targets (e.g. {(missing or ['face modifiers'])[0]})")
         # base-mesh vertex id -> head vertex, and the scale from MakeHuman units to head units
-        self._row = {int(s): k for k, s in enumerate(head.source_index)}
+        self._row = np.full(int(np.max(head.source_index)) + 1, -1, dtype=np.int64)
+        self._row[head.source_index] = np.arange(len(head.source_index))
         self._scale = float(head.transform[0, 0])
         self._cache = {}
 
@@ -112,10 +113,11 @@ class IdentityTargets:
                 raise file_error(MeshError, self.wheel_path, f"{member} unpacks to over {MAX_TARGET_BYTES} bytes")
             idx, d = read_target(path=f"{self.wheel_path}!{member}", text=text)
             off = np.zeros_like(self.head.vertices)
-            for i, delta in zip(idx, d):
-                k = self._row.get(int(i))
-                if k is not None:  # vertices of the body below the head's cut are not kept
-                    off[k] = delta
+            rows = np.full(len(idx), -1, dtype=np.int64)
+            inside = idx < len(self._row)
+            rows[inside] = self._row[idx[inside]]
+            kept = rows >= 0  # vertices of the body below the head's cut are not kept
+            off[rows[kept]] = d[kept]
             self._cache[name] = off * self._scale
         return self._cache[name]
 
