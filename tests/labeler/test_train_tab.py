@@ -115,14 +115,20 @@ def test_train_tab_trains_from_paths(labelled, spy, qtbot, settings, tmp_path):
     tab.grab().save(str(tmp_path / "train_tab_trained.png"))
 
 
-def test_train_tab_cancel(labelled, qtbot, settings):
+def _small_tab(settings, qtbot, project, holdout=0.0, n_shape=3):
+    """A Train tab on ``project`` with a one-scale, few-mode form (quick to train)."""
     tab = TrainTab(settings)
     qtbot.addWidget(tab)
-    tab.set_project(labelled)
-    tab.holdout.setValue(0.0)
+    tab.set_project(project)
+    tab.holdout.setValue(holdout)
     tab.scales.setCurrentText("1.0")
-    tab.n_shape.setValue(3)
+    tab.n_shape.setValue(n_shape)
     tab.n_app.setValue(4)
+    return tab
+
+
+def test_train_tab_cancel(labelled, qtbot, settings):
+    tab = _small_tab(settings, qtbot, labelled)
     tab.train_btn.click()
     task = tab._task
     tab.cancel()
@@ -145,13 +151,7 @@ def test_train_tab_learns_from_the_seed_data_too(labelled, qtbot, settings, tmp_
     save_image(str(seed / "s_9.png"), synthetic_face(seed=109))
     (seed / "s_9.pts").write_text("version: 1\nn_points: 73\n{\n1 2\n}\n")  # truncated: left out, counted
     set_seed_folders(labelled, [str(seed)])
-    tab = TrainTab(settings)
-    qtbot.addWidget(tab)
-    tab.set_project(labelled)
-    tab.holdout.setValue(0.25)
-    tab.scales.setCurrentText("1.0")
-    tab.n_shape.setValue(12)
-    tab.n_app.setValue(4)
+    tab = _small_tab(settings, qtbot, labelled, holdout=0.25, n_shape=12)
     tab.cascade_stages.setValue(0)
     assert tab.use_seed.isChecked()
     with qtbot.waitSignal(tab.model_trained, timeout=120000) as blocker:
