@@ -7,6 +7,10 @@ That venv (``dlib-bin``, ``face-recognition-models``, numpy) is built by
 through ``importlib.util.find_spec(...).submodule_search_locations`` without importing it.
 
     python _dlib_landmarks_worker.py --task TASK.json --out RESULT.json [--calib 200] [--rows hog,start_box]
+                                     [--predictor MODEL.dat]
+
+``--predictor`` replaces the shipped model by another ERT model of 68 points (e.g. one trained by
+``_dlib_train_worker.py`` on the same photos as ours, :func:`benchmarks.from_detector.retrained_dlib`).
 
 Two rows (``--rows`` picks; ``hog`` alone needs no training images and no ``init`` start shapes),
 both on the full (uncropped) RGB test image:
@@ -116,6 +120,7 @@ def main(argv=None):
                     help="training images used to relate detector boxes to landmark boxes")
     ap.add_argument("--upsample", type=int, default=1)
     ap.add_argument("--rows", default="hog,start_box", help="which rows to measure (hog, start_box)")
+    ap.add_argument("--predictor", default=None, help="an ERT model file instead of the shipped 68-point one")
     args = ap.parse_args(argv)
     want = {r for r in args.rows.split(",") if r}
     if not want or want - {"hog", "start_box"}:
@@ -124,7 +129,8 @@ def main(argv=None):
         task = json.load(f)
     machine = common.machine_info()
     detector = dlib.get_frontal_face_detector()
-    predictor = dlib.shape_predictor(predictor_path())
+    model_path = args.predictor or predictor_path()
+    predictor = dlib.shape_predictor(model_path)
 
     # detector box vs. annotated box on training images, for the start-shape row
     rels = []
@@ -185,7 +191,7 @@ def main(argv=None):
                                  shapes=[s.tolist() for s in box_shapes])
     result = {"side": "dlib", "dlib": dlib.__version__, "machine": machine,
               "machine_end": common.machine_info(),
-              "predictor": os.path.basename(predictor_path()), "upsample": args.upsample,
+              "predictor": os.path.basename(model_path), "upsample": args.upsample,
               "configs": rows}
     tmp = args.out + ".tmp"
     with open(tmp, "w") as f:

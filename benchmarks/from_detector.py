@@ -43,6 +43,7 @@ from benchmarks import common
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 DLIB_WORKER = os.path.join(HERE, "_dlib_landmarks_worker.py")
+DLIB_TRAIN_WORKER = os.path.join(HERE, "_dlib_train_worker.py")
 ROW_KEYS = ("n", "n_missed", "nme_mean", "nme_median", "auc_0.08", "failure_rate_0.08", "auc_0.08_found",
             "failure_rate_0.08_found", "fit_ms_median", "detect_ms_median")
 
@@ -124,8 +125,11 @@ def run_ours(model, test_dir, fitter, limit, start_scales=None, detector_setting
     return row, details
 
 
-def run_dlib(items, timeout):
-    """dlib's HOG detector + ERT on ``items`` (dicts with ``image`` and ``gt``), in its venv."""
+def run_dlib(items, timeout, predictor=None):
+    """dlib's HOG detector + ERT on ``items`` (dicts with ``image`` and ``gt``), in its venv.
+
+    ``predictor``: an ERT model file instead of the shipped one (:func:`retrained_dlib`).
+    """
     from benchmarks.peers import ensure_venv, run_in_venv
     from benchmarks.vs_menpofit import DLIB_REQS, VENV_NAMES
 
@@ -135,9 +139,69 @@ def run_dlib(items, timeout):
         tp, op = os.path.join(tmp, "task.json"), os.path.join(tmp, "out.json")
         with open(tp, "w") as f:
             json.dump(task, f)
-        run_in_venv(py, DLIB_WORKER, ["--task", tp, "--out", op, "--rows", "hog"], timeout=timeout)
+        run_in_venv(py, DLIB_WORKER, ["--task", tp, "--out", op, "--rows", "hog"]
+                    + (["--predictor", predictor] if predictor else []), timeout=timeout)
         with open(op) as f:
             return json.load(f)
+
+
+def retrained_dlib(folders, timeout=7200):
+    """dlib's ERT trained on the labelled photos of ``folders`` (``_dlib_train_worker.py``).
+
+    The shipped predictor learnt from about three times as many faces as the shared data hold; a
+    model of the same method trained the same way (its detector's boxes, mirrored copies, its
+    default = Kazemi's options) on the photos our model learnt from compares the methods on equal
+    data. Trained once (about 8 minutes for LFPW train's 805 photos on two cores) and cached
+    under the peers' cache by the photos, their points, the worker and dlib's version.
+
+    Returns
+    -------
+    (str, dict)
+        The model file and the training report (faces used, missed, seconds).
+    """
+    from PIL import Image
+
+    from aam.dataset import find_labelled_images
+    from aam.templates import IBUG68
+    from animator.cache import file_sha256, user_cache_dir
+    from benchmarks.peers import ensure_venv, run_in_venv
+    from benchmarks.vs_menpofit import DLIB_REQS, VENV_NAMES
+
+    train = []
+    for folder in folders:
+        for it in find_labelled_images(folder):
+            gt = np.round(np.asarray(it.load_shape(68), dtype=np.float64), 3)
+            with Image.open(it.image_path) as im:
+                width = im.size[0]
+            train.append({"image": os.path.abspath(it.image_path), "width": width, "gt": gt.tolist(),
+                          "gt_mirrored": IBUG68.flip_shape(gt, width).tolist()})
+    if not train:
+        raise ValueError(f"no labelled images in {', '.join(folders)}")
+    task = {"train": train}
+    # keyed like the other peers' caches (benchmarks.vs_menpofit.peer_cache_path): photos by name
+    # and points, so another checkout of the same data finds the model
+    key = common.settings_hash({
+        "peer": "dlib-retrained", "reqs": DLIB_REQS,
+        "worker_sha": [file_sha256(DLIB_TRAIN_WORKER), file_sha256(DLIB_WORKER)],
+        "inputs": common.settings_hash([(os.path.basename(t["image"]), t["gt"]) for t in train])})
+    folder = user_cache_dir("peers", "dlib-retrained")
+    model, report_path = (os.path.join(folder, f"{key}{ext}") for ext in (".dat", ".json"))
+    if os.path.exists(model) and os.path.exists(report_path):
+        with open(report_path) as f:
+            return model, json.load(f)
+    py = ensure_venv(VENV_NAMES["dlib"], DLIB_REQS)
+    log(f"training dlib's ERT on {len(train)} photos of {', '.join(folders)} (cached afterwards)")
+    with tempfile.TemporaryDirectory() as tmp:
+        tp = os.path.join(tmp, "task.json")
+        with open(tp, "w") as f:
+            json.dump(task, f)
+        report = run_in_venv(py, DLIB_TRAIN_WORKER, ["--task", tp, "--out", model], timeout=timeout)
+    report["folders"] = [os.path.abspath(f) for f in folders]
+    report["n_photos"] = len(train)
+    with open(report_path + ".partial", "w") as f:
+        json.dump(report, f)
+    os.replace(report_path + ".partial", report_path)
+    return model, report
 
 
 def worst_images(details, gts, template, n=12):

@@ -17,7 +17,13 @@ its ``actions``: the six bounded action weights), from three sets of 68 landmark
   them (side ``animate``; it takes the best-scored face, not the annotated one, and is left out
   of the common images, which stay those of the detector-based sides below);
 * dlib: its HOG detector and 68-point predictor (:func:`benchmarks.from_detector.run_dlib`, its
-  venv, the same run).
+  venv, the same run);
+* with ``--dlib-same-data``: dlib's method trained on the photos our model learnt from (its
+  provenance's ``training_folders``; :func:`benchmarks.from_detector.retrained_dlib`: its ERT
+  trainer, its detector's boxes, mirrored copies, its default options), then its detector and
+  that predictor (side ``dlib_same_data_detect``, scored on the same common images but not
+  shaping them). The shipped predictor learnt from about three times as many faces as the shared
+  data hold; this side compares the methods on equal data (``ours_vs_dlib_same_data_mae_ratio``).
 
 ``mae`` is the mean absolute difference of the six action weights from the annotation's, over
 the images where every detector-based side found the face (``n_common``; each side's misses are
@@ -114,13 +120,15 @@ def main(argv=None):
     ap.add_argument("--no-dlib", action="store_true")
     ap.add_argument("--animate-fitter", default=None,
                     help="run the animate command's chain with this --fitter (default: the command's default)")
+    ap.add_argument("--dlib-same-data", action="store_true",
+                    help="also train dlib's ERT on the model's training folders and score it (cached)")
     ap.add_argument("--blas-threads", type=int, default=1)
     args = ap.parse_args(argv)
     common.pin_blas_threads("benchmarks.weights_photos", args.blas_threads, argv)
 
     from aam.dataset import find_labelled_images
     from animator.rig.actions import EXPRESSIVE_ACTIONS
-    from benchmarks.from_detector import run_dlib, run_ours, trained_on
+    from benchmarks.from_detector import retrained_dlib, run_dlib, run_ours, trained_on
     from labeler.cli import evaluate
 
     model = common.load_ibug68_model(args.model, "the default rig database has")
@@ -128,6 +136,15 @@ def main(argv=None):
              for it in find_labelled_images(args.test)[:args.limit]]
     gts = [it["gt"] for it in items]
     held = trained_on(model, args.test)
+    same_data = None
+    if args.dlib_same_data:
+        folders = model.provenance.get("training_folders")
+        if not folders:
+            ap.error(f"--dlib-same-data: {args.model} does not record its training folders")
+        same_data = retrained_dlib([f["path"] for f in folders])
+        if same_data[1]["n_photos"] != sum(int(f.get("n", 0)) for f in folders):
+            log(f"warning: the model learnt from {sum(int(f.get('n', 0)) for f in folders)} faces of those "
+                f"folders, dlib from all {same_data[1]['n_photos']}")
     if held:
         log(f"warning: {args.test} is one of the model's training folders: this measures training error")
     solver = animate_solver()
@@ -156,8 +173,12 @@ def main(argv=None):
         dl = run_dlib(items, 3600)["configs"]["hog"]
         sides["dlib_detect"] = [None if s is None else np.asarray(s) for s in dl["shapes"]]
         errors["dlib_detect"] = common.errors_of(sides["dlib_detect"], gts)
+    if same_data is not None:
+        dl = run_dlib(items, 3600, predictor=same_data[0])["configs"]["hog"]
+        sides["dlib_same_data_detect"] = [None if s is None else np.asarray(s) for s in dl["shapes"]]
+        errors["dlib_same_data_detect"] = common.errors_of(sides["dlib_same_data_detect"], gts)
     weights = {k: solve_all(solver, v) for k, v in sides.items()}
-    detect_sides = [k for k in weights if k.endswith("_detect")]
+    detect_sides = [k for k in weights if k.endswith("_detect") and k != "dlib_same_data_detect"]
     common_mask = np.all([np.all(np.isfinite(weights[k]), axis=1) for k in detect_sides], axis=0)
     result = {"benchmark": "weights_photos", "test": os.path.abspath(args.test), "n_test": len(items),
               "model": os.path.abspath(args.model), "fitter": row["fitter"], "animate_fitter": animate_fitter,
@@ -173,6 +194,10 @@ def main(argv=None):
         ours, theirs = result["sides"]["ours_detect"]["mae"], result["sides"]["dlib_detect"]["mae"]
         result["ours_vs_dlib_mae_ratio"] = ours / theirs if theirs > 0 else float("nan")
         result["ours_at_or_below_dlib"] = bool(ours <= theirs)
+    if same_data is not None:
+        theirs = result["sides"]["dlib_same_data_detect"]["mae"]
+        result["dlib_same_data"] = same_data[1]
+        result["ours_vs_dlib_same_data_mae_ratio"] = result["sides"]["ours_detect"]["mae"] / theirs
     print(json.dumps(common.rounded(result)))
 
 
