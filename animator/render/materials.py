@@ -19,8 +19,9 @@ Where the values come from
   neutral mesh, so they move with the brow-raise blendshapes as the skin does.
 * Hair (optional, on by default) colours the scalp above a hairline that follows the head.
 * Ambient occlusion per vertex (:func:`animator.render.occlusion.vertex_occlusion`, the mean of
-  the neutral and an open-mouth pose, cached) darkens the ambient light in eye sockets,
-  nostrils, the mouth and on the teeth behind the lips.
+  the neutral and an open-mouth pose, cached; the teeth and tongue, seen only between parted
+  lips, take the open pose's) darkens the ambient light in eye sockets, nostrils, the mouth and
+  on the teeth behind the lips.
 * Eyes are shaded procedurally (``MATERIAL_KIND 1`` in ``shaders/skin.frag``): iris and pupil
   are discs on the eyeball's sphere around its gaze (+z), so only the eyeball centres and
   radius are stored (a sphere fit per eye).
@@ -475,7 +476,7 @@ def head_materials(head, tone=DEFAULT_TONE, iris=DEFAULT_IRIS, hair=DEFAULT_HAIR
             params[:, 2] *= 1.0 - 0.5 * h
     # the other parts
     lin[kind == KIND_EYE] = srgb_to_linear(np.array([0.90, 0.87, 0.83]))
-    lin[part_mask("teeth")] = srgb_to_linear(np.array([0.86, 0.82, 0.72]))
+    lin[part_mask("teeth")] = srgb_to_linear(np.array([0.90, 0.88, 0.82]))  # enamel: ivory, not yellow (in shade that read olive)
     params[part_mask("teeth")] = (0.0, 0.25, 0.9, 0.0)
     lin[part_mask("tongue")] = srgb_to_linear(np.array([0.66, 0.30, 0.30]))
     params[part_mask("tongue")] = (0.0, 0.5, 0.7, 0.0)
@@ -488,7 +489,13 @@ def head_materials(head, tone=DEFAULT_TONE, iris=DEFAULT_IRIS, hair=DEFAULT_HAIR
             w = np.zeros(len(head.actions))
             w[tuple(head.actions).index("mouth_opened")] = 0.7
             poses.append(head.blend(w))
-        ao = np.mean([vertex_occlusion(p, head.faces, head.normals(p)) for p in poses], axis=0)
+        per_pose = [vertex_occlusion(p, head.faces, head.normals(p)) for p in poses]
+        ao = np.mean(per_pose, axis=0)
+        if len(per_pose) > 1:
+            # teeth and tongue are seen only between parted lips: they take the open mouth's
+            # visibility (the closed mouth's, near 0, made the teeth olive-grey in every opening)
+            inside = part_mask("teeth") | part_mask("tongue")
+            ao[inside] = per_pose[1][inside]
     elif occlusion is False:
         ao = np.ones(V)
     else:

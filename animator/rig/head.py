@@ -57,6 +57,13 @@ ANNY_HELPER_PARTS = {
     "tongue": ("helper-tongue",),
 }
 PART_NAMES = ("skin", "eye", "eyelash", "teeth", "tongue")
+#: Move of the helper upper teeth (cm: x, y up, z forward). MakeHuman puts their edge 0.1 cm
+#: below the upper lip's inner edge but 0.8 cm behind it, so from a camera at eye height the lip
+#: hides them and an opening mouth shows a dark gap under the upper lip; in adults a few
+#: millimetres of the upper incisors show below a relaxed upper lip. Moved down and forward by
+#: this, about 3 mm of them show from the front once the lips part; the closed lips still cover
+#: them (the lower teeth move with the jaw and are left where they are).
+UPPER_TEETH_SHIFT = (0.0, -0.3, 0.15)
 
 
 @dataclass(eq=False)
@@ -299,7 +306,8 @@ def convert_anny_head(wheel_path, progress=None):
     """Build the default :class:`HeadMesh` from the anny wheel (see the module docstring).
 
     Keeps the body vertices above :data:`ANNY_HEAD_MIN_Y` plus eyes, lashes, teeth and tongue,
-    triangulates the quads, caps the neck cut, converts to centimetres centred on the head, and turns the face
+    triangulates the quads, caps the neck cut, converts to centimetres centred on the head, moves the
+    upper teeth by :data:`UPPER_TEETH_SHIFT`, and turns the face
     units into the six action deltas with :data:`animator.rig.actions.ANNY_TARGETS`. The *Left
     face units move vertices at x > 0, which is the subject's left (+z faces the viewer, so the
     subject's left is the viewer's right): ``left_eye_closed`` <- ``eyeBlinkLeft``.
@@ -355,6 +363,7 @@ def convert_anny_head(wheel_path, progress=None):
     T[:3, :3] *= ANNY_SCALE
     T[:3, 3] = -ANNY_SCALE * centre
     verts = (V0[index] - centre) * ANNY_SCALE
+    verts[np.isin(index, group_ids("helper-upper-teeth"))] += UPPER_TEETH_SHIFT
 
     remap = np.full(len(V0), -1, dtype=np.int64)
     remap[index] = np.arange(len(index))
@@ -387,7 +396,8 @@ def _conversion_fingerprint():
 
     from animator.rig.lashes import MARGIN_BAND
 
-    recipe = json.dumps([HEAD_FORMAT_VERSION, "neck capped", ["lashes follow the lids", MARGIN_BAND, "about the fitted eyeball spheres"], ANNY_WHEEL_SHA256, ANNY_SCALE, ANNY_HEAD_MIN_Y, ANNY_HELPER_PARTS,
+    recipe = json.dumps([HEAD_FORMAT_VERSION, "neck capped", ["lashes follow the lids", MARGIN_BAND, "about the fitted eyeball spheres"],
+                         ["upper teeth moved", UPPER_TEETH_SHIFT], ANNY_WHEEL_SHA256, ANNY_SCALE, ANNY_HEAD_MIN_Y, ANNY_HELPER_PARTS,
                          {k: list(v) for k, v in ANNY_TARGETS.items()}, list(ANNY_LANDMARK_SOURCE_VERTICES)],
                         sort_keys=True)
     return hashlib.sha256(recipe.encode()).hexdigest()[:12]

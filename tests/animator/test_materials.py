@@ -273,6 +273,35 @@ def test_lashes_line_the_open_lid_and_the_closed_eyes_closure(gl_ctx, head):
     assert darker[1.0] > 45, darker        # closed: strokes along the closure line (36 with the former 0.22-radius fade)
 
 
+def test_upper_teeth_show_once_the_lips_part(gl_ctx, head):
+    """Just above the upper incisors' edge a frontal render shows the lip while the mouth is
+    closed and the teeth (bright, nearly neutral) once it opens a little: MakeHuman's helper teeth
+    sat hidden behind the upper lip at every opening (``UPPER_TEETH_SHIFT``)."""
+    r = _renderer(gl_ctx, head)
+    opened = list(head.actions).index("mouth_opened")
+    teeth = head.parts == head.part_names.index("teeth")
+    upper = teeth & (np.linalg.norm(head.deltas[opened], axis=1) < 1e-9)   # they do not move with the jaw
+    v = head.vertices
+    mid = np.flatnonzero(upper & (np.abs(v[:, 0]) < 0.4))
+    edge = mid[np.argmin(v[mid, 1])]                    # the middle incisors' edge
+    kw = dict(zoom=1.6, light_dir=(0.0, 0.3, 1.0))
+    w = np.zeros(len(head.actions))
+    seen = {}
+    for amount in (0.0, 0.15, 0.3):
+        w[opened] = amount
+        pose = head.blend(w)
+        r.update_vertices(pose)
+        img = r.render(background=(0, 0, 0), **kw).astype(float)
+        y, x = _visible_pixel(r, pose[edge] + [0.0, 0.1, 0.0], dict(zoom=kw["zoom"]))
+        seen[amount] = img[y - 1:y + 2, x - 1:x + 2].reshape(-1, 3).mean(axis=0)
+    r.release()
+    lip = seen[0.0]
+    assert lip[0] > lip[2] + 60, seen                     # closed: the red of the lip
+    for amount in (0.15, 0.3):
+        c = seen[amount]
+        assert c.mean() > 170 and c.max() - c.min() < 40, seen   # parted: the teeth
+
+
 def test_classic_look_is_the_old_renderer(gl_ctx, head):
     """The 'before' of benchmarks.realism: no materials, shadows, SH or tone curve in the program."""
     from animator.render.renderer import HeadRenderer, part_colors
