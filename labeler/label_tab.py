@@ -423,6 +423,7 @@ class LabelTab(QWidget):
             if t is not None and t.running:
                 t.cancel()
                 t.wait(5000)
+        self._retrain_after = False  # a seed change of this project, not of the next one
         for doc, stack in self.docs.values():
             self.undo_group.removeStack(stack)
             stack.blockSignals(True)
@@ -1132,9 +1133,18 @@ class LabelTab(QWidget):
         t.progress.connect(lambda d, tot, m: self.model_label.setText(f"training on {what} ... {100 * d // max(tot, 1)}%"))
         t.finished.connect(lambda model, n=len(items): self._model_ready(model, n))
         t.failed.connect(lambda m, tb: (self.model_label.setText("training failed"), self.report_error("Project model training failed", m)))
+        t.ended.connect(self._training_ended)
         self._train_task = t.start()
         self.model_label.setText(f"training on {what} ...")
         return True
+
+    def _training_ended(self):
+        """The training's thread is over, whatever its outcome: a seed change made while it ran is
+        acted on now. (Not on ``finished``: the task still counts as running until its thread has
+        ended, and a retrain asked for in between was put off again and then never made.)"""
+        if self._retrain_after:
+            self._retrain_after = False
+            self.seed_data_changed()
 
     def _model_ready(self, model, n):
         self.service.set_model(model, n)
@@ -1142,9 +1152,6 @@ class LabelTab(QWidget):
         self.model_label.setText(f"trained on {n} verified images{seed}; placements are refined by fitting it")
         self.status_message.emit(f"Project model trained on {n} images{seed}: new placements use it.")
         self.project_model_changed.emit(model)
-        if self._retrain_after:
-            self._retrain_after = False
-            QTimer.singleShot(0, self.seed_data_changed)  # the seed changed during this training
 
     def _load_seed(self):
         """Read the project's seed data (:mod:`labeler.seed_data`); a problem is shown and the project

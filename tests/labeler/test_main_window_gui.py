@@ -415,6 +415,40 @@ def test_seed_data_from_the_file_menu_trains_the_project_model(synth_project, ma
     qtbot.waitUntil(lambda: lt.service.model is None and lt.model_label.text() == "none yet", timeout=240000)
 
 
+def test_seed_data_cleared_during_a_training_drops_its_model_when_that_training_ends(
+        synth_project, make_window, qtbot, tmp_path, monkeypatch):
+    """Seed data cleared while the project model trains on it: the training's model must not stay
+    once its thread has ended. (The retrain was asked for on the training's result, while the task
+    still counted as running, so it was put off again and never made; a full test run hit it.)"""
+    import shutil
+    import threading
+
+    from labeler import label_tab as label_tab_module
+    from tests.conftest import dataset_path
+
+    src = dataset_path("imm_frontal")
+    seed = tmp_path / "imm_seed"
+    seed.mkdir()
+    for n in sorted(n for n in os.listdir(src) if n.endswith(".jpg"))[:6]:
+        shutil.copy(os.path.join(src, n), seed / n)
+        shutil.copy(os.path.join(src, n[:-4] + ".asf"), seed / (n[:-4] + ".asf"))
+    gate = threading.Event()
+    train = label_tab_module._train_from_paths
+
+    def held_training(*args, **kwargs):  # the real training, started only when the test says so
+        gate.wait(60)
+        return train(*args, **kwargs)
+    monkeypatch.setattr(label_tab_module, "_train_from_paths", held_training)
+    w = make_window(synth_project.folder, auto_train=True)
+    lt = w.label_tab
+    w.add_seed_folder(str(seed))
+    assert lt._train_task is not None and lt._train_task.running
+    w.clear_seed_data()                          # while the seed's training runs
+    gate.set()
+    qtbot.waitUntil(lambda: not lt._train_task.running, timeout=120000)
+    qtbot.waitUntil(lambda: lt.service.model is None and lt.model_label.text() == "none yet", timeout=10000)
+
+
 def test_synthetic_faces_seed_a_new_photo_project(make_window, qtbot, tmp_path):
     """File ▸ Seed data: add synthetic faces renders random people in the background (once) and
     seeds the project model with them before any image is labelled; a project with another
