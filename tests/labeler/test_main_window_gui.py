@@ -379,21 +379,28 @@ def test_file_menu_exports_the_animation(synth_project, make_window):
     assert actions["Export animation…"] is win.animator_tab.export_action
 
 
-def test_seed_data_from_the_file_menu_trains_the_project_model(synth_project, make_window, qtbot, tmp_path):
-    """File ▸ Seed data: a labelled folder (IMM faces) gives the project a model before any image
-    is verified; the Label tab says what it was trained on; an unusable folder is reported and
-    changes nothing; clearing goes back to the project's own images."""
+def _imm_seed_folder(tmp_path, n):
+    """A folder of the first ``n`` IMM frontal faces with their .asf points (skips without the data)."""
     import shutil
 
-    from labeler.seed_data import seed_folders
     from tests.conftest import dataset_path
 
     src = dataset_path("imm_frontal")
     seed = tmp_path / "imm_seed"
     seed.mkdir()
-    for n in sorted(n for n in os.listdir(src) if n.endswith(".jpg"))[:10]:
-        shutil.copy(os.path.join(src, n), seed / n)
-        shutil.copy(os.path.join(src, n[:-4] + ".asf"), seed / (n[:-4] + ".asf"))
+    for name in sorted(f for f in os.listdir(src) if f.endswith(".jpg"))[:n]:
+        shutil.copy(os.path.join(src, name), seed / name)
+        shutil.copy(os.path.join(src, name[:-4] + ".asf"), seed / (name[:-4] + ".asf"))
+    return seed
+
+
+def test_seed_data_from_the_file_menu_trains_the_project_model(synth_project, make_window, qtbot, tmp_path):
+    """File ▸ Seed data: a labelled folder (IMM faces) gives the project a model before any image
+    is verified; the Label tab says what it was trained on; an unusable folder is reported and
+    changes nothing; clearing goes back to the project's own images."""
+    from labeler.seed_data import seed_folders
+
+    seed = _imm_seed_folder(tmp_path, 10)
     w = make_window(synth_project.folder, auto_train=True)
     lt = w.label_tab
     assert lt.service.model is None
@@ -420,18 +427,11 @@ def test_seed_data_cleared_during_a_training_drops_its_model_when_that_training_
     """Seed data cleared while the project model trains on it: the training's model must not stay
     once its thread has ended. (The retrain was asked for on the training's result, while the task
     still counted as running, so it was put off again and never made; a full test run hit it.)"""
-    import shutil
     import threading
 
     from labeler import label_tab as label_tab_module
-    from tests.conftest import dataset_path
 
-    src = dataset_path("imm_frontal")
-    seed = tmp_path / "imm_seed"
-    seed.mkdir()
-    for n in sorted(n for n in os.listdir(src) if n.endswith(".jpg"))[:6]:
-        shutil.copy(os.path.join(src, n), seed / n)
-        shutil.copy(os.path.join(src, n[:-4] + ".asf"), seed / (n[:-4] + ".asf"))
+    seed = _imm_seed_folder(tmp_path, 6)
     gate = threading.Event()
     train = label_tab_module._train_from_paths
 
