@@ -16,6 +16,10 @@ predictor (trained on iBUG 300-W, LFPW train included). Both sides are scored by
 (``benchmarks.common``, i.e. :mod:`aam.metrics`: NME by the outer-eye-corner distance; ``nme_mean``
 and ``nme_median`` over the found faces, AUC and failure rate with misses as failures).
 
+With ``--dlib-same-data`` a row ``dlib_same_data`` adds dlib's method trained on the photos our
+model learnt from (:func:`retrained_dlib`), the same protocol, so the two methods compare on equal
+data beside the shipped predictor, which learnt from about three times as many faces.
+
 Each side also gets a breakdown of where its error comes from (``breakdown``): misses, fits worse
 than 0.08 and their share of the mean, and the mean without them; ``worst`` lists our worst images
 with the detector's box size in eye distances and the judge's reason, for looking at overlays.
@@ -204,6 +208,24 @@ def retrained_dlib(folders, timeout=7200):
     return model, report
 
 
+def same_data_dlib(model, model_path):
+    """:func:`retrained_dlib` on the folders ``model`` learnt from (its provenance).
+
+    Raises
+    ------
+    ValueError
+        The model does not record its training folders (naming ``model_path``).
+    """
+    folders = model.provenance.get("training_folders")
+    if not folders:
+        raise ValueError(f"--dlib-same-data: {model_path} does not record its training folders")
+    predictor, report = retrained_dlib([f["path"] for f in folders])
+    learnt = sum(int(f.get("n", 0)) for f in folders)
+    if report["n_photos"] != learnt:
+        log(f"warning: the model learnt from {learnt} faces of those folders, dlib from all {report['n_photos']}")
+    return predictor, report
+
+
 def worst_images(details, gts, template, n=12):
     """Our ``n`` worst images: name, NME, box size in eye distances, roll, reason."""
     order = np.argsort([-(d["nme"] if np.isfinite(d["nme"]) else 1e9) for d in details])
@@ -231,6 +253,9 @@ def main(argv=None):
     ap.add_argument("--max-roll", type=float, default=None,
                     help="the detector's max_roll_deg (default: the photo chain's, PHOTO_DETECTOR)")
     ap.add_argument("--no-dlib", action="store_true")
+    ap.add_argument("--dlib-same-data", action="store_true",
+                    help="also train dlib's ERT on the model's training folders (cached) and score it: "
+                         "row dlib_same_data")
     ap.add_argument("--details-out", help="write every side's per-image results here (JSON)")
     ap.add_argument("--peer-timeout", type=float, default=3600)
     ap.add_argument("--blas-threads", type=int, default=1)
@@ -273,20 +298,28 @@ def main(argv=None):
         if fitter == "best":
             result["worst"] = worst_images(details, gts, model.template)
     result["loadavg_after_ours"] = common.machine_info()["loadavg"]
-    if not args.no_dlib:
-        dl = run_dlib(items, args.peer_timeout)
+    dlib_runs = [] if args.no_dlib else [("dlib", None)]
+    if args.dlib_same_data:
+        try:
+            predictor, report = same_data_dlib(model, args.model)
+        except ValueError as e:
+            ap.error(str(e))
+        result["dlib_same_data_training"] = report
+        dlib_runs.append(("dlib_same_data", predictor))
+    for side, predictor in dlib_runs:
+        dl = run_dlib(items, args.peer_timeout, predictor=predictor)
         hog = dl["configs"]["hog"]
         shapes = [None if s is None else np.asarray(s) for s in hog["shapes"]]
         errs = common.errors_of(shapes, gts)
         row = common.summarise(errs, fit_ms=[v for v in hog["fit_ms"] if v == v], fit_cpu_ms=None)
         row["detect_ms_median"] = hog["detect_ms_median"]
-        result["dlib"] = {k: row[k] for k in ROW_KEYS if k in row}
-        result["breakdown"]["dlib"] = breakdown(errs)
-        result["dlib_meta"] = {"dlib": dl.get("dlib"), "predictor": dl.get("predictor"),
-                               "loadavg": dl.get("machine", {}).get("loadavg")}
-        per_image["dlib"] = [{"image": it["image"], "nme": e, "fitted_shape": None if s is None else s.tolist()}
-                             for it, e, s in zip(items, errs, shapes)]
-        log(f"dlib: nme_mean {row['nme_mean']:.4f} fail {row['failure_rate_0.08']:.3f} missed {row['n_missed']}")
+        result[side] = {k: row[k] for k in ROW_KEYS if k in row}
+        result["breakdown"][side] = breakdown(errs)
+        result[f"{side}_meta"] = {"dlib": dl.get("dlib"), "predictor": dl.get("predictor"),
+                                  "loadavg": dl.get("machine", {}).get("loadavg")}
+        per_image[side] = [{"image": it["image"], "nme": e, "fitted_shape": None if s is None else s.tolist()}
+                           for it, e, s in zip(items, errs, shapes)]
+        log(f"{side}: nme_mean {row['nme_mean']:.4f} fail {row['failure_rate_0.08']:.3f} missed {row['n_missed']}")
     best = result["ours"].get("ours/best")
     if best:
         result["targets"] = {"nme_mean_le_0.040": bool(best["nme_mean"] <= 0.040),

@@ -19,7 +19,7 @@ its ``actions``: the six bounded action weights), from three sets of 68 landmark
 * dlib: its HOG detector and 68-point predictor (:func:`benchmarks.from_detector.run_dlib`, its
   venv, the same run);
 * with ``--dlib-same-data``: dlib's method trained on the photos our model learnt from (its
-  provenance's ``training_folders``; :func:`benchmarks.from_detector.retrained_dlib`: its ERT
+  provenance's ``training_folders``; :func:`benchmarks.from_detector.same_data_dlib`: its ERT
   trainer, its detector's boxes, mirrored copies, its default options), then its detector and
   that predictor (side ``dlib_same_data_detect``, scored on the same common images but not
   shaping them). The shipped predictor learnt from about three times as many faces as the shared
@@ -128,7 +128,7 @@ def main(argv=None):
 
     from aam.dataset import find_labelled_images
     from animator.rig.actions import EXPRESSIVE_ACTIONS
-    from benchmarks.from_detector import retrained_dlib, run_dlib, run_ours, trained_on
+    from benchmarks.from_detector import run_dlib, run_ours, same_data_dlib, trained_on
     from labeler.cli import evaluate
 
     model = common.load_ibug68_model(args.model, "the default rig database has")
@@ -138,13 +138,10 @@ def main(argv=None):
     held = trained_on(model, args.test)
     same_data = None
     if args.dlib_same_data:
-        folders = model.provenance.get("training_folders")
-        if not folders:
-            ap.error(f"--dlib-same-data: {args.model} does not record its training folders")
-        same_data = retrained_dlib([f["path"] for f in folders])
-        if same_data[1]["n_photos"] != sum(int(f.get("n", 0)) for f in folders):
-            log(f"warning: the model learnt from {sum(int(f.get('n', 0)) for f in folders)} faces of those "
-                f"folders, dlib from all {same_data[1]['n_photos']}")
+        try:
+            same_data = same_data_dlib(model, args.model)
+        except ValueError as e:
+            ap.error(str(e))
     if held:
         log(f"warning: {args.test} is one of the model's training folders: this measures training error")
     solver = animate_solver()

@@ -59,3 +59,12 @@ def test_retrained_dlib_learns_once_per_set_of_photos_with_their_mirrors(tmp_pat
     assert from_detector.retrained_dlib([str(data)])[0] == model and len(runs) == 1  # cached
     write_pts(str(data / "face_1.pts"), shape + 2)  # other points: another model
     assert from_detector.retrained_dlib([str(data)])[0] != model and len(runs) == 2
+
+
+def test_same_data_dlib_needs_the_models_training_folders():
+    import pytest
+
+    from benchmarks.from_detector import same_data_dlib
+
+    with pytest.raises(ValueError, match="old.aam does not record its training folders"):
+        same_data_dlib(SimpleNamespace(provenance={"n_training_images": 5}), "old.aam")
