@@ -361,26 +361,33 @@ void main() {
 #endif
     float alpha = 1.0;
 #if MATERIALS && MATERIAL_KIND == 3
-    // lashes: ~45 strands across the lid (u runs along it), anti-aliased by their screen width;
-    // where they get thinner than a pixel they blend to their mean coverage. The roots lie on
-    // the lid margin next to the eyeball's surface (the strips turn about the eyeball's centre
-    // with the lids, animator.rig.lashes); each strip's visible strand length, in eye radii,
-    // comes in the translucency slot (animator.render.materials.lash_lengths), and the strands
-    // thin and fade towards their tips.
+    // lashes: two staggered rows of ~62 strands each across the lid (u runs along it; an adult
+    // upper lid carries 90-160 lashes in two or three rows), anti-aliased by their screen width;
+    // where they get thinner than a pixel they blend to their mean coverage, so a lid seen from
+    // afar keeps the dark line its lash roots make (one row of ~45 thinner strands had left a
+    // closed lid's closure line fainter than the crease above it). The roots lie on the lid margin next to the eyeball's surface (the strips
+    // turn about the eyeball's centre with the lids, animator.rig.lashes); each strip's visible
+    // strand length, in eye radii, comes in the translucency slot
+    // (animator.render.materials.lash_lengths), and the strands thin and fade towards their tips.
     vec3 ec = v_object.x > 0.0 ? u_eye_center[0] : u_eye_center[1];
     float out_of_eye = length(v_object - ec) - u_eye_radius;
-    float f = v_uv.x * 950.0;
-    // each strand its own length and a small sideways offset (a hash of its index), so the
-    // fringe is uneven as lashes are, not a comb
-    float strand = floor(f);
-    float h1 = fract(sin(strand * 12.9898) * 43758.5453);
-    float h2 = fract(sin(strand * 78.233) * 12543.853);
-    float len = max(v_material.x, 0.05) * (0.6 + 0.4 * h1);
-    float taper = 1.0 - smoothstep(0.02 * u_eye_radius, len * u_eye_radius, out_of_eye);
-    float fw = max(fwidth(f), 1e-4);
-    float half_width = 0.06 + 0.14 * taper;
-    float cov = clamp((half_width - abs(fract(f) - 0.5 - 0.25 * (h2 - 0.5))) / fw + 0.5, 0.0, 1.0);
-    alpha = 0.9 * taper * mix(cov, 2.0 * half_width, smoothstep(0.4, 1.2, fw));
+    float cov_all = 0.0;
+    for (int row = 0; row < 2; row++) {
+        float f = v_uv.x * 1300.0 + 0.5 * float(row);
+        // each strand its own length and a small sideways offset (a hash of its index and row),
+        // so the fringe is uneven as lashes are, not a comb
+        float strand = floor(f) + 977.0 * float(row);
+        float h1 = fract(sin(strand * 12.9898) * 43758.5453);
+        float h2 = fract(sin(strand * 78.233) * 12543.853);
+        float len = max(v_material.x, 0.05) * (0.6 + 0.4 * h1);
+        float t = 1.0 - smoothstep(0.02 * u_eye_radius, len * u_eye_radius, out_of_eye);
+        float fw = max(fwidth(f), 1e-4);
+        float half_width = 0.08 + 0.22 * t;
+        float cov = clamp((half_width - abs(fract(f) - 0.5 - 0.25 * (h2 - 0.5))) / fw + 0.5, 0.0, 1.0);
+        cov = t * mix(cov, 2.0 * half_width, smoothstep(0.4, 1.2, fw));
+        cov_all = 1.0 - (1.0 - cov_all) * (1.0 - cov);
+    }
+    alpha = 0.9 * cov_all;
 #endif
     vec3 shown = srgb_encode(tone_map(color));
 #if NECK_FADE

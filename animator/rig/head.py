@@ -394,9 +394,10 @@ def _conversion_fingerprint():
     """Short hash of everything the conversion depends on, so a changed recipe rebuilds the cache."""
     from animator.rig.head_landmarks import ANNY_LANDMARK_SOURCE_VERTICES
 
-    from animator.rig.lashes import MARGIN_BAND
+    from animator.rig.lashes import MARGIN_BAND, PRESS_GAP
 
-    recipe = json.dumps([HEAD_FORMAT_VERSION, "neck capped", ["lashes follow the lids", MARGIN_BAND, "about the fitted eyeball spheres"],
+    recipe = json.dumps([HEAD_FORMAT_VERSION, "neck capped", ["lashes follow the lids", MARGIN_BAND, "about the fitted eyeball spheres",
+                                                                 "lower lashes turned under the closed upper lid", PRESS_GAP],
                          ["upper teeth moved", UPPER_TEETH_SHIFT], ANNY_WHEEL_SHA256, ANNY_SCALE, ANNY_HEAD_MIN_Y, ANNY_HELPER_PARTS,
                          {k: list(v) for k, v in ANNY_TARGETS.items()}, list(ANNY_LANDMARK_SOURCE_VERTICES)],
                         sort_keys=True)

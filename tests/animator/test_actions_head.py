@@ -248,6 +248,31 @@ def test_default_head_lashes_close_with_the_lids(head):
     assert np.abs(closed[other] - v[other]).max() < 1e-9          # the other eye's lashes stay
 
 
+def test_default_head_lower_lashes_keep_still_unless_the_upper_lid_closes(head):
+    """The lower lashes turn under a closing upper lid (:func:`animator.rig.lashes.follow_lids`;
+    what a user sees of it: ``test_materials``), and only then."""
+    from animator.render.materials import LASH_LENGTH_LOWER, head_materials
+    m = head_materials(head, occlusion=False)
+    lower = (head.parts == head.part_names.index("eyelash")) & (m.params[:, 0] == np.float32(LASH_LENGTH_LOWER))
+    left = head.vertices[:, 0] > 0
+    ai = {a: i for i, a in enumerate(head.actions)}
+    assert np.abs(head.deltas[ai["left_eye_closed"]][lower & left]).max() > 0.3   # turned under the lid
+    for other in ("smile", "mouth_opened", "left_eyebrow_raised", "right_eyebrow_raised"):
+        assert np.abs(head.deltas[ai[other]][lower]).max() < 0.06, other
+
+
+def test_pressed_under_counts_only_what_the_upper_lid_came_past():
+    from animator.rig.lashes import _pressed_under
+    x = np.array([0.0, 1.0, 2.0, 0.0, 1.0, 2.0])
+    upper = np.array([True, True, True, False, False, False])
+    angle0 = np.array([0.5, 0.6, 0.05, -0.3, -0.3, 0.0])     # at x = 2 the margins meet (a corner)
+    still = np.zeros(6)
+    np.testing.assert_allclose(_pressed_under(x, angle0, still, upper, gap=0.03), 0.0)
+    closing = np.array([-1.0, -1.1, -0.2, 0.0, 0.0, 0.0])    # the upper margin ends at -0.5 / -0.5 / -0.15
+    np.testing.assert_allclose(_pressed_under(x, angle0, closing, upper, gap=0.03),
+                               [-0.23, -0.23, -(0.15 + 0.03) + 0.0])
+
+
 def test_default_head_is_cached(head):
     from animator.rig.head import default_head_cache_path
     assert os.path.exists(default_head_cache_path())

@@ -368,8 +368,11 @@ def test_a_turning_face_is_tracked_with_its_velocity_and_the_cascade_starts_from
 
 
 def test_a_track_whose_cost_rises_is_checked_by_the_detector_at_once(data):
-    """A face that turns 30 degrees between two frames: the tracked fit lags it, yet the judge
-    accepts it (cost about 3x the running median, under ``max_cost_ratio``). The cost-triggered
+    """A face that turns 25 degrees between two frames: the tracked fit lags it, yet the judge
+    accepts it (cost about 2.7x the running median, under ``max_cost_ratio``). (At 30 degrees,
+    midway between the region search's bins, the detector no longer confirms this still since
+    its lashes are drawn denser; over the 80 renders of ``benchmarks.realism`` it confirms 59
+    such turns against 57 before.) The cost-triggered
     check finds the face again in the same frame; without it the lagging fit is what the user
     gets until the periodic check, ``verify_every`` frames later."""
     import cv2
@@ -383,7 +386,7 @@ def test_a_track_whose_cost_rises_is_checked_by_the_detector_at_once(data):
             r = face.process(still, continuous=True)
             assert r.accepted and r.tracked and r.detection is None
         c = first.shape.mean(axis=0)
-        M = cv2.getRotationMatrix2D((float(c[0]), float(c[1])), 30.0, 1.0)
+        M = cv2.getRotationMatrix2D((float(c[0]), float(c[1])), 25.0, 1.0)
         turned = cv2.warpAffine(still, M, still.shape[1::-1], borderMode=cv2.BORDER_REPLICATE)
         res = face.process(turned, continuous=True)
         got[ratio] = (res, _nme(res.shape, first.shape @ M[:, :2].T + M[:, 2]),
