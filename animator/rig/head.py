@@ -307,8 +307,9 @@ def convert_anny_head(wheel_path, progress=None):
 
     Keeps the body vertices above :data:`ANNY_HEAD_MIN_Y` plus eyes, lashes, teeth and tongue,
     triangulates the quads, caps the neck cut, converts to centimetres centred on the head, moves the
-    upper teeth by :data:`UPPER_TEETH_SHIFT`, and turns the face
-    units into the six action deltas with :data:`animator.rig.actions.ANNY_TARGETS`. The *Left
+    upper teeth by :data:`UPPER_TEETH_SHIFT`, turns the face
+    units into the six action deltas with :data:`animator.rig.actions.ANNY_TARGETS` and scales the
+    blinks so the lids meet at weight 1 (:func:`blinks_meet_at_one`). The *Left
     face units move vertices at x > 0, which is the subject's left (+z faces the viewer, so the
     subject's left is the viewer's right): ``left_eye_closed`` <- ``eyeBlinkLeft``.
     """
@@ -376,13 +377,14 @@ def convert_anny_head(wheel_path, progress=None):
                 raise file_error(MeshError, wheel_path, f"face unit {tname} moves vertices outside the head region")
             deltas[a, r] += share * ANNY_SCALE * td
 
-    # the face units move only the skin; the lash strips turn with the lid margins
-    deltas = follow_lids(verts, deltas, part[index], PART_NAMES)
-
     lm_src = np.asarray(ANNY_LANDMARK_SOURCE_VERTICES, dtype=np.int64)
     landmarks = remap[lm_src] if len(lm_src) else None
     if landmarks is not None and (landmarks < 0).any():
         raise file_error(MeshError, wheel_path, "a landmark vertex lies outside the head region")
+    if landmarks is not None:
+        deltas = blinks_meet_at_one(verts, deltas, landmarks)
+    # the face units move only the skin; the lash strips turn with the lid margins
+    deltas = follow_lids(verts, deltas, part[index], PART_NAMES)
     head = HeadMesh(vertices=verts, faces=faces, deltas=deltas, uvs=obj.vertex_uvs()[index],
                     landmarks=landmarks, parts=part[index], transform=T, source_index=index,
                     name="MakeHuman hm08 head (anny 0.6.2, CC0)")
@@ -390,15 +392,59 @@ def convert_anny_head(wheel_path, progress=None):
     return head
 
 
+#: iBUG-68 upper / lower lid points of each eye (subject's right, left) and its closing action.
+LID_PAIRS = {"right_eye_closed": ((37, 41), (38, 40)), "left_eye_closed": ((43, 47), (44, 46))}
+
+
+def blinks_meet_at_one(vertices, deltas, landmarks, actions=EXPRESSIVE_ACTIONS):
+    """``deltas`` with each eye-closing action scaled so that its lids meet at weight 1.
+
+    MakeHuman's ``eyeBlink`` face units close the lid at about 0.78 and then push the upper lid
+    on, 2-3 mm past the lower one (the upper lid points end 0.026 eye distances below the lower
+    ones): a fully closed eye looked squeezed, the lower lashes stood out through the lid, and a
+    closed eye's landmarks crossed, which no annotator marks. The scanned ICT-FaceKit head's blink
+    ends with its lids 0.004 eye distances apart. Each action is scaled by the weight at which
+    its mean upper-lower lid gap (:data:`LID_PAIRS`, along y) reaches 0; an action that does not
+    close its lids that far is left as it is.
+
+    Parameters
+    ----------
+    vertices : (V, 3) array
+        The neutral mesh.
+    deltas : (A, V, 3) array
+    landmarks : (68,) int array
+        iBUG-68 landmark vertex ids.
+    actions : sequence of str
+        The actions of ``deltas``' rows.
+
+    Returns
+    -------
+    (A, V, 3) float64
+    """
+    out = np.array(deltas, dtype=np.float64, copy=True)
+    lm = np.asarray(landmarks, dtype=np.int64)
+    y = np.asarray(vertices, dtype=np.float64)[lm, 1]
+    names = tuple(actions)
+    for action, pairs in LID_PAIRS.items():
+        if action not in names:
+            continue
+        a = names.index(action)
+        up, lo = [u for u, _ in pairs], [b for _, b in pairs]
+        gap0 = float(np.mean(y[up] - y[lo]))
+        closing = float(np.mean(out[a, lm[up], 1] - out[a, lm[lo], 1]))   # the gap's change at weight 1
+        if gap0 > 0 and closing < -gap0:
+            out[a] *= gap0 / -closing
+    return out
+
+
 def _conversion_fingerprint():
     """Short hash of everything the conversion depends on, so a changed recipe rebuilds the cache."""
     from animator.rig.head_landmarks import ANNY_LANDMARK_SOURCE_VERTICES
 
-    from animator.rig.lashes import MARGIN_BAND, PRESS_GAP
+    from animator.rig.lashes import MARGIN_BAND
 
-    recipe = json.dumps([HEAD_FORMAT_VERSION, "neck capped", ["lashes follow the lids", MARGIN_BAND, "about the fitted eyeball spheres",
-                                                                 "lower lashes turned under the closed upper lid", PRESS_GAP],
-                         ["upper teeth moved", UPPER_TEETH_SHIFT], ANNY_WHEEL_SHA256, ANNY_SCALE, ANNY_HEAD_MIN_Y, ANNY_HELPER_PARTS,
+    recipe = json.dumps([HEAD_FORMAT_VERSION, "neck capped", ["lashes follow the lids", MARGIN_BAND, "about the fitted eyeball spheres"],
+                         ["upper teeth moved", UPPER_TEETH_SHIFT], ["blinks scaled so the lids meet at 1", LID_PAIRS], ANNY_WHEEL_SHA256, ANNY_SCALE, ANNY_HEAD_MIN_Y, ANNY_HELPER_PARTS,
                          {k: list(v) for k, v in ANNY_TARGETS.items()}, list(ANNY_LANDMARK_SOURCE_VERTICES)],
                         sort_keys=True)
     return hashlib.sha256(recipe.encode()).hexdigest()[:12]

@@ -14,15 +14,6 @@ shader uses (:func:`animator.rig.eyes.eyeball_spheres`). A turn keeps the lashes
 the eyeball's centre, which is what the lash shader thins and fades them by
 (``shaders/skin.frag``, ``MATERIAL_KIND 3``), so a closed eye shows the same strands along its
 closure line as an open one above its iris.
-
-MakeHuman's blink brings the upper lid's margin about 3 mm below the lower lid's, over the lower
-lashes; turning with their own (still) margin only, the lower lashes' tips stood out through the
-closed lid as a grey row above the closure. They turn down about the eyeball's centre by as much
-as the upper margin has come past them (:func:`_pressed_under`), so the closed lid covers them,
-and keep their place for every action that leaves the upper lid where it was. A blendshape is
-linear in its weight, so at a partial closure they have turned part of the way, into the lower
-lid's margin (measured on a close-up of the left eye: lower-lash pixels 51 → 5 closed, 239 → 133
-at 0.4 closed); bending them about their roots instead pushed them out from under the lid.
 """
 
 from __future__ import annotations
@@ -34,39 +25,6 @@ from animator.rig.eyes import eyeball_spheres
 #: Skin vertices closer than this (head units, cm) to an eyeball's surface, in front of its
 #: centre, are the lid margins the lashes follow.
 MARGIN_BAND = 0.35
-#: How far (radians about the eyeball's centre) below the upper lid's margin a lower lash's root
-#: counts as covered.
-PRESS_GAP = 0.03
-
-
-def _pressed_under(x, angle0, turn, upper, gap=PRESS_GAP):
-    """How far (radians, <= 0) a closing upper lid has come down past each lower lash's root.
-
-    The upper margin at a lower lash's ``x`` is interpolated between the upper lashes' roots; what
-    already held in the neutral pose (at the eye's corners the two margins meet) is not counted,
-    so an action that leaves the upper lid still gives 0.
-
-    Parameters
-    ----------
-    x : (L,) array
-        The lash vertices' neutral x.
-    angle0, turn : (L,) arrays
-        Each lash vertex's root angle about the eyeball's centre (in the y-z plane, from +z, up
-        positive) in the neutral pose and its turn in this action.
-    upper : (L,) bool
-        The upper lashes.
-    gap : float
-
-    Returns
-    -------
-    (n_lower,) float64
-    """
-    order = np.argsort(x[upper])
-    xu = x[upper][order]
-    u0 = np.interp(x[~upper], xu, angle0[upper][order])
-    u1 = np.interp(x[~upper], xu, (angle0 + turn)[upper][order])
-    l0, l1 = angle0[~upper], (angle0 + turn)[~upper]
-    return np.minimum(0.0, u1 - gap - l1) - np.minimum(0.0, u0 - gap - l0)
 
 
 def follow_lids(vertices, deltas, parts, part_names, band=MARGIN_BAND):
@@ -117,12 +75,9 @@ def follow_lids(vertices, deltas, parts, part_names, band=MARGIN_BAND):
         root = v[near] - centre
         angle0 = np.arctan2(root[:, 1], root[:, 2])
         p = v[lash] - centre
-        upper = angle0 > 0.0                              # rooted above the eyeball's centre
         for a in range(out.shape[0]):
             moved = root + out[a, near]
             turn = np.arctan2(moved[:, 1], moved[:, 2]) - angle0
-            if upper.any() and (~upper).any():
-                turn[~upper] += _pressed_under(v[lash, 0], angle0, turn, upper, gap=PRESS_GAP)
             c, s = np.cos(turn), np.sin(turn)
             out[a, lash, 0] = out[a, near, 0]
             out[a, lash, 1] = p[:, 2] * s + p[:, 1] * c - p[:, 1]

@@ -241,36 +241,44 @@ def test_default_head_lashes_close_with_the_lids(head):
     assert (v[roots, 1] - closed[roots, 1]).mean() > 0.6          # they came down with the lid ...
     lid = cKDTree(closed[part("skin")])
     assert lid.query(closed[roots])[0].max() < 0.15               # ... and stay on its margin
-    assert lid.query(v[roots])[0].min() > 0.2                     # where they were is under the closed lid
+    assert lid.query(v[roots])[0].min() > 0.12                    # where they were is under the closed lid
     moved = np.linalg.norm(closed[lash] - centre, axis=1)
     assert np.abs(moved - dist).max() < 0.2                       # turned about the eyeball, not pushed into it
     other = part("eyelash") & ~left
     assert np.abs(closed[other] - v[other]).max() < 1e-9          # the other eye's lashes stay
 
 
-def test_default_head_lower_lashes_keep_still_unless_the_upper_lid_closes(head):
-    """The lower lashes turn under a closing upper lid (:func:`animator.rig.lashes.follow_lids`;
-    what a user sees of it: ``test_materials``), and only then."""
-    from animator.render.materials import LASH_LENGTH_LOWER, head_materials
-    m = head_materials(head, occlusion=False)
-    lower = (head.parts == head.part_names.index("eyelash")) & (m.params[:, 0] == np.float32(LASH_LENGTH_LOWER))
-    left = head.vertices[:, 0] > 0
-    ai = {a: i for i, a in enumerate(head.actions)}
-    assert np.abs(head.deltas[ai["left_eye_closed"]][lower & left]).max() > 0.3   # turned under the lid
-    for other in ("smile", "mouth_opened", "left_eyebrow_raised", "right_eyebrow_raised"):
-        assert np.abs(head.deltas[ai[other]][lower]).max() < 0.06, other
+def test_default_head_blinks_close_the_lids_at_weight_one(head):
+    """MakeHuman's blink met the lids at 0.78 and crossed them by 0.026 eye distances at 1
+    (:func:`animator.rig.head.blinks_meet_at_one`); the scanned ICT head's ends 0.004 apart."""
+    from animator.rig.head import LID_PAIRS
+    P0 = head.landmark_points()
+    eye = np.linalg.norm(P0[36] - P0[45])
+    for action, pairs in LID_PAIRS.items():
+        w = np.zeros(len(head.actions))
+        gaps = []
+        for amount in (0.0, 0.5, 1.0):
+            w[list(head.actions).index(action)] = amount
+            P = head.landmark_points(w)
+            gaps.append(np.mean([P[u, 1] - P[b, 1] for u, b in pairs]) / eye)
+        assert gaps[0] > 0.08                      # open
+        assert abs(gaps[1] - gaps[0] / 2) < 0.005  # half way at 0.5
+        assert abs(gaps[2]) < 0.003                # the lids meet, not cross
 
 
-def test_pressed_under_counts_only_what_the_upper_lid_came_past():
-    from animator.rig.lashes import _pressed_under
-    x = np.array([0.0, 1.0, 2.0, 0.0, 1.0, 2.0])
-    upper = np.array([True, True, True, False, False, False])
-    angle0 = np.array([0.5, 0.6, 0.05, -0.3, -0.3, 0.0])     # at x = 2 the margins meet (a corner)
-    still = np.zeros(6)
-    np.testing.assert_allclose(_pressed_under(x, angle0, still, upper, gap=0.03), 0.0)
-    closing = np.array([-1.0, -1.1, -0.2, 0.0, 0.0, 0.0])    # the upper margin ends at -0.5 / -0.5 / -0.15
-    np.testing.assert_allclose(_pressed_under(x, angle0, closing, upper, gap=0.03),
-                               [-0.23, -0.23, -(0.15 + 0.03) + 0.0])
+def test_blinks_meet_at_one_scales_only_blinks_that_cross():
+    from animator.rig.head import blinks_meet_at_one
+    lm = np.arange(68)
+    v = np.zeros((68, 3))
+    v[[37, 38, 43, 44], 1] = 1.0                     # upper lids 1 above the lower ones
+    d = np.zeros((6, 68, 3))
+    d[2, [37, 38], 1] = -1.25                        # right: crosses by 0.25
+    d[3, [43, 44], 1] = -0.5                         # left: closes half way
+    d[0, 8, 1] = -2.0                                # the jaw: left alone
+    out = blinks_meet_at_one(v, d, lm)
+    np.testing.assert_allclose(out[2], d[2] * 0.8)
+    np.testing.assert_allclose(out[3], d[3])
+    np.testing.assert_allclose(out[0], d[0])
 
 
 def test_default_head_is_cached(head):

@@ -27,16 +27,23 @@ def test_source_specs_and_in_memory_frames_refused(tmp_path, live_data):
         source_spec(GeneratorSource([np.zeros((8, 8, 3), np.uint8)]))
 
 
-def test_worker_gives_the_in_process_results(live_data):
+def test_worker_gives_the_in_process_results(live_data, monkeypatch):
+    from threadpoolctl import threadpool_limits
+
+    # one BLAS thread on both sides, as the command line runs it: multi-threaded BLAS is not
+    # bit-reproducible, and a fit's iteration count can turn on its last bits (frame 0 of the
+    # current video differed by 0.6 px between a threaded run here and the worker)
+    monkeypatch.setenv("OPENBLAS_NUM_THREADS", "1")
     here = []
-    make_pipeline(live_data).run(VideoSource(live_data["video"]), on_result=here.append, threaded=True)
+    with threadpool_limits(1):
+        make_pipeline(live_data).run(VideoSource(live_data["video"]), on_result=here.append, threaded=True)
     there = []
     stats = make_process_pipeline(live_data).run(live_data["video"], on_result=there.append)
     assert stats.frames_out == stats.frames_in == N_VIDEO and stats.frames_dropped == 0
     assert [r.index for r in there] == list(range(N_VIDEO))
-    # the same frames in the same order; the numbers agree to 1e-9 with single-threaded BLAS (as the
-    # command line runs it); multi-threaded BLAS is not bit-reproducible, and tracking carries
-    # its rounding on from frame to frame, so here only the accuracy is compared after frame 0
+    # the same frames in the same order; with single-threaded BLAS the first fits agree to
+    # rounding, and tracking carries rounding on from frame to frame, so after frame 0 only the
+    # accuracy is compared
     assert len(here) == len(there)
     for a, b in zip(here, there):
         np.testing.assert_array_equal(a.image, b.image)

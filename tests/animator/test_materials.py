@@ -145,12 +145,12 @@ def test_materials_of_the_default_head(head):
         head_materials(head, tone="purple")
 
 
-def _renderer(gl_ctx, head, quality="high", size=(320, 320), faces=None):
+def _renderer(gl_ctx, head, quality="high", size=(320, 320)):
     from animator.render.materials import head_materials
     from animator.render.renderer import HeadRenderer
     r = HeadRenderer(ctx=gl_ctx, width=size[0], height=size[1], manage_current=True)
     r.set_quality(quality)
-    r.set_mesh(head.vertices, head.faces if faces is None else faces, uvs=head.uvs, materials=head_materials(head))
+    r.set_mesh(head.vertices, head.faces, uvs=head.uvs, materials=head_materials(head))
     return r
 
 
@@ -299,35 +299,6 @@ def test_a_closed_eye_seen_small_keeps_a_dark_closure_line(gl_ctx, head):
     line = np.array([img[y - 1:y + 3, x].min() for x, y in px])
     lid = np.array([img[y - up - 1:y - up + 2, x].mean() for x, y in px])
     assert np.median(lid - line) > 35, np.median(lid - line)
-
-
-def test_the_closed_upper_lid_hides_the_lower_lashes(gl_ctx, head):
-    """MakeHuman's blink brings the upper lid's margin below the lower one's; the lower lashes'
-    tips had stood out through the closed lid as a grey row above the closure (51 pixels of this
-    close-up, 239 at 0.4 closed). Counted as the pixels that change when the lower lashes are
-    left out of the mesh."""
-    from animator.render.materials import LASH_LENGTH_LOWER, head_materials
-    m = head_materials(head)
-    lower = (head.parts == head.part_names.index("eyelash")) & (m.params[:, 0] == np.float32(LASH_LENGTH_LOWER))
-    without = head.faces[~lower[head.faces].any(axis=1)]
-    renderers = [_renderer(gl_ctx, head), _renderer(gl_ctx, head, faces=without)]
-    eye = head.landmark_points()[42:48].mean(axis=0)
-    w = np.zeros(len(head.actions))
-    seen = {}
-    for closed in (0.0, 1.0):
-        w[list(head.actions).index("left_eye_closed")] = closed
-        pose = head.blend(w)
-        imgs = []
-        for r in renderers:
-            r.update_vertices(pose)
-            centre, r._center = r.frame_center, eye
-            imgs.append(r.render(background=(0, 0, 0), zoom=6.0, light_dir=(0.0, 0.3, 1.0)).astype(int))
-            r._center = centre
-        seen[closed] = int((np.abs(imgs[0] - imgs[1]).max(axis=2) > 12).sum())
-    for r in renderers:
-        r.release()
-    assert seen[0.0] > 150, seen                 # an open eye shows its lower lashes
-    assert seen[1.0] < 0.08 * seen[0.0], seen    # the closed lid covers them
 
 
 def test_upper_teeth_show_once_the_lips_part(gl_ctx, head):
