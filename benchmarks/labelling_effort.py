@@ -341,7 +341,7 @@ def main(argv=None):
         from labeler.seed_data import load_seed_items
         from sample_projects.materialise import materialise
 
-        a.seed = [os.path.join(materialise(f).folder, "images") if f == "synthetic-faces" else f for f in a.seed]
+        a.seed = [materialise(f).images if f == "synthetic-faces" else f for f in a.seed]
 
         seed = load_seed_items(a.seed, template, log=log)
         data = os.path.realpath(a.data)

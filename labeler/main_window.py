@@ -424,7 +424,7 @@ class MainWindow(QMainWindow):
         PySide6.QtCore.QProcess or None
             The rendering process (None when the sample was already rendered and is added at once).
         """
-        from sample_projects.materialise import is_materialised, load_manifest, sample_folder
+        from sample_projects.materialise import is_materialised, load_manifest, sample_folder, sample_images
 
         if self.project is None:
             raise WorkbenchError("open a project first")
@@ -433,7 +433,7 @@ class MainWindow(QMainWindow):
             raise WorkbenchError(f"the synthetic faces carry the 68 {sample['template']} points; this project's "
                                  f"template has {self.project.template.n_points}")
         if is_materialised("synthetic-faces", n_images):
-            self.add_seed_folder(os.path.join(sample_folder("synthetic-faces", n_images), "images"))
+            self.add_seed_folder(sample_images(sample_folder("synthetic-faces", n_images)))
             return None
         if self._synthetic_proc is not None and self._synthetic_proc.state() != QProcess.NotRunning:
             self.show_status("Synthetic faces: already rendering ...")

@@ -65,6 +65,15 @@ class SampleError(WorkbenchError):
     """A sample cannot be materialised (no network for pip, no OpenGL, damaged download)."""
 
 
+#: The folder, inside a sample's project folder, that holds its images.
+IMAGES_DIR = "images"
+
+
+def sample_images(folder):
+    """The images folder of the sample project at ``folder`` (what seed data and ``--seed`` take)."""
+    return os.path.join(folder, IMAGES_DIR)
+
+
 @dataclass
 class MaterialisedSample:
     """A sample project on disk.
@@ -94,6 +103,11 @@ class MaterialisedSample:
     created: bool
     seconds: float
     truth: dict = field(default=None, repr=False)
+
+    @property
+    def images(self):
+        """The sample's images folder (:func:`sample_images`)."""
+        return sample_images(self.folder)
 
     def project(self):
         """The sample's :class:`labeler.project.Project` (opened fresh)."""
@@ -422,7 +436,7 @@ def _build_rendered(folder, manifest, progress):
     except RenderError as e:  # no OpenGL context here (the renderer collects each backend's failure)
         raise SampleError(f"cannot render the synthetic sample (no OpenGL context: {e})") from None
     rng = np.random.default_rng(int(recipe["seed"]))
-    os.makedirs(os.path.join(folder, "images"), exist_ok=True)
+    os.makedirs(sample_images(folder), exist_ok=True)
     tags = rng.permutation(np.arange(n) % len(ACTIONS))  # balanced: every action about n/7 times
     truth = {"actions": list(EXPRESSIVE_ACTIONS), "image_size": [W, H], "images": {}}
     records = []
@@ -712,6 +726,6 @@ def _run_sample(args):
     except SampleError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
-    print(json.dumps({"name": s.name, "folder": s.folder, "images": os.path.join(s.folder, "images"),
+    print(json.dumps({"name": s.name, "folder": s.folder, "images": s.images,
                       "created": s.created, "seconds": round(s.seconds, 2)}), flush=True)
     return 0
