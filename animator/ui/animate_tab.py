@@ -83,6 +83,23 @@ class AnimatorTab(QWidget):
     results_ready = Signal(object)
     _headLoaded = Signal(object)
 
+    @property
+    def pipeline(self):
+        """The :class:`~animator.live.pipeline.LivePipeline` *Run on image* / *folder* fit with.
+
+        Built from the expression-database choice when first needed; one assigned here (the
+        demo's, with a pose-aware solver) is kept until the model, the head or that choice
+        changes. (An assigned pipeline used to be replaced by the default at the next run,
+        without a word, since it carried no database key.)
+        """
+        return self._pipeline
+
+    @pipeline.setter
+    def pipeline(self, value):
+        self._pipeline = value
+        choice = getattr(self, "db_choice", None)
+        self._pipeline_db = None if value is None or choice is None else choice.key()
+
     def __init__(self, settings=None, parent=None, head=None, luts=None):
         super().__init__(parent)
         self.settings = settings
@@ -454,7 +471,7 @@ class AnimatorTab(QWidget):
     def _make_pipeline(self):
         from animator.face_pipeline import ANIMATE_SETTINGS
         from animator.live.pipeline import LivePipeline
-        if self.pipeline is not None and getattr(self, "_pipeline_db", None) != self.db_choice.key():
+        if self.pipeline is not None and self._pipeline_db != self.db_choice.key():
             self.pipeline = None  # the expression database choice or its file changed
         if self.pipeline is None:
             # the settings the ``animate`` command defaults to, so both give the same weights:
@@ -462,7 +479,6 @@ class AnimatorTab(QWidget):
             # the solver is the head rig's (None) or the performer's database (ModelError if missing)
             solver = self.db_choice.solver(self.model, self.head)
             self.pipeline = LivePipeline(self.model, head=self.head, solver=solver, **ANIMATE_SETTINGS)
-            self._pipeline_db = self.db_choice.key()
         return self.pipeline
 
     def run_on(self, path):

@@ -125,9 +125,13 @@ def test_run_on_image_and_folder_shows_shape_and_weights(tab, data, qtbot):
     tab.set_model(data["model"])
     tab.pipeline = None
     from animator.live.pipeline import LivePipeline
-    tab.pipeline = LivePipeline(data["model"], head=data["head"], placement_calibration=data["placement"])
+    assigned = LivePipeline(data["model"], head=data["head"], placement_calibration=data["placement"])
+    tab.pipeline = assigned
     with qtbot.waitSignal(tab.results_ready, timeout=60000):
         assert tab.run_on(os.path.join(data["images"], "face_0.png"))
+    # the assigned pipeline is the one that fitted (the demo hands the tab its pose-aware one;
+    # it used to be replaced by the default at the first run)
+    assert tab.pipeline is assigned
     assert len(tab.results) == 1
     res = tab.results[0]
     assert res.face_found
