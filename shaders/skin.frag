@@ -365,10 +365,11 @@ void main() {
     // upper lid carries 90-160 lashes in two or three rows), anti-aliased by their screen width;
     // where they get thinner than a pixel they blend to their mean coverage, so a lid seen from
     // afar keeps the dark line its lash roots make (one row of ~45 thinner strands had left a
-    // closed lid's closure line fainter than the crease above it). The roots lie on the lid margin next to the eyeball's surface (the strips
-    // turn about the eyeball's centre with the lids, animator.rig.lashes); each strip's visible
-    // strand length, in eye radii, comes in the translucency slot
-    // (animator.render.materials.lash_lengths), and the strands thin and fade towards their tips.
+    // closed lid's closure line fainter than the crease above it). The roots lie on the lid
+    // margin next to the eyeball's surface (the strips turn about the eyeball's centre with the
+    // lids, animator.rig.lashes); each strip's visible strand length, in eye radii, comes in the
+    // translucency slot (animator.render.materials.lash_lengths), and the strands thin and fade
+    // towards their tips.
     vec3 ec = v_object.x > 0.0 ? u_eye_center[0] : u_eye_center[1];
     float out_of_eye = length(v_object - ec) - u_eye_radius;
     float cov_all = 0.0;

@@ -401,8 +401,8 @@ def blinks_meet_at_one(vertices, deltas, landmarks, actions=EXPRESSIVE_ACTIONS):
 
     MakeHuman's ``eyeBlink`` face units close the lid at about 0.78 and then push the upper lid
     on, 2-3 mm past the lower one (the upper lid points end 0.026 eye distances below the lower
-    ones): a fully closed eye looked squeezed, the lower lashes stood out through the lid, and a
-    closed eye's landmarks crossed, which no annotator marks. The scanned ICT-FaceKit head's blink
+    ones): a fully closed eye looked squeezed, the lower lashes' tips stood out through the lid
+    above the closure, and a closed eye's landmarks crossed, which no annotator marks. The scanned ICT-FaceKit head's blink
     ends with its lids 0.004 eye distances apart. Each action is scaled by the weight at which
     its mean upper-lower lid gap (:data:`LID_PAIRS`, along y) reaches 0; an action that does not
     close its lids that far is left as it is.
