@@ -28,8 +28,6 @@ import dlib
 from _dlib_landmarks_worker import box_of, log, matching_detection
 
 
-
-
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--task", required=True)

@@ -166,14 +166,12 @@ def main(argv=None):
                                       for it in items]
         errors["ours_start_shapes"] = [by_name[it["image"]]["nme"] if it["image"] in by_name else float("nan")
                                        for it in items]
-    if not args.no_dlib:
-        dl = run_dlib(items, 3600)["configs"]["hog"]
-        sides["dlib_detect"] = [None if s is None else np.asarray(s) for s in dl["shapes"]]
-        errors["dlib_detect"] = common.errors_of(sides["dlib_detect"], gts)
-    if same_data is not None:
-        dl = run_dlib(items, 3600, predictor=same_data[0])["configs"]["hog"]
-        sides["dlib_same_data_detect"] = [None if s is None else np.asarray(s) for s in dl["shapes"]]
-        errors["dlib_same_data_detect"] = common.errors_of(sides["dlib_same_data_detect"], gts)
+    dlib_runs = ([] if args.no_dlib else [("dlib_detect", None)]) + (
+        [] if same_data is None else [("dlib_same_data_detect", same_data[0])])
+    for side, predictor in dlib_runs:
+        dl = run_dlib(items, 3600, predictor=predictor)["configs"]["hog"]
+        sides[side] = [None if s is None else np.asarray(s) for s in dl["shapes"]]
+        errors[side] = common.errors_of(sides[side], gts)
     weights = {k: solve_all(solver, v) for k, v in sides.items()}
     detect_sides = [k for k in weights if k.endswith("_detect") and k != "dlib_same_data_detect"]
     common_mask = np.all([np.all(np.isfinite(weights[k]), axis=1) for k in detect_sides], axis=0)
