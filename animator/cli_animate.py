@@ -6,7 +6,9 @@ For every frame of SOURCE (an image, a folder of images, a video file, or a webc
 reference shape on it at several box scales or start from the last fitted shape, fit the AAM,
 judge the fit, solve the basic-action weights), then one CSV row per frame (a frame without an
 accepted fit has ``face`` 0 and says why in ``no_face_reason``). The defaults are the Animate
-tab's (:data:`animator.face_pipeline.ANIMATE_SETTINGS`), so both give the same weights.
+tab's (:data:`animator.face_pipeline.ANIMATE_SETTINGS`), so both give the same weights; the
+fitter is the model's best on an image or folder and its quickest on a video or camera
+(:func:`animator.face_pipeline.animate_fitter`).
 With ``--render`` the default head, driven by the weights, is rendered with the skin shader into a
 video (needs :mod:`animator.render.renderer` and an OpenGL context; imported only then);
 ``--head-maps DIR`` gives it a custom head's albedo/normal/roughness PNGs
@@ -24,7 +26,7 @@ import io
 import sys
 import time
 
-from animator.face_pipeline import ANIMATE_SETTINGS, FITTER_HELP, fitter_name
+from animator.face_pipeline import ANIMATE_SETTINGS, FITTER_HELP, STILLS_FITTER, animate_fitter, fitter_name
 from animator.rig.actions import ACTIONS, EXPRESSIVE_ACTIONS
 
 MAX_FRAMES_DEFAULT = 100_000
@@ -44,8 +46,9 @@ def add_parser(subparsers):
                         "roughness.png (square PNGs of one size, through the mesh UVs)")
     p.add_argument("--db", help="expression database (.json/.npz), or 'project' for the performer's database "
                    "beside the model (model.aam -> model.expressions.json); default: derived from the default head")
-    p.add_argument("--fitter", type=fitter_name, default=ANIMATE_SETTINGS["fitter"], metavar="FITTER",
-                   help=FITTER_HELP + " (default: %(default)s)")
+    p.add_argument("--fitter", type=fitter_name, default=None, metavar="FITTER",
+                   help=FITTER_HELP + f" (default: {STILLS_FITTER} for an image or folder, "
+                                      f"{ANIMATE_SETTINGS['fitter']} for a video or camera)")
     p.add_argument("--max-iters", type=int, default=ANIMATE_SETTINGS["max_iters"],
                    help="iterations per scale of the AAM fitters (fast, accurate); "
                         "after a cascade the model's one refinement iteration runs")
@@ -72,17 +75,19 @@ def add_parser(subparsers):
     return p
 
 
-def face_pipeline_from_args(args, model, solver):
+def face_pipeline_from_args(args, model, solver, continuous):
     """The per-frame :class:`~animator.face_pipeline.FacePipeline` of the command's parsed options.
 
-    Public so that what measures "what ``animate`` gives" (``benchmarks.weights_photos``) runs the
-    same chain.
+    ``continuous``: whether the source is a video or camera (the source's ``continuous``), which
+    picks the default fitter (:func:`animator.face_pipeline.animate_fitter`). Public so that what
+    measures "what ``animate`` gives" (``benchmarks.weights_photos``) runs the same chain.
     """
     from aam.detection import RotationInvariantDetector
     from animator.face_pipeline import FacePipeline
 
     return FacePipeline(model, solver=solver, detector=RotationInvariantDetector(max_roll_deg=90),
-                        fitter=args.fitter, max_iters=args.max_iters, start_scales=args.start_scales,
+                        fitter=animate_fitter(continuous, args.fitter), max_iters=args.max_iters,
+                        start_scales=args.start_scales,
                         face_choice=args.face, calibrate_first=args.calibrate_first)
 
 
@@ -195,7 +200,7 @@ def run(args):
             if face is None:
                 h, w = frame.image.shape[:2]
                 solver, head = solver_from_args(args, w, h)
-                face = face_pipeline_from_args(args, model, solver)
+                face = face_pipeline_from_args(args, model, solver, src.continuous)
                 if args.render:
                     video = _VideoOut(args.render, head, args.fps, args.quality, maps)
             # --face-box picks the face of each still; in a video the face of the frames until one

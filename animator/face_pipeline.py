@@ -87,20 +87,40 @@ def fitter_name(text):
     raise argparse.ArgumentTypeError(f"unknown fitter {text!r}; use one of {', '.join(FITTER_CHOICES)} or cascade:K")
 
 
-#: Settings the Animate tab's image/folder runs and the ``animate`` command share (the command's
-#: defaults): the model's quickest fitter (:attr:`aam.model.AAM.fast_fitter`: its learned cascade
-#: when it has one, else the fast AAM fitter with ``max_iters`` iterations), and each detected face
-#: fitted from four box scalings (a Haar box often hugs the inner face;
-#: :data:`aam.placement.MULTI_START_SCALES`), which only costs on frames that start from a
-#: detection. The cascade costs about twice the fast AAM fitter per fit (6.4 against 3.1 ms on LFPW)
-#: and fits photos to NME 0.0335 against 0.0627 (``benchmarks.cascade``); the weights ``animate``
-#: solves from photos follow (``benchmarks.weights_photos``, side ``animate``).
 #: A tracked fit whose cost exceeds this multiple of the running median is checked by the detector
 #: at once (:class:`FacePipeline` ``recheck_cost_ratio``): on ``benchmarks.tracking``'s videos good
 #: tracked fits stay under 1.31x (99th percentile), fits that slid off the face reach 1.3-2.7x.
 RECHECK_COST_RATIO = 1.3
 
+#: Settings the ``animate`` command and the Animate tab share (the command's defaults): the model's
+#: quickest fitter (:attr:`aam.model.AAM.fast_fitter`: its learned cascade when it has one, else
+#: the fast AAM fitter with ``max_iters`` iterations) for videos and cameras, where the frame rate
+#: counts (:func:`animate_fitter` gives stills the best), and each detected face fitted from four
+#: box scalings (a Haar box often hugs the inner face; :data:`aam.placement.MULTI_START_SCALES`),
+#: which only costs on frames that start from a detection. The cascade costs about twice the fast
+#: AAM fitter per fit (6.4 against 3.1 ms on LFPW) and fits photos to NME 0.0335 against 0.0627
+#: (``benchmarks.cascade``); the weights ``animate`` solves from photos follow
+#: (``benchmarks.weights_photos``, side ``animate``).
 ANIMATE_SETTINGS = {"fitter": "quickest", "max_iters": 10, "start_scales": MULTI_START_SCALES, "face_choice": "best"}
+
+#: The fitter of still images (an image or a folder) in ``animate`` and the Animate tab: the
+#: model's best (its cascade then one Wiberg iteration when it has a cascade). A still has no frame
+#: rate to keep, and a model trained on few faces is where the cascade alone falls short: on the
+#: 16 held-out renders of the Animate screenshot's model (64 synthetic faces) median NME 0.0054
+#: against the quickest's 0.0093; on LFPW test (``benchmarks.weights_photos --animate-fitter``,
+#: the LFPW-train model) weights MAE 0.0690 against 0.0703, NME median 0.0313 against 0.0317, at
+#: 116 against 80 ms a photo, detection included (2026-12-25).
+STILLS_FITTER = "best"
+
+
+def animate_fitter(continuous, fitter=None):
+    """The fitter ``animate`` and the Animate tab use: ``fitter`` when given, else
+    :data:`ANIMATE_SETTINGS`' (quickest) for a continuous source (video, camera) and
+    :data:`STILLS_FITTER` for stills."""
+    if fitter is not None:
+        return fitter
+    return ANIMATE_SETTINGS["fitter"] if continuous else STILLS_FITTER
+
 
 #: Box scalings photo fitting starts from (the best fit by residual wins). The detection-to-shape
 #: calibration already sets the size, but a start 15 % off in size is where the fits that fail

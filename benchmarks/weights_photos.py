@@ -45,7 +45,6 @@ import numpy as np
 from benchmarks import common
 
 
-
 def log(msg):
     print(f"[weights_photos {time.strftime('%H:%M:%S')}] {msg}", file=sys.stderr, flush=True)
 
@@ -75,7 +74,7 @@ def run_animate(model, items, fitter=None):
     from aam.imageio import load_image
     from animator.cli_animate import face_pipeline_from_args
 
-    face = face_pipeline_from_args(animate_args(*(["--fitter", fitter] if fitter else [])), model, None)
+    face = face_pipeline_from_args(animate_args(*(["--fitter", fitter] if fitter else [])), model, None, continuous=False)
     out = []
     for it in items:
         res = face.process(load_image(it["image"]), continuous=False)
@@ -127,6 +126,7 @@ def main(argv=None):
     common.pin_blas_threads("benchmarks.weights_photos", args.blas_threads, argv)
 
     from aam.dataset import find_labelled_images
+    from animator.face_pipeline import animate_fitter as command_fitter
     from animator.rig.actions import EXPRESSIVE_ACTIONS
     from benchmarks.from_detector import run_dlib, run_ours, same_data_dlib, trained_on
     from labeler.cli import evaluate
@@ -153,7 +153,7 @@ def main(argv=None):
     sides["ours_detect"] = [None if d["fitted_shape"] is None else np.asarray(d["fitted_shape"]) for d in det]
     errors["ours_detect"] = [d["nme"] for d in det]
     t0 = time.perf_counter()
-    animate_fitter = args.animate_fitter or animate_args().fitter
+    animate_fitter = command_fitter(False, args.animate_fitter)   # what animate runs on photos
     sides["animate"] = run_animate(model, items, animate_fitter)
     errors["animate"] = common.errors_of(sides["animate"], gts)
     log(f"the animate command's chain ({animate_fitter} fitter): "

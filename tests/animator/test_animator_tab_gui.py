@@ -156,6 +156,17 @@ def test_run_on_image_and_folder_shows_shape_and_weights(tab, data, qtbot):
     assert tab.image_button.isEnabled()
 
 
+def test_run_on_image_fits_with_the_models_best_fitter(tab, data, qtbot):
+    """An image or folder is fitted as ``animate`` fits stills: with the model's best fitter (Wiberg
+    for this model without a cascade), not the quickest that videos and the live dock use."""
+    tab.set_model(data["model"])
+    tab.pipeline = None
+    with qtbot.waitSignal(tab.results_ready, timeout=60000):
+        assert tab.run_on(os.path.join(data["images"], "face_0.png"))
+    assert tab.pipeline.face.fitter == data["model"].best_fitter == "accurate"
+    assert tab.results[0].face_found
+
+
 def test_a_photo_with_two_faces_offers_the_other_one_to_click(tab, data, qtbot, tmp_path):
     """Two people in a photo: the tab fits one, draws the other's box dashed, and a click inside
     that box fits the other face instead (its result replaces the first in the run)."""

@@ -14,8 +14,12 @@ import pytest
 
 from aam.detection import Detection
 from aam.errors import ModelError
-from animator.face_pipeline import ANIMATE_SETTINGS, FACE_STAGES, FacePipeline, FaceResult, box_iou, choose_face
+from animator.face_pipeline import (ANIMATE_SETTINGS, FACE_STAGES, FacePipeline, FaceResult, animate_fitter, box_iou,
+                                    choose_face)
 from tests.animator.test_live_pipeline import H, N_IMAGES, W, live_data_folder
+
+#: the ``animate`` command's settings on an image or folder
+STILLS_SETTINGS = {**ANIMATE_SETTINGS, "fitter": animate_fitter(continuous=False)}
 
 
 @pytest.fixture(scope="module")
@@ -231,7 +235,7 @@ def test_animate_command_and_animate_tab_give_the_same_weights(data, tmp_path, q
     from aam.detection import RotationInvariantDetector
     from animator.live.sources import FolderSource
     face = FacePipeline(data["model"], solver=_solver(data["head"]), detector=RotationInvariantDetector(max_roll_deg=90),
-                        **ANIMATE_SETTINGS)
+                        **STILLS_SETTINGS)
     src = FolderSource(data["images"])
     direct = [face.process(fr, continuous=src.continuous, dt=1 / 30) for fr in src]
     for a, b in zip(direct, results):
@@ -277,7 +281,7 @@ def test_animate_face_box_picks_the_person(data, tmp_path, capsys):
     save_image(str(folder / "two.png"), both)
     from aam.detection import RotationInvariantDetector
     face = FacePipeline(data["model"], solver=_solver(data["head"]), detector=RotationInvariantDetector(max_roll_deg=90),
-                        **ANIMATE_SETTINGS)   # the command's own chain
+                        **STILLS_SETTINGS)   # the command's own chain on stills
     found = face.process(both)
     assert len(found.faces) == 2
     rows = {}
@@ -297,29 +301,37 @@ def test_animate_face_box_picks_the_person(data, tmp_path, capsys):
     assert "positive width and height" in capsys.readouterr().err
 
 
-def test_animate_takes_every_fitter_name_and_defaults_to_the_models_quickest(data):
-    """``animate --fitter`` accepts what ``fit`` accepts; its default is the model's quickest fitter:
-    the learned cascade when the model has one (photos: NME 0.0335 against the fast AAM's 0.0627
-    on LFPW test), the fast AAM fitter otherwise."""
+def test_animate_takes_every_fitter_name_and_defaults_to_the_best_on_stills_and_the_quickest_on_video(data):
+    """``animate --fitter`` accepts what ``fit`` accepts. Its default is the model's best fitter on
+    an image or folder (a still keeps no frame rate; on the Animate screenshot's model of 64
+    synthetic faces the cascade alone fits held-out renders at median NME 0.0093, cascade + Wiberg
+    at 0.0054) and its quickest on a video or camera: the learned cascade when the model has one,
+    the fast AAM fitter otherwise. A named fitter is taken on every source."""
     import argparse
 
     from aam.templates import IBUG68
     from aam.training import train_aam
-    from animator.cli_animate import add_parser
+    from animator.cli_animate import add_parser, face_pipeline_from_args
     from tests.aam import synthetic
 
     ap = argparse.ArgumentParser()
     add_parser(ap.add_subparsers())
     base = ["animate", "m.aam", "src", "--out", "w.csv"]
-    assert ap.parse_args(base).fitter == ANIMATE_SETTINGS["fitter"] == "quickest"
+    args = ap.parse_args(base)
     for name in ("best", "cascade:3", "cascade+accurate", "fast"):
         assert ap.parse_args(base + ["--fitter", name]).fitter == name
     with pytest.raises(SystemExit):
         ap.parse_args(base + ["--fitter", "sift"])
-    assert FacePipeline(data["model"], fitter=ANIMATE_SETTINGS["fitter"]).fitter == "fast"  # no cascade
+    model = data["model"]  # no cascade
+    assert face_pipeline_from_args(args, model, None, continuous=True).fitter == "fast"
+    assert face_pipeline_from_args(args, model, None, continuous=False).fitter == "accurate"
     images, shapes = synthetic.dataset(6, seed=3)
     with_cascade = train_aam(images, shapes, IBUG68, diagonal=80, n_shape=(3, 4), n_appearance=(5, 8),
                              cascade_stages=1, cascade_perturbations=2)
+    assert face_pipeline_from_args(args, with_cascade, None, continuous=True).fitter == "cascade"
+    assert face_pipeline_from_args(args, with_cascade, None, continuous=False).fitter == "cascade+accurate"
+    named = ap.parse_args(base + ["--fitter", "cascade"])
+    assert face_pipeline_from_args(named, with_cascade, None, continuous=False).fitter == "cascade"
     assert FacePipeline(with_cascade, fitter=ANIMATE_SETTINGS["fitter"]).fitter == "cascade"
 
 
