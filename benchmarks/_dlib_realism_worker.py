@@ -5,8 +5,11 @@
 ``TASK.json``: ``{"images": [{"image": path, "gt": [[x, y] * 68]}, ...]}``. For each image the HOG
 detector runs once (``--upsample`` times upsampled); the detection whose centre lies inside the
 exact landmarks' box (largest overlap if several) is the face, and the predictor runs in it.
-``RESULT.json``: per image ``{"detected": bool, "points": [[x, y] * 68] or null}`` plus the dlib
-version. The same helpers as ``_dlib_landmarks_worker.py`` locate the predictor file.
+``RESULT.json``: per image ``{"detected": bool, "points": [[x, y] * 68] or null, "box": [left,
+top, right, bottom] of that detection or null}`` plus the dlib version. An item with ``"start_box"``
+([left, top, right, bottom]) also gets ``"points_in_start_box"``: the predictor run in that box
+instead of the detection's. The same helpers as ``_dlib_landmarks_worker.py`` locate the predictor
+file.
 """
 
 import argparse
@@ -37,9 +40,14 @@ def main(argv=None):
         img = dlib.load_rgb_image(item["image"])
         r = matching_detection(detector(img, args.upsample), box_of(np.asarray(item["gt"], dtype=np.float64)))
         if r is None:
-            out.append({"detected": False, "points": None})
+            row = {"detected": False, "points": None, "box": None}
         else:
-            out.append({"detected": True, "points": points(predictor(img, r)).tolist()})
+            row = {"detected": True, "points": points(predictor(img, r)).tolist(),
+                   "box": [r.left(), r.top(), r.right(), r.bottom()]}
+        if item.get("start_box") is not None:
+            b = [int(round(v)) for v in item["start_box"]]
+            row["points_in_start_box"] = points(predictor(img, dlib.rectangle(*b))).tolist()
+        out.append(row)
     with open(args.out, "w") as f:
         json.dump({"results": out, "dlib_version": getattr(dlib, "__version__", "?")}, f)
     print(json.dumps({"n": len(out), "detected": int(sum(o["detected"] for o in out))}))

@@ -39,6 +39,9 @@ Prints one JSON line last: ``detect_rate``, ``dlib_nme_mean`` (after), ``detect_
 eyes, mouth), the same split by scene kind (``nme_by_scene_kind``: scenes without a strongly
 opened mouth or closed eye against the others, and by |yaw|, :func:`nme_by_scene_kind`), dlib's systematic offsets and spreads per group in the face's frame for the
 realistic look (``offsets_by_group``, :func:`face_frame_offsets`), timings, load average. ``--save-dir`` keeps the renders and dlib's points.
+``--box-check PHOTOS`` adds ``box_check`` (:func:`box_check`): the realistic renders' NME when
+dlib's predictor starts from the box its detector draws on real labelled photos, which tells the
+detector's box apart from the predictor's landmarks.
 """
 
 from __future__ import annotations
@@ -127,16 +130,21 @@ class LookRenderer:
         self.r.release()
 
 
-def run_dlib(items, tmp, timeout=1800):
-    """dlib HOG + predictor on ``items`` (image path, gt) in the peer venv; the worker's results."""
+def run_dlib(items, tmp, timeout=1800, start_boxes=None):
+    """dlib HOG + predictor on ``items`` (image path, gt) in the peer venv; the worker's results.
+
+    ``start_boxes`` (one [left, top, right, bottom] per item) also runs the predictor in those
+    boxes (each result's ``points_in_start_box``)."""
     from benchmarks.peers import ensure_venv, run_in_venv
     from benchmarks.vs_menpofit import DLIB_REQS, VENV_NAMES
 
     py = ensure_venv(VENV_NAMES["dlib"], DLIB_REQS)
     task = os.path.join(tmp, "task.json")
     out = os.path.join(tmp, "result.json")
+    boxes = [None] * len(items) if start_boxes is None else [list(map(float, b)) for b in start_boxes]
     with open(task, "w") as f:
-        json.dump({"images": [{"image": p, "gt": np.asarray(g).tolist()} for p, g in items]}, f)
+        json.dump({"images": [{"image": p, "gt": np.asarray(g).tolist(), "start_box": b}
+                              for (p, g), b in zip(items, boxes)]}, f)
     worker = os.path.join(os.path.dirname(os.path.abspath(__file__)), "_dlib_realism_worker.py")
     run_in_venv(py, worker, ["--task", task, "--out", out], timeout=timeout)
     with open(out) as f:
@@ -242,6 +250,68 @@ def face_frame_offsets(results, truths):
     return out
 
 
+def box_relation(results, truths):
+    """Where dlib's detector puts its box on the detected faces, in each face's own terms.
+
+    Returns
+    -------
+    (3,) float64 or None
+        The mean over the faces of (box centre - the landmarks' mean) / outer-eye-corner distance
+        (x, y; image y down) and box width / that distance; None without a detected face.
+    """
+    rel = []
+    for r, g in zip(results, truths):
+        if not r.get("box"):
+            continue
+        g = np.asarray(g, dtype=np.float64)
+        left, top, right, bottom = r["box"]
+        d = np.linalg.norm(g[45] - g[36])
+        rel.append([((left + right) / 2 - g[:, 0].mean()) / d, ((top + bottom) / 2 - g[:, 1].mean()) / d,
+                    (right - left) / d])
+    return np.mean(rel, axis=0) if rel else None
+
+
+def box_from_relation(truth, relation):
+    """The square box [left, top, right, bottom] that a face with these landmarks gets under
+    ``relation`` (:func:`box_relation`'s)."""
+    g = np.asarray(truth, dtype=np.float64)
+    d = np.linalg.norm(g[45] - g[36])
+    c = g.mean(axis=0) + np.asarray(relation[:2]) * d
+    half = relation[2] * d / 2
+    return [c[0] - half, c[1] - half, c[0] + half, c[1] + half]
+
+
+def box_check(photos, items, results, tmp):
+    """dlib's predictor on the renders from the box its detector draws on real photos.
+
+    The detector's box on each labelled photo of ``photos`` (a folder, 68 points), relative to the
+    annotation (:func:`box_relation`), gives the relation a face gets on photos; each render's box
+    under that relation (:func:`box_from_relation`) then starts the predictor, so its error no
+    longer carries where the detector puts the box on our renders (their own relation, from
+    ``results``, is reported beside it).
+    """
+    from aam.dataset import find_labelled_images
+    from aam.metrics import nme
+
+    found = find_labelled_images(photos)
+    if not found:
+        raise SystemExit(f"--box-check: no labelled photos in {photos}")
+    ph = [(os.path.abspath(it.image_path), np.asarray(it.load_shape(68), dtype=np.float64)) for it in found]
+    res_ph = run_dlib(ph, tmp)["results"]
+    rel = box_relation(res_ph, [g for _, g in ph])
+    if rel is None:
+        raise SystemExit(f"--box-check: dlib's detector found none of the faces in {photos}")
+    boxed = run_dlib(items, tmp, start_boxes=[box_from_relation(g, rel) for _, g in items])["results"]
+    errs = [nme(np.asarray(b["points_in_start_box"]), np.asarray(g)) for b, (_, g) in zip(boxed, items)]
+    detected = [e for e, r in zip(errs, results) if r["detected"]]
+    return {"photos": os.path.abspath(photos), "n_photos": len(ph),
+            "n_photos_detected": int(sum(r["detected"] for r in res_ph)),
+            "box_relation_photos": np.round(rel, 4).tolist(),
+            "box_relation_renders": np.round(box_relation(results, [g for _, g in items]), 4).tolist(),
+            "dlib_nme_mean_photo_box": round(float(np.mean(errs)), 4),
+            "dlib_nme_mean_photo_box_detected": round(float(np.mean(detected)), 4) if detected else None}
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--n", type=int, default=80, help="renders per look")
@@ -250,6 +320,9 @@ def main(argv=None):
     ap.add_argument("--save-dir", help="keep the renders (PNG) here")
     ap.add_argument("--fixed-jaw", action="store_true",
                     help="score against the fixed jaw vertices instead of the visible outline")
+    ap.add_argument("--box-check", metavar="PHOTOS",
+                    help="also run dlib's predictor on the realistic renders from the box its detector draws "
+                         "on these labelled photos (e.g. ../shared/datasets/lfpw/testset): box_check in the JSON")
     args = ap.parse_args(argv)
 
     from PIL import Image
@@ -302,6 +375,8 @@ def main(argv=None):
         with open(os.path.join(save, "dlib_results.json"), "w") as f:
             json.dump({k: {"results": res[k]["results"], "truth": [np.asarray(g).tolist() for _, g in items[k]]}
                        for k in looks}, f)
+    if args.box_check:
+        out["box_check"] = box_check(args.box_check, items["after"], res["after"]["results"], tmp)
     out["dlib_version"] = res["after"].get("dlib_version")
     out["dlib_s"] = round(dlib_s, 1)
     out["goal"] = {"detect_rate": 0.98, "dlib_nme_mean": 0.035}

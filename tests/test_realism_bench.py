@@ -1,10 +1,11 @@
-"""benchmarks.realism: face-frame offsets (a systematic shift is told apart from the spread) and
-moving a render without wrapping it round."""
+"""benchmarks.realism: face-frame offsets (a systematic shift is told apart from the spread), the
+detector box's relation to a face carried from one face to another, and moving a render without
+wrapping it round."""
 
 import numpy as np
 
 from animator.render.renderer import shifted
-from benchmarks.realism import face_frame_offsets
+from benchmarks.realism import box_from_relation, box_relation, face_frame_offsets
 
 
 def _face(angle_deg, scale, shift):
@@ -35,6 +36,26 @@ def test_a_constant_upward_offset_in_the_face_frame_is_systematic_not_spread():
         assert abs(out[group]["mean_offset"] - 0.05) < 1e-9
         assert out[group]["spread"] < 1e-9 and out[group]["residual"] < 1e-9
     assert face_frame_offsets([{"detected": False, "points": None}], truths[:1]) == {}
+
+
+def test_a_box_relation_measured_on_faces_places_the_same_box_on_another_face():
+    """The box check's relation is in the face's own terms (eye distance, landmarks' mean): faces of
+    other sizes and places get the box that relation says, and undetected faces do not count."""
+    faces = [_face(0, 100, np.array([300.0, 200.0])), _face(0, 160, np.array([120.0, 400.0]))]
+    results = []
+    for g in faces:
+        d = np.linalg.norm(g[45] - g[36])
+        c = g.mean(axis=0) + np.array([0.0, -0.1]) * d          # 0.1 eye distances above the mean
+        results.append({"detected": True, "box": [c[0] - 0.9 * d, c[1] - 0.9 * d, c[0] + 0.9 * d, c[1] + 0.9 * d]})
+    results.append({"detected": False, "box": None})
+    rel = box_relation(results, faces + [faces[0]])
+    np.testing.assert_allclose(rel, [0.0, -0.1, 1.8], atol=1e-9)
+    other = _face(0, 60, np.array([500.0, 90.0]))
+    d = np.linalg.norm(other[45] - other[36])
+    box = box_from_relation(other, rel)
+    np.testing.assert_allclose([(box[0] + box[2]) / 2, (box[1] + box[3]) / 2], other.mean(axis=0) + [0, -0.1 * d])
+    assert abs((box[2] - box[0]) - 1.8 * d) < 1e-9 and abs((box[3] - box[1]) - 1.8 * d) < 1e-9
+    assert box_relation([{"detected": False, "box": None}], faces[:1]) is None
 
 
 def test_moving_a_render_brings_in_the_fill_instead_of_wrapping_the_far_border_round():
