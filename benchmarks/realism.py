@@ -39,6 +39,8 @@ Prints one JSON line last: ``detect_rate``, ``dlib_nme_mean`` (after), ``detect_
 eyes, mouth), the same split by scene kind (``nme_by_scene_kind``: scenes without a strongly
 opened mouth or closed eye against the others, and by |yaw|, :func:`nme_by_scene_kind`), dlib's systematic offsets and spreads per group in the face's frame for the
 realistic look (``offsets_by_group``, :func:`face_frame_offsets`), timings, load average. ``--save-dir`` keeps the renders and dlib's points.
+``--factors N`` adds ``by_factor`` (:func:`by_factor`): N renders of the neutral head, of each
+action alone and of a 20 degree turn, so the mix's error can be told apart by cause.
 ``--box-check PHOTOS`` adds ``box_check`` (:func:`box_check`): the realistic renders' NME when
 dlib's predictor starts from the box its detector draws on real labelled photos, which tells the
 detector's box apart from the predictor's landmarks.
@@ -250,6 +252,56 @@ def face_frame_offsets(results, truths):
     return out
 
 
+#: one expression or pose at a time (``--factors``): the neutral head frontal, each action alone
+#: at the weight given (both eyes, both brows), and the neutral head turned 20 degrees either way
+FACTORS = {"neutral": ({}, 0.0), "yaw_20": ({}, 20.0), "mouth_opened_0.6": ({"mouth_opened": 0.6}, 0.0),
+           "smile_0.8": ({"smile": 0.8}, 0.0),
+           "eyes_closed_0.8": ({"right_eye_closed": 0.8, "left_eye_closed": 0.8}, 0.0),
+           "brows_raised_0.8": ({"right_eyebrow_raised": 0.8, "left_eyebrow_raised": 0.8}, 0.0)}
+
+
+def factor_scenes(n, seed, factor):
+    """``n`` scenes of one :data:`FACTORS` entry: the lights, sizes, places and backgrounds of
+    :func:`random_scenes` (seed ``seed + 100``), no pitch or roll, the factor's weights and yaw
+    (alternating sign)."""
+    from animator.rig.actions import EXPRESSIVE_ACTIONS
+
+    weights, yaw = FACTORS[factor]
+    w = np.zeros(len(EXPRESSIVE_ACTIONS))
+    for name, v in weights.items():
+        w[EXPRESSIVE_ACTIONS.index(name)] = v
+    return [dict(s, weights=w.copy(), yaw=yaw if k % 2 else -yaw, pitch=0.0, roll=0.0)
+            for k, s in enumerate(random_scenes(n, seed + 100))]
+
+
+def by_factor(look, n, seed, folder, tmp):
+    """dlib on ``n`` renders of each :data:`FACTORS` entry in ``look`` (a :class:`LookRenderer`):
+    per factor ``{"n", "detect_rate", "nme_mean", "box_relation"}`` (:func:`box_relation`)."""
+    from PIL import Image
+
+    from benchmarks.live import make_background
+
+    items, names = [], []
+    for name in FACTORS:
+        for i, s in enumerate(factor_scenes(n, seed, name)):
+            img, pts = look.render(s, make_background(WIDTH, HEIGHT, seed=s["background_seed"]))
+            path = os.path.join(folder, f"factor_{name}_{i:03d}.png")
+            Image.fromarray(img).save(path)
+            items.append((path, pts))
+            names.append(name)
+    res = run_dlib(items, tmp)["results"]
+    out = {}
+    for name in FACTORS:
+        idx = [k for k, v in enumerate(names) if v == name]
+        r, g = [res[k] for k in idx], [items[k][1] for k in idx]
+        rate, errs, _ = score(r, g)
+        rel = box_relation(r, g)
+        out[name] = {"n": len(idx), "detect_rate": round(rate, 4),
+                     "nme_mean": round(float(np.mean(errs)), 4) if errs else None,
+                     "box_relation": None if rel is None else np.round(rel, 4).tolist()}
+    return out
+
+
 def box_relation(results, truths):
     """Where dlib's detector puts its box on the detected faces, in each face's own terms.
 
@@ -323,6 +375,9 @@ def main(argv=None):
     ap.add_argument("--box-check", metavar="PHOTOS",
                     help="also run dlib's predictor on the realistic renders from the box its detector draws "
                          "on these labelled photos (e.g. ../shared/datasets/lfpw/testset): box_check in the JSON")
+    ap.add_argument("--factors", type=int, default=0, metavar="N",
+                    help="also render N scenes of each single factor (neutral, one action, a turn) in the realistic "
+                         "look: by_factor in the JSON")
     args = ap.parse_args(argv)
 
     from PIL import Image
@@ -351,6 +406,7 @@ def main(argv=None):
             path = os.path.join(save or tmp, f"{k}_{i:03d}.png")
             Image.fromarray(img).save(path)
             items[k].append((path, pts))
+    factors = by_factor(looks["after"], args.factors, args.seed, save or tmp, tmp) if args.factors else None
     for lr in looks.values():
         lr.release()
     t0 = time.perf_counter()
@@ -375,6 +431,8 @@ def main(argv=None):
         with open(os.path.join(save, "dlib_results.json"), "w") as f:
             json.dump({k: {"results": res[k]["results"], "truth": [np.asarray(g).tolist() for _, g in items[k]]}
                        for k in looks}, f)
+    if factors is not None:
+        out["by_factor"] = factors
     if args.box_check:
         out["box_check"] = box_check(args.box_check, items["after"], res["after"]["results"], tmp)
     out["dlib_version"] = res["after"].get("dlib_version")

@@ -5,7 +5,7 @@ wrapping it round."""
 import numpy as np
 
 from animator.render.renderer import shifted
-from benchmarks.realism import box_from_relation, box_relation, face_frame_offsets
+from benchmarks.realism import FACTORS, box_from_relation, box_relation, face_frame_offsets, factor_scenes, random_scenes
 
 
 def _face(angle_deg, scale, shift):
@@ -56,6 +56,24 @@ def test_a_box_relation_measured_on_faces_places_the_same_box_on_another_face():
     np.testing.assert_allclose([(box[0] + box[2]) / 2, (box[1] + box[3]) / 2], other.mean(axis=0) + [0, -0.1 * d])
     assert abs((box[2] - box[0]) - 1.8 * d) < 1e-9 and abs((box[3] - box[1]) - 1.8 * d) < 1e-9
     assert box_relation([{"detected": False, "box": None}], faces[:1]) is None
+
+
+def test_factor_scenes_hold_one_cause_each_and_keep_the_mixes_lights_and_backgrounds():
+    """``--factors``: each scene set changes only its factor (the action weights or the turn, no
+    pitch or roll) and keeps what the random scenes give (lights, sizes, backgrounds)."""
+    from animator.rig.actions import EXPRESSIVE_ACTIONS
+
+    base = random_scenes(4, 107)
+    neutral = factor_scenes(4, 7, "neutral")
+    assert all(not s["weights"].any() and s["yaw"] == 0 and s["pitch"] == 0 and s["roll"] == 0 for s in neutral)
+    assert [s["background_seed"] for s in neutral] == [s["background_seed"] for s in base]
+    np.testing.assert_allclose([s["light_dir"] for s in neutral], [s["light_dir"] for s in base])
+    assert [s["yaw"] for s in factor_scenes(4, 7, "yaw_20")] == [-20.0, 20.0, -20.0, 20.0]
+    eyes = factor_scenes(2, 7, "eyes_closed_0.8")[0]["weights"]
+    want = np.zeros(len(EXPRESSIVE_ACTIONS))
+    want[[EXPRESSIVE_ACTIONS.index("right_eye_closed"), EXPRESSIVE_ACTIONS.index("left_eye_closed")]] = 0.8
+    np.testing.assert_allclose(eyes, want)
+    assert set(FACTORS) >= {"neutral", "yaw_20", "eyes_closed_0.8"}
 
 
 def test_moving_a_render_brings_in_the_fill_instead_of_wrapping_the_far_border_round():
