@@ -333,26 +333,32 @@ def box_from_relation(truth, relation):
     return [c[0] - half, c[1] - half, c[0] + half, c[1] + half]
 
 
-def box_check(photos, items, results, tmp):
+def labelled_photos(folder):
+    """``[(image path, (68, 2) annotation)]`` of a folder of labelled photos; ValueError naming the
+    folder when it holds none (checked before any render)."""
+    from aam.dataset import find_labelled_images
+
+    found = find_labelled_images(folder) if os.path.isdir(folder) else []
+    if not found:
+        raise ValueError(f"--box-check {folder}: not a folder of labelled photos (image + .pts)")
+    return [(os.path.abspath(it.image_path), np.asarray(it.load_shape(68), dtype=np.float64)) for it in found]
+
+
+def box_check(photos, ph, items, results, tmp):
     """dlib's predictor on the renders from the box its detector draws on real photos.
 
-    The detector's box on each labelled photo of ``photos`` (a folder, 68 points), relative to the
-    annotation (:func:`box_relation`), gives the relation a face gets on photos; each render's box
-    under that relation (:func:`box_from_relation`) then starts the predictor, so its error no
-    longer carries where the detector puts the box on our renders (their own relation, from
-    ``results``, is reported beside it).
+    The detector's box on each labelled photo ``ph`` (:func:`labelled_photos` of the folder
+    ``photos``), relative to the annotation (:func:`box_relation`), gives the relation a face gets
+    on photos; each render's box under that relation (:func:`box_from_relation`) then starts the
+    predictor, so its error no longer carries where the detector puts the box on our renders
+    (their own relation, from ``results``, is reported beside it).
     """
-    from aam.dataset import find_labelled_images
     from aam.metrics import nme
 
-    found = find_labelled_images(photos)
-    if not found:
-        raise SystemExit(f"--box-check: no labelled photos in {photos}")
-    ph = [(os.path.abspath(it.image_path), np.asarray(it.load_shape(68), dtype=np.float64)) for it in found]
     res_ph = run_dlib(ph, tmp)["results"]
     rel = box_relation(res_ph, [g for _, g in ph])
     if rel is None:
-        raise SystemExit(f"--box-check: dlib's detector found none of the faces in {photos}")
+        raise RuntimeError(f"--box-check: dlib's detector found none of the faces in {photos}")
     boxed = run_dlib(items, tmp, start_boxes=[box_from_relation(g, rel) for _, g in items])["results"]
     errs = [nme(np.asarray(b["points_in_start_box"]), np.asarray(g)) for b, (_, g) in zip(boxed, items)]
     detected = [e for e, r in zip(errs, results) if r["detected"]]
@@ -379,6 +385,10 @@ def main(argv=None):
                     help="also render N scenes of each single factor (neutral, one action, a turn) in the realistic "
                          "look: by_factor in the JSON")
     args = ap.parse_args(argv)
+    try:
+        photos = labelled_photos(args.box_check) if args.box_check else None
+    except ValueError as e:
+        ap.error(str(e))
 
     from PIL import Image
 
@@ -434,7 +444,7 @@ def main(argv=None):
     if factors is not None:
         out["by_factor"] = factors
     if args.box_check:
-        out["box_check"] = box_check(args.box_check, items["after"], res["after"]["results"], tmp)
+        out["box_check"] = box_check(args.box_check, photos, items["after"], res["after"]["results"], tmp)
     out["dlib_version"] = res["after"].get("dlib_version")
     out["dlib_s"] = round(dlib_s, 1)
     out["goal"] = {"detect_rate": 0.98, "dlib_nme_mean": 0.035}

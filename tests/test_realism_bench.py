@@ -5,7 +5,8 @@ wrapping it round."""
 import numpy as np
 
 from animator.render.renderer import shifted
-from benchmarks.realism import FACTORS, box_from_relation, box_relation, face_frame_offsets, factor_scenes, random_scenes
+from benchmarks.realism import (FACTORS, box_from_relation, box_relation, face_frame_offsets, factor_scenes,
+                                labelled_photos, random_scenes)
 
 
 def _face(angle_deg, scale, shift):
@@ -56,6 +57,14 @@ def test_a_box_relation_measured_on_faces_places_the_same_box_on_another_face():
     np.testing.assert_allclose([(box[0] + box[2]) / 2, (box[1] + box[3]) / 2], other.mean(axis=0) + [0, -0.1 * d])
     assert abs((box[2] - box[0]) - 1.8 * d) < 1e-9 and abs((box[3] - box[1]) - 1.8 * d) < 1e-9
     assert box_relation([{"detected": False, "box": None}], faces[:1]) is None
+
+
+def test_box_check_refuses_a_folder_without_labelled_photos_before_rendering(tmp_path):
+    import pytest
+
+    for folder in (tmp_path / "missing", tmp_path):
+        with pytest.raises(ValueError, match="labelled photos|annotation"):
+            labelled_photos(str(folder))
 
 
 def test_factor_scenes_hold_one_cause_each_and_keep_the_mixes_lights_and_backgrounds():
