@@ -54,6 +54,20 @@ ANNY_TARGETS = {
     "left_eyebrow_raised": (("browOuterUpLeft", 1.0), ("browInnerUp", 0.5)),
 }
 
+# What the MakeHuman head adds to those face units so that its action looks as a face does; the
+# ARKit channels an export drives (animator.export.channels) stay the face units above, since a
+# receiver's own eyeBlink closes its own eye. A closing eye raises the lower lid too: MakeHuman's
+# eyeBlink alone drops the upper lid onto the lower one where it hangs, so the closed lids met
+# 0.118 eye widths (corner to corner) below the line of the eye corners, in a downward arc; on the
+# 29 closed eyes annotated in the shared LFPW/HELEN photos they meet 0.040 below it (the scanned
+# ICT-FaceKit head: 0.065). With eyeSquint at 2 the lower lid rises 0.3 cm and the lids meet 0.045
+# below it (at 1: 0.074); the blink's scaling (animator.rig.head.blinks_meet_at_one) still closes
+# them at weight 1.
+ANNY_CORRECTIVES = {
+    "right_eye_closed": (("eyeSquintRight", 2.0),),
+    "left_eye_closed": (("eyeSquintLeft", 2.0),),
+}
+
 ICT_TARGETS = {
     "mouth_opened": (("jawOpen", 1.0),),
     "smile": (("mouthSmile_L", 1.0), ("mouthSmile_R", 1.0)),

@@ -27,7 +27,7 @@ import numpy as np
 from aam.atomic import atomic_write_bytes
 from aam.errors import MeshError, file_error
 
-from animator.rig.actions import ANNY_TARGETS, EXPRESSIVE_ACTIONS, ICT_TARGETS
+from animator.rig.actions import ANNY_CORRECTIVES, ANNY_TARGETS, EXPRESSIVE_ACTIONS, ICT_TARGETS
 from animator.cache import fetch_pinned, user_cache_dir
 from animator.rig.curvature import vertex_normals  # noqa: F401  (re-exported: HeadMesh.normals and users of head)
 from animator.rig.obj_io import read_obj, read_target
@@ -308,8 +308,9 @@ def convert_anny_head(wheel_path, progress=None):
     Keeps the body vertices above :data:`ANNY_HEAD_MIN_Y` plus eyes, lashes, teeth and tongue,
     triangulates the quads, caps the neck cut, converts to centimetres centred on the head, moves the
     upper teeth by :data:`UPPER_TEETH_SHIFT`, turns the face
-    units into the six action deltas with :data:`animator.rig.actions.ANNY_TARGETS` and scales the
-    blinks so the lids meet at weight 1 (:func:`blinks_meet_at_one`). The *Left
+    units into the six action deltas with :data:`animator.rig.actions.ANNY_TARGETS` (and the head's
+    own :data:`~animator.rig.actions.ANNY_CORRECTIVES`: closing eyes raise the lower lid) and scales
+    the blinks so the lids meet at weight 1 (:func:`blinks_meet_at_one`). The *Left
     face units move vertices at x > 0, which is the subject's left (+z faces the viewer, so the
     subject's left is the viewer's right): ``left_eye_closed`` <- ``eyeBlinkLeft``.
     """
@@ -317,7 +318,7 @@ def convert_anny_head(wheel_path, progress=None):
     from animator.rig.lashes import follow_lids
     from animator.rig.mesh_topology import boundary_loops, cap_boundary_loops
 
-    names = sorted({t for parts in ANNY_TARGETS.values() for t, _ in parts})
+    names = sorted({t for table in (ANNY_TARGETS, ANNY_CORRECTIVES) for parts in table.values() for t, _ in parts})
     total = 3 + len(names)
     try:
         zf = zipfile.ZipFile(wheel_path)
@@ -370,7 +371,7 @@ def convert_anny_head(wheel_path, progress=None):
     remap[index] = np.arange(len(index))
     deltas = np.zeros((len(EXPRESSIVE_ACTIONS), len(index), 3))
     for a, action in enumerate(EXPRESSIVE_ACTIONS):
-        for tname, share in ANNY_TARGETS[action]:
+        for tname, share in ANNY_TARGETS[action] + ANNY_CORRECTIVES.get(action, ()):
             ti, td = targets[tname]
             r = remap[ti]
             if (r < 0).any():
@@ -445,7 +446,8 @@ def _conversion_fingerprint():
 
     recipe = json.dumps([HEAD_FORMAT_VERSION, "neck capped", ["lashes follow the lids", MARGIN_BAND, "about the fitted eyeball spheres"],
                          ["upper teeth moved", UPPER_TEETH_SHIFT], ["blinks scaled so the lids meet at 1", LID_PAIRS], ANNY_WHEEL_SHA256, ANNY_SCALE, ANNY_HEAD_MIN_Y, ANNY_HELPER_PARTS,
-                         {k: list(v) for k, v in ANNY_TARGETS.items()}, list(ANNY_LANDMARK_SOURCE_VERTICES)],
+                         {k: list(v) for k, v in ANNY_TARGETS.items()}, {k: list(v) for k, v in ANNY_CORRECTIVES.items()},
+                         list(ANNY_LANDMARK_SOURCE_VERTICES)],
                         sort_keys=True)
     return hashlib.sha256(recipe.encode()).hexdigest()[:12]
 

@@ -238,10 +238,10 @@ def test_default_head_lashes_close_with_the_lids(head):
     dist = np.linalg.norm(v[lash] - centre, axis=1)
     roots = lash[(dist < radius + 0.05) & (v[lash, 1] > centre[1] + 0.2)]
     assert len(roots) >= 5
-    assert (v[roots, 1] - closed[roots, 1]).mean() > 0.6          # they came down with the lid ...
+    # they came down with the lid (its margin points 43, 44 drop 0.5 cm; the lower lid rises 0.3) ...
+    assert (v[roots, 1] - closed[roots, 1]).mean() > 0.35
     lid = cKDTree(closed[part("skin")])
     assert lid.query(closed[roots])[0].max() < 0.15               # ... and stay on its margin
-    assert lid.query(v[roots])[0].min() > 0.12                    # where they were is under the closed lid
     moved = np.linalg.norm(closed[lash] - centre, axis=1)
     assert np.abs(moved - dist).max() < 0.2                       # turned about the eyeball, not pushed into it
     other = part("eyelash") & ~left
@@ -264,6 +264,25 @@ def test_default_head_blinks_close_the_lids_at_weight_one(head):
         assert gaps[0] > 0.08                      # open
         assert abs(gaps[1] - gaps[0] / 2) < 0.005  # half way at 0.5
         assert abs(gaps[2]) < 0.003                # the lids meet, not cross
+
+
+def test_default_head_closes_its_eyes_where_annotated_closed_eyes_close(head):
+    """The closed lids meet near the line of the eye corners, as on the 29 closed eyes annotated
+    in the shared LFPW/HELEN photos (0.040 eye widths below it): the lower lid rises as the upper
+    one comes down. MakeHuman's blink alone let the upper lid fall onto the hanging lower lid, 0.118
+    below that line."""
+    P0 = head.landmark_points()
+    for action, (outer, inner, upper, lower) in {"right_eye_closed": (36, 39, (37, 38), (41, 40)),
+                                                 "left_eye_closed": (45, 42, (43, 44), (47, 46))}.items():
+        w = np.zeros(len(head.actions))
+        w[list(head.actions).index(action)] = 1.0
+        P = head.landmark_points(w)
+        width = np.linalg.norm(P[inner, :2] - P[outer, :2])
+        corners_y = (P[outer, 1] + P[inner, 1]) / 2
+        below = (corners_y - P[list(upper + lower), 1].mean()) / width   # head y points up
+        assert 0.02 < below < 0.06, (action, below)
+        rise = P[list(lower), 1] - P0[list(lower), 1]
+        assert np.all(rise > 0.2) and np.all(rise < 0.4), (action, rise)  # cm: the lower lid comes up
 
 
 def test_blinks_meet_at_one_scales_only_blinks_that_cross():
