@@ -109,7 +109,8 @@ ANIMATE_SETTINGS = {"fitter": "quickest", "max_iters": 10, "start_scales": MULTI
 #: 16 held-out renders of the Animate screenshot's model (64 synthetic faces) median NME 0.0054
 #: against the quickest's 0.0093; on LFPW test (``benchmarks.weights_photos --animate-fitter``,
 #: the LFPW-train model) weights MAE 0.0690 against 0.0703, NME median 0.0313 against 0.0317, at
-#: 116 against 80 ms a photo, detection included (2026-12-25).
+#: 116 against 80 ms a photo, detection included (2026-12-25, on the rig before closing eyes
+#: raised the lower lid; since then 0.0650 with the best).
 STILLS_FITTER = "best"
 
 
