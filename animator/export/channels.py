@@ -19,8 +19,11 @@ Default mapping (:data:`DEFAULT_CHANNELS`)::
     browOuterUpRight  = right_eyebrow_raised
     browInnerUp       = 0.5 left_eyebrow_raised + 0.5 right_eyebrow_raised
 
-This is the same split the default head's rig is built from (:data:`animator.rig.actions.ANNY_TARGETS`),
-so a rig with ARKit shapes driven by these channels makes the face our head makes. 'normal' has
+This is the split of ARKit face units the default head's actions are built from
+(:data:`animator.rig.actions.ANNY_TARGETS`), so a rig with ARKit shapes driven by these channels
+makes the face our head makes. The head's own corrections to MakeHuman's units
+(:data:`~animator.rig.actions.ANNY_CORRECTIVES`: its closing eyes also raise the lower lid with
+``eyeSquint``) are left out: a receiver's ``eyeBlink`` closes its own eye. 'normal' has
 no channel (it is what is left when every channel is 0); it stays in our own weights CSV.
 
 User mapping file
