@@ -123,6 +123,13 @@ def animate_fitter(continuous, fitter=None):
     return ANIMATE_SETTINGS["fitter"] if continuous else STILLS_FITTER
 
 
+def animate_settings(continuous):
+    """:data:`ANIMATE_SETTINGS` with the default fitter for the source kind (:func:`animate_fitter`):
+    the per-frame chain's keyword arguments the Animate tab and the ``animate`` command's defaults
+    give a still (``continuous=False``) or a video."""
+    return {**ANIMATE_SETTINGS, "fitter": animate_fitter(continuous)}
+
+
 #: Box scalings photo fitting starts from (the best fit by residual wins). The detection-to-shape
 #: calibration already sets the size, but a start 15 % off in size is where the fits that fail
 #: begin. From our detector with the 4-stage cascade model (``benchmarks.from_detector``), one start

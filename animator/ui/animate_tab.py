@@ -15,9 +15,8 @@ dragging it rescales the six so that their sum is ``1 - normal`` (all the way up
 Fitting runs in a worker thread (:class:`animator.ui.live_dock.PipelineThread` with
 :class:`animator.live.pipeline.LivePipeline` around the per-frame
 :class:`animator.face_pipeline.FacePipeline`, set up as the ``animate`` command's defaults for
-stills: :data:`animator.face_pipeline.ANIMATE_SETTINGS` with the model's best fitter,
-:data:`~animator.face_pipeline.STILLS_FITTER`), one result per image; the list under the image
-browses a folder's results. Everything the buttons do is a method (:meth:`AnimatorTab.load_model`,
+stills, :func:`animator.face_pipeline.animate_settings`: the model's best fitter), one result per
+image; the list under the image browses a folder's results. Everything the buttons do is a method (:meth:`AnimatorTab.load_model`,
 :meth:`~AnimatorTab.run_on`, :meth:`~AnimatorTab.set_action_weights`...), so tests and scripts
 drive the tab without dialogs.
 """
@@ -470,7 +469,7 @@ class AnimatorTab(QWidget):
     # ---------------------------------------------------------------- fitting images
 
     def _make_pipeline(self):
-        from animator.face_pipeline import ANIMATE_SETTINGS, animate_fitter
+        from animator.face_pipeline import animate_settings
         from animator.live.pipeline import LivePipeline
         if self.pipeline is not None and self._pipeline_db != self.db_choice.key():
             self.pipeline = None  # the expression database choice or its file changed
@@ -480,8 +479,8 @@ class AnimatorTab(QWidget):
             # scales, with the model's best fitter; the solver is the head rig's (None) or the
             # performer's database (ModelError if missing)
             solver = self.db_choice.solver(self.model, self.head)
-            settings = dict(ANIMATE_SETTINGS, fitter=animate_fitter(continuous=False))
-            self.pipeline = LivePipeline(self.model, head=self.head, solver=solver, **settings)
+            self.pipeline = LivePipeline(self.model, head=self.head, solver=solver,
+                                         **animate_settings(continuous=False))
         return self.pipeline
 
     def run_on(self, path):

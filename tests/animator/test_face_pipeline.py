@@ -14,12 +14,12 @@ import pytest
 
 from aam.detection import Detection
 from aam.errors import ModelError
-from animator.face_pipeline import (ANIMATE_SETTINGS, FACE_STAGES, FacePipeline, FaceResult, animate_fitter, box_iou,
+from animator.face_pipeline import (ANIMATE_SETTINGS, FACE_STAGES, FacePipeline, FaceResult, animate_settings, box_iou,
                                     choose_face)
 from tests.animator.test_live_pipeline import H, N_IMAGES, W, live_data_folder
 
 #: the ``animate`` command's settings on an image or folder
-STILLS_SETTINGS = {**ANIMATE_SETTINGS, "fitter": animate_fitter(continuous=False)}
+STILLS_SETTINGS = animate_settings(continuous=False)
 
 
 @pytest.fixture(scope="module")
