@@ -16,9 +16,9 @@ Fitting runs in a worker thread (:class:`animator.ui.live_dock.PipelineThread` w
 :class:`animator.live.pipeline.LivePipeline` around the per-frame
 :class:`animator.face_pipeline.FacePipeline`, set up as the ``animate`` command's defaults for
 stills, :func:`animator.face_pipeline.animate_settings`: the model's best fitter), one result per
-image; the list under the image browses a folder's results. Everything the buttons do is a method (:meth:`AnimatorTab.load_model`,
-:meth:`~AnimatorTab.run_on`, :meth:`~AnimatorTab.set_action_weights`...), so tests and scripts
-drive the tab without dialogs.
+image; the list under the image browses a folder's results. Everything the buttons do is a method
+(:meth:`AnimatorTab.load_model`, :meth:`~AnimatorTab.run_on`, :meth:`~AnimatorTab.set_action_weights`...),
+so tests and scripts drive the tab without dialogs.
 """
 
 from __future__ import annotations
