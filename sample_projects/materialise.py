@@ -472,7 +472,7 @@ def _build_rendered(folder, manifest, progress):
                 roll = float(rng.uniform(-1, 1) * recipe.get("roll_deg", 20))
                 dx, dy = (int(v) for v in rng.integers(-off, off + 1, 2)) if off else (0, 0)
                 cam = r.camera(yaw, pitch, roll, zoom)
-                shape = project_points(verts[person.landmarks], cam) + (dx, dy)
+                shape = project_points(person.landmarks_of(verts), cam) + (dx, dy)
                 if shape.min() >= 4 and shape[:, 0].max() <= W - 5 and shape[:, 1].max() <= H - 5:
                     break
             if people.bands is not None:

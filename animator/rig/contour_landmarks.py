@@ -199,7 +199,7 @@ def jaw_contour_bands(head, inward=6.0, outward=1.0, ears=None, outward_ear=5.0)
     if head.parts is not None and "skin" in tuple(head.part_names):
         skin = np.asarray(head.parts) == tuple(head.part_names).index("skin")
         faces = faces[skin[faces].all(axis=1)]
-    lm = v[head.landmarks]
+    lm = head.landmarks_of(v)
     nose = lm[27:36].mean(axis=0)
     out2 = jaw_outward_directions(lm[list(JAW_POINTS), :2], nose[:2])
     outward_3d = np.c_[out2, np.zeros(len(out2))]
@@ -270,7 +270,7 @@ def contour_landmark_points(head, project, weights=None, bands=None, vertices=No
         v = head.vertices if weights is None else head.blend(weights)
     if v.shape != head.vertices.shape:
         raise MeshError(f"vertices must be {head.vertices.shape}, got {v.shape}")
-    out = v[head.landmarks].copy()
+    out = head.landmarks_of(v)
     for j, k in enumerate(bands.points):
         q = bands.band_points(j, v)
         base = out[k]

@@ -80,7 +80,12 @@ class HeadMesh:
         ``M_i`` for :data:`animator.rig.actions.EXPRESSIVE_ACTIONS`, in that order.
     uvs : (V, 2) float64 or None
     landmarks : (68,) int64 or None
-        iBUG-68 landmark vertex ids (0-based into ``vertices``), subject's right first.
+        iBUG-68 landmark vertex ids (0-based into ``vertices``), subject's right first; for a
+        landmark between vertices (below), its vertex of the largest weight.
+    landmark_support, landmark_weights : (68, K) int64 and float64, or None
+        Landmarks between vertices: landmark ``j`` is ``sum_k landmark_weights[j, k] *
+        vertices[landmark_support[j, k]]`` (weights >= 0 summing to 1), on the neutral and on every
+        blended mesh. None: each landmark is its vertex. Read positions with :meth:`landmarks_of`.
     parts : (V,) int8 or None
         Index into ``part_names`` (skin, eye, eyelash, teeth, tongue), for materials.
     transform : (4, 4) float64
@@ -95,6 +100,8 @@ class HeadMesh:
     deltas: np.ndarray
     uvs: np.ndarray = None
     landmarks: np.ndarray = None
+    landmark_support: np.ndarray = None
+    landmark_weights: np.ndarray = None
     parts: np.ndarray = None
     part_names: tuple = PART_NAMES
     transform: np.ndarray = field(default_factory=lambda: np.eye(4))
@@ -122,6 +129,7 @@ class HeadMesh:
             self.landmarks = np.asarray(self.landmarks, dtype=np.int64)
             if self.landmarks.ndim != 1 or self.landmarks.min() < 0 or self.landmarks.max() >= V:
                 raise MeshError(f"head {self.name!r}: landmark vertex ids must lie in 0..{V - 1}")
+        self._check_landmark_blend()
         if self.uvs is not None:
             self.uvs = np.asarray(self.uvs, dtype=np.float64)
             if self.uvs.shape != (V, 2):
@@ -132,6 +140,45 @@ class HeadMesh:
                 raise MeshError(f"head {self.name!r}: parts must be ({V},)")
         self.transform = np.asarray(self.transform, dtype=np.float64)
         self._flat = self.deltas.reshape(len(self.actions), -1)
+
+    def _check_landmark_blend(self):
+        if self.landmark_support is None and self.landmark_weights is None:
+            return
+        if self.landmarks is None or self.landmark_support is None or self.landmark_weights is None:
+            raise MeshError(f"head {self.name!r}: landmark_support and landmark_weights come together, with landmarks")
+        ids = np.asarray(self.landmark_support, dtype=np.int64)
+        w = np.asarray(self.landmark_weights, dtype=np.float64)
+        n = len(self.landmarks)
+        if ids.ndim != 2 or ids.shape[0] != n or ids.shape[1] < 1 or w.shape != ids.shape:
+            raise MeshError(f"head {self.name!r}: landmark_support and landmark_weights must both be ({n}, K), "
+                            f"got {ids.shape} and {w.shape}")
+        if ids.min() < 0 or ids.max() >= len(self.vertices):
+            raise MeshError(f"head {self.name!r}: landmark_support ids must lie in 0..{len(self.vertices) - 1}")
+        if not np.isfinite(w).all() or (w < 0).any() or np.abs(w.sum(axis=1) - 1.0).max() > 1e-6:
+            raise MeshError(f"head {self.name!r}: each landmark's weights must be >= 0 and sum to 1")
+        if (ids[np.arange(n), np.argmax(w, axis=1)] != self.landmarks).any():
+            raise MeshError(f"head {self.name!r}: each landmark vertex must be its blend's vertex of the largest weight")
+        self.landmark_support, self.landmark_weights = ids, w
+
+    def landmarks_of(self, vertices):
+        """The landmarks' positions on a mesh of this head's topology.
+
+        Parameters
+        ----------
+        vertices : (..., V, 3) array_like
+            One mesh (the neutral, a blended one) or a stack of them; deltas work the same way,
+            since a landmark is a fixed linear blend of vertices.
+
+        Returns
+        -------
+        (..., 68, 3) float64
+        """
+        if self.landmarks is None:
+            raise MeshError(f"head {self.name!r} has no landmark vertices")
+        a = np.asarray(vertices, dtype=np.float64)
+        if self.landmark_support is None:
+            return a[..., self.landmarks, :]
+        return np.einsum("...jkc,jk->...jc", a[..., self.landmark_support, :], self.landmark_weights)
 
     @property
     def n_vertices(self):
@@ -165,19 +212,15 @@ class HeadMesh:
         return b
 
     def landmark_points(self, weights=None):
-        """``(68, 3)`` landmark vertex positions of the neutral (or blended) head."""
-        if self.landmarks is None:
-            raise MeshError(f"head {self.name!r} has no landmark vertices")
-        p = self.vertices[self.landmarks]
+        """``(68, 3)`` landmark positions of the neutral (or blended) head (:meth:`landmarks_of`)."""
+        p = self.landmarks_of(self.vertices)
         if weights is not None:
-            p = p + np.tensordot(self._weights(weights), self.deltas[:, self.landmarks], axes=1)
+            p = p + np.tensordot(self._weights(weights), self.landmark_deltas(), axes=1)
         return p
 
     def landmark_deltas(self):
-        """``(6, 68, 3)`` blendshape deltas of the landmark vertices."""
-        if self.landmarks is None:
-            raise MeshError(f"head {self.name!r} has no landmark vertices")
-        return self.deltas[:, self.landmarks]
+        """``(6, 68, 3)`` blendshape deltas of the landmarks."""
+        return self.landmarks_of(self.deltas)
 
     def normals(self, vertices=None):
         """Area-weighted unit vertex normals of ``vertices`` (default: the neutral mesh)."""
@@ -206,7 +249,8 @@ def submesh(vertices, faces, keep):
 # --------------------------------------------------------------------------------------------
 # saving / loading converted heads (no pickle: plain arrays plus a JSON header)
 
-_ARRAYS = ("vertices", "faces", "deltas", "uvs", "landmarks", "parts", "transform", "source_index")
+_ARRAYS = ("vertices", "faces", "deltas", "uvs", "landmarks", "landmark_support", "landmark_weights", "parts",
+           "transform", "source_index")
 
 
 def save_head(head, path):
@@ -314,7 +358,7 @@ def convert_anny_head(wheel_path, progress=None):
     face units move vertices at x > 0, which is the subject's left (+z faces the viewer, so the
     subject's left is the viewer's right): ``left_eye_closed`` <- ``eyeBlinkLeft``.
     """
-    from animator.rig.head_landmarks import ANNY_LANDMARK_SOURCE_VERTICES
+    from animator.rig.head_landmarks import ANNY_LANDMARK_MIX, ANNY_LANDMARK_SOURCE_VERTICES
     from animator.rig.lashes import follow_lids
     from animator.rig.mesh_topology import boundary_loops, cap_boundary_loops
 
@@ -382,12 +426,18 @@ def convert_anny_head(wheel_path, progress=None):
     landmarks = remap[lm_src] if len(lm_src) else None
     if landmarks is not None and (landmarks < 0).any():
         raise file_error(MeshError, wheel_path, "a landmark vertex lies outside the head region")
+    support = weights = None
     if landmarks is not None:
         deltas = blinks_meet_at_one(verts, deltas, landmarks)
+        support, weights = landmark_blend(lm_src, ANNY_LANDMARK_MIX)
+        support = remap[support]
+        if (support < 0).any():
+            raise file_error(MeshError, wheel_path, "a landmark's blend vertex lies outside the head region")
     # the face units move only the skin; the lash strips turn with the lid margins
     deltas = follow_lids(verts, deltas, part[index], PART_NAMES)
     head = HeadMesh(vertices=verts, faces=faces, deltas=deltas, uvs=obj.vertex_uvs()[index],
-                    landmarks=landmarks, parts=part[index], transform=T, source_index=index,
+                    landmarks=landmarks, landmark_support=support, landmark_weights=weights,
+                    parts=part[index], transform=T, source_index=index,
                     name="MakeHuman hm08 head (anny 0.6.2, CC0)")
     _report(progress, total, total, "head ready")
     return head
@@ -438,16 +488,33 @@ def blinks_meet_at_one(vertices, deltas, landmarks, actions=EXPRESSIVE_ACTIONS):
     return out
 
 
+def landmark_blend(vertex_ids, mix):
+    """``(support, weights)`` arrays (68, K) for :class:`HeadMesh` from landmark vertex ids and the
+    blends of the landmarks between vertices (``landmark -> ((vertex id, weight), ...)``, e.g.
+    :data:`animator.rig.head_landmarks.ANNY_LANDMARK_MIX`); a landmark without a blend is its
+    vertex with weight 1 (the unused columns repeat it with weight 0)."""
+    ids = np.asarray(vertex_ids, dtype=np.int64)
+    k = max([len(m) for m in mix.values()] + [1])
+    support = np.repeat(ids[:, None], k, axis=1)
+    weights = np.zeros((len(ids), k))
+    weights[:, 0] = 1.0
+    for j, parts in mix.items():
+        weights[j] = 0.0
+        for c, (vid, w) in enumerate(parts):
+            support[j, c], weights[j, c] = vid, w
+    return support, weights / weights.sum(axis=1, keepdims=True)
+
+
 def _conversion_fingerprint():
     """Short hash of everything the conversion depends on, so a changed recipe rebuilds the cache."""
-    from animator.rig.head_landmarks import ANNY_LANDMARK_SOURCE_VERTICES
+    from animator.rig.head_landmarks import ANNY_LANDMARK_MIX, ANNY_LANDMARK_SOURCE_VERTICES
 
     from animator.rig.lashes import MARGIN_BAND
 
     recipe = json.dumps([HEAD_FORMAT_VERSION, "neck capped", ["lashes follow the lids", MARGIN_BAND, "about the fitted eyeball spheres"],
                          ["upper teeth moved", UPPER_TEETH_SHIFT], ["blinks scaled so the lids meet at 1", LID_PAIRS], ANNY_WHEEL_SHA256, ANNY_SCALE, ANNY_HEAD_MIN_Y, ANNY_HELPER_PARTS,
                          {k: list(v) for k, v in ANNY_TARGETS.items()}, {k: list(v) for k, v in ANNY_CORRECTIVES.items()},
-                         list(ANNY_LANDMARK_SOURCE_VERTICES)],
+                         list(ANNY_LANDMARK_SOURCE_VERTICES), {str(k): v for k, v in ANNY_LANDMARK_MIX.items()}],
                         sort_keys=True)
     return hashlib.sha256(recipe.encode()).hexdigest()[:12]
 

@@ -157,6 +157,32 @@ def test_head_file_round_trip_and_errors(tmp_path):
         load_head(p)
 
 
+def test_landmarks_between_vertices_follow_the_blended_mesh(tmp_path):
+    """A landmark blended from vertices is that blend on the neutral and on every blended mesh,
+    survives a save and load, and malformed blends are refused."""
+    h = tiny_head()
+    support, weights = np.array([[0, 1], [3, 3]]), np.array([[0.75, 0.25], [1.0, 0.0]])
+    hb = HeadMesh(vertices=h.vertices, faces=h.faces, deltas=h.deltas, landmarks=[0, 3],
+                  landmark_support=support, landmark_weights=weights)
+    b = np.array([0.2, 0.0, 1.0, 0.5, 0.0, 0.7])
+    m = hb.blend(b)
+    np.testing.assert_allclose(hb.landmark_points(b), [0.75 * m[0] + 0.25 * m[1], m[3]], atol=1e-12)
+    np.testing.assert_allclose(hb.landmark_deltas()[:, 0], 0.75 * h.deltas[:, 0] + 0.25 * h.deltas[:, 1])
+    save_head(hb, tmp_path / "b.npz")
+    back = load_head(tmp_path / "b.npz")
+    np.testing.assert_allclose(back.landmark_points(b), hb.landmark_points(b), atol=1e-12)
+    for kw, match in [(dict(landmark_weights=[[0.5, 0.4], [1.0, 0.0]]), "sum to 1"),
+                      (dict(landmark_weights=[[1.2, -0.2], [1.0, 0.0]]), ">= 0"),
+                      (dict(landmark_support=[[0, 9], [3, 3]]), "0..3"),
+                      (dict(landmark_weights=[[0.25, 0.75], [1.0, 0.0]]), "largest weight"),
+                      (dict(landmark_support=[[0, 1]], landmark_weights=[[0.75, 0.25]]), r"\(2, K\)"),
+                      (dict(landmark_weights=None), "come together")]:
+        args = dict(landmark_support=support, landmark_weights=weights)
+        args.update(kw)
+        with pytest.raises(MeshError, match=match):
+            HeadMesh(vertices=h.vertices, faces=h.faces, deltas=h.deltas, landmarks=[0, 3], **args)
+
+
 # ------------------------------------------------------------------ the default head
 
 def test_default_head_geometry(head):
@@ -195,6 +221,35 @@ def test_default_head_landmarks_sanity(head):
     mp = IBUG68.mirror_permutation
     np.testing.assert_allclose(x[mp], -x, atol=1e-9)
     np.testing.assert_allclose(y[mp], y, atol=1e-9)
+
+
+def test_default_head_lower_nose_and_mouth_points_sit_where_annotators_put_them(head):
+    """On the neutral head the mouth points lie along the lips where 300-W annotators space them on
+    closed mouths (the inner corners 0.078 of the mouth's width in from the corners; the former
+    vertices: 0.026), and 33 at the subnasale, 0.057 eye distances below the alar points 31/35 as
+    on the annotated photos (the former vertex: 0.077, on the upper lip)."""
+    from animator.rig.head_landmarks import MOUTH_SPACING
+    from aam.templates import IBUG68
+
+    p = head.landmark_points()
+    a, b = p[48, 0], p[54, 0]
+    mirror = IBUG68.mirror_permutation
+    for j, f in MOUTH_SPACING.items():
+        assert abs((p[j, 0] - a) / (b - a) - f) < 0.005, j
+        assert abs((b - p[mirror[j], 0]) / (b - a) - f) < 0.005, mirror[j]
+    eye = np.linalg.norm(p[36] - p[45])
+    assert abs((p[31, 1] - p[33, 1]) / eye - 0.057) < 0.005
+    assert abs((p[32, 1] - p[33, 1]) / eye - 0.028) < 0.005 and abs((p[34, 0] - p[32, 0]) / eye - 0.165) < 0.01
+    # 33 is where the columella meets the lip: the nose's underside above it faces down, the lip below forward
+    n = head.normals()
+    above = [v for v in range(head.n_vertices) if abs(head.vertices[v, 0]) < 1e-6
+             and 0.2 < head.vertices[v, 1] - p[33, 1] < 0.5 and head.vertices[v, 2] > p[33, 2] - 0.5]
+    assert above and all(n[v, 1] < -0.6 for v in above)
+    # a blended landmark moves with the lips: the opened mouth parts the inner lip points
+    w = np.zeros(len(head.actions))
+    w[list(head.actions).index("mouth_opened")] = 1.0
+    q = head.landmark_points(w)
+    assert q[62, 1] - q[66, 1] > 0.3 and q[61, 1] - q[67, 1] > 0.3
 
 
 def test_default_head_actions_move_the_right_landmarks(head):
