@@ -35,9 +35,9 @@ of the frontal neutral and mouth-opened renders, and on the landmark sanity test
   meets the upper lip (going down from the tip, the first whose normal turns forward again: its
   downward component falls from 0.79 to 0.37); 32 and 34 the points (between two vertices,
   :data:`ANNY_LANDMARK_MIX`) 0.03 eye distances above it and 0.165 apart, where the annotated
-  photos put them (the means of 296 near-frontal faces of
-  LFPW train and HELEN test: 0.028 and 0.165; 31 and 35, kept, lie 0.057 above 33 there and 0.057
-  above the new 33 here). The template placement had put 33 0.18 cm down on the upper lip and 32/34
+  photos put them (the means over the 358 near-frontal faces of
+  LFPW train and HELEN test, ``benchmarks.landmark_convention``: 0.028 and 0.165; 31 and 35, kept,
+  lie 0.056 above 33 there and 0.057 above the new 33 here). The template placement had put 33 0.18 cm down on the upper lip and 32/34
   0.13 cm below the nostrils, where dlib's predictor put them 0.03-0.05 eye distances higher on
   every render;
 * **mouth spacing** (2026-12-25): each mouth point then moved along its contour to where
@@ -76,7 +76,8 @@ assert len(ANNY_LANDMARK_SOURCE_VERTICES) == 68
 #: position of each point between the mouth corners 48 (0) and 54 (1), over the 178 near-frontal
 #: closed-mouth faces of LFPW train and HELEN test (nose tip within 0.1 eye distances of the jaw
 #: ends' midpoint, lips apart by less than 0.02 eye distances), each pair averaged with its mirror
-#: image. The vertices the template placement gave these points sat 0.02-0.07 of the mouth's width
+#: image (``python -m benchmarks.landmark_convention`` measures them again). The vertices the
+#: template placement gave these points sat 0.02-0.07 of the mouth's width
 #: nearer the corners (the inner corners 60/64 at 0.026 instead of 0.078).
 MOUTH_SPACING = {49: 0.187, 50: 0.3675, 59: 0.181, 58: 0.358, 60: 0.078, 61: 0.364, 67: 0.364}
 

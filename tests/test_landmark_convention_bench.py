@@ -1,0 +1,48 @@
+"""benchmarks.landmark_convention: the mouth spacing and nose layout of a face are read in the
+face's own frame (rotation, scale and mirror image do not change them), and only near-frontal
+closed mouths enter the mouth's figures."""
+
+import numpy as np
+import pytest
+
+from benchmarks.landmark_convention import mouth_spacing, nose_layout, opening, photo_conventions, turn
+
+
+def _face(angle_deg=0.0, scale=100.0, mirror=False):
+    from aam.templates import IBUG68
+    g = np.asarray(IBUG68.mean_shape, dtype=np.float64).copy()
+    if mirror:
+        g = (g * [-1.0, 1.0])[IBUG68.mirror_permutation]
+    a = np.radians(angle_deg)
+    rot = np.array([[np.cos(a), -np.sin(a)], [np.sin(a), np.cos(a)]])
+    return (g * scale) @ rot.T + [320.0, 240.0]
+
+
+def test_the_conventions_are_read_in_the_face_frame():
+    base = _face()
+    for other in (_face(25, 180), _face(-10, 60, mirror=True)):
+        for f in (mouth_spacing, nose_layout):
+            a, b = f(base), f(other)
+            assert a.keys() == b.keys()
+            np.testing.assert_allclose([a[k] for k in a], [b[k] for k in a], atol=1e-9)
+    s = mouth_spacing(base)
+    assert 0 < s["60"] < s["49"] < s["50"] < 0.5          # corner, then along the lip to the middle
+    n = nose_layout(base)
+    assert n["31_35_above_33"] > n["32_34_above_33"] > 0 and n["31_35_apart"] > n["32_34_apart"] > 0
+
+
+def test_only_near_frontal_closed_mouths_enter_the_mouth_figures():
+    closed = _face()
+    inner_upper, inner_lower = [61, 62, 63], [67, 66, 65]
+    closed[inner_upper] = closed[inner_lower] = (closed[inner_upper] + closed[inner_lower]) / 2  # lips together
+    turned = closed.copy()
+    turned[27:36, 0] += 0.5 * np.linalg.norm(closed[45] - closed[36])   # the nose far off the jaw's middle
+    opened = closed.copy()
+    opened[65:68] += [0.0, 30.0]                                       # image y down: the lower inner lip drops
+    opened[66] += [0.0, 30.0]
+    assert turn(turned) > 0.1 and opening(opened) > 0.02 and turn(closed) < 0.1
+    c = photo_conventions([closed, turned, opened])
+    assert c["n_frontal"] == 2 and c["n_closed_mouth"] == 1
+    assert c["mouth_spacing"]["60"]["mean"] == pytest.approx(mouth_spacing(closed)["60"])
+    with pytest.raises(ValueError, match="closed-mouth"):
+        photo_conventions([turned, opened])
