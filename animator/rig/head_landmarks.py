@@ -35,11 +35,11 @@ of the frontal neutral and mouth-opened renders, and on the landmark sanity test
   meets the upper lip (going down from the tip, the first whose normal turns forward again: its
   downward component falls from 0.79 to 0.37); 32 and 34 the points (between two vertices,
   :data:`ANNY_LANDMARK_MIX`) 0.03 eye distances above it and 0.165 apart, where the annotated
-  photos put them (the means over the 358 near-frontal faces of
-  LFPW train and HELEN test, ``benchmarks.landmark_convention``: 0.028 and 0.165; 31 and 35, kept,
-  lie 0.056 above 33 there and 0.057 above the new 33 here). The template placement had put 33 0.18 cm down on the upper lip and 32/34
-  0.13 cm below the nostrils, where dlib's predictor put them 0.03-0.05 eye distances higher on
-  every render;
+  photos put them (the means over the 358 near-frontal faces of LFPW train and HELEN test,
+  ``benchmarks.landmark_convention``: 0.028 and 0.165; 31 and 35, kept, lie 0.056 above 33 there
+  and 0.057 above the new 33 here). The template placement had put 33 0.18 cm down on the upper
+  lip and 32/34 0.13 cm below the nostrils, where dlib's predictor put them 0.03-0.05 eye distances
+  higher on every render;
 * **mouth spacing** (2026-12-25): each mouth point then moved along its contour to where
   annotators space it, between two or three vertices (:data:`ANNY_LANDMARK_MIX`);
 * **jaw** 0-16: rays from the nose tip toward the template's jaw points (placed by eye and mouth
