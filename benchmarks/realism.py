@@ -35,7 +35,7 @@ light from azimuth +-70 degrees and elevation -10 to 50 degrees of the camera ax
 (:func:`animator.render.lighting.studio_environment`), the classic look its constant ambient.
 
 Prints one JSON line last: ``detect_rate``, ``dlib_nme_mean`` (after), ``detect_rate_before``,
-``dlib_nme_mean_before``, medians, per-group mean errors (``nme_by_group``: jaw, brows, nose,
+``dlib_nme_mean_before``, medians, 95 % bootstrap intervals of the means (``dlib_nme_mean_ci95``), per-group mean errors (``nme_by_group``: jaw, brows, nose,
 eyes, mouth), the same split by scene kind (``nme_by_scene_kind``: scenes without a strongly
 opened mouth or closed eye against the others, and by |yaw|, :func:`nme_by_scene_kind`), dlib's systematic offsets and spreads per group in the face's frame for the
 realistic look (``offsets_by_group``, :func:`face_frame_offsets`), timings, load average. ``--save-dir`` keeps the renders and dlib's points.
@@ -181,6 +181,18 @@ def score(results, truths):
 STRONG_ACTIONS = ("mouth_opened", "right_eye_closed", "left_eye_closed")
 STRONG = 0.5
 YAW_BINS = ((0.0, 10.0), (10.0, 18.0), (18.0, 26.0))
+
+
+def mean_ci95(values, resamples=2000, seed=0):
+    """95 % bootstrap interval ``[low, high]`` of the mean of ``values`` (None for fewer than two):
+    80 renders leave the mean NME uncertain by 0.002-0.005 either way (the scene seeds' intervals
+    on 2026-12-25), which a target near it must be read against."""
+    v = np.asarray(values, dtype=np.float64)
+    if len(v) < 2:
+        return None
+    rng = np.random.default_rng(seed)
+    means = v[rng.integers(0, len(v), size=(resamples, len(v)))].mean(axis=1)
+    return [round(float(x), 4) for x in np.percentile(means, [2.5, 97.5])]
 
 
 def nme_by_scene_kind(results, errs, scenes):
@@ -436,6 +448,7 @@ def main(argv=None):
         out[f"detect_rate{suffix}"] = round(rate, 4)
         out[f"dlib_nme_mean{suffix}"] = round(float(np.mean(errs)), 4) if errs else None
         out[f"dlib_nme_median{suffix}"] = round(float(np.median(errs)), 4) if errs else None
+        out[f"dlib_nme_mean_ci95{suffix}"] = mean_ci95(errs)
         out[f"render_ms{suffix}"] = round(render_s[k] * 1e3 / max(args.n, 1), 1)
     if save:
         with open(os.path.join(save, "dlib_results.json"), "w") as f:

@@ -6,7 +6,7 @@ import numpy as np
 
 from animator.render.renderer import shifted
 from benchmarks.realism import (FACTORS, box_from_relation, box_relation, face_frame_offsets, factor_scenes,
-                                labelled_photos, random_scenes)
+                                labelled_photos, mean_ci95, random_scenes)
 
 
 def _face(angle_deg, scale, shift):
@@ -94,3 +94,14 @@ def test_moving_a_render_brings_in_the_fill_instead_of_wrapping_the_far_border_r
     np.testing.assert_array_equal(down_right[2:, 1:], a[:2, :4])
     assert (down_right[:2] == 9).all() and (down_right[:, 0] == 9).all()
     np.testing.assert_array_equal(shifted(a, 0, 0, 0.0), a)
+
+
+def test_the_mean_s_interval_holds_the_mean_and_narrows_with_more_renders():
+    rng = np.random.default_rng(1)
+    few, many = rng.gamma(4.0, 0.009, 80), rng.gamma(4.0, 0.009, 800)
+    lo, hi = mean_ci95(few)
+    assert lo < few.mean() < hi and hi - lo > 0.002
+    lo2, hi2 = mean_ci95(many)
+    assert lo2 < many.mean() < hi2 and (hi2 - lo2) < 0.5 * (hi - lo)
+    assert mean_ci95(few) == [lo, hi]                      # the same interval on a re-run
+    assert mean_ci95([0.03]) is None
