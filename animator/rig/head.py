@@ -157,7 +157,8 @@ class HeadMesh:
         if not np.isfinite(w).all() or (w < 0).any() or np.abs(w.sum(axis=1) - 1.0).max() > 1e-6:
             raise MeshError(f"head {self.name!r}: each landmark's weights must be >= 0 and sum to 1")
         if (ids[np.arange(n), np.argmax(w, axis=1)] != self.landmarks).any():
-            raise MeshError(f"head {self.name!r}: each landmark vertex must be its blend's vertex of the largest weight")
+            raise MeshError(f"head {self.name!r}: each landmark vertex must be the vertex of the largest weight "
+                            "in its blend")
         self.landmark_support, self.landmark_weights = ids, w
 
     def landmarks_of(self, vertices):
