@@ -31,23 +31,13 @@ import sys
 
 import numpy as np
 
+from benchmarks.realism import face_frame, labelled_photos
+
 HERE = os.path.dirname(os.path.abspath(__file__))
 DEFAULT_FOLDERS = (os.path.join(HERE, "..", "..", "shared", "datasets", "lfpw", "trainset"),
                    os.path.join(HERE, "..", "..", "shared", "datasets", "helen", "testset"))
 #: mirror pairs of the mouth points measured (the subject's right first)
 MOUTH_PAIRS = ((49, 53), (50, 52), (59, 55), (58, 56), (60, 64), (61, 63), (67, 65))
-
-
-def face_frame(shape):
-    """``(right, up, eye_distance)`` of a (68, 2) shape in image coordinates (y down)."""
-    g = np.asarray(shape, dtype=np.float64)
-    right = g[45] - g[36]
-    d = float(np.linalg.norm(right))
-    right = right / d
-    up = np.array([right[1], -right[0]])
-    if (g[27] - g[57]) @ up < 0:
-        up = -up
-    return right, up, d
 
 
 def turn(shape):
@@ -113,8 +103,6 @@ def main(argv=None):
     ap.add_argument("--max-turn", type=float, default=0.1)
     ap.add_argument("--max-opening", type=float, default=0.02)
     args = ap.parse_args(argv)
-    from benchmarks.realism import labelled_photos
-
     shapes = []
     try:
         for f in args.folders:

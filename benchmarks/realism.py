@@ -221,6 +221,20 @@ def nme_by_scene_kind(results, errs, scenes):
     return out
 
 
+def face_frame(shape):
+    """``(right, up, eye_distance)`` of a (68, 2) shape in image coordinates (y down): unit vectors
+    along the outer eye corners 36 to 45 and perpendicular to them towards the brows, and that
+    corners' distance."""
+    g = np.asarray(shape, dtype=np.float64)
+    right = g[45] - g[36]
+    d = float(np.linalg.norm(right))
+    right = right / d
+    up = np.array([right[1], -right[0]])
+    if (g[27] - g[57]) @ up < 0:
+        up = -up
+    return right, up, d
+
+
 def face_frame_offsets(results, truths):
     """dlib's mean offset from the exact landmarks per group, in the face's own frame.
 
@@ -242,12 +256,7 @@ def face_frame_offsets(results, truths):
         if not r["detected"]:
             continue
         p, g = np.asarray(r["points"], dtype=np.float64), np.asarray(g, dtype=np.float64)
-        right = g[45] - g[36]
-        d = np.linalg.norm(right)
-        right /= d
-        up = np.array([right[1], -right[0]])          # image y points down
-        if (g[27] - g[57]) @ up < 0:
-            up = -up
+        right, up, d = face_frame(g)
         e = p - g
         offs.append(np.stack([e @ right, e @ up], axis=1) / d)
     if not offs:

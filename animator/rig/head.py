@@ -493,7 +493,8 @@ def landmark_blend(vertex_ids, mix):
     """``(support, weights)`` arrays (68, K) for :class:`HeadMesh` from landmark vertex ids and the
     blends of the landmarks between vertices (``landmark -> ((vertex id, weight), ...)``, e.g.
     :data:`animator.rig.head_landmarks.ANNY_LANDMARK_MIX`); a landmark without a blend is its
-    vertex with weight 1 (the unused columns repeat it with weight 0)."""
+    vertex with weight 1 (the unused columns repeat it with weight 0). The weights are taken as
+    given: :class:`HeadMesh` refuses a blend whose weights do not sum to 1."""
     ids = np.asarray(vertex_ids, dtype=np.int64)
     k = max([len(m) for m in mix.values()] + [1])
     support = np.repeat(ids[:, None], k, axis=1)
@@ -503,7 +504,7 @@ def landmark_blend(vertex_ids, mix):
         weights[j] = 0.0
         for c, (vid, w) in enumerate(parts):
             support[j, c], weights[j, c] = vid, w
-    return support, weights / weights.sum(axis=1, keepdims=True)
+    return support, weights
 
 
 def _conversion_fingerprint():
