@@ -361,7 +361,7 @@ def labelled_photos(folder):
 
     found = find_labelled_images(folder) if os.path.isdir(folder) else []
     if not found:
-        raise ValueError(f"--box-check {folder}: not a folder of labelled photos (image + .pts)")
+        raise ValueError(f"{folder}: not a folder of labelled photos (image + .pts)")
     return [(os.path.abspath(it.image_path), np.asarray(it.load_shape(68), dtype=np.float64)) for it in found]
 
 
@@ -409,7 +409,7 @@ def main(argv=None):
     try:
         photos = labelled_photos(args.box_check) if args.box_check else None
     except ValueError as e:
-        ap.error(str(e))
+        ap.error(f"--box-check {e}")
 
     from PIL import Image
 

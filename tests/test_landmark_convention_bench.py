@@ -46,3 +46,12 @@ def test_only_near_frontal_closed_mouths_enter_the_mouth_figures():
     assert c["mouth_spacing"]["60"]["mean"] == pytest.approx(mouth_spacing(closed)["60"])
     with pytest.raises(ValueError, match="closed-mouth"):
         photo_conventions([turned, opened])
+
+
+def test_a_folder_without_labelled_photos_is_refused_by_name(tmp_path, capsys):
+    from benchmarks.landmark_convention import main
+
+    with pytest.raises(SystemExit):
+        main([str(tmp_path / "missing")])
+    err = capsys.readouterr().err
+    assert "missing: not a folder of labelled photos" in err and "--box-check" not in err
