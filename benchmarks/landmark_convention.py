@@ -1,12 +1,13 @@
-"""Where 300-W annotators put the lower-nose and mouth points, against the default head's landmarks.
+"""Where 300-W annotators put the lower-nose, mouth and jaw points, against the default head's landmarks.
 ``python -m benchmarks.landmark_convention``.
 
-Two of the head's landmark groups follow the annotators' convention rather than a visible
+Three of the head's landmark groups follow the annotators' convention rather than a visible
 feature: along a closed mouth's lips nothing marks where 49, 50, 58, 59 or the inner corners
-60/64 sit, and 32-34 sit on the nose's smooth lower outline. :mod:`animator.rig.head_landmarks`
-places them as the annotated photos do (``MOUTH_SPACING``, the 32-34 layout); this benchmark
-measures those conventions on labelled photos (default: LFPW train and HELEN test, which no
-benchmark scores on) and the neutral default head side by side.
+60/64 sit, 32-34 sit on the nose's smooth lower outline, and nothing on the jaw's outline marks
+points 1-7 and 9-15. :mod:`animator.rig.head_landmarks` places the first two as the annotated
+photos do (``MOUTH_SPACING``, the 32-34 layout), :mod:`animator.rig.contour_landmarks` spaces the
+jaw points as they do; this benchmark measures those conventions on labelled photos (default:
+LFPW train and HELEN test, which no benchmark scores on) and the default head side by side.
 
 Photos used: near-frontal faces (the nose tip 30 within ``--max-turn`` eye distances of the jaw
 ends' midpoint, across the eye line); for the mouth, closed ones (inner lips 62-66 less than
@@ -15,11 +16,16 @@ ends' midpoint, across the eye line); for the mouth, closed ones (inner lips 62-
 
 * ``mouth_spacing``: each mouth point's position between the corners 48 (0) and 54 (1), each
   mirror pair averaged (49 with 53, 60 with 64 ...);
-* ``nose``: 31/35 and 32/34 above 33 (their mean), 31-35 and 32-34 apart.
+* ``nose``: 31/35 and 32/34 above 33 (their mean), 31-35 and 32-34 apart;
+* ``jaw_gaps``: the 16 distances between consecutive jaw points, the near side's first (the side
+  the nose turned away from), for the near-frontal faces and for faces turned ``--turned`` eye
+  distances (the nose tip that far from the jaw ends' midpoint; default 0.15-0.3, about 15-25
+  degrees of yaw), with each side's ``evenness`` (largest gap over smallest).
 
 Prints one JSON line last: ``photos`` (the means and standard deviations, the face counts),
-``head`` (the same measures of :func:`animator.rig.head.default_head`'s neutral landmarks) and
-``head_minus_photos``.
+``head`` (the same measures of :func:`animator.rig.head.default_head`'s neutral landmarks; the
+jaw's from :func:`animator.rig.contour_landmarks.contour_landmark_points` seen from the front and
+turned 20 degrees) and ``head_minus_photos``.
 """
 
 from __future__ import annotations
@@ -73,10 +79,33 @@ def nose_layout(shape):
             "31_35_apart": float(x[35] - x[31]), "32_34_apart": float(x[34] - x[32])}
 
 
-def photo_conventions(shapes, max_turn=0.1, max_opening=0.02):
+def jaw_gaps(shape):
+    """The 16 gaps between consecutive jaw points 0-16 in eye distances, the near side's first.
+
+    The near side is the one the nose tip 30 turned away from (the jaw ends' midpoint as the
+    reference); for a face turned the other way the order is reversed, so that turned faces of
+    both directions can be averaged."""
+    g = np.asarray(shape, dtype=np.float64)
+    right, _, d = face_frame(g)
+    gaps = np.linalg.norm(np.diff(g[:17], axis=0), axis=1) / d
+    return gaps if (g[30] - (g[0] + g[16]) / 2) @ right >= 0 else gaps[::-1]
+
+
+def _gap_summary(gaps):
+    """Mean gaps of a list of :func:`jaw_gaps` rows and each side's evenness."""
+    m = np.mean(gaps, axis=0)
+    return {"n": len(gaps), "mean": [round(float(x), 4) for x in m],
+            "evenness_near": round(float(m[:8].max() / m[:8].min()), 3),
+            "evenness_far": round(float(m[8:].max() / m[8:].min()), 3)}
+
+
+def photo_conventions(shapes, max_turn=0.1, max_opening=0.02, turned=(0.15, 0.3)):
     """Means and standard deviations of :func:`mouth_spacing` and :func:`nose_layout` over the
-    near-frontal (closed-mouth, for the mouth) ``shapes``; ValueError when none qualifies."""
+    near-frontal (closed-mouth, for the mouth) ``shapes``, and :func:`jaw_gaps` over the
+    near-frontal and the ``turned`` (a range of :func:`turn`) ones; ValueError when none
+    qualifies."""
     frontal = [s for s in shapes if turn(s) <= max_turn]
+    side = [s for s in shapes if turned[0] <= turn(s) <= turned[1]]
     closed = [s for s in frontal if opening(s) < max_opening]
     if not closed:
         raise ValueError(f"no near-frontal closed-mouth face among {len(shapes)} shapes")
@@ -87,13 +116,36 @@ def photo_conventions(shapes, max_turn=0.1, max_opening=0.02):
                 for k in keys}
     return {"n_frontal": len(frontal), "n_closed_mouth": len(closed),
             "mouth_spacing": stats([mouth_spacing(s) for s in closed]),
-            "nose": stats([nose_layout(s) for s in frontal])}
+            "nose": stats([nose_layout(s) for s in frontal]),
+            "jaw_gaps": {"frontal": _gap_summary([jaw_gaps(s) for s in frontal]),
+                         "turned": dict(_gap_summary([jaw_gaps(s) for s in side]),
+                                        turn=round(float(np.mean([turn(s) for s in side])), 3)) if side else None}}
 
 
-def head_conventions(head):
-    """The same measures on the neutral head's landmarks seen from the front (x, -y)."""
+def head_conventions(head, turned=0.2):
+    """The same measures on the neutral head's landmarks seen from the front (x, -y); the jaw's
+    gaps on its outline (:func:`animator.rig.contour_landmarks.contour_landmark_points`) from the
+    front and turned until :func:`turn` reaches ``turned`` (the photos' mean turn)."""
+    from animator.render.materials import head_region_masks
+    from animator.rig.contour_landmarks import contour_landmark_points, jaw_contour_bands
+    from animator.solve.projection import Camera, Pose, project
+
     p = head.landmark_points()[:, :2] * [1.0, -1.0]
-    return {"mouth_spacing": mouth_spacing(p), "nose": nose_layout(p)}
+    bands = jaw_contour_bands(head, ears=head_region_masks(head).get("ears"))
+
+    def shape_at(deg):
+        pose = Pose(yaw=deg, translation=np.array([0.0, 0.0, -60.0]))
+
+        def view(x):
+            return project(x, pose, Camera())
+        return view(contour_landmark_points(head, view, bands=bands))
+    degs = np.arange(0.0, 30.5, 0.5)
+    turns = [turn(shape_at(d)) for d in degs]
+    jaw = {}
+    for name, deg in (("frontal", 0.0), ("turned", float(np.interp(turned, turns, degs)))):
+        shape = shape_at(deg)
+        jaw[name] = dict(_gap_summary([jaw_gaps(shape)]), turn=round(turn(shape), 3), yaw_deg=round(deg, 1))
+    return {"mouth_spacing": mouth_spacing(p), "nose": nose_layout(p), "jaw_gaps": jaw}
 
 
 def main(argv=None):
@@ -102,22 +154,28 @@ def main(argv=None):
                     help="folders of labelled photos (image + 68-point .pts); default LFPW train and HELEN test")
     ap.add_argument("--max-turn", type=float, default=0.1)
     ap.add_argument("--max-opening", type=float, default=0.02)
+    ap.add_argument("--turned", type=float, nargs=2, default=(0.15, 0.3), metavar=("LOW", "HIGH"),
+                    help="the turned faces' range of the nose tip's offset, in eye distances")
     args = ap.parse_args(argv)
     shapes = []
     try:
         for f in args.folders:
             shapes += [g for _, g in labelled_photos(f)]
-        photos = photo_conventions(shapes, args.max_turn, args.max_opening)
+        photos = photo_conventions(shapes, args.max_turn, args.max_opening, tuple(args.turned))
     except ValueError as e:
         ap.error(str(e))
     from animator.rig.head import default_head
 
-    head = head_conventions(default_head())
+    side = photos["jaw_gaps"]["turned"]
+    head = head_conventions(default_head(), turned=side["turn"] if side else float(np.mean(args.turned)))
     diff = {group: {k: round(head[group][k] - photos[group][k]["mean"], 4) for k in head[group]}
             for group in ("mouth_spacing", "nose")}
+    diff["jaw_gaps"] = {view: [round(a - b, 4) for a, b in zip(head["jaw_gaps"][view]["mean"], photos["jaw_gaps"][view]["mean"])]
+                        for view in ("frontal", "turned") if photos["jaw_gaps"][view]}
     print(json.dumps({"benchmark": "landmark_convention", "folders": [os.path.abspath(f) for f in args.folders],
                       "n_faces": len(shapes), "photos": photos, "head": head, "head_minus_photos": diff,
-                      "max_turn": args.max_turn, "max_opening": args.max_opening}))
+                      "max_turn": args.max_turn, "max_opening": args.max_opening,
+                      "turned": list(args.turned)}))
     return 0
 
 

@@ -49,7 +49,7 @@ from aam.atomic import atomic_write_bytes, atomic_write_json
 from aam.errors import WorkbenchError, file_error
 
 #: Bumped when the materialising code changes what it produces (part of every recipe hash).
-MATERIALISE_VERSION = 2
+MATERIALISE_VERSION = 3
 MANIFEST_FORMAT = "aam-workbench-sample"
 STAMP_FILE = ".materialised.json"
 TRUTH_FILE = "truth.json"

@@ -5,7 +5,7 @@ closed mouths enter the mouth's figures."""
 import numpy as np
 import pytest
 
-from benchmarks.landmark_convention import mouth_spacing, nose_layout, opening, photo_conventions, turn
+from benchmarks.landmark_convention import jaw_gaps, mouth_spacing, nose_layout, opening, photo_conventions, turn
 
 
 def _face(angle_deg=0.0, scale=100.0, mirror=False):
@@ -55,3 +55,26 @@ def test_a_folder_without_labelled_photos_is_refused_by_name(tmp_path, capsys):
         main([str(tmp_path / "missing")])
     err = capsys.readouterr().err
     assert "missing: not a folder of labelled photos" in err and "--box-check" not in err
+
+
+def _closed(face):
+    inner_upper, inner_lower = [61, 62, 63], [67, 66, 65]
+    face[inner_upper] = face[inner_lower] = (face[inner_upper] + face[inner_lower]) / 2
+    return face
+
+
+def test_jaw_gaps_put_the_near_side_first():
+    from aam.templates import IBUG68
+
+    face = _closed(_face())
+    d = np.linalg.norm(face[45] - face[36])
+    face[27:36, 0] += 0.15 * d            # the nose to the image right: the near side is 0-7
+    face[:8] = face[8] + (face[:8] - face[8]) * [1.3, 1.0]     # seen wider than the far side
+    gaps = jaw_gaps(face)
+    assert gaps[:8].mean() > 1.05 * gaps[8:].mean()
+    mirrored = (face * [-1.0, 1.0])[IBUG68.mirror_permutation]  # the same face turned the other way
+    np.testing.assert_allclose(jaw_gaps(mirrored), gaps, atol=1e-9)
+    assert 0.15 <= turn(face) <= 0.3
+    c = photo_conventions([_closed(_face()), face], max_turn=0.1, turned=(0.15, 0.3))
+    assert c["jaw_gaps"]["frontal"]["n"] == 1 and c["jaw_gaps"]["turned"]["n"] == 1
+    np.testing.assert_allclose(c["jaw_gaps"]["turned"]["mean"], gaps, atol=1e-4)

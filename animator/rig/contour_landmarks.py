@@ -15,15 +15,26 @@ any direction so that it also covers the chin:
 1. for each jaw point ``k`` its fixed vertex ``p_k`` and the outward direction ``o_k`` of the
    frontal jaw outline there (perpendicular to the outline through the neighbouring points, in
    the head's x-y plane, pointing away from the nose) define a cutting plane through ``p_k`` that
-   contains ``o_k`` and the frontal view axis +z;
-2. the plane cuts the skin in a polyline; the part within ``inward`` cm (towards the face
-   centre) and ``outward`` cm (towards the ear or under the jaw) of ``p_k``, measured along the
-   polyline, is the point's *band* (:func:`jaw_contour_bands`, computed once on the neutral mesh
-   and stored as mesh-edge crossings, so it follows the blendshapes);
-3. for a view (a projection function), the landmark is the band point that lies farthest out
-   along the image direction of ``o_k`` (:func:`contour_landmark_points`): where the band turns
-   away from the camera, which is the occluding contour.  For a frontal view this is the frontal
-   silhouette, where the fixed vertices were chosen.
+   contains ``o_k`` and the frontal view axis +z; ``between`` more planes between two neighbours
+   (through the chord between their vertices, with the interpolated direction) sample the jaw
+   between the landmarks;
+2. each plane cuts the skin in a polyline; the part within ``inward`` cm (towards the face
+   centre) and ``outward`` cm (towards the ear or under the jaw) of its point, measured along the
+   polyline, is a *band* (:func:`jaw_contour_bands`, computed once on the neutral mesh and stored
+   as mesh-edge crossings, so it follows the blendshapes);
+3. for a view (a projection function), each band's point that lies farthest out along the image
+   direction of its ``o`` is where the band turns away from the camera, on the occluding contour:
+   these points, in order, trace the visible outline (:func:`contour_landmark_points`);
+4. the ends (0 and 16) and the chin (8) take their own bands' outline points; the points between
+   are spaced equally along the traced outline in the image, from the end to the chin on each
+   side.  That is how the annotators space them: on the 300-W photos of LFPW train and HELEN test,
+   consecutive jaw points lie 0.21-0.22 eye distances apart, equal to within 3 % along each side
+   of a frontal face, and on faces turned 15-25 degrees the near side's seven gaps are still equal
+   (0.27-0.28, the chin's gap 0.24) and the far side's too (about 0.20)
+   (``benchmarks.landmark_convention``); each band's own outline point, used before, left gaps of
+   0.16-0.27 (its plane's place on the mesh, not the annotators' spacing) and put the near side's
+   point 6 0.1 eye distances out of place at 20 degrees of yaw.  For a frontal view the outline is
+   the frontal silhouette, where the fixed vertices were chosen.
 
 How long the bands are (defaults for the default head, in cm): the cheeks of the hm08 head are
 flat from front to back (about 15 degrees off the view axis over 5 cm), so at 25 degrees of yaw
@@ -48,34 +59,45 @@ from aam.errors import MeshError
 
 #: iBUG-68 jaw points (0-based)
 JAW_POINTS = tuple(range(17))
+#: the chin point, the jaw outline's anchor between its ends
+CHIN = 8
 
 
 @dataclass(frozen=True)
 class ContourBands:
-    """The skin cross-sections the jaw landmarks slide along (see the module docstring).
+    """The skin cross-sections the jaw outline is traced along (see the module docstring).
 
     Attributes
     ----------
     points : tuple of int
-        Which of the 68 landmarks each band belongs to.
-    edge_a, edge_b : tuple of (M_k,) int64 arrays
-        The mesh edges the band crosses, in order along the band (inner end first).
-    t : tuple of (M_k,) float64 arrays
+        The landmarks the bands serve (the 17 jaw points, iBUG order).
+    positions : (M,) float64
+        Where along the jaw each band lies, in increasing order: ``k`` for the band through
+        landmark ``k``'s fixed vertex, fractions for the bands between two neighbours.
+    edge_a, edge_b : tuple of (M_i,) int64 arrays
+        The mesh edges band ``i`` crosses, in order along the band (inner end first).
+    t : tuple of (M_i,) float64 arrays
         Where on each edge: ``v[a] + t * (v[b] - v[a])``.
-    outward : (K, 3) float64
-        The outward direction ``o_k`` in head coordinates (unit, z = 0).
+    outward : (M, 3) float64
+        The outward direction ``o`` of each band in head coordinates (unit, z = 0).
     """
 
     points: tuple
+    positions: np.ndarray
     edge_a: tuple
     edge_b: tuple
     t: tuple
     outward: np.ndarray
 
-    def band_points(self, k, vertices):
-        """``(M_k, 3)`` positions of band ``k``'s points on ``vertices`` (the neutral or blended mesh)."""
+    def band_of(self, k):
+        """Index of the band through landmark ``k``'s fixed vertex."""
+        i = np.flatnonzero(self.positions == self.points.index(k))
+        return int(i[0])
+
+    def band_points(self, i, vertices):
+        """``(M_i, 3)`` positions of band ``i``'s points on ``vertices`` (the neutral or blended mesh)."""
         v = np.asarray(vertices, dtype=np.float64)
-        a, b, t = self.edge_a[k], self.edge_b[k], self.t[k]
+        a, b, t = self.edge_a[i], self.edge_b[i], self.t[i]
         return v[a] + t[:, None] * (v[b] - v[a])
 
 
@@ -158,7 +180,7 @@ def _signed_arc(dist, pred, start, q):
     return arc
 
 
-def jaw_contour_bands(head, inward=6.0, outward=1.0, ears=None, outward_ear=5.0):
+def jaw_contour_bands(head, inward=6.0, outward=1.0, ears=None, outward_ear=5.0, between=3):
     """The band each jaw landmark slides along (see the module docstring).
 
     Parameters
@@ -175,6 +197,10 @@ def jaw_contour_bands(head, inward=6.0, outward=1.0, ears=None, outward_ear=5.0)
         the face's outline there ends at the ear, where the annotators put the upper jaw points.
     outward_ear : float
         How far out a band may look for the ear.
+    between : int
+        Bands between two neighbouring jaw points (through points on the chord between their fixed
+        vertices, with the interpolated outward direction), so that the traced outline follows the
+        jaw's curve between the landmarks (3: one band every 0.4-0.7 cm on the default head).
 
     Returns
     -------
@@ -201,15 +227,21 @@ def jaw_contour_bands(head, inward=6.0, outward=1.0, ears=None, outward_ear=5.0)
         faces = faces[skin[faces].all(axis=1)]
     lm = head.landmarks_of(v)
     nose = lm[27:36].mean(axis=0)
-    out2 = jaw_outward_directions(lm[list(JAW_POINTS), :2], nose[:2])
-    outward_3d = np.c_[out2, np.zeros(len(out2))]
-    A, B, T = [], [], []
-    for j, k in enumerate(JAW_POINTS):
-        p = lm[k]
-        plane_n = np.array([-out2[j, 1], out2[j, 0], 0.0])
+    jaw = lm[list(JAW_POINTS)]
+    out2 = jaw_outward_directions(jaw[:, :2], nose[:2])
+    positions = np.linspace(0.0, len(JAW_POINTS) - 1, (len(JAW_POINTS) - 1) * (between + 1) + 1)
+    O, A, B, T = [], [], [], []
+    for pos in positions:
+        j = min(int(pos), len(JAW_POINTS) - 2)
+        f = pos - j
+        p = (1.0 - f) * jaw[j] + f * jaw[j + 1]
+        o = (1.0 - f) * out2[j] + f * out2[j + 1]
+        o /= np.linalg.norm(o)
+        where = f"landmark {JAW_POINTS[j]}" if f == 0 else f"the jaw between landmarks {JAW_POINTS[j]} and {JAW_POINTS[j + 1]}"
+        plane_n = np.array([-o[1], o[0], 0.0])
         cut = _cross_section(v, faces, p, plane_n)
         if cut is None:
-            raise MeshError(f"head {head.name!r}: no skin crosses the contour plane of landmark {k}")
+            raise MeshError(f"head {head.name!r}: no skin crosses the contour plane of {where}")
         a, b, t, seg = cut
         q = v[a] + t[:, None] * (v[b] - v[a])
         n = len(a)
@@ -217,7 +249,7 @@ def jaw_contour_bands(head, inward=6.0, outward=1.0, ears=None, outward_ear=5.0)
         graph = coo_matrix((w, (seg[:, 0], seg[:, 1])), shape=(n, n)).tocsr()
         start = int(np.argmin(np.linalg.norm(q - p, axis=1)))
         if np.linalg.norm(q[start] - p) > 1.0:
-            raise MeshError(f"head {head.name!r}: the skin cross-section misses landmark {k}")
+            raise MeshError(f"head {head.name!r}: the skin cross-section misses {where}")
         reach = max(inward, outward, outward_ear if ears is not None else 0.0)
         dist, pred = dijkstra(graph, directed=False, indices=start, limit=reach + 1e-6,
                               return_predecessors=True)
@@ -229,10 +261,12 @@ def jaw_contour_bands(head, inward=6.0, outward=1.0, ears=None, outward_ear=5.0)
                 out_to = float(arc[on_ear].min()) - 1e-9         # up to the ear's root, not onto the ear
         keep = np.isfinite(arc) & (arc <= out_to) & (arc >= -inward)
         order = np.flatnonzero(keep)[np.argsort(arc[keep])]
+        O.append(np.r_[o, 0.0])
         A.append(a[order])
         B.append(b[order])
         T.append(t[order])
-    return ContourBands(points=JAW_POINTS, edge_a=tuple(A), edge_b=tuple(B), t=tuple(T), outward=outward_3d)
+    return ContourBands(points=JAW_POINTS, positions=positions, edge_a=tuple(A), edge_b=tuple(B), t=tuple(T),
+                        outward=np.array(O))
 
 
 def contour_landmark_points(head, project, weights=None, bands=None, vertices=None):
@@ -254,8 +288,9 @@ def contour_landmark_points(head, project, weights=None, bands=None, vertices=No
     Returns
     -------
     (68, 3) float64
-        Mesh points: the fixed landmark vertices, except the jaw points, which are the band points
-        farthest out in the image (project them with the same ``project``).
+        Mesh points: the fixed landmark vertices, except the jaw points, which lie on the visible
+        outline, equally spaced from each end to the chin (project them with the same
+        ``project``).
 
     Examples
     --------
@@ -271,14 +306,26 @@ def contour_landmark_points(head, project, weights=None, bands=None, vertices=No
     if v.shape != head.vertices.shape:
         raise MeshError(f"vertices must be {head.vertices.shape}, got {v.shape}")
     out = head.landmarks_of(v)
-    for j, k in enumerate(bands.points):
-        q = bands.band_points(j, v)
-        base = out[k]
-        ends = np.asarray(project(np.stack([base, base + 0.5 * bands.outward[j]])), dtype=np.float64)
-        u = ends[1] - ends[0]
-        norm = np.linalg.norm(u)
-        if norm == 0 or len(q) == 0:
-            continue
-        xy = np.asarray(project(q), dtype=np.float64)
-        out[k] = q[int(np.argmax(xy @ (u / norm)))]
+    # trace the outline: each band's point farthest out in the image (all bands projected at once)
+    sizes = [len(a) for a in bands.edge_a]
+    q = v[np.concatenate(bands.edge_a)] + np.concatenate(bands.t)[:, None] * (
+        v[np.concatenate(bands.edge_b)] - v[np.concatenate(bands.edge_a)])
+    starts = np.r_[0, np.cumsum(sizes)[:-1]]
+    base = q[starts + np.asarray(sizes) // 2]                       # one point on each band
+    ends = np.asarray(project(np.concatenate([base, base + 0.5 * bands.outward])), dtype=np.float64)
+    u = ends[len(base):] - ends[:len(base)]
+    u /= np.maximum(np.linalg.norm(u, axis=1, keepdims=True), 1e-12)
+    reach = np.sum(np.asarray(project(q), dtype=np.float64) * np.repeat(u, sizes, axis=0), axis=1)
+    outline = q[[s0 + int(np.argmax(reach[s0:s0 + n])) for s0, n in zip(starts, sizes)]]
+    # the ends and the chin are where the outline puts them; the points between are equally
+    # spaced along the outline in the image, as the annotators space them
+    xy = np.asarray(project(outline), dtype=np.float64)
+    arc = np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(xy, axis=0), axis=1))]
+    pts = list(bands.points)
+    anchors = [pts[0], CHIN, pts[-1]]
+    for lo, hi in zip(anchors[:-1], anchors[1:]):
+        a0, a1 = arc[bands.band_of(lo)], arc[bands.band_of(hi)]
+        for k in pts[pts.index(lo):pts.index(hi) + 1]:
+            s_k = a0 + (a1 - a0) * (k - lo) / (hi - lo)
+            out[k] = np.array([np.interp(s_k, arc, outline[:, c]) for c in range(3)])
     return out

@@ -71,7 +71,7 @@ def test_bands_follow_the_blendshapes(head, bands):
     neutral = proj(contour_landmark_points(head, proj, bands=bands))
     opened = proj(contour_landmark_points(head, proj, weights=w, bands=bands))
     fixed_open = proj(head.landmark_points(w))
-    chin_band = proj(bands.band_points(8, head.blend(w)))
+    chin_band = proj(bands.band_points(bands.band_of(8), head.blend(w)))
     # the open jaw moves the chin's outline down; the fixed chin vertex (under the chin) slides back
     # under the jaw and drops less, so the outline point is the lower one
     assert opened[8, 1] - neutral[8, 1] > 10
@@ -86,9 +86,36 @@ def test_a_head_without_landmarks_is_refused():
         jaw_contour_bands(h)
 
 
-def test_band_covers_each_jaw_point(bands):
+def test_band_covers_each_jaw_point(head, bands):
     assert bands.points == JAW_POINTS
     assert all(len(a) >= 5 for a in bands.edge_a)
+    # three bands between neighbours, in order along the jaw; each landmark's own band through its vertex
+    assert len(bands.positions) == 16 * 4 + 1 and np.all(np.diff(bands.positions) > 0)
+    fixed = head.landmark_points()
+    for k in JAW_POINTS:
+        band = bands.band_points(bands.band_of(k), head.vertices)
+        assert np.linalg.norm(band - fixed[k], axis=1).min() < 0.3
+
+
+@pytest.mark.parametrize("yaw", [0.0, 20.0, -20.0])
+def test_jaw_points_are_spaced_equally_from_each_end_to_the_chin(head, bands, yaw):
+    pose, cam, proj = view(yaw=yaw)
+    moved = proj(contour_landmark_points(head, proj, bands=bands))
+    gaps = np.linalg.norm(np.diff(moved[:17], axis=0), axis=1)
+    # as on annotated photos: equal gaps along each side (the traced outline between two points is
+    # a little longer than their chord, where the jaw bends)
+    for side in (gaps[:8], gaps[8:]):
+        assert side.max() / side.min() < 1.06
+    # the near side is the longer one in a turned view
+    if yaw:
+        near, far = (gaps[:8], gaps[8:]) if yaw > 0 else (gaps[8:], gaps[:8])
+        assert near.mean() > 1.1 * far.mean()
+    # the ends and the chin stay on their own bands' outline points
+    for k in (0, 8, 16):
+        band = proj(bands.band_points(bands.band_of(k), head.vertices))
+        out = proj(np.stack([head.landmark_points()[k], head.landmark_points()[k] + 0.5 * bands.outward[bands.band_of(k)]]))
+        u = (out[1] - out[0]) / np.linalg.norm(out[1] - out[0])
+        assert moved[k] @ u == pytest.approx((band @ u).max(), abs=0.05)
 
 
 @pytest.mark.parametrize("yaw", [20.0, -20.0])
@@ -105,9 +132,10 @@ def test_near_side_upper_jaw_points_reach_the_ear_root_not_the_ear(head, bands, 
     outward = -np.sign(yaw)
     d_eye = np.linalg.norm(plain[36] - plain[45])
     assert np.all((moved[near, 0] - plain[near, 0]) * outward > 0.03 * d_eye)   # out to the ear's front edge
+    a, b, t = (np.concatenate(x) for x in (ear_bands.edge_a, ear_bands.edge_b, ear_bands.t))
+    on_bands = head.vertices[a] + t[:, None] * (head.vertices[b] - head.vertices[a])
     for k in near:                                                              # but not onto the ear
-        a, b, t = ear_bands.edge_a[k], ear_bands.edge_b[k], ear_bands.t[k]
-        i = np.argmin(np.linalg.norm(ear_bands.band_points(k, head.vertices) - moved3[k], axis=1))
+        i = np.argmin(np.linalg.norm(on_bands - moved3[k], axis=1))
         assert ears[a[i]] * (1 - t[i]) + ears[b[i]] * t[i] < 0.5
     # the far side and the frontal view do not change
     far = [10, 11, 12, 13] if yaw > 0 else [3, 4, 5, 6]
