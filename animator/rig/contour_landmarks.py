@@ -28,13 +28,13 @@ any direction so that it also covers the chin:
 4. the ends (0 and 16) and the chin (8) take their own bands' outline points; the points between
    are spaced equally along the traced outline in the image, from the end to the chin on each
    side.  That is how the annotators space them: on the 300-W photos of LFPW train and HELEN test,
-   consecutive jaw points lie 0.21-0.22 eye distances apart, equal to within 3 % along each side
-   of a frontal face, and on faces turned 15-25 degrees the near side's seven gaps are still equal
-   (0.27-0.28, the chin's gap 0.24) and the far side's too (about 0.20)
-   (``benchmarks.landmark_convention``); each band's own outline point, used before, left gaps of
-   0.16-0.27 (its plane's place on the mesh, not the annotators' spacing) and put the near side's
-   point 6 0.1 eye distances out of place at 20 degrees of yaw.  For a frontal view the outline is
-   the frontal silhouette, where the fixed vertices were chosen.
+   consecutive jaw points lie 0.21-0.22 eye distances apart on near-frontal faces, equal to within
+   4 % along each side, and on faces turned about 10 degrees each side's gaps are still even
+   (the near side's 0.229-0.236, the far side's 0.196-0.207) (``benchmarks.landmark_convention``,
+   ``jaw_gaps``); each band's own outline point, used before, left gaps of 0.16-0.27 (where its
+   plane sat on the mesh, not the annotators' spacing) and put the near side's point 6 0.1 eye
+   distances out of place at 20 degrees of yaw.  For a frontal view the outline is the frontal
+   silhouette, where the fixed vertices were chosen.
 
 How long the bands are (defaults for the default head, in cm): the cheeks of the hm08 head are
 flat from front to back (about 15 degrees off the view axis over 5 cm), so at 25 degrees of yaw
@@ -91,8 +91,10 @@ class ContourBands:
 
     def band_of(self, k):
         """Index of the band through landmark ``k``'s fixed vertex."""
-        i = np.flatnonzero(self.positions == self.points.index(k))
-        return int(i[0])
+        i = int(np.argmin(np.abs(self.positions - self.points.index(k))))
+        if abs(self.positions[i] - self.points.index(k)) > 1e-9:
+            raise MeshError(f"no contour band passes through landmark {k}")
+        return i
 
     def band_points(self, i, vertices):
         """``(M_i, 3)`` positions of band ``i``'s points on ``vertices`` (the neutral or blended mesh)."""
@@ -181,7 +183,8 @@ def _signed_arc(dist, pred, start, q):
 
 
 def jaw_contour_bands(head, inward=6.0, outward=1.0, ears=None, outward_ear=5.0, between=3):
-    """The band each jaw landmark slides along (see the module docstring).
+    """The bands that trace the jaw's outline, through each jaw landmark and between them (see the
+    module docstring).
 
     Parameters
     ----------
@@ -210,12 +213,16 @@ def jaw_contour_bands(head, inward=6.0, outward=1.0, ears=None, outward_ear=5.0,
     ------
     MeshError
         When the head has no 68 landmarks or a plane misses the skin near a landmark.
+    ValueError
+        When ``between`` is not a whole number of at least 0.
     """
     from scipy.sparse import coo_matrix
     from scipy.sparse.csgraph import dijkstra
 
     if head.landmarks is None or len(head.landmarks) != 68:
         raise MeshError(f"head {head.name!r} needs 68 landmark vertices for contour landmarks")
+    if int(between) != between or between < 0:
+        raise ValueError(f"between must be a whole number of bands, at least 0, got {between!r}")
     v = head.vertices
     faces = head.faces
     if ears is not None:

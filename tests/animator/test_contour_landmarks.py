@@ -79,6 +79,11 @@ def test_bands_follow_the_blendshapes(head, bands):
     assert opened[8, 1] == pytest.approx(chin_band[:, 1].max())
 
 
+def test_a_band_count_that_is_not_whole_is_refused(head):
+    with pytest.raises(ValueError, match="between"):
+        jaw_contour_bands(head, between=1.5)
+
+
 def test_a_head_without_landmarks_is_refused():
     v = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0]], float)
     h = HeadMesh(vertices=v, faces=np.array([[0, 1, 2]]), deltas=np.zeros((6, 3, 3)))
