@@ -19,13 +19,15 @@ ends' midpoint, across the eye line); for the mouth, closed ones (inner lips 62-
 * ``nose``: 31/35 and 32/34 above 33 (their mean), 31-35 and 32-34 apart;
 * ``jaw_gaps``: the 16 distances between consecutive jaw points, the near side's first (the side
   the nose turned away from), for the near-frontal faces and for faces turned ``--turned`` eye
-  distances (the nose tip that far from the jaw ends' midpoint; default 0.15-0.3, about 15-25
-  degrees of yaw), with each side's ``evenness`` (largest gap over smallest).
+  distances (the nose tip that far from the jaw ends' midpoint; default 0.15-0.3, where the
+  photos' mean, 0.22, is the default head's at 10 degrees of yaw), with each side's ``evenness``
+  (largest gap over smallest).
 
 Prints one JSON line last: ``photos`` (the means and standard deviations, the face counts),
 ``head`` (the same measures of :func:`animator.rig.head.default_head`'s neutral landmarks; the
 jaw's from :func:`animator.rig.contour_landmarks.contour_landmark_points` seen from the front and
-turned 20 degrees) and ``head_minus_photos``.
+turned as far as the photos' turned faces are on average, by :func:`turn`) and
+``head_minus_photos``.
 """
 
 from __future__ import annotations
