@@ -26,8 +26,9 @@ The exact landmarks follow the 300-W annotation convention dlib was trained on
 projected with the render's camera (:meth:`HeadRenderer.project_points`), except the jaw points
 0-16, which lie on the face's visible outline for that pose (on the far side of a turned head
 the fixed jaw vertices would sit inside the face), up to the ear's root at the ear's height
-(the ``ears`` mask of :func:`animator.render.materials.head_region_masks`). ``--fixed-jaw``
-scores against the fixed vertices instead, for comparison.
+(the ``ears`` mask of :func:`animator.render.materials.head_region_masks`), spaced equally along
+it from each end to the chin as the annotators space them. ``--fixed-jaw`` scores against the
+fixed vertices instead, for comparison.
 
 The key light's distribution (``lights`` in the JSON) is the same for both looks: a directional
 light from azimuth +-70 degrees and elevation -10 to 50 degrees of the camera axis, intensity
