@@ -126,7 +126,7 @@ def main(argv=None):
     common.pin_blas_threads("benchmarks.weights_photos", args.blas_threads, argv)
 
     from aam.dataset import find_labelled_images
-    from animator.face_pipeline import animate_fitter as command_fitter
+    from animator.face_pipeline import animate_fitter
     from animator.rig.actions import EXPRESSIVE_ACTIONS
     from benchmarks.from_detector import run_dlib, run_ours, same_data_dlib, trained_on
     from labeler.cli import evaluate
@@ -153,10 +153,10 @@ def main(argv=None):
     sides["ours_detect"] = [None if d["fitted_shape"] is None else np.asarray(d["fitted_shape"]) for d in det]
     errors["ours_detect"] = [d["nme"] for d in det]
     t0 = time.perf_counter()
-    animate_fitter = command_fitter(False, args.animate_fitter)   # what animate runs on photos
-    sides["animate"] = run_animate(model, items, animate_fitter)
+    stills_fitter = animate_fitter(False, args.animate_fitter)   # what animate runs on photos
+    sides["animate"] = run_animate(model, items, stills_fitter)
     errors["animate"] = common.errors_of(sides["animate"], gts)
-    log(f"the animate command's chain ({animate_fitter} fitter): "
+    log(f"the animate command's chain ({stills_fitter} fitter): "
         f"{sum(s is None for s in sides['animate'])} missed, {time.perf_counter() - t0:.0f} s")
     if args.init_shapes:
         det2 = []
@@ -176,7 +176,7 @@ def main(argv=None):
     detect_sides = [k for k in weights if k.endswith("_detect") and k != "dlib_same_data_detect"]
     common_mask = np.all([np.all(np.isfinite(weights[k]), axis=1) for k in detect_sides], axis=0)
     result = {"benchmark": "weights_photos", "test": os.path.abspath(args.test), "n_test": len(items),
-              "model": os.path.abspath(args.model), "fitter": row["fitter"], "animate_fitter": animate_fitter,
+              "model": os.path.abspath(args.model), "fitter": row["fitter"], "animate_fitter": stills_fitter,
               "model_n_training_images": model.provenance.get("n_training_images"),
               "model_training_folders": model.provenance.get("training_folders"),
               "test_in_training": held,
