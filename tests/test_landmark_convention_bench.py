@@ -18,6 +18,13 @@ def _face(angle_deg=0.0, scale=100.0, mirror=False):
     return (g * scale) @ rot.T + [320.0, 240.0]
 
 
+def _closed(face):
+    """``face`` with its inner lips together."""
+    inner_upper, inner_lower = [61, 62, 63], [67, 66, 65]
+    face[inner_upper] = face[inner_lower] = (face[inner_upper] + face[inner_lower]) / 2
+    return face
+
+
 def test_the_conventions_are_read_in_the_face_frame():
     base = _face()
     for other in (_face(25, 180), _face(-10, 60, mirror=True)):
@@ -32,9 +39,7 @@ def test_the_conventions_are_read_in_the_face_frame():
 
 
 def test_only_near_frontal_closed_mouths_enter_the_mouth_figures():
-    closed = _face()
-    inner_upper, inner_lower = [61, 62, 63], [67, 66, 65]
-    closed[inner_upper] = closed[inner_lower] = (closed[inner_upper] + closed[inner_lower]) / 2  # lips together
+    closed = _closed(_face())
     turned = closed.copy()
     turned[27:36, 0] += 0.5 * np.linalg.norm(closed[45] - closed[36])   # the nose far off the jaw's middle
     opened = closed.copy()
@@ -55,12 +60,6 @@ def test_a_folder_without_labelled_photos_is_refused_by_name(tmp_path, capsys):
         main([str(tmp_path / "missing")])
     err = capsys.readouterr().err
     assert "missing: not a folder of labelled photos" in err and "--box-check" not in err
-
-
-def _closed(face):
-    inner_upper, inner_lower = [61, 62, 63], [67, 66, 65]
-    face[inner_upper] = face[inner_lower] = (face[inner_upper] + face[inner_lower]) / 2
-    return face
 
 
 def test_jaw_gaps_put_the_near_side_first():
