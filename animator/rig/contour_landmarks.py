@@ -98,9 +98,18 @@ class ContourBands:
 
     def band_points(self, i, vertices):
         """``(M_i, 3)`` positions of band ``i``'s points on ``vertices`` (the neutral or blended mesh)."""
-        v = np.asarray(vertices, dtype=np.float64)
-        a, b, t = self.edge_a[i], self.edge_b[i], self.t[i]
-        return v[a] + t[:, None] * (v[b] - v[a])
+        return _on_edges(vertices, self.edge_a[i], self.edge_b[i], self.t[i])
+
+    def all_band_points(self, vertices):
+        """Every band's points at once: ``(points (sum M_i, 3), sizes (M,))``, band after band."""
+        points = _on_edges(vertices, np.concatenate(self.edge_a), np.concatenate(self.edge_b), np.concatenate(self.t))
+        return points, np.array([len(a) for a in self.edge_a])
+
+
+def _on_edges(vertices, a, b, t):
+    """Points ``v[a] + t * (v[b] - v[a])`` on mesh edges."""
+    v = np.asarray(vertices, dtype=np.float64)
+    return v[a] + t[:, None] * (v[b] - v[a])
 
 
 def jaw_outward_directions(jaw_xy, centre_xy):
@@ -250,7 +259,7 @@ def jaw_contour_bands(head, inward=6.0, outward=1.0, ears=None, outward_ear=5.0,
         if cut is None:
             raise MeshError(f"head {head.name!r}: no skin crosses the contour plane of {where}")
         a, b, t, seg = cut
-        q = v[a] + t[:, None] * (v[b] - v[a])
+        q = _on_edges(v, a, b, t)
         n = len(a)
         w = np.linalg.norm(q[seg[:, 0]] - q[seg[:, 1]], axis=1) + 1e-9
         graph = coo_matrix((w, (seg[:, 0], seg[:, 1])), shape=(n, n)).tocsr()
@@ -314,11 +323,9 @@ def contour_landmark_points(head, project, weights=None, bands=None, vertices=No
         raise MeshError(f"vertices must be {head.vertices.shape}, got {v.shape}")
     out = head.landmarks_of(v)
     # trace the outline: each band's point farthest out in the image (all bands projected at once)
-    sizes = [len(a) for a in bands.edge_a]
-    q = v[np.concatenate(bands.edge_a)] + np.concatenate(bands.t)[:, None] * (
-        v[np.concatenate(bands.edge_b)] - v[np.concatenate(bands.edge_a)])
+    q, sizes = bands.all_band_points(v)
     starts = np.r_[0, np.cumsum(sizes)[:-1]]
-    base = q[starts + np.asarray(sizes) // 2]                       # one point on each band
+    base = q[starts + sizes // 2]                                   # one point on each band
     ends = np.asarray(project(np.concatenate([base, base + 0.5 * bands.outward])), dtype=np.float64)
     u = ends[len(base):] - ends[:len(base)]
     u /= np.maximum(np.linalg.norm(u, axis=1, keepdims=True), 1e-12)

@@ -138,7 +138,7 @@ def test_near_side_upper_jaw_points_reach_the_ear_root_not_the_ear(head, bands, 
     d_eye = np.linalg.norm(plain[36] - plain[45])
     assert np.all((moved[near, 0] - plain[near, 0]) * outward > 0.03 * d_eye)   # out to the ear's front edge
     a, b, t = (np.concatenate(x) for x in (ear_bands.edge_a, ear_bands.edge_b, ear_bands.t))
-    on_bands = head.vertices[a] + t[:, None] * (head.vertices[b] - head.vertices[a])
+    on_bands, _ = ear_bands.all_band_points(head.vertices)
     for k in near:                                                              # but not onto the ear
         i = np.argmin(np.linalg.norm(on_bands - moved3[k], axis=1))
         assert ears[a[i]] * (1 - t[i]) + ears[b[i]] * t[i] < 0.5
