@@ -53,7 +53,8 @@ def train_aam(images, shapes, template, *, diagonal=150.0, scales=(0.5, 1.0), n_
               n_appearance=(50, 150), features="igo", augment_mirror=False, cascade_stages=0,
               cascade_perturbations=DEFAULT_PERTURBATIONS, cascade_ridge=DEFAULT_RIDGE,
               cascade_noise=DEFAULT_NOISE, cascade_mirror=None, cascade_exact_stages=None, progress=None,
-              appearance_pca="auto", cascade_parts="default", cascade_part_ridge=DEFAULT_PART_RIDGE):
+              appearance_pca="auto", cascade_parts="default", cascade_part_ridge=DEFAULT_PART_RIDGE,
+              cascade_other_shapes=None):
     """Train a multi-scale AAM.
 
     Parameters
@@ -102,6 +103,9 @@ def train_aam(images, shapes, template, *, diagonal=150.0, scales=(0.5, 1.0), n_
     cascade_part_ridge : float, optional
         Ridge strength of the part stages (:data:`~aam.fitting.cascade.DEFAULT_PART_RIDGE`;
         ``None``: ``cascade_ridge``).
+    cascade_other_shapes : float, optional
+        Fraction of the cascade's training starts that begin from another training face's shape
+        instead of the reference shape (:data:`~aam.fitting.cascade.OTHER_SHAPE_FRACTION`).
     progress : callable, optional
         ``progress(done, total, message)``; may raise :class:`TrainingCancelled`.
     appearance_pca : {"auto", "exact", "dask"}
@@ -226,7 +230,8 @@ def train_aam(images, shapes, template, *, diagonal=150.0, scales=(0.5, 1.0), n_
         c_mirror = bool(template.mirror) if cascade_mirror is None else bool(cascade_mirror)
         cascade = train_cascade(faces, ref1, size1, diagonal, template, stage_specs, cascade_perturbations,
                                 cascade_noise, cascade_ridge, c_mirror, seed=0, exact_stages=cascade_exact_stages,
-                                progress=cascade_progress, sources=sources, part_ridge=cascade_part_ridge)
+                                progress=cascade_progress, sources=sources, part_ridge=cascade_part_ridge,
+                                other_shape_fraction=cascade_other_shapes)
         cascade_seconds = time.perf_counter() - t_c
         faces = sources = None
     provenance = {"n_training_images": len(shapes), "augment_mirror": bool(augment_mirror),
@@ -238,6 +243,7 @@ def train_aam(images, shapes, template, *, diagonal=150.0, scales=(0.5, 1.0), n_
                                  "mirror": c_mirror,
                                  "exact_stages": resolve_exact_stages(stage_specs, cascade_exact_stages),
                                  "ridge": float(cascade_ridge), "noise": float(cascade_noise),
+                                 "other_shapes": cascade.training["other_shape_fraction"],
                                  "train_seconds": round(cascade_seconds, 3)}
         if part_specs and cascade_part_ridge is not None:
             provenance["cascade"]["part_ridge"] = float(cascade_part_ridge)

@@ -226,6 +226,9 @@ def main(argv=None):
     ap.add_argument("--ridge", type=float, default=None)
     ap.add_argument("--noise", type=float, default=None,
                     help="size of the cascade's perturbed training starts (default: train_aam's, 0.04)")
+    ap.add_argument("--other-shapes", type=float, default=None,
+                    help="fraction of the cascade's training starts from other training faces' shapes "
+                         "(default: train_aam's, 0.25)")
     ap.add_argument("--mirror", action="store_true", help="train on the mirrored images too")
     ap.add_argument("--no-cascade-mirror", action="store_true",
                     help="train the cascade without the mirrored faces (by default it uses them, "
@@ -317,6 +320,8 @@ def _train(args, greys, shapes, result):
         kw["cascade_part_ridge"] = args.part_ridge
     if args.noise is not None:
         kw["cascade_noise"] = args.noise
+    if args.other_shapes is not None:
+        kw["cascade_other_shapes"] = args.other_shapes
     t0 = time.perf_counter()
     c0 = time.process_time()
     model = train_aam(greys, shapes, IBUG68, diagonal=args.diagonal, scales=(0.5, 1.0), n_shape=(5, 15),

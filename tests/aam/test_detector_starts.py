@@ -48,3 +48,33 @@ def test_photo_detector_settings_build_a_detector():
 
     det = RotationInvariantDetector(**PHOTO_DETECTOR)
     assert det.range_deg == (-90.0, 90.0) and det.confirm_neighbours == PHOTO_DETECTOR["confirm_neighbours"]
+
+
+def _non_rigid(start, shape):
+    """How far ``start`` is from ``shape`` once the similarity between them is removed."""
+    M = similarity_matrix(start, shape)
+    aligned = start @ M[:, :2].T + M[:, 2]
+    return float(np.abs(aligned - shape).max())
+
+
+def test_training_starts_from_other_faces_shapes():
+    rng = np.random.default_rng(2)
+    ref = np.random.default_rng(1).normal(size=(68, 2)) * 30
+    others = np.stack([ref + np.random.default_rng(10 + k).normal(size=(68, 2)) * 3 for k in range(5)])
+    gt = others[2] * 1.3 + 5
+    starts = training_starts(ref, gt, rng, 400, detector_fraction=0.0, others=others, own=2, other_fraction=0.25)
+    # each start is the reference shape or one of the other faces' shapes (never the face's own), placed on the face
+    dist = np.array([[_non_rigid(s, c) for c in [ref, *others]] for s in starts])
+    which = dist.argmin(axis=1)
+    assert np.all(dist.min(axis=1) < 1e-6)
+    assert not np.any(which == 3)  # others[2], the face itself
+    from_others = np.mean(which > 0)
+    assert from_others == pytest.approx(0.25, abs=0.06)
+    assert set(which[which > 0]) == {1, 2, 4, 5}
+    # placed like the benchmark's starts: the same scale spread about the face
+    s_other = np.log([_scale_of(s, gt) for s in starts[which > 0]])
+    assert np.std(s_other) == pytest.approx(0.04, rel=0.3)
+    with pytest.raises(ModelError, match="other_fraction"):
+        training_starts(ref, gt, rng, 4, others=others, own=0, other_fraction=1.5)
+    with pytest.raises(ModelError, match="at least one other face"):
+        training_starts(ref, gt, rng, 4, others=others[:1], own=0, other_fraction=0.5)
