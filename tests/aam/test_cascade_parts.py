@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from aam.errors import AAMFileError, ModelError
-from aam.fitting.cascade import DEFAULT_PARTS, CascadedRegression, CascadeStage, face_band, part_points
+from aam.fitting.cascade import DEFAULT_PARTS, PART_PASSES, CascadedRegression, CascadeStage, face_band, part_points
 from aam.model_io import load_aam, read_manifest, save_aam
 from aam.start_shapes import perturbed_start
 from aam.templates import IBUG68
@@ -61,6 +61,32 @@ def test_part_stage_reduces_eye_and_brow_error_on_held_out_faces(part_model):
     assert model.best_fitter == "cascade+accurate"
     r = model.fit(images[0], perturbed_start(model.reference_shape, shapes[0], seed=3, noise=0.04), fitter="best")
     assert r.n_iters >= len(casc)
+
+
+def test_part_stages_run_twice_in_a_full_fit(part_model):
+    """A fit to the end runs the part stages PART_PASSES times, each pass from where the last left
+    the points; a fit that stops earlier (``cascade:k``) runs each stage once."""
+    model, _, images, shapes = part_model
+    casc = model.cascade
+    n = len(casc)
+    start = perturbed_start(model.reference_shape, shapes[0], seed=5, noise=0.04)
+    img = images[0].astype(np.float32)
+    seen = []
+    full = casc.run(img, start, record=seen.append)
+    assert casc.part_passes == PART_PASSES == 2
+    assert len(seen) == n + 1  # the main stages, then the eye-and-brow stage twice
+    assert np.allclose(full, seen[-1])
+    assert np.abs(seen[-1] - seen[-2]).max() > 1e-3  # the second pass moves the points further
+    early = []
+    casc.run(img, start, n_stages=n - 1, record=early.append)
+    assert len(early) == n - 1
+    casc.part_passes = 1
+    try:
+        assert np.allclose(casc.run(img, start), seen[-2])
+        assert np.allclose(casc.run(img, seen[-2], first=n - 1), seen[-1])  # the same stage, once more
+    finally:
+        casc.part_passes = PART_PASSES
+    assert len(casc.stages) == n  # the passes leave the model's stage list alone
 
 
 def test_part_stage_round_trip(part_model):
