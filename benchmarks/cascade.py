@@ -305,6 +305,7 @@ def main(argv=None):
     result["rows"] = rows
     result["cascade_stage_nme_mean"] = stage_errors
     result["best_fitter"] = model.best_fitter
+    result["part_passes"] = model.cascade.part_passes if model.cascade is not None else None
     print(json.dumps(common.rounded(result)))
 
 
