@@ -112,7 +112,7 @@ DETECTOR_FRACTION = 0.5
 #: LFPW test (LFPW train, ``cascade+accurate``, from the shared starts) 0 / 0.15 / 0.25 / 0.35 /
 #: 0.5 gave mean NME 0.0325 / 0.0320 / 0.0321 / 0.0322 / 0.0322 and basic-action weights MAE
 #: 0.0553 / 0.0537 / 0.0532 / 0.0534 / 0.0535 (from our detector, ``benchmarks.weights_photos``:
-#: 0.0567 -> 0.0545 at 0.25).
+#: 0.0567 -> 0.0548 at 0.25).
 OTHER_SHAPE_FRACTION = 0.25
 
 
@@ -331,6 +331,8 @@ class CascadedRegression:
         if not stages:
             return s
         if n_stages is None or n_stages >= len(self.stages):
+            if int(self.part_passes) < 1:
+                raise ModelError(f"part_passes must be at least 1, got {self.part_passes}")
             stages += self.stages[max(first, self.n_main):] * (int(self.part_passes) - 1)
         reduced = {}
         for st in stages:
@@ -434,7 +436,7 @@ def training_starts(reference_shape, gt_shape, rng, n, noise=0.04, detector_frac
     starts = np.stack([perturb_like_benchmark(reference_shape, gt_shape, rng, noise) for _ in range(n - n_det)]
                       + [perturb_like_detector(reference_shape, gt_shape, rng, noise, scale_sd) for _ in range(n_det)])
     if other_fraction > 0:
-        n_others = len(others) - (own is not None)
+        n_others = 0 if others is None else len(others) - (own is not None)
         if n_others < 1:
             raise ModelError("starts from other faces' shapes need at least one other face")
         for p in range(n):

@@ -11,7 +11,8 @@ import numpy as np
 import pytest
 
 from aam.errors import AAMFileError, ModelError
-from aam.fitting.cascade import DEFAULT_PARTS, PART_PASSES, CascadedRegression, CascadeStage, face_band, part_points
+from aam.fitting.cascade import (DEFAULT_PARTS, OTHER_SHAPE_FRACTION, PART_PASSES, CascadedRegression,
+                                 CascadeStage, face_band, part_points)
 from aam.model_io import load_aam, read_manifest, save_aam
 from aam.start_shapes import perturbed_start
 from aam.templates import IBUG68
@@ -46,6 +47,7 @@ def test_part_stage_reduces_eye_and_brow_error_on_held_out_faces(part_model):
     assert (last.scale, last.cell, last.grid) == (2.0, 3, 2) and list(last.points) == idx
     assert last.weights.shape == (len(idx) * 4 * 8, 2 * len(idx))
     assert model.provenance["cascade"]["part_stages"] == 1
+    assert model.provenance["cascade"]["other_shapes"] == OTHER_SHAPE_FRACTION == casc.training["other_shape_fraction"]
     others = [i for i in range(68) if i not in idx]
     before, after = [], []
     for i, (img, gt) in enumerate(zip(images, shapes)):
@@ -87,6 +89,12 @@ def test_part_stages_run_twice_in_a_full_fit(part_model):
     finally:
         casc.part_passes = PART_PASSES
     assert len(casc.stages) == n  # the passes leave the model's stage list alone
+    casc.part_passes = 0
+    try:
+        with pytest.raises(ModelError, match="part_passes"):
+            casc.run(img, start)
+    finally:
+        casc.part_passes = PART_PASSES
 
 
 def test_part_stage_round_trip(part_model):

@@ -78,3 +78,5 @@ def test_training_starts_from_other_faces_shapes():
         training_starts(ref, gt, rng, 4, others=others, own=0, other_fraction=1.5)
     with pytest.raises(ModelError, match="at least one other face"):
         training_starts(ref, gt, rng, 4, others=others[:1], own=0, other_fraction=0.5)
+    with pytest.raises(ModelError, match="at least one other face"):
+        training_starts(ref, gt, rng, 4, other_fraction=0.5)
