@@ -35,10 +35,11 @@ times the training time: the later stages, whose remaining error is small, lose 
 approximation.
 
 *Part stages* (:data:`DEFAULT_PARTS`) follow: each reads and moves only some landmarks (by
-default the eyes and brows, then the mouth), from descriptors of a canvas twice as fine (scale 2: most LFPW faces
-are larger than the scale-1 frame, median box diagonal 214 px against 150), cut to the region
-around those points only, so one costs about a tenth of the cascade. They learn from bands of the
-training photos at that scale (:func:`face_band`). With an AAM refinement they run after it
+default the eyes and brows, then the mouth, then the jaw). The eyes' and the mouth's read a canvas
+twice as fine (scale 2: most LFPW faces are larger than the scale-1 frame, median box diagonal 214
+px against 150), the jaw's the scale-1 canvas; each is cut to the region around its points only,
+so one costs about a tenth of the cascade. Those at scale 2 learn from bands of the training
+photos at that scale (:func:`face_band`). With an AAM refinement they run after it
 (:attr:`CascadedRegression.n_main`). On LFPW test from the shared starts (``cascade+accurate``,
 LFPW train only) the eye-and-brow stage takes mean NME 0.0338 -> 0.0331 (eyes 0.0206 -> 0.0182,
 dlib's 0.0186; brows 0.0365 -> 0.0346, dlib's 0.0308; mouth and jaw unchanged) and the
@@ -78,11 +79,16 @@ DEFAULT_STAGES = STAGE_SCHEDULE[:4]
 #: weighted in the solver (its default) the weights MAE goes 0.0531 -> 0.0509, the smile's 0.063
 #: -> 0.057. It was left out while the best fitter was at its 15 ms budget; since the angles
 #: come from OpenCV's phase it runs at 10.3 ms with both stages (9.6 ms without the mouth's). A
-#: jaw stage at scale 1 (cell 6 or 8, grid 3) moved the jaw's error by 1 % only; one stage for
-#: all points at scale 2 (cell 4, grid 2) gave 0.0337 for the cascade alone at three times a part
-#: stage's cost.
+#: jaw stage at scale 1 (cell 6 or 8, grid 3) moved the jaw's error by 1 % only, then; with the
+#: starts from other faces' shapes and two passes of the part stages (:data:`OTHER_SHAPE_FRACTION`,
+#: :data:`PART_PASSES`) the jaw stage (cell 8) leaves the NME at 0.0321 and takes the weights MAE
+#: from 0.0511 to 0.0496 (from our detector 0.0530 -> 0.0518; the brows' 0.061 / 0.060 -> 0.057 /
+#: 0.058) for about 1 ms (cell 10: 0.0497; scale 2, cell 6: 0.0508 at 17 ms; first of the part
+#: stages: 0.0496). One stage for all points at scale 2 (cell 4, grid 2) gave 0.0337 for the
+#: cascade alone at three times a part stage's cost.
 DEFAULT_PARTS = ((2.0, 4, 3, ("right_eye", "left_eye", "right_brow", "left_brow")),
-                 (2.0, 4, 3, ("mouth",)))
+                 (2.0, 4, 3, ("mouth",)),
+                 (1.0, 8, 3, ("jaw",)))
 #: Training faces below which a cascade gets no default part stages (``cascade_parts="default"``):
 #: they were measured with LFPW's 805; smaller sets (a labelling project's model) keep the plain
 #: cascade until part stages are measured there.

@@ -226,14 +226,17 @@ def test_part_stage_options_are_checked(monkeypatch):
     m = train_aam(images, shapes, IBUG68, cascade_stages=1, **kw)
     assert len(m.cascade) == 1 + len(DEFAULT_PARTS) and m.cascade.stages[-1].points is not None
     assert m.provenance["cascade"]["part_stages"] == len(DEFAULT_PARTS)
-    # the default part stages: the eyes and brows, then the mouth
+    # the default part stages: the eyes and brows, then the mouth, then the jaw
     eyes_brows = sorted(i for g in ("right_eye", "left_eye", "right_brow", "left_brow") for i in IBUG68.groups[g])
-    assert [list(st.points) for st in m.cascade.stages[1:]] == [eyes_brows, sorted(IBUG68.groups["mouth"])]
-    # a template without brow groups keeps the default stages it has the groups for: the mouth's
+    assert [list(st.points) for st in m.cascade.stages[1:]] == [eyes_brows, sorted(IBUG68.groups["mouth"]),
+                                                                sorted(IBUG68.groups["jaw"])]
+    assert [st.scale for st in m.cascade.stages[1:]] == [2.0, 2.0, 1.0]
+    # a template without brow groups keeps the default stages it has the groups for: the mouth's and the jaw's
     no_brows = dataclasses.replace(IBUG68, name="no-brows", group_colors={},
                                    groups={g: v for g, v in IBUG68.groups.items() if "brow" not in g})
     m = train_aam(images, shapes, no_brows, cascade_stages=1, **kw)
-    assert [list(st.points) for st in m.cascade.stages[1:]] == [sorted(IBUG68.groups["mouth"])]
+    assert [list(st.points) for st in m.cascade.stages[1:]] == [sorted(IBUG68.groups["mouth"]),
+                                                                sorted(IBUG68.groups["jaw"])]
     m = train_aam(images, shapes, IBUG68, cascade_stages=1, cascade_parts=None, **kw)
     assert len(m.cascade) == 1
     # a stage whose points do not fit its weights is refused when the cascade is built
