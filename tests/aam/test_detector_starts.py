@@ -7,7 +7,7 @@ import pytest
 
 from aam.errors import ModelError
 from aam.fitting.cascade import DETECTOR_SCALE_SD, training_starts
-from aam.procrustes import similarity_matrix
+from aam.procrustes import apply_affine, similarity_matrix
 from animator.face_pipeline import MIN_FACE_OVERLAP, PHOTO_DETECTOR, choose_face
 
 
@@ -52,8 +52,7 @@ def test_photo_detector_settings_build_a_detector():
 
 def _non_rigid(start, shape):
     """How far ``start`` is from ``shape`` once the similarity between them is removed."""
-    M = similarity_matrix(start, shape)
-    aligned = start @ M[:, :2].T + M[:, 2]
+    aligned = apply_affine(similarity_matrix(start, shape), start)
     return float(np.abs(aligned - shape).max())
 
 
