@@ -215,6 +215,8 @@ def test_part_stage_options_are_checked(monkeypatch):
         train_aam(images, shapes, IBUG68, cascade_stages=[(1.0, 4, 1)], cascade_parts=[(1.0, 4, 1, ("ears",))], **kw)
     with pytest.raises(ModelError, match="distinct, increasing"):
         train_aam(images, shapes, IBUG68, cascade_stages=[(1.0, 4, 1)], cascade_parts=[(1.0, 4, 1, (3, 3))], **kw)
+    with pytest.raises(ModelError, match="cascade_other_shapes must be in"):
+        train_aam(images, shapes, IBUG68, cascade_stages=1, cascade_other_shapes=1.5, **kw)
     with pytest.raises(ModelError, match="bad cascade stage"):
         train_aam(images, shapes, IBUG68, cascade_stages=[(1.0, 4, 1)], cascade_parts=[(3.0, 4, 1, ("jaw",))], **kw)
     # an explicit stage list gets no default part stage; a stage count does
