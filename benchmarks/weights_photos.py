@@ -28,7 +28,10 @@ its ``actions``: the six bounded action weights), from three sets of 68 landmark
 ``mae`` is the mean absolute difference of the six action weights from the annotation's, over
 the images where every detector-based side found the face (``n_common``; each side's misses are
 counted, and its MAE over all its own found faces is given too); ``mae_per_action`` splits it by
-action. The landmark NME of each side on the same images is reported beside it.
+action, ``bias_per_action`` gives its sign, and ``mae_per_action_at_rest`` / ``_active`` split it
+by whether the annotation's weight is at rest (``reference_at_rest_fraction`` of the images; most
+brows are): at rest a side's noise can only read as a positive weight. The landmark NME of each
+side on the same images is reported beside it.
 ``test_in_training`` says whether ``--test`` is one of the model's training folders (from its
 provenance, see :func:`benchmarks.from_detector.trained_on`; null when the model does not record
 them): a trained-on test set measures training error. The last stdout line is one JSON object.
@@ -94,17 +97,43 @@ def solve_all(solver, shapes):
     return out
 
 
+#: A reference weight below this counts as the action at rest (``mae_per_action_at_rest``): there
+#: the solver's bound at 0 turns any landmark noise into a positive weight, so a side's error at
+#: rest is its noise and bias pointing the action's way, and its error elsewhere (``_active``) how
+#: well it follows the action.
+AT_REST = 0.02
+
+
+def _per_action(values, mask, action_names):
+    """Column means of ``values`` over the rows of each column's ``mask`` (NaN where none)."""
+    out = {}
+    for j, a in enumerate(action_names):
+        m = mask[:, j]
+        out[a] = float(values[m, j].mean()) if m.any() else float("nan")
+    return out
+
+
 def side_figures(w, w_ref, errors, common_mask, action_names):
     """A side's weight error against the annotation's, on the common images (those of them it
-    found, for a side outside the common set) and on its own."""
+    found, for a side outside the common set) and on its own.
+
+    Besides the MAE, per action: the signed mean error (``bias_per_action``: below 0 reads the
+    action too weak) and the MAE split by whether the annotation's weight is at rest (below
+    :data:`AT_REST`) or active.
+    """
     found = np.all(np.isfinite(w), axis=1)
     common_mask = common_mask & found
     d = np.abs(w - w_ref)
     e = np.asarray(errors, dtype=np.float64)
+    rows = common_mask[:, None] & np.ones(w_ref.shape, dtype=bool)
+    rest = w_ref < AT_REST
     return {"n_found": int(found.sum()), "n_missed": int((~found).sum()),
             "mae": float(d[common_mask].mean()) if common_mask.any() else float("nan"),
             "mae_median_image": float(np.median(d[common_mask].mean(axis=1))) if common_mask.any() else float("nan"),
             "mae_per_action": {a: float(v) for a, v in zip(action_names, d[common_mask].mean(axis=0))},
+            "bias_per_action": _per_action(np.where(rows, w - w_ref, 0.0), rows, action_names),
+            "mae_per_action_at_rest": _per_action(d, rows & rest, action_names),
+            "mae_per_action_active": _per_action(d, rows & ~rest, action_names),
             "mae_own_found": float(d[found].mean()) if found.any() else float("nan"),
             "nme_mean_common": float(np.mean(e[common_mask])) if common_mask.any() else float("nan"),
             "nme_median_common": float(np.median(e[common_mask])) if common_mask.any() else float("nan")}
@@ -183,6 +212,7 @@ def main(argv=None):
               "solver": f"{type(solver).__name__} (animate's default: rig database of the default head)",
               "n_common": int(common_mask.sum()), "actions": actions,
               "reference_weights_mean": {a: float(v) for a, v in zip(actions, w_ref.mean(axis=0))},
+              "reference_at_rest_fraction": {a: float(v) for a, v in zip(actions, (w_ref < AT_REST).mean(axis=0))},
               "sides": {k: side_figures(weights[k], w_ref, errors[k], common_mask, actions) for k in weights},
               "machine": common.machine_info()}
     if "dlib_detect" in weights:

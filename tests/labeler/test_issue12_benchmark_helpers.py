@@ -23,3 +23,21 @@ def test_side_figures_use_the_common_images():
     assert f["n_found"] == 2 and f["n_missed"] == 1
     assert f["mae"] == pytest.approx(0.1) and f["mae_own_found"] == pytest.approx(0.2)
     assert f["nme_mean_common"] == pytest.approx(0.02)
+
+
+def test_side_figures_split_the_error_at_rest_from_the_active_one():
+    from benchmarks.weights_photos import side_figures
+
+    names = [f"a{k}" for k in range(6)]
+    ref = np.zeros((4, 6))
+    ref[2:, 0] = 0.5  # action 0 active on the last two images, at rest on the first two
+    w = ref.copy()
+    w[:2, 0] = 0.1  # noise read as a weight where the annotation is at rest
+    w[2:, 0] = [0.3, 0.4]  # too weak where it is active
+    f = side_figures(w, ref, [0.03] * 4, np.ones(4, dtype=bool), names)
+    assert f["mae_per_action_at_rest"]["a0"] == pytest.approx(0.1)
+    assert f["mae_per_action_active"]["a0"] == pytest.approx(0.15)
+    assert f["bias_per_action"]["a0"] == pytest.approx((0.1 + 0.1 - 0.2 - 0.1) / 4)
+    assert f["mae_per_action"]["a0"] == pytest.approx((0.1 + 0.1 + 0.2 + 0.1) / 4)
+    assert np.isnan(f["mae_per_action_active"]["a1"])  # never active: no figure, not a zero
+    assert f["mae_per_action_at_rest"]["a1"] == 0.0
