@@ -204,8 +204,44 @@ def _translate(dx, dy):
     return np.array([[1.0, 0.0, dx], [0.0, 1.0, dy]])
 
 
-def roi_descriptors(src, matrix, points, cell, grid, size):
-    """Descriptors ``(D,)`` of ``points`` in the canvas ``extract_canvas(src, matrix, size)``.
+class RoiMaps:
+    """A stage's pooled orientation maps of the part of its canvas around some points.
+
+    Made by :func:`roi_maps`; :meth:`descriptors` samples them at any points they
+    :meth:`cover`, so a part stage's second pass (:data:`PART_PASSES`) reads the maps of its
+    first one instead of resampling and filtering the canvas again.
+    """
+
+    def __init__(self, groups, box, canvas_size, reach, cell, grid):
+        self.groups = groups
+        self.x0, self.y0, self.x1, self.y1 = box
+        self.canvas_size = canvas_size
+        self.reach = reach
+        self.cell, self.grid = cell, grid
+
+    def covers(self, points):
+        """Whether every descriptor window of ``points`` (canvas pixels) lies inside the maps, or
+        runs off them only where they end at the canvas's own edge (the same border either way)."""
+        w, h = self.canvas_size
+        lo = points.min(axis=0) - self.reach
+        hi = points.max(axis=0) + self.reach
+        return bool((lo[0] >= self.x0 or self.x0 == 0) and (lo[1] >= self.y0 or self.y0 == 0)
+                    and (hi[0] <= self.x1 - 1 or self.x1 == w) and (hi[1] <= self.y1 - 1 or self.y1 == h))
+
+    def descriptors(self, points):
+        """Descriptors ``(D,)`` of ``points`` (canvas pixels)."""
+        d = landmark_descriptors(self.groups, points - [self.x0, self.y0], self.grid, self.cell,
+                                 anchor_shift=pooling_anchor_shift(self.cell, POOLING))
+        return d.reshape(-1)
+
+
+#: Extra room (stage pixels) around a repeated part stage's maps, for its points to move into
+#: before the next pass reads the same maps (:meth:`CascadedRegression.run`).
+REPEAT_ROOM = 4
+
+
+def roi_maps(src, matrix, points, cell, grid, size, room=0):
+    """:class:`RoiMaps` of ``points`` in the canvas ``extract_canvas(src, matrix, size)``.
 
     Only the part of the canvas the descriptors read is resampled and filtered: with the margin
     used here every pooling window of every cell lies inside it, so the values are those of the
@@ -222,16 +258,26 @@ def roi_descriptors(src, matrix, points, cell, grid, size):
     cell, grid : int
     size : (width, height)
         The whole canvas.
+    room : float
+        Extra margin (canvas pixels), so that points moved by up to that much are still covered.
     """
     w, h = size
-    r = (grid - 1) / 2.0 * cell + pooling_anchor_shift(cell, POOLING) + cell + 3
+    reach = (grid - 1) / 2.0 * cell + pooling_anchor_shift(cell, POOLING) + cell + 3
+    r = reach + room
     x0, y0 = np.maximum(np.floor(points.min(axis=0) - r).astype(int), 0)
     x1, y1 = np.minimum(np.ceil(points.max(axis=0) + r).astype(int) + 1, [w, h])
     if x1 - x0 < 2 or y1 - y0 < 2:  # the shape left the canvas: take all of it
         x0, y0, x1, y1 = 0, 0, w, h
     M = compose_affine(_translate(-x0, -y0), matrix)
     canvas = extract_canvas(src, M, (int(x1 - x0), int(y1 - y0)))
-    return stage_descriptors(canvas, points - [x0, y0], (cell, grid)).reshape(-1)
+    groups = pooled_groups(canvas, N_BINS, cell, SIGNED, POOLING)
+    return RoiMaps(groups, (int(x0), int(y0), int(x1), int(y1)), (w, h), reach, cell, grid)
+
+
+def roi_descriptors(src, matrix, points, cell, grid, size):
+    """Descriptors ``(D,)`` of ``points`` in the canvas ``extract_canvas(src, matrix, size)``
+    (:func:`roi_maps`, sampled at ``points``)."""
+    return roi_maps(src, matrix, points, cell, grid, size).descriptors(points)
 
 
 def stage_descriptors(canvas, points, stage_or_params):
@@ -252,7 +298,10 @@ def stage_descriptors(canvas, points, stage_or_params):
 #: further. On LFPW test (LFPW-train model, ``cascade+accurate``, shared starts) one / two / three
 #: passes gave mean NME 0.0321 / 0.0319 / 0.0322 and weights MAE 0.0532 / 0.0511 / 0.0511 (the
 #: eye weights 0.053 / 0.048 and 0.055 / 0.049, dlib's 0.050); a second eye-and-brow stage
-#: learnt after the mouth stage instead gave 0.0521.
+#: learnt after the mouth stage instead gave 0.0521. A later pass reads the first pass's frame and
+#: maps (:class:`RoiMaps`, cut :data:`REPEAT_ROOM` pixels wider) instead of resampling and
+#: filtering the canvas again: the same NME, weights MAE 0.0498 against 0.0496, for about 10 % less
+#: time of the cascade.
 PART_PASSES = 2
 
 
@@ -324,7 +373,8 @@ class CascadedRegression:
             Run only the first stages.
         first : int
             Skip the stages before this one (``stages[first:n_stages]`` run). When they run to the
-            last stage, the part stages among them run :attr:`part_passes` times.
+            last stage, the part stages among them run :attr:`part_passes` times, the later passes
+            in the first pass's frame, from its maps (:class:`RoiMaps`).
         record : callable, optional
             ``record(shape_in_image)`` after each stage.
 
@@ -341,17 +391,31 @@ class CascadedRegression:
                 raise ModelError(f"part_passes must be at least 1, got {self.part_passes}")
             stages += self.stages[max(first, self.n_main):] * (int(self.part_passes) - 1)
         reduced = {}
+        first_pass = {}  # a repeated part stage's frame and maps from its first pass
+        repeated = len(stages) > len(self.stages[first:n_stages])
         for st in stages:
-            M1 = compose_affine(_translate(self.pad, self.pad), similarity_matrix(s, self.reference_shape))
-            if st.scale not in reduced:
-                src, R = self._reduced(gray, M1, st.scale)
-                reduced[st.scale] = (src, invert_affine(R))
-            src, Rinv = reduced[st.scale]
-            M = compose_affine(level_matrix(st.scale), M1)
-            _, size = padded_frame(self.frame_size, self.diagonal, st.scale)
             idx = st.points
-            x = roi_descriptors(src, compose_affine(M, Rinv), apply_affine(M, s if idx is None else s[idx]),
-                                st.cell, st.grid, size)
+            kept = first_pass.get(id(st))
+            if kept is not None and kept[1].covers(apply_affine(kept[2], s[idx])):
+                # a later pass: the first pass's frame and maps (the points moved a pixel or two
+                # since, and the maps were cut with room for that)
+                M1, maps, M = kept
+                x = maps.descriptors(apply_affine(M, s[idx]))
+            else:
+                M1 = compose_affine(_translate(self.pad, self.pad), similarity_matrix(s, self.reference_shape))
+                if st.scale not in reduced:
+                    src, R = self._reduced(gray, M1, st.scale)
+                    reduced[st.scale] = (src, invert_affine(R))
+                src, Rinv = reduced[st.scale]
+                M = compose_affine(level_matrix(st.scale), M1)
+                _, size = padded_frame(self.frame_size, self.diagonal, st.scale)
+                pts = apply_affine(M, s if idx is None else s[idx])
+                again = repeated and idx is not None and kept is None
+                maps = roi_maps(src, compose_affine(M, Rinv), pts, st.cell, st.grid, size,
+                                REPEAT_ROOM if again else 0)
+                x = maps.descriptors(pts)
+                if again:
+                    first_pass[id(st)] = (M1, maps, M)
             delta = ((x @ st.weights).astype(np.float64) + st.bias).reshape(-1, 2)  # scale-1 reference pixels
             s1 = apply_affine(M1, s)
             if idx is None:

@@ -144,6 +144,26 @@ def test_stage_reads_only_the_region_it_needs(cascade_model):
     np.testing.assert_allclose(got, s, atol=1e-3)
 
 
+def test_maps_cut_with_room_serve_points_that_moved_into_it():
+    """A repeated part stage's second pass samples its first pass's maps (RoiMaps): cut with
+    REPEAT_ROOM pixels to spare, they give the same descriptors as maps cut afresh for points that
+    moved up to that much, and say so; points that moved further are not covered."""
+    from aam.fitting.cascade import REPEAT_ROOM, roi_descriptors, roi_maps
+
+    images, shapes = synthetic.dataset(1, seed=4)
+    gray = images[0].astype(np.float32)
+    M = np.array([[1.0, 0.0, 12.0], [0.0, 1.0, 8.0]])  # no zoom: no area-averaging step
+    size = (gray.shape[1] + 24, gray.shape[0] + 16)
+    pts = shapes[0][36:48] + M[:, 2]  # the eyes, in canvas pixels
+    maps = roi_maps(gray, M, pts, 4, 3, size, REPEAT_ROOM)
+    moved = pts + np.random.default_rng(0).uniform(-1, 1, pts.shape) * (REPEAT_ROOM - 0.5)
+    assert maps.covers(moved)
+    np.testing.assert_allclose(maps.descriptors(moved), roi_descriptors(gray, M, moved, 4, 3, size), atol=1e-5)
+    tight = roi_maps(gray, M, pts, 4, 3, size)  # cut without room: its own points only
+    assert tight.covers(pts) and not tight.covers(pts + [1.5, 0.0])
+    assert not maps.covers(pts + [REPEAT_ROOM + 1.5, 0.0])
+
+
 def test_models_without_cascade_refuse_cascade_fitters():
     images, shapes = synthetic.dataset(6, seed=2)
     model = train_aam(images, shapes, IBUG68, diagonal=80, n_shape=(2, 3), n_appearance=(3, 4))

@@ -85,7 +85,10 @@ def test_part_stages_run_twice_in_a_full_fit(part_model):
     casc.part_passes = 1
     try:
         assert np.allclose(casc.run(img, start), seen[-2])
-        assert np.allclose(casc.run(img, seen[-2], first=n - 1), seen[-1])  # the same stage, once more
+        # the same stage once more, from where the first pass left the points; the full fit's second
+        # pass reads the first pass's frame and maps (RoiMaps), a fresh pass its own: within 0.05 px
+        again = casc.run(img, seen[-2], first=n - 1)
+        assert np.abs(again - seen[-1]).max() < 0.05
     finally:
         casc.part_passes = PART_PASSES
     assert len(casc.stages) == n  # the passes leave the model's stage list alone
