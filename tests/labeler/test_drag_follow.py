@@ -143,7 +143,8 @@ def test_follow_reduces_dragging_on_real_faces():
         assert np.linalg.norm(verified - gt, axis=1).max() <= thr + 1e-9
         assert svc.learn_correction(res.shape, verified, key=f"face{k}")
     assert svc.n_corrections == len(test)
-    assert np.mean(plain) > 0.15  # there is dragging to save
+    # there is dragging to save (about 15 % of the points: 0.149 or 0.151 depending on the BLAS threads)
+    assert np.mean(plain) > 0.10
     assert np.mean(followed) < 0.75 * np.mean(plain)
 
 
