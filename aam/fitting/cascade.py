@@ -386,21 +386,23 @@ class CascadedRegression:
         stages = self.stages[first:n_stages]
         if not stages:
             return s
+        n_once = len(stages)
         if n_stages is None or n_stages >= len(self.stages):
             if int(self.part_passes) < 1:
                 raise ModelError(f"part_passes must be at least 1, got {self.part_passes}")
             stages += self.stages[max(first, self.n_main):] * (int(self.part_passes) - 1)
+        repeated = len(stages) > n_once
         reduced = {}
         first_pass = {}  # a repeated part stage's frame and maps from its first pass
-        repeated = len(stages) > len(self.stages[first:n_stages])
         for st in stages:
             idx = st.points
             kept = first_pass.get(id(st))
-            if kept is not None and kept[1].covers(apply_affine(kept[2], s[idx])):
+            pts = None if kept is None else apply_affine(kept[2], s[idx])
+            if kept is not None and kept[1].covers(pts):
                 # a later pass: the first pass's frame and maps (the points moved a pixel or two
                 # since, and the maps were cut with room for that)
-                M1, maps, M = kept
-                x = maps.descriptors(apply_affine(M, s[idx]))
+                M1, maps, _ = kept
+                x = maps.descriptors(pts)
             else:
                 M1 = compose_affine(_translate(self.pad, self.pad), similarity_matrix(s, self.reference_shape))
                 if st.scale not in reduced:
