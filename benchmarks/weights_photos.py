@@ -29,8 +29,8 @@ its ``actions``: the six bounded action weights), from three sets of 68 landmark
 the images where every detector-based side found the face (``n_common``; each side's misses are
 counted, and its MAE over all its own found faces is given too); ``mae_per_action`` splits it by
 action, ``bias_per_action`` gives its sign, and ``mae_per_action_at_rest`` / ``_active`` split it
-by whether the annotation's weight is at rest (``reference_at_rest_fraction`` of the images; most
-brows are): at rest a side's noise can only read as a positive weight. The landmark NME of each
+by whether the annotation's weight is at rest (``reference_at_rest_fraction`` of all the test
+images; most brows are): at rest a side's noise can only read as a positive weight. The landmark NME of each
 side on the same images is reported beside it.
 ``test_in_training`` says whether ``--test`` is one of the model's training folders (from its
 provenance, see :func:`benchmarks.from_detector.trained_on`; null when the model does not record
@@ -125,13 +125,13 @@ def side_figures(w, w_ref, errors, common_mask, action_names):
     common_mask = common_mask & found
     d = np.abs(w - w_ref)
     e = np.asarray(errors, dtype=np.float64)
-    rows = common_mask[:, None] & np.ones(w_ref.shape, dtype=bool)
+    rows = np.broadcast_to(common_mask[:, None], w_ref.shape)
     rest = w_ref < AT_REST
     return {"n_found": int(found.sum()), "n_missed": int((~found).sum()),
             "mae": float(d[common_mask].mean()) if common_mask.any() else float("nan"),
             "mae_median_image": float(np.median(d[common_mask].mean(axis=1))) if common_mask.any() else float("nan"),
             "mae_per_action": {a: float(v) for a, v in zip(action_names, d[common_mask].mean(axis=0))},
-            "bias_per_action": _per_action(np.where(rows, w - w_ref, 0.0), rows, action_names),
+            "bias_per_action": _per_action(w - w_ref, rows, action_names),
             "mae_per_action_at_rest": _per_action(d, rows & rest, action_names),
             "mae_per_action_active": _per_action(d, rows & ~rest, action_names),
             "mae_own_found": float(d[found].mean()) if found.any() else float("nan"),
