@@ -281,7 +281,7 @@ class AAM:
                 if record_costs:
                     result.shapes.append(start)
                     result.costs.append(self.residual_cost(gray, start))
-                result.n_iters = len(stage_shapes) if record_costs else (cascade_stages or len(self.cascade))
+                result.n_iters = len(self.cascade.schedule(n_run))  # stage applications, passes included
                 result.converged = True
                 return result
         M1 = self.canvas_matrix(start)
@@ -316,7 +316,7 @@ class AAM:
             # the part stages move a few points by a pixel or two)
             result.shape = self.cascade.run(gray, result.shape, n_stages=n_run, first=n_before)
         result.shapes.append(result.shape)
-        result.n_iters = total + (n_run if use_cascade else 0)
+        result.n_iters = total + (len(self.cascade.schedule(n_run)) if use_cascade else 0)
         result.converged = conv
         result.appearance_params = None if c is None else np.asarray(c)
         return result

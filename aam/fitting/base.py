@@ -20,7 +20,8 @@ class FitResult:
         The fitter's guard cost per iteration, per pixel and channel: the projected-out residual
         (accurate fitter; fast fitter on small frames) or the plain residual (fast fitter, large frames).
     n_iters : int
-        Iterations run over all scales.
+        Iterations run over all scales; a cascade counts one per stage it applied (the part stages
+        once per pass).
     converged : bool
         True when the last scale stopped by the convergence test, not the iteration cap.
     fitter : str

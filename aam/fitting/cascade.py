@@ -362,6 +362,16 @@ class CascadedRegression:
         M1 = similarity_matrix(shape, self.reference_shape)
         return compose_affine(level_matrix(scale), compose_affine(_translate(self.pad, self.pad), M1))
 
+    def schedule(self, n_stages=None, first=0):
+        """The stages :meth:`run` applies, in order: ``stages[first:n_stages]``, and when those run
+        to the last stage, the part stages among them :attr:`part_passes` times in all."""
+        stages = self.stages[first:n_stages]
+        if stages and (n_stages is None or n_stages >= len(self.stages)):
+            if int(self.part_passes) < 1:
+                raise ModelError(f"part_passes must be at least 1, got {self.part_passes}")
+            stages += self.stages[max(first, self.n_main):] * (int(self.part_passes) - 1)
+        return stages
+
     def run(self, gray, shape, n_stages=None, record=None, first=0):
         """Apply the stages to ``shape`` (image pixels) on the float32 grey ``gray``.
 
@@ -383,15 +393,10 @@ class CascadedRegression:
         (N, 2) ndarray, image pixels.
         """
         s = np.asarray(shape, dtype=np.float64)
-        stages = self.stages[first:n_stages]
+        stages = self.schedule(n_stages, first)
         if not stages:
             return s
-        n_once = len(stages)
-        if n_stages is None or n_stages >= len(self.stages):
-            if int(self.part_passes) < 1:
-                raise ModelError(f"part_passes must be at least 1, got {self.part_passes}")
-            stages += self.stages[max(first, self.n_main):] * (int(self.part_passes) - 1)
-        repeated = len(stages) > n_once
+        repeated = len(stages) > len(self.stages[first:n_stages])
         reduced = {}
         first_pass = {}  # a repeated part stage's frame and maps from its first pass
         for st in stages:

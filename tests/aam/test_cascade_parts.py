@@ -82,6 +82,10 @@ def test_part_stages_run_twice_in_a_full_fit(part_model):
     early = []
     casc.run(img, start, n_stages=n - 1, record=early.append)
     assert len(early) == n - 1
+    # a fit counts the stages it applied, the second pass included, whether or not it records them
+    for record_costs in (False, True):
+        assert model.fit(img, start, fitter="cascade", record_costs=record_costs).n_iters == n + 1
+        assert model.fit(img, start, fitter=f"cascade:{n - 1}", record_costs=record_costs).n_iters == n - 1
     casc.part_passes = 1
     try:
         assert np.allclose(casc.run(img, start), seen[-2])
