@@ -207,8 +207,8 @@ def _translate(dx, dy):
 class RoiMaps:
     """A stage's pooled orientation maps of the part of its canvas around some points.
 
-    Made by :func:`roi_maps`; :meth:`descriptors` samples them at any points they
-    :meth:`cover`, so a part stage's second pass (:data:`PART_PASSES`) reads the maps of its
+    Made by :func:`roi_maps`; :meth:`descriptors` samples them at any points they cover
+    (:meth:`covers`), so a part stage's second pass (:data:`PART_PASSES`) reads the maps of its
     first one instead of resampling and filtering the canvas again.
     """
 
