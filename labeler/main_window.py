@@ -15,10 +15,10 @@ from PySide6.QtGui import QAction, QGuiApplication, QKeySequence
 from PySide6.QtWidgets import QFileDialog, QFrame, QInputDialog, QMainWindow, QMessageBox, QScrollArea, QTabWidget
 
 from aam.errors import WorkbenchError
+from animator.ui import gui_gc
 from animator.ui.animate_tab import AnimatorTab
 from animator.ui.live_dock import LiveDock
 
-from . import gui_gc
 from .label_tab import LabelTab
 from .project import PROJECT_FILE, Project, ProjectLockedError, ProjectReadOnlyError, _writable_folder
 from .seed_data import seed_folders, set_seed_folders
@@ -98,7 +98,7 @@ class MainWindow(QMainWindow):
         self._synthetic_proc = None  # the rendering of File ▸ Seed data: add synthetic faces
 
         # before any tab starts a worker thread: a collection there could destroy Qt objects and
-        # deadlock with this thread (labeler.gui_gc)
+        # deadlock with this thread (animator.ui.gui_gc)
         gui_gc.install()
         self.tabs = QTabWidget()
         self.label_tab = LabelTab(self.settings)

@@ -19,6 +19,8 @@ import traceback
 
 from PySide6.QtCore import QObject, QThread, Signal, Slot
 
+from animator.ui import gui_gc
+
 
 class Cancelled(Exception):
     """Raised inside a worker's progress callback after the task was cancelled."""
@@ -118,6 +120,7 @@ class Task(QObject):
 
     def start(self):
         """Start the thread; returns ``self``."""
+        gui_gc.install()  # a collection in the worker could destroy Qt objects and deadlock
         Task._live.add(self)
         self.running = True
         self.thread.start()

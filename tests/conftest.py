@@ -24,13 +24,13 @@ def datasets():
 
 @pytest.fixture(autouse=True)
 def _automatic_garbage_collection_between_tests():
-    """A main window switches automatic collection off for its process (labeler.gui_gc: it then
+    """A main window, or a GUI component starting a thread, switches automatic collection off for its process (animator.ui.gui_gc: it then
     collects on the GUI thread's timer, which runs only while a test spins the event loop); the
     next test starts with it on again, as a process without a window has it."""
     yield
     import gc
     import sys
 
-    mod = sys.modules.get("labeler.gui_gc")
+    mod = sys.modules.get("animator.ui.gui_gc")
     if mod is not None and mod.installed():
         gc.enable()

@@ -34,6 +34,7 @@ from PySide6.QtWidgets import (QButtonGroup, QFileDialog, QFormLayout, QGridLayo
                                QVBoxLayout, QWidget)
 
 from animator.rig.actions import ACTION_LABELS, ACTIONS, EXPRESSIVE_ACTIONS
+from animator.ui import gui_gc
 
 #: slider resolution (steps over [0, 1])
 STEPS = 100
@@ -302,6 +303,7 @@ class AnimatorTab(QWidget):
             except RuntimeError:
                 pass  # the tab was deleted meanwhile
 
+        gui_gc.install()  # no collection in that thread: it could deadlock with this one
         threading.Thread(target=work, name="default-head", daemon=True).start()
 
     @Slot(object)

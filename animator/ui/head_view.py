@@ -50,6 +50,7 @@ from PySide6.QtGui import QColor, QImage, QPainter, QSurfaceFormat
 from PySide6.QtWidgets import QWidget
 
 from animator.render.skin_luts import DEFAULT_M_MIN, DEFAULT_R_MIN_MM, beckmann_lut, diffuse_lut
+from animator.ui import gui_gc
 
 
 def gl_surface_format(samples: int = 0) -> QSurfaceFormat:
@@ -190,6 +191,7 @@ class HeadView(QWidget):
         self._lutsBaked.connect(self._install_luts)
         if luts is None:
             n_ndotl, n_curv = lut_size
+            gui_gc.install()  # no collection in the bake thread: it could deadlock with this one
             threading.Thread(target=self._bake_luts, args=(int(n_ndotl), int(n_curv)),
                              name="skin-lut-bake", daemon=True).start()
 

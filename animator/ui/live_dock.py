@@ -35,6 +35,7 @@ from PySide6.QtWidgets import (QCheckBox, QComboBox, QDockWidget, QFileDialog, Q
 from animator.live.pipeline import Demand, LivePipeline, RunStats
 from animator.live.sources import CameraSource, FolderSource, SourceError, VideoSource
 from animator.live.worker import ProcessPipeline, source_spec
+from animator.ui import gui_gc
 
 SOURCE_KINDS = ("camera", "video", "folder")
 
@@ -699,6 +700,7 @@ class LivePanel(QWidget):
         self.start_button.setEnabled(False)
         self.stop_button.setEnabled(True)
         self.readout.setText(f"starting {getattr(src, 'description', src)} …")
+        gui_gc.install()  # no collection in the pipeline's threads: it could deadlock with this one
         self.thread.start()
         self._timer.start()
         self.running_changed.emit(True)

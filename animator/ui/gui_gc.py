@@ -1,4 +1,5 @@
-"""Python's cyclic garbage collector runs in the GUI thread only, once the window exists.
+"""Python's cyclic garbage collector runs in the GUI thread only, once the window exists or a GUI
+component starts a thread of its own (each such start calls :func:`install`).
 
 The collector runs in whichever thread happens to allocate when a generation fills up. When a
 worker thread (training, the skin-LUT bake, the head conversion, a placement) triggers it and the
