@@ -7,7 +7,9 @@
 * :func:`errors_of` - per-image NME of a list of predictions, ``None`` for a missed face;
 * :func:`ced_curve`, :func:`auc`, :func:`failure_rate` - cumulative error distribution, its area up
   to a threshold (normalised to [0, 1]) and the fraction of images whose error exceeds it;
-* :func:`summary` - the figures a report or benchmark row shows.
+* :func:`summary` - the figures a report or benchmark row shows;
+* :func:`expression_offsets` - how far a fit's brow heights, mouth width and eye distance are
+  from the ground truth's, once aligned to it (what the basic-action weights read).
 
 **A missed face is a failure, everywhere.** A per-image error that is NaN or infinite (no face
 found, a fit that diverged, a prediction with non-finite coordinates) counts as an error above
@@ -16,8 +18,9 @@ the failure rate. Nothing is dropped silently: :func:`summary` reports ``n_misse
 ``nme_mean`` / ``nme_median`` (which cannot average an infinity) and the ``*_found`` figures are
 over the found faces.
 
-This file imports numpy only and nothing from the package, so the peer benchmarks' virtual
-environments (numpy 1.x, no ``aam`` installed) load it by path::
+This file imports numpy only and nothing from the package (:func:`expression_offsets` imports
+:mod:`aam.procrustes` when called), so the peer benchmarks' virtual environments (numpy 1.x, no
+``aam`` installed) load it by path::
 
     spec = importlib.util.spec_from_file_location("aam_metrics", ".../aam/metrics.py")
 """
@@ -105,6 +108,68 @@ def bbox_nme(pred, gt):
     if not d > 0:
         raise ValueError("the ground truth has an empty bounding box")
     return float(_mean_error(p, g) / d)
+
+
+#: What :func:`expression_offsets` compares, each from template groups: a brow's height above its
+#: eye, the mouth's width along the eye line, and the distance of the normalising points (the outer
+#: eye corners for iBUG-68).
+EXPRESSION_DISTANCES = ("right_brow_height", "left_brow_height", "mouth_width", "normalising_distance")
+
+
+def _expression_distances(shape, template, across):
+    """:data:`EXPRESSION_DISTANCES` of one shape (pixels); ``across`` is the unit vector of the eye
+    line, its perpendicular (image y points down) is up."""
+    up = np.array([across[1], -across[0]])
+    g = template.groups
+
+    def height(brow, eye):
+        return float((shape[list(g[brow])].mean(axis=0) - shape[list(g[eye])].mean(axis=0)) @ up)
+
+    i, j = template.normalising
+    mouth = shape[list(g["mouth"])] @ across
+    return np.array([height("right_brow", "right_eye"), height("left_brow", "left_eye"),
+                     float(mouth.max() - mouth.min()), float(np.linalg.norm(shape[i] - shape[j]))])
+
+
+def expression_offsets(pred, gt, template):
+    """Signed offsets of a fit's brow heights, mouth width and eye distance from the ground truth's.
+
+    What the basic-action weights read from the landmarks, beyond the NME: a brow placed higher
+    than the annotation reads as raised, a narrower mouth as a weaker smile. The fit is first
+    aligned to the ground truth by a similarity over all its points, as a weight solve removes one,
+    so an offset is where a feature sits against the rest of the face.
+
+    Parameters
+    ----------
+    pred, gt : (N, 2) arrays
+    template : aam.templates.Template
+        With the groups ``right_brow``, ``left_brow``, ``right_eye``, ``left_eye`` and ``mouth``.
+
+    Returns
+    -------
+    (4,) ndarray
+        For each of :data:`EXPRESSION_DISTANCES`, the aligned fit's minus the ground truth's (both
+        along the ground truth's eye line and its perpendicular), divided by the ground truth's
+        normalising distance; positive: brow higher, mouth wider, eyes further apart.
+
+    Notes
+    -----
+    Uses :mod:`aam.procrustes` (imported here, so the rest of this file still loads by path
+    with numpy alone).
+    """
+    from aam.procrustes import apply_affine, similarity_matrix
+
+    p, g = _pair(pred, gt)
+    missing = [k for k in ("right_brow", "left_brow", "right_eye", "left_eye", "mouth") if k not in template.groups]
+    if missing:
+        raise ValueError(f"template {template.name!r} has no group {', '.join(missing)}")
+    i, j = template.normalising
+    d = float(np.linalg.norm(g[j] - g[i]))
+    if not d > 0:
+        raise ValueError("the ground truth's normalising points coincide")
+    across = (g[j] - g[i]) / d
+    aligned = apply_affine(similarity_matrix(p, g), p)
+    return (_expression_distances(aligned, template, across) - _expression_distances(g, template, across)) / d
 
 
 def errors_of(preds, gts, template=None):

@@ -31,7 +31,10 @@ counted, and its MAE over all its own found faces is given too); ``mae_per_actio
 action, ``bias_per_action`` gives its sign, and ``mae_per_action_at_rest`` / ``_active`` split it
 by whether the annotation's weight is at rest (``reference_at_rest_fraction`` of all the test
 images; most brows are): at rest a side's noise can only read as a positive weight. The landmark NME of each
-side on the same images is reported beside it.
+side on the same images is reported beside it, and ``expression_offsets_mean``: where its brows,
+mouth corners and eye corners sit against the annotation's, once aligned to it
+(:func:`aam.metrics.expression_offsets`, in eye distances; a brow too high reads as raised, a
+mouth too narrow as a weaker smile).
 ``test_in_training`` says whether ``--test`` is one of the model's training folders (from its
 provenance, see :func:`benchmarks.from_detector.trained_on`; null when the model does not record
 them): a trained-on test set measures training error. The last stdout line is one JSON object.
@@ -45,6 +48,7 @@ import time
 
 import numpy as np
 
+from aam.metrics import EXPRESSION_DISTANCES, expression_offsets
 from benchmarks import common
 
 
@@ -86,6 +90,12 @@ def run_animate(model, items, fitter=None):
     return out
 
 
+def _offsets(shapes, gts, template):
+    """``(K, 4)`` :func:`~aam.metrics.expression_offsets` of each shape (NaN rows for None)."""
+    return np.array([np.full(len(EXPRESSION_DISTANCES), np.nan) if s is None else expression_offsets(s, g, template)
+                     for s, g in zip(shapes, gts)])
+
+
 def solve_all(solver, shapes):
     """``(K, 6)`` action weights of each shape (NaN rows for None), one photo at a time."""
     out = np.full((len(shapes), 6), np.nan)
@@ -113,13 +123,15 @@ def _per_action(values, mask, action_names):
     return out
 
 
-def side_figures(w, w_ref, errors, common_mask, action_names):
+def side_figures(w, w_ref, errors, common_mask, action_names, offsets=None):
     """A side's weight error against the annotation's, on the common images (those of them it
     found, for a side outside the common set) and on its own.
 
     Besides the MAE, per action: the signed mean error (``bias_per_action``: below 0 reads the
     action too weak) and the MAE split by whether the annotation's weight is at rest (below
-    :data:`AT_REST`) or active.
+    :data:`AT_REST`) or active. ``offsets``, ``(K, 4)`` per image (NaN rows where not found), are
+    :func:`aam.metrics.expression_offsets`: their mean on the same images is
+    ``expression_offsets_mean``.
     """
     found = np.all(np.isfinite(w), axis=1)
     common_mask = common_mask & found
@@ -136,7 +148,9 @@ def side_figures(w, w_ref, errors, common_mask, action_names):
             "mae_per_action_active": _per_action(d, rows & ~rest, action_names),
             "mae_own_found": float(d[found].mean()) if found.any() else float("nan"),
             "nme_mean_common": float(np.mean(e[common_mask])) if common_mask.any() else float("nan"),
-            "nme_median_common": float(np.median(e[common_mask])) if common_mask.any() else float("nan")}
+            "nme_median_common": float(np.median(e[common_mask])) if common_mask.any() else float("nan"),
+            **({} if offsets is None else {"expression_offsets_mean": dict(zip(
+                EXPRESSION_DISTANCES, np.asarray(offsets)[common_mask].mean(axis=0).tolist()))})}
 
 
 def main(argv=None):
@@ -213,7 +227,8 @@ def main(argv=None):
               "n_common": int(common_mask.sum()), "actions": actions,
               "reference_weights_mean": {a: float(v) for a, v in zip(actions, w_ref.mean(axis=0))},
               "reference_at_rest_fraction": {a: float(v) for a, v in zip(actions, (w_ref < AT_REST).mean(axis=0))},
-              "sides": {k: side_figures(weights[k], w_ref, errors[k], common_mask, actions) for k in weights},
+              "sides": {k: side_figures(weights[k], w_ref, errors[k], common_mask, actions,
+                                        _offsets(sides[k], gts, model.template)) for k in weights},
               "machine": common.machine_info()}
     if "dlib_detect" in weights:
         ours, theirs = result["sides"]["ours_detect"]["mae"], result["sides"]["dlib_detect"]["mae"]

@@ -82,3 +82,28 @@ def test_loads_standalone_by_path_with_numpy_only():
     out = subprocess.run([sys.executable, "-I", "-c", code], capture_output=True, text=True, env=env, cwd="/")
     assert out.returncode == 0, out.stderr
     assert out.stdout.strip() == "0.5"
+
+
+def test_expression_offsets_read_the_features_against_the_rest_of_the_face():
+    """Brow heights, mouth width and eye distance of a fit against the annotation's, once the fit is
+    aligned to it: a raised brow or a wider mouth shows, a fit that is only moved, turned or
+    scaled shows nothing."""
+    gt = IBUG68.mean_shape * 100 + 300
+    d = np.linalg.norm(gt[45] - gt[36])
+    np.testing.assert_allclose(metrics.expression_offsets(gt, gt, IBUG68), 0.0, atol=1e-12)
+    c, s = np.cos(0.3), np.sin(0.3)
+    moved = (gt - 300) @ (1.2 * np.array([[c, -s], [s, c]])).T + [410.0, 270.0]
+    np.testing.assert_allclose(metrics.expression_offsets(moved, gt, IBUG68), 0.0, atol=1e-9)
+    up = gt.copy()
+    up[list(IBUG68.groups["right_brow"])] -= [0.0, 3.0]  # 3 px up (image y points down)
+    off = metrics.expression_offsets(up, gt, IBUG68)
+    assert off[0] == pytest.approx(3.0 / d, rel=0.05) and abs(off[1]) < 0.1 * off[0]
+    wide = gt.copy()
+    wide[48] -= [2.0, 0.0]  # the mouth's corners 2 px further out each
+    wide[54] += [2.0, 0.0]
+    off = metrics.expression_offsets(wide, gt, IBUG68)
+    assert off[2] == pytest.approx(4.0 / d, rel=0.05) and abs(off[0]) < 0.1 * off[2]
+    import dataclasses
+
+    with pytest.raises(ValueError, match="no group"):
+        metrics.expression_offsets(gt, gt, dataclasses.replace(IBUG68, groups={}))

@@ -41,3 +41,18 @@ def test_side_figures_split_the_error_at_rest_from_the_active_one():
     assert f["mae_per_action"]["a0"] == pytest.approx((0.1 + 0.1 + 0.2 + 0.1) / 4)
     assert np.isnan(f["mae_per_action_active"]["a1"])  # never active: no figure, not a zero
     assert f["mae_per_action_at_rest"]["a1"] == 0.0
+
+
+def test_side_figures_average_the_expression_offsets_on_the_common_images():
+    from aam.metrics import EXPRESSION_DISTANCES
+    from benchmarks.weights_photos import side_figures
+
+    ref = np.zeros((3, 6))
+    w = np.array([[0.1] * 6, [np.nan] * 6, [0.3] * 6])
+    offsets = np.array([[0.01, 0.02, -0.03, 0.0], [np.nan] * 4, [0.03, 0.0, -0.01, 0.02]])
+    f = side_figures(w, ref, [0.02, float("nan"), 0.04], np.array([True, False, True]),
+                     [f"a{k}" for k in range(6)], offsets)
+    got = f["expression_offsets_mean"]
+    assert list(got) == list(EXPRESSION_DISTANCES)
+    np.testing.assert_allclose([got[k] for k in EXPRESSION_DISTANCES], [0.02, 0.01, -0.02, 0.01])
+    assert "expression_offsets_mean" not in side_figures(w, ref, [0.02] * 3, np.ones(3, bool), [f"a{k}" for k in range(6)])
