@@ -160,7 +160,8 @@ def expression_offsets(pred, gt, template):
     from aam.procrustes import apply_affine, similarity_matrix
 
     p, g = _pair(pred, gt)
-    missing = [k for k in ("right_brow", "left_brow", "right_eye", "left_eye", "mouth") if k not in template.groups]
+    needed = ("right_brow", "left_brow", "right_eye", "left_eye", "mouth")
+    missing = [k for k in needed if k not in template.groups]
     if missing:
         raise ValueError(f"template {template.name!r} has no group {', '.join(missing)}")
     i, j = template.normalising

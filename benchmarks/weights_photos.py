@@ -30,9 +30,9 @@ the images where every detector-based side found the face (``n_common``; each si
 counted, and its MAE over all its own found faces is given too); ``mae_per_action`` splits it by
 action, ``bias_per_action`` gives its sign, and ``mae_per_action_at_rest`` / ``_active`` split it
 by whether the annotation's weight is at rest (``reference_at_rest_fraction`` of all the test
-images; most brows are): at rest a side's noise can only read as a positive weight. The landmark NME of each
-side on the same images is reported beside it, and ``expression_offsets_mean``: where its brows,
-mouth corners and eye corners sit against the annotation's, once aligned to it
+images; most brows are): at rest a side's noise can only read as a positive weight. The landmark
+NME of each side on the same images is reported beside it, and ``expression_offsets_mean``: where
+its brows, mouth corners and eye corners sit against the annotation's, once aligned to it
 (:func:`aam.metrics.expression_offsets`, in eye distances; a brow too high reads as raised, a
 mouth too narrow as a weaker smile).
 ``test_in_training`` says whether ``--test`` is one of the model's training folders (from its
@@ -92,8 +92,8 @@ def run_animate(model, items, fitter=None):
 
 def _offsets(shapes, gts, template):
     """``(K, 4)`` :func:`~aam.metrics.expression_offsets` of each shape (NaN rows for None)."""
-    return np.array([np.full(len(EXPRESSION_DISTANCES), np.nan) if s is None else expression_offsets(s, g, template)
-                     for s, g in zip(shapes, gts)])
+    missed = np.full(len(EXPRESSION_DISTANCES), np.nan)
+    return np.array([missed if s is None else expression_offsets(s, g, template) for s, g in zip(shapes, gts)])
 
 
 def solve_all(solver, shapes):

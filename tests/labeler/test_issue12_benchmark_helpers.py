@@ -55,4 +55,5 @@ def test_side_figures_average_the_expression_offsets_on_the_common_images():
     got = f["expression_offsets_mean"]
     assert list(got) == list(EXPRESSION_DISTANCES)
     np.testing.assert_allclose([got[k] for k in EXPRESSION_DISTANCES], [0.02, 0.01, -0.02, 0.01])
-    assert "expression_offsets_mean" not in side_figures(w, ref, [0.02] * 3, np.ones(3, bool), [f"a{k}" for k in range(6)])
+    plain = side_figures(w, ref, [0.02] * 3, np.ones(3, bool), [f"a{k}" for k in range(6)])
+    assert "expression_offsets_mean" not in plain
