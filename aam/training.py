@@ -11,7 +11,7 @@ from .canvas import extract_canvas, level_matrix
 from .errors import ModelError
 from .features import feature_function
 from .fitting.cascade import (DEFAULT_NOISE, DEFAULT_PART_RIDGE, DEFAULT_PARTS, DEFAULT_PARTS_MIN_FACES,
-                              DEFAULT_PERTURBATIONS, DEFAULT_RIDGE, default_stages,
+                              DEFAULT_PERTURBATIONS, DEFAULT_RIDGE, check_fraction, default_stages,
                               face_band, face_canvas, part_points, resolve_exact_stages, train_cascade)
 from .imageio import load_image, to_gray
 from .model import AAM, AAMLevel
@@ -137,9 +137,9 @@ def train_aam(images, shapes, template, *, diagonal=150.0, scales=(0.5, 1.0), n_
     n_shape = _per_level(n_shape, n_levels, "n_shape")
     n_appearance = _per_level(n_appearance, n_levels, "n_appearance")
     report = progress or (lambda *a: None)
-    if cascade_other_shapes is not None and not 0.0 <= float(cascade_other_shapes) <= 1.0:
+    if cascade_other_shapes is not None:
         # checked here, before the images are read, rather than when the cascade's starts are drawn
-        raise ModelError(f"cascade_other_shapes must be in [0, 1], got {cascade_other_shapes}")
+        check_fraction(cascade_other_shapes, "cascade_other_shapes")
     if isinstance(cascade_stages, (int, np.integer)) and not isinstance(cascade_stages, bool):
         if not 0 <= int(cascade_stages) <= 10:
             raise ModelError(f"cascade_stages must be 0 to 10, got {cascade_stages}")

@@ -493,6 +493,14 @@ def perturb_like_detector(reference_shape, gt_shape, rng, noise=0.04, scale_sd=D
                            noise * rng.uniform(-1.0, 1.0, size=2))
 
 
+def check_fraction(value, name):
+    """``value`` as a float, or :class:`~aam.errors.ModelError` naming ``name`` when it is outside [0, 1]."""
+    f = float(value)
+    if not 0.0 <= f <= 1.0:
+        raise ModelError(f"{name} must be in [0, 1], got {value}")
+    return f
+
+
 def training_starts(reference_shape, gt_shape, rng, n, noise=0.04, detector_fraction=None,
                     scale_sd=DETECTOR_SCALE_SD, others=None, own=None, other_fraction=0.0):
     """``n`` perturbed starts of one face, ``(n, N, 2)``.
@@ -504,11 +512,8 @@ def training_starts(reference_shape, gt_shape, rng, n, noise=0.04, detector_frac
     faces' shapes) other than ``others[own]``, instead of from the reference shape
     (:data:`OTHER_SHAPE_FRACTION`).
     """
-    f = DETECTOR_FRACTION if detector_fraction is None else float(detector_fraction)
-    if not 0.0 <= f <= 1.0:
-        raise ModelError(f"detector_fraction must be in [0, 1], got {f}")
-    if not 0.0 <= float(other_fraction) <= 1.0:
-        raise ModelError(f"other_fraction must be in [0, 1], got {other_fraction}")
+    f = check_fraction(DETECTOR_FRACTION if detector_fraction is None else detector_fraction, "detector_fraction")
+    other_fraction = check_fraction(other_fraction, "other_fraction")
     n_det = int(round(n * f))
     starts = np.stack([perturb_like_benchmark(reference_shape, gt_shape, rng, noise) for _ in range(n - n_det)]
                       + [perturb_like_detector(reference_shape, gt_shape, rng, noise, scale_sd) for _ in range(n_det)])
