@@ -7,8 +7,9 @@ reference shape on it at several box scales or start from the last fitted shape,
 judge the fit, solve the basic-action weights), then one CSV row per frame (a frame without an
 accepted fit has ``face`` 0 and says why in ``no_face_reason``). The defaults are the Animate
 tab's (:data:`animator.face_pipeline.ANIMATE_SETTINGS`), so both give the same weights; the
-fitter is the model's best on an image or folder and its quickest on a video or camera
-(:func:`animator.face_pipeline.animate_fitter`).
+fitter is the model's best on an image or folder and its quickest on a video or camera, and of
+several faces a still's largest is taken, a video's best-scored
+(:func:`animator.face_pipeline.animate_settings`).
 With ``--render`` the default head, driven by the weights, is rendered with the skin shader into a
 video (needs :mod:`animator.render.renderer` and an OpenGL context; imported only then);
 ``--head-maps DIR`` gives it a custom head's albedo/normal/roughness PNGs
@@ -26,7 +27,7 @@ import io
 import sys
 import time
 
-from animator.face_pipeline import ANIMATE_SETTINGS, FITTER_HELP, STILLS_FITTER, animate_fitter, fitter_name
+from animator.face_pipeline import ANIMATE_SETTINGS, FITTER_HELP, STILLS_SETTINGS, animate_settings, fitter_name
 from animator.rig.actions import ACTIONS, EXPRESSIVE_ACTIONS
 
 MAX_FRAMES_DEFAULT = 100_000
@@ -47,15 +48,17 @@ def add_parser(subparsers):
     p.add_argument("--db", help="expression database (.json/.npz), or 'project' for the performer's database "
                    "beside the model (model.aam -> model.expressions.json); default: derived from the default head")
     p.add_argument("--fitter", type=fitter_name, default=None, metavar="FITTER",
-                   help=FITTER_HELP + f" (default: {STILLS_FITTER} for an image or folder, "
+                   help=FITTER_HELP + f" (default: {STILLS_SETTINGS['fitter']} for an image or folder, "
                                       f"{ANIMATE_SETTINGS['fitter']} for a video or camera)")
     p.add_argument("--max-iters", type=int, default=ANIMATE_SETTINGS["max_iters"],
                    help="iterations per scale of the AAM fitters (fast, accurate); "
                         "after a cascade the model's one refinement iteration runs")
     p.add_argument("--start-scales", type=float, nargs="+", default=list(ANIMATE_SETTINGS["start_scales"]),
                    help="a fit from a detection starts from the face box scaled by each and keeps the best")
-    p.add_argument("--face", choices=("best", "largest"), default=ANIMATE_SETTINGS["face_choice"],
-                   help="which of several detected faces to take (highest detector score, or largest)")
+    p.add_argument("--face", choices=("best", "largest"), default=None,
+                   help="which of several detected faces to take: the highest detector score, or the largest "
+                        f"(default: {STILLS_SETTINGS['face_choice']} for an image or folder, "
+                        f"{ANIMATE_SETTINGS['face_choice']} for a video or camera)")
     p.add_argument("--face-box", type=face_box_arg, metavar="X,Y,W,H",
                    help="take the detected face that overlaps this box (pixels): in every image of a folder; "
                         "in a video or camera until a face is fitted, which the track then follows")
@@ -79,16 +82,17 @@ def face_pipeline_from_args(args, model, solver, continuous):
     """The per-frame :class:`~animator.face_pipeline.FacePipeline` of the command's parsed options.
 
     ``continuous``: whether the source is a video or camera (the source's ``continuous``), which
-    picks the default fitter (:func:`animator.face_pipeline.animate_fitter`). Public so that what
-    measures "what ``animate`` gives" (``benchmarks.weights_photos``) runs the same chain.
+    picks the default fitter and face choice (:func:`animator.face_pipeline.animate_settings`).
+    Public so that what measures "what ``animate`` gives" (``benchmarks.weights_photos``) runs the
+    same chain.
     """
     from aam.detection import RotationInvariantDetector
     from animator.face_pipeline import FacePipeline
 
+    s = animate_settings(continuous, fitter=args.fitter, face_choice=args.face)
     return FacePipeline(model, solver=solver, detector=RotationInvariantDetector(max_roll_deg=90),
-                        fitter=animate_fitter(continuous, args.fitter), max_iters=args.max_iters,
-                        start_scales=args.start_scales,
-                        face_choice=args.face, calibrate_first=args.calibrate_first)
+                        fitter=s["fitter"], max_iters=args.max_iters, start_scales=args.start_scales,
+                        face_choice=s["face_choice"], calibrate_first=args.calibrate_first)
 
 
 def solver_from_args(args, width, height):

@@ -95,7 +95,7 @@ RECHECK_COST_RATIO = 1.3
 #: Settings the ``animate`` command and the Animate tab share (the command's defaults): the model's
 #: quickest fitter (:attr:`aam.model.AAM.fast_fitter`: its learned cascade when it has one, else
 #: the fast AAM fitter with ``max_iters`` iterations) for videos and cameras, where the frame rate
-#: counts (:func:`animate_fitter` gives stills the best), and each detected face fitted from four
+#: counts (:data:`STILLS_SETTINGS` gives stills the best), and each detected face fitted from four
 #: box scalings (a Haar box often hugs the inner face; :data:`aam.placement.MULTI_START_SCALES`),
 #: which only costs on frames that start from a detection. The cascade costs about twice the fast
 #: AAM fitter per fit (6.4 against 3.1 ms on LFPW) and fits photos to NME 0.0335 against 0.0627
@@ -103,31 +103,43 @@ RECHECK_COST_RATIO = 1.3
 #: (``benchmarks.weights_photos``, side ``animate``).
 ANIMATE_SETTINGS = {"fitter": "quickest", "max_iters": 10, "start_scales": MULTI_START_SCALES, "face_choice": "best"}
 
-#: The fitter of still images (an image or a folder) in ``animate`` and the Animate tab: the
-#: model's best (its cascade then one Wiberg iteration when it has a cascade). A still has no frame
-#: rate to keep, and a model trained on few faces is where the cascade alone falls short: on the
-#: 16 held-out renders of the Animate screenshot's model (64 synthetic faces) median NME 0.0054
-#: against the quickest's 0.0093; on LFPW test (``benchmarks.weights_photos --animate-fitter``,
-#: the LFPW-train model) weights MAE 0.0690 against 0.0703, NME median 0.0313 against 0.0317, at
-#: 116 against 80 ms a photo, detection included (2026-12-25, on the rig before closing eyes
-#: raised the lower lid; since then 0.0650 with the best).
-STILLS_FITTER = "best"
+#: What still images (an image or a folder) get instead in ``animate`` and the Animate tab.
+#:
+#: * ``fitter``: the model's best (its cascade then one Wiberg iteration when it has a cascade). A
+#:   still has no frame rate to keep, and a model trained on few faces is where the cascade alone
+#:   falls short: on the 16 held-out renders of the Animate screenshot's model (64 synthetic faces)
+#:   median NME 0.0054 against the quickest's 0.0093; on LFPW test (``benchmarks.weights_photos
+#:   --animate-fitter``, the LFPW-train model) weights MAE 0.0690 against 0.0703, NME median 0.0313
+#:   against 0.0317, at 116 against 80 ms a photo, detection included (2026-12-25, on the rig
+#:   before closing eyes raised the lower lid; since then 0.0650 with the best).
+#: * ``face_choice``: the largest face, the one photo fitting takes (:data:`FIT_SETTINGS`), so that
+#:   ``fit`` and ``animate`` take the same person of a photo. Of the photos where the photo detector
+#:   found the annotated face, the largest face is another person in 48 of 784 (LFPW train), 21 of
+#:   222 (LFPW test) and 1 of 327 (HELEN test), the best-scored face in 63, 19 and 10 (2026-12-25).
+#:   In 61 of the largest face's 70 misses the annotated face is at least three quarters its size:
+#:   photos of two people, either of whom may be the one annotated (``--face-box`` picks one).
+#:   Videos and cameras keep :data:`ANIMATE_SETTINGS`' best-scored face.
+STILLS_SETTINGS = {"fitter": "best", "face_choice": "largest"}
 
 
-def animate_fitter(continuous, fitter=None):
-    """The fitter ``animate`` and the Animate tab use: ``fitter`` when given, else
-    :data:`ANIMATE_SETTINGS`' (quickest) for a continuous source (video, camera) and
-    :data:`STILLS_FITTER` for stills."""
-    if fitter is not None:
-        return fitter
-    return ANIMATE_SETTINGS["fitter"] if continuous else STILLS_FITTER
+def animate_settings(continuous, **given):
+    """The per-frame chain's keyword arguments of the Animate tab and the ``animate`` command.
 
+    Parameters
+    ----------
+    continuous : bool
+        A video or camera (:data:`ANIMATE_SETTINGS`) or a still (:data:`STILLS_SETTINGS` over those).
+    **given
+        Settings chosen by the user (e.g. the command's ``fitter``, ``face_choice``); ``None``
+        keeps the default.
 
-def animate_settings(continuous):
-    """:data:`ANIMATE_SETTINGS` with the default fitter for the source kind (:func:`animate_fitter`):
-    the per-frame chain's keyword arguments the Animate tab and the ``animate`` command's defaults
-    give a still (``continuous=False``) or a video."""
-    return {**ANIMATE_SETTINGS, "fitter": animate_fitter(continuous)}
+    Returns
+    -------
+    dict
+    """
+    settings = {**ANIMATE_SETTINGS, **({} if continuous else STILLS_SETTINGS)}
+    settings.update({k: v for k, v in given.items() if v is not None})
+    return settings
 
 
 #: Box scalings photo fitting starts from (the best fit by residual wins). The detection-to-shape

@@ -13,9 +13,10 @@ its ``actions``: the six bounded action weights), from three sets of 68 landmark
   :func:`benchmarks.from_detector.run_ours`, the model's best fitter), and with ``--init-shapes``
   also from those start shapes (``evaluate --init FILE``: the shared LFPW start shapes);
 * the ``animate`` command: its own chain with its defaults (:func:`run_animate`: its detector,
-  the model's quickest fitter, box scalings and face choice), as a user animating photos gets
-  them (side ``animate``; it takes the best-scored face, not the annotated one, and is left out
-  of the common images, which stay those of the detector-based sides below);
+  its fitter for stills, box scalings and face choice), as a user animating photos gets them
+  (side ``animate``; it takes the largest face, not the annotated one, and is left out of the
+  common images, which stay those of the detector-based sides below); ``--animate-fitter`` and
+  ``--animate-face`` give the chain another ``--fitter`` or ``--face``;
 * dlib: its HOG detector and 68-point predictor (:func:`benchmarks.from_detector.run_dlib`, its
   venv, the same run);
 * with ``--dlib-same-data``: dlib's method trained on the photos our model learnt from (its
@@ -73,18 +74,19 @@ def animate_solver():
     return solver
 
 
-def run_animate(model, items, fitter=None):
+def run_animate(model, items, fitter=None, face=None):
     """Landmarks of each photo by the ``animate`` command's own chain, with its defaults
     (:func:`animator.cli_animate.face_pipeline_from_args`: its detector, fitter, box scalings
-    and face choice, one photo at a time); ``None`` where it finds no face or its judge rejects
-    the fit (the command writes no weights for that frame)."""
+    and face choice, one photo at a time) or the given ``--fitter`` and ``--face``; ``None`` where
+    it finds no face or its judge rejects the fit (the command writes no weights for that frame)."""
     from aam.imageio import load_image
     from animator.cli_animate import face_pipeline_from_args
 
-    face = face_pipeline_from_args(animate_args(*(["--fitter", fitter] if fitter else [])), model, None, continuous=False)
+    words = (["--fitter", fitter] if fitter else []) + (["--face", face] if face else [])
+    chain = face_pipeline_from_args(animate_args(*words), model, None, continuous=False)
     out = []
     for it in items:
-        res = face.process(load_image(it["image"]), continuous=False)
+        res = chain.process(load_image(it["image"]), continuous=False)
         shape = res.shape  # the accepted fit: what the command solves weights from
         out.append(None if shape is None else np.asarray(shape, dtype=np.float64))
     return out
@@ -162,6 +164,8 @@ def main(argv=None):
     ap.add_argument("--no-dlib", action="store_true")
     ap.add_argument("--animate-fitter", default=None,
                     help="run the animate command's chain with this --fitter (default: the command's default)")
+    ap.add_argument("--animate-face", choices=("best", "largest"), default=None,
+                    help="run the animate command's chain with this --face (default: the command's default)")
     ap.add_argument("--dlib-same-data", action="store_true",
                     help="also train dlib's ERT on the model's training folders and score it (cached)")
     ap.add_argument("--blas-threads", type=int, default=1)
@@ -169,7 +173,7 @@ def main(argv=None):
     common.pin_blas_threads("benchmarks.weights_photos", args.blas_threads, argv)
 
     from aam.dataset import find_labelled_images
-    from animator.face_pipeline import animate_fitter
+    from animator.face_pipeline import animate_settings
     from animator.rig.actions import EXPRESSIVE_ACTIONS
     from benchmarks.from_detector import run_dlib, run_ours, same_data_dlib, trained_on
     from labeler.cli import evaluate
@@ -196,8 +200,9 @@ def main(argv=None):
     sides["ours_detect"] = [None if d["fitted_shape"] is None else np.asarray(d["fitted_shape"]) for d in det]
     errors["ours_detect"] = [d["nme"] for d in det]
     t0 = time.perf_counter()
-    stills_fitter = animate_fitter(False, args.animate_fitter)   # what animate runs on photos
-    sides["animate"] = run_animate(model, items, stills_fitter)
+    stills = animate_settings(False, fitter=args.animate_fitter, face_choice=args.animate_face)  # what animate runs on photos
+    stills_fitter = stills["fitter"]
+    sides["animate"] = run_animate(model, items, stills_fitter, stills["face_choice"])
     errors["animate"] = common.errors_of(sides["animate"], gts)
     log(f"the animate command's chain ({stills_fitter} fitter): "
         f"{sum(s is None for s in sides['animate'])} missed, {time.perf_counter() - t0:.0f} s")
@@ -220,6 +225,7 @@ def main(argv=None):
     common_mask = np.all([np.all(np.isfinite(weights[k]), axis=1) for k in detect_sides], axis=0)
     result = {"benchmark": "weights_photos", "test": os.path.abspath(args.test), "n_test": len(items),
               "model": os.path.abspath(args.model), "fitter": row["fitter"], "animate_fitter": stills_fitter,
+              "animate_face_choice": stills["face_choice"],
               "model_n_training_images": model.provenance.get("n_training_images"),
               "model_training_folders": model.provenance.get("training_folders"),
               "test_in_training": held,

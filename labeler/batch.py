@@ -870,7 +870,7 @@ def animate_on_cluster(args, log=None):
         in order in one process (``--render``, ``--export``, ``--stream``, ``--calibrate-first``).
     """
     from aam.atomic import atomic_write_text
-    from animator.face_pipeline import animate_fitter
+    from animator.face_pipeline import animate_settings
     from animator.live.sources import FolderSource, open_source
     from animator.rig.actions import ACTIONS, EXPRESSIVE_ACTIONS
     from animator.solve.project_db import database_path_for_model
@@ -886,9 +886,11 @@ def animate_on_cluster(args, log=None):
                            "frames depend on the previous one (run it without them)")
     paths = src.paths[: args.max_frames]
     data, _ = read_model_bytes(args.model)
-    # stills only: the command's fitter for them (the model's best unless --fitter names one)
-    settings = {"fitter": animate_fitter(False, args.fitter), "max_iters": _iters(args.max_iters),
-                "face_choice": args.face, "start_scales": [float(x) for x in args.start_scales]}
+    # stills only: the command's fitter and face choice for them (the model's best fitter and the
+    # largest face unless --fitter / --face name others)
+    stills = animate_settings(False, fitter=args.fitter, face_choice=args.face)
+    settings = {"fitter": stills["fitter"], "max_iters": _iters(args.max_iters),
+                "face_choice": stills["face_choice"], "start_scales": [float(x) for x in args.start_scales]}
     # the workers have the model's bytes, not its path: the performer's database is named here
     db = database_path_for_model(args.model) if args.db == "project" else args.db
     solver = {"db": db, "smoothing": args.smoothing, "alpha": args.alpha, "pose_aware": args.pose_aware,

@@ -335,6 +335,29 @@ def test_animate_takes_every_fitter_name_and_defaults_to_the_best_on_stills_and_
     assert FacePipeline(with_cascade, fitter=ANIMATE_SETTINGS["fitter"]).fitter == "cascade"
 
 
+def test_animate_takes_a_stills_largest_face_and_a_videos_best_scored_one(data):
+    """Of several faces, ``animate`` and the Animate tab take a still's largest, as ``fit`` does, so
+    both commands take the same person of a photo (on 1,333 annotated photos the largest face was
+    another person 70 times, the best-scored 92), and a video's or camera's best-scored face.
+    ``--face`` chooses for every source."""
+    import argparse
+
+    from animator.cli_animate import add_parser, face_pipeline_from_args
+    from animator.face_pipeline import FIT_SETTINGS
+
+    ap = argparse.ArgumentParser()
+    add_parser(ap.add_subparsers())
+    base = ["animate", "m.aam", "src", "--out", "w.csv"]
+    args = ap.parse_args(base)
+    assert face_pipeline_from_args(args, data["model"], None, continuous=False).face_choice == "largest"
+    assert face_pipeline_from_args(args, data["model"], None, continuous=True).face_choice == "best"
+    assert STILLS_SETTINGS["face_choice"] == FIT_SETTINGS["face_choice"]
+    for choice in ("best", "largest"):
+        named = ap.parse_args(base + ["--face", choice])
+        for continuous in (False, True):
+            assert face_pipeline_from_args(named, data["model"], None, continuous=continuous).face_choice == choice
+
+
 def test_a_turning_face_is_tracked_with_its_velocity_and_the_cascade_starts_from_its_reference(data):
     """A face rolling 4 degrees a frame: the tracked start is turned on by the last turn, so the
     fits keep up; a cascade fitter starts from the model's reference shape placed there."""
