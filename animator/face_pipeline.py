@@ -103,6 +103,15 @@ RECHECK_COST_RATIO = 1.3
 #: (``benchmarks.weights_photos``, side ``animate``).
 ANIMATE_SETTINGS = {"fitter": "quickest", "max_iters": 10, "start_scales": MULTI_START_SCALES, "face_choice": "best"}
 
+#: Which of a photo's faces every photo chain takes (``fit``, ``annotate``, the Label tab's
+#: placement, ``animate`` and the Animate tab on stills): the largest. Of the photos where the photo
+#: detector found the annotated face, the largest face is another person in 48 of 784 (LFPW train),
+#: 21 of 222 (LFPW test) and 1 of 327 (HELEN test), the best-scored face in 63, 19 and 10
+#: (2026-12-25). In 61 of the largest face's 70 misses the annotated face is at least three
+#: quarters its size: photos of two people, either of whom may be the one annotated (``--face-box``
+#: picks one).
+PHOTO_FACE_CHOICE = "largest"
+
 #: What still images (an image or a folder) get instead in ``animate`` and the Animate tab.
 #:
 #: * ``fitter``: the model's best (its cascade then one Wiberg iteration when it has a cascade). A
@@ -112,14 +121,10 @@ ANIMATE_SETTINGS = {"fitter": "quickest", "max_iters": 10, "start_scales": MULTI
 #:   --animate-fitter``, the LFPW-train model) weights MAE 0.0690 against 0.0703, NME median 0.0313
 #:   against 0.0317, at 116 against 80 ms a photo, detection included (2026-12-25, on the rig
 #:   before closing eyes raised the lower lid; since then 0.0650 with the best).
-#: * ``face_choice``: the largest face, the one photo fitting takes (:data:`FIT_SETTINGS`), so that
-#:   ``fit`` and ``animate`` take the same person of a photo. Of the photos where the photo detector
-#:   found the annotated face, the largest face is another person in 48 of 784 (LFPW train), 21 of
-#:   222 (LFPW test) and 1 of 327 (HELEN test), the best-scored face in 63, 19 and 10 (2026-12-25).
-#:   In 61 of the largest face's 70 misses the annotated face is at least three quarters its size:
-#:   photos of two people, either of whom may be the one annotated (``--face-box`` picks one).
-#:   Videos and cameras keep :data:`ANIMATE_SETTINGS`' best-scored face.
-STILLS_SETTINGS = {"fitter": "best", "face_choice": "largest"}
+#: * ``face_choice``: :data:`PHOTO_FACE_CHOICE`, the one photo fitting takes (:data:`FIT_SETTINGS`),
+#:   so that ``fit`` and ``animate`` take the same person of a photo. Videos and cameras keep
+#:   :data:`ANIMATE_SETTINGS`' best-scored face.
+STILLS_SETTINGS = {"fitter": "best", "face_choice": PHOTO_FACE_CHOICE}
 
 
 def animate_settings(continuous, **given):
@@ -154,8 +159,8 @@ PHOTO_START_SCALES = (0.85, 1.0, 1.15)
 #: detect``, the Label tab's placement refinement and the Train tab's held-out evaluation (these
 #: two choose the face overlapping the annotation instead, where there is one): the model's best
 #: fitter (its learned cascade then Wiberg when it has a cascade, else Wiberg) with its default
-#: iterations, the largest face (the subject of a photo), :data:`PHOTO_START_SCALES`, no tracking
-FIT_SETTINGS = {"fitter": "best", "max_iters": None, "start_scales": PHOTO_START_SCALES, "face_choice": "largest",
+#: iterations, the largest face (:data:`PHOTO_FACE_CHOICE`), :data:`PHOTO_START_SCALES`, no tracking
+FIT_SETTINGS = {"fitter": "best", "max_iters": None, "start_scales": PHOTO_START_SCALES, "face_choice": PHOTO_FACE_CHOICE,
                 "tracking": False}
 
 #: The detector of photo fitting (:func:`fit_pipeline`'s default, :class:`aam.detection.RotationInvariantDetector`
